@@ -1,0 +1,7 @@
+"""``python -m hisrig.cli``."""
+
+import sys
+
+from hisrig.cli import main
+
+sys.exit(main())

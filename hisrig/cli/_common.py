@@ -1,0 +1,92 @@
+"""Helpers shared by the command modules: rig arguments, JSON output, progress bars."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Iterable, Iterator
+from typing import Any, TypeVar
+
+import numpy as np
+
+from hisrig.model.params import RigParams, load_rig
+
+T = TypeVar("T")
+
+
+def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--rig R`` and repeatable ``--set KEY=VALUE``."""
+    parser.add_argument(
+        "--rig", default="uts-half-car", help="rig file (TOML) or embedded rig name [uts-half-car]"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a rig field by dotted key, e.g. hydraulics.valves.cylinder=4e8 (repeatable)",
+    )
+
+
+def rig_from_args(args: argparse.Namespace) -> RigParams:
+    """Load the rig named by ``--rig`` with the ``--set`` overrides."""
+    return load_rig(args.rig, args.overrides)
+
+
+def add_json_argument(parser: argparse.ArgumentParser) -> None:
+    """``--json``: print one JSON document on stdout and nothing else there."""
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON document")
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert numpy scalars/arrays, tuples and non-finite floats for JSON (NaN/inf become null)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    """Print ``obj`` as JSON on stdout."""
+    json.dump(to_jsonable(obj), sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")
+
+
+def progress(iterable: Iterable[T], *, total: int | None = None, desc: str = "", enabled: bool = True) -> Iterator[T]:
+    """A tqdm progress bar on stderr when available (and stderr is a terminal or forced)."""
+    if not enabled:
+        yield from iterable
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        yield from iterable
+        return
+    yield from tqdm(iterable, total=total, desc=desc, file=sys.stderr, leave=False, dynamic_ncols=True)
+
+
+def format_table(headers: list[str], rows: list[list[Any]]) -> str:
+    """A plain fixed-width text table."""
+    cells = [[str(h) for h in headers]] + [[_fmt(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        if v == 0 or 1e-3 <= abs(v) < 1e5:
+            return f"{v:.4g}"
+        return f"{v:.3e}"
+    return str(v)
