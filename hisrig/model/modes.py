@@ -1,0 +1,458 @@
+"""Free vibration: roots of the characteristic equation ``det D(s) = 0`` (impedance-model.md §3.2).
+
+``D(s)`` is transcendental (hyperbolic and Bessel functions of ``s``), so the roots are found by a
+seeded search: the eigenvalues of the lumped R-I-C approximation (:mod:`hisrig.model.lumped`) seed
+Newton iterations on ``d/ds log det D(s)`` of the exact model, with deflation by the roots already
+found so that two seeds never converge to one root (the fluid modes come in near-degenerate
+pairs).  An argument-principle count over the search region (:func:`count_roots`) checks that no
+root was missed; if the count says more roots exist, a grid scan adds seeds.
+
+Each root ``s_r = -zeta w_n + j w_n sqrt(1 - zeta^2)`` gives ``f_d = Im s_r / 2 pi``,
+``f_n = |s_r| / 2 pi``, ``zeta = -Re s_r / |s_r|`` and the mode shape (null vector of ``D(s_r)``).
+Modes are classified from their energy: a mode whose peak energy lies mostly in the fluid (oil
+inertia and compliance, gas) is ``fluid``; the others are named after the modal coordinate with
+the largest kinetic energy (``bounce``, ``roll``, ``wheel_hop_sync``, ``wheel_hop_opp``), and a
+second mode claiming a name already taken is ``other`` (e.g. a bushing mode).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hisrig._typing import ComplexArray, FloatArray
+from hisrig.errors import ModelError
+from hisrig.model.circuit import CircuitModel
+from hisrig.model.lumped import lumped_model
+from hisrig.model.params import RigParams
+from hisrig.model.system import HalfCarModel
+
+MODE_NAMES = ("bounce", "roll", "wheel_hop_sync", "wheel_hop_opp", "fluid", "other")
+FLUID_ENERGY_THRESHOLD = 0.5
+"""A mode with more than this fraction of its energy in the fluid is classified ``fluid``."""
+
+
+@dataclass(frozen=True, slots=True)
+class Mode:
+    """One root of the characteristic equation.
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`MODE_NAMES`.
+    s : complex
+        The root [rad/s].
+    f_n_hz, f_d_hz : float
+        Undamped and damped natural frequency [Hz].
+    zeta : float
+        Damping ratio [-].
+    shape : complex array, shape (4,)
+        Null vector of ``D(s)`` over ``[y_s [m], theta [rad], y_1 [m], y_2 [m]]``, scaled so that
+        the largest of ``|y_s|, |b theta|, |y_1|, |y_2|`` is 1 (real).
+    fluid_energy_fraction : float
+        Share of the mode's peak energy stored in the fluid [-].
+    participation : dict of str to float
+        Kinetic-energy share of each modal coordinate (bounce, roll, wheel_hop_sync, wheel_hop_opp).
+    """
+
+    name: str
+    s: complex
+    f_n_hz: float
+    f_d_hz: float
+    zeta: float
+    shape: ComplexArray = field(repr=False)
+    fluid_energy_fraction: float = 0.0
+    participation: dict[str, float] = field(default_factory=dict, repr=False)
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready mapping (contract keys first)."""
+        return {
+            "name": self.name,
+            "f_n_hz": self.f_n_hz,
+            "f_d_hz": self.f_d_hz,
+            "zeta": self.zeta,
+            "s_re": self.s.real,
+            "s_im": self.s.imag,
+            "fluid_energy_fraction": self.fluid_energy_fraction,
+            "participation": self.participation,
+            "shape": {
+                k: {"re": float(v.real), "im": float(v.imag)}
+                for k, v in zip(("y_s", "theta", "y_1", "y_2"), self.shape, strict=True)
+            },
+        }
+
+
+# ----------------------------------------------------------------------------- determinant
+
+
+def log_det(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
+    """``log det D(s)`` (complex, branch arbitrary) for an array of ``s``."""
+    sign, logabs = np.linalg.slogdet(model.dynamic_matrix(np.atleast_1d(s)))
+    return np.log(sign) + logabs
+
+
+def log_characteristic(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
+    """``log [det D(s) * prod_k T21_k(s)]``: the characteristic function without its poles.
+
+    ``det D`` has simple poles at the zeros of each circuit's ``T21`` (blocked-port resonances);
+    multiplying by them gives a function analytic in the search region with the same zeros, on
+    which Newton's method converges from much farther away.
+    """
+    s = np.atleast_1d(np.asarray(s, dtype=complex))
+    cms = model.circuit_models(s) if model.circuits else []
+    k_eff = None
+    if cms:
+        h = model.hydraulic_matrix(s, model.fluid_impedance(s, cms))
+        k_eff = model.strut_stiffness(s, h)
+    sign, logabs = np.linalg.slogdet(model.dynamic_matrix(s, k_eff))
+    out = np.log(sign) + logabs
+    for cm in cms:
+        out = out + np.log(cm.transfer.c)
+    return out
+
+
+def _log_derivative(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
+    """``f'(s) / f(s)`` of the pole-free characteristic function by a central difference.
+
+    Forming the ratios ``f(s +- h) / f(s)`` (in log space, so nothing overflows) keeps the
+    estimate accurate right at a root, where ``log f`` itself is singular.
+    """
+    s = np.atleast_1d(np.asarray(s, dtype=complex))
+    h = 1e-6 * np.abs(s) + 1e-9
+    n = s.size
+    lf = log_characteristic(model, np.concatenate([s, s + h, s - h]))
+    plus = np.exp(lf[n : 2 * n] - lf[:n])
+    minus = np.exp(lf[2 * n :] - lf[:n])
+    return (plus - minus) / (2.0 * h)
+
+
+def _newton(
+    model: HalfCarModel, seed: complex, known: list[complex], *, max_iter: int = 60, tol: float = 1e-11
+) -> complex | None:
+    s = complex(seed)
+    for _ in range(max_iter):
+        g = complex(_log_derivative(model, np.array([s]))[0])
+        if known:
+            g -= sum(1.0 / (s - r) for r in known)
+        if not np.isfinite(g) or g == 0:
+            return None
+        step = -1.0 / g
+        limit = 0.25 * abs(s)
+        if abs(step) > limit:
+            step *= limit / abs(step)
+        s += step
+        if s.imag <= 0:
+            return None
+        if abs(step) < tol * abs(s):
+            return s
+    return None
+
+
+def _is_root(model: HalfCarModel, s: complex) -> bool:
+    la = np.linalg.slogdet(model.dynamic_matrix(np.array([s, s * 1.001])))[1]
+    return bool(la[0] - la[1] < math.log(1e-4))
+
+
+# ----------------------------------------------------------------------------- counting
+
+
+def _winding(values: ComplexArray) -> float:
+    phase = np.unwrap(np.angle(values))
+    return float((phase[-1] - phase[0]) / (2.0 * math.pi))
+
+
+def search_contour(f_min_hz: float, f_max_hz: float, zeta_max: float, n: int = 4000) -> ComplexArray:
+    """Closed contour (counter-clockwise) around the wedge ``f_min < Im s/2pi < f_max``, ``zeta < zeta_max``.
+
+    The right edge sits slightly in the right half-plane so that undamped roots are inside.
+    """
+    w_lo, w_hi = 2 * math.pi * f_min_hz, 2 * math.pi * f_max_hz
+    slope = zeta_max / math.sqrt(1.0 - zeta_max**2)
+    eps = 1e-3 * w_lo
+    corners = [complex(eps, w_lo), complex(eps, w_hi), complex(-slope * w_hi, w_hi), complex(-slope * w_lo, w_lo)]
+    corners.append(corners[0])
+    lengths = [abs(b - a) for a, b in zip(corners[:-1], corners[1:], strict=True)]
+    total = sum(lengths)
+    pts: list[ComplexArray] = []
+    for (a, b), ell in zip(zip(corners[:-1], corners[1:], strict=True), lengths, strict=True):
+        k = max(64, int(n * ell / total))
+        if abs(b.real - a.real) < 1e-12:  # vertical edges: log-spaced, roots cluster at low w
+            t = np.geomspace(1.0, abs(b.imag / a.imag), k, endpoint=False) if a.imag > 0 and b.imag > 0 else None
+            if t is not None and b.imag > a.imag:
+                pts.append(a.real + 1j * a.imag * t)
+                continue
+            if t is not None:
+                pts.append(a.real + 1j * a.imag / t * 1.0)
+                continue
+        ratio = abs(b) / abs(a)
+        if a.imag > 0 and b.imag > 0 and abs(ratio - 1) > 1e-9 and abs(np.angle(b) - np.angle(a)) < 1e-9:
+            pts.append(a * np.geomspace(1.0, ratio, k, endpoint=False))
+        else:
+            pts.append(a + (b - a) * np.linspace(0.0, 1.0, k, endpoint=False))
+    pts.append(np.array([corners[0]]))
+    return np.concatenate(pts)
+
+
+def count_roots(
+    model: HalfCarModel, f_min_hz: float, f_max_hz: float, zeta_max: float = 0.95, n: int = 6000
+) -> int:
+    """Number of roots of ``det D`` in the search wedge, by the argument principle.
+
+    ``det D`` has simple poles at the blocked-port resonances of each circuit (zeros of the
+    circuit's ``T21``), so the zero count is the winding number of ``det D`` plus the winding
+    numbers of the circuits' ``T21``.  Valid for a rigid top mount (the bushing adds poles).
+    """
+    if np.any(model.mech.kb):
+        raise ModelError("count_roots() supports rigid top mounts only")
+    s = search_contour(f_min_hz, f_max_hz, zeta_max, n)
+    total = _winding(log_det_values := np.exp(log_det(model, s) - np.mean(log_det(model, s).real)))
+    del log_det_values
+    for cm in model.circuit_models(s):
+        total += _winding(cm.transfer.c)
+    return round(total)
+
+
+# ----------------------------------------------------------------------------- classification
+
+
+def _null_vector(d: ComplexArray) -> ComplexArray:
+    scale = np.abs(np.diag(d)).max()
+    _, _, vh = np.linalg.svd(d / scale)
+    return np.conj(vh[-1])
+
+
+def _energies(model: HalfCarModel, s: complex, x: ComplexArray) -> tuple[float, float, dict[str, float]]:
+    m = model.mech
+    ke_mech = 0.5 * abs(s) ** 2 * float(np.real(np.conj(x) @ m.M @ x))
+    pe_mech = 0.5 * float(np.real(np.conj(x) @ m.K @ x))
+    m_w = m.M[2, 2] + m.M[3, 3]
+    coords = {
+        "bounce": m.M[0, 0] * abs(x[0]) ** 2,
+        "roll": m.M[1, 1] * abs(x[1]) ** 2,
+        "wheel_hop_sync": m_w * abs((x[2] + x[3]) / 2) ** 2,
+        "wheel_hop_opp": m_w * abs((x[2] - x[3]) / 2) ** 2,
+    }
+    total_c = sum(coords.values()) or 1.0
+    participation = {k: float(v / total_c) for k, v in coords.items()}
+    fluid = 0.0
+    if model.circuits:
+        sa = np.array([s])
+        cms = model.circuit_models(sa)
+        h = model.hydraulic_matrix(sa, model.fluid_impedance(sa, cms))
+        delta = m.L @ x
+        strut = model.bushing_transfer(sa, h)[0] @ delta
+        if np.any(m.kb):
+            pe_mech += 0.5 * float(np.sum(m.kb * np.abs(delta - strut) ** 2))
+        q_ports = s * (m.G @ strut)
+        z = model.fluid_impedance(sa, cms)[0]
+        p_ports = z @ q_ports
+        for cm in cms:
+            a = cm.layout.ports[0]
+            ke, pe = cm.energies(np.array([p_ports[a]]), np.array([q_ports[a]]))
+            fluid += ke + pe
+    mech = ke_mech + pe_mech
+    return mech, fluid, participation
+
+
+def _classify(modes: list[Mode]) -> list[Mode]:
+    out: list[Mode] = []
+    taken: dict[str, float] = {}
+    for mode in modes:
+        if mode.fluid_energy_fraction > FLUID_ENERGY_THRESHOLD:
+            continue
+        name = max(mode.participation, key=lambda k: mode.participation[k])
+        share = mode.participation[name]
+        if name not in taken or taken[name] < share:
+            taken[name] = share
+    claimed: set[str] = set()
+    for mode in modes:
+        if mode.fluid_energy_fraction > FLUID_ENERGY_THRESHOLD:
+            name = "fluid"
+        else:
+            name = max(mode.participation, key=lambda k: mode.participation[k])
+            if name in claimed or taken.get(name) != mode.participation[name]:
+                name = "other"
+            else:
+                claimed.add(name)
+        out.append(
+            Mode(name, mode.s, mode.f_n_hz, mode.f_d_hz, mode.zeta, mode.shape, mode.fluid_energy_fraction, mode.participation)
+        )
+    return out
+
+
+# ----------------------------------------------------------------------------- search
+
+
+def find_modes(
+    rig: RigParams | HalfCarModel,
+    *,
+    f_max_hz: float = 1000.0,
+    f_min_hz: float = 0.05,
+    zeta_max: float = 0.95,
+    verify: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> tuple[Mode, ...]:
+    """Every root of ``det D(s) = 0`` with ``f_min < f_d < f_max`` and ``zeta < zeta_max``.
+
+    Parameters
+    ----------
+    rig : RigParams or HalfCarModel
+    f_max_hz, f_min_hz : float
+        Band of damped natural frequency [Hz].
+    zeta_max : float
+        Largest damping ratio searched [-] (roots with a larger one are overdamped pairs).
+    verify : bool
+        Check the number of roots by the argument principle (rigid top mounts) and scan for
+        missed roots if it disagrees.
+    progress : callable, optional
+        Called with the fraction done (0..1).
+
+    Returns
+    -------
+    tuple of Mode
+        Sorted by damped frequency.
+
+    Raises
+    ------
+    ModelError
+        If the roots cannot be found consistently (the count check fails after a scan).
+    """
+    model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
+    seeds = _lumped_seeds(model.rig, f_max_hz * 1.25, f_min_hz)
+    roots = _refine(model, seeds, progress)
+    roots = _in_band(roots, f_min_hz, f_max_hz, zeta_max)
+    if verify and not np.any(model.mech.kb):
+        expected = count_roots(model, f_min_hz, f_max_hz, zeta_max)
+        if expected > len(roots):
+            extra = _grid_seeds(model, f_min_hz, f_max_hz, zeta_max)
+            roots = _in_band(_refine(model, extra, None, known=roots), f_min_hz, f_max_hz, zeta_max)
+        if expected != len(roots):
+            raise ModelError(
+                f"root search found {len(roots)} roots but the argument principle counts {expected} "
+                f"below {f_max_hz} Hz"
+            )
+    modes = []
+    for s in sorted(roots, key=lambda r: r.imag):
+        x = _null_vector(model.dynamic_matrix(np.array([s]))[0])
+        b = float(np.mean(model.rig.vehicle.half_track))
+        scaled = np.abs(x * np.array([1.0, b, 1.0, 1.0]))
+        k = int(np.argmax(scaled))
+        x = x / (x[k] / scaled[k]) / scaled[k]
+        mech, fluid, part = _energies(model, s, x)
+        modes.append(
+            Mode(
+                "other",
+                complex(s),
+                abs(s) / (2 * math.pi),
+                s.imag / (2 * math.pi),
+                -s.real / abs(s),
+                x,
+                fluid / (mech + fluid) if mech + fluid > 0 else 0.0,
+                part,
+            )
+        )
+    if progress is not None:
+        progress(1.0)
+    return tuple(_classify(modes))
+
+
+def _in_band(roots: list[complex], f_min: float, f_max: float, zeta_max: float) -> list[complex]:
+    out = []
+    for r in roots:
+        z = -r.real / abs(r)
+        if 2 * math.pi * f_min < r.imag < 2 * math.pi * f_max and z < zeta_max:
+            out.append(r)
+    return out
+
+
+def _lumped_seeds(rig: RigParams, f_max_hz: float, f_min_hz: float) -> list[complex]:
+    ev = lumped_model(rig, segments_per_metre=max(6.0, 12.0 * f_max_hz / 1000.0)).eigenvalues()
+    keep = ev[(ev.imag > 2 * math.pi * f_min_hz * 0.5) & (ev.imag < 2 * math.pi * f_max_hz)]
+    return [complex(v) for v in keep[np.argsort(keep.imag)]]
+
+
+def _refine(
+    model: HalfCarModel,
+    seeds: list[complex],
+    progress: Callable[[float], None] | None,
+    known: list[complex] | None = None,
+) -> list[complex]:
+    roots = list(known or [])
+    for i, seed in enumerate(seeds):
+        r = _newton(model, seed, roots)
+        if r is not None and _is_root(model, r) and all(abs(r - k) > 1e-6 * abs(r) for k in roots):
+            roots.append(r)
+        if progress is not None:
+            progress(0.9 * (i + 1) / max(1, len(seeds)))
+    return roots
+
+
+def _grid_seeds(model: HalfCarModel, f_min: float, f_max: float, zeta_max: float) -> list[complex]:
+    """Local minima of ``|det D|`` on a log-frequency x damping grid."""
+    f = np.geomspace(f_min, f_max, 400)
+    zeta = np.linspace(0.001, zeta_max, 60)
+    w = 2 * math.pi * f
+    s = (-zeta[:, None] * w[None, :] + 1j * w[None, :] * np.sqrt(1 - zeta[:, None] ** 2)).ravel()
+    vals = np.linalg.slogdet(model.dynamic_matrix(s))[1].reshape(zeta.size, f.size)
+    seeds = []
+    for i in range(1, zeta.size - 1):
+        for j in range(1, f.size - 1):
+            v = vals[i, j]
+            if v <= vals[i - 1 : i + 2, j - 1 : j + 2].min():
+                seeds.append(complex(s.reshape(zeta.size, f.size)[i, j]))
+    return seeds
+
+
+def mode_table(modes: tuple[Mode, ...]) -> list[dict[str, object]]:
+    """The contract JSON list ``[{"name", "f_n_hz", "f_d_hz", "zeta", ...}]``."""
+    return [m.to_dict() for m in modes]
+
+
+def fluid_mode_shape(
+    rig: RigParams | HalfCarModel, mode: Mode, n_points: int = 101
+) -> dict[str, tuple[FloatArray, ComplexArray, ComplexArray]]:
+    """Pressure and flow along each circuit's line for a mode (thesis Figs 4.5-4.12, "Line a").
+
+    Returns ``{circuit: (x [m], P(x) [Pa], Q(x) [m^3/s])}`` for the mode shape scaled as in
+    :class:`Mode` (per metre of the largest mechanical coordinate).
+    """
+    model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
+    sa = np.array([mode.s])
+    cms = model.circuit_models(sa)
+    z = model.fluid_impedance(sa, cms)
+    h = model.hydraulic_matrix(sa, z)
+    strut = model.bushing_transfer(sa, h)[0] @ (model.mech.L @ mode.shape)
+    q_ports = mode.s * (model.mech.G @ strut)
+    p_ports = z[0] @ q_ports
+    out: dict[str, tuple[FloatArray, ComplexArray, ComplexArray]] = {}
+    for cm in cms:
+        a = cm.layout.ports[0]
+        xs = np.linspace(0.0, cm.layout.length, n_points)
+        ps = np.zeros(n_points, dtype=complex)
+        qs = np.zeros(n_points, dtype=complex)
+        for k, x in enumerate(xs):
+            p, q = _state_at(cm, model, x, mode.s, p_ports[a], q_ports[a])
+            ps[k], qs[k] = p, q
+        out[cm.layout.name] = (xs, ps, qs)
+    return out
+
+
+def _state_at(cm: CircuitModel, model: HalfCarModel, x: float, s: complex, p: complex, q: complex) -> tuple[complex, complex]:
+    from hisrig.model.elements import line, line_operators
+
+    gamma, zc = line_operators(np.array([s]), cm.layout.radius, model.rig.hydraulics.fluid)
+    pos = 0.0
+    pa, qa = np.array([p]), np.array([q])
+    for kind, el, length, t in cm._steps:  # noqa: SLF001 - same package
+        if kind == "line":
+            if pos + length >= x:
+                pa, qa = line(gamma, zc, x - pos).apply(pa, qa)
+                return complex(pa[0]), complex(qa[0])
+            pos += length
+        elif el is not None and el.position > x:
+            break
+        pa, qa = t.apply(pa, qa)
+    return complex(pa[0]), complex(qa[0])
