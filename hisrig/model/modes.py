@@ -164,46 +164,36 @@ def _winding(values: ComplexArray) -> float:
     return float((phase[-1] - phase[0]) / (2.0 * math.pi))
 
 
-def search_contour(f_min_hz: float, f_max_hz: float, zeta_max: float, n: int = 4000) -> ComplexArray:
-    """Closed contour (counter-clockwise) around the wedge ``f_min < Im s/2pi < f_max``, ``zeta < zeta_max``.
+def search_contour(f_min_hz: float, f_max_hz: float, zeta_max: float, n: int = 6000) -> ComplexArray:
+    """Closed counter-clockwise contour around ``f_min < |s|/2pi < f_max``, ``-0.01 < zeta < zeta_max``.
 
-    The right edge sits slightly in the right half-plane so that undamped roots are inside.
+    Two rays of constant damping ratio (log-spaced points, as roots cluster at low ``|s|``) joined
+    by arcs of constant ``|s|``.  The right ray lies at ``zeta = -0.01``, slightly in the right
+    half-plane, so that undamped roots on the imaginary axis are inside and well clear of it.
     """
     w_lo, w_hi = 2 * math.pi * f_min_hz, 2 * math.pi * f_max_hz
-    slope = zeta_max / math.sqrt(1.0 - zeta_max**2)
-    eps = 1e-3 * w_lo
-    corners = [complex(eps, w_lo), complex(eps, w_hi), complex(-slope * w_hi, w_hi), complex(-slope * w_lo, w_lo)]
-    corners.append(corners[0])
-    lengths = [abs(b - a) for a, b in zip(corners[:-1], corners[1:], strict=True)]
-    total = sum(lengths)
-    pts: list[ComplexArray] = []
-    for (a, b), ell in zip(zip(corners[:-1], corners[1:], strict=True), lengths, strict=True):
-        k = max(64, int(n * ell / total))
-        if abs(b.real - a.real) < 1e-12:  # vertical edges: log-spaced, roots cluster at low w
-            t = np.geomspace(1.0, abs(b.imag / a.imag), k, endpoint=False) if a.imag > 0 and b.imag > 0 else None
-            if t is not None and b.imag > a.imag:
-                pts.append(a.real + 1j * a.imag * t)
-                continue
-            if t is not None:
-                pts.append(a.real + 1j * a.imag / t * 1.0)
-                continue
-        ratio = abs(b) / abs(a)
-        if a.imag > 0 and b.imag > 0 and abs(ratio - 1) > 1e-9 and abs(np.angle(b) - np.angle(a)) < 1e-9:
-            pts.append(a * np.geomspace(1.0, ratio, k, endpoint=False))
-        else:
-            pts.append(a + (b - a) * np.linspace(0.0, 1.0, k, endpoint=False))
-    pts.append(np.array([corners[0]]))
-    return np.concatenate(pts)
+    ang_r = math.pi / 2 - math.asin(0.01)
+    ang_l = math.pi / 2 + math.asin(zeta_max)
+    n_ray = int(0.4 * n)
+    n_arc = max(64, int(0.1 * n))
+    radii = np.geomspace(w_lo, w_hi, n_ray, endpoint=False)
+    right = radii * np.exp(1j * ang_r)
+    top = w_hi * np.exp(1j * np.linspace(ang_r, ang_l, n_arc, endpoint=False))
+    left = radii[::-1] * (w_hi / w_lo) ** (1.0 / n_ray) * np.exp(1j * ang_l)
+    bottom = w_lo * np.exp(1j * np.linspace(ang_l, ang_r, n_arc + 1))
+    return np.concatenate([right, top, left, bottom])
 
 
 def count_roots(
     model: HalfCarModel, f_min_hz: float, f_max_hz: float, zeta_max: float = 0.95, n: int = 6000
 ) -> int:
-    """Number of roots of ``det D`` in the search wedge, by the argument principle.
+    """Number of zeros of the pole-free characteristic function in the search wedge.
 
-    ``det D`` has simple poles at the blocked-port resonances of each circuit (zeros of the
-    circuit's ``T21``), so the zero count is the winding number of ``det D`` plus the winding
-    numbers of the circuits' ``T21``.  Valid for a rigid top mount (the bushing adds poles).
+    The argument principle applied to ``det D(s) * prod_k T21_k(s)`` (see
+    :func:`log_characteristic`): the winding number of ``det D`` plus those of the circuits'
+    ``T21``.  This counts every root of ``det D`` plus the spurious zeros where two circuits'
+    blocked-port poles coincide and enter ``D`` as one.  Valid for a rigid top mount (a bushing
+    adds poles).
     """
     if np.any(model.mech.kb):
         raise ModelError("count_roots() supports rigid top mounts only")
@@ -295,13 +285,13 @@ def find_modes(
     verify: bool = True,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[Mode, ...]:
-    """Every root of ``det D(s) = 0`` with ``f_min < f_d < f_max`` and ``zeta < zeta_max``.
+    """Every root of ``det D(s) = 0`` with ``f_min < f_n < f_max`` and ``zeta < zeta_max``.
 
     Parameters
     ----------
     rig : RigParams or HalfCarModel
     f_max_hz, f_min_hz : float
-        Band of damped natural frequency [Hz].
+        Band of undamped natural frequency ``f_n = |s|/2 pi`` [Hz].
     zeta_max : float
         Largest damping ratio searched [-] (roots with a larger one are overdamped pairs).
     verify : bool
@@ -322,18 +312,20 @@ def find_modes(
     """
     model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
     seeds = _lumped_seeds(model.rig, f_max_hz * 1.25, f_min_hz)
-    roots = _refine(model, seeds, progress)
-    roots = _in_band(roots, f_min_hz, f_max_hz, zeta_max)
+    roots, fake = _refine(model, seeds, progress)
     if verify and not np.any(model.mech.kb):
         expected = count_roots(model, f_min_hz, f_max_hz, zeta_max)
-        if expected > len(roots):
+        found = len(_in_band(roots, f_min_hz, f_max_hz, zeta_max)) + len(_in_band(fake, f_min_hz, f_max_hz, zeta_max))
+        if expected > found:
             extra = _grid_seeds(model, f_min_hz, f_max_hz, zeta_max)
-            roots = _in_band(_refine(model, extra, None, known=roots), f_min_hz, f_max_hz, zeta_max)
-        if expected != len(roots):
+            roots, fake = _refine(model, extra, None, known=roots, spurious=fake)
+            found = len(_in_band(roots, f_min_hz, f_max_hz, zeta_max)) + len(_in_band(fake, f_min_hz, f_max_hz, zeta_max))
+        if expected != found:
             raise ModelError(
-                f"root search found {len(roots)} roots but the argument principle counts {expected} "
-                f"below {f_max_hz} Hz"
+                f"root search found {found} zeros of the characteristic function but the "
+                f"argument principle counts {expected} below {f_max_hz} Hz"
             )
+    roots = _in_band(roots, f_min_hz, f_max_hz, zeta_max)
     modes = []
     for s in sorted(roots, key=lambda r: r.imag):
         x = _null_vector(model.dynamic_matrix(np.array([s]))[0])
@@ -360,10 +352,11 @@ def find_modes(
 
 
 def _in_band(roots: list[complex], f_min: float, f_max: float, zeta_max: float) -> list[complex]:
+    """Roots with ``f_min < f_n < f_max`` [Hz], ``zeta < zeta_max`` and ``Im s > 0``."""
     out = []
     for r in roots:
         z = -r.real / abs(r)
-        if 2 * math.pi * f_min < r.imag < 2 * math.pi * f_max and z < zeta_max:
+        if r.imag > 0 and 2 * math.pi * f_min < abs(r) < 2 * math.pi * f_max and z < zeta_max:
             out.append(r)
     return out
 
@@ -379,15 +372,29 @@ def _refine(
     seeds: list[complex],
     progress: Callable[[float], None] | None,
     known: list[complex] | None = None,
-) -> list[complex]:
+    spurious: list[complex] | None = None,
+) -> tuple[list[complex], list[complex]]:
+    """Newton from each seed with deflation; returns ``(roots, spurious)``.
+
+    A *spurious* zero is a zero of the pole-free characteristic function that is not a root of
+    ``det D``: where two circuits have coinciding blocked-port resonances that enter ``D`` as one
+    rank-1 pole (the anti-synchronous layout with identical circuits).  It is deflated like a
+    root, so the seed that found it goes on to a real root.
+    """
     roots = list(known or [])
+    fake = list(spurious or [])
     for i, seed in enumerate(seeds):
-        r = _newton(model, seed, roots)
-        if r is not None and _is_root(model, r) and all(abs(r - k) > 1e-6 * abs(r) for k in roots):
-            roots.append(r)
+        for _ in range(3):
+            r = _newton(model, seed, roots + fake)
+            if r is None or not all(abs(r - k) > 1e-6 * abs(r) for k in roots + fake):
+                break
+            if _is_root(model, r):
+                roots.append(r)
+                break
+            fake.append(r)
         if progress is not None:
             progress(0.9 * (i + 1) / max(1, len(seeds)))
-    return roots
+    return roots, fake
 
 
 def _grid_seeds(model: HalfCarModel, f_min: float, f_max: float, zeta_max: float) -> list[complex]:
