@@ -1,0 +1,957 @@
+"""python-can bridge: :class:`McapCanWriter` (a ``can.Listener`` / message writer) and
+:class:`McapCanReader` (a python-can message reader), registered for the ``.mcap`` suffix.
+
+Topics written (all in one MCAP file, see :mod:`hisrig.io.frames` for the frame record):
+
+=====================  =========================  ==============================================
+topic                  encoding (schema)          content
+=====================  =========================  ==============================================
+``/can/frames``        hisrig.can_frame_batch.v1  batches of raw frames (lossless, full rate)
+``/can/channels``      json (jsonschema)          bus channel index -> python-can channel value
+``/signals/<MSG>``     json (jsonschema)          decoded SI signals of DBC message MSG, for
+                                                  Foxglove; decimated to ``signals_rate_hz``
+``/events``            json (jsonschema)          test steps, markers, bus-state changes
+``/hisrig/losses``     json (jsonschema)          cumulative loss counters, every flush period
+=====================  =========================  ==============================================
+
+Metadata records: ``hisrig`` (version, host, start time, writer options), one per caller
+mapping, ``hisrig.channels`` and ``hisrig.losses`` at the end.  Attachments: ``rig.toml`` (the
+resolved rig) and the DBC.
+
+Receive path: :meth:`McapCanWriter.on_message_received` only appends ``(msg, direction)`` to a
+bounded deque (an overflow is counted in ``dropped_queue`` and written to the log); a writer
+thread converts to records, detects alive-counter gaps, compresses (zstd) and writes, closing
+the chunk at least every ``flush_period_s`` so a killed recorder loses at most that window.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import math
+import os
+import platform
+import socket
+import threading
+import time
+import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import IO, Any
+
+import can
+import numpy as np
+from can.io.generic import MessageReader, MessageWriter
+
+from hisrig.errors import HisrigWarning, RecordingError
+from hisrig.io.dbc import ALIVE_COUNTER, DbcLayout, MessageLayout, decode_message, extract_raw
+from hisrig.io.frames import (
+    DIRECTION_RX,
+    DIRECTION_TX,
+    FLAG_BRS,
+    FLAG_ERROR,
+    FLAG_ESI,
+    FLAG_EXTENDED,
+    FLAG_FD,
+    FLAG_REMOTE,
+    FRAME_DTYPE,
+    FRAMES_TOPIC,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    SCHEMA_NAME,
+    FrameArray,
+    encode_batch,
+    schema_json,
+    timestamps_to_ns,
+)
+from hisrig.io.mcapfile import McapFileWriter
+from hisrig.model.params import RigParams
+
+log = logging.getLogger(__name__)
+
+CHANNELS_TOPIC = "/can/channels"
+EVENTS_TOPIC = "/events"
+LOSSES_TOPIC = "/hisrig/losses"
+SIGNALS_PREFIX = "/signals/"
+PROFILE = "hisrig"
+
+_EVENT_SCHEMA = {
+    "title": "hisrig.event",
+    "type": "object",
+    "properties": {
+        "name": {"type": "string"},
+        "timestamp_s": {"type": "number"},
+        "data": {"type": "object"},
+    },
+    "required": ["name", "timestamp_s"],
+}
+_CHANNEL_SCHEMA = {
+    "title": "hisrig.can_channel",
+    "type": "object",
+    "properties": {
+        "index": {"type": "integer"},
+        "name": {"type": "string"},
+        "value": {"type": ["string", "integer", "number", "null"]},
+        "type": {"type": "string"},
+    },
+}
+_LOSSES_SCHEMA = {"title": "hisrig.losses", "type": "object"}
+
+
+# ============================================================================ frames <-> messages
+
+
+class ChannelTable:
+    """Bus channel values (``Message.channel``: str, int or None) <-> uint8 channel indexes."""
+
+    def __init__(self, values: Iterable[Any] = ()) -> None:
+        self.values: list[Any] = []
+        self._index: dict[Any, int] = {}
+        for v in values:
+            self.index(v)
+
+    def index(self, value: Any) -> int:
+        """Index of ``value``, assigning the next free one on first sight."""
+        key = (
+            type(value).__name__,
+            value if isinstance(value, int | str | type(None)) else str(value),
+        )
+        i = self._index.get(key)
+        if i is None:
+            if len(self.values) >= 255:
+                raise RecordingError(f"more than 255 bus channels (channel={value!r})")
+            i = self._index[key] = len(self.values)
+            self.values.append(value if isinstance(value, int | str | type(None)) else str(value))
+        return i
+
+    def value(self, index: int) -> Any:
+        """The channel value of ``index`` (the index itself if unknown)."""
+        return self.values[index] if 0 <= index < len(self.values) else index
+
+    def to_json(self, index: int) -> dict[str, Any]:
+        """The ``/can/channels`` message for ``index``."""
+        v = self.values[index]
+        return {
+            "index": index,
+            "name": "" if v is None else str(v),
+            "value": v,
+            "type": type(v).__name__,
+        }
+
+    @staticmethod
+    def value_from_json(doc: Mapping[str, Any]) -> Any:
+        """Inverse of :meth:`to_json`."""
+        t, v = doc.get("type"), doc.get("value")
+        if t == "int":
+            return int(v)  # type: ignore[arg-type]
+        if t == "NoneType":
+            return None
+        return v if t == "str" else doc.get("name")
+
+
+def messages_to_frames(
+    items: Sequence[tuple[can.Message, int | None]] | Sequence[can.Message],
+    channels: ChannelTable,
+) -> FrameArray:
+    """Records of python-can messages; ``items`` are messages or ``(message, direction)`` pairs
+    (direction None: from ``msg.is_rx``).  Raises ValueError naming a bad field."""
+    n = len(items)
+    out = np.zeros(n, dtype=FRAME_DTYPE)
+    if n == 0:
+        return out
+    pairs: Sequence[tuple[can.Message, int | None]]
+    if isinstance(items[0], tuple):
+        pairs = items  # type: ignore[assignment]
+    else:
+        pairs = [(m, None) for m in items]  # type: ignore[misc]
+    rows = [
+        (
+            m.timestamp,
+            m.arbitration_id,
+            m.is_extended_id,
+            m.is_remote_frame,
+            m.is_error_frame,
+            m.is_fd,
+            m.bitrate_switch,
+            m.error_state_indicator,
+            m.dlc,
+            m.channel,
+            m.data,
+            (DIRECTION_RX if m.is_rx else DIRECTION_TX) if d is None else d,
+        )
+        for m, d in pairs  # type: ignore[misc]
+    ]
+    cols = list(zip(*rows, strict=True))
+    try:
+        out["timestamp_ns"] = timestamps_to_ns(np.array(cols[0], dtype=np.float64))
+        ids = np.array(cols[1], dtype=np.int64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"bad timestamp or arbitration_id in a frame: {err}") from err
+    if ids.min() < 0 or ids.max() > 0x1FFFFFFF:
+        bad = int(np.flatnonzero((ids < 0) | (ids > 0x1FFFFFFF))[0])
+        raise ValueError(f"arbitration_id={int(ids[bad])}: outside 0..0x1FFFFFFF")
+    out["arbitration_id"] = ids
+    flags = np.array(cols[2], dtype=np.uint16) * FLAG_EXTENDED
+    flags |= np.array(cols[3], dtype=np.uint16) * FLAG_REMOTE
+    flags |= np.array(cols[4], dtype=np.uint16) * FLAG_ERROR
+    flags |= np.array(cols[5], dtype=np.uint16) * FLAG_FD
+    flags |= np.array(cols[6], dtype=np.uint16) * FLAG_BRS
+    flags |= np.array(cols[7], dtype=np.uint16) * FLAG_ESI
+    out["flags"] = flags
+    dlc = np.array(cols[8], dtype=np.int64)
+    if dlc.min() < 0 or dlc.max() > 64:
+        bad = int(np.flatnonzero((dlc < 0) | (dlc > 64))[0])
+        raise ValueError(f"dlc={int(dlc[bad])}: outside 0..64")
+    out["dlc"] = dlc
+    chans = cols[9]
+    first = chans[0]
+    if all(c is first or c == first for c in chans):
+        out["channel"] = channels.index(first)
+    else:
+        out["channel"] = [channels.index(c) for c in chans]
+    out["direction"] = cols[11]
+    datas = cols[10]
+    lengths = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+    if lengths.max() > 64:
+        bad = int(np.flatnonzero(lengths > 64)[0])
+        raise ValueError(f"frame {bad}: data of {int(lengths[bad])} bytes (more than 64)")
+    out["length"] = lengths
+    joined = np.frombuffer(b"".join(bytes(d) for d in datas), dtype=np.uint8)
+    if lengths.min() == lengths.max():
+        w = int(lengths[0])
+        if w:
+            out["data"][:, :w] = joined.reshape(n, w)
+    else:
+        rows_idx = np.repeat(np.arange(n), lengths)
+        starts = np.cumsum(lengths) - lengths
+        cols_idx = np.arange(joined.size) - np.repeat(starts, lengths)
+        out["data"][rows_idx, cols_idx] = joined
+    return out
+
+
+def frames_to_messages(
+    frames: FrameArray, channels: ChannelTable | Sequence[Any] | None = None
+) -> Iterator[can.Message]:
+    """python-can messages of frame records (timestamps ``ns / 10**9``, exact rounding)."""
+    table = channels if isinstance(channels, ChannelTable) else ChannelTable(channels or ())
+    ts = frames["timestamp_ns"].tolist()
+    ids = frames["arbitration_id"].tolist()
+    flags = frames["flags"].tolist()
+    dlcs = frames["dlc"].tolist()
+    lens = frames["length"].tolist()
+    chans = frames["channel"].tolist()
+    dirs = frames["direction"].tolist()
+    data = frames["data"]
+    cache: dict[int, Any] = {}
+    for i in range(len(ts)):
+        f = flags[i]
+        c = chans[i]
+        if c not in cache:
+            cache[c] = table.value(c)
+        yield can.Message(
+            timestamp=ts[i] / 1_000_000_000,
+            arbitration_id=ids[i],
+            is_extended_id=bool(f & FLAG_EXTENDED),
+            is_remote_frame=bool(f & FLAG_REMOTE),
+            is_error_frame=bool(f & FLAG_ERROR),
+            channel=cache[c],
+            dlc=dlcs[i],
+            data=bytearray(data[i, : lens[i]].tobytes()),
+            is_fd=bool(f & FLAG_FD),
+            is_rx=dirs[i] == DIRECTION_RX,
+            bitrate_switch=bool(f & FLAG_BRS),
+            error_state_indicator=bool(f & FLAG_ESI),
+            check=False,
+        )
+
+
+# ============================================================================ writer
+
+
+def _signal_schema(msg: MessageLayout) -> dict[str, Any]:
+    props: dict[str, Any] = {
+        "timestamp": {
+            "type": "object",
+            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+        },
+        "time_s": {"type": "number", "description": "frame timestamp [s]"},
+        "channel": {"type": "integer"},
+    }
+    for s in msg.signals:
+        props[s.name] = {"type": ["number", "null"], "description": f"[{s.unit or '-'}]"}
+    return {"title": f"hisrig.signals.{msg.name}", "type": "object", "properties": props}
+
+
+class McapCanWriter(MessageWriter):
+    """Record CAN frames into an MCAP file from a non-blocking receive path.
+
+    Parameters
+    ----------
+    file : path or binary file
+        Output ``.mcap``.  With rotation: ``<stem>_000.mcap``, ``<stem>_001.mcap``, ...
+    rig : RigParams, optional
+        Attached as ``rig.toml``; its DBC is used unless ``dbc`` is given.
+    dbc : path, optional
+        CAN database: attached, used for ``/signals/*`` and alive-counter loss accounting.
+    metadata : mapping of name -> mapping of str -> str, optional
+        Metadata records (test kind, parameters, operator, mass configuration, ...).
+    flush_period_s : float
+        Longest time between chunk flushes [s] (0 < value <= 1): the crash-loss window.
+    queue_size : int
+        Capacity of the receive queue [frames]; overflowing frames are counted, not stored.
+    decode_signals : bool
+        Write ``/signals/<MESSAGE>`` JSON topics (needs a DBC).
+    append : bool
+        Must be False (MCAP files cannot be appended); True raises ValueError.
+    batch_frames : int
+        Frames per ``/can/frames`` message at most.
+    batch_period_s : float
+        A batch is written at least this often [s].
+    compression : {"zstd", "lz4", ""}
+    compression_level : int
+    fsync : bool
+        ``os.fsync`` after every flush.
+    max_bytes : int, optional
+        Rotate to a new file when the current one reaches this size [bytes].
+    max_duration_s : float, optional
+        Rotate to a new file when its frames span this long [s].
+    signals_rate_hz : float or None
+        Rate of the decoded ``/signals/*`` messages per DBC message [Hz]; None writes every frame.
+    bitrate : int, optional
+        Nominal bit rate [bit/s] stored in the metadata (bus-load statistics); default: the rig's.
+    """
+
+    def __init__(
+        self,
+        file: str | os.PathLike[str] | IO[bytes],
+        *,
+        rig: RigParams | None = None,
+        dbc: str | os.PathLike[str] | None = None,
+        metadata: Mapping[str, Mapping[str, Any]] | None = None,
+        flush_period_s: float = 1.0,
+        queue_size: int = 200_000,
+        decode_signals: bool = True,
+        append: bool = False,
+        batch_frames: int = 256,
+        batch_period_s: float = 0.01,
+        compression: str = "zstd",
+        compression_level: int = 3,
+        fsync: bool = False,
+        max_bytes: int | None = None,
+        max_duration_s: float | None = None,
+        signals_rate_hz: float | None = 100.0,
+        bitrate: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if append:
+            raise ValueError("append=True: MCAP recordings cannot be appended to; write a new file")
+        if not 0 < flush_period_s <= 1.0:
+            raise ValueError(f"{flush_period_s=}: must lie in (0, 1] s")
+        if queue_size < 1:
+            raise ValueError(f"{queue_size=}: must be >= 1")
+        if not 1 <= batch_frames <= 65536:
+            raise ValueError(f"{batch_frames=}: must lie in 1..65536")
+        if max_bytes is not None and max_bytes < 4096:
+            raise ValueError(f"{max_bytes=}: must be >= 4096")
+        if max_duration_s is not None and max_duration_s <= 0:
+            raise ValueError(f"{max_duration_s=}: must be > 0")
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"{compression=}: expected 'zstd', 'lz4' or ''")
+        for k, v in kwargs.items():
+            log.debug("McapCanWriter: ignoring option %s=%r", k, v)
+        self._rotating = max_bytes is not None or max_duration_s is not None
+        if not isinstance(file, str | os.PathLike):
+            if self._rotating:
+                raise ValueError("rotation needs a file path, not a file object")
+            self._base: Path | None = None
+            self._ext_stream: IO[bytes] | None = file
+        else:
+            self._base = Path(file)
+            self._ext_stream = None
+        self._rig = rig
+        self._dbc_path: Path | None = None
+        if dbc is not None:
+            self._dbc_path = Path(dbc)
+        elif rig is not None:
+            from hisrig.model.params import resolve_dbc_path
+
+            self._dbc_path = resolve_dbc_path(rig)
+        self._dbc = DbcLayout(self._dbc_path) if self._dbc_path is not None else None
+        self._user_metadata = {
+            str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()
+        }
+        self._flush_period = float(flush_period_s)
+        self._qmax = int(queue_size)
+        self._decode = bool(decode_signals) and self._dbc is not None
+        self._batch = int(batch_frames)
+        self._batch_period = float(batch_period_s)
+        self._compression = compression
+        self._level = int(compression_level)
+        self._fsync = bool(fsync)
+        self._max_bytes = max_bytes
+        self._max_duration_ns = None if max_duration_s is None else int(max_duration_s * 1e9)
+        self._sig_period_ns = (
+            None if signals_rate_hz is None else max(1, int(1e9 / signals_rate_hz))
+        )
+        self._bitrate = (
+            bitrate if bitrate is not None else (rig.can.bitrate if rig is not None else None)
+        )
+        self._start_wall = datetime.now(UTC)
+
+        self._q: collections.deque[tuple[can.Message, int | None]] = collections.deque()
+        self._cmds: collections.deque[tuple[str, tuple[Any, ...]]] = collections.deque()
+        self._dropped_queue = 0
+        self._after_stop = 0
+        self._stopping = False
+        self._stopped = False
+        self._error: BaseException | None = None
+
+        # state owned by the writer thread
+        self._channels = ChannelTable()
+        self._channels_written = 0
+        self._frames = 0
+        self._batches = 0
+        self._error_frames = 0
+        self._unknown: dict[str, int] = {}
+        self._wrong_dlc: dict[str, int] = {}
+        self._alive_missed: dict[str, int] = {}
+        self._alive_repeats: dict[str, int] = {}
+        self._alive_last: dict[tuple[int, int, bool, int], int] = {}
+        self._sig_bucket: dict[tuple[int, bool], int] = {}
+        self._bus_states = 0
+        self._invalid = 0
+        self._attachments: list[tuple[str, bytes, str]] = []
+        self._extra_metadata: list[tuple[str, dict[str, str]]] = []
+        self._paths: list[Path] = []
+        self._file_t0: int | None = None
+        self._t_first: int | None = None
+        self._t_last: int | None = None
+        self._file_index = 0
+        self._f: IO[bytes] | None = None
+        self._w: McapFileWriter | None = None
+        self._open_file()
+        self._thread = threading.Thread(target=self._run, name="McapCanWriter", daemon=True)
+        self._thread.start()
+
+    # ---------------------------------------------------------------- receive path
+    def on_message_received(self, msg: can.Message) -> None:
+        """Queue a received frame (``direction`` from ``msg.is_rx``); never blocks."""
+        q = self._q
+        if len(q) < self._qmax and not self._stopping:
+            q.append((msg, None))
+        elif self._stopping:
+            self._after_stop += 1
+        else:
+            self._dropped_queue += 1
+
+    def on_message_sent(self, msg: can.Message) -> None:
+        """Queue a frame hisrig sent (direction tx); never blocks."""
+        q = self._q
+        if len(q) < self._qmax and not self._stopping:
+            q.append((msg, DIRECTION_TX))
+        elif self._stopping:
+            self._after_stop += 1
+        else:
+            self._dropped_queue += 1
+
+    def on_error(self, exc: Exception) -> None:
+        """A Notifier error: recorded as an event (the recording continues)."""
+        self.add_event("notifier_error", time.time(), error=f"{type(exc).__name__}: {exc}")
+
+    # ---------------------------------------------------------------- user API
+    def add_event(self, name: str, timestamp_s: float, **data: Any) -> None:
+        """A test step or marker on ``/events`` at ``timestamp_s`` [s] (frame clock)."""
+        self._cmds.append(("event", (str(name), float(timestamp_s), data)))
+
+    def add_bus_state(self, state: Any, timestamp_s: float) -> None:
+        """A bus-state change (e.g. ``can.BusState.ERROR``): an event, counted in the losses."""
+        self._cmds.append(("bus_state", (str(getattr(state, "name", state)), float(timestamp_s))))
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """A metadata record (written soon; repeated in rotated files)."""
+        self._cmds.append(("metadata", (str(name), {str(k): str(v) for k, v in data.items()})))
+
+    def add_attachment(self, name: str, data: bytes, media_type: str) -> None:
+        """An attachment (written soon; repeated in rotated files)."""
+        self._cmds.append(("attachment", (str(name), bytes(data), str(media_type))))
+
+    @property
+    def paths(self) -> list[Path]:
+        """The files written so far (several with rotation)."""
+        return list(self._paths)
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """Counters: frames written, ``dropped_queue``, queue depth, batches, losses..."""
+        return {
+            "frames": self._frames,
+            "dropped_queue": self._dropped_queue,
+            "dropped_after_stop": self._after_stop,
+            "queued": len(self._q),
+            "batches": self._batches,
+            "files": len(self._paths),
+            **self._losses(),
+        }
+
+    def file_size(self) -> int:
+        """Size of the current file [bytes] (python-can's SizedMessageWriter protocol)."""
+        w = self._w
+        return w.tell() if w is not None else 0
+
+    def stop(self) -> None:
+        """Drain the queue, write everything, finish the file (idempotent)."""
+        if self._stopped:
+            return
+        self._stopping = True
+        self._thread.join()
+        self._stopped = True
+        err = self._error
+        if err is None:
+            try:
+                self._close_file()
+            except Exception as exc:  # noqa: BLE001 - any failure surfaces as RecordingError
+                err = exc
+        else:
+            try:
+                if self._f is not None and self._ext_stream is None:
+                    self._f.close()
+            except OSError:
+                pass
+        if err is not None:
+            raise RecordingError(f"recording {self._current_name()} failed: {err}") from err
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        if not getattr(self, "_stopped", True):
+            try:
+                self.stop()
+            except Exception:
+                log.exception("McapCanWriter: stop() at garbage collection failed")
+
+    # ---------------------------------------------------------------- writer thread
+    def _current_name(self) -> str:
+        return str(self._paths[-1]) if self._paths else "<stream>"
+
+    def _next_path(self) -> Path:
+        assert self._base is not None
+        if not self._rotating:
+            return self._base
+        return self._base.with_name(
+            f"{self._base.stem}_{self._file_index:03d}{self._base.suffix or '.mcap'}"
+        )
+
+    def _open_file(self) -> None:
+        if self._ext_stream is not None:
+            self._f = self._ext_stream
+            self._paths.append(Path(getattr(self._ext_stream, "name", "<stream>")))
+        else:
+            path = self._next_path()
+            self._f = open(path, "wb")  # noqa: SIM115 - closed in _close_file
+            self._paths.append(path)
+        from hisrig import __version__
+
+        w = self._w = McapFileWriter(
+            self._f,
+            compression=self._compression,
+            level=self._level,
+            profile=PROFILE,
+            library=f"hisrig/{__version__}",
+        )
+        self._channels_written = 0
+        self._file_t0 = None
+        sid = w.add_schema(SCHEMA_NAME, SCHEMA_ENCODING, schema_json())
+        self._ch_frames = w.add_channel(
+            FRAMES_TOPIC, MESSAGE_ENCODING, sid, {"record_size": str(FRAME_DTYPE.itemsize)}
+        )
+
+        def json_channel(topic: str, schema: dict[str, Any]) -> int:
+            s = w.add_schema(
+                str(schema.get("title", topic)), "jsonschema", json.dumps(schema).encode()
+            )
+            return w.add_channel(topic, "json", s)
+
+        self._ch_channels = json_channel(CHANNELS_TOPIC, _CHANNEL_SCHEMA)
+        self._ch_events = json_channel(EVENTS_TOPIC, _EVENT_SCHEMA)
+        self._ch_losses = json_channel(LOSSES_TOPIC, _LOSSES_SCHEMA)
+        self._ch_signals: dict[tuple[int, bool], int] = {}
+        if self._decode and self._dbc is not None:
+            for key, m in sorted(self._dbc.messages.items()):
+                self._ch_signals[key] = json_channel(SIGNALS_PREFIX + m.name, _signal_schema(m))
+        meta = {
+            "hisrig_version": __version__,
+            "host": socket.gethostname(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "start_time": self._start_wall.isoformat(),
+            "pid": str(os.getpid()),
+            "flush_period_s": repr(self._flush_period),
+            "queue_size": str(self._qmax),
+            "frame_schema": SCHEMA_NAME,
+            "file_index": str(self._file_index),
+        }
+        if self._bitrate:
+            meta["bitrate"] = str(int(self._bitrate))
+        if self._dbc_path is not None:
+            meta["dbc"] = self._dbc_path.name
+        w.add_metadata("hisrig", meta)
+        if self._rig is not None:
+            from hisrig.io._rigtoml import rig_to_toml
+
+            r = self._rig
+            w.add_metadata(
+                "rig",
+                {
+                    "name": r.name,
+                    "source": str(r.source),
+                    "arrangement": r.hydraulics.arrangement,
+                    "mean_pressure": repr(r.hydraulics.mean_pressure),
+                    "sprung_mass": repr(r.vehicle.sprung_mass),
+                    "bitrate": str(r.can.bitrate),
+                },
+            )
+            w.add_attachment("rig.toml", rig_to_toml(r).encode(), "application/toml")
+        for name, data in self._user_metadata.items():
+            w.add_metadata(name, data)
+        if self._dbc is not None and self._dbc_path is not None:
+            w.add_attachment(self._dbc_path.name, self._dbc.text.encode(), "application/x-dbc")
+        for name, data in self._extra_metadata:
+            w.add_metadata(name, data)
+        for name, blob, media in self._attachments:
+            w.add_attachment(name, blob, media)
+        for i in range(len(self._channels.values)):
+            self._write_channel(i, 0)
+        w.flush(fsync=self._fsync)
+
+    def _close_file(self) -> None:
+        w = self._w
+        if w is None:
+            return
+        self._write_losses(self._t_last or 0)
+        w.add_metadata(
+            "hisrig.channels",
+            {
+                str(i): json.dumps(self._channels.to_json(i))
+                for i in range(len(self._channels.values))
+            },
+        )
+        w.add_metadata("hisrig.losses", {k: json.dumps(v) for k, v in self._losses().items()})
+        w.finish()
+        if self._f is not None:
+            if self._ext_stream is None:
+                self._f.close()
+            else:
+                self._f.flush()
+        self._w = None
+
+    def _losses(self) -> dict[str, Any]:
+        return {
+            "frames": self._frames,
+            "dropped_queue": self._dropped_queue,
+            "alive_counter_missed": dict(self._alive_missed),
+            "alive_counter_repeats": dict(self._alive_repeats),
+            "error_frames": self._error_frames,
+            "bus_state_changes": self._bus_states,
+            "unknown_ids": dict(self._unknown),
+            "wrong_dlc": dict(self._wrong_dlc),
+            "invalid_frames": self._invalid,
+        }
+
+    def _write_channel(self, i: int, t_ns: int) -> None:
+        assert self._w is not None
+        self._w.add_message(
+            self._ch_channels, max(t_ns, 0), json.dumps(self._channels.to_json(i)).encode()
+        )
+
+    def _write_losses(self, t_ns: int) -> None:
+        assert self._w is not None
+        doc = {"time_s": t_ns / 1e9, **self._losses()}
+        self._w.add_message(self._ch_losses, max(t_ns, 0), json.dumps(doc).encode())
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as err:  # reported by stop(); the receive path keeps counting drops
+            self._error = err
+            self._qmax = 0
+            log.exception("McapCanWriter thread failed")
+
+    def _loop(self) -> None:
+        q, cmds = self._q, self._cmds
+        pending: list[tuple[can.Message, int | None]] = []
+        t_batch = t_flush = time.monotonic()
+        while True:
+            stopping = self._stopping
+            n = min(len(q), self._batch - len(pending))
+            for _ in range(n):
+                pending.append(q.popleft())
+            now = time.monotonic()
+            if pending and (
+                len(pending) >= self._batch or now - t_batch >= self._batch_period or stopping
+            ):
+                self._write_batch(pending)
+                pending = []
+                t_batch = now
+            while cmds:
+                self._command(*cmds.popleft())
+            if now - t_flush >= self._flush_period:
+                self._write_losses(self._t_last or 0)
+                assert self._w is not None
+                self._w.flush(fsync=self._fsync)
+                t_flush = now
+            if stopping and not q and not pending and not cmds:
+                return
+            if not q:
+                time.sleep(0.002)
+            elif n < 64:
+                time.sleep(0)
+
+    def _command(self, kind: str, args: tuple[Any, ...]) -> None:
+        w = self._w
+        assert w is not None
+        if kind == "event":
+            name, ts, data = args
+            t_ns = int(timestamps_to_ns([ts])[0])
+            doc = {"name": name, "timestamp_s": ts, "data": _jsonable(data)}
+            w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
+        elif kind == "bus_state":
+            state, ts = args
+            self._bus_states += 1
+            t_ns = int(timestamps_to_ns([ts])[0])
+            doc = {"name": "bus_state", "timestamp_s": ts, "data": {"state": state}}
+            w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
+        elif kind == "metadata":
+            self._extra_metadata.append(args)
+            w.add_metadata(*args)
+        elif kind == "attachment":
+            self._attachments.append(args)
+            w.add_attachment(args[0], args[1], args[2])
+
+    def _write_batch(self, items: list[tuple[can.Message, int | None]]) -> None:
+        try:
+            frames = messages_to_frames(items, self._channels)
+        except (ValueError, TypeError, AttributeError, RecordingError):
+            # one bad message must not lose the batch: convert one by one, count the bad ones
+            good = []
+            for it in items:
+                try:
+                    messages_to_frames([it], self._channels)
+                    good.append(it)
+                except (ValueError, TypeError, AttributeError, RecordingError) as err:
+                    self._invalid += 1
+                    log.warning("McapCanWriter: frame not recorded: %s", err)
+            frames = messages_to_frames(good, self._channels)
+            if len(frames) == 0:
+                return
+        assert self._w is not None
+        t = frames["timestamp_ns"]
+        t0 = int(t.min())
+        if self._rotating and self._file_t0 is not None:
+            too_big = self._max_bytes is not None and self._w.tell() >= self._max_bytes
+            too_long = (
+                self._max_duration_ns is not None
+                and int(t.max()) - self._file_t0 >= self._max_duration_ns
+            )
+            if too_big or too_long:
+                self._close_file()
+                self._file_index += 1
+                self._open_file()
+        if self._file_t0 is None:
+            self._file_t0 = t0
+        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+        self._t_last = int(t.max()) if self._t_last is None else max(self._t_last, int(t.max()))
+        while self._channels_written < len(self._channels.values):
+            self._write_channel(self._channels_written, t0)
+            self._channels_written += 1
+        self._w.add_message(
+            self._ch_frames, max(t0, 0), encode_batch(frames), sequence=self._batches
+        )
+        self._batches += 1
+        self._frames += len(frames)
+        self._account(frames)
+
+    def _account(self, frames: FrameArray) -> None:
+        flags = frames["flags"]
+        err = (flags & FLAG_ERROR) != 0
+        self._error_frames += int(np.count_nonzero(err))
+        if self._dbc is None:
+            return
+        data_frames = frames[~err & ((flags & FLAG_REMOTE) == 0)]
+        ids = data_frames["arbitration_id"]
+        ext = (data_frames["flags"] & FLAG_EXTENDED) != 0
+        keys = ids.astype(np.int64) | (ext.astype(np.int64) << 32)
+        uniq = np.unique(keys)
+        for k in uniq.tolist():
+            fid, is_ext = k & 0xFFFFFFFF, bool(k >> 32)
+            msg = self._dbc.messages.get((fid, is_ext))
+            label = f"0x{fid:X}" if is_ext else f"0x{fid:03X}"
+            sub = data_frames[keys == k]
+            if msg is None:
+                self._unknown[label] = self._unknown.get(label, 0) + len(sub)
+                continue
+            bad = int(np.count_nonzero(sub["length"] != msg.length))
+            if bad:
+                self._wrong_dlc[label] = self._wrong_dlc.get(label, 0) + bad
+            try:
+                sig = msg.signal(ALIVE_COUNTER)
+            except KeyError:
+                sig = None
+            if sig is not None:
+                cd = sub["channel"].astype(np.int64) * 2 + sub["direction"].astype(np.int64)
+                for code in np.unique(cd).tolist():
+                    ch, d = code // 2, code % 2
+                    sel = sub[cd == code]
+                    sel = sel[sel["length"] >= sig.bytes_needed]
+                    if len(sel) == 0:
+                        continue
+                    c = extract_raw(sel["data"][:, : max(8, sig.bytes_needed)], sig).astype(
+                        np.int64
+                    )
+                    akey = (fid, d, is_ext, ch)
+                    prev = self._alive_last.get(akey)
+                    if prev is not None:
+                        c = np.concatenate(([prev], c))
+                    dd = np.diff(c) % 256
+                    missed = int(np.sum((dd[dd != 0] - 1) % 256))
+                    rep = int(np.count_nonzero(dd == 0))
+                    self._alive_last[akey] = int(c[-1])
+                    if missed:
+                        self._alive_missed[label] = self._alive_missed.get(label, 0) + missed
+                    if rep:
+                        self._alive_repeats[label] = self._alive_repeats.get(label, 0) + rep
+            if self._decode and (fid, is_ext) in self._ch_signals:
+                self._write_signals(sub, msg)
+
+    def _write_signals(self, sub: FrameArray, msg: MessageLayout) -> None:
+        assert self._w is not None
+        key = (msg.frame_id, msg.extended)
+        t = sub["timestamp_ns"].astype(np.int64)
+        if self._sig_period_ns is not None:
+            bucket = t // self._sig_period_ns
+            _, first = np.unique(bucket, return_index=True)
+            last_bucket = self._sig_bucket.get(key)
+            first = first[bucket[first] != last_bucket] if last_bucket is not None else first
+            if len(first) == 0:
+                return
+            self._sig_bucket[key] = int(bucket[first[-1]])
+            sub = sub[first]
+        dec = decode_message(sub, msg)
+        chan = sub["channel"].tolist()
+        ch = self._ch_signals[key]
+        names = list(dec.values)
+        cols = [dec.values[nm].tolist() for nm in names]
+        for i, tn in enumerate(dec.timestamp_ns.tolist()):
+            doc: dict[str, Any] = {
+                "timestamp": {"sec": tn // 1_000_000_000, "nsec": tn % 1_000_000_000},
+                "time_s": tn / 1e9,
+                "channel": chan[i],
+            }
+            for nm, col in zip(names, cols, strict=True):
+                v = col[i]
+                doc[nm] = None if math.isnan(v) else v
+            self._w.add_message(ch, max(tn, 0), json.dumps(doc).encode())
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    if isinstance(obj, str | int | float | bool) or obj is None:
+        return obj
+    return str(obj)
+
+
+class RotatingMcapWriter(McapCanWriter):
+    """:class:`McapCanWriter` that rotates by size and/or duration (``<stem>_NNN.mcap``).
+
+    Parameters
+    ----------
+    file : path
+        Base name; files are ``<stem>_000.mcap``, ``<stem>_001.mcap``, ...
+    max_bytes, max_duration_s
+        At least one of them: rotate when the current file reaches this size [bytes] or its
+        frames span this duration [s].
+    **kwargs
+        As :class:`McapCanWriter`.
+    """
+
+    def __init__(
+        self,
+        file: str | os.PathLike[str],
+        *,
+        max_bytes: int | None = None,
+        max_duration_s: float | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if max_bytes is None and max_duration_s is None:
+            raise ValueError("RotatingMcapWriter needs max_bytes and/or max_duration_s")
+        super().__init__(file, max_bytes=max_bytes, max_duration_s=max_duration_s, **kwargs)
+
+
+# ============================================================================ reader
+
+
+class McapCanReader(MessageReader):
+    """python-can message reader for hisrig MCAP recordings (tolerant of truncation/damage).
+
+    Yields the frames of ``/can/frames`` in file order as :class:`can.Message`.  Damage found
+    while reading is reported with a :class:`~hisrig.errors.HisrigWarning` at the end.
+    """
+
+    def __init__(self, file: str | os.PathLike[str], **kwargs: Any) -> None:
+        if not isinstance(file, str | os.PathLike):
+            raise TypeError(f"file={file!r}: McapCanReader needs a path")
+        self.file = Path(file)
+
+    def __iter__(self) -> Iterator[can.Message]:
+        from hisrig.io.recording import McapRecording
+
+        rec = McapRecording(self.file, warn=False)
+        try:
+            for batch, table in rec.iter_frame_batches():
+                yield from frames_to_messages(batch, table)
+            if rec.problems:
+                warnings.warn(f"{self.file}: {rec.damage_summary()}", HisrigWarning, stacklevel=2)
+        finally:
+            rec.close()
+
+    def stop(self) -> None:
+        """Nothing to release (the file is closed after iteration)."""
+
+
+def read_can_log(path: str | os.PathLike[str]) -> tuple[FrameArray, ChannelTable]:
+    """All frames of a python-can log (.blf .asc .trc .csv .log, .gz) with python-can's reader."""
+    table = ChannelTable()
+    parts: list[FrameArray] = []
+    buf: list[can.Message] = []
+    try:
+        reader = can.LogReader(str(path))
+    except ValueError as err:
+        from hisrig.errors import RecordingFormatError
+
+        raise RecordingFormatError(f"{str(path)!r}: {err}") from err
+    with reader:
+        for m in reader:
+            buf.append(m)
+            if len(buf) >= 65536:
+                parts.append(messages_to_frames(buf, table))
+                buf = []
+    if buf:
+        parts.append(messages_to_frames(buf, table))
+    frames = np.concatenate(parts) if parts else np.zeros(0, dtype=FRAME_DTYPE)
+    return frames, table
+
+
+def write_can_log(path: str | os.PathLike[str], messages: Iterable[can.Message]) -> int:
+    """Write messages with python-can's writer for the suffix of ``path``; returns the count."""
+    n = 0
+    with can.Logger(str(path)) as w:
+        for m in messages:
+            w.on_message_received(m)
+            n += 1
+    return n

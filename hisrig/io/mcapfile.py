@@ -1,0 +1,822 @@
+"""Low-level MCAP container: a flush-friendly writer and a damage-tolerant reader.
+
+Why not ``mcap.writer.Writer`` / ``mcap.reader``: the python writer keeps schemas and channels
+inside the first chunk (a damaged first chunk makes every later one undecodable), and the
+python readers return 0 messages from a truncated file (acquisition.md §6).  Here
+
+* :class:`McapFileWriter` writes schemas, channels, metadata and attachments as top-level records
+  of the data section (outside chunks), closes a chunk on demand (:meth:`McapFileWriter.flush`,
+  optional ``os.fsync``), writes a message index after every chunk and a full summary
+  (schemas, channels, statistics, chunk/attachment/metadata indexes, summary offsets) on
+  :meth:`McapFileWriter.finish`.  Files are valid MCAP for ``mcap.reader.make_reader`` and
+  ``@mcap/core``.  Records are serialised with :mod:`mcap.records`.
+* :class:`McapScan` walks the records of any MCAP file in file order with bounds checks on every
+  length field (a bogus length never allocates), checks chunk CRCs, skips a damaged chunk and
+  re-synchronises on the next valid chunk header, stops cleanly at a truncated record and reports
+  what was lost in :attr:`McapScan.problems`.
+* :func:`recover_mcap` copies every intact record of a damaged file into a new, indexed file.
+
+This module needs mcap (records) and zstandard/lz4 but not python-can.
+"""
+
+from __future__ import annotations
+
+import io
+import mmap
+import os
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Final
+
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+
+from hisrig.errors import RecordingFormatError
+
+MAGIC: Final = b"\x89MCAP0\r\n"
+_U64 = struct.Struct("<Q")
+_REC = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")
+MAX_UNCOMPRESSED_CHUNK: Final = 1 << 31
+"""Largest uncompressed chunk size accepted when reading [bytes] (a bogus size is damage)."""
+
+_KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
+
+
+def _compress(data: bytes, compression: str, level: int) -> bytes:
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdCompressor(level=level).compress(data)
+    if compression == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.compress(data))
+    if compression == "":
+        return data
+    raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or ''")
+
+
+def _decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:
+    if compression == "":
+        return bytes(data)
+    if compression == "zstd":
+        import zstandard
+
+        return bytes(zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size))
+    if compression == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.decompress(bytes(data)))
+    raise RecordingFormatError(f"chunk compression {compression!r} is not supported")
+
+
+# ============================================================================ writer
+
+
+class McapFileWriter:
+    """Write an MCAP file record by record (not thread-safe: use from one thread).
+
+    Parameters
+    ----------
+    stream : binary file
+        Opened for writing (``tell`` must work).
+    compression : {"zstd", "lz4", ""}
+        Chunk compression.
+    level : int
+        zstd level (1 fast .. 19 small).
+    chunk_size : int
+        A chunk is closed once its uncompressed records exceed this size [bytes].
+    profile, library : str
+        Header fields.
+    """
+
+    def __init__(
+        self,
+        stream: IO[bytes],
+        *,
+        compression: str = "zstd",
+        level: int = 3,
+        chunk_size: int = 4 << 20,
+        profile: str = "",
+        library: str = "hisrig",
+    ) -> None:
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or ''")
+        self._s = stream
+        self._compression = compression
+        self._level = level
+        self._chunk_size = chunk_size
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = {}
+        self._n_messages = 0
+        self._t_start = 0
+        self._t_end = 0
+        self._chunk = bytearray()
+        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
+        self._chunk_t0 = 0
+        self._chunk_t1 = 0
+        self._finished = False
+        self._s.write(MAGIC)
+        self._write_record(Header(profile=profile, library=library))
+
+    # -- helpers ------------------------------------------------------------------------
+    def _write_record(self, rec: Any) -> tuple[int, int]:
+        b = RecordBuilder()
+        rec.write(b)
+        data = b.end()
+        offset = self._s.tell()
+        self._s.write(data)
+        return offset, len(data)
+
+    def tell(self) -> int:
+        """Bytes written so far, including the open chunk's uncompressed size."""
+        return self._s.tell() + len(self._chunk)
+
+    @property
+    def message_count(self) -> int:
+        """Messages added so far."""
+        return self._n_messages
+
+    # -- records ------------------------------------------------------------------------
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Write a schema record now (outside chunks); returns its id (1, 2, ...)."""
+        sid = len(self._schemas) + 1
+        rec = Schema(id=sid, name=name, encoding=encoding, data=data)
+        self._schemas[sid] = rec
+        self.close_chunk()
+        self._write_record(rec)
+        return sid
+
+    def add_channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: dict[str, str] | None = None,
+    ) -> int:
+        """Write a channel record now (outside chunks); returns its id (1, 2, ...)."""
+        if schema_id and schema_id not in self._schemas:
+            raise ValueError(f"{schema_id=}: no such schema")
+        cid = len(self._channels) + 1
+        rec = Channel(
+            id=cid,
+            topic=topic,
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+            metadata=dict(metadata or {}),
+        )
+        self._channels[cid] = rec
+        self.close_chunk()
+        self._write_record(rec)
+        return cid
+
+    def add_message(
+        self,
+        channel_id: int,
+        log_time: int,
+        data: bytes,
+        publish_time: int | None = None,
+        sequence: int = 0,
+    ) -> None:
+        """Append one message to the open chunk (closed when it exceeds ``chunk_size``)."""
+        if channel_id not in self._channels:
+            raise ValueError(f"{channel_id=}: no such channel")
+        if log_time < 0:
+            raise ValueError(f"{log_time=}: MCAP times are unsigned ns")
+        pt = log_time if publish_time is None else publish_time
+        buf = self._chunk
+        if not self._chunk_index:
+            self._chunk_t0 = self._chunk_t1 = log_time
+        else:
+            self._chunk_t0 = min(self._chunk_t0, log_time)
+            self._chunk_t1 = max(self._chunk_t1, log_time)
+        self._chunk_index.setdefault(channel_id, []).append((log_time, len(buf)))
+        buf += _REC.pack(Opcode.MESSAGE, 22 + len(data))
+        buf += _MSG.pack(channel_id, sequence & 0xFFFFFFFF, log_time, pt)
+        buf += data
+        if self._n_messages == 0:
+            self._t_start = self._t_end = log_time
+        else:
+            self._t_start = min(self._t_start, log_time)
+            self._t_end = max(self._t_end, log_time)
+        self._n_messages += 1
+        self._counts[channel_id] = self._counts.get(channel_id, 0) + 1
+        if len(buf) > self._chunk_size:
+            self.close_chunk()
+
+    def close_chunk(self) -> None:
+        """Compress and write the open chunk and its message indexes (no-op when empty)."""
+        if not self._chunk_index:
+            return
+        raw = bytes(self._chunk)
+        comp = _compress(raw, self._compression, self._level)
+        cbytes = self._compression.encode()
+        body = (
+            _CHUNK_HEAD.pack(self._chunk_t0, self._chunk_t1, len(raw), zlib.crc32(raw))
+            + struct.pack("<I", len(cbytes))
+            + cbytes
+            + _U64.pack(len(comp))
+        )
+        start = self._s.tell()
+        self._s.write(_REC.pack(Opcode.CHUNK, len(body) + len(comp)))
+        self._s.write(body)
+        self._s.write(comp)
+        chunk_len = self._s.tell() - start
+        mi_start = self._s.tell()
+        offsets: dict[int, int] = {}
+        b = RecordBuilder()
+        for cid, recs in self._chunk_index.items():
+            offsets[cid] = mi_start + b.count
+            MessageIndex(channel_id=cid, records=recs).write(b)
+        mi = b.end()
+        self._s.write(mi)
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=self._chunk_t0,
+                message_end_time=self._chunk_t1,
+                chunk_start_offset=start,
+                chunk_length=chunk_len,
+                message_index_offsets=offsets,
+                message_index_length=len(mi),
+                compression=self._compression,
+                compressed_size=len(comp),
+                uncompressed_size=len(raw),
+            )
+        )
+        self._chunk = bytearray()
+        self._chunk_index = {}
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record now (closes the open chunk first)."""
+        self.close_chunk()
+        rec = Metadata(name=name, metadata={str(k): str(v) for k, v in data.items()})
+        off, length = self._write_record(rec)
+        self._metadata_indexes.append(MetadataIndex(offset=off, length=length, name=name))
+
+    def add_attachment(
+        self, name: str, data: bytes, media_type: str, log_time: int = 0, create_time: int = 0
+    ) -> None:
+        """Write an attachment record now (closes the open chunk first)."""
+        self.close_chunk()
+        rec = Attachment(
+            create_time=create_time,
+            log_time=log_time,
+            name=name,
+            media_type=media_type,
+            data=bytes(data),
+        )
+        off, length = self._write_record(rec)
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=off,
+                length=length,
+                log_time=log_time,
+                create_time=create_time,
+                data_size=len(data),
+                name=name,
+                media_type=media_type,
+            )
+        )
+
+    def flush(self, *, fsync: bool = False) -> None:
+        """Close the open chunk and flush the stream (and ``os.fsync`` it when asked)."""
+        self.close_chunk()
+        self._s.flush()
+        if fsync:
+            try:
+                os.fsync(self._s.fileno())
+            except (AttributeError, OSError, io.UnsupportedOperation):
+                pass
+
+    def finish(self) -> None:
+        """Close the chunk, write DataEnd, the summary section, the footer and the closing magic."""
+        if self._finished:
+            return
+        self._finished = True
+        self.close_chunk()
+        self._write_record(DataEnd(data_section_crc=0))
+        summary_start = self._s.tell()
+        b = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: Opcode, recs: list[Any]) -> None:
+            if not recs:
+                return
+            g0 = b.count
+            for r in recs:
+                r.write(b)
+            offsets.append(
+                SummaryOffset(
+                    group_opcode=opcode, group_start=summary_start + g0, group_length=b.count - g0
+                )
+            )
+
+        group(Opcode.SCHEMA, list(self._schemas.values()))
+        group(Opcode.CHANNEL, list(self._channels.values()))
+        group(
+            Opcode.STATISTICS,
+            [
+                Statistics(
+                    message_count=self._n_messages,
+                    schema_count=len(self._schemas),
+                    channel_count=len(self._channels),
+                    attachment_count=len(self._attachment_indexes),
+                    metadata_count=len(self._metadata_indexes),
+                    chunk_count=len(self._chunk_indexes),
+                    message_start_time=self._t_start,
+                    message_end_time=self._t_end,
+                    channel_message_counts=dict(self._counts),
+                )
+            ],
+        )
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + b.count
+        for o in offsets:
+            o.write(b)
+        summary = b.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(
+            struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc
+        )
+        self._s.write(summary)
+        self._write_record(
+            Footer(
+                summary_start=summary_start,
+                summary_offset_start=summary_offset_start,
+                summary_crc=crc,
+            )
+        )
+        self._s.write(MAGIC)
+        self._s.flush()
+
+
+# ============================================================================ reader
+
+
+@dataclass(frozen=True, slots=True)
+class SchemaInfo:
+    """A schema record."""
+
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelInfo:
+    """A channel record."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    schema_id: int
+    metadata: dict[str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class AttachmentInfo:
+    """An attachment record (its CRC checked)."""
+
+    name: str
+    media_type: str
+    log_time: int
+    create_time: int
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class ChunkInfo:
+    """Where a chunk lies in the file and what its header says."""
+
+    offset: int
+    length: int
+    start_ns: int
+    end_ns: int
+    compression: str
+    uncompressed_size: int
+    uncompressed_crc: int
+    data_offset: int
+    data_length: int
+
+
+@dataclass(frozen=True, slots=True)
+class RawMessage:
+    """One message as stored (``data`` is a memoryview into the decompressed chunk)."""
+
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+    data: memoryview
+
+
+@dataclass
+class McapScan:
+    """Index of an MCAP file built by one damage-tolerant pass over its top-level records.
+
+    Reading stops at the first truncated record; an undecodable record or chunk is skipped
+    (re-synchronising on the next valid chunk header).  Every problem is described in
+    :attr:`problems`; :attr:`lost_bytes` counts the bytes that could not be used.
+    """
+
+    path: Path
+    size: int = 0
+    profile: str = ""
+    library: str = ""
+    schemas: dict[int, SchemaInfo] = field(default_factory=dict)
+    channels: dict[int, ChannelInfo] = field(default_factory=dict)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    attachments: list[AttachmentInfo] = field(default_factory=list)
+    blocks: list[ChunkInfo | tuple[int, int]] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    lost_bytes: int = 0
+    lost_chunks: int = 0
+    truncated: bool = False
+    complete: bool = False
+    _buf: Any = None
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> McapScan:
+        """Scan ``path``; raises :class:`RecordingFormatError` if it is not an MCAP file at all."""
+        p = Path(path)
+        scan = cls(path=p)
+        with open(p, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size == 0:
+                raise RecordingFormatError(f"{str(p)!r}: empty file (0 bytes), nothing to recover")
+            buf: Any = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        scan._buf = buf
+        scan.size = size
+        if bytes(buf[:8]) != MAGIC[: min(8, size)] or size < 8:
+            if size < 8 and bytes(buf[:size]) == MAGIC[:size]:
+                scan.truncated = True
+                scan.problems.append(f"file truncated inside the magic ({size} bytes)")
+                return scan
+            raise RecordingFormatError(
+                f"{str(p)!r}: not an MCAP file (bad magic {bytes(buf[:8])!r})"
+            )
+        scan._walk()
+        return scan
+
+    def close(self) -> None:
+        """Release the memory map."""
+        if self._buf is not None:
+            self._buf.close()
+            self._buf = None
+
+    # -- the pass -------------------------------------------------------------------
+    def _walk(self) -> None:
+        buf, size = self._buf, self.size
+        pos = 8
+        while pos < size:
+            if pos + 9 > size:
+                self._truncate(pos, "a record header")
+                return
+            op, length = _REC.unpack_from(buf, pos)
+            end = pos + 9 + length
+            if op not in _KNOWN_OPCODES and op < 0x80:
+                nxt = self._resync(pos + 1)
+                self._damage(pos, nxt, f"invalid opcode 0x{op:02x}")
+                if nxt is None:
+                    return
+                pos = nxt
+                continue
+            if end > size:
+                if op == Opcode.CHUNK or length > size:
+                    nxt = self._resync(pos + 1) if length > size else None
+                    if nxt is not None:
+                        self._damage(
+                            pos, nxt, f"record opcode 0x{op:02x} with impossible length {length}"
+                        )
+                        pos = nxt
+                        continue
+                self._truncate(pos, f"record opcode 0x{op:02x} ({length} bytes)")
+                return
+            body = memoryview(buf)[pos + 9 : end]
+            try:
+                done = self._record(op, body, pos, end)
+            except (EOFError, struct.error, UnicodeDecodeError, ValueError, IndexError) as err:
+                nxt = self._resync(pos + 1)
+                self._damage(
+                    pos, nxt, f"undecodable record opcode 0x{op:02x}: {type(err).__name__} {err}"
+                )
+                if nxt is None:
+                    return
+                pos = nxt
+                continue
+            if done:
+                return
+            pos = end
+
+    def _truncate(self, pos: int, what: str) -> None:
+        self.truncated = True
+        self.lost_bytes += self.size - pos
+        self.problems.append(
+            f"file truncated at byte {pos} of {self.size}: {what} is incomplete; "
+            f"{self.size - pos} trailing bytes lost"
+        )
+
+    def _damage(self, pos: int, nxt: int | None, why: str) -> None:
+        end = self.size if nxt is None else nxt
+        self.lost_bytes += end - pos
+        tail = "no valid record follows" if nxt is None else f"resumed at byte {nxt}"
+        self.problems.append(f"damaged bytes {pos}..{end}: {why}; {tail}")
+
+    def _parse_chunk_header(self, body: memoryview, pos: int) -> ChunkInfo:
+        t0, t1, usize, crc = _CHUNK_HEAD.unpack_from(body, 0)
+        (clen,) = struct.unpack_from("<I", body, 28)
+        if clen > 16:
+            raise ValueError(f"compression name of {clen} bytes")
+        comp = bytes(body[32 : 32 + clen]).decode()
+        if comp not in ("", "zstd", "lz4"):
+            raise ValueError(f"unknown chunk compression {comp!r}")
+        (dlen,) = _U64.unpack_from(body, 32 + clen)
+        doff = 40 + clen
+        if doff + dlen != len(body):
+            raise ValueError(
+                f"chunk data length {dlen} does not match the record length {len(body)}"
+            )
+        if usize > MAX_UNCOMPRESSED_CHUNK or t1 < t0:
+            raise ValueError(f"implausible chunk header (uncompressed {usize} B, times {t0}..{t1})")
+        return ChunkInfo(
+            offset=pos,
+            length=len(body) + 9,
+            start_ns=t0,
+            end_ns=t1,
+            compression=comp,
+            uncompressed_size=usize,
+            uncompressed_crc=crc,
+            data_offset=pos + 9 + doff,
+            data_length=dlen,
+        )
+
+    def _resync(self, start: int) -> int | None:
+        """Offset of the next plausible chunk record at or after ``start`` (None if none)."""
+        buf, size = self._buf, self.size
+        pos = start
+        while True:
+            pos = buf.find(b"\x06", pos, size)
+            if pos < 0 or pos + 9 > size:
+                return None
+            (length,) = _U64.unpack_from(buf, pos + 1)
+            if pos + 9 + length <= size and length >= 40:
+                try:
+                    self._parse_chunk_header(memoryview(buf)[pos + 9 : pos + 9 + length], pos)
+                    return int(pos)
+                except (ValueError, struct.error, UnicodeDecodeError):
+                    pass
+            pos += 1
+
+    def _record(self, op: int, body: memoryview, pos: int, end: int) -> bool:
+        if op == Opcode.CHUNK:
+            self.blocks.append(self._parse_chunk_header(body, pos))
+        elif op == Opcode.MESSAGE:
+            if len(body) < 22:
+                raise ValueError("message record shorter than its header")
+            self.blocks.append((pos, end))
+        elif op == Opcode.HEADER:
+            h = Header.read(_stream(body))
+            self.profile, self.library = h.profile, h.library
+        elif op == Opcode.SCHEMA:
+            s = Schema.read(_stream(body))
+            self.schemas[s.id] = SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
+        elif op == Opcode.CHANNEL:
+            c = Channel.read(_stream(body))
+            self.channels[c.id] = ChannelInfo(
+                c.id, c.topic, c.message_encoding, c.schema_id, c.metadata
+            )
+        elif op == Opcode.METADATA:
+            m = Metadata.read(_stream(body))
+            self.metadata.append((m.name, dict(m.metadata)))
+        elif op == Opcode.ATTACHMENT:
+            a = Attachment.read(_stream(body))
+            (crc,) = struct.unpack_from("<I", body, len(body) - 4)
+            if crc and zlib.crc32(body[:-4]) != crc:
+                raise ValueError(f"attachment {a.name!r}: CRC mismatch")
+            self.attachments.append(
+                AttachmentInfo(a.name, a.media_type, a.log_time, a.create_time, bytes(a.data))
+            )
+        elif op == Opcode.FOOTER:
+            self.complete = bytes(self._buf[end : end + 8]) == MAGIC
+            if not self.complete:
+                self.problems.append("footer found but the closing magic is missing or damaged")
+            return True
+        # DataEnd, indexes, statistics, summary offsets: nothing to keep (rebuilt on recovery)
+        return False
+
+    # -- messages -------------------------------------------------------------------
+    def chunk_records(self, chunk: ChunkInfo) -> bytes | None:
+        """The decompressed, CRC-checked records of ``chunk`` (None and a problem noted if bad)."""
+        data = memoryview(self._buf)[chunk.data_offset : chunk.data_offset + chunk.data_length]
+        try:
+            raw = _decompress(data, chunk.compression, chunk.uncompressed_size)
+        except Exception as err:  # noqa: BLE001 - zstd/lz4 raise their own error types
+            self._lost_chunk(chunk, f"cannot decompress ({type(err).__name__}: {err})")
+            return None
+        if len(raw) != chunk.uncompressed_size:
+            self._lost_chunk(
+                chunk, f"decompressed to {len(raw)} bytes, header says {chunk.uncompressed_size}"
+            )
+            return None
+        if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
+            self._lost_chunk(chunk, "CRC mismatch of the decompressed records")
+            return None
+        return raw
+
+    def _lost_chunk(self, chunk: ChunkInfo, why: str) -> None:
+        key = f"chunk at byte {chunk.offset}"
+        if any(p.startswith(key) for p in self.problems):
+            return
+        self.lost_chunks += 1
+        self.lost_bytes += chunk.length
+        self.problems.append(
+            f"{key} ({chunk.length} bytes, log time {chunk.start_ns}..{chunk.end_ns} ns) "
+            f"skipped: {why}"
+        )
+
+    def iter_messages(
+        self,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        channel_ids: set[int] | None = None,
+    ) -> Iterator[RawMessage]:
+        """Messages in file order, optionally only those with ``start_ns <= log_time < end_ns``.
+
+        Chunks whose header time range lies outside the window are not decompressed.
+        Schemas and channels found inside chunks (other writers) are added as they appear.
+        """
+        lo = -1 if start_ns is None else start_ns
+        hi = 1 << 64 if end_ns is None else end_ns
+        for block in self.blocks:
+            if isinstance(block, tuple):
+                body = memoryview(self._buf)[block[0] + 9 : block[1]]
+                msg = _message(body)
+                if lo <= msg.log_time < hi and (
+                    channel_ids is None or msg.channel_id in channel_ids
+                ):
+                    yield msg
+                continue
+            if block.end_ns < lo or block.start_ns >= hi:
+                continue
+            raw = self.chunk_records(block)
+            if raw is None:
+                continue
+            yield from self._chunk_messages(block, raw, lo, hi, channel_ids)
+
+    def _chunk_messages(
+        self, chunk: ChunkInfo, raw: bytes, lo: int, hi: int, channel_ids: set[int] | None
+    ) -> Iterator[RawMessage]:
+        view = memoryview(raw)
+        pos, n = 0, len(raw)
+        while pos < n:
+            if pos + 9 > n:
+                self.problems.append(
+                    f"chunk at byte {chunk.offset}: trailing {n - pos} bytes ignored"
+                )
+                return
+            op, length = _REC.unpack_from(raw, pos)
+            end = pos + 9 + length
+            if end > n:
+                self.problems.append(
+                    f"chunk at byte {chunk.offset}: record at {pos} overruns the chunk"
+                )
+                return
+            body = view[pos + 9 : end]
+            try:
+                if op == Opcode.MESSAGE:
+                    msg = _message(body)
+                    if lo <= msg.log_time < hi and (
+                        channel_ids is None or msg.channel_id in channel_ids
+                    ):
+                        yield msg
+                elif op == Opcode.SCHEMA:
+                    s = Schema.read(_stream(body))
+                    self.schemas.setdefault(
+                        s.id, SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
+                    )
+                elif op == Opcode.CHANNEL:
+                    c = Channel.read(_stream(body))
+                    self.channels.setdefault(
+                        c.id,
+                        ChannelInfo(c.id, c.topic, c.message_encoding, c.schema_id, c.metadata),
+                    )
+            except (EOFError, struct.error, UnicodeDecodeError, ValueError) as err:
+                self.problems.append(f"chunk at byte {chunk.offset}: bad record at {pos}: {err}")
+                return
+            pos = end
+
+    def all_channels(self) -> dict[int, ChannelInfo]:
+        """Channels including those defined inside chunks (decompresses chunks if needed)."""
+        if any(isinstance(b, ChunkInfo) for b in self.blocks) and not self.channels:
+            for _ in self.iter_messages():
+                pass
+        return self.channels
+
+
+def _stream(body: memoryview) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(bytes(body)))
+
+
+def _message(body: memoryview) -> RawMessage:
+    if len(body) < 22:
+        raise ValueError("message record shorter than its header")
+    cid, seq, lt, pt = _MSG.unpack_from(body, 0)
+    return RawMessage(cid, seq, lt, pt, body[22:])
+
+
+# ============================================================================ recovery
+
+
+@dataclass(frozen=True, slots=True)
+class RecoverReport:
+    """What :func:`recover_mcap` salvaged."""
+
+    messages: int
+    chunks_lost: int
+    lost_bytes: int
+    problems: tuple[str, ...]
+    was_complete: bool
+
+
+def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> RecoverReport:
+    """Copy every intact record of ``src`` into a new valid, indexed MCAP file ``dst``."""
+    if Path(src).resolve() == Path(dst).resolve():
+        raise ValueError(f"{dst=}: must differ from the damaged input")
+    scan = McapScan.open(src)
+    try:
+        # decompress everything once so that channels defined inside chunks are known
+        msgs = [
+            (m.channel_id, m.sequence, m.log_time, m.publish_time, bytes(m.data))
+            for m in scan.iter_messages()
+        ]
+        with open(dst, "wb") as f:
+            w = McapFileWriter(f, profile=scan.profile, library=scan.library or "hisrig recover")
+            sid_map: dict[int, int] = {}
+            for sid, s in sorted(scan.schemas.items()):
+                sid_map[sid] = w.add_schema(s.name, s.encoding, s.data)
+            cid_map: dict[int, int] = {}
+            for cid, c in sorted(scan.channels.items()):
+                cid_map[cid] = w.add_channel(
+                    c.topic, c.message_encoding, sid_map.get(c.schema_id, 0), c.metadata
+                )
+            for name, meta in scan.metadata:
+                w.add_metadata(name, meta)
+            for a in scan.attachments:
+                w.add_attachment(a.name, a.data, a.media_type, a.log_time, a.create_time)
+            orphan = 0
+            for cid, seq, lt, pt, data in msgs:
+                if cid not in cid_map:
+                    orphan += 1
+                    continue
+                w.add_message(cid_map[cid], lt, data, pt, seq)
+            problems = list(scan.problems)
+            if orphan:
+                problems.append(f"{orphan} messages dropped: their channel record was lost")
+            w.add_metadata(
+                "hisrig.recovered",
+                {
+                    "source": str(src),
+                    "messages": str(len(msgs) - orphan),
+                    "lost_chunks": str(scan.lost_chunks),
+                    "lost_bytes": str(scan.lost_bytes),
+                    "problems": "\n".join(problems),
+                },
+            )
+            w.finish()
+        return RecoverReport(
+            messages=len(msgs) - orphan,
+            chunks_lost=scan.lost_chunks,
+            lost_bytes=scan.lost_bytes,
+            problems=tuple(problems),
+            was_complete=scan.complete,
+        )
+    finally:
+        scan.close()

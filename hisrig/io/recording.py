@@ -1,0 +1,752 @@
+"""Recordings opened for analysis: frames as a NumPy structured array, SI signals as pandas.
+
+:func:`open_recording` returns a :class:`McapRecording` for ``.mcap`` files and a
+:class:`LogRecording` for python-can logs (.blf .asc .trc .csv .log, optionally .gz).
+
+Signals and their time base
+---------------------------
+Every DBC message is decoded on its own frame timestamps (:meth:`Recording.signal_series`).
+:meth:`Recording.signals` aligns them onto one time base: the timestamps of the message with the
+most frames in the window (the fastest; ties: lowest id), period ``T`` (median).  Each signal
+takes the value of its latest frame at or before ``t + T/2`` (so the frames of one sensor cycle,
+sent within half a period, share a row), and NaN before its first frame or where that frame is
+older than 1.5 of its own median period (a dropped frame shows as NaN rather than a held value).
+
+Damage
+------
+Truncated or damaged MCAP files are read by default: completed chunks are streamed in file order,
+reading stops cleanly at the first truncated record, a damaged chunk is skipped, and what was lost
+is reported by a :class:`~hisrig.errors.HisrigWarning` and in :attr:`Recording.losses`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Self
+
+import numpy as np
+import numpy.typing as npt
+
+from hisrig.errors import FrameDecodeError, HisrigWarning, RecordingFormatError
+from hisrig.io.dbc import ALIVE_COUNTER, DbcLayout, DecodedMessage, decode_message, extract_raw
+from hisrig.io.frames import (
+    FLAG_ERROR,
+    FLAG_EXTENDED,
+    FLAG_REMOTE,
+    FRAME_DTYPE,
+    FRAMES_TOPIC,
+    SCHEMA_NAME,
+    FrameArray,
+    dtype_from_schema,
+    frame_bits,
+)
+from hisrig.io.mcapfile import McapScan
+from hisrig.model.params import RigParams
+
+BATCH_SPAN_MARGIN_NS = 2_000_000_000
+"""Range reads start this much before ``start_s`` [ns]: a batch message is stamped with its first
+frame and spans at most a few batch periods."""
+
+MCAP_SUFFIXES = (".mcap",)
+CAN_LOG_SUFFIXES = (".blf", ".asc", ".trc", ".csv", ".log")
+
+
+def _label(fid: int, ext: bool) -> str:
+    return f"0x{fid:X}" if ext else f"0x{fid:03X}"
+
+
+class Recording:
+    """Common behaviour of recordings (see :func:`open_recording`)."""
+
+    path: Path
+
+    def __init__(self, path: Path, dbc: str | os.PathLike[str] | None = None) -> None:
+        self.path = path
+        self._dbc_override = dbc
+        self._dbc: DbcLayout | None = None
+        self._dbc_loaded = False
+        self._frames: FrameArray | None = None
+
+    # -- overridden ----------------------------------------------------------------
+    def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
+        """Frames with ``start_ns <= timestamp_ns < end_ns`` (all when None)."""
+        raise NotImplementedError
+
+    @property
+    def channel_names(self) -> list[Any]:
+        """python-can channel value of each channel index."""
+        raise NotImplementedError
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name."""
+        return {}
+
+    @property
+    def events(self) -> list[dict[str, Any]]:
+        """Events (``name``, ``timestamp_s``, ``data``) in time order."""
+        return []
+
+    @property
+    def attachments(self) -> dict[str, tuple[str, bytes]]:
+        """Attachments: name -> (media type, data)."""
+        return {}
+
+    @property
+    def rig(self) -> RigParams | None:
+        """The rig the recording was made on (from the ``rig.toml`` attachment), or None."""
+        return None
+
+    def _writer_losses(self) -> dict[str, Any]:
+        return {}
+
+    def _file_damage(self) -> dict[str, Any]:
+        return {
+            "truncated": False,
+            "complete": True,
+            "lost_chunks": 0,
+            "lost_bytes": 0,
+            "lost_batches": 0,
+            "problems": [],
+        }
+
+    def close(self) -> None:
+        """Release the file."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- shared --------------------------------------------------------------------
+    @property
+    def frames(self) -> FrameArray:
+        """Every frame (:data:`~hisrig.io.frames.FRAME_DTYPE`), in file order."""
+        if self._frames is None:
+            self._frames = self.frames_between()
+        return self._frames
+
+    def _embedded_dbc(self) -> bytes | None:
+        return None
+
+    @property
+    def dbc(self) -> DbcLayout | None:
+        """The CAN database: ``dbc=``, else the attached one, else the rig's (embedded)."""
+        if not self._dbc_loaded:
+            self._dbc_loaded = True
+            if self._dbc_override is not None:
+                self._dbc = DbcLayout(self._dbc_override)
+            else:
+                blob = self._embedded_dbc()
+                if blob is not None:
+                    self._dbc = DbcLayout(blob)
+                else:
+                    from hisrig.model.params import default_rig, resolve_dbc_path
+
+                    rig = self.rig or default_rig()
+                    self._dbc = DbcLayout(resolve_dbc_path(rig))
+        return self._dbc
+
+    def decode(
+        self,
+        start_s: float | None = None,
+        end_s: float | None = None,
+        *,
+        frames: FrameArray | None = None,
+    ) -> dict[str, DecodedMessage]:
+        """Every DBC message in the window decoded on its own timestamps, by message name.
+
+        Raises
+        ------
+        FrameDecodeError
+            When the recording has data frames but none of their ids is in the DBC.
+        """
+        if frames is None:
+            frames = self.frames_between(_to_ns(start_s), _to_ns(end_s))
+        dbc = self.dbc
+        if dbc is None:
+            raise FrameDecodeError(f"{self.path}: no CAN database to decode signals with")
+        out: dict[str, DecodedMessage] = {}
+        for m in dbc.messages.values():
+            d = decode_message(frames, m)
+            if len(d.timestamp_ns):
+                out[m.name] = d
+        data = (frames["flags"] & (FLAG_ERROR | FLAG_REMOTE)) == 0
+        if not out and np.any(data):
+            ids = sorted(
+                {
+                    _label(int(i), bool(e))
+                    for i, e in zip(
+                        frames["arbitration_id"][data][:100000],
+                        (frames["flags"][data][:100000] & FLAG_EXTENDED) != 0,
+                        strict=True,
+                    )
+                }
+            )
+            raise FrameDecodeError(
+                f"{self.path}: the DBC does not match the log: none of the log's frame ids "
+                f"({', '.join(ids[:20])}{' ...' if len(ids) > 20 else ''}) is in the DBC "
+                f"({dbc.describe_ids()})"
+            )
+        return out
+
+    def signal_series(
+        self,
+        start_s: float | None = None,
+        end_s: float | None = None,
+        *,
+        include_counters: bool = False,
+    ) -> dict[str, Any]:
+        """Each signal as a pandas Series on its own frame timestamps [s], in SI units."""
+        import pandas as pd
+
+        decoded = self.decode(start_s, end_s)
+        names = _column_names(decoded, include_counters)
+        out: dict[str, Any] = {}
+        for mname, d in decoded.items():
+            idx = pd.Index(d.timestamp_ns / 1e9, name="time")
+            for sname, v in d.values.items():
+                col = names.get((mname, sname))
+                if col is not None:
+                    out[col] = pd.Series(v, index=idx, name=col)
+        return out
+
+    def signals(
+        self,
+        start_s: float | None = None,
+        end_s: float | None = None,
+        *,
+        include_counters: bool = False,
+    ) -> Any:
+        """Decoded SI signals aligned on one time base (see the module docstring).
+
+        Parameters
+        ----------
+        start_s, end_s : float, optional
+            Window of frame timestamps [s] (``start_s <= t < end_s``); read lazily by chunk.
+        include_counters : bool
+            Also return the alive counters (as ``<MESSAGE>.alive_counter``).
+
+        Returns
+        -------
+        pandas.DataFrame
+            Index ``time`` [s]; one column per signal (canonical names); ``df.attrs["units"]``.
+        """
+        import pandas as pd
+
+        decoded = self.decode(start_s, end_s)
+        names = _column_names(decoded, include_counters)
+        units = {}
+        if not decoded:
+            return pd.DataFrame(index=pd.Index([], name="time", dtype=float))
+        base_name = max(
+            decoded, key=lambda k: (len(decoded[k].timestamp_ns), -decoded[k].message.frame_id)
+        )
+        tb = decoded[base_name].timestamp_ns
+        order = np.argsort(tb, kind="stable")
+        tb = tb[order]
+        period = float(np.median(np.diff(tb))) if len(tb) > 1 else 0.0
+        cols: dict[str, npt.NDArray[np.float64]] = {}
+        for mname, d in decoded.items():
+            t = d.timestamp_ns
+            o = np.argsort(t, kind="stable")
+            t = t[o]
+            own = float(np.median(np.diff(t))) if len(t) > 1 else np.inf
+            if mname == base_name:
+                idx = np.arange(len(t))
+                ok = np.ones(len(t), dtype=bool)
+            else:
+                idx = np.searchsorted(t, tb + period / 2.0, side="right") - 1
+                ok = idx >= 0
+                idx = np.clip(idx, 0, None)
+                ok &= (tb - t[idx]) <= 1.5 * own
+            for sname, v in d.values.items():
+                col = names.get((mname, sname))
+                if col is None:
+                    continue
+                vv = v[o][idx].astype(np.float64)
+                vv[~ok] = np.nan
+                cols[col] = vv
+                units[col] = d.message.signal(sname).unit
+        df = pd.DataFrame(cols, index=pd.Index(tb / 1e9, name="time"))
+        df.attrs["units"] = units
+        df.attrs["base_message"] = base_name
+        return df
+
+    # -- statistics ----------------------------------------------------------------
+    @property
+    def losses(self) -> dict[str, Any]:
+        """Everything known to be lost or suspicious (reads all frames).
+
+        Keys: ``dropped_queue`` (writer receive-queue overflows), ``alive_counter_missed`` /
+        ``alive_counter_repeats`` (per frame id, from the frames read), ``error_frames``,
+        ``bus_state_changes``, ``unknown_ids`` (frame ids not in the DBC: kept raw),
+        ``wrong_dlc`` (per id), ``invalid_frames`` (refused by the writer), ``file_damage``
+        (truncation, lost chunks/bytes/batches, problem descriptions), ``dropped`` (total frames
+        known to be missing: queue overflows + alive-counter gaps).
+        """
+        frames = self.frames
+        w = self._writer_losses()
+        dbc = self.dbc
+        missed, repeats, unknown, wrong = _frame_accounting(frames, dbc)
+        n_err = int(np.count_nonzero(frames["flags"] & FLAG_ERROR))
+        out: dict[str, Any] = {
+            "dropped_queue": int(w.get("dropped_queue", 0)),
+            "alive_counter_missed": missed,
+            "alive_counter_repeats": repeats,
+            "error_frames": n_err,
+            "bus_state_changes": int(w.get("bus_state_changes", 0)),
+            "unknown_ids": unknown,
+            "wrong_dlc": wrong,
+            "invalid_frames": int(w.get("invalid_frames", 0)),
+            "file_damage": self._file_damage(),
+        }
+        out["dropped"] = out["dropped_queue"] + sum(missed.values())
+        return out
+
+    def info(
+        self, *, bitrate: float | None = None, data_bitrate: float | None = None
+    ) -> dict[str, Any]:
+        """Summary for ``hisrig info`` (contract keys ``frames``, ``duration_s``, ``dropped``,
+        ``topics``, ``metadata``, plus ``rates_hz`` per id, ``bus_load_percent``, ``losses``,
+        ``attachments``)."""
+        frames = self.frames
+        t = frames["timestamp_ns"]
+        duration = float((int(t.max()) - int(t.min())) / 1e9) if len(t) > 1 else 0.0
+        if bitrate is None:
+            b = self.metadata.get("hisrig", {}).get("bitrate") or self.metadata.get("rig", {}).get(
+                "bitrate"
+            )
+            rig = self.rig
+            bitrate = float(b) if b else (float(rig.can.bitrate) if rig is not None else 1e6)
+        ratio = (data_bitrate / bitrate) if data_bitrate else 1.0
+        keys = frames["arbitration_id"].astype(np.int64) | (
+            ((frames["flags"] & FLAG_EXTENDED) != 0).astype(np.int64) << 32
+        )
+        uniq, counts = np.unique(keys, return_counts=True)
+        dbc = self.dbc
+        per_id: dict[str, Any] = {}
+        for k, c in zip(uniq.tolist(), counts.tolist(), strict=True):
+            fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
+            m = dbc.messages.get((fid, ext)) if dbc is not None else None
+            per_id[_label(fid, ext)] = {
+                "name": m.name if m else None,
+                "frames": c,
+                "rate_hz": c / duration if duration > 0 else None,
+            }
+        bits = float(np.sum(frame_bits(frames, data_bitrate_ratio=ratio))) if len(frames) else 0.0
+        load = 100.0 * bits / (bitrate * duration) if duration > 0 else None
+        losses = self.losses
+        return {
+            "path": str(self.path),
+            "format": self.path.suffix.lower().lstrip("."),
+            "frames": len(frames),
+            "duration_s": duration,
+            "dropped": int(losses["dropped"]),
+            "start_s": float(t.min() / 1e9) if len(t) else None,
+            "end_s": float(t.max() / 1e9) if len(t) else None,
+            "topics": self.topics(),
+            "metadata": self.metadata,
+            "channels": [str(c) for c in self.channel_names],
+            "rates_hz": per_id,
+            "bitrate": bitrate,
+            "bus_load_percent": load,
+            "losses": losses,
+            "attachments": {
+                k: {"media_type": v[0], "bytes": len(v[1])} for k, v in self.attachments.items()
+            },
+            "events": len(self.events),
+        }
+
+    def topics(self) -> dict[str, Any]:
+        """Per topic: message count, message encoding and schema name."""
+        return {
+            FRAMES_TOPIC: {
+                "messages": len(self.frames),
+                "encoding": "python-can log",
+                "schema": None,
+                "frames": len(self.frames),
+            }
+        }
+
+
+def _to_ns(t_s: float | None) -> int | None:
+    if t_s is None:
+        return None
+    if not np.isfinite(t_s):
+        raise ValueError(f"time {t_s!r}: not finite")
+    return round(float(t_s) * 1e9)
+
+
+def _column_names(
+    decoded: dict[str, DecodedMessage], include_counters: bool
+) -> dict[tuple[str, str], str]:
+    count: dict[str, int] = {}
+    for d in decoded.values():
+        for s in d.values:
+            count[s] = count.get(s, 0) + 1
+    out: dict[tuple[str, str], str] = {}
+    for mname, d in decoded.items():
+        for s in d.values:
+            if s == ALIVE_COUNTER:
+                if include_counters:
+                    out[(mname, s)] = f"{mname}.{s}"
+                continue
+            out[(mname, s)] = s if count[s] == 1 else f"{mname}.{s}"
+    return out
+
+
+def _frame_accounting(frames: FrameArray, dbc: DbcLayout | None) -> tuple[dict[str, int], ...]:
+    missed: dict[str, int] = {}
+    repeats: dict[str, int] = {}
+    unknown: dict[str, int] = {}
+    wrong: dict[str, int] = {}
+    data = frames[(frames["flags"] & (FLAG_ERROR | FLAG_REMOTE)) == 0]
+    keys = data["arbitration_id"].astype(np.int64) | (
+        ((data["flags"] & FLAG_EXTENDED) != 0).astype(np.int64) << 32
+    )
+    for k in np.unique(keys).tolist():
+        fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
+        sub = data[keys == k]
+        label = _label(fid, ext)
+        m = dbc.messages.get((fid, ext)) if dbc is not None else None
+        if m is None:
+            unknown[label] = len(sub)
+            continue
+        bad = int(np.count_nonzero(sub["length"] != m.length))
+        if bad:
+            wrong[label] = bad
+        try:
+            sig = m.signal(ALIVE_COUNTER)
+        except KeyError:
+            continue
+        code = sub["channel"].astype(np.int64) * 2 + sub["direction"].astype(np.int64)
+        for c in np.unique(code).tolist():
+            sel = sub[code == c]
+            sel = sel[np.argsort(sel["timestamp_ns"], kind="stable")]
+            sel = sel[sel["length"] >= sig.bytes_needed]
+            if len(sel) < 2:
+                continue
+            cnt = extract_raw(sel["data"][:, : max(8, sig.bytes_needed)], sig).astype(np.int64)
+            d = np.diff(cnt) % 256
+            n_missed = int(np.sum((d[d != 0] - 1) % 256))
+            n_rep = int(np.count_nonzero(d == 0))
+            if n_missed:
+                missed[label] = missed.get(label, 0) + n_missed
+            if n_rep:
+                repeats[label] = repeats.get(label, 0) + n_rep
+    return missed, repeats, unknown, wrong
+
+
+# ============================================================================ MCAP
+
+
+class McapRecording(Recording):
+    """A hisrig MCAP recording (or any MCAP file with a ``/can/frames`` topic)."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        dbc: str | os.PathLike[str] | None = None,
+        warn: bool = True,
+    ) -> None:
+        super().__init__(Path(path), dbc)
+        self._scan = McapScan.open(self.path)
+        self._warn = warn
+        self._warned = 0
+        self._full_pass = False
+        self._last_writer_losses: dict[str, Any] | None = None
+        self._events: list[dict[str, Any]] | None = None
+        self._table_values: dict[int, Any] = {}
+        self._sequences: list[int] = []
+        self._topic_counts: dict[int, int] = {}
+        self._rig: RigParams | None = None
+        self._rig_loaded = False
+        self._check_warn()
+
+    @property
+    def problems(self) -> list[str]:
+        """Damage found so far."""
+        return self._scan.problems
+
+    def damage_summary(self) -> str:
+        """One line on what was lost."""
+        s = self._scan
+        return (
+            f"damaged or truncated recording: {len(s.problems)} problem(s), "
+            f"{s.lost_chunks} chunk(s) and {s.lost_bytes} bytes lost; first: {s.problems[0]}"
+            if s.problems
+            else "intact"
+        )
+
+    def _check_warn(self) -> None:
+        if self._warn and len(self._scan.problems) > self._warned:
+            self._warned = len(self._scan.problems)
+            warnings.warn(f"{self.path}: {self.damage_summary()}", HisrigWarning, stacklevel=3)
+
+    def close(self) -> None:
+        """Release the memory map."""
+        try:
+            self._scan.close()
+        except BufferError:  # a caller still holds a view; released with the object
+            pass
+
+    def _frame_channels(self) -> dict[int, np.dtype[Any]]:
+        out: dict[int, np.dtype[Any]] = {}
+        for cid, ch in self._scan.channels.items():
+            if ch.topic == FRAMES_TOPIC:
+                schema = self._scan.schemas.get(ch.schema_id)
+                if schema is None or schema.name != SCHEMA_NAME:
+                    continue
+                dt = dtype_from_schema(schema.data)
+                if dt.itemsize != FRAME_DTYPE.itemsize or dt.names != FRAME_DTYPE.names:
+                    raise RecordingFormatError(
+                        f"{self.path}: frame schema layout differs from {SCHEMA_NAME}"
+                    )
+                out[cid] = dt
+        return out
+
+    def iter_frame_batches(
+        self, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[FrameArray, Any]]:
+        """``(frames, ChannelTable)`` per batch message in file order (frames exactly in range)."""
+        from hisrig.io.mcap_can import ChannelTable
+
+        scan = self._scan
+        full = start_ns is None and end_ns is None
+        lo = None if start_ns is None else start_ns - BATCH_SPAN_MARGIN_NS
+        fch = self._frame_channels()
+        table = ChannelTable()
+        table.values = [self._table_values[i] for i in sorted(self._table_values)]
+        if full:
+            self._sequences = []
+            self._topic_counts = {}
+            self._events = []
+        for m in scan.iter_messages(start_ns=lo, end_ns=end_ns):
+            if full:
+                self._topic_counts[m.channel_id] = self._topic_counts.get(m.channel_id, 0) + 1
+            if not fch:
+                fch = self._frame_channels()
+            dt = fch.get(m.channel_id)
+            if dt is not None:
+                if full:
+                    self._sequences.append(m.sequence)
+                if len(m.data) % dt.itemsize:
+                    scan.problems.append(
+                        f"frame batch at log time {m.log_time} has a partial record"
+                    )
+                    continue
+                fr = np.frombuffer(bytes(m.data), dtype=FRAME_DTYPE)
+                if start_ns is not None or end_ns is not None:
+                    t = fr["timestamp_ns"]
+                    sel = np.ones(len(fr), dtype=bool)
+                    if start_ns is not None:
+                        sel &= t >= start_ns
+                    if end_ns is not None:
+                        sel &= t < end_ns
+                    fr = fr[sel]
+                yield fr, table
+                continue
+            ch = scan.channels.get(m.channel_id)
+            if ch is None:
+                continue
+            if ch.topic == "/can/channels":
+                try:
+                    doc = json.loads(bytes(m.data))
+                    v = ChannelTable.value_from_json(doc)
+                    i = int(doc["index"])
+                except (ValueError, KeyError, TypeError):
+                    scan.problems.append(f"bad /can/channels message at log time {m.log_time}")
+                    continue
+                self._table_values[i] = v
+                while len(table.values) <= i:
+                    table.values.append(len(table.values))
+                table.values[i] = v
+            elif full and ch.topic == "/events":
+                try:
+                    self._events.append(json.loads(bytes(m.data)))  # type: ignore[union-attr]
+                except ValueError:
+                    scan.problems.append(f"bad /events message at log time {m.log_time}")
+            elif full and ch.topic == "/hisrig/losses":
+                try:
+                    self._last_writer_losses = json.loads(bytes(m.data))
+                except ValueError:
+                    scan.problems.append(f"bad /hisrig/losses message at log time {m.log_time}")
+        if full:
+            self._full_pass = True
+        self._check_warn()
+
+    def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
+        """Frames in ``[start_ns, end_ns)``; chunks outside the window are not decompressed."""
+        parts = [fr for fr, _ in self.iter_frame_batches(start_ns, end_ns)]
+        if not parts:
+            return np.zeros(0, dtype=FRAME_DTYPE)
+        return np.concatenate(parts)
+
+    def _ensure_full(self) -> None:
+        if not self._full_pass:
+            self._frames = self.frames_between()
+
+    @property
+    def channel_names(self) -> list[Any]:
+        self._ensure_full()
+        return [self._table_values[i] for i in sorted(self._table_values)]
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        out: dict[str, dict[str, str]] = {}
+        for name, data in self._scan.metadata:
+            out.setdefault(name, {}).update(data)
+        return out
+
+    @property
+    def events(self) -> list[dict[str, Any]]:
+        self._ensure_full()
+        return sorted(self._events or [], key=lambda e: e.get("timestamp_s", 0.0))
+
+    @property
+    def attachments(self) -> dict[str, tuple[str, bytes]]:
+        return {a.name: (a.media_type, a.data) for a in self._scan.attachments}
+
+    def _embedded_dbc(self) -> bytes | None:
+        for a in self._scan.attachments:
+            if a.name.lower().endswith(".dbc"):
+                return a.data
+        return None
+
+    @property
+    def rig(self) -> RigParams | None:
+        if not self._rig_loaded:
+            self._rig_loaded = True
+            for a in self._scan.attachments:
+                if a.name == "rig.toml":
+                    from hisrig.errors import RigFileError
+                    from hisrig.io._rigtoml import rig_from_toml
+
+                    try:
+                        self._rig = rig_from_toml(a.data.decode("utf-8"))
+                    except (RigFileError, UnicodeDecodeError) as err:
+                        warnings.warn(
+                            f"{self.path}: the attached rig.toml is not a valid rig: {err}",
+                            HisrigWarning,
+                            stacklevel=2,
+                        )
+        return self._rig
+
+    def _writer_losses(self) -> dict[str, Any]:
+        self._ensure_full()
+        final = self.metadata.get("hisrig.losses")
+        if final:
+            out: dict[str, Any] = {}
+            for k, v in final.items():
+                try:
+                    out[k] = json.loads(v)
+                except ValueError:
+                    out[k] = v
+            return out
+        return dict(self._last_writer_losses or {})
+
+    def _file_damage(self) -> dict[str, Any]:
+        self._ensure_full()
+        s = self._scan
+        seq = np.asarray(self._sequences, dtype=np.int64)
+        lost_batches = 0
+        if len(seq) > 1:
+            d = np.diff(np.sort(seq))
+            lost_batches = int(np.sum(d[d > 1] - 1))
+        return {
+            "truncated": s.truncated,
+            "complete": s.complete,
+            "lost_chunks": s.lost_chunks,
+            "lost_bytes": s.lost_bytes,
+            "lost_batches": lost_batches,
+            "problems": list(s.problems),
+        }
+
+    def topics(self) -> dict[str, Any]:
+        self._ensure_full()
+        out: dict[str, Any] = {}
+        for cid, ch in sorted(self._scan.channels.items()):
+            schema = self._scan.schemas.get(ch.schema_id)
+            entry: dict[str, Any] = {
+                "messages": self._topic_counts.get(cid, 0),
+                "encoding": ch.message_encoding,
+                "schema": schema.name if schema else None,
+            }
+            if ch.topic == FRAMES_TOPIC:
+                entry["frames"] = len(self.frames)
+            out[ch.topic] = entry
+        return out
+
+
+# ============================================================================ python-can logs
+
+
+class LogRecording(Recording):
+    """A python-can log read whole with python-can's reader for its suffix."""
+
+    def __init__(
+        self, path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None
+    ) -> None:
+        super().__init__(Path(path), dbc)
+        from hisrig.io.mcap_can import read_can_log
+
+        self._all, self._table = read_can_log(self.path)
+
+    def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
+        fr = self._all
+        if start_ns is None and end_ns is None:
+            return fr
+        t = fr["timestamp_ns"]
+        sel = np.ones(len(fr), dtype=bool)
+        if start_ns is not None:
+            sel &= t >= start_ns
+        if end_ns is not None:
+            sel &= t < end_ns
+        return fr[sel]
+
+    @property
+    def channel_names(self) -> list[Any]:
+        return list(self._table.values)
+
+
+def open_recording(
+    path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None
+) -> Recording:
+    """Open a recording: MCAP (tolerant of truncation and damage) or any python-can log.
+
+    Parameters
+    ----------
+    path : path
+        ``.mcap``, or ``.blf .asc .trc .csv .log`` (optionally ``.gz``).
+    dbc : path, optional
+        CAN database for decoding (default: the attached one, else the rig's / embedded one).
+
+    Raises
+    ------
+    RecordingFormatError
+        Unknown suffix, not an MCAP file, or unreadable log.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"recording {str(p)!r} does not exist")
+    suffixes = [s.lower() for s in p.suffixes]
+    suffix = (
+        suffixes[-2]
+        if suffixes and suffixes[-1] == ".gz" and len(suffixes) > 1
+        else (suffixes[-1] if suffixes else "")
+    )
+    if suffix in MCAP_SUFFIXES:
+        return McapRecording(p, dbc=dbc)
+    if suffix in CAN_LOG_SUFFIXES:
+        return LogRecording(p, dbc=dbc)
+    raise RecordingFormatError(
+        f"recording {str(p)!r}: unknown suffix {suffix!r} "
+        "(expected .mcap, .blf, .asc, .trc, .csv, .log)"
+    )
