@@ -1,0 +1,427 @@
+"""Fixed-step integrator of the simulated rig (numba, ``cache=True``; plain Python without numba).
+
+Scheme (one step of length dt), an IMEX / symplectic-Euler scheme chosen for the stiffness
+pattern of the rig: the stiff parts are the damper valves between small compliances (time
+constants of microseconds), the rest are lightly damped oscillators (mechanics, servo, line
+segments):
+
+1. servo actuators: spool velocity with implicit damping, then spool position (clipped: flow
+   saturation), pad velocity and position;
+2. mechanics: forces from the pressures at the start of the step, velocities then positions
+   (symplectic Euler);
+3. line segments: flow with implicit steady and frequency-dependent friction (closed form per link);
+4. nodes: explicit pressure predictor from the new link and piston flows, then **backward Euler for
+   all damper valves at once** (Newton on the valve flows, SPD Jacobian ``diag(dh/dQ) + dt·B``, with
+   backtracking), then the node pressures and the exact gas law ``p V^n = const`` per accumulator;
+5. oil temperature, sensor anti-alias filters, truth outputs.
+
+The valve step is L-stable, so valve/compliance time constants far below dt relax correctly; the
+explicit parts need ω·dt < 2 for the highest segment mode (≈ 2c/Δℓ).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+try:
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without numba
+    HAVE_NUMBA = False
+
+    def njit(*_args: Any, **_kwargs: Any) -> Callable[[Any], Any]:  # type: ignore[no-redef]
+        """No-op stand-in for :func:`numba.njit`."""
+
+        def wrap(f: Any) -> Any:
+            return f
+
+        return wrap
+
+
+# ---- parameter vector indices
+P_MS, P_IS, P_M1, P_M2, P_B1, P_B2 = 0, 1, 2, 3, 4, 5
+P_KS1, P_KS2, P_CS1, P_CS2, P_KT1, P_KT2, P_CT1, P_CT2 = 6, 7, 8, 9, 10, 11, 12, 13
+P_T1, P_T2, P_FC, P_VEPS, P_LIFT = 14, 15, 16, 17, 18
+P_RIGID, P_KB, P_CB, P_MB = 19, 20, 21, 22
+P_KP, P_WSV, P_ZSV, P_VMAX, P_STROKE, P_MPAD, P_RDRIVEN = 23, 24, 25, 26, 27, 28, 29
+P_BETA, P_PBAR_ABS, P_NPOLY = 30, 31, 32
+P_FEXT, P_ARM, P_TON, P_TOFF = 33, 34, 35, 36
+P_TGT_L, P_TGT_R, P_ENABLED = 37, 38, 39
+P_CTH, P_HLOSS, P_TAMB = 40, 41, 42
+P_AA_ON, P_AA_P00, P_AA_P01, P_AA_P10, P_AA_P11, P_AA_G0, P_AA_G1 = 43, 44, 45, 46, 47, 48, 49
+P_PBAR, P_G, P_PVAP, P_VFLOOR = 50, 51, 52, 53
+N_PAR = 54
+
+# ---- mechanical / misc state indices
+S_Q, S_QD, S_QDD = 0, 4, 8  # 4 each: y_s, theta, y_1, y_2
+S_Z, S_ZD = 12, 14  # strut tops (bushing), 2 each
+S_PAD, S_PADV, S_SP, S_SPD, S_PADA = 16, 18, 20, 22, 24
+S_TEMP, S_PDISS = 26, 27
+S_FSAT, S_FLIFT, S_FCAV, S_FEND = 28, 29, 30, 31
+S_FT, S_FH, S_DS = 32, 34, 36  # tyre force, strut (HIS) force, strut extension: 2 each
+S_WORK = 38  # cumulative dissipated energy [J]
+N_STATE = 39
+
+N_CH = 16
+CH_FILTERED = np.array([1.0] * 13 + [0.0, 0.0, 1.0])
+"""Which sensor channels pass the anti-alias filter (not temperature, not the setpoint)."""
+
+
+@njit(cache=True)
+def _valve_h(q: float, k: float, qt: float, lin: float) -> tuple[float, float]:
+    if lin > 0.5:
+        return k * q, k
+    s = math.sqrt(q * q + qt * qt)
+    return k * q * s, k * (2.0 * q * q + qt * qt) / s
+
+
+@njit(cache=True)
+def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
+    """Solve a x = b in place (b <- x), Gaussian elimination with partial pivoting."""
+    for c in range(n):
+        piv = c
+        big = abs(a[c, c])
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > big:
+                big = abs(a[r, c])
+                piv = r
+        if piv != c:
+            for j in range(n):
+                tmp = a[c, j]
+                a[c, j] = a[piv, j]
+                a[piv, j] = tmp
+            tmp = b[c]
+            b[c] = b[piv]
+            b[piv] = tmp
+        d = a[c, c]
+        for r in range(c + 1, n):
+            f = a[r, c] / d
+            if f != 0.0:
+                for j in range(c, n):
+                    a[r, j] -= f * a[c, j]
+                b[r] -= f * b[c]
+    for c in range(n - 1, -1, -1):
+        s = b[c]
+        for j in range(c + 1, n):
+            s -= a[c, j] * b[j]
+        b[c] = s / a[c, c]
+
+
+@njit(cache=True)
+def run(
+    n_steps: int,
+    dt: float,
+    step0: int,
+    par: np.ndarray,
+    sm: np.ndarray,
+    p: np.ndarray,
+    vg: np.ndarray,
+    ql: np.ndarray,
+    w: np.ndarray,
+    qv: np.ndarray,
+    filt: np.ndarray,
+    out: np.ndarray,
+    node_c0: np.ndarray,
+    node_port: np.ndarray,
+    node_gas: np.ndarray,
+    port_node: np.ndarray,
+    port_g: np.ndarray,
+    port_v0: np.ndarray,
+    link_a: np.ndarray,
+    link_b: np.ndarray,
+    link_i: np.ndarray,
+    link_den: np.ndarray,
+    link_ri: np.ndarray,
+    link_r: np.ndarray,
+    fr_alpha: np.ndarray,
+    fr_beta: np.ndarray,
+    valve_a: np.ndarray,
+    valve_b: np.ndarray,
+    valve_k: np.ndarray,
+    valve_qt: np.ndarray,
+    valve_lin: np.ndarray,
+    gas_vbar: np.ndarray,
+    ch_filtered: np.ndarray,
+) -> None:
+    """Advance the state arrays by ``n_steps`` steps of ``dt`` (see the module docstring)."""
+    nn = node_c0.shape[0]
+    nl = link_a.shape[0]
+    nv = valve_a.shape[0]
+    nt = fr_alpha.shape[0]
+    cmp_ = np.zeros(nn)
+    pstar = np.zeros(nn)
+    inflow = np.zeros(nn)
+    jac = np.zeros((nv, nv))
+    bmat = np.zeros((nv, nv))
+    res = np.zeros(nv)
+    dq = np.zeros(nv)
+    qtry = np.zeros(nv)
+    ch = np.zeros(N_CH)
+    b1 = par[P_B1]
+    b2 = par[P_B2]
+    rigid = par[P_RIGID] > 0.5
+    beta = par[P_BETA]
+    pbar_abs = par[P_PBAR_ABS]
+    npoly = par[P_NPOLY]
+    for s in range(n_steps):
+        t = (step0 + s) * dt
+        # ---------------------------------------------------------------- actuators
+        for j in range(2):
+            if j == 1 and par[P_RDRIVEN] < 0.5:
+                sm[S_PAD + 1] = 0.0
+                sm[S_PADV + 1] = 0.0
+                sm[S_PADA + 1] = 0.0
+                continue
+            u = 0.0
+            if par[P_ENABLED] > 0.5:
+                u = par[P_KP] * (par[P_TGT_L + j] - sm[S_PAD + j]) / par[P_VMAX]
+                if u > 1.0:
+                    u = 1.0
+                    sm[S_FSAT] += 1.0
+                elif u < -1.0:
+                    u = -1.0
+                    sm[S_FSAT] += 1.0
+            wsv = par[P_WSV]
+            spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (
+                1.0 + 2.0 * par[P_ZSV] * wsv * dt
+            )
+            sp = sm[S_SP + j] + dt * spd
+            if sp > 1.0:
+                sp = 1.0
+                spd = 0.0
+            elif sp < -1.0:
+                sp = -1.0
+                spd = 0.0
+            sm[S_SP + j] = sp
+            sm[S_SPD + j] = spd
+            vnew = par[P_VMAX] * sp
+            pad = sm[S_PAD + j] + dt * vnew
+            if pad > par[P_STROKE]:
+                pad = par[P_STROKE]
+                vnew = 0.0
+                sm[S_FEND] += 1.0
+            elif pad < -par[P_STROKE]:
+                pad = -par[P_STROKE]
+                vnew = 0.0
+                sm[S_FEND] += 1.0
+            sm[S_PADA + j] = (vnew - sm[S_PADV + j]) / dt
+            sm[S_PADV + j] = vnew
+            sm[S_PAD + j] = pad
+        # ---------------------------------------------------------------- mechanics
+        ys = sm[S_Q]
+        th = sm[S_Q + 1]
+        vs = sm[S_QD]
+        vth = sm[S_QD + 1]
+        fbody0 = 0.0
+        fbody1 = 0.0
+        sm[S_PDISS] = 0.0
+        for i in range(2):
+            bi = b1 if i == 0 else -b2
+            yb = ys + bi * th
+            ybd = vs + bi * vth
+            yw = sm[S_Q + 2 + i]
+            ywd = sm[S_QD + 2 + i]
+            d = yb - yw
+            dd = ybd - ywd
+            dsd = dd if rigid else sm[S_ZD + i] - ywd
+            fh = 0.0
+            for k in range(2 * i, 2 * i + 2):
+                nk = port_node[k]
+                if nk >= 0:
+                    fh -= port_g[k] * p[nk]
+            ff = -par[P_FC] * math.tanh(dsd / par[P_VEPS])
+            fstrut = fh + ff
+            fspring = -par[P_KS1 + i] * d - par[P_CS1 + i] * dd
+            ft = par[P_KT1 + i] * (sm[S_PAD + i] - yw) + par[P_CT1 + i] * (sm[S_PADV + i] - ywd)
+            if par[P_LIFT] > 0.5 and ft < -par[P_T1 + i]:
+                ft = -par[P_T1 + i]
+                sm[S_FLIFT] += 1.0
+            sm[S_FT + i] = ft
+            sm[S_FH + i] = fh
+            if rigid:
+                fb = fspring + fstrut
+            else:
+                fbush = par[P_KB] * (yb - sm[S_Z + i]) + par[P_CB] * (ybd - sm[S_ZD + i])
+                fb = fspring - fbush
+                sm[S_ZD + i] += dt * (fbush + fstrut) / par[P_MB]
+            fwheel = -fspring - fstrut + ft
+            sm[S_QDD + 2 + i] = fwheel / par[P_M1 + i]
+            if i == 0:
+                fbody0 = fb
+            else:
+                fbody1 = fb
+            sm[S_PDISS] += abs(ff * dsd)
+        fext = par[P_FEXT] if (par[P_TON] <= t < par[P_TOFF]) else 0.0
+        sm[S_QDD] = (fbody0 + fbody1 + fext) / par[P_MS]
+        sm[S_QDD + 1] = (b1 * fbody0 - b2 * fbody1 + fext * par[P_ARM]) / par[P_IS]
+        for k in range(4):
+            sm[S_QD + k] += dt * sm[S_QDD + k]
+            sm[S_Q + k] += dt * sm[S_QD + k]
+        if not rigid:
+            for i in range(2):
+                sm[S_Z + i] += dt * sm[S_ZD + i]
+        # new strut extensions and rates (piston motion of this step)
+        for i in range(2):
+            bi = b1 if i == 0 else -b2
+            if rigid:
+                sm[S_DS + i] = sm[S_Q] + bi * sm[S_Q + 1] - sm[S_Q + 2 + i]
+            else:
+                sm[S_DS + i] = sm[S_Z + i] - sm[S_Q + 2 + i]
+        # ---------------------------------------------------------------- fluid
+        pdiss = sm[S_PDISS]
+        if nn > 0:
+            for n in range(nn):
+                c = node_c0[n]
+                k = node_port[n]
+                if k >= 0:
+                    vol = port_v0[k] - port_g[k] * sm[S_DS + k // 2]
+                    vol = max(vol, par[P_VFLOOR])
+                    c += vol / beta
+                g = node_gas[n]
+                if g >= 0:
+                    c = vg[g] / (npoly * (pbar_abs + p[n]))
+                cmp_[n] = c
+                inflow[n] = 0.0
+            for k in range(nl):
+                a = link_a[k]
+                b = link_b[k]
+                acc = p[a] - p[b]
+                for m in range(nt):
+                    acc += link_ri[k, m] * fr_alpha[m] * w[k, m]
+                qn = (ql[k] + dt * acc / link_i[k]) / link_den[k]
+                for m in range(nt):
+                    w[k, m] = fr_alpha[m] * w[k, m] + fr_beta[m] * qn
+                ql[k] = qn
+                inflow[a] -= qn
+                inflow[b] += qn
+                pdiss += link_r[k] * qn * qn
+            for k in range(4):
+                nk = port_node[k]
+                if nk >= 0:
+                    i = k // 2
+                    if rigid:
+                        bi = b1 if i == 0 else -b2
+                        dsd = sm[S_QD] + bi * sm[S_QD + 1] - sm[S_QD + 2 + i]
+                    else:
+                        dsd = sm[S_ZD + i] - sm[S_QD + 2 + i]
+                    inflow[nk] += port_g[k] * dsd
+            for n in range(nn):
+                pstar[n] = p[n] + dt * inflow[n] / cmp_[n]
+            if nv > 0:
+                for v in range(nv):
+                    av = valve_a[v]
+                    bv = valve_b[v]
+                    for u_ in range(nv):
+                        au = valve_a[u_]
+                        bu = valve_b[u_]
+                        x = 0.0
+                        if av == au:
+                            x += 1.0 / cmp_[av]
+                        if av == bu:
+                            x -= 1.0 / cmp_[av]
+                        if bv == au:
+                            x -= 1.0 / cmp_[bv]
+                        if bv == bu:
+                            x += 1.0 / cmp_[bv]
+                        bmat[v, u_] = dt * x
+                # Newton with backtracking on the valve flows
+                norm_old = 0.0
+                for v in range(nv):
+                    hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+                    r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
+                    for u_ in range(nv):
+                        r += bmat[v, u_] * qv[u_]
+                    res[v] = r
+                    norm_old += r * r
+                for _it in range(40):
+                    for v in range(nv):
+                        _, dh = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+                        for u_ in range(nv):
+                            jac[v, u_] = bmat[v, u_]
+                        jac[v, v] += dh
+                        dq[v] = -res[v]
+                    _solve(jac, dq, nv)
+                    lam = 1.0
+                    for _ls in range(30):
+                        norm_new = 0.0
+                        for v in range(nv):
+                            qtry[v] = qv[v] + lam * dq[v]
+                        for v in range(nv):
+                            hv, _ = _valve_h(qtry[v], valve_k[v], valve_qt[v], valve_lin[v])
+                            r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
+                            for u_ in range(nv):
+                                r += bmat[v, u_] * qtry[u_]
+                            res[v] = r
+                            norm_new += r * r
+                        if norm_new <= norm_old or lam < 1e-6:
+                            break
+                        lam *= 0.5
+                    big = 0.0
+                    scale = 0.0
+                    for v in range(nv):
+                        step = abs(qtry[v] - qv[v])
+                        big = max(big, step)
+                        scale = max(scale, abs(qtry[v]))
+                        qv[v] = qtry[v]
+                    norm_old = norm_new
+                    if big <= 1e-14 + 1e-11 * scale:
+                        break
+                for v in range(nv):
+                    av = valve_a[v]
+                    bv = valve_b[v]
+                    pstar[av] -= dt * qv[v] / cmp_[av]
+                    pstar[bv] += dt * qv[v] / cmp_[bv]
+                    hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+                    pdiss += qv[v] * hv
+                    g = node_gas[bv]
+                    if g >= 0:
+                        vg[g] -= dt * qv[v]
+                    g = node_gas[av]
+                    if g >= 0:
+                        vg[g] += dt * qv[v]
+            for n in range(nn):
+                g = node_gas[n]
+                if g >= 0:
+                    p[n] = pbar_abs * ((gas_vbar[g] / vg[g]) ** npoly - 1.0)
+                else:
+                    p[n] = pstar[n]
+                    if par[P_PBAR] + p[n] < par[P_PVAP]:
+                        sm[S_FCAV] += 1.0
+        # ---------------------------------------------------------------- heat
+        sm[S_WORK] += dt * pdiss
+        sm[S_TEMP] += dt * (pdiss - par[P_HLOSS] * (sm[S_TEMP] - par[P_TAMB])) / par[P_CTH]
+        # ---------------------------------------------------------------- outputs
+        aa = par[P_AA_ON] > 0.5
+        if aa or s == n_steps - 1:
+            ch[0] = sm[S_PAD]
+            ch[1] = sm[S_PAD + 1]
+            ch[2] = par[P_T1] + sm[S_FT] + par[P_MPAD] * (par[P_G] + sm[S_PADA])
+            ch[3] = sm[S_Q] + b1 * sm[S_Q + 1]
+            ch[4] = sm[S_Q] - b2 * sm[S_Q + 1]
+            ch[5] = sm[S_QDD] + b1 * sm[S_QDD + 1]
+            ch[6] = sm[S_QDD] - b2 * sm[S_QDD + 1]
+            ch[7] = sm[S_Q + 2]
+            ch[8] = sm[S_Q + 3]
+            for k in range(4):
+                nk = port_node[k]
+                ch[9 + k] = par[P_PBAR] + p[nk] if nk >= 0 else 0.0
+            ch[13] = sm[S_TEMP]
+            ch[14] = par[P_TGT_L]
+            ch[15] = sm[S_PAD]
+            for c in range(N_CH):
+                out[c] = ch[c]
+            if aa:
+                for c in range(N_CH):
+                    if ch_filtered[c] > 0.5:
+                        x0 = filt[c, 0]
+                        x1 = filt[c, 1]
+                        filt[c, 0] = par[P_AA_P00] * x0 + par[P_AA_P01] * x1 + par[P_AA_G0] * ch[c]
+                        filt[c, 1] = par[P_AA_P10] * x0 + par[P_AA_P11] * x1 + par[P_AA_G1] * ch[c]
+                    else:
+                        filt[c, 0] = ch[c]
+                        filt[c, 1] = 0.0

@@ -1,0 +1,411 @@
+"""Nonlinear damper-valve law, its equivalent linearisation, and the harmonic-balance rig.
+
+The simulated damper valves follow a turbulent orifice law with a laminar region near zero flow::
+
+    Δp(Q) = K · Q · sqrt(Q² + Q_t²)
+
+- for |Q| ≪ Q_t it is laminar, Δp ≈ (K Q_t) Q;
+- for |Q| ≫ Q_t it is the turbulent orifice Δp ≈ K Q|Q| (impedance-model.md §5.6).
+
+**Calibration.** The rig file gives one *linear* loss coefficient R per valve group.  The simulator
+reads it as the valve's equivalent linear coefficient at the reference flow amplitude
+``Q_ref = simulator.valve_reference_flow``: K is chosen so that ``R_eq(Q_ref) = R`` exactly.  The
+impedance model and the simulator therefore agree for sinusoidal valve flows of amplitude Q_ref,
+and the simulator is stiffer-damped above it and softer-damped below it.
+
+**Equivalent linearisation.** For a sinusoidal flow of amplitude Q̂ the first-harmonic describing
+function (equal energy dissipated per cycle) is::
+
+    R_eq(Q̂) = (4 / (π Q̂)) ∫₀^{π/2} Δp(Q̂ sin φ) sin φ dφ
+
+evaluated here by Gauss-Legendre quadrature (numerically exact: the integrand is smooth); it tends
+to 8 K Q̂/(3π) for Q_t → 0 and to K·Q_t for Q̂ → 0.  For Gaussian random flow of RMS σ the
+statistical linearisation is ``E[Q Δp(Q)] / σ²`` (Gauss-Hermite quadrature).
+
+:func:`equivalent_linear_rig` iterates the linear impedance model (harmonic balance): valve flow
+amplitudes from :func:`hisrig.model.frequency_response` → R_eq per valve → the rig with those
+effective coefficients → repeat until the coefficients settle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from hisrig._typing import FloatArray
+from hisrig.errors import ModelError
+from hisrig.model.params import RigParams
+from hisrig.sim.config import SimulatorConfig, simulator_config
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(96)
+_PHI = (_GL_X + 1.0) * (math.pi / 4.0)  # nodes on [0, pi/2]
+_PHI_W = _GL_W * (math.pi / 4.0)
+_SIN_PHI = np.sin(_PHI)
+_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(80)  # probabilists' Hermite: weight exp(-x^2/2)
+_GH_W = _GH_W / math.sqrt(2.0 * math.pi)
+
+TURBULENT_FACTOR = 8.0 / (3.0 * math.pi)
+"""R_eq / (K Q̂) of the pure turbulent law ``K Q|Q|`` (≈ 0.849)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ValveLaw:
+    """A damper valve ``Δp = K·Q·sqrt(Q² + Q_t²)`` (or linear ``Δp = R·Q`` when ``linear``).
+
+    Attributes
+    ----------
+    k : float
+        Quadratic coefficient K [Pa s²/m⁶] (for ``linear``: the linear coefficient R [Pa s/m³]).
+    q_t : float
+        Laminar transition flow Q_t [m³/s] (unused for ``linear``).
+    linear : bool
+        True for the linear law.
+    """
+
+    k: float
+    q_t: float
+    linear: bool = False
+
+    @classmethod
+    def from_linear(
+        cls,
+        r: float,
+        *,
+        q_ref: float,
+        q_t: float,
+        law: Literal["quadratic", "linear"] = "quadratic",
+    ) -> ValveLaw:
+        """The valve whose describing function at amplitude ``q_ref`` equals ``r``.
+
+        Parameters
+        ----------
+        r : float
+            Linear loss coefficient [Pa s/m³] (>= 0; 0 is an open passage).
+        q_ref : float
+            Reference flow amplitude [m³/s].
+        q_t : float
+            Laminar transition flow [m³/s].
+        law : {"quadratic", "linear"}
+            ``linear`` returns ``Δp = r·Q``.
+        """
+        if not r >= 0:
+            raise ValueError(f"{r=} must be >= 0")
+        if not (q_ref > 0 and q_t > 0):
+            raise ValueError(f"{q_ref=} and {q_t=} must be > 0")
+        if law == "linear":
+            return cls(k=float(r), q_t=float(q_t), linear=True)
+        unit = cls(k=1.0, q_t=float(q_t))
+        return cls(k=float(r) / float(unit.equivalent_resistance(q_ref)), q_t=float(q_t))
+
+    def pressure_drop(self, q: FloatArray | float) -> FloatArray:
+        """Δp [Pa] for the flow ``q`` [m³/s] (same shape)."""
+        q = np.asarray(q, dtype=float)
+        if self.linear:
+            return self.k * q
+        return self.k * q * np.sqrt(q * q + self.q_t * self.q_t)
+
+    def equivalent_resistance(self, q_amplitude: FloatArray | float) -> FloatArray:
+        """First-harmonic equivalent linear coefficient R_eq(Q̂) [Pa s/m³] for sinusoidal flow.
+
+        Parameters
+        ----------
+        q_amplitude : float or array
+            Flow amplitude Q̂ >= 0 [m³/s].
+
+        Returns
+        -------
+        ndarray
+            R_eq, same shape; ``K·Q_t`` at Q̂ = 0, → 8KQ̂/(3π) for Q̂ ≫ Q_t.
+        """
+        qa = np.abs(np.asarray(q_amplitude, dtype=float))
+        if self.linear:
+            return np.full_like(qa, self.k)
+        q = qa[..., None] * _SIN_PHI
+        integrand = self.k * q * q * np.sqrt(q * q + self.q_t**2)  # Δp(q)·q, q = Q̂ sin φ
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = (4.0 / math.pi) * (integrand @ _PHI_W) / np.where(qa > 0, qa * qa, 1.0)
+        return np.where(qa > 0, r, self.k * self.q_t)
+
+    def random_equivalent_resistance(self, q_rms: FloatArray | float) -> FloatArray:
+        """Statistical linearisation ``E[Q Δp(Q)] / σ²`` for zero-mean Gaussian flow of RMS σ."""
+        s = np.abs(np.asarray(q_rms, dtype=float))
+        if self.linear:
+            return np.full_like(s, self.k)
+        q = s[..., None] * _GH_X
+        num = (q * self.pressure_drop(q)) @ _GH_W
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = num / np.where(s > 0, s * s, 1.0)
+        return np.where(s > 0, r, self.k * self.q_t)
+
+
+def valve_laws(rig: RigParams, config: SimulatorConfig | None = None) -> tuple[ValveLaw, ValveLaw]:
+    """The simulator's (cylinder, accumulator) valve laws for ``rig``."""
+    cfg = config or simulator_config(rig)
+    v = rig.hydraulics.valves
+    mk = ValveLaw.from_linear
+    kw = {"q_ref": cfg.valve_reference_flow, "q_t": cfg.valve_laminar_flow, "law": cfg.valve_law}
+    return mk(v.cylinder, **kw), mk(v.accumulator, **kw)  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- harmonic balance
+
+
+@dataclass(frozen=True, slots=True)
+class SineExcitation:
+    """Sinusoidal pad motion of one frequency.
+
+    Attributes
+    ----------
+    amplitude : float
+        Pad displacement amplitude [m].
+    f_hz : float
+        Frequency [Hz].
+    pads : {"left", "bounce", "roll"}
+        ``left``: left pad only (the rig's forced tests); ``bounce``: both pads in phase;
+        ``roll``: left up while right down.
+    """
+
+    amplitude: float
+    f_hz: float
+    pads: Literal["left", "bounce", "roll"] = "left"
+
+
+@dataclass(frozen=True, slots=True)
+class RandomExcitation:
+    """Band-limited Gaussian pad motion with a flat displacement PSD.
+
+    Attributes
+    ----------
+    rms : float
+        RMS pad displacement [m] over the band.
+    f_min_hz, f_max_hz : float
+        Band [Hz].
+    pads : {"left", "bounce", "roll"}
+        As in :class:`SineExcitation`.
+    """
+
+    rms: float
+    f_min_hz: float
+    f_max_hz: float
+    pads: Literal["left", "bounce", "roll"] = "left"
+
+
+Excitation = SineExcitation | RandomExcitation
+
+CYLINDER_VALVES = ("left_top", "left_bottom", "right_top", "right_bottom")
+ACCUMULATOR_VALVES = ("accumulator_a", "accumulator_b")
+
+
+@dataclass(frozen=True, slots=True)
+class EquivalentLinearRig:
+    """Result of :func:`equivalent_linear_rig`.
+
+    Attributes
+    ----------
+    rig : RigParams
+        The rig with the effective coefficients ``hydraulics.valves.cylinder`` / ``.accumulator``
+        (and, with seal friction, an equivalent ``vehicle.spring_damping``).
+    cylinder, accumulator : float
+        The effective group coefficients [Pa s/m³] (energy-weighted over the valves of a group).
+    r_eq : Mapping[str, float]
+        R_eq per valve [Pa s/m³] (keys ``left_top`` ... ``accumulator_b``).
+    q_amplitude : Mapping[str, float]
+        Flow amplitude (sine) or RMS (random) per valve [m³/s].
+    seal_damping : tuple[float, float]
+        Equivalent viscous damping of the seal friction added per strut [N s/m].
+    iterations : int
+    converged : bool
+    """
+
+    rig: RigParams
+    cylinder: float
+    accumulator: float
+    r_eq: Mapping[str, float]
+    q_amplitude: Mapping[str, float]
+    seal_damping: tuple[float, float]
+    iterations: int
+    converged: bool
+
+
+def _pad_vector(pads: str) -> tuple[float, float]:
+    table = {"left": (1.0, 0.0), "bounce": (1.0, 1.0), "roll": (1.0, -1.0)}
+    if pads not in table:
+        raise ValueError(f"{pads=} must be one of {', '.join(table)}")
+    return table[pads]
+
+
+def equivalent_linear_rig(
+    rig: RigParams,
+    excitation: SineExcitation | RandomExcitation,
+    *,
+    tol: float = 1e-4,
+    max_iter: int = 50,
+    n_band: int = 200,
+) -> EquivalentLinearRig:
+    """Harmonic balance: the linear rig whose valve coefficients equal the simulator's R_eq.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The rig (its valve coefficients are the simulator's nominal R at ``valve_reference_flow``).
+    excitation : SineExcitation or RandomExcitation
+        Pad motion.  A sine uses first-harmonic describing functions at its frequency; a random
+        input uses Gaussian statistical linearisation with the flow RMS over the band.
+    tol : float
+        Relative change of the coefficients at which the iteration stops.
+    max_iter : int
+        Iteration limit.
+    n_band : int
+        Frequencies over the band of a random excitation.
+
+    Returns
+    -------
+    EquivalentLinearRig
+
+    Notes
+    -----
+    The rig file has one coefficient per valve group, so the four cylinder valves (and the two
+    accumulator valves) are combined with energy weights, ``R = Σ R_i Q̂_i² / Σ Q̂_i²``, which keeps
+    the total dissipated power of the group.  Seal friction F_c (``simulator.seal_friction``) is
+    added as the describing-function viscous damping ``4 F_c / (π ω X̂)`` (sine) or
+    ``sqrt(2/π) F_c / σ_v`` (random) of each strut to ``vehicle.spring_damping``.
+    """
+    from hisrig.model import frequency_response
+
+    cfg = simulator_config(rig)
+    law_c, law_a = valve_laws(rig, cfg)
+    if rig.hydraulics.arrangement == "none" and cfg.seal_friction == 0:
+        return EquivalentLinearRig(
+            rig,
+            rig.hydraulics.valves.cylinder,
+            rig.hydraulics.valves.accumulator,
+            {},
+            {},
+            (0.0, 0.0),
+            0,
+            True,
+        )
+    left, right = _pad_vector(excitation.pads)
+    if isinstance(excitation, SineExcitation):
+        if not (excitation.amplitude > 0 and excitation.f_hz > 0):
+            raise ValueError(f"{excitation=}: amplitude and f_hz must be > 0")
+        f = np.array([float(excitation.f_hz)])
+        weights = np.array([excitation.amplitude])  # amplitude per frequency
+        sine = True
+    else:
+        if not (excitation.rms > 0 and 0 < excitation.f_min_hz < excitation.f_max_hz):
+            raise ValueError(f"{excitation=}: need rms > 0 and 0 < f_min_hz < f_max_hz")
+        f = np.linspace(excitation.f_min_hz, excitation.f_max_hz, n_band)
+        df = f[1] - f[0]
+        psd = excitation.rms**2 / (excitation.f_max_hz - excitation.f_min_hz)
+        weights = np.sqrt(psd * df) * np.ones_like(f)  # RMS per band line
+        sine = False
+    names = [f"flow_valve_{n}" for n in CYLINDER_VALVES + ACCUMULATOR_VALVES]
+    hydraulic = rig.hydraulics.arrangement != "none"
+    outputs = ([*names] if hydraulic else []) + ["susp_defl_left", "susp_defl_right"]
+    r_c, r_a = rig.hydraulics.valves.cylinder, rig.hydraulics.valves.accumulator
+    c_seal = (0.0, 0.0)
+    base_damping = rig.vehicle.spring_damping
+    current = rig
+    converged = False
+    r_eq: dict[str, float] = {}
+    q_amp: dict[str, float] = {}
+    it = 0
+    for it in range(1, max_iter + 1):
+        fr = frequency_response(current, f, outputs=outputs)
+
+        def amp(name: str, fr: object = fr) -> float:
+            h = fr.get(name, "road_left") * left + fr.get(name, "road_right") * right  # type: ignore[attr-defined]
+            mag = np.abs(h) * weights
+            if sine:
+                return float(mag[0])
+            return float(np.sqrt(np.sum(mag**2)))  # RMS
+
+        new_c, new_a = r_c, r_a
+        if hydraulic:
+            for name in CYLINDER_VALVES + ACCUMULATOR_VALVES:
+                q = amp(f"flow_valve_{name}")
+                law = law_a if name.startswith("accumulator") else law_c
+                fn = law.equivalent_resistance if sine else law.random_equivalent_resistance
+                q_amp[name] = q
+                r_eq[name] = float(fn(q))
+            new_c = _energy_mean(
+                [r_eq[n] for n in CYLINDER_VALVES],
+                [q_amp[n] for n in CYLINDER_VALVES],
+                rig.hydraulics.valves.cylinder,
+                law_c,
+            )
+            new_a = _energy_mean(
+                [r_eq[n] for n in ACCUMULATOR_VALVES],
+                [q_amp[n] for n in ACCUMULATOR_VALVES],
+                rig.hydraulics.valves.accumulator,
+                law_a,
+            )
+        new_seal = c_seal
+        if cfg.seal_friction > 0:
+            seal = []
+            for side in ("left", "right"):
+                x = amp(f"susp_defl_{side}")
+                if sine:
+                    w = 2 * math.pi * float(f[0])
+                    seal.append(
+                        4.0 * cfg.seal_friction / (math.pi * max(w * x, cfg.seal_friction_velocity))
+                    )
+                else:
+                    h = (
+                        fr.get(f"susp_defl_{side}", "road_left") * left
+                        + fr.get(f"susp_defl_{side}", "road_right") * right
+                    )
+                    sv = float(np.sqrt(np.sum((np.abs(h) * weights * 2 * math.pi * f) ** 2)))
+                    seal.append(
+                        math.sqrt(2.0 / math.pi)
+                        * cfg.seal_friction
+                        / max(sv, cfg.seal_friction_velocity)
+                    )
+            new_seal = (seal[0], seal[1])
+        change = max(
+            abs(math.log(max(new_c, 1e-300) / max(r_c, 1e-300))) if r_c > 0 else 0.0,
+            abs(math.log(max(new_a, 1e-300) / max(r_a, 1e-300))) if r_a > 0 else 0.0,
+            max(
+                abs(a - b) / (abs(a) + abs(b) + 1.0) for a, b in zip(new_seal, c_seal, strict=True)
+            ),
+        )
+        # geometric relaxation keeps the fixed-point iteration from oscillating
+        r_c = math.sqrt(r_c * new_c) if r_c > 0 and new_c > 0 else new_c
+        r_a = math.sqrt(r_a * new_a) if r_a > 0 and new_a > 0 else new_a
+        c_seal = tuple(
+            0.5 * (a + b) if it > 1 else b
+            for a, b in zip(
+                c_seal,
+                new_seal,  # type: ignore[assignment]
+                strict=True,
+            )
+        )
+        values: dict[str, object] = {
+            "vehicle.spring_damping": [base_damping[0] + c_seal[0], base_damping[1] + c_seal[1]],
+        }
+        if hydraulic:
+            values["hydraulics.valves.cylinder"] = r_c
+            values["hydraulics.valves.accumulator"] = r_a
+        current = rig.with_values(values)
+        if change < tol:
+            converged = True
+            break
+    if not math.isfinite(r_c) or not math.isfinite(r_a):
+        raise ModelError(f"harmonic balance diverged for {excitation=}")
+    return EquivalentLinearRig(
+        current, r_c, r_a, r_eq, q_amp, (c_seal[0], c_seal[1]), it, converged
+    )
+
+
+def _energy_mean(r: list[float], q: list[float], nominal: float, law: ValveLaw) -> float:
+    w = np.square(q)
+    if nominal == 0:
+        return 0.0
+    if float(np.sum(w)) <= 0:
+        return float(law.equivalent_resistance(0.0))
+    return float(np.sum(np.asarray(r) * w) / np.sum(w))
