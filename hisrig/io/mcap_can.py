@@ -456,6 +456,16 @@ class McapCanWriter(MessageWriter):
         else:
             self._dropped_queue += 1
 
+    def write(self, msg: can.Message, *, direction: int | None = None) -> None:
+        """Queue a frame for offline conversion: waits for room instead of dropping."""
+        if self._stopping:
+            raise RecordingError("write() after stop()")
+        while len(self._q) >= self._qmax:
+            if self._error is not None:
+                raise RecordingError(f"recording failed: {self._error}") from self._error
+            time.sleep(0.001)
+        self._q.append((msg, direction))
+
     def on_error(self, exc: Exception) -> None:
         """A Notifier error: recorded as an event (the recording continues)."""
         self.add_event("notifier_error", time.time(), error=f"{type(exc).__name__}: {exc}")

@@ -1,0 +1,45 @@
+"""``hisrig recover FILE.mcap --out FILE.mcap``: salvage a truncated or damaged recording."""
+
+from __future__ import annotations
+
+import argparse
+
+from hisrig.cli._common import add_json_argument, print_json
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``recover``."""
+    p = subparsers.add_parser(
+        "recover",
+        help="salvage a truncated or damaged MCAP recording",
+        description="Copy every intact record (schemas, channels, metadata, attachments and the "
+        "messages of every complete chunk) of a truncated or damaged MCAP file into a new, valid, "
+        "indexed MCAP file.",
+    )
+    p.add_argument("file", help="damaged .mcap")
+    p.add_argument("--out", required=True, help="output .mcap (must differ from FILE)")
+    add_json_argument(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from hisrig.io import recover_mcap
+
+    rep = recover_mcap(args.file, args.out)
+    doc = {
+        "out": args.out,
+        "messages": rep.messages,
+        "lost_chunks": rep.chunks_lost,
+        "lost_bytes": rep.lost_bytes,
+        "was_complete": rep.was_complete,
+        "problems": list(rep.problems),
+    }
+    if args.json:
+        print_json(doc)
+        return 0
+    state = "was intact" if rep.was_complete and not rep.problems else "was damaged"
+    print(f"{args.file} {state}: wrote {rep.messages} messages to {args.out}")
+    print(f"lost: {rep.chunks_lost} chunk(s), {rep.lost_bytes} bytes")
+    for p in rep.problems:
+        print(f"  {p}")
+    return 0

@@ -1,0 +1,79 @@
+"""``hisrig replay FILE -i IFACE -c CHANNEL [--speed X]``: play a recording onto a bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hisrig.cli._common import add_json_argument, print_json
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``replay``."""
+    p = subparsers.add_parser(
+        "replay",
+        help="play a recording (MCAP or any python-can log) onto a CAN bus",
+        description="Send the frames of a recording onto any python-can interface with their "
+        "original timing, a speed factor, or as fast as possible (--speed 0).",
+    )
+    p.add_argument("file", help="recording (.mcap .blf .asc .trc .csv .log)")
+    p.add_argument("-i", "--interface", required=True, help="python-can interface, e.g. virtual")
+    p.add_argument("-c", "--channel", required=True, help="python-can channel")
+    p.add_argument("-b", "--bitrate", type=int, default=None, help="bit rate [bit/s]")
+    p.add_argument("--fd", action="store_true", help="open the bus in CAN FD mode")
+    p.add_argument(
+        "--bus-kwargs",
+        default=None,
+        metavar="JSON",
+        help="extra bus keyword arguments as JSON, e.g. '{\"receive_own_messages\": true}'",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="speed factor (1 = original timing, 2 = twice as fast, 0 = as fast as possible)",
+    )
+    p.add_argument("--rx-only", action="store_true", help="skip frames the recorder had sent (tx)")
+    p.add_argument("--loop", type=int, default=1, help="play the recording this many times")
+    add_json_argument(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import can
+    from can.cli import create_bus_from_namespace
+
+    from hisrig.drivers.recorded import replay_to_bus
+
+    if args.speed < 0:
+        raise ValueError(f"--speed {args.speed}: must be >= 0")
+    ns = argparse.Namespace(channel=args.channel, interface=args.interface)
+    if args.bitrate is not None:
+        ns.bitrate = args.bitrate
+    if args.fd:
+        ns.fd = True
+    if args.bus_kwargs:
+        try:
+            ns.bus_kwargs = dict(json.loads(args.bus_kwargs))
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"--bus-kwargs {args.bus_kwargs!r}: not a JSON object: {err}") from err
+    try:
+        bus = create_bus_from_namespace(ns)
+    except argparse.ArgumentError as err:
+        raise ValueError(
+            f"cannot open -i {args.interface} -c {args.channel}: {err.__cause__}"
+        ) from err
+    try:
+        rep = replay_to_bus(args.file, bus, speed=args.speed, rx_only=args.rx_only, loops=args.loop)
+    except can.CanError as err:
+        raise ValueError(f"sending to -i {args.interface} -c {args.channel} failed: {err}") from err
+    finally:
+        bus.shutdown()
+    if args.json:
+        print_json(rep)
+        return 0
+    print(
+        f"sent {rep['sent']} frames in {rep['wall_s']:.3f} s "
+        f"(skipped {rep['skipped']}, failed {rep['failed']})"
+    )
+    return 0

@@ -1,0 +1,186 @@
+"""Replay of recordings: :class:`RecordedBus` (``can.Bus(interface="hisrig_replay")``) and
+:func:`replay_to_bus` (``hisrig replay``).
+
+Pacing anchors the recording's first timestamp to ``time.perf_counter()`` once and schedules every
+frame at ``t0 + (t - t_first) / speed``, so timing does not drift over long replays (the jitter of
+a single frame is the OS scheduler's).  ``speed=0`` replays as fast as possible.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+
+from hisrig.errors import DriverInitializationError
+
+
+def _recorded_messages(path: Path, *, rx_only: bool, loops: int | None) -> Iterator[can.Message]:
+    from hisrig.io.convert import iter_messages
+
+    k = 0
+    while loops is None or k < loops:
+        n = 0
+        for m in iter_messages(path):
+            if rx_only and not m.is_rx:
+                continue
+            n += 1
+            yield m
+        if n == 0:
+            return
+        k += 1
+
+
+class RecordedBus(can.BusABC):
+    """A python-can bus that receives the frames of a recording (MCAP or any python-can log).
+
+    Parameters
+    ----------
+    channel : path
+        The recording.
+    speed : float
+        Replay speed factor (1 = original timing); 0 = as fast as possible.
+    loop : bool
+        Start again at the end (timestamps keep increasing across loops).
+    preserve_timestamps : bool
+        Keep the recorded timestamps (default) or stamp frames with ``time.time()`` on receipt.
+    rx_only : bool
+        Skip frames the recorder had sent itself (tx).
+    """
+
+    def __init__(
+        self,
+        channel: Any = None,
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        preserve_timestamps: bool = True,
+        rx_only: bool = False,
+        can_filters: Any = None,
+        **kwargs: Any,
+    ) -> None:
+        if channel is None:
+            raise DriverInitializationError("hisrig_replay: channel must be the recording's path")
+        path = Path(os.fspath(channel))
+        if not path.exists():
+            raise DriverInitializationError(
+                f"hisrig_replay: recording {str(path)!r} does not exist"
+            )
+        if speed < 0:
+            raise ValueError(f"{speed=}: must be >= 0")
+        self.path = path
+        self.speed = float(speed)
+        self.preserve_timestamps = preserve_timestamps
+        self.channel_info = f"hisrig replay of {path.name}"
+        self._it = _recorded_messages(path, rx_only=rx_only, loops=None if loop else 1)
+        self._pending: can.Message | None = None
+        self._t_wall0: float | None = None
+        self._t_rec0: float | None = None
+        self._loop_offset = 0.0
+        self._last_ts = 0.0
+        self._first_ts: float | None = None
+        self.exhausted = False
+        self.sent: list[can.Message] = []
+        super().__init__(channel=str(path), can_filters=can_filters, **kwargs)
+
+    def _next(self) -> can.Message | None:
+        if self._pending is None and not self.exhausted:
+            m = next(self._it, None)
+            if m is None:
+                self.exhausted = True
+                return None
+            if self._first_ts is None:
+                self._first_ts = m.timestamp
+            if m.timestamp + self._loop_offset < self._last_ts and m.timestamp == self._first_ts:
+                # a new loop: continue the time line
+                self._loop_offset = self._last_ts - m.timestamp + 1e-3
+            m.timestamp += self._loop_offset
+            self._pending = m
+        return self._pending
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        m = self._next()
+        if m is None:
+            time.sleep(0.1 if timeout is None else max(0.0, min(timeout, 0.1)))
+            return None, False
+        if self.speed > 0:
+            now = time.perf_counter()
+            if self._t_wall0 is None or self._t_rec0 is None:
+                self._t_wall0, self._t_rec0 = now, m.timestamp
+            due = self._t_wall0 + (m.timestamp - self._t_rec0) / self.speed
+            wait = due - now
+            if timeout is not None and wait > timeout:
+                time.sleep(max(timeout, 0.0))
+                return None, False
+            if wait > 0:
+                time.sleep(wait)
+        self._pending = None
+        self._last_ts = m.timestamp
+        if not self.preserve_timestamps:
+            m.timestamp = time.time()
+        return m, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Frames sent to a replay bus are kept in :attr:`sent` (nothing else listens)."""
+        self.sent.append(msg)
+
+    def shutdown(self) -> None:
+        """Stop the replay."""
+        self.exhausted = True
+        super().shutdown()
+
+
+def replay_to_bus(
+    path: str | os.PathLike[str],
+    bus: can.BusABC,
+    *,
+    speed: float = 1.0,
+    rx_only: bool = False,
+    loops: int = 1,
+) -> dict[str, Any]:
+    """Send the frames of a recording onto ``bus`` with their original timing / ``speed``.
+
+    Error frames are skipped (they cannot be sent); a frame the bus refuses is counted in
+    ``failed``.  Returns ``{"sent", "skipped", "failed", "wall_s", "recorded_s"}``.
+    """
+    if speed < 0:
+        raise ValueError(f"{speed=}: must be >= 0")
+    if loops < 1:
+        raise ValueError(f"{loops=}: must be >= 1")
+    from hisrig.io.convert import iter_messages
+
+    sent = skipped = failed = 0
+    t_start = time.perf_counter()
+    first = last = None
+    for _ in range(loops):
+        t_wall0: float | None = None
+        t_rec0: float | None = None
+        for m in iter_messages(path):
+            if m.is_error_frame or (rx_only and not m.is_rx):
+                skipped += 1
+                continue
+            if speed > 0:
+                now = time.perf_counter()
+                if t_wall0 is None or t_rec0 is None:
+                    t_wall0, t_rec0 = now, m.timestamp
+                wait = t_wall0 + (m.timestamp - t_rec0) / speed - now
+                if wait > 1e-4:
+                    time.sleep(wait)
+            first = m.timestamp if first is None else first
+            last = m.timestamp
+            try:
+                bus.send(m)
+                sent += 1
+            except can.CanOperationError:
+                failed += 1
+    return {
+        "sent": sent,
+        "skipped": skipped,
+        "failed": failed,
+        "wall_s": time.perf_counter() - t_start,
+        "recorded_s": (last - first) if first is not None and last is not None else 0.0,
+    }

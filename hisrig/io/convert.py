@@ -1,0 +1,91 @@
+"""Conversion between MCAP recordings and python-can's log formats (by suffix)."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from hisrig.errors import HisrigWarning, RecordingFormatError
+from hisrig.io.recording import CAN_LOG_SUFFIXES, MCAP_SUFFIXES
+
+
+def _suffix(path: Path) -> str:
+    s = [x.lower() for x in path.suffixes]
+    if len(s) > 1 and s[-1] == ".gz":
+        return s[-2]
+    return s[-1] if s else ""
+
+
+def iter_messages(path: str | os.PathLike[str]) -> Iterator[Any]:
+    """python-can messages of any recording in file order (MCAP read damage-tolerantly)."""
+    import can
+
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix in MCAP_SUFFIXES:
+        from hisrig.io.mcap_can import McapCanReader
+
+        yield from McapCanReader(p)
+    elif suffix in CAN_LOG_SUFFIXES:
+        with can.LogReader(str(p)) as reader:
+            yield from reader
+    else:
+        raise RecordingFormatError(f"{str(p)!r}: unknown recording suffix {suffix!r}")
+
+
+def convert(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    *,
+    rig: Any = None,
+    dbc: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Convert ``src`` to ``dst`` by suffix; returns ``{"frames", "warnings", ...}``.
+
+    MCAP output carries the frames losslessly (plus ``rig``/``dbc`` attachments when given);
+    python-can formats keep what they can hold (e.g. ASC/TRC round timestamps).
+    """
+    import can
+
+    from hisrig.io.mcap_can import McapCanWriter
+
+    s, d = Path(src), Path(dst)
+    if not s.exists():
+        raise FileNotFoundError(f"input {str(s)!r} does not exist")
+    if s.resolve() == d.resolve():
+        raise ValueError(f"output {str(d)!r} must differ from the input")
+    if _suffix(d) not in MCAP_SUFFIXES + CAN_LOG_SUFFIXES:
+        raise ValueError(
+            f"output {str(d)!r}: unknown suffix (expected .mcap .blf .asc .trc .csv .log)"
+        )
+    rig_params = None
+    if rig is not None:
+        from hisrig.model.params import RigParams, load_rig
+
+        rig_params = rig if isinstance(rig, RigParams) else load_rig(rig)
+    n = 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", HisrigWarning)
+        if _suffix(d) in MCAP_SUFFIXES:
+            w = McapCanWriter(
+                d, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}}
+            )
+            try:
+                for m in iter_messages(s):
+                    w.write(m)
+                    n += 1
+            finally:
+                w.stop()
+        else:
+            with can.Logger(str(d)) as logger:
+                for m in iter_messages(s):
+                    logger.on_message_received(m)
+                    n += 1
+    msgs = [str(c.message) for c in caught if issubclass(c.category, HisrigWarning)]
+    for c in caught:
+        if not issubclass(c.category, HisrigWarning):
+            warnings.warn_explicit(c.message, c.category, c.filename, c.lineno)
+    return {"input": str(s), "output": str(d), "frames": n, "warnings": msgs}
