@@ -71,7 +71,7 @@ _FIELDS: Final[tuple[tuple[str, str, int, str], ...]] = (
     ("timestamp_ns", "<i8", 0, "receive time [ns], same clock as the MCAP log_time"),
     ("arbitration_id", "<u4", 8, "11-bit or 29-bit CAN identifier"),
     ("flags", "<u2", 12, "bit field, see flag_bits"),
-    ("dlc", "u1", 14, "python-can Message.dlc: data length in bytes"),
+    ("dlc", "u1", 14, "python-can Message.dlc: data length in bytes (as logged, 0..255)"),
     ("length", "u1", 15, "number of valid bytes in data (0..64)"),
     ("channel", "u1", 16, "bus channel index; names in /can/channels and metadata hisrig.channels"),
     ("direction", "u1", 17, "0 = received (rx), 1 = sent by the recorder (tx)"),

@@ -201,9 +201,9 @@ def messages_to_frames(
     flags |= np.array(cols[7], dtype=np.uint16) * FLAG_ESI
     out["flags"] = flags
     dlc = np.array(cols[8], dtype=np.int64)
-    if dlc.min() < 0 or dlc.max() > 64:
-        bad = int(np.flatnonzero((dlc < 0) | (dlc > 64))[0])
-        raise ValueError(f"dlc={int(dlc[bad])}: outside 0..64")
+    if dlc.min() < 0 or dlc.max() > 255:  # stored as given (logs carry odd DLCs on error frames)
+        bad = int(np.flatnonzero((dlc < 0) | (dlc > 255))[0])
+        raise ValueError(f"dlc={int(dlc[bad])}: outside 0..255")
     out["dlc"] = dlc
     chans = cols[9]
     first = chans[0]

@@ -1,0 +1,133 @@
+"""Write/read round trips through every format, and the python-can reference logs."""
+
+from __future__ import annotations
+
+import gzip
+import warnings
+
+import can
+import numpy as np
+import pytest
+
+from hisrig.io import open_recording
+from hisrig.io.convert import convert, iter_messages
+from hisrig.io.mcap_can import McapCanWriter
+
+FORMATS = [".mcap", ".blf", ".asc", ".trc", ".csv", ".log"]
+
+
+def _mixed_messages() -> list[can.Message]:
+    t0 = 1_700_000_000.0
+    out = []
+    for k in range(300):
+        out.append(
+            can.Message(
+                timestamp=t0 + k * 1e-3,
+                arbitration_id=0x100 + k % 5,
+                data=bytes([(k + i) % 256 for i in range(k % 9)]),
+                channel=0,
+            )
+        )
+    out.append(
+        can.Message(
+            timestamp=t0 + 0.5,
+            arbitration_id=0x1ABCDE,
+            is_extended_id=True,
+            data=b"\x01\x02",
+            channel=0,
+        )
+    )
+    return out
+
+
+@pytest.mark.parametrize("suffix", FORMATS)
+def test_write_read_every_format(tmp_path, suffix, same):
+    """python-can's writer for the suffix (ours for .mcap via the entry point) -> open_recording
+    gives the frames python-can's own reader returns (for .mcap: exactly the input)."""
+    msgs = _mixed_messages()
+    path = tmp_path / f"x{suffix}"
+    with can.Logger(str(path)) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    if suffix == ".mcap":
+        assert isinstance(w, McapCanWriter)
+        expected = msgs
+    else:
+        with can.LogReader(str(path)) as r:
+            expected = list(r)
+    with open_recording(path) as rec:
+        fr = rec.frames
+        assert len(fr) == len(expected)
+        np.testing.assert_array_equal(fr["arbitration_id"], [m.arbitration_id for m in expected])
+    back = list(iter_messages(path))
+    assert len(back) == len(expected)
+    for a, b in zip(expected, back, strict=True):
+        assert same(a, b) == []
+
+
+@pytest.mark.parametrize("suffix", [s for s in FORMATS if s != ".mcap"])
+def test_convert_mcap_to_format_and_back(tmp_path, suffix, same):
+    msgs = _mixed_messages()
+    src = tmp_path / "a.mcap"
+    with McapCanWriter(src) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    mid = tmp_path / f"b{suffix}"
+    rep = convert(src, mid)
+    assert rep["frames"] == len(msgs)
+    with can.LogReader(str(mid)) as r:
+        in_format = list(r)
+    out = tmp_path / "c.mcap"
+    assert convert(mid, out)["frames"] == len(msgs)
+    back = list(iter_messages(out))
+    for a, b in zip(in_format, back, strict=True):
+        assert same(a, b) == []
+
+
+def _reference_files(shared_logs):
+    return sorted(p for p in shared_logs.iterdir() if p.suffix in (".asc", ".blf", ".trc", ".gz"))
+
+
+def test_every_reference_log_converts_to_mcap_and_back(tmp_path, shared_logs, same):
+    files = _reference_files(shared_logs)
+    assert len(files) >= 20
+    for f in files:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # python-can warns on some odd reference files
+            with can.LogReader(str(f)) as r:
+                expected = list(r)
+            out = tmp_path / (f.name.replace(".", "_") + ".mcap")
+            rep = convert(f, out)
+            assert rep["frames"] == len(expected), f.name
+            back = list(iter_messages(out))
+        assert len(back) == len(expected), f.name
+        for i, (a, b) in enumerate(zip(expected, back, strict=True)):
+            # reference logs use small relative timestamps: stored at 1 ns resolution
+            assert same(a, b, ts_tol=1e-9) == [], f"{f.name} frame {i}"
+        # and back to the original format: python-can reads the same frames again
+        suffix = ".asc" if f.suffix == ".gz" else f.suffix
+        again = tmp_path / (f.stem.replace(".", "_") + "_again" + suffix)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            convert(out, again)
+            with can.LogReader(str(again)) as r:
+                n_again = len(list(r))
+        n_remote = sum(m.is_remote_frame for m in expected) if suffix == ".trc" else 0
+        assert n_again == len(expected) - n_remote, f.name  # TRCWriter cannot write remote frames
+
+
+def test_gzipped_log_opens(tmp_path, shared_logs):
+    f = shared_logs / "test_CanMessage.asc.gz"
+    with gzip.open(f) as g:
+        assert g.read(10)
+    with open_recording(f) as rec:
+        assert len(rec.frames) > 0
+
+
+def test_unknown_suffix_is_a_clear_error(tmp_path):
+    from hisrig.errors import RecordingFormatError
+
+    p = tmp_path / "x.txt"
+    p.write_text("hello")
+    with pytest.raises(RecordingFormatError, match="unknown suffix"):
+        open_recording(p)
