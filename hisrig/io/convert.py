@@ -81,8 +81,11 @@ def convert(
                 w.stop()
             bad = int(w.stats["invalid_frames"])
             if bad:
-                warnings.warn(f"{s}: {bad} of {n} frames could not be stored (see the log)",
-                              HisrigWarning, stacklevel=2)
+                warnings.warn(
+                    f"{s}: {bad} of {n} frames could not be stored (see the log)",
+                    HisrigWarning,
+                    stacklevel=2,
+                )
                 n -= bad
         else:
             skipped = 0
@@ -94,8 +97,12 @@ def convert(
                     logger.on_message_received(m)
                     n += 1
             if skipped:
-                warnings.warn(f"{d.name}: python-can's TRC writer cannot write remote frames: "
-                              f"{skipped} remote frames not converted", HisrigWarning, stacklevel=2)
+                warnings.warn(
+                    f"{d.name}: python-can's TRC writer cannot write remote frames: "
+                    f"{skipped} remote frames not converted",
+                    HisrigWarning,
+                    stacklevel=2,
+                )
     msgs = [str(c.message) for c in caught if issubclass(c.category, HisrigWarning)]
     for c in caught:
         if not issubclass(c.category, HisrigWarning):

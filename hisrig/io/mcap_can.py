@@ -321,6 +321,8 @@ class McapCanWriter(MessageWriter):
         Rate of the decoded ``/signals/*`` messages per DBC message [Hz]; None writes every frame.
     bitrate : int, optional
         Nominal bit rate [bit/s] stored in the metadata (bus-load statistics); default: the rig's.
+    chunk_size : int
+        A chunk is also closed when its uncompressed size exceeds this [bytes].
     """
 
     def __init__(
@@ -343,6 +345,7 @@ class McapCanWriter(MessageWriter):
         max_duration_s: float | None = None,
         signals_rate_hz: float | None = 100.0,
         bitrate: int | None = None,
+        chunk_size: int = 4 << 20,
         **kwargs: Any,
     ) -> None:
         if append:
@@ -389,6 +392,7 @@ class McapCanWriter(MessageWriter):
         self._batch_period = float(batch_period_s)
         self._compression = compression
         self._level = int(compression_level)
+        self._chunk_size = int(chunk_size)
         self._fsync = bool(fsync)
         self._max_bytes = max_bytes
         self._max_duration_ns = None if max_duration_s is None else int(max_duration_s * 1e9)
@@ -565,6 +569,7 @@ class McapCanWriter(MessageWriter):
             self._f,
             compression=self._compression,
             level=self._level,
+            chunk_size=self._chunk_size,
             profile=PROFILE,
             library=f"hisrig/{__version__}",
         )

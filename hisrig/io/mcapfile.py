@@ -534,6 +534,11 @@ class McapScan:
             if done:
                 return
             pos = end
+        self.truncated = True
+        self.problems.append(
+            f"file ends at byte {size} on a record boundary without a footer: the recording "
+            "was not closed (writer killed or file cut)"
+        )
 
     def _truncate(self, pos: int, what: str) -> None:
         self.truncated = True

@@ -1,0 +1,169 @@
+"""Truncated and corrupted MCAP files: every complete chunk is read, losses are reported."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hisrig.cli import main
+from hisrig.errors import HisrigWarning, RecordingFormatError
+from hisrig.io import open_recording, recover_mcap
+from hisrig.io.frames import FRAME_DTYPE, FRAMES_TOPIC
+from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcapfile import ChunkInfo, McapScan
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory, make_messages, rig):
+    path = tmp_path_factory.mktemp("damage") / "run.mcap"
+    msgs = make_messages(3000)
+    with McapCanWriter(
+        path, rig=rig, chunk_size=16 * 1024, batch_frames=100, signals_rate_hz=20.0
+    ) as w:
+        for m in msgs:
+            w.write(m)
+    return path, len(msgs)
+
+
+def _chunk_frames(path):
+    """Per chunk of the intact file: (ChunkInfo, frames array of its /can/frames messages)."""
+    scan = McapScan.open(path)
+    frame_ch = {c for c, ch in scan.channels.items() if ch.topic == FRAMES_TOPIC}
+    out = []
+    for b in scan.blocks:
+        assert isinstance(b, ChunkInfo)
+        raw = scan.chunk_records(b)
+        msgs = list(scan._chunk_messages(b, raw, -1, 1 << 64, frame_ch))
+        fr = [np.frombuffer(bytes(m.data), dtype=FRAME_DTYPE) for m in msgs]
+        out.append((b, np.concatenate(fr) if fr else np.zeros(0, FRAME_DTYPE)))
+    scan.close()
+    return out
+
+
+def _read(path):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rec = open_recording(path)
+        frames = rec.frames
+        losses = rec.losses
+        rec.close()
+    return frames, losses, [w for w in caught if issubclass(w.category, HisrigWarning)]
+
+
+def test_intact_file_reads_everything_without_warning(recording):
+    path, n = recording
+    frames, losses, warns = _read(path)
+    assert len(frames) == n
+    assert warns == []
+    assert losses["file_damage"]["complete"] and not losses["file_damage"]["problems"]
+    assert losses["dropped"] == 0
+
+
+def test_truncated_file_recovers_every_complete_chunk(recording, tmp_path):
+    path, n = recording
+    chunks = _chunk_frames(path)
+    assert len(chunks) >= 5, "the fixture must span several chunks"
+    data = path.read_bytes()
+    all_frames = np.concatenate([f for _, f in chunks])
+    assert len(all_frames) == n
+    cuts = [
+        chunks[0][0].offset + 5,  # inside the first chunk
+        chunks[1][0].offset + chunks[1][0].length // 2,  # inside chunk 1
+        chunks[2][0].offset + chunks[2][0].length,  # right after chunk 2
+        chunks[-1][0].offset - 3,  # in the index before the last
+        chunks[-1][0].offset + chunks[-1][0].length + 10,  # after the last chunk
+        len(data) - 20,
+    ]  # inside the summary/footer
+    for cut in cuts:
+        p = tmp_path / f"cut{cut}.mcap"
+        p.write_bytes(data[:cut])
+        expected = sum(len(f) for b, f in chunks if b.offset + b.length <= cut)
+        frames, losses, warns = _read(p)
+        assert len(frames) == expected, f"cut at {cut}"
+        np.testing.assert_array_equal(frames, all_frames[:expected])
+        assert warns, f"no HisrigWarning for a file cut at {cut}"
+        assert losses["file_damage"]["truncated"] or not losses["file_damage"]["complete"]
+        if expected:
+            assert expected > 0  # never 0 frames when a complete chunk exists
+
+
+def test_corrupted_chunk_is_skipped_and_reported(recording, tmp_path):
+    path, n = recording
+    chunks = _chunk_frames(path)
+    k = 2
+    b, lost = chunks[k]
+    data = bytearray(path.read_bytes())
+    mid = b.data_offset + b.data_length // 2
+    data[mid : mid + 16] = bytes(16 * [0xA5])
+    p = tmp_path / "corrupt.mcap"
+    p.write_bytes(bytes(data))
+    frames, losses, warns = _read(p)
+    assert len(frames) == n - len(lost)
+    assert warns
+    dmg = losses["file_damage"]
+    assert dmg["lost_chunks"] == 1
+    assert any(f"chunk at byte {b.offset}" in s for s in dmg["problems"])
+    assert dmg["lost_batches"] > 0  # batch sequence numbers show the gap
+
+
+def test_bogus_length_field_resyncs_without_memory_error(recording, tmp_path):
+    path, n = recording
+    chunks = _chunk_frames(path)
+    b, lost = chunks[1]
+    data = bytearray(path.read_bytes())
+    data[b.offset + 1 : b.offset + 9] = (2**62).to_bytes(8, "little")  # absurd record length
+    p = tmp_path / "bogus.mcap"
+    p.write_bytes(bytes(data))
+    frames, losses, warns = _read(p)
+    assert len(frames) == n - len(lost)
+    assert warns and losses["file_damage"]["lost_bytes"] > 0
+    # the same in a truncated file whose last record claims 2**62 bytes
+    p2 = tmp_path / "bogus_trunc.mcap"
+    p2.write_bytes(bytes(data[: chunks[3][0].offset]))
+    frames2, _, warns2 = _read(p2)
+    assert len(frames2) == len(chunks[0][1]) + len(chunks[2][1])
+    assert warns2
+
+
+def test_recover_makes_a_valid_indexed_file(recording, tmp_path):
+    path, _ = recording
+    chunks = _chunk_frames(path)
+    data = path.read_bytes()
+    cut = chunks[4][0].offset + 100
+    src = tmp_path / "trunc.mcap"
+    src.write_bytes(data[:cut])
+    dst = tmp_path / "fixed.mcap"
+    rep = recover_mcap(src, dst)
+    assert not rep.was_complete and rep.problems
+    expected = sum(len(f) for b, f in chunks if b.offset + b.length <= cut)
+    with open(dst, "rb") as f:  # the reference reader, using the summary/index
+        r = make_reader(f)
+        summary = r.get_summary()
+        assert summary is not None and summary.statistics.message_count == rep.messages
+        n_frames = sum(
+            len(m.data) // FRAME_DTYPE.itemsize
+            for _, ch, m in r.iter_messages(topics=[FRAMES_TOPIC])
+        )
+    assert n_frames == expected
+    frames, losses, warns = _read(dst)
+    assert len(frames) == expected and warns == []
+    with open_recording(dst) as rec:
+        assert rec.rig is not None and "hisrig.recovered" in rec.metadata
+    # the CLI
+    assert main(["recover", str(src), "--out", str(tmp_path / "cli.mcap"), "--json"]) == 0
+
+
+def test_not_mcap_and_empty_files_are_clear_errors(tmp_path):
+    empty = tmp_path / "e.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(RecordingFormatError, match="empty"):
+        open_recording(empty)
+    junk = tmp_path / "j.mcap"
+    junk.write_bytes(b"hello world, not mcap" * 10)
+    with pytest.raises(RecordingFormatError, match="not an MCAP"):
+        open_recording(junk)
+    with pytest.raises(ValueError, match="differ"):
+        recover_mcap(junk, junk)
