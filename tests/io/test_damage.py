@@ -148,7 +148,7 @@ def test_recover_makes_a_valid_indexed_file(recording, tmp_path):
             for _, ch, m in r.iter_messages(topics=[FRAMES_TOPIC])
         )
     assert n_frames == expected
-    frames, losses, warns = _read(dst)
+    frames, _losses, warns = _read(dst)
     assert len(frames) == expected and warns == []
     with open_recording(dst) as rec:
         assert rec.rig is not None and "hisrig.recovered" in rec.metadata
