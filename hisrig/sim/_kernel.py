@@ -113,7 +113,7 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
 
 
 @njit(cache=True)
-def run(
+def _run(
     n_steps: int,
     dt: float,
     step0: int,
@@ -147,12 +147,14 @@ def run(
     valve_lin: np.ndarray,
     gas_vbar: np.ndarray,
     ch_filtered: np.ndarray,
+    group_start: np.ndarray,
 ) -> None:
     """Advance the state arrays by ``n_steps`` steps of ``dt`` (see the module docstring)."""
     nn = node_c0.shape[0]
     nl = link_a.shape[0]
     nv = valve_a.shape[0]
     nt = fr_alpha.shape[0]
+    n_groups = group_start.shape[0] - 1
     cmp_ = np.zeros(nn)
     pstar = np.zeros(nn)
     inflow = np.zeros(nn)
@@ -170,48 +172,6 @@ def run(
     npoly = par[P_NPOLY]
     for s in range(n_steps):
         t = (step0 + s) * dt
-        # ---------------------------------------------------------------- actuators
-        for j in range(2):
-            if j == 1 and par[P_RDRIVEN] < 0.5:
-                sm[S_PAD + 1] = 0.0
-                sm[S_PADV + 1] = 0.0
-                sm[S_PADA + 1] = 0.0
-                continue
-            u = 0.0
-            if par[P_ENABLED] > 0.5:
-                u = par[P_KP] * (par[P_TGT_L + j] - sm[S_PAD + j]) / par[P_VMAX]
-                if u > 1.0:
-                    u = 1.0
-                    sm[S_FSAT] += 1.0
-                elif u < -1.0:
-                    u = -1.0
-                    sm[S_FSAT] += 1.0
-            wsv = par[P_WSV]
-            spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (
-                1.0 + 2.0 * par[P_ZSV] * wsv * dt
-            )
-            sp = sm[S_SP + j] + dt * spd
-            if sp > 1.0:
-                sp = 1.0
-                spd = 0.0
-            elif sp < -1.0:
-                sp = -1.0
-                spd = 0.0
-            sm[S_SP + j] = sp
-            sm[S_SPD + j] = spd
-            vnew = par[P_VMAX] * sp
-            pad = sm[S_PAD + j] + dt * vnew
-            if pad > par[P_STROKE]:
-                pad = par[P_STROKE]
-                vnew = 0.0
-                sm[S_FEND] += 1.0
-            elif pad < -par[P_STROKE]:
-                pad = -par[P_STROKE]
-                vnew = 0.0
-                sm[S_FEND] += 1.0
-            sm[S_PADA + j] = (vnew - sm[S_PADV + j]) / dt
-            sm[S_PADV + j] = vnew
-            sm[S_PAD + j] = pad
         # ---------------------------------------------------------------- mechanics
         ys = sm[S_Q]
         th = sm[S_Q + 1]
@@ -265,6 +225,48 @@ def run(
         if not rigid:
             for i in range(2):
                 sm[S_Z + i] += dt * sm[S_ZD + i]
+        # ---------------------------------------------------------------- actuators
+        for j in range(2):
+            if j == 1 and par[P_RDRIVEN] < 0.5:
+                sm[S_PAD + 1] = 0.0
+                sm[S_PADV + 1] = 0.0
+                sm[S_PADA + 1] = 0.0
+                continue
+            u = 0.0
+            if par[P_ENABLED] > 0.5:
+                u = par[P_KP] * (par[P_TGT_L + j] - sm[S_PAD + j]) / par[P_VMAX]
+                if u > 1.0:
+                    u = 1.0
+                    sm[S_FSAT] += 1.0
+                elif u < -1.0:
+                    u = -1.0
+                    sm[S_FSAT] += 1.0
+            wsv = par[P_WSV]
+            spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (
+                1.0 + 2.0 * par[P_ZSV] * wsv * dt
+            )
+            sp = sm[S_SP + j] + dt * spd
+            if sp > 1.0:
+                sp = 1.0
+                spd = 0.0
+            elif sp < -1.0:
+                sp = -1.0
+                spd = 0.0
+            sm[S_SP + j] = sp
+            sm[S_SPD + j] = spd
+            vnew = par[P_VMAX] * sp
+            pad = sm[S_PAD + j] + dt * vnew
+            if pad > par[P_STROKE]:
+                pad = par[P_STROKE]
+                vnew = 0.0
+                sm[S_FEND] += 1.0
+            elif pad < -par[P_STROKE]:
+                pad = -par[P_STROKE]
+                vnew = 0.0
+                sm[S_FEND] += 1.0
+            sm[S_PADA + j] = (vnew - sm[S_PADV + j]) / dt
+            sm[S_PADV + j] = vnew
+            sm[S_PAD + j] = pad
         # new strut extensions and rates (piston motion of this step)
         for i in range(2):
             bi = b1 if i == 0 else -b2
@@ -312,11 +314,15 @@ def run(
                     inflow[nk] += port_g[k] * dsd
             for n in range(nn):
                 pstar[n] = p[n] + dt * inflow[n] / cmp_[n]
-            if nv > 0:
-                for v in range(nv):
+            for gi in range(n_groups):
+                v0 = group_start[gi]
+                m_ = group_start[gi + 1] - v0
+                for iv in range(m_):
+                    v = v0 + iv
                     av = valve_a[v]
                     bv = valve_b[v]
-                    for u_ in range(nv):
+                    for iu in range(m_):
+                        u_ = v0 + iu
                         au = valve_a[u_]
                         bu = valve_b[u_]
                         x = 0.0
@@ -328,62 +334,69 @@ def run(
                             x -= 1.0 / cmp_[bv]
                         if bv == bu:
                             x += 1.0 / cmp_[bv]
-                        bmat[v, u_] = dt * x
-                # Newton with backtracking on the valve flows
+                        bmat[iv, iu] = dt * x
+                # Newton with backtracking on the valve flows of this group
                 norm_old = 0.0
-                for v in range(nv):
+                for iv in range(m_):
+                    v = v0 + iv
                     hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
                     r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
-                    for u_ in range(nv):
-                        r += bmat[v, u_] * qv[u_]
-                    res[v] = r
+                    for iu in range(m_):
+                        r += bmat[iv, iu] * qv[v0 + iu]
+                    res[iv] = r
                     norm_old += r * r
                 for _it in range(40):
-                    for v in range(nv):
+                    for iv in range(m_):
+                        v = v0 + iv
                         _, dh = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
-                        for u_ in range(nv):
-                            jac[v, u_] = bmat[v, u_]
-                        jac[v, v] += dh
-                        dq[v] = -res[v]
-                    _solve(jac, dq, nv)
+                        for iu in range(m_):
+                            jac[iv, iu] = bmat[iv, iu]
+                        jac[iv, iv] += dh
+                        dq[iv] = -res[iv]
+                    if m_ == 1:
+                        dq[0] = dq[0] / jac[0, 0]
+                    else:
+                        _solve(jac, dq, m_)
                     lam = 1.0
+                    norm_new = 0.0
                     for _ls in range(30):
                         norm_new = 0.0
-                        for v in range(nv):
-                            qtry[v] = qv[v] + lam * dq[v]
-                        for v in range(nv):
-                            hv, _ = _valve_h(qtry[v], valve_k[v], valve_qt[v], valve_lin[v])
+                        for iv in range(m_):
+                            qtry[iv] = qv[v0 + iv] + lam * dq[iv]
+                        for iv in range(m_):
+                            v = v0 + iv
+                            hv, _ = _valve_h(qtry[iv], valve_k[v], valve_qt[v], valve_lin[v])
                             r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
-                            for u_ in range(nv):
-                                r += bmat[v, u_] * qtry[u_]
-                            res[v] = r
+                            for iu in range(m_):
+                                r += bmat[iv, iu] * qtry[iu]
+                            res[iv] = r
                             norm_new += r * r
                         if norm_new <= norm_old or lam < 1e-6:
                             break
                         lam *= 0.5
                     big = 0.0
                     scale = 0.0
-                    for v in range(nv):
-                        step = abs(qtry[v] - qv[v])
-                        big = max(big, step)
-                        scale = max(scale, abs(qtry[v]))
-                        qv[v] = qtry[v]
+                    for iv in range(m_):
+                        v = v0 + iv
+                        big = max(big, abs(qtry[iv] - qv[v]))
+                        scale = max(scale, abs(qtry[iv]))
+                        qv[v] = qtry[iv]
                     norm_old = norm_new
                     if big <= 1e-14 + 1e-11 * scale:
                         break
-                for v in range(nv):
-                    av = valve_a[v]
-                    bv = valve_b[v]
-                    pstar[av] -= dt * qv[v] / cmp_[av]
-                    pstar[bv] += dt * qv[v] / cmp_[bv]
-                    hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
-                    pdiss += qv[v] * hv
-                    g = node_gas[bv]
-                    if g >= 0:
-                        vg[g] -= dt * qv[v]
-                    g = node_gas[av]
-                    if g >= 0:
-                        vg[g] += dt * qv[v]
+            for v in range(nv):
+                av = valve_a[v]
+                bv = valve_b[v]
+                pstar[av] -= dt * qv[v] / cmp_[av]
+                pstar[bv] += dt * qv[v] / cmp_[bv]
+                hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+                pdiss += qv[v] * hv
+                g = node_gas[bv]
+                if g >= 0:
+                    vg[g] -= dt * qv[v]
+                g = node_gas[av]
+                if g >= 0:
+                    vg[g] += dt * qv[v]
             for n in range(nn):
                 g = node_gas[n]
                 if g >= 0:
@@ -425,3 +438,123 @@ def run(
                     else:
                         filt[c, 0] = ch[c]
                         filt[c, 1] = 0.0
+
+
+# ---- packed entry point: few arguments keep the dispatch overhead of numba small
+L_NN, L_NG, L_NL, L_NT, L_NV, L_NGR = 0, 1, 2, 3, 4, 5
+
+
+@njit(cache=True)
+def run(
+    n_steps: int,
+    dt: float,
+    step0: int,
+    par: np.ndarray,
+    st: np.ndarray,
+    netf: np.ndarray,
+    neti: np.ndarray,
+    lay: np.ndarray,
+) -> None:
+    """Advance the packed state ``st`` by ``n_steps`` steps (layout: :func:`pack_layout`)."""
+    nn = lay[L_NN]
+    ng = lay[L_NG]
+    nl = lay[L_NL]
+    nt = lay[L_NT]
+    nv = lay[L_NV]
+    ngr = lay[L_NGR]
+    o = 0
+    sm = st[o : o + N_STATE]
+    o += N_STATE
+    p = st[o : o + nn]
+    o += nn
+    vg = st[o : o + ng]
+    o += ng
+    ql = st[o : o + nl]
+    o += nl
+    w = st[o : o + nl * nt].reshape((nl, nt))
+    o += nl * nt
+    qv = st[o : o + nv]
+    o += nv
+    filt = st[o : o + 2 * N_CH].reshape((N_CH, 2))
+    o += 2 * N_CH
+    out = st[o : o + N_CH]
+    o = 0
+    node_c0 = netf[o : o + nn]
+    o += nn
+    port_g = netf[o : o + 4]
+    o += 4
+    port_v0 = netf[o : o + 4]
+    o += 4
+    link_i = netf[o : o + nl]
+    o += nl
+    link_den = netf[o : o + nl]
+    o += nl
+    link_ri = netf[o : o + nl * nt].reshape((nl, nt))
+    o += nl * nt
+    link_r = netf[o : o + nl]
+    o += nl
+    fr_alpha = netf[o : o + nt]
+    o += nt
+    fr_beta = netf[o : o + nt]
+    o += nt
+    valve_k = netf[o : o + nv]
+    o += nv
+    valve_qt = netf[o : o + nv]
+    o += nv
+    valve_lin = netf[o : o + nv]
+    o += nv
+    gas_vbar = netf[o : o + ng]
+    o += ng
+    ch_filtered = netf[o : o + N_CH]
+    o = 0
+    node_port = neti[o : o + nn]
+    o += nn
+    node_gas = neti[o : o + nn]
+    o += nn
+    port_node = neti[o : o + 4]
+    o += 4
+    link_a = neti[o : o + nl]
+    o += nl
+    link_b = neti[o : o + nl]
+    o += nl
+    valve_a = neti[o : o + nv]
+    o += nv
+    valve_b = neti[o : o + nv]
+    o += nv
+    group_start = neti[o : o + ngr + 1]
+    _run(
+        n_steps,
+        dt,
+        step0,
+        par,
+        sm,
+        p,
+        vg,
+        ql,
+        w,
+        qv,
+        filt,
+        out,
+        node_c0,
+        node_port,
+        node_gas,
+        port_node,
+        port_g,
+        port_v0,
+        link_a,
+        link_b,
+        link_i,
+        link_den,
+        link_ri,
+        link_r,
+        fr_alpha,
+        fr_beta,
+        valve_a,
+        valve_b,
+        valve_k,
+        valve_qt,
+        valve_lin,
+        gas_vbar,
+        ch_filtered,
+        group_start,
+    )

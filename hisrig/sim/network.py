@@ -103,6 +103,7 @@ class FluidNetwork:
     polytropic_index: float
     bulk_modulus: float
     circuits: tuple[tuple[int, int], ...]  # the two ports of each circuit (left, right)
+    valve_group_start: IntArray  # valves sharing nodes form a group, solved together
 
 
 def _signed_areas(rig: RigParams) -> FloatArray:
@@ -143,6 +144,7 @@ def empty_network(rig: RigParams) -> FluidNetwork:
         1.4,
         rig.hydraulics.fluid.bulk_modulus,
         (),
+        np.zeros(1, dtype=np.int64),
     )
 
 
@@ -245,6 +247,7 @@ def build_network(rig: RigParams, cfg: SimulatorConfig) -> FluidNetwork:
             prev_last = chain[-1]
             prev_x = x
 
+    valves, group_start = _group_valves(valves)
     n_l = len(links)
     link_i = np.array([rho * d / area for _, _, d in links])
     link_ri = link_i[:, None] * ri_per_i[None, :] if n_terms else np.zeros((n_l, 1))
@@ -275,4 +278,31 @@ def build_network(rig: RigParams, cfg: SimulatorConfig) -> FluidNetwork:
         polytropic_index=n_poly,
         bulk_modulus=beta,
         circuits=circuits,
+        valve_group_start=group_start,
     )
+
+
+def _group_valves(
+    valves: list[tuple[int, int, float, float, float, str]],
+) -> tuple[list[tuple[int, int, float, float, float, str]], IntArray]:
+    """Order valves so that valves sharing a node are adjacent; return the group boundaries."""
+    parent = list(range(len(valves)))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, vi in enumerate(valves):
+        for j in range(i):
+            if {vi[0], vi[1]} & {valves[j][0], valves[j][1]}:
+                parent[find(i)] = find(j)
+    roots: dict[int, list[int]] = {}
+    for i in range(len(valves)):
+        roots.setdefault(find(i), []).append(i)
+    order = [i for members in roots.values() for i in members]
+    starts = [0]
+    for members in roots.values():
+        starts.append(starts[-1] + len(members))
+    return [valves[i] for i in order], np.array(starts, dtype=np.int64)

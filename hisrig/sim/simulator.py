@@ -187,19 +187,51 @@ class RigSimulator:
 
     def _reset_state(self) -> None:
         net = self.network
-        self._sm = np.zeros(K.N_STATE)
+        nn, ng, nl = net.node_c0.size, net.gas_vbar.size, net.link_a.size
+        nt, nv = net.fr_b.size, net.valve_a.size
+        sizes = [K.N_STATE, nn, ng, nl, nl * nt, nv, 2 * K.N_CH, K.N_CH]
+        self._st = np.zeros(sum(sizes))
+        views = np.split(self._st, np.cumsum(sizes)[:-1])
+        self._sm, self._p, self._vg, self._ql, w, self._qv, filt, self._out = views
+        self._w = w.reshape(nl, nt)
+        self._filt = filt.reshape(K.N_CH, 2)
         self._sm[K.S_TEMP] = self.config.oil_temperature
-        self._p = np.zeros(net.node_c0.size)
-        self._vg = net.gas_vbar.copy()
-        self._ql = np.zeros(net.link_a.size)
-        self._w = np.zeros((net.link_a.size, max(1, net.fr_b.size)))
-        self._qv = np.zeros(net.valve_a.size)
-        self._out = np.zeros(K.N_CH)
+        self._vg[:] = net.gas_vbar
+        self._netf = np.concatenate(
+            [
+                net.node_c0,
+                net.port_g,
+                net.port_v0,
+                net.link_i,
+                self._link_den,
+                net.link_ri.ravel(),
+                net.link_r,
+                self._fr_alpha,
+                self._fr_beta,
+                net.valve_k,
+                net.valve_qt,
+                net.valve_lin,
+                net.gas_vbar,
+                K.CH_FILTERED,
+            ]
+        ).astype(float)
+        self._neti = np.concatenate(
+            [
+                net.node_port,
+                net.node_gas,
+                net.port_node,
+                net.link_a,
+                net.link_b,
+                net.valve_a,
+                net.valve_b,
+                net.valve_group_start,
+            ]
+        ).astype(np.int64)
+        self._lay = np.array([nn, ng, nl, nt, nv, net.valve_group_start.size - 1], dtype=np.int64)
         self._out[2] = self._par[K.P_T1] + self.config.pad_mass * GRAVITY
         for k in range(4):
             self._out[9 + k] = self._par[K.P_PBAR] if net.port_node[k] >= 0 else 0.0
         self._out[13] = self.config.oil_temperature
-        self._filt = np.zeros((K.N_CH, 2))
         self._filt[:, 0] = self._out
 
     # ------------------------------------------------------------------ interface
@@ -229,55 +261,18 @@ class RigSimulator:
             return
         sm = self._sm
         sm[K.S_FSAT : K.S_FEND + 1] = 0.0
-        net = self.network
-        K.run(
-            n,
-            self._dt,
-            self._step,
-            self._par,
-            sm,
-            self._p,
-            self._vg,
-            self._ql,
-            self._w,
-            self._qv,
-            self._filt,
-            self._out,
-            net.node_c0,
-            net.node_port,
-            net.node_gas,
-            net.port_node,
-            net.port_g,
-            net.port_v0,
-            net.link_a,
-            net.link_b,
-            net.link_i,
-            self._link_den,
-            net.link_ri,
-            net.link_r,
-            self._fr_alpha,
-            self._fr_beta,
-            net.valve_a,
-            net.valve_b,
-            net.valve_k,
-            net.valve_qt,
-            net.valve_lin,
-            net.gas_vbar,
-            K.CH_FILTERED,
-        )
+        K.run(n, self._dt, self._step, self._par, self._st, self._netf, self._neti, self._lay)
         t0 = self.t
         self._step = target
-        flags = {
-            "flow_saturation": sm[K.S_FSAT],
-            "tyre_lift_off": sm[K.S_FLIFT],
-            "cavitation": sm[K.S_FCAV],
-            "end_stop": sm[K.S_FEND],
-        }
         fault = self._stroke_fault
-        for name in FAULTS:
-            if flags.get(name, 0.0) > 0:
-                fault = name
-                break
+        if sm[K.S_FSAT] or sm[K.S_FLIFT] or sm[K.S_FCAV] or sm[K.S_FEND]:
+            flags = {
+                "flow_saturation": sm[K.S_FSAT],
+                "tyre_lift_off": sm[K.S_FLIFT],
+                "cavitation": sm[K.S_FCAV],
+                "end_stop": sm[K.S_FEND],
+            }
+            fault = next(name for name in FAULTS if flags.get(name, 0.0) > 0 or name == fault)
         if fault is not None and fault != self.fault:
             self.fault_log.append(FaultEvent(t0, fault))
         self.fault = fault
@@ -357,8 +352,10 @@ class RigSimulator:
 
     # ------------------------------------------------------------------ sensors
     def _noise_row(self) -> np.ndarray:
+        """Next row of scaled noise plus offsets (drawn in blocks: deterministic per seed)."""
         if self._noise_pos >= self._noise.shape[0]:
-            self._noise = self._rng.standard_normal((_NOISE_BLOCK, K.N_CH))
+            block = self._rng.standard_normal((_NOISE_BLOCK, K.N_CH))
+            self._noise = block * self._sigma + self._offset
             self._noise_pos = 0
         row = self._noise[self._noise_pos]
         self._noise_pos += 1
@@ -373,9 +370,9 @@ class RigSimulator:
         dynamic tyre force and pad inertia.
         """
         raw = self._filt[:, 0] if self._par[K.P_AA_ON] > 0.5 else self._out
-        vals = raw + self._offset + self._sigma * self._noise_row()
-        vals[14] = self._par[K.P_TGT_L] + self._offset[14]
-        return dict(zip(SENSOR_SIGNALS, vals.tolist(), strict=True))
+        vals = (raw + self._noise_row()).tolist()
+        vals[14] = float(self._par[K.P_TGT_L] + self._offset[14])
+        return dict(zip(SENSOR_SIGNALS, vals, strict=True))
 
     def truth(self) -> dict[str, float]:
         """Noise-free physical state (same names as :meth:`read_sensors`, unfiltered, plus extras).
