@@ -1,0 +1,916 @@
+"""The servo-hydraulic actuator: ``ACT_CMD`` heartbeat, limits, status watch and safe state.
+
+:class:`ActuatorCommander` wraps a :class:`can.BusABC` (composition).  While it runs it sends
+one ``ACT_CMD`` frame per DBC cycle (2 ms) with an incrementing alive counter; the servo
+controller holds position and faults when that heartbeat stops.  Every setpoint passes through
+:class:`RateLimiter`, which enforces the stroke, velocity and acceleration limits of
+:class:`ActuatorLimits` on the frames actually sent; limiting is counted and logged.  A setpoint
+beyond the stroke raises :class:`~hisrig.errors.SetpointError` before anything is sent.
+
+Safe state
+    Ramp to the hold position (at the gentle ``safe_velocity`` / ``safe_acceleration``), then
+    send ``enable=0`` for a few cycles and stop.  It is entered on leaving the ``with`` block
+    (normally, by an exception, ``KeyboardInterrupt`` or a ``SystemExit`` raised by a SIGTERM
+    handler, see :func:`hisrig.drivers.session.terminate_on_sigterm`), when ``ACT_STATUS``
+    reports a fault, when it stops arriving for ``status_timeout_s``, and when a send fails
+    repeatedly.  The commander never shuts the bus down: the owner of the bus closes it after
+    the commander, so the safe state is always sent first.
+
+Clocks
+    ``clock="wall"`` (real adapters, a simulated rig paced to real time): a heartbeat thread
+    with deadline scheduling on ``time.perf_counter``.  ``clock="bus"`` (a virtual-time simulated
+    rig, whose time only advances as frames are read): the heartbeat is driven by received frame
+    timestamps, one command per elapsed cycle, sent from the thread that reads the bus.  This
+    keeps the command timing exact in simulated time and the run deterministic.
+
+Status frames are received through a :class:`can.Notifier`: pass the one that reads the bus,
+or let the commander start its own.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, Literal, Self
+
+import can
+import numpy as np
+import numpy.typing as npt
+
+from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.sensors import BusClock
+from hisrig.errors import ActuatorFault, DriverError, DriverTimeoutError, SetpointError
+from hisrig.frames import ActuatorState, ActuatorStatus
+
+__all__ = [
+    "ActuatorCommander",
+    "ActuatorLimits",
+    "CommanderStats",
+    "RateLimiter",
+    "limit_trajectory",
+]
+
+log = logging.getLogger(__name__)
+TX_LOGGING_LEVEL = 9
+
+Clock = Literal["wall", "bus"]
+_CLOCKS: tuple[Clock, ...] = ("wall", "bus")
+Cue = tuple[float, Callable[[float], None]]
+"""``(t_rel [s], callback(bus_time))``: called once when a played trajectory reaches ``t_rel``."""
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorLimits:
+    """Safety limits of the wheel-pad actuator.
+
+    Attributes
+    ----------
+    stroke_m : float
+        Largest allowed ``|setpoint|`` [m] (about the actuator's mid-stroke zero).
+    max_velocity_m_s : float
+        Largest setpoint rate [m/s].
+    max_acceleration_m_s2 : float
+        Largest setpoint acceleration [m/s²].
+    safe_velocity_m_s : float
+        Velocity of the ramp to the hold position when going safe [m/s].
+    safe_acceleration_m_s2 : float
+        Acceleration of that ramp [m/s²].
+    status_timeout_s : float
+        ``ACT_STATUS`` (10 ms cycle) missing for longer than this is a fault [s].
+    startup_timeout_s : float
+        Wait at most this long for the first status and for the enabled state [s] (wall clock).
+    """
+
+    stroke_m: float = 0.05
+    max_velocity_m_s: float = 0.5
+    max_acceleration_m_s2: float = 100.0
+    safe_velocity_m_s: float = 0.05
+    safe_acceleration_m_s2: float = 2.0
+    status_timeout_s: float = 0.1
+    startup_timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "stroke_m",
+            "max_velocity_m_s",
+            "max_acceleration_m_s2",
+            "safe_velocity_m_s",
+            "safe_acceleration_m_s2",
+            "status_timeout_s",
+            "startup_timeout_s",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ActuatorLimits.{name}={value!r} must be a finite number > 0")
+
+    def check_setpoint(self, setpoint: float, *, what: str = "setpoint") -> float:
+        """``setpoint`` as float if ``|setpoint| <= stroke_m``.
+
+        Raises
+        ------
+        SetpointError
+            A non-finite setpoint or one beyond the stroke (names value and limit).
+        """
+        x = float(setpoint)
+        if not math.isfinite(x):
+            raise SetpointError(f"{what}={x} [m] is not finite")
+        if abs(x) > self.stroke_m:
+            raise SetpointError(
+                f"{what}={x:.6g} [m] exceeds the stroke limit stroke_m={self.stroke_m:.6g} [m]"
+            )
+        return x
+
+
+class RateLimiter:
+    """Velocity- and acceleration-limited tracking of a setpoint, one sample per cycle.
+
+    Each :meth:`step` moves the output towards the reference with the reference's own rate as
+    feed-forward, so a trajectory within the limits is followed exactly, and brakes early
+    enough (discrete braking distance) not to overshoot a step.  The output rate never exceeds
+    ``v_max`` and its change per cycle never exceeds ``a_max * dt``.
+
+    Parameters
+    ----------
+    v_max : float
+        Velocity limit [m/s].
+    a_max : float
+        Acceleration limit [m/s²].
+    dt : float
+        Cycle time [s].
+    y0 : float
+        Initial output [m] (at rest).
+    """
+
+    def __init__(self, v_max: float, a_max: float, dt: float, y0: float = 0.0) -> None:
+        if not (v_max > 0 and a_max > 0 and dt > 0):
+            raise ValueError(f"{v_max=}, {a_max=} and {dt=} must be > 0")
+        self.v_max = float(v_max)
+        self.a_max = float(a_max)
+        self.dt = float(dt)
+        self.y = float(y0)
+        self.v = 0.0
+        self._r_prev: float | None = None
+        self.velocity_limited = 0
+        self.acceleration_limited = 0
+
+    def reset(self, y0: float) -> None:
+        """Restart at rest at ``y0`` [m]."""
+        self.y = float(y0)
+        self.v = 0.0
+        self._r_prev = None
+
+    def set_limits(self, v_max: float, a_max: float) -> None:
+        """Change the limits (the state is kept)."""
+        self.v_max = float(v_max)
+        self.a_max = float(a_max)
+
+    def step(self, r: float) -> float:
+        """Advance one cycle towards reference ``r`` [m]; returns the new output [m]."""
+        dt = self.dt
+        v_ref = 0.0 if self._r_prev is None else (r - self._r_prev) / dt
+        self._r_prev = r
+        e = r - (self.y + v_ref * dt)  # error left after the feed-forward move
+        ae = abs(e)
+        if ae > 0.0:
+            a_dt = self.a_max * dt
+            brake = a_dt * (math.sqrt(0.25 + 2.0 * ae / (a_dt * dt)) - 0.5)
+            v_fb = math.copysign(min(ae / dt, brake), e)
+        else:
+            v_fb = 0.0
+        v_des = v_ref + v_fb
+        tol = 1e-12 * max(1.0, self.v_max)
+        if abs(v_des) > self.v_max + tol:
+            self.velocity_limited += 1
+            v_des = math.copysign(self.v_max, v_des)
+        dv_max = self.a_max * dt
+        dv = v_des - self.v
+        if abs(dv) > dv_max + tol * 1e3 * dt:
+            self.acceleration_limited += 1
+            dv = math.copysign(dv_max, dv)
+        self.v += dv
+        self.y += self.v * dt
+        return self.y
+
+    @property
+    def at_rest(self) -> bool:
+        """True when the output has (numerically) stopped."""
+        return abs(self.v) < 1e-9
+
+
+def limit_trajectory(
+    reference: npt.ArrayLike, dt: float, *, v_max: float, a_max: float, y0: float | None = None
+) -> tuple[npt.NDArray[np.float64], int, int]:
+    """Pass a whole reference through :class:`RateLimiter` (for planning and tests).
+
+    Parameters
+    ----------
+    reference : array_like, shape (n,)
+        Reference setpoints [m], one per cycle.
+    dt : float
+        Cycle time [s].
+    v_max, a_max : float
+        Velocity [m/s] and acceleration [m/s²] limits.
+    y0 : float, optional
+        Initial output [m]; default ``reference[0]``.
+
+    Returns
+    -------
+    y : ndarray, shape (n,)
+        Limited setpoints [m].
+    velocity_limited, acceleration_limited : int
+        Number of cycles in which each limit was active.
+    """
+    r = np.asarray(reference, dtype=np.float64)
+    if r.ndim != 1 or r.size == 0:
+        raise ValueError(f"reference must be a non-empty 1-D array, got shape {r.shape}")
+    lim = RateLimiter(v_max, a_max, dt, float(r[0]) if y0 is None else y0)
+    y = np.array([lim.step(float(x)) for x in r])
+    return y, lim.velocity_limited, lim.acceleration_limited
+
+
+@dataclass(frozen=True, slots=True)
+class CommanderStats:
+    """What an :class:`ActuatorCommander` did.
+
+    Attributes
+    ----------
+    frames_sent : int
+        ``ACT_CMD`` frames sent.
+    send_errors : int
+        Sends the bus refused.
+    velocity_limited, acceleration_limited : int
+        Cycles in which the velocity / acceleration limit shaped the setpoint.
+    overruns : int
+        Heartbeat cycles skipped because the thread woke up more than one cycle late.
+    status_frames : int
+        ``ACT_STATUS`` frames received.
+    interval_mean_s, interval_std_s, interval_min_s, interval_max_s, interval_p99_s : float
+        Wall-clock interval between consecutive sends [s] (NaN with fewer than two sends).
+    fault : str or None
+        Why the commander went safe on its own (actuator fault, lost status, send failure).
+    last_status : ActuatorStatus or None
+        The newest status frame.
+    """
+
+    frames_sent: int
+    send_errors: int
+    velocity_limited: int
+    acceleration_limited: int
+    overruns: int
+    status_frames: int
+    interval_mean_s: float
+    interval_std_s: float
+    interval_min_s: float
+    interval_max_s: float
+    interval_p99_s: float
+    fault: str | None
+    last_status: ActuatorStatus | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-friendly mapping."""
+        return {
+            "frames_sent": self.frames_sent,
+            "send_errors": self.send_errors,
+            "velocity_limited": self.velocity_limited,
+            "acceleration_limited": self.acceleration_limited,
+            "overruns": self.overruns,
+            "status_frames": self.status_frames,
+            "interval_mean_s": self.interval_mean_s,
+            "interval_std_s": self.interval_std_s,
+            "interval_min_s": self.interval_min_s,
+            "interval_max_s": self.interval_max_s,
+            "interval_p99_s": self.interval_p99_s,
+            "fault": self.fault,
+        }
+
+
+_IDLE, _STARTING, _RUNNING, _STOPPING, _DISABLING, _STOPPED = range(6)
+_STATE_NAMES = ("idle", "starting", "running", "stopping", "disabling", "stopped")
+_REST_TOLERANCE_M = 1e-6
+
+
+class ActuatorCommander(can.Listener):
+    """Drive the wheel-pad actuator safely over CAN.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The bus (not shut down by the commander).
+    codec : FrameCodec
+        The rig's codec (``ACT_CMD`` encoding with alive counters, ``ACT_STATUS`` decoding).
+    limits : ActuatorLimits
+        Stroke, rate and timeout limits.
+    notifier : can.Notifier, optional
+        The notifier that reads ``bus``; the commander adds itself as a listener.  Default: the
+        commander starts (and later stops) its own notifier on ``bus``.
+    pump : callable, optional
+        Instead of a notifier: a function that reads (a few) frames from the bus and hands them
+        to the listeners, this commander included.  The commander calls it wherever it waits, so
+        a virtual-time bus runs in the caller's thread, deterministically.
+    clock : {"wall", "bus"}
+        Heartbeat source, see the module notes.  ``"bus"`` needs received traffic.
+    cycle_s : float, optional
+        Heartbeat period [s]; default the DBC cycle time of ``ACT_CMD`` (2 ms).
+    hold_position : float, optional
+        Position to hold and to return to when going safe [m]; default the position the first
+        status frame reports.
+    on_tx : callable, optional
+        Called with every sent frame (e.g. ``McapCanWriter.on_message_sent``).
+    disable_cycles : int
+        Number of ``enable=0`` frames sent at the end of the safe sequence.
+
+    Examples
+    --------
+    >>> with ActuatorCommander(bus, codec, limits=ActuatorLimits()) as cmd:  # doctest: +SKIP
+    ...     cmd.set_setpoint(0.002)
+    ...     time.sleep(1.0)
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: FrameCodec,
+        *,
+        limits: ActuatorLimits,
+        notifier: can.Notifier | None = None,
+        pump: Callable[[], None] | None = None,
+        clock: Clock = "wall",
+        cycle_s: float | None = None,
+        hold_position: float | None = None,
+        on_tx: Callable[[can.Message], None] | None = None,
+        disable_cycles: int = 5,
+    ) -> None:
+        if clock not in _CLOCKS:
+            raise ValueError(f"{clock=} must be one of {_CLOCKS}")
+        if cycle_s is None:
+            cycle_s = codec.cycle_time_s(codec.command_id) or 0.002
+        if not cycle_s > 0:
+            raise ValueError(f"{cycle_s=} must be > 0")
+        if disable_cycles < 1:
+            raise ValueError(f"{disable_cycles=} must be >= 1")
+        if hold_position is not None:
+            hold_position = limits.check_setpoint(hold_position, what="hold_position")
+        self.bus = bus
+        self.codec = codec
+        self.limits = limits
+        self.clock_mode: Clock = clock
+        self.cycle_s = float(cycle_s)
+        self.on_tx = on_tx
+        self.disable_cycles = int(disable_cycles)
+        if notifier is not None and pump is not None:
+            raise ValueError("give either notifier= or pump=, not both")
+        self._notifier = notifier
+        self._pump = pump
+        self._own_notifier = False
+        self._hold_requested = hold_position
+        self.hold_position = 0.0 if hold_position is None else hold_position
+        self.clock = BusClock()
+        self._lock = threading.RLock()
+        self._state = _IDLE
+        self._limiter = RateLimiter(
+            limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s
+        )
+        self._target = self.hold_position
+        self._traj_t: npt.NDArray[np.float64] | None = None
+        self._traj_x: npt.NDArray[np.float64] | None = None
+        self._traj_t0: float | None = None
+        self._cues: list[Cue] = []
+        self._traj_done = threading.Event()
+        self._traj_done.set()
+        self._stopped = threading.Event()
+        self._first_status = threading.Event()
+        self._enabled_seen = threading.Event()
+        self._status: ActuatorStatus | None = None
+        self._status_perf: float | None = None
+        self._status_frames = 0
+        self._fault: ActuatorFault | None = None
+        self._disable_left = 0
+        self._thread: threading.Thread | None = None
+        self._next_deadline: float | None = None
+        self._last_tick_t: float | None = None
+        self._frames_sent = 0
+        self._send_errors = 0
+        self._consecutive_send_errors = 0
+        self._overruns = 0
+        self._last_send_perf: float | None = None
+        self._intervals: collections.deque[float] = collections.deque(maxlen=20_000)
+        self._iv_n = 0
+        self._iv_sum = 0.0
+        self._iv_sumsq = 0.0
+        self._iv_min = math.inf
+        self._iv_max = 0.0
+        self._last_setpoint = self.hold_position
+        self._enable = False
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+        if exc_type is None and self._fault is not None:
+            raise self._fault
+
+    @property
+    def state(self) -> str:
+        """One of idle, starting, running, stopping, disabling, stopped."""
+        return _STATE_NAMES[self._state]
+
+    def start(self, *, wait_enabled: bool = True) -> None:
+        """Start the heartbeat (``enable=0``), wait for a status, then enable at the hold position.
+
+        Raises
+        ------
+        DriverTimeoutError
+            No ``ACT_STATUS`` (or no enabled state) within ``limits.startup_timeout_s``; the
+            commander is then closed safely.
+        ActuatorFault
+            The actuator reports a fault at start.
+        """
+        with self._lock:
+            if self._state != _IDLE:
+                raise DriverError(f"the commander cannot start in state {self.state!r}")
+            self._state = _STARTING
+        if self._pump is not None:
+            pass  # the pump's owner dispatches frames to us
+        elif self._notifier is None:
+            self._notifier = can.Notifier(self.bus, [self])
+            self._own_notifier = True
+        elif self not in self._notifier.listeners:
+            self._notifier.add_listener(self)
+        if self.clock_mode == "wall":
+            self._thread = threading.Thread(
+                target=self._heartbeat, name="hisrig-actuator-heartbeat", daemon=True
+            )
+            self._thread.start()
+        try:
+            if not self._wait(self._first_status, self.limits.startup_timeout_s):
+                raise DriverTimeoutError(
+                    f"no ACT_STATUS (0x{self.codec.status_id:03X}) within "
+                    f"startup_timeout_s={self.limits.startup_timeout_s} s"
+                )
+            self._raise_fault()
+            with self._lock:
+                if self._state == _STARTING:
+                    if self._hold_requested is None and self._status is not None:
+                        self.hold_position = self.limits.check_setpoint(
+                            self._status.position, what="hold_position"
+                        )
+                    self._limiter.reset(self.hold_position)
+                    self._target = self.hold_position
+                    self._last_setpoint = self.hold_position
+                    self._enable = True
+                    self._state = _RUNNING
+            if wait_enabled and not self._wait(self._enabled_seen, self.limits.startup_timeout_s):
+                raise DriverTimeoutError(
+                    f"the actuator did not report the enabled state within "
+                    f"startup_timeout_s={self.limits.startup_timeout_s} s"
+                )
+            self._raise_fault()
+        except BaseException:
+            self.close()
+            raise
+        log.info("actuator enabled, holding %.6f m", self.hold_position)
+
+    def _idle(self, event: threading.Event, seconds: float) -> bool:
+        """Let time pass (pump the bus, or sleep on ``event``); True when ``event`` is set."""
+        if self._pump is not None:
+            if not event.is_set():
+                self._pump()
+            return event.is_set()
+        return event.wait(seconds)
+
+    def _wait(self, event: threading.Event, timeout: float) -> bool:
+        deadline = time.perf_counter() + timeout
+        while not self._idle(event, 0.01):
+            if self._fault is not None or self._stopped.is_set():
+                return event.is_set()
+            if time.perf_counter() > deadline:
+                return False
+        return True
+
+    def close(self, timeout: float | None = None) -> None:
+        """Go to the safe state (ramp to hold, then disable) and stop; idempotent.
+
+        Waits for the safe sequence to finish (at most ``timeout`` [s], default: the ramp time
+        plus two seconds).  Further ``KeyboardInterrupt`` s during the wait are ignored (and
+        logged) so that the sequence completes.  If the heartbeat cannot finish it (the bus
+        went silent in ``clock="bus"`` mode, a dead thread), ``enable=0`` is sent directly.
+        """
+        with self._lock:
+            if self._state == _IDLE:
+                self._state = _STOPPED
+                self._stopped.set()
+                return
+            self._begin_stop("close")
+            distance = abs(self._last_setpoint - self.hold_position)
+        if timeout is None:
+            timeout = 2.0 + 2.0 * (
+                distance / self.limits.safe_velocity_m_s
+                + self.limits.safe_velocity_m_s / self.limits.safe_acceleration_m_s2
+            )
+        deadline = time.perf_counter() + timeout
+        interrupted = False
+        while not self._stopped.is_set() and time.perf_counter() < deadline:
+            try:
+                self._idle(self._stopped, 0.01)
+            except (KeyboardInterrupt, SystemExit):
+                interrupted = True
+                log.warning("interrupt ignored while the actuator goes to its safe state")
+            except Exception:
+                log.exception("reading the bus failed while going to the safe state")
+                break
+        if not self._stopped.is_set():
+            log.error(
+                "safe sequence did not finish within %.2f s: sending enable=0 directly", timeout
+            )
+            self._force_disable()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        if self._notifier is not None:
+            if self._own_notifier:
+                self._notifier.stop()
+            else:
+                try:
+                    self._notifier.remove_listener(self)
+                except ValueError:
+                    pass
+        if interrupted:
+            log.warning("the actuator is in its safe state after an interrupt")
+
+    def _force_disable(self) -> None:
+        with self._lock:
+            for _ in range(self.disable_cycles):
+                self._send(
+                    self._last_setpoint,
+                    False,
+                    self.clock.now(extrapolate=self.clock_mode == "wall"),
+                )
+            self._state = _STOPPED
+            self._stopped.set()
+            self._traj_done.set()
+
+    def _begin_stop(self, why: str) -> None:
+        # caller holds the lock
+        if self._state in (_STOPPING, _DISABLING, _STOPPED):
+            return
+        if self._state == _STARTING:
+            # never enabled: only the disable frames
+            self._state = _DISABLING
+            self._disable_left = self.disable_cycles
+            self._enable = False
+        else:
+            self._state = _STOPPING
+            self._limiter.set_limits(
+                min(self.limits.safe_velocity_m_s, self.limits.max_velocity_m_s),
+                min(self.limits.safe_acceleration_m_s2, self.limits.max_acceleration_m_s2),
+            )
+        self._traj_x = None
+        self._cues = []
+        log.info("actuator going to its safe state (%s)", why)
+
+    def _set_fault(self, message: str) -> None:
+        # caller holds the lock
+        if self._fault is None:
+            self._fault = ActuatorFault(message)
+            log.error("actuator fault: %s", message)
+        self._begin_stop(f"fault: {message}")
+        self._first_status.set()
+        self._enabled_seen.set()
+
+    def _raise_fault(self) -> None:
+        if self._fault is not None:
+            raise self._fault
+
+    # -- commands ----------------------------------------------------------------------------
+    def set_setpoint(self, setpoint: float) -> None:
+        """Move towards ``setpoint`` [m] (rate-limited); stops a trajectory being played.
+
+        Raises
+        ------
+        SetpointError
+            ``|setpoint|`` beyond ``limits.stroke_m`` (nothing is sent).
+        ActuatorFault
+            The actuator faulted earlier.
+        """
+        x = self.limits.check_setpoint(setpoint)
+        with self._lock:
+            self._raise_fault()
+            if self._state not in (_RUNNING, _STARTING):
+                raise DriverError(f"cannot command a setpoint in state {self.state!r}")
+            self._traj_x = None
+            self._cues = []
+            self._traj_done.set()
+            self._target = x
+
+    def play(
+        self,
+        setpoints: npt.ArrayLike,
+        *,
+        dt: float | None = None,
+        cues: Sequence[Cue] = (),
+    ) -> None:
+        """Play a setpoint trajectory from the next cycle on (rate-limited, stroke-checked first).
+
+        Parameters
+        ----------
+        setpoints : array_like, shape (n,)
+            Setpoints [m] at times ``k * dt`` from the start of playback; the last one is held.
+        dt : float, optional
+            Sample interval [s]; default the heartbeat cycle.  Other rates are interpolated.
+        cues : sequence of (t_rel, callback)
+            Each callback is called once, from the heartbeat, with the bus time at which playback
+            passes ``t_rel`` [s] (test-step events, body-force pulses).
+
+        Raises
+        ------
+        SetpointError
+            Any sample beyond the stroke (names the worst value and the limit); nothing is sent.
+        """
+        x = np.asarray(setpoints, dtype=np.float64)
+        if x.ndim != 1 or x.size == 0:
+            raise ValueError(f"setpoints must be a non-empty 1-D array, got shape {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise SetpointError("setpoints contain non-finite values")
+        worst = int(np.argmax(np.abs(x)))
+        self.limits.check_setpoint(float(x[worst]), what=f"setpoints[{worst}]")
+        step = self.cycle_s if dt is None else float(dt)
+        if not step > 0:
+            raise ValueError(f"{dt=} must be > 0")
+        with self._lock:
+            self._raise_fault()
+            if self._state != _RUNNING:
+                raise DriverError(f"cannot play a trajectory in state {self.state!r}")
+            self._traj_t = np.arange(x.size, dtype=np.float64) * step
+            self._traj_x = x
+            self._traj_t0 = None
+            self._cues = sorted(cues, key=lambda c: c[0])
+            self._traj_done.clear()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until the trajectory being played has ended; True when it has.
+
+        Raises
+        ------
+        ActuatorFault
+            The actuator faulted (also while waiting).
+        """
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while not self._idle(self._traj_done, 0.02):
+            self._raise_fault()
+            if self._stopped.is_set():
+                break
+            if deadline is not None and time.perf_counter() > deadline:
+                return False
+        self._raise_fault()
+        return self._traj_done.is_set()
+
+    def check(self) -> None:
+        """Raise the pending :class:`ActuatorFault`, if any."""
+        self._raise_fault()
+
+    @property
+    def fault(self) -> ActuatorFault | None:
+        """The fault that made the commander go safe on its own, if any."""
+        return self._fault
+
+    @property
+    def status(self) -> ActuatorStatus | None:
+        """The newest ``ACT_STATUS``."""
+        return self._status
+
+    @property
+    def play_elapsed_s(self) -> float:
+        """Bus time elapsed since the current (or last) trajectory started [s] (0 before)."""
+        with self._lock:
+            if self._traj_t0 is None or self._last_tick_t is None:
+                return 0.0
+            return max(0.0, self._last_tick_t - self._traj_t0)
+
+    @property
+    def playing(self) -> bool:
+        """True while a trajectory plays."""
+        return not self._traj_done.is_set()
+
+    @property
+    def stopped(self) -> bool:
+        """True once the safe sequence has finished."""
+        return self._stopped.is_set()
+
+    @property
+    def stats(self) -> CommanderStats:
+        """A snapshot of the statistics."""
+        with self._lock:
+            n = self._iv_n
+            mean = self._iv_sum / n if n else math.nan
+            var = max(0.0, self._iv_sumsq / n - mean * mean) if n else math.nan
+            p99 = (
+                float(np.percentile(np.fromiter(self._intervals, float), 99))
+                if self._intervals
+                else math.nan
+            )
+            return CommanderStats(
+                frames_sent=self._frames_sent,
+                send_errors=self._send_errors,
+                velocity_limited=self._limiter.velocity_limited,
+                acceleration_limited=self._limiter.acceleration_limited,
+                overruns=self._overruns,
+                status_frames=self._status_frames,
+                interval_mean_s=mean,
+                interval_std_s=math.sqrt(var) if n else math.nan,
+                interval_min_s=self._iv_min if n else math.nan,
+                interval_max_s=self._iv_max if n else math.nan,
+                interval_p99_s=p99,
+                fault=None if self._fault is None else str(self._fault),
+                last_status=self._status,
+            )
+
+    # -- receiving ---------------------------------------------------------------------------
+    def on_message_received(self, msg: can.Message) -> None:
+        """Listener: follow the bus clock, watch ``ACT_STATUS``, drive a bus-clock heartbeat."""
+        if msg.is_error_frame:
+            return
+        with self._lock:
+            self.clock.update(msg.timestamp)
+            if msg.arbitration_id == self.codec.status_id:
+                self._on_status(msg)
+            if self.clock_mode == "bus" and self._state not in (_IDLE, _STOPPED):
+                t = float(msg.timestamp)
+                if self._next_deadline is None:
+                    self._next_deadline = t
+                if t >= self._next_deadline:
+                    deadline = self._next_deadline
+                    missed = int((t - deadline) // self.cycle_s)
+                    if missed:
+                        self._overruns += missed
+                        deadline += missed * self.cycle_s
+                    self._next_deadline = deadline + self.cycle_s
+                    self._tick(deadline)
+
+    def _on_status(self, msg: can.Message) -> None:
+        try:
+            status = self.codec.decode(msg)
+        except DriverError as err:
+            self._set_fault(f"undecodable ACT_STATUS: {err}")
+            return
+        if not isinstance(status, ActuatorStatus):
+            return
+        self._status = status
+        self._status_perf = time.perf_counter()
+        self._status_frames += 1
+        self._first_status.set()
+        if status.state == ActuatorState.ENABLED and self._enable:
+            self._enabled_seen.set()
+        if status.faulted and self._state not in (_STOPPED,):
+            self._set_fault(
+                f"actuator reports state={status.state.name.lower()} fault={status.fault_name} "
+                f"at t={status.timestamp:.6f} s (position {status.position:.6f} m)"
+            )
+
+    def on_error(self, exc: Exception) -> None:
+        """:class:`can.Listener`: a bus read error (the notifier stops reading) is a fault."""
+        with self._lock:
+            self._set_fault(f"bus read failed: {exc}")
+
+    # -- heartbeat ---------------------------------------------------------------------------
+    def _heartbeat(self) -> None:
+        period = self.cycle_s
+        next_t = time.perf_counter()
+        try:
+            while not self._stopped.is_set():
+                now = time.perf_counter()
+                delay = next_t - now
+                if delay > 0:
+                    time.sleep(delay)
+                elif -delay > period:
+                    skipped = int(-delay // period)
+                    self._overruns += skipped
+                    next_t += skipped * period
+                next_t += period
+                with self._lock:
+                    self._tick(self.clock.now())
+        except Exception as err:  # a dead heartbeat must still leave the actuator disabled
+            log.exception("actuator heartbeat failed")
+            with self._lock:
+                self._set_fault(f"heartbeat failed: {err!r}")
+            self._force_disable()
+
+    def _status_age(self, t: float) -> float | None:
+        if self._status is None:
+            return None
+        if self.clock_mode == "bus":
+            return t - self._status.timestamp
+        return time.perf_counter() - (self._status_perf or 0.0)
+
+    def _tick(self, t: float) -> None:
+        # caller holds the lock; t is the bus time of this cycle
+        state = self._state
+        if state == _STOPPED:
+            return
+        self._last_tick_t = t
+        if state in (_RUNNING, _STOPPING):
+            age = self._status_age(t)
+            if age is not None and age > self.limits.status_timeout_s:
+                self._set_fault(
+                    f"ACT_STATUS stopped arriving: none for {age:.3f} s "
+                    f"(status_timeout_s={self.limits.status_timeout_s})"
+                )
+                state = self._state
+        if state == _STARTING:
+            self._send(self._last_setpoint, False, t)
+            return
+        if state == _DISABLING:
+            self._send(self._last_setpoint, False, t)
+            self._disable_left -= 1
+            if self._disable_left <= 0:
+                self._state = _STOPPED
+                self._traj_done.set()
+                self._stopped.set()
+                log.info("actuator disabled")
+            return
+        if state == _RUNNING:
+            r = self._reference(t)
+        else:  # stopping: ramp to the hold position, then disable
+            r = self.hold_position
+        y = self._limiter.step(r)
+        y = min(max(y, -self.limits.stroke_m), self.limits.stroke_m)
+        self._send(y, True, t)
+        if (
+            self._state == _STOPPING
+            and abs(y - self.hold_position) < _REST_TOLERANCE_M
+            and self._limiter.at_rest
+        ):
+            self._state = _DISABLING
+            self._disable_left = self.disable_cycles
+            self._enable = False
+
+    def _reference(self, t: float) -> float:
+        x = self._traj_x
+        if x is None or self._traj_t is None:
+            return self._target
+        if self._traj_t0 is None:
+            self._traj_t0 = t
+        t_rel = t - self._traj_t0
+        while self._cues and self._cues[0][0] <= t_rel + 1e-9:
+            _, callback = self._cues.pop(0)
+            try:
+                callback(t)
+            except Exception:
+                log.exception("a trajectory cue failed")
+        t_end = float(self._traj_t[-1])
+        if t_rel >= t_end - 1e-9:
+            value = float(x[-1])
+            self._target = value
+            self._traj_x = None
+            for _, callback in self._cues:
+                try:
+                    callback(t)
+                except Exception:
+                    log.exception("a trajectory cue failed")
+            self._cues = []
+            self._traj_done.set()
+            return value
+        return float(np.interp(t_rel, self._traj_t, x))
+
+    def _send(self, setpoint: float, enable: bool, t: float) -> None:
+        msg = self.codec.encode_command(setpoint, enable, timestamp=t)
+        try:
+            self.bus.send(msg)
+        except can.CanError as err:
+            self._send_errors += 1
+            self._consecutive_send_errors += 1
+            log.warning("ACT_CMD send failed: %s", err)
+            if self._consecutive_send_errors >= 10 and self._fault is None:
+                self._set_fault(f"ACT_CMD sends failing: {err}")
+            return
+        self._consecutive_send_errors = 0
+        now = time.perf_counter()
+        if self._last_send_perf is not None:
+            iv = now - self._last_send_perf
+            self._intervals.append(iv)
+            self._iv_n += 1
+            self._iv_sum += iv
+            self._iv_sumsq += iv * iv
+            self._iv_min = min(self._iv_min, iv)
+            self._iv_max = max(self._iv_max, iv)
+        self._last_send_perf = now
+        self._frames_sent += 1
+        self._last_setpoint = setpoint
+        log.log(TX_LOGGING_LEVEL, "tx %s", msg)
+        if self.on_tx is not None:
+            try:
+                self.on_tx(msg)
+            except Exception:
+                log.exception("on_tx callback failed")

@@ -1,0 +1,475 @@
+"""CAN frames of the rig <-> decoded records, through the rig's DBC (cantools).
+
+:class:`FrameCodec` loads the rig's CAN database once and keeps, per message, the cantools
+message object with its precompiled codec, the expected length and the canonical signal names.
+Decoding is strict by default, like cantools' ``decode(..., allow_truncated=False)``:
+
+* an identifier the DBC does not define raises :class:`~hisrig.errors.FrameDecodeError` naming
+  the id (opt out with ``allow_unknown=True``: such frames decode to ``None``);
+* a payload whose length differs from the DBC's raises :class:`~hisrig.errors.FrameDecodeError`
+  naming the expected and the actual DLC (opt out with ``allow_dlc_mismatch=True``: short
+  frames then decode the signals that fit, long frames ignore the excess bytes).
+
+:class:`AliveCounterTracker` follows the 8-bit ``alive_counter`` of every periodic frame per
+identifier and counts gaps (one or more missing frames) and duplicates.  The codec keeps the
+transmit counters of the frames hisrig sends (``ACT_CMD``).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import can
+import cantools
+import cantools.database
+
+from hisrig.errors import DriverInitializationError, FrameDecodeError, SetpointError
+from hisrig.frames import ActuatorCommand, ActuatorState, ActuatorStatus, Frame, SensorFrame
+from hisrig.model.params import RigParams, load_rig, resolve_dbc_path
+
+__all__ = [
+    "ALIVE_COUNTER",
+    "COMMAND_MESSAGE",
+    "STATUS_MESSAGE",
+    "AliveCounterTracker",
+    "AliveStats",
+    "FrameCodec",
+    "MessageLayout",
+]
+
+log = logging.getLogger(__name__)
+
+ALIVE_COUNTER = "alive_counter"
+"""Name of the 8-bit sequence counter carried by every periodic frame."""
+COMMAND_MESSAGE = "ACT_CMD"
+"""DBC message name of the actuator command sent by hisrig."""
+STATUS_MESSAGE = "ACT_STATUS"
+"""DBC message name of the servo controller status."""
+
+_ALIVE_MODULO = 256
+
+MessageKind = Literal["sensor", "command", "status"]
+
+
+@dataclass(frozen=True, slots=True)
+class MessageLayout:
+    """What the codec knows about one DBC message.
+
+    Attributes
+    ----------
+    arbitration_id : int
+        CAN identifier.
+    name : str
+        DBC message name.
+    kind : {"sensor", "command", "status"}
+        ``ACT_CMD`` is the command, ``ACT_STATUS`` the status, everything else a sensor frame.
+    length : int
+        Payload length [bytes] the DBC defines.
+    cycle_time_s : float or None
+        ``GenMsgCycleTime`` [s], None for a non-periodic message.
+    signals : tuple of str
+        Signal names without the alive counter.
+    has_alive_counter : bool
+        True when the message carries ``alive_counter``.
+    units : Mapping[str, str]
+        Unit of each signal (DBC unit strings).
+    """
+
+    arbitration_id: int
+    name: str
+    kind: MessageKind
+    length: int
+    cycle_time_s: float | None
+    signals: tuple[str, ...]
+    has_alive_counter: bool
+    units: Mapping[str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class AliveStats:
+    """Alive-counter statistics of one identifier.
+
+    Attributes
+    ----------
+    frames : int
+        Frames seen.
+    gaps : int
+        Number of discontinuities (each is one or more missing frames).
+    missing : int
+        Frames missing in total (counter increments beyond one, modulo 256).
+    duplicates : int
+        Frames that repeated the previous counter.
+    """
+
+    frames: int = 0
+    gaps: int = 0
+    missing: int = 0
+    duplicates: int = 0
+
+
+class AliveCounterTracker:
+    """Per-identifier tracking of 8-bit alive counters.
+
+    A counter that advances by ``1 + n`` (modulo 256) means ``n`` frames were lost: one gap,
+    ``n`` missing.  A repeated counter is a duplicate.  Losses of a multiple of 256 frames are
+    undetectable by construction; a timing check (see :class:`hisrig.drivers.sensors.SensorStream`)
+    covers those.
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[int, int] = {}
+        self._stats: dict[int, list[int]] = {}
+
+    def update(self, arbitration_id: int, counter: int) -> int:
+        """Account for one frame; returns the number of frames missing just before it."""
+        st = self._stats.get(arbitration_id)
+        if st is None:
+            st = self._stats[arbitration_id] = [0, 0, 0, 0]
+        st[0] += 1
+        last = self._last.get(arbitration_id)
+        self._last[arbitration_id] = counter
+        if last is None:
+            return 0
+        step = (counter - last) % _ALIVE_MODULO
+        if step == 1:
+            return 0
+        if step == 0:
+            st[3] += 1
+            return 0
+        missing = step - 1
+        st[1] += 1
+        st[2] += missing
+        return missing
+
+    def stats(self, arbitration_id: int) -> AliveStats:
+        """Statistics of one identifier (zeros when never seen)."""
+        st = self._stats.get(arbitration_id)
+        return AliveStats() if st is None else AliveStats(*st)
+
+    def all_stats(self) -> dict[int, AliveStats]:
+        """Statistics of every identifier seen."""
+        return {i: AliveStats(*st) for i, st in sorted(self._stats.items())}
+
+    def reset(self) -> None:
+        """Forget all counters and statistics."""
+        self._last.clear()
+        self._stats.clear()
+
+
+class FrameCodec:
+    """Encode and decode the rig's CAN frames with its DBC.
+
+    Parameters
+    ----------
+    dbc : str, Path or cantools Database, optional
+        The CAN database.  Default: the DBC of ``rig`` (or of the embedded ``uts-half-car``).
+    rig : RigParams, optional
+        Rig whose ``can.dbc`` to load when ``dbc`` is not given.
+    allow_unknown : bool
+        Decode frames with identifiers the DBC does not define to ``None`` instead of raising.
+    allow_dlc_mismatch : bool
+        Accept payloads shorter or longer than the DBC's length.
+
+    Raises
+    ------
+    DriverInitializationError
+        When the DBC cannot be loaded or lacks the ``ACT_CMD`` / ``ACT_STATUS`` messages.
+
+    Examples
+    --------
+    >>> codec = FrameCodec()
+    >>> msg = codec.encode_command(0.001, enable=True, timestamp=1.0)
+    >>> codec.decode(msg).setpoint
+    0.001
+    """
+
+    def __init__(
+        self,
+        dbc: str | Path | cantools.database.Database | None = None,
+        *,
+        rig: RigParams | None = None,
+        allow_unknown: bool = False,
+        allow_dlc_mismatch: bool = False,
+    ) -> None:
+        if dbc is None:
+            dbc = resolve_dbc_path(rig if rig is not None else load_rig("uts-half-car"))
+        loaded: Any
+        if isinstance(dbc, cantools.database.Database):
+            loaded = dbc
+            self.dbc_path: Path | None = None
+        else:
+            self.dbc_path = Path(dbc)
+            try:
+                loaded = cantools.database.load_file(str(dbc), strict=True)
+            except (OSError, cantools.database.UnsupportedDatabaseFormatError) as err:
+                raise DriverInitializationError(
+                    f"cannot load the CAN database {dbc=}: {err}"
+                ) from err
+        if not isinstance(loaded, cantools.database.Database):
+            raise DriverInitializationError(f"{dbc=} is not a CAN database")
+        db: cantools.database.Database = loaded
+        self.database = db
+        self.allow_unknown = allow_unknown
+        self.allow_dlc_mismatch = allow_dlc_mismatch
+        self._messages: dict[int, Any] = {}
+        self._layouts: dict[int, MessageLayout] = {}
+        self._by_name: dict[str, int] = {}
+        for m in db.messages:
+            names = tuple(s.name for s in m.signals if s.name != ALIVE_COUNTER)
+            kind: MessageKind = (
+                "command"
+                if m.name == COMMAND_MESSAGE
+                else "status"
+                if m.name == STATUS_MESSAGE
+                else "sensor"
+            )
+            self._messages[m.frame_id] = m
+            self._layouts[m.frame_id] = MessageLayout(
+                arbitration_id=m.frame_id,
+                name=m.name,
+                kind=kind,
+                length=m.length,
+                cycle_time_s=None if not m.cycle_time else m.cycle_time / 1000.0,
+                signals=names,
+                has_alive_counter=any(s.name == ALIVE_COUNTER for s in m.signals),
+                units={s.name: s.unit or "" for s in m.signals},
+            )
+            self._by_name[m.name] = m.frame_id
+        for required in (COMMAND_MESSAGE, STATUS_MESSAGE):
+            if required not in self._by_name:
+                raise DriverInitializationError(f"the CAN database has no {required} message")
+        self.command_id = self._by_name[COMMAND_MESSAGE]
+        self.status_id = self._by_name[STATUS_MESSAGE]
+        self._tx_counters: dict[int, int] = {}
+        self._tx_lock = threading.Lock()
+
+    # -- description -------------------------------------------------------------------------
+    @classmethod
+    def from_rig(cls, rig: RigParams, **kwargs: Any) -> FrameCodec:
+        """The codec for ``rig``'s CAN database (keyword options as for the constructor)."""
+        return cls(resolve_dbc_path(rig), **kwargs)
+
+    @property
+    def layouts(self) -> Mapping[int, MessageLayout]:
+        """Identifier -> :class:`MessageLayout` of every DBC message."""
+        return self._layouts
+
+    @property
+    def sensor_ids(self) -> tuple[int, ...]:
+        """Identifiers of the sensor messages."""
+        return tuple(i for i, lay in self._layouts.items() if lay.kind == "sensor")
+
+    @property
+    def sensor_signals(self) -> tuple[str, ...]:
+        """Canonical names of every sensor signal (alive counters excluded)."""
+        return tuple(s for i in self.sensor_ids for s in self._layouts[i].signals)
+
+    def layout(self, key: int | str) -> MessageLayout:
+        """Layout of a message by identifier or name."""
+        arb_id = self._resolve(key)
+        return self._layouts[arb_id]
+
+    def cycle_time_s(self, key: int | str) -> float | None:
+        """``GenMsgCycleTime`` of a message [s] (None when not periodic)."""
+        return self.layout(key).cycle_time_s
+
+    def resolution(self, key: int | str, signal: str) -> float:
+        """Scale factor (one LSB) of ``signal`` in message ``key``, in the signal's unit."""
+        m = self._messages[self._resolve(key)]
+        return float(m.get_signal_by_name(signal).scale)
+
+    def _resolve(self, key: int | str) -> int:
+        if isinstance(key, str):
+            if key not in self._by_name:
+                raise FrameDecodeError(
+                    f"message {key!r} is not in the CAN database; known: {sorted(self._by_name)}"
+                )
+            return self._by_name[key]
+        if key not in self._layouts:
+            raise FrameDecodeError(f"arbitration_id=0x{key:03X} is not in the CAN database")
+        return key
+
+    # -- decoding ----------------------------------------------------------------------------
+    def decode_signals(self, msg: can.Message) -> dict[str, float | int] | None:
+        """All signals of one frame (alive counter included, SI); None for an allowed unknown id.
+
+        Raises
+        ------
+        FrameDecodeError
+            Unknown identifier (unless ``allow_unknown``), wrong DLC (unless
+            ``allow_dlc_mismatch``), a remote or error frame, or a payload cantools rejects.
+        """
+        arb_id = msg.arbitration_id
+        m = self._messages.get(arb_id)
+        if m is None:
+            if self.allow_unknown:
+                return None
+            raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} is not in the CAN database")
+        if msg.is_error_frame or msg.is_remote_frame:
+            what = "an error frame" if msg.is_error_frame else "a remote frame"
+            raise FrameDecodeError(
+                f"arbitration_id=0x{arb_id:03X} ({m.name}) is {what}, not a data frame"
+            )
+        data = bytes(msg.data)
+        if len(data) != m.length and not self.allow_dlc_mismatch:
+            raise FrameDecodeError(
+                f"arbitration_id=0x{arb_id:03X} ({m.name}): "
+                f"expected dlc={m.length}, got dlc={len(data)}"
+            )
+        try:
+            decoded = m.decode(
+                data,
+                decode_choices=False,
+                scaling=True,
+                allow_truncated=self.allow_dlc_mismatch,
+                allow_excess=True,
+            )
+        except (cantools.database.DecodeError, ValueError) as err:
+            raise FrameDecodeError(
+                f"arbitration_id=0x{arb_id:03X} ({m.name}): cannot decode: {err}"
+            ) from err
+        return dict(decoded)
+
+    def decode(self, msg: can.Message) -> Frame | None:
+        """One CAN frame as a SensorFrame, ActuatorCommand or ActuatorStatus.
+
+        Returns None only for an unknown identifier when ``allow_unknown`` is set.
+
+        Raises
+        ------
+        FrameDecodeError
+            As :meth:`decode_signals`; also an ``actuator_state`` outside the known states.
+        """
+        values = self.decode_signals(msg)
+        if values is None:
+            return None
+        lay = self._layouts[msg.arbitration_id]
+        counter = values.pop(ALIVE_COUNTER, None)
+        alive = None if counter is None else int(counter)
+        if lay.kind == "sensor":
+            return SensorFrame(
+                timestamp=float(msg.timestamp),
+                arbitration_id=msg.arbitration_id,
+                name=lay.name,
+                signals={k: float(v) for k, v in values.items()},
+                alive_counter=alive,
+            )
+        if lay.kind == "command":
+            return ActuatorCommand(
+                timestamp=float(msg.timestamp),
+                setpoint=float(values.get("actuator_setpoint", 0.0)),
+                enable=bool(values.get("enable", 0)),
+                alive_counter=alive or 0,
+            )
+        raw_state = int(values.get("actuator_state", 0))
+        try:
+            state = ActuatorState(raw_state)
+        except ValueError as err:
+            raise FrameDecodeError(
+                f"arbitration_id=0x{msg.arbitration_id:03X} ({lay.name}): "
+                f"actuator_state={raw_state} "
+                f"is not one of {[s.value for s in ActuatorState]}"
+            ) from err
+        return ActuatorStatus(
+            timestamp=float(msg.timestamp),
+            state=state,
+            fault=int(values.get("actuator_fault", 0)),
+            position=float(values.get("actuator_position", 0.0)),
+            command_age=float(values.get("actuator_command_age", 0.0)),
+            alive_counter=alive or 0,
+        )
+
+    # -- encoding ----------------------------------------------------------------------------
+    def encode_signals(
+        self, key: int | str, signals: Mapping[str, float | int], *, timestamp: float = 0.0
+    ) -> can.Message:
+        """A CAN frame of message ``key`` (id or name) from SI signal values.
+
+        Every signal of the message must be given (the alive counter included).
+
+        Raises
+        ------
+        ValueError
+            A missing signal or a value outside the DBC range (names the signal and range).
+        """
+        arb_id = self._resolve(key)
+        m = self._messages[arb_id]
+        try:
+            data = m.encode(dict(signals), scaling=True, padding=False, strict=True)
+        except (cantools.database.EncodeError, KeyError, ValueError) as err:
+            raise ValueError(
+                f"cannot encode {m.name} (0x{arb_id:03X}) from {dict(signals)}: {err}"
+            ) from err
+        return can.Message(
+            timestamp=timestamp,
+            arbitration_id=arb_id,
+            is_extended_id=bool(m.is_extended_frame),
+            data=data,
+            dlc=len(data),
+        )
+
+    def next_alive(self, key: int | str) -> int:
+        """Next transmit alive counter of message ``key`` (0, 1, ..., 255, 0, ...); thread-safe."""
+        arb_id = self._resolve(key)
+        with self._tx_lock:
+            c = self._tx_counters.get(arb_id, -1)
+            c = (c + 1) % _ALIVE_MODULO
+            self._tx_counters[arb_id] = c
+        return c
+
+    def encode_command(
+        self, setpoint: float, enable: bool, *, timestamp: float = 0.0
+    ) -> can.Message:
+        """An ``ACT_CMD`` frame with the next alive counter.
+
+        Parameters
+        ----------
+        setpoint : float
+            Wheel-pad position setpoint [m].
+        enable : bool
+            Follow the setpoint (True) or disable (False).
+        timestamp : float
+            Timestamp given to the message [s] (bus clock); logging uses it.
+
+        Raises
+        ------
+        SetpointError
+            A setpoint outside the DBC's signal range (the commander's stroke limit is tighter).
+        """
+        m = self._messages[self.command_id]
+        sig = m.get_signal_by_name("actuator_setpoint")
+        if not (sig.minimum <= setpoint <= sig.maximum):
+            raise SetpointError(
+                f"{setpoint=} [m] outside the ACT_CMD range [{sig.minimum}, {sig.maximum}] [m]"
+            )
+        values = {"actuator_setpoint": setpoint, "enable": int(bool(enable)), ALIVE_COUNTER: 0}
+        values[ALIVE_COUNTER] = self.next_alive(self.command_id)
+        return self.encode_signals(self.command_id, values, timestamp=timestamp)
+
+    def encode(self, frame: Frame) -> can.Message:
+        """The CAN frame of a decoded record (inverse of :meth:`decode`, up to quantisation)."""
+        if isinstance(frame, SensorFrame):
+            values: dict[str, float | int] = dict(frame.signals)
+            if self._layouts[self._resolve(frame.arbitration_id)].has_alive_counter:
+                values[ALIVE_COUNTER] = frame.alive_counter or 0
+            return self.encode_signals(frame.arbitration_id, values, timestamp=frame.timestamp)
+        if isinstance(frame, ActuatorCommand):
+            values = {
+                "actuator_setpoint": frame.setpoint,
+                "enable": int(frame.enable),
+                ALIVE_COUNTER: frame.alive_counter,
+            }
+            return self.encode_signals(self.command_id, values, timestamp=frame.timestamp)
+        values = {
+            "actuator_state": int(frame.state),
+            "actuator_fault": frame.fault,
+            "actuator_position": frame.position,
+            "actuator_command_age": frame.command_age,
+            ALIVE_COUNTER: frame.alive_counter,
+        }
+        return self.encode_signals(self.status_id, values, timestamp=frame.timestamp)

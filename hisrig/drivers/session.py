@@ -1,0 +1,585 @@
+"""A recording session: the one module that glues a live (or simulated) bus to a recording file.
+
+:class:`RecordingSession` opens a :class:`~hisrig.io.mcap_can.McapCanWriter` with the run's
+metadata (test kind and parameters, operator, rig, mass configuration, mean pressure, hisrig
+version, host, start time, plus free ``--meta`` pairs), the resolved rig and its DBC, and feeds it
+every received frame together with a :class:`~hisrig.drivers.sensors.SensorStream` that keeps
+drop/gap statistics.  Frames hisrig sends (the actuator heartbeat) are logged with direction tx;
+test steps and markers go to ``/events``.  The writer flushes at least every ``flush_period_s``
+(at most 1 s), which bounds what a crash can lose; rotation options are passed through.
+
+Two ways of reading the bus:
+
+``clock="wall"``
+    A :class:`can.Notifier` thread reads the bus and calls ``[writer, stream, commander]``
+    (real adapters, a simulated rig paced to real time).
+``clock="bus"``
+    Virtual time (``hisrig_sim`` with ``realtime=False``): the calling thread reads the bus and
+    dispatches to the same listeners (:meth:`RecordingSession.pump`), so the simulated time
+    advances exactly as fast as the recording loop consumes frames, the actuator heartbeat is
+    timed by the frames' timestamps, and a run is deterministic.
+
+:func:`terminate_on_sigterm` turns SIGTERM into ``SystemExit(143)`` in the main thread for the
+duration of a session, so ``with`` blocks unwind and the actuator reaches its safe state before
+the bus is shut down; the previous handler is restored afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import platform
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any, Literal, Self
+
+import can
+
+from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.programs import Program, ProgramStep, run_program
+from hisrig.drivers.sensors import SensorStream
+from hisrig.errors import DriverError, DriverTimeoutError
+from hisrig.model.params import RigParams, resolve_dbc_path
+
+__all__ = ["RecordingSession", "SessionSummary", "terminate_on_sigterm"]
+
+log = logging.getLogger(__name__)
+
+SessionClock = Literal["wall", "bus"]
+_CLOCKS: tuple[SessionClock, ...] = ("wall", "bus")
+SIGTERM_EXIT_CODE = 128 + int(signal.SIGTERM)
+"""Exit status of a process stopped by SIGTERM (``SystemExit`` code raised by the handler)."""
+
+
+@contextlib.contextmanager
+def terminate_on_sigterm() -> Iterator[None]:
+    """Within the block, SIGTERM raises ``SystemExit(143)`` in the main thread; then restore.
+
+    Only the first SIGTERM raises; later ones are logged and ignored so that the unwinding
+    (the actuator's safe sequence) completes.  Outside the main thread this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = [False]
+
+    def _handler(signum: int, frame: FrameType | None) -> None:
+        if fired[0]:
+            log.warning("SIGTERM again: ignored while shutting down safely")
+            return
+        fired[0] = True
+        log.warning("SIGTERM: stopping (actuator to its safe state, recording finished)")
+        raise SystemExit(SIGTERM_EXIT_CODE)
+
+    previous = signal.signal(signal.SIGTERM, _handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@dataclass(frozen=True, slots=True)
+class SessionSummary:
+    """What a session recorded.
+
+    Attributes
+    ----------
+    path : Path
+        The recording (the first file when rotating).
+    paths : tuple of Path
+        Every file written.
+    test : str or None
+        Test program kind.
+    start_s, end_s : float
+        Bus time of the first and the last recorded frame [s].
+    frames_rx, frames_tx : int
+        Frames received and sent during the recording.
+    events : int
+        Events written.
+    stream : Mapping[str, Any]
+        Receive statistics (:meth:`StreamStats.to_dict`).
+    commander : Mapping[str, Any] or None
+        Actuator statistics (:meth:`CommanderStats.to_dict`), None without a test program.
+    writer : Mapping[str, Any]
+        The writer's counters (frames, dropped_queue, ...).
+    """
+
+    path: Path
+    paths: tuple[Path, ...]
+    test: str | None
+    start_s: float
+    end_s: float
+    frames_rx: int
+    frames_tx: int
+    events: int
+    stream: Mapping[str, Any]
+    commander: Mapping[str, Any] | None
+    writer: Mapping[str, Any]
+
+    @property
+    def duration_s(self) -> float:
+        """``end_s - start_s`` [s]."""
+        return self.end_s - self.start_s
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly mapping (the ``hisrig record --json`` document)."""
+        return {
+            "out": str(self.path),
+            "files": [str(p) for p in self.paths],
+            "test": self.test,
+            "start_s": self.start_s,
+            "duration_s": self.duration_s,
+            "frames_rx": self.frames_rx,
+            "frames_tx": self.frames_tx,
+            "frames": self.frames_rx + self.frames_tx,
+            "events": self.events,
+            "dropped": int(self.writer.get("dropped_queue", 0))
+            + int(self.stream.get("missing", 0)),
+            "stream": dict(self.stream),
+            "actuator": None if self.commander is None else dict(self.commander),
+            "writer": {k: v for k, v in self.writer.items() if _plain(v)},
+        }
+
+
+def _plain(v: Any) -> bool:
+    return isinstance(v, str | int | float | bool | type(None) | dict | list)
+
+
+class _Gate(can.Listener):
+    """Passes frames to the writer while the session records; counts them."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer
+        self.open = True
+        self.rx = 0
+        self.tx = 0
+        self.first: float | None = None
+        self.last: float | None = None
+
+    def _stamp(self, t: float) -> None:
+        if self.first is None:
+            self.first = t
+        if self.last is None or t > self.last:
+            self.last = t
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.open:
+            self.rx += 1
+            self._stamp(msg.timestamp)
+            self.writer.on_message_received(msg)
+
+    def on_message_sent(self, msg: can.Message) -> None:
+        if self.open:
+            self.tx += 1
+            self._stamp(msg.timestamp)
+            self.writer.on_message_sent(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        on_error = getattr(self.writer, "on_error", None)
+        if callable(on_error):
+            on_error(exc)
+
+
+def _default_writer(path: Path, **kwargs: Any) -> Any:
+    from hisrig.io.mcap_can import McapCanWriter
+
+    return McapCanWriter(path, **kwargs)
+
+
+class RecordingSession:
+    """Record a bus to a file, optionally driving the actuator through a test program.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The bus (the caller shuts it down after the session).
+    out : path
+        Output recording (``.mcap``).
+    rig : RigParams
+        The rig (attached to the recording; its DBC decodes the frames).
+    codec : FrameCodec, optional
+        Default: the rig's codec.
+    clock : {"wall", "bus"}
+        ``"bus"`` for a virtual-time simulated rig (see the module notes).
+    test : str, optional
+        Test kind recorded in the metadata (set by :meth:`run_program` too).
+    parameters : mapping, optional
+        Test parameters recorded in the metadata (JSON).
+    operator : str, optional
+        Operator name (default: the login name when available).
+    metadata : mapping of str to str, optional
+        Free ``--meta KEY=VALUE`` pairs (metadata record ``user``).
+    limits : ActuatorLimits, optional
+        Actuator limits for :meth:`commander` / :meth:`run_program`.
+    flush_period_s : float
+        Longest time between flushes of the recording [s] (0 < value <= 1): the crash-loss window.
+    writer_options : mapping, optional
+        Passed to the writer (rotation: ``max_bytes``, ``max_duration_s``; compression, ...).
+    writer_factory : callable, optional
+        ``factory(path, rig=, dbc=, metadata=, flush_period_s=, **writer_options)``; default
+        :class:`~hisrig.io.mcap_can.McapCanWriter`.
+    handle_sigterm : bool
+        Install :func:`terminate_on_sigterm` while the session runs (main thread only).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        out: str | Path,
+        *,
+        rig: RigParams,
+        codec: FrameCodec | None = None,
+        clock: SessionClock = "wall",
+        test: str | None = None,
+        parameters: Mapping[str, Any] | None = None,
+        operator: str | None = None,
+        metadata: Mapping[str, str] | None = None,
+        limits: ActuatorLimits | None = None,
+        flush_period_s: float = 1.0,
+        writer_options: Mapping[str, Any] | None = None,
+        writer_factory: Callable[..., Any] | None = None,
+        handle_sigterm: bool = True,
+    ) -> None:
+        if clock not in _CLOCKS:
+            raise ValueError(f"{clock=} must be one of {_CLOCKS}")
+        if not (math.isfinite(flush_period_s) and 0 < flush_period_s <= 1.0):
+            raise ValueError(f"{flush_period_s=} must lie in (0, 1] s (the crash-loss window)")
+        self.bus = bus
+        self.out = Path(out)
+        self.rig = rig
+        self.codec = codec if codec is not None else FrameCodec.from_rig(rig)
+        self.clock: SessionClock = clock
+        self.test = test
+        self.parameters = dict(parameters or {})
+        self.operator = operator if operator is not None else _login()
+        self.user_metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+        self.limits = limits if limits is not None else ActuatorLimits()
+        self.flush_period_s = float(flush_period_s)
+        self.writer_options = dict(writer_options or {})
+        self._writer_factory = writer_factory or _default_writer
+        self._handle_sigterm = handle_sigterm
+        self.writer: Any = None
+        self.stream = SensorStream(None, self.codec, errors="count")
+        self._gate: _Gate | None = None
+        self._listeners: list[can.Listener] = []
+        self._notifier: can.Notifier | None = None
+        self._commander: ActuatorCommander | None = None
+        self._events = 0
+        self._sigterm: contextlib.ExitStack | None = None
+        self._started_wall = datetime.now(UTC)
+        self._summary: SessionSummary | None = None
+        self._running = False
+        self._pumped = 0
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    def run_metadata(self) -> dict[str, str]:
+        """The ``run`` metadata record (all values strings)."""
+        from hisrig import __version__
+
+        veh = self.rig.vehicle
+        mass = {
+            "sprung_mass": veh.sprung_mass,
+            "roll_inertia": veh.roll_inertia,
+            "unsprung_mass": list(veh.unsprung_mass),
+        }
+        return {
+            "test": self.test or "",
+            "parameters": json.dumps(self.parameters, sort_keys=True),
+            "operator": self.operator,
+            "rig": self.rig.name,
+            "rig_source": self.rig.source or "",
+            "arrangement": str(self.rig.hydraulics.arrangement),
+            "mass_configuration": json.dumps(mass),
+            "mean_pressure_pa": repr(float(self.rig.hydraulics.mean_pressure)),
+            "hisrig_version": __version__,
+            "host": socket.gethostname(),
+            "platform": platform.platform(),
+            "start_time": self._started_wall.isoformat(),
+            "bus": str(getattr(self.bus, "channel_info", type(self.bus).__name__)),
+            "clock": self.clock,
+            "flush_period_s": repr(self.flush_period_s),
+        }
+
+    def start(self) -> None:
+        """Open the writer and start reading the bus."""
+        if self._running:
+            raise DriverError("the session is already running")
+        if self._handle_sigterm:
+            self._sigterm = contextlib.ExitStack()
+            self._sigterm.enter_context(terminate_on_sigterm())
+        self._started_wall = datetime.now(UTC)
+        metadata: dict[str, Mapping[str, str]] = {"run": self.run_metadata()}
+        if self.user_metadata:
+            metadata["user"] = self.user_metadata
+        try:
+            self.writer = self._writer_factory(
+                self.out,
+                rig=self.rig,
+                dbc=resolve_dbc_path(self.rig),
+                metadata=metadata,
+                flush_period_s=self.flush_period_s,
+                **self.writer_options,
+            )
+        except BaseException:
+            self._restore_signals()
+            raise
+        self._gate = _Gate(self.writer)
+        self._listeners = [self._gate, self.stream]
+        if self.clock == "wall":
+            self._notifier = can.Notifier(self.bus, list(self._listeners))
+        self._running = True
+        log.info("recording %s to %s (%s clock)", self.bus, self.out, self.clock)
+
+    def stop(self) -> SessionSummary:
+        """Safe state (if a commander runs), stop reading, finish the file; idempotent."""
+        if self._summary is not None:
+            return self._summary
+        try:
+            if self._commander is not None:
+                self._commander.close()
+        finally:
+            try:
+                if self._notifier is not None:
+                    self._notifier.stop()
+                if self._gate is not None:
+                    self._gate.open = False
+                if self.writer is not None:
+                    self.writer.stop()
+            finally:
+                self._running = False
+                self._restore_signals()
+        self._summary = self._make_summary()
+        return self._summary
+
+    def _restore_signals(self) -> None:
+        if self._sigterm is not None:
+            self._sigterm.close()
+            self._sigterm = None
+
+    def _make_summary(self) -> SessionSummary:
+        gate = self._gate
+        writer_stats = dict(getattr(self.writer, "stats", {}) or {})
+        paths = tuple(getattr(self.writer, "paths", ()) or (self.out,))
+        return SessionSummary(
+            path=paths[0] if paths else self.out,
+            paths=paths,
+            test=self.test,
+            start_s=(gate.first if gate and gate.first is not None else 0.0),
+            end_s=(gate.last if gate and gate.last is not None else 0.0),
+            frames_rx=gate.rx if gate else 0,
+            frames_tx=gate.tx if gate else 0,
+            events=self._events,
+            stream=self.stream.stats.to_dict(),
+            commander=None if self._commander is None else self._commander.stats.to_dict(),
+            writer=writer_stats,
+        )
+
+    @property
+    def summary(self) -> SessionSummary | None:
+        """The summary, once stopped."""
+        return self._summary
+
+    # -- reading -----------------------------------------------------------------------------
+    def pump(self, max_frames: int = 64) -> int:
+        """Virtual time: read up to ``max_frames`` frames and dispatch them; returns the count.
+
+        Only for ``clock="bus"``; the commander calls it while it waits.
+        """
+        if self.clock != "bus":
+            raise DriverError("pump() is for clock='bus'; a notifier reads the bus in wall mode")
+        n = 0
+        listeners = self._listeners
+        for _ in range(max_frames):
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                break
+            n += 1
+            for listener in listeners:
+                try:
+                    listener.on_message_received(msg)
+                except Exception as err:
+                    log.exception("listener %s failed", listener)
+                    listener.on_error(err)
+        self._pumped += n
+        if self._pumped >= 20_000:
+            self._pumped = 0
+            self._backpressure()
+        return n
+
+    def _pump_once(self) -> None:
+        self.pump()
+
+    def _backpressure(self) -> None:
+        """Let the writer catch up before reading further (virtual time only)."""
+        limit = int(self.writer_options.get("queue_size", 200_000)) // 4
+        for _ in range(2000):
+            queued = int(dict(getattr(self.writer, "stats", {}) or {}).get("queued", 0))
+            if queued <= limit:
+                return
+            time.sleep(0.005)
+
+    def now(self) -> float:
+        """Current bus time [s] (the newest frame's time in virtual time)."""
+        return self.stream.clock.now(extrapolate=self.clock == "wall")
+
+    def wait_first_frame(self, timeout: float = 2.0) -> bool:
+        """Wait (wall clock) until a frame was received; True when one was."""
+        deadline = time.perf_counter() + timeout
+        while self.stream.clock.last is None:
+            if time.perf_counter() > deadline:
+                return False
+            if self.clock == "bus":
+                self.pump(1)
+            else:
+                time.sleep(0.005)
+        return True
+
+    def record_for(
+        self, duration_s: float, *, progress: Callable[[float, float], None] | None = None
+    ) -> None:
+        """Record ``duration_s`` [s] of bus time without driving the actuator."""
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise ValueError(f"{duration_s=} must be a finite number > 0")
+        self._check_running()
+        if not self.wait_first_frame():
+            raise DriverTimeoutError("no frame received within 2 s: is the bus connected?")
+        t_end = self.now() + duration_s
+        t0 = t_end - duration_s
+        last_report = 0.0
+        while True:
+            now = self.now()
+            if now >= t_end:
+                break
+            if self.clock == "bus":
+                if self.pump() == 0 and self.stream.clock.last is None:
+                    raise DriverTimeoutError("the bus delivers no frames")
+            else:
+                time.sleep(min(0.05, max(0.0, t_end - now)))
+            if progress is not None and time.perf_counter() - last_report > 0.1:
+                last_report = time.perf_counter()
+                progress(min(duration_s, now - t0), duration_s)
+        if progress is not None:
+            progress(duration_s, duration_s)
+
+    def _check_running(self) -> None:
+        if not self._running:
+            raise DriverError("the session is not running (use it as a context manager)")
+
+    # -- events and the actuator -------------------------------------------------------------
+    def add_event(self, name: str, *, timestamp_s: float | None = None, **data: Any) -> float:
+        """Write an event (test step, marker) at ``timestamp_s`` [s] (default: now, bus clock)."""
+        self._check_running()
+        t = self.now() if timestamp_s is None else float(timestamp_s)
+        self.writer.add_event(name, t, **data)
+        self._events += 1
+        return t
+
+    def commander(self, **kwargs: Any) -> ActuatorCommander:
+        """An :class:`ActuatorCommander` wired to this session (not started).
+
+        Its frames are logged with direction tx; it reads status through the session's notifier
+        (wall clock) or pump (bus clock).  The session closes it (safe state) before it stops.
+        """
+        self._check_running()
+        if self._commander is not None and not self._commander.stopped:
+            raise DriverError("the session already has an active commander")
+        assert self._gate is not None
+        kwargs.setdefault("limits", self.limits)
+        if self.clock == "bus":
+            cmd = ActuatorCommander(
+                self.bus,
+                self.codec,
+                pump=self._pump_once,
+                clock="bus",
+                on_tx=self._gate.on_message_sent,
+                **kwargs,
+            )
+            self._listeners.append(cmd)
+        else:
+            cmd = ActuatorCommander(
+                self.bus,
+                self.codec,
+                notifier=self._notifier,
+                clock="wall",
+                on_tx=self._gate.on_message_sent,
+                **kwargs,
+            )
+        self._commander = cmd
+        return cmd
+
+    def run_program(
+        self,
+        program: Program,
+        *,
+        progress: Callable[[float, float], None] | None = None,
+        tail_s: float = 0.0,
+        timeout: float | None = None,
+    ) -> None:
+        """Drive the actuator through ``program``: enable, play, mark every step, go safe.
+
+        Parameters
+        ----------
+        program : Program
+        progress : callable, optional
+            ``progress(elapsed_s, duration_s)`` while it plays.
+        tail_s : float
+            Keep recording this long [s] after the actuator is disabled.
+        timeout : float, optional
+            Wall-clock limit for the program [s].
+        """
+        self._check_running()
+        self.test = program.kind
+        self.parameters = dict(program.parameters)
+        self.writer.add_metadata(
+            "test",
+            {k: json.dumps(v) for k, v in program.parameters.items()} | {"kind": program.kind},
+        )
+        if not self.wait_first_frame():
+            raise DriverTimeoutError("no frame received within 2 s: is the bus connected?")
+
+        def on_step(step: ProgramStep, t_bus: float) -> None:
+            data = dict(step.data)
+            if step.action is not None:
+                data["action"] = step.action
+            self.writer.add_event(step.name, t_bus, test=program.kind, t_program_s=step.t_s, **data)
+            self._events += 1
+
+        with self.commander() as cmd:
+            self.add_event("actuator_enabled", hold_position_m=cmd.hold_position)
+            run_program(
+                program, cmd, bus=self.bus, on_step=on_step, progress=progress, timeout=timeout
+            )
+        self.add_event("actuator_disabled")
+        if tail_s > 0:
+            self.record_for(tail_s)
+
+
+def _login() -> str:
+    import getpass
+
+    try:
+        return getpass.getuser()
+    except (OSError, KeyError, ImportError):  # no login name (containers, services)
+        return ""

@@ -1,0 +1,573 @@
+"""ActuatorCommander safety: stroke, rate limits, heartbeat and the safe-state sequence.
+
+Two far ends: a tiny fake servo node on python-can's ``virtual`` interface (a thread answering
+``ACT_CMD`` with ``ACT_STATUS``, wall clock) and the simulated rig bus ``hisrig_sim`` on the toy
+signal source of ``conftest.py`` (virtual time, commander heartbeat on the bus clock).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hisrig.drivers.actuators import (
+    ActuatorCommander,
+    ActuatorLimits,
+    RateLimiter,
+    limit_trajectory,
+)
+from hisrig.drivers.codec import FrameCodec
+from hisrig.errors import ActuatorFault, DriverError, DriverTimeoutError, SetpointError
+from hisrig.frames import ActuatorCommand, ActuatorState, ActuatorStatus
+
+pytestmark = pytest.mark.timeout(60)
+
+DT = 0.002
+CODEC = FrameCodec()
+
+
+class FakeServo:
+    """A servo node on a virtual bus: follows ACT_CMD, publishes ACT_STATUS every 10 ms."""
+
+    def __init__(
+        self, channel: str, *, status_period: float = 0.01, start_position: float = 0.0
+    ) -> None:
+        self.codec = FrameCodec()
+        self.bus = can.Bus(channel, interface="virtual")
+        self.status_period = status_period
+        self.position = start_position
+        self.state = ActuatorState.DISABLED
+        self.fault = 0
+        self.silent = False
+        self.commands: list[ActuatorCommand] = []
+        self.last_cmd_perf: float | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_status = time.perf_counter()
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.001)
+            now = time.perf_counter()
+            if msg is not None and msg.arbitration_id == self.codec.command_id:
+                cmd = self.codec.decode(msg)
+                assert isinstance(cmd, ActuatorCommand)
+                with self._lock:
+                    self.commands.append(cmd)
+                    self.last_cmd_perf = now
+                    if self.state != ActuatorState.FAULT:
+                        if cmd.enable:
+                            self.state = ActuatorState.ENABLED
+                            self.position = cmd.setpoint
+                        elif self.state == ActuatorState.ENABLED:
+                            self.state = ActuatorState.HOLDING
+            if now >= next_status:
+                next_status += self.status_period
+                if not self.silent:
+                    self._send_status(now)
+
+    def _send_status(self, now: float) -> None:
+        age = 0.0 if self.last_cmd_perf is None else min(now - self.last_cmd_perf, 6.5)
+        status = ActuatorStatus(
+            0.0, self.state, self.fault, round(self.position / 2e-6) * 2e-6, age, 0
+        )
+        msg = self.codec.encode(status)
+        self.codec_counter = getattr(self, "codec_counter", -1) + 1
+        msg.data[7] = self.codec_counter % 256
+        self.bus.send(msg)
+
+    def inject_fault(self, code: int = 3) -> None:
+        with self._lock:
+            self.state = ActuatorState.FAULT
+            self.fault = code
+
+    def received(self) -> list[ActuatorCommand]:
+        with self._lock:
+            return list(self.commands)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def rig_pair() -> Iterator[tuple[can.BusABC, FakeServo]]:
+    channel = f"act-{uuid.uuid4().hex}"
+    bus = can.Bus(channel, interface="virtual")
+    servo = FakeServo(channel)
+    yield bus, servo
+    servo.close()
+    bus.shutdown()
+
+
+FAST = ActuatorLimits(
+    stroke_m=0.05,
+    max_velocity_m_s=0.5,
+    max_acceleration_m_s2=100.0,
+    safe_velocity_m_s=0.1,
+    safe_acceleration_m_s2=5.0,
+    status_timeout_s=0.1,
+    startup_timeout_s=2.0,
+)
+
+
+def assert_safe_ending(
+    cmds: list[ActuatorCommand], hold: float = 0.0, *, limits: ActuatorLimits = FAST
+) -> None:
+    """Ramp to hold within the safe limits, then enable=0 frames only (and at least one)."""
+    assert cmds, "no command frames"
+    enables = [c.enable for c in cmds]
+    assert not enables[-1], "the last frame must disable the actuator"
+    last_on = max((i for i, e in enumerate(enables) if e), default=-1)
+    tail = cmds[last_on + 1 :]
+    assert len(tail) >= 1 and all(not c.enable for c in tail)
+    for c in tail:
+        assert abs(c.setpoint - hold) <= 2e-6, (
+            f"disable frame at {c.setpoint} instead of hold {hold}"
+        )
+    if last_on >= 0:
+        assert abs(cmds[last_on].setpoint - hold) <= 2e-6, (
+            "not at the hold position before disabling"
+        )
+
+
+def assert_within_rate_limits(
+    setpoints: np.ndarray, v_max: float, a_max: float, dt: float = DT
+) -> None:
+    q = 1e-7  # DBC quantisation of actuator_setpoint
+    v = np.diff(setpoints) / dt
+    assert np.max(np.abs(v), initial=0.0) <= v_max + 2 * q / dt
+    a = np.diff(v) / dt
+    assert np.max(np.abs(a), initial=0.0) <= a_max + 4 * q / dt**2
+
+
+def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
+    deadline = time.perf_counter() + timeout
+    while time.perf_counter() < deadline:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+# ---------------------------------------------------------------------------- pure parts
+
+
+def test_limits_validation() -> None:
+    with pytest.raises(ValueError, match="stroke_m"):
+        ActuatorLimits(stroke_m=0.0)
+    with pytest.raises(ValueError, match="max_velocity_m_s"):
+        ActuatorLimits(max_velocity_m_s=math.inf)
+    lim = ActuatorLimits(stroke_m=0.01)
+    assert lim.check_setpoint(-0.01) == -0.01
+    with pytest.raises(SetpointError, match=r"setpoint=0\.0125.*stroke_m=0\.01"):
+        lim.check_setpoint(0.0125)
+    with pytest.raises(SetpointError, match="not finite"):
+        lim.check_setpoint(math.nan)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    steps=st.lists(st.floats(-0.05, 0.05), min_size=1, max_size=8),
+    v_max=st.floats(0.01, 1.0),
+    a_max=st.floats(0.5, 200.0),
+)
+def test_rate_limiter_respects_limits(steps: list[float], v_max: float, a_max: float) -> None:
+    ref = np.repeat(np.asarray(steps), 200)
+    y, _, _ = limit_trajectory(ref, DT, v_max=v_max, a_max=a_max, y0=0.0)
+    y = np.concatenate([[0.0, 0.0], y])  # from rest
+    v = np.diff(y) / DT
+    a = np.diff(v) / DT
+    assert np.max(np.abs(v)) <= v_max * (1 + 1e-9) + 1e-12
+    assert np.max(np.abs(a)) <= a_max * (1 + 1e-9) + 1e-9
+
+
+def test_rate_limiter_tracks_feasible_trajectory_exactly() -> None:
+    t = np.arange(2000) * DT
+    ref = 0.002 * np.sin(2 * np.pi * 2.0 * t) * np.sin(np.pi * t / t[-1]) ** 2
+    y, nv, na = limit_trajectory(ref, DT, v_max=0.5, a_max=100.0)
+    assert nv == 0 and na == 0
+    assert np.max(np.abs(y - ref)) < 1e-12
+
+
+def test_rate_limiter_step_settles_without_big_overshoot() -> None:
+    y, nv, na = limit_trajectory(np.full(3000, 0.01), DT, v_max=0.05, a_max=1.0, y0=0.0)
+    assert nv > 0 and na > 0
+    assert abs(y[-1] - 0.01) < 1e-9
+    assert (
+        np.max(y) - 0.01 < 1e-5
+    )  # the discrete braking distance leaves at most a hair of overshoot
+    # minimum time: accelerate 0.05 s, cruise, brake: about 0.01/0.05 + 0.05 = 0.25 s
+    t_reach = np.argmax(np.abs(y - 0.01) < 1e-6) * DT
+    assert 0.24 < t_reach < 0.3
+
+
+def test_rate_limiter_rejects_bad_parameters() -> None:
+    with pytest.raises(ValueError, match="v_max"):
+        RateLimiter(0.0, 1.0, DT)
+
+
+# ------------------------------------------------------------------ virtual bus + fake servo
+
+
+def test_constructor_rejects_hold_beyond_stroke_before_sending(
+    rig_pair: tuple[can.BusABC, FakeServo],
+) -> None:
+    bus, servo = rig_pair
+    with pytest.raises(SetpointError, match=r"hold_position=0\.06.*stroke_m=0\.05"):
+        ActuatorCommander(bus, CODEC, limits=FAST, hold_position=0.06)
+    time.sleep(0.05)
+    assert servo.received() == []
+
+
+def test_setpoint_beyond_stroke_rejected_before_sending(
+    rig_pair: tuple[can.BusABC, FakeServo],
+) -> None:
+    bus, servo = rig_pair
+    with ActuatorCommander(bus, CODEC, limits=FAST) as cmd:
+        assert cmd.state == "running"
+        with pytest.raises(SetpointError, match=r"setpoint=0\.07.*stroke_m=0\.05"):
+            cmd.set_setpoint(0.07)
+        with pytest.raises(SetpointError, match=r"setpoints\[1\]=-0\.08.*stroke_m=0\.05"):
+            cmd.play([0.0, -0.08, 0.0])
+        time.sleep(0.05)
+    cmds = servo.received()
+    assert max(abs(c.setpoint) for c in cmds) <= 1e-9  # nothing but the hold position went out
+    assert_safe_ending(cmds)
+
+
+def test_normal_exit_ramps_to_hold_then_disables(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    with ActuatorCommander(bus, CODEC, limits=FAST) as cmd:
+        cmd.set_setpoint(0.004)
+        assert wait_for(lambda: abs(servo.position - 0.004) < 1e-6)
+        assert servo.state == ActuatorState.ENABLED
+    assert cmd.stopped and cmd.state == "stopped"
+    cmds = servo.received()
+    assert_safe_ending(cmds)
+    on = np.array([c.setpoint for c in cmds if c.enable])
+    assert_within_rate_limits(on, FAST.max_velocity_m_s, FAST.max_acceleration_m_s2)
+    # the ramp back (after the peak) stays within the gentle safe limits
+    ramp_start = int(np.nonzero(np.abs(on - 0.004) < 2e-7)[0][-1])
+    assert_within_rate_limits(on[ramp_start:], FAST.safe_velocity_m_s, FAST.safe_acceleration_m_s2)
+    # alive counters increment by one per frame
+    counters = [c.alive_counter for c in cmds]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
+    st_ = cmd.stats
+    assert st_.frames_sent == len(cmds) and st_.fault is None
+    assert st_.interval_mean_s == pytest.approx(DT, rel=0.2)
+
+
+def test_exception_inside_with_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    with (
+        pytest.raises(RuntimeError, match="boom"),
+        ActuatorCommander(bus, CODEC, limits=FAST) as cmd,
+    ):
+        cmd.set_setpoint(-0.003)
+        assert wait_for(lambda: abs(servo.position + 0.003) < 1e-6)
+        raise RuntimeError("boom")
+
+    assert_safe_ending(servo.received())
+
+
+def test_keyboard_interrupt_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    with pytest.raises(KeyboardInterrupt), ActuatorCommander(bus, CODEC, limits=FAST) as cmd:
+        cmd.set_setpoint(0.002)
+        assert wait_for(lambda: abs(servo.position - 0.002) < 1e-6)
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C: Python raises KeyboardInterrupt here
+        time.sleep(1.0)
+
+    assert_safe_ending(servo.received())
+
+
+def test_fault_status_goes_safe_and_raises(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    with (
+        pytest.raises(ActuatorFault, match="fault=following_error"),
+        ActuatorCommander(bus, CODEC, limits=FAST) as cmd,
+    ):
+        cmd.set_setpoint(0.003)
+        assert wait_for(lambda: abs(servo.position - 0.003) < 1e-6)
+        servo.inject_fault(3)
+        assert wait_for(lambda: cmd.stopped)
+        with pytest.raises(ActuatorFault):
+            cmd.set_setpoint(0.0)
+
+    assert_safe_ending(servo.received(), hold=0.0)
+
+
+def test_lost_status_goes_safe_and_raises(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    with (
+        pytest.raises(ActuatorFault, match="ACT_STATUS stopped arriving"),
+        ActuatorCommander(bus, CODEC, limits=FAST) as cmd,
+    ):
+        cmd.set_setpoint(0.003)
+        assert wait_for(lambda: abs(servo.position - 0.003) < 1e-6)
+        servo.silent = True
+        assert wait_for(lambda: cmd.fault is not None)
+        cmd.wait(timeout=5.0)  # raises the fault
+    assert_safe_ending(servo.received())
+
+
+def test_no_status_at_start_times_out_and_disables() -> None:
+    channel = f"act-{uuid.uuid4().hex}"
+    with can.Bus(channel, interface="virtual") as bus, can.Bus(channel, interface="virtual") as spy:
+        limits = ActuatorLimits(startup_timeout_s=0.2)
+        with pytest.raises(DriverTimeoutError, match="no ACT_STATUS"):
+            ActuatorCommander(bus, CODEC, limits=limits).start()
+        msgs = []
+        while (m := spy.recv(timeout=0.05)) is not None:
+            msgs.append(CODEC.decode(m))
+        assert msgs and all(isinstance(c, ActuatorCommand) and not c.enable for c in msgs)
+
+
+def test_play_trajectory_follows_and_fires_cues(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    fired: list[tuple[str, float]] = []
+    t = np.arange(500) * DT
+    traj = 0.002 * np.sin(2 * np.pi * 2 * t) * np.sin(np.pi * t / t[-1]) ** 2
+    with ActuatorCommander(bus, CODEC, limits=FAST) as cmd:
+        cmd.play(
+            traj,
+            cues=[
+                (0.0, lambda tb: fired.append(("start", tb))),
+                (0.5, lambda tb: fired.append(("mid", tb))),
+            ],
+        )
+        assert cmd.wait(timeout=10.0)
+    assert [f[0] for f in fired] == ["start", "mid"]
+    assert fired[1][1] - fired[0][1] == pytest.approx(0.5, abs=0.05)
+    on = np.array([c.setpoint for c in servo.received() if c.enable])
+    assert np.max(np.abs(on)) == pytest.approx(
+        np.max(np.abs(traj)), rel=0.01
+    )  # wall-clock sampling
+    assert cmd.stats.velocity_limited == 0
+
+
+def test_rate_limits_shape_sent_frames(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    slow = ActuatorLimits(
+        max_velocity_m_s=0.02,
+        max_acceleration_m_s2=0.5,
+        safe_velocity_m_s=0.02,
+        safe_acceleration_m_s2=0.5,
+    )
+    with ActuatorCommander(bus, CODEC, limits=slow) as cmd:
+        cmd.set_setpoint(0.004)
+        time.sleep(0.1)
+        cmd.set_setpoint(-0.004)
+        time.sleep(0.3)
+        stats = cmd.stats
+    assert stats.velocity_limited > 0 and stats.acceleration_limited > 0
+    on = np.array([c.setpoint for c in servo.received() if c.enable])
+    assert_within_rate_limits(on, slow.max_velocity_m_s, slow.max_acceleration_m_s2)
+
+
+def test_commander_state_errors(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, _servo = rig_pair
+    cmd = ActuatorCommander(bus, CODEC, limits=FAST)
+    with pytest.raises(DriverError, match="idle"):
+        cmd.set_setpoint(0.0)
+    cmd.close()
+    cmd.close()  # idempotent
+    with pytest.raises(ValueError, match="clock"):
+        ActuatorCommander(bus, CODEC, limits=FAST, clock="sun")  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------- SIGTERM (subprocess)
+
+_CHILD = textwrap.dedent(
+    """
+    import importlib.util, json, sys, time, uuid
+    import can
+    spec = importlib.util.spec_from_file_location("t_act", {test_file!r})
+    mod = importlib.util.module_from_spec(spec); spec.loader.exec_module(mod)
+    from hisrig.drivers.actuators import ActuatorCommander
+    from hisrig.drivers.codec import FrameCodec
+    from hisrig.drivers.session import terminate_on_sigterm
+    channel = uuid.uuid4().hex
+    bus = can.Bus(channel, interface="virtual")
+    servo = mod.FakeServo(channel)
+    code = 0
+    try:
+        with terminate_on_sigterm():
+            with ActuatorCommander(bus, FrameCodec(), limits=mod.FAST) as cmd:
+                cmd.set_setpoint(0.003)
+                print("ready", flush=True)
+                time.sleep(30)
+    except SystemExit as exc:
+        code = exc.code
+    finally:
+        time.sleep(0.05)
+        cmds = [[c.setpoint, c.enable] for c in servo.received()]
+        servo.close(); bus.shutdown()
+        with open({out!r}, "w") as fh:
+            json.dump({{"code": code, "cmds": cmds}}, fh)
+    """
+)
+
+
+def test_sigterm_goes_safe(tmp_path: Path) -> None:
+    import json
+
+    out = tmp_path / "cmds.json"
+    script = _CHILD.format(test_file=str(Path(__file__).resolve()), out=str(out))
+    with subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True
+    ) as proc:
+        try:
+            assert proc.stdout is not None
+            assert proc.stdout.readline().strip() == "ready"
+            time.sleep(0.3)
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    result = json.loads(out.read_text())
+    assert result["code"] == 128 + signal.SIGTERM
+    cmds = [ActuatorCommand(0.0, s, bool(e), 0) for s, e in result["cmds"]]
+    assert any(abs(c.setpoint - 0.003) < 1e-6 for c in cmds)
+    assert_safe_ending(cmds)
+
+
+# ---------------------------------------------------------------------------- hisrig_sim, bus clock
+
+
+def _sim_commander(bus: Any, sent: list[can.Message], **kw: Any) -> ActuatorCommander:
+    return ActuatorCommander(
+        bus, CODEC, limits=kw.pop("limits", FAST), clock="bus", on_tx=sent.append, **kw
+    )
+
+
+def _decode_all(sent: list[can.Message]) -> list[ActuatorCommand]:
+    out = [CODEC.decode(m) for m in sent]
+    assert all(isinstance(c, ActuatorCommand) for c in out)
+    return out  # type: ignore[return-value]
+
+
+def test_sim_bus_clock_heartbeat_is_exact(make_toy_bus: Callable[..., Any]) -> None:
+    bus = make_toy_bus()
+    sent: list[can.Message] = []
+    with _sim_commander(bus, sent) as cmd:
+        cmd.play(np.zeros(500))
+        assert cmd.wait(timeout=20)
+    ts = np.array([m.timestamp for m in sent])
+    assert np.allclose(np.diff(ts), DT, atol=1e-9)  # one command per 2 ms of simulated time
+    cmds = _decode_all(sent)
+    assert_safe_ending(cmds)
+    servo = bus.servo
+    assert servo.alive_repeats == 0 and servo.alive_gaps == 0
+    assert servo.state.name in ("HOLDING", "DISABLED")
+
+
+def test_sim_velocity_acceleration_limits_on_sent_frames(make_toy_bus: Callable[..., Any]) -> None:
+    bus = make_toy_bus()
+    sent: list[can.Message] = []
+    slow = ActuatorLimits(
+        max_velocity_m_s=0.05,
+        max_acceleration_m_s2=2.0,
+        safe_velocity_m_s=0.05,
+        safe_acceleration_m_s2=2.0,
+    )
+    t = np.arange(1000) * DT
+    infeasible = 0.01 * np.sin(2 * np.pi * 5.0 * t)  # 0.31 m/s, 9.9 m/s^2 wanted
+    with _sim_commander(bus, sent, limits=slow) as cmd:
+        cmd.play(infeasible)
+        assert cmd.wait(timeout=20)
+        cmd.set_setpoint(0.02)
+        cmd.play(np.full(300, 0.02))
+        assert cmd.wait(timeout=20)
+        stats = cmd.stats
+    assert stats.velocity_limited > 0 and stats.acceleration_limited > 0
+    cmds = _decode_all(sent)
+    on = np.array([c.setpoint for c in cmds if c.enable])
+    assert_within_rate_limits(on, slow.max_velocity_m_s, slow.max_acceleration_m_s2)
+    assert_safe_ending(cmds, limits=slow)
+    # the servo followed: its targets are exactly what was sent
+    targets = np.array([x for _, x in bus.simulator.targets])
+    assert np.allclose(targets, on, atol=1e-9)
+
+
+def test_sim_watchdog_fault_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
+    """A fault reported by the simulated servo (a watchdog shorter than the heartbeat)."""
+    bus = make_toy_bus(servo={"watchdog_s": 0.001})
+    sent: list[can.Message] = []
+    cmd = _sim_commander(bus, sent)
+    with pytest.raises(ActuatorFault, match="fault=watchdog"), cmd:  # fault during start()
+        cmd.set_setpoint(0.001)
+        assert wait_for(lambda: cmd.stopped, timeout=10)
+    assert cmd.stopped
+    cmds = _decode_all(sent)
+    assert not cmds[-1].enable and all(not c.enable for c in cmds[-cmd.disable_cycles :])
+    assert bus.servo.fault.name == "NONE"  # the final disable acknowledged the fault
+
+
+def test_sim_status_silence_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
+    bus = make_toy_bus(faults="silent=servo@0.3")
+    sent: list[can.Message] = []
+    with pytest.raises(ActuatorFault, match="stopped arriving"), _sim_commander(bus, sent) as cmd:
+        cmd.set_setpoint(0.002)
+        assert wait_for(lambda: cmd.stopped, timeout=10)
+
+    cmds = _decode_all(sent)
+    assert_safe_ending(cmds)
+    assert max(c.timestamp for c in cmds) < 0.3 + 0.1 + 0.2
+
+
+def test_sim_run_is_deterministic(make_toy_bus: Callable[..., Any]) -> None:
+    def run() -> list[tuple[float, float, bool]]:
+        bus = make_toy_bus()
+        sent: list[can.Message] = []
+        t = np.arange(400) * DT
+        with _sim_commander(bus, sent) as cmd:
+            cmd.play(0.002 * np.sin(2 * np.pi * 3 * t) * np.sin(np.pi * t / t[-1]) ** 2)
+            cmd.wait(timeout=20)
+        return [
+            (m.timestamp, c.setpoint, c.enable)
+            for m, c in zip(sent, _decode_all(sent), strict=True)
+        ]
+
+    a, b = run(), run()
+    # the start of playback depends on when the main thread called play(); compare the shape
+    sa = [x for x in a if x[1] != 0.0]
+    sb = [x for x in b if x[1] != 0.0]
+    assert [x[1:] for x in sa] == [x[1:] for x in sb]
+
+
+@pytest.mark.skipif(os.environ.get("CI_NO_SUBPROCESS") == "1", reason="no subprocesses")
+def test_module_importable_without_side_effects() -> None:
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import hisrig.drivers.actuators, threading; print(threading.active_count())",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip() == "1"
