@@ -20,9 +20,7 @@ from hisrig.io.mcapfile import ChunkInfo, McapScan
 def recording(tmp_path_factory, make_messages, rig):
     path = tmp_path_factory.mktemp("damage") / "run.mcap"
     msgs = make_messages(3000)
-    with McapCanWriter(
-        path, rig=rig, chunk_size=16 * 1024, batch_frames=100, signals_rate_hz=20.0
-    ) as w:
+    with McapCanWriter(path, rig=rig, chunk_size=16 * 1024, batch_frames=100, signals_rate_hz=20.0) as w:
         for m in msgs:
             w.write(m)
     return path, len(msgs)
@@ -143,10 +141,7 @@ def test_recover_makes_a_valid_indexed_file(recording, tmp_path):
         r = make_reader(f)
         summary = r.get_summary()
         assert summary is not None and summary.statistics.message_count == rep.messages
-        n_frames = sum(
-            len(m.data) // FRAME_DTYPE.itemsize
-            for _, ch, m in r.iter_messages(topics=[FRAMES_TOPIC])
-        )
+        n_frames = sum(len(m.data) // FRAME_DTYPE.itemsize for _, ch, m in r.iter_messages(topics=[FRAMES_TOPIC]))
     assert n_frames == expected
     frames, _losses, warns = _read(dst)
     assert len(frames) == expected and warns == []

@@ -29,14 +29,10 @@ def messages(draw):
     remote = (not fd) and draw(st.booleans())
     error = (not remote) and draw(st.booleans())
     ext = draw(st.booleans())
-    n = draw(
-        st.sampled_from([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64] if fd else range(9))
-    )
+    n = draw(st.sampled_from([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64] if fd else range(9)))
     data = b"" if remote else draw(st.binary(min_size=n, max_size=n))
     dlc = n if not remote else draw(st.integers(0, 8))
-    ns = draw(
-        st.one_of(st.integers(0, 2**52), st.integers(1_600_000_000 * 10**9, 1_900_000_000 * 10**9))
-    )
+    ns = draw(st.one_of(st.integers(0, 2**52), st.integers(1_600_000_000 * 10**9, 1_900_000_000 * 10**9)))
     return can.Message(
         timestamp=ns / 10**9,
         arbitration_id=draw(st.integers(0, 0x1FFFFFFF if ext else 0x7FF)),
@@ -66,9 +62,7 @@ def test_encode_decode_round_trip_every_field(same, msgs):
         assert same(a, b) == []
 
 
-@settings(
-    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(messages(), min_size=1, max_size=300))
 def test_mcap_write_read_round_trip_every_field(tmp_path, same, msgs):
     from hisrig.io.mcap_can import McapCanReader

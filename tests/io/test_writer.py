@@ -1,0 +1,176 @@
+"""McapCanWriter: python-can integration, metadata/attachments/events, loss accounting, rotation."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from hisrig.errors import RecordingError
+from hisrig.io import open_recording
+from hisrig.io.mcap_can import McapCanWriter, RotatingMcapWriter
+
+
+def test_append_true_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="append"):
+        McapCanWriter(tmp_path / "x.mcap", append=True)
+
+
+def test_bad_options_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="flush_period_s"):
+        McapCanWriter(tmp_path / "x.mcap", flush_period_s=5.0)
+    with pytest.raises(ValueError, match="queue_size"):
+        McapCanWriter(tmp_path / "y.mcap", queue_size=0)
+
+
+def test_can_logger_and_notifier_on_a_virtual_bus(tmp_path, make_messages):
+    path = tmp_path / "n.mcap"
+    writer = can.Logger(str(path))
+    assert isinstance(writer, McapCanWriter)
+    msgs = make_messages(200)
+    with (
+        can.Bus("io-notifier", interface="virtual", preserve_timestamps=True) as rx,
+        can.Bus("io-notifier", interface="virtual", preserve_timestamps=True) as tx,
+    ):
+        notifier = can.Notifier(rx, [writer])
+        for m in msgs:
+            tx.send(m)
+        deadline = time.monotonic() + 10
+        while writer.stats["frames"] + writer.stats["queued"] < len(msgs) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        notifier.stop()  # stops the writer too
+    with open_recording(path) as rec:
+        assert len(rec.frames) == len(msgs)
+        np.testing.assert_array_equal(rec.frames["arbitration_id"], [m.arbitration_id for m in msgs])
+
+
+def test_metadata_attachments_events_rig(tmp_path, make_messages, rig, dbc_path):
+    path = tmp_path / "m.mcap"
+    meta = {"test": {"kind": "free-decay", "operator": "ci", "mass_configuration": "laden"}}
+    with McapCanWriter(path, rig=rig, metadata=meta) as w:
+        for m in make_messages(100):
+            w.on_message_received(m)
+        w.on_message_sent(can.Message(timestamp=0.05, arbitration_id=0x50, is_extended_id=False, data=bytes(8)))
+        w.add_event("release", 0.02, offset_m=0.01)
+        w.add_bus_state(can.BusState.ERROR, 0.03)
+        w.add_metadata("late", {"note": "added while recording"})
+        w.add_attachment("notes.txt", b"hello", "text/plain")
+    with open_recording(path) as rec:
+        md = rec.metadata
+        assert md["test"] == meta["test"]
+        for key in ("hisrig_version", "host", "start_time"):
+            assert md["hisrig"][key]
+        assert md["rig"]["mean_pressure"] == repr(rig.hydraulics.mean_pressure)
+        assert md["late"] == {"note": "added while recording"}
+        assert rec.rig == rig
+        att = rec.attachments
+        assert att["notes.txt"] == ("text/plain", b"hello")
+        assert att[dbc_path.name][1].decode() == dbc_path.read_text()
+        ev = rec.events
+        assert [e["name"] for e in ev] == ["release", "bus_state"]
+        assert ev[0]["data"] == {"offset_m": 0.01} and ev[1]["data"]["state"] == "ERROR"
+        assert rec.losses["bus_state_changes"] == 1
+        tx = rec.frames[rec.frames["direction"] == 1]
+        assert len(tx) == 1 and tx["arbitration_id"][0] == 0x50
+
+
+def test_alive_counter_gaps_error_frames_unknown_ids_are_counted(tmp_path, make_messages, dbc_path):
+    msgs = make_messages(600, skip=(100, 101, 102, 400))  # 4 cycles lost on the "bus"
+    msgs.append(can.Message(timestamp=0.3, is_error_frame=True, arbitration_id=0, data=b""))
+    msgs.append(can.Message(timestamp=0.31, arbitration_id=0x7AB, is_extended_id=False, data=b"\x01"))
+    path = tmp_path / "l.mcap"
+    with McapCanWriter(path, batch_frames=64, dbc=dbc_path) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    st = w.stats
+    assert st["alive_counter_missed"] == dict.fromkeys(("0x100", "0x101", "0x102", "0x103", "0x104"), 4)
+    assert st["error_frames"] == 1 and st["unknown_ids"] == {"0x7AB": 1}
+    with open_recording(path) as rec:
+        losses = rec.losses
+        assert losses["alive_counter_missed"]["0x100"] == 4
+        assert losses["dropped"] == 5 * 4
+        assert losses["unknown_ids"] == {"0x7AB": 1}
+        assert losses["error_frames"] == 1
+        assert len(rec.frames) == len(msgs)  # unknown ids and error frames are kept raw
+
+
+def test_queue_overflow_is_counted_and_written(tmp_path, make_messages, monkeypatch):
+    gate = threading.Event()
+    original = McapCanWriter._loop
+
+    def held(self):
+        gate.wait(10)
+        original(self)
+
+    monkeypatch.setattr(McapCanWriter, "_loop", held)
+    msgs = make_messages(100)
+    path = tmp_path / "o.mcap"
+    w = McapCanWriter(path, queue_size=50)
+    for m in msgs:
+        w.on_message_received(m)
+    assert w.stats["dropped_queue"] == len(msgs) - 50
+    gate.set()
+    w.stop()
+    with open_recording(path) as rec:
+        assert len(rec.frames) == 50
+        assert rec.losses["dropped_queue"] == len(msgs) - 50
+        assert rec.losses["dropped"] >= len(msgs) - 50
+
+
+def test_nan_timestamp_is_a_counted_loss_not_a_crash(tmp_path, make_messages):
+    msgs = make_messages(50)
+    msgs.insert(10, can.Message(timestamp=float("nan"), arbitration_id=0x100, is_extended_id=False, data=bytes(7)))
+    path = tmp_path / "nan.mcap"
+    with McapCanWriter(path) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    assert w.stats["invalid_frames"] == 1
+    with open_recording(path) as rec:
+        assert len(rec.frames) == len(msgs) - 1
+        assert rec.losses["invalid_frames"] == 1
+
+
+def test_rotation_by_duration_and_size(tmp_path, make_messages):
+    msgs = make_messages(3000)  # 3 s at 1 kHz
+    w = RotatingMcapWriter(tmp_path / "rot.mcap", max_duration_s=1.0, batch_frames=100)
+    for m in msgs:
+        w.write(m)
+    w.stop()
+    names = [p.name for p in w.paths]
+    assert names[:3] == ["rot_000.mcap", "rot_001.mcap", "rot_002.mcap"]
+    total = 0
+    for p in w.paths:
+        with open_recording(p) as rec:
+            t = rec.frames["timestamp_ns"]
+            assert t.max() - t.min() < 1.0e9 + 0.1e9
+            assert rec.metadata["hisrig"]["file_index"] == str(int(p.stem[-3:]))
+            assert rec.dbc is not None
+            total += len(t)
+    assert total == len(msgs)
+    w2 = McapCanWriter(tmp_path / "size.mcap", max_bytes=64 * 1024, batch_frames=50, chunk_size=8192)
+    for m in msgs:
+        w2.write(m)
+    w2.stop()
+    assert len(w2.paths) >= 2
+    n = 0
+    for p in w2.paths:
+        with open_recording(p) as rec:
+            n += len(rec.frames)
+    assert n == len(msgs)
+    with pytest.raises(ValueError, match="max_bytes"):
+        RotatingMcapWriter(tmp_path / "bad.mcap")
+
+
+def test_writer_failure_surfaces_in_stop(tmp_path, make_messages, monkeypatch):
+    def boom(self, items):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(McapCanWriter, "_write_batch", boom)
+    w = McapCanWriter(tmp_path / "f.mcap")
+    for m in make_messages(10):
+        w.on_message_received(m)
+    with pytest.raises(RecordingError, match="disk full"):
+        w.stop()
