@@ -66,12 +66,21 @@ class LumpedModel:
         return np.linalg.eigvals(self.A)
 
     def frequency_response(self, f_hz: FloatArray) -> np.ndarray:
-        """``C (sI - A)^-1 B + D`` at ``s = j 2 pi f``, shape ``(n_out, n_in, n_f)``."""
+        """``C (sI - A)^-1 B + D`` at ``s = j 2 pi f``, shape ``(n_out, n_in, n_f)``.
+
+        Uses the modal decomposition of ``A`` (one eigen-decomposition, then O(n) per frequency)
+        when the eigenvectors are well conditioned, else one linear solve per frequency.
+        """
         s = 2j * np.pi * np.asarray(f_hz, dtype=float)
-        n = self.A.shape[0]
-        eye = np.eye(n)
-        x = np.linalg.solve(s[:, None, None] * eye[None] - self.A[None], np.broadcast_to(self.B, (s.size, *self.B.shape)))
-        h = np.einsum("ok,nki->noi", self.C, x) + self.D[None]
+        lam, vec = np.linalg.eig(self.A)
+        if np.linalg.cond(vec) < 1e8:
+            cv = self.C @ vec  # (n_out, n)
+            vb = np.linalg.solve(vec, self.B)  # (n, n_in)
+            h = np.einsum("ok,nk,ki->noi", cv, 1.0 / (s[:, None] - lam[None, :]), vb) + self.D[None]
+        else:  # pragma: no cover - defective or nearly defective A
+            n = self.A.shape[0]
+            x = np.linalg.solve(s[:, None, None] * np.eye(n)[None] - self.A[None], np.broadcast_to(self.B, (s.size, *self.B.shape)))
+            h = np.einsum("ok,nki->noi", self.C, x) + self.D[None]
         return np.moveaxis(h, 0, -1)
 
     def to_control(self) -> Any:
@@ -185,7 +194,8 @@ def _assemble(rig: RigParams, net: _Network, caps: FloatArray) -> LumpedModel:
             dd_z = m.L @ xdot_z
             dd_u = m.L @ xdot_u
             ds_z = dd_z.copy()
-            ds_z += np.diag(1.0 / cb) @ (m.G.T @ sel)
+            # series bushing carries the strut force: k_b (D - D_s) + c_b (D' - D_s') = G^T P
+            ds_z -= np.diag(1.0 / cb) @ (m.G.T @ sel)
             ds_z[:, ix : ix + 4] += np.diag(m.kb / cb) @ m.L
             ds_z[:, ibush : ibush + 2] += -np.diag(m.kb / cb)
             A[ibush : ibush + 2] = ds_z
@@ -224,8 +234,8 @@ def _assemble(rig: RigParams, net: _Network, caps: FloatArray) -> LumpedModel:
     names = list(out_rows)
     C = np.zeros((len(names) + 4, n))
     for r_i, name in enumerate(names):
-        for col, val in out_rows[name].items():
-            C[r_i, col] = val
+        for col_i, val in out_rows[name].items():
+            C[r_i, col_i] = val
     for k, port in enumerate(PORT_NAMES):
         names.append(f"pressure_{port}")
         if k in net.ports:

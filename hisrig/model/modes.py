@@ -329,10 +329,9 @@ def find_modes(
     modes = []
     for s in sorted(roots, key=lambda r: r.imag):
         x = _null_vector(model.dynamic_matrix(np.array([s]))[0])
-        b = float(np.mean(model.rig.vehicle.half_track))
-        scaled = np.abs(x * np.array([1.0, b, 1.0, 1.0]))
-        k = int(np.argmax(scaled))
-        x = x / (x[k] / scaled[k]) / scaled[k]
+        weights = np.array([1.0, float(np.mean(model.rig.vehicle.half_track)), 1.0, 1.0])
+        k = int(np.argmax(np.abs(x * weights)))
+        x = x / (x[k] * weights[k])  # the largest of |y_s|, |b theta|, |y_1|, |y_2| is 1, real
         mech, fluid, part = _energies(model, s, x)
         modes.append(
             Mode(
@@ -340,7 +339,7 @@ def find_modes(
                 complex(s),
                 abs(s) / (2 * math.pi),
                 s.imag / (2 * math.pi),
-                -s.real / abs(s),
+                0.0 if abs(s.real) < 1e-12 * abs(s) else -s.real / abs(s),
                 x,
                 fluid / (mech + fluid) if mech + fluid > 0 else 0.0,
                 part,
@@ -453,7 +452,7 @@ def _state_at(cm: CircuitModel, model: HalfCarModel, x: float, s: complex, p: co
     gamma, zc = line_operators(np.array([s]), cm.layout.radius, model.rig.hydraulics.fluid)
     pos = 0.0
     pa, qa = np.array([p]), np.array([q])
-    for kind, el, length, t in cm._steps:  # noqa: SLF001 - same package
+    for kind, el, length, t in cm._steps:
         if kind == "line":
             if pos + length >= x:
                 pa, qa = line(gamma, zc, x - pos).apply(pa, qa)

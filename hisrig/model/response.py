@@ -68,7 +68,7 @@ class FrequencyResponse:
     inputs: tuple[str, ...]
     h: ComplexArray
 
-    def get(self, output: str, input: str = "road_left") -> ComplexArray:  # noqa: A002
+    def get(self, output: str, input: str = "road_left") -> ComplexArray:
         """The response of one output to one input, shape ``(n_f,)``."""
         try:
             i = self.outputs.index(output)
@@ -164,12 +164,13 @@ def frequency_response(
     s = 2j * np.pi * f
     cms = model.circuit_models(s) if model.circuits else []
     m = model.mech
+    z_sys: ComplexArray | None = None
+    h_hyd: ComplexArray | None = None
+    k_eff: ComplexArray | None = None
     if cms:
         z_sys = model.fluid_impedance(s, cms)
         h_hyd = model.hydraulic_matrix(s, z_sys)
         k_eff = model.strut_stiffness(s, h_hyd)
-    else:
-        z_sys = h_hyd = k_eff = None
     d = model.dynamic_matrix(s, k_eff)
     rhs = model.input_matrix(s)
     try:
