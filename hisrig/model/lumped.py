@@ -236,8 +236,8 @@ def _assemble(rig: RigParams, net: _Network, caps: FloatArray) -> LumpedModel:
     for r_i, name in enumerate(names):
         for col_i, val in out_rows[name].items():
             C[r_i, col_i] = val
-    for k, port in enumerate(PORT_NAMES):
-        names.append(f"pressure_{port}")
+    for k, port_name in enumerate(PORT_NAMES):
+        names.append(f"pressure_{port_name}")
         if k in net.ports:
             C[len(out_rows) + k, inode + net.ports[k]] = 1.0
     states = (
