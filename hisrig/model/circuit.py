@@ -122,15 +122,20 @@ class CircuitModel:
     hyd : HydraulicsParams
     s : complex array, shape (n,)
         Laplace variable [rad/s].
+    n_factor : complex array, optional
+        The line factor ``N(s)`` when already computed for this ``s``.
     """
 
-    def __init__(self, layout: CircuitLayout, hyd: HydraulicsParams, s: ComplexArray) -> None:
+    def __init__(
+        self, layout: CircuitLayout, hyd: HydraulicsParams, s: ComplexArray, n_factor: ComplexArray | None = None
+    ) -> None:
         self.layout = layout
         self.s = np.asarray(s, dtype=complex)
         fluid = hyd.fluid
         self._beta = fluid.bulk_modulus
         self._rho = fluid.density
-        n_factor = propagation_factor(self.s, layout.radius, fluid)
+        if n_factor is None:
+            n_factor = propagation_factor(self.s, layout.radius, fluid)
         self._gamma, self._zc = line_operators(self.s, layout.radius, fluid, n_factor)
         self._steps: list[tuple[str, Element | None, float, TwoPort]] = []
         pos = 0.0

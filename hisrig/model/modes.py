@@ -198,9 +198,11 @@ def count_roots(
     if np.any(model.mech.kb):
         raise ModelError("count_roots() supports rigid top mounts only")
     s = search_contour(f_min_hz, f_max_hz, zeta_max, n)
-    total = _winding(log_det_values := np.exp(log_det(model, s) - np.mean(log_det(model, s).real)))
-    del log_det_values
-    for cm in model.circuit_models(s):
+    cms = model.circuit_models(s)
+    k_eff = model.strut_stiffness(s, model.hydraulic_matrix(s, model.fluid_impedance(s, cms))) if cms else None
+    sign = np.linalg.slogdet(model.dynamic_matrix(s, k_eff))[0]
+    total = _winding(sign)
+    for cm in cms:
         total += _winding(cm.transfer.c)
     return round(total)
 
@@ -366,6 +368,29 @@ def _lumped_seeds(rig: RigParams, f_max_hz: float, f_min_hz: float) -> list[comp
     return [complex(v) for v in keep[np.argsort(keep.imag)]]
 
 
+def _newton_batch(model: HalfCarModel, seeds: list[complex], *, max_iter: int = 60, tol: float = 1e-11) -> list[complex | None]:
+    """Newton from all seeds at once (no deflation); ``None`` where a seed did not converge."""
+    s = np.array(seeds, dtype=complex)
+    active = np.ones(s.size, dtype=bool)
+    done = np.zeros(s.size, dtype=bool)
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        g = _log_derivative(model, s[idx])
+        bad = ~np.isfinite(g) | (g == 0)
+        step = np.where(bad, 0, -1.0 / np.where(bad, 1, g))
+        limit = 0.25 * np.abs(s[idx])
+        big = np.abs(step) > limit
+        step[big] *= limit[big] / np.abs(step[big])
+        s[idx] += step
+        conv = (np.abs(step) < tol * np.abs(s[idx])) & ~bad
+        lost = bad | (s[idx].imag <= 0)
+        done[idx[conv & ~lost]] = True
+        active[idx[conv | lost]] = False
+    return [complex(v) if ok else None for v, ok in zip(s, done, strict=True)]
+
+
 def _refine(
     model: HalfCarModel,
     seeds: list[complex],
@@ -373,8 +398,10 @@ def _refine(
     known: list[complex] | None = None,
     spurious: list[complex] | None = None,
 ) -> tuple[list[complex], list[complex]]:
-    """Newton from each seed with deflation; returns ``(roots, spurious)``.
+    """Newton from each seed; returns ``(roots, spurious)``.
 
+    All seeds are first iterated together; a seed that fails, lands on a root already found, or
+    lands on a spurious zero is then iterated alone with deflation by everything found so far.
     A *spurious* zero is a zero of the pole-free characteristic function that is not a root of
     ``det D``: where two circuits have coinciding blocked-port resonances that enter ``D`` as one
     rank-1 pole (the anti-synchronous layout with identical circuits).  It is deflated like a
@@ -382,17 +409,31 @@ def _refine(
     """
     roots = list(known or [])
     fake = list(spurious or [])
-    for i, seed in enumerate(seeds):
+
+    def is_new(r: complex) -> bool:
+        return all(abs(r - k) > 1e-6 * abs(r) for k in roots + fake)
+
+    retry: list[complex] = []
+    for seed, r in zip(seeds, _newton_batch(model, seeds), strict=True):
+        if r is not None and is_new(r) and _is_root(model, r):
+            roots.append(r)
+        else:
+            if r is not None and is_new(r):
+                fake.append(r)
+            retry.append(seed)
+    if progress is not None:
+        progress(0.5)
+    for i, seed in enumerate(retry):
         for _ in range(3):
             r = _newton(model, seed, roots + fake)
-            if r is None or not all(abs(r - k) > 1e-6 * abs(r) for k in roots + fake):
+            if r is None or not is_new(r):
                 break
             if _is_root(model, r):
                 roots.append(r)
                 break
             fake.append(r)
         if progress is not None:
-            progress(0.9 * (i + 1) / max(1, len(seeds)))
+            progress(0.5 + 0.4 * (i + 1) / len(retry))
     return roots, fake
 
 

@@ -179,7 +179,7 @@ def frequency_response(
         raise ModelError(f"D(s) is singular at some frequency: {err}") from err
     s2 = (s**2)[:, None]
     b1, b2 = model.rig.vehicle.half_track
-    defl = np.einsum("ik,nkj->nij", m.L, hx)  # (n, 2, 2)
+    defl = m.L @ hx  # (n, 2, 2)
     out: dict[str, ComplexArray] = {}
     want = set(names)
     out["bounce"], out["roll"] = hx[:, 0], hx[:, 1]
@@ -199,9 +199,9 @@ def frequency_response(
         p_ports = np.zeros((s.size, 4, 2), dtype=complex)
         flows: dict[str, ComplexArray] = {k: np.zeros((s.size, 2), dtype=complex) for k in FLOW_OUTPUTS}
         if cms and z_sys is not None and h_hyd is not None:
-            strut = np.einsum("nik,nkj->nij", model.bushing_transfer(s, h_hyd), defl)
-            q_ports = s[:, None, None] * np.einsum("pk,nkj->npj", m.G, strut)
-            p_ports = np.einsum("npq,nqj->npj", z_sys, q_ports)
+            strut = model.bushing_transfer(s, h_hyd) @ defl
+            q_ports = s[:, None, None] * (m.G @ strut)
+            p_ports = z_sys @ q_ports
             if want & set(FLOW_OUTPUTS):
                 for cm in cms:
                     a, b = cm.layout.ports

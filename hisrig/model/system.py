@@ -20,6 +20,7 @@ import numpy as np
 
 from hisrig._typing import ComplexArray, FloatArray
 from hisrig.model.circuit import CircuitLayout, CircuitModel, circuits_for
+from hisrig.model.elements import propagation_factor
 from hisrig.model.params import RigParams
 
 PORT_NAMES = ("left_top", "left_bottom", "right_top", "right_bottom")
@@ -86,8 +87,13 @@ class HalfCarModel:
 
     # ------------------------------------------------------------------ fluid
     def circuit_models(self, s: ComplexArray) -> list[CircuitModel]:
-        """One :class:`CircuitModel` per circuit at ``s``."""
-        return [CircuitModel(c, self.rig.hydraulics, s) for c in self.circuits]
+        """One :class:`CircuitModel` per circuit at ``s`` (the line factor ``N(s)`` computed once)."""
+        if not self.circuits:
+            return []
+        s = np.atleast_1d(np.asarray(s, dtype=complex))
+        hyd = self.rig.hydraulics
+        n_factor = propagation_factor(s, hyd.line.diameter / 2.0, hyd.fluid)
+        return [CircuitModel(c, hyd, s, n_factor) for c in self.circuits]
 
     def fluid_impedance(self, s: ComplexArray, circuits: list[CircuitModel] | None = None) -> ComplexArray:
         """``Z_sys(s)``, shape ``(n, 4, 4)`` [Pa s/m^3], port order ``[1t, 1b, 2t, 2b]``."""
@@ -107,7 +113,7 @@ class HalfCarModel:
         if z_sys is None:
             z_sys = self.fluid_impedance(s)
         g = self.mech.G
-        return np.einsum("pi,npq,qj->nij", g, z_sys, g)
+        return g.T @ z_sys @ g
 
     def strut_stiffness(self, s: ComplexArray, h: ComplexArray | None = None) -> ComplexArray:
         """``K_eff(s)`` of the HIS with the series bushing, shape ``(n, 2, 2)`` [N/m]."""
@@ -137,7 +143,7 @@ class HalfCarModel:
         if self.circuits:
             if k_eff is None:
                 k_eff = self.strut_stiffness(s)
-            d = d + np.einsum("ik,nkl,lj->nij", m.L.T, k_eff, m.L)
+            d = d + m.L.T @ k_eff @ m.L
         return d
 
     def input_matrix(self, s: ComplexArray) -> ComplexArray:
