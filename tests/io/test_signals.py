@@ -210,9 +210,7 @@ def test_wrong_dlc_gives_nan_and_is_counted(tmp_path, make_messages):
 
 def test_unknown_ids_are_kept_and_reported(tmp_path, make_messages):
     msgs = make_messages(20)
-    msgs.append(
-        can.Message(timestamp=0.005, arbitration_id=0x555, is_extended_id=False, data=b"\x01\x02")
-    )
+    msgs.append(can.Message(timestamp=0.005, arbitration_id=0x555, is_extended_id=False, data=b"\x01\x02"))
     path = tmp_path / "u.mcap"
     with McapCanWriter(path) as w:
         for m in msgs:

@@ -1,0 +1,132 @@
+"""The io commands (info, convert, export, recover, replay) and RecordedBus."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import can
+import numpy as np
+import pandas as pd
+import pytest
+
+from hisrig.cli import main
+from hisrig.io import open_recording
+from hisrig.io.mcap_can import McapCanWriter
+
+
+@pytest.fixture(scope="module")
+def rec_path(tmp_path_factory, make_messages, rig):
+    path = tmp_path_factory.mktemp("cli") / "c.mcap"
+    with McapCanWriter(path, rig=rig, metadata={"test": {"kind": "cli"}}) as w:
+        for m in make_messages(500):
+            w.write(m)
+    return path
+
+
+def test_info_json_contract_keys(rec_path, capsys):
+    assert main(["info", str(rec_path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for key in ("frames", "duration_s", "dropped", "topics", "metadata"):
+        assert key in doc
+    assert doc["frames"] == 2500 and doc["dropped"] == 0
+    assert doc["duration_s"] == pytest.approx(0.499 + 80e-6)
+    assert doc["metadata"]["test"] == {"kind": "cli"}
+    assert doc["rates_hz"]["0x100"]["rate_hz"] == pytest.approx(500 / doc["duration_s"])
+    # 5 frames of 7 bytes per ms: 5 * (47 + 56) bits / 1 ms at 1 Mbit/s
+    assert doc["bus_load_percent"] == pytest.approx(51.5, rel=0.01)
+    assert "rig.toml" in doc["attachments"]
+
+
+def test_info_text_and_python_can_log(rec_path, tmp_path, capsys):
+    assert main(["info", str(rec_path)]) == 0
+    assert "RIG_ROAD" in capsys.readouterr().out
+    blf = tmp_path / "c.blf"
+    assert main(["convert", str(rec_path), str(blf)]) == 0
+    capsys.readouterr()
+    assert main(["info", str(blf), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["frames"] == 2500
+
+
+def test_convert_export_round_trip(rec_path, tmp_path, capsys):
+    asc = tmp_path / "c.asc"
+    assert main(["convert", str(rec_path), str(asc), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["frames"] == 2500
+    back = tmp_path / "back.mcap"
+    assert main(["convert", str(asc), str(back), "--rig", "uts-half-car"]) == 0
+    with open_recording(back) as rec:
+        assert rec.rig is not None and len(rec.frames) == 2500
+    pq = tmp_path / "s.parquet"
+    csv = tmp_path / "s.csv"
+    assert main(["export", str(rec_path), "--out", str(pq)]) == 0
+    assert main(["export", str(rec_path), "--out", str(csv), "--start", "0.1", "--end", "0.2"]) == 0
+    a = pd.read_parquet(pq)
+    b = pd.read_csv(csv, index_col="time")
+    with open_recording(rec_path) as rec:
+        df = rec.signals()
+    pd.testing.assert_frame_equal(a, df, check_like=True)
+    assert len(b) == 100 and list(b.columns) == list(df.columns)
+    np.testing.assert_allclose(b.to_numpy(), df.loc[0.1:0.1999].to_numpy(), rtol=1e-8)
+
+
+def test_cli_errors_are_clear(tmp_path, capsys):
+    assert main(["export", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "x.csv")]) == 1
+    assert "error:" in capsys.readouterr().err
+    assert main(["convert", str(tmp_path / "missing.mcap"), str(tmp_path / "x.blf")]) == 1
+
+
+def test_replay_onto_a_virtual_bus(rec_path, capsys):
+    with can.Bus("io-replay", interface="virtual") as rx:
+        assert main(["replay", str(rec_path), "-i", "virtual", "-c", "io-replay", "--speed", "0", "--json"]) == 0
+        got = []
+        while (m := rx.recv(timeout=0.2)) is not None:
+            got.append(m)
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["sent"] == 2500 == len(got)
+    with open_recording(rec_path) as rec:
+        np.testing.assert_array_equal([m.arbitration_id for m in got], rec.frames["arbitration_id"])
+        assert [bytes(m.data) for m in got[:5]] == [bytes(r["data"][: r["length"]]) for r in rec.frames[:5]]
+
+
+def test_replay_keeps_original_timing(tmp_path):
+    path = tmp_path / "t.mcap"
+    with McapCanWriter(path) as w:
+        for k in range(11):
+            w.on_message_received(
+                can.Message(timestamp=100.0 + 0.02 * k, arbitration_id=1, is_extended_id=False, data=b"\x00")
+            )
+    with can.Bus("io-replay-t", interface="virtual") as rx:
+        t0 = time.perf_counter()
+        assert main(["replay", str(path), "-i", "virtual", "-c", "io-replay-t", "--speed", "2"]) == 0
+        wall = time.perf_counter() - t0
+        n = 0
+        while rx.recv(timeout=0.1) is not None:
+            n += 1
+    assert n == 11
+    assert wall >= 0.2 / 2 * 0.9  # 0.2 s of recording at twice the speed
+
+
+def test_recorded_bus_interface(rec_path):
+    with can.Bus(interface="hisrig_replay", channel=str(rec_path), speed=0) as bus:
+        msgs = []
+        while (m := bus.recv(timeout=0.05)) is not None:
+            msgs.append(m)
+    assert len(msgs) == 2500
+    assert msgs[0].timestamp == 0.0 and msgs[-1].timestamp == pytest.approx(0.499 + 80e-6)
+    paced = can.Bus(interface="hisrig_replay", channel=str(rec_path), speed=10.0)
+    try:
+        t0 = time.perf_counter()
+        n = 0
+        while n < 500:  # the first 0.1 s of recording
+            if paced.recv(timeout=1.0) is not None:
+                n += 1
+        assert time.perf_counter() - t0 >= 0.1 / 10 * 0.8
+        t1 = time.perf_counter()
+        paced.recv(timeout=0.0)  # a non-blocking poll returns at once
+        assert time.perf_counter() - t1 < 0.05
+    finally:
+        paced.shutdown()
+    from hisrig.errors import DriverInitializationError
+
+    with pytest.raises(DriverInitializationError, match="does not exist"):
+        can.Bus(interface="hisrig_replay", channel="/nonexistent.mcap")
