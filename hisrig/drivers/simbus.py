@@ -1,0 +1,1130 @@
+"""The simulated rig as a python-can bus: ``can.Bus(interface="hisrig_sim", channel="rig0", ...)``.
+
+:class:`SimulatedRigBus` is a :class:`can.BusABC` (``send`` and ``_recv_internal``) whose far side
+is the simulated rig (:class:`hisrig.sim.RigSimulator`) with its CAN nodes:
+
+* the **DAQ node** samples ``sim.read_sensors()`` once per tick (``sensor_rate_hz``, default
+  1 kHz) and queues the DBC's sensor frames (``RIG_*``; a frame whose DBC cycle time is longer than
+  the fastest one keeps its own period), each with its own 8-bit ``alive_counter``;
+* the **servo node** (:mod:`hisrig.drivers.servo`) receives ``ACT_CMD`` and publishes
+  ``ACT_STATUS`` at its DBC cycle time (10 ms);
+* the **host node** is hisrig: frames given to :meth:`SimulatedRigBus.send`.
+
+Frames are encoded with the rig's DBC (resolved by :func:`hisrig.model.params.resolve_dbc_path`;
+little-endian integer signals use precompiled encoders, anything else falls back to cantools),
+values outside a signal's range saturate.
+
+The wire (:mod:`hisrig.drivers.bus_timing`): one frame at a time, each taking its ISO 11898 bit
+time at ``bitrate`` (``data_bitrate`` for a CAN FD data phase), stuff bits counted exactly by
+default (``stuffing="worst"`` for the bound).  When the wire is free the pending frames of all
+nodes arbitrate and the lowest identifier wins (a standard id beats an extended id with the same
+base id).  A frame never starts before the previous one and its intermission end.  Every node has
+a bounded transmit queue (``tx_queue_size``; when a rig node's queue is full the frame of lowest
+priority, new or queued, is dropped); hisrig's receive queue is bounded
+(``rx_queue_size``).  What does not fit is dropped and counted in :attr:`SimulatedRigBus.stats`
+(a full host transmit queue makes ``send`` raise :class:`can.CanOperationError`, as a full
+SocketCAN queue does).  A received frame's timestamp is the end of its EOF field, as simulated
+time in seconds plus ``start_time``.
+
+Time:
+
+``realtime=False`` (default): **virtual time**.  The simulation advances only while the bus is
+read: ``recv`` runs the simulation until the next frame reaches hisrig, so a consumer gets frames
+as fast as it can take them, and ``send`` applies at the current simulated time.  Timeouts of
+``recv`` are *simulated* seconds.  Same seed and same calls give bit-identical frames and
+timestamps.
+``realtime=True`` (or a speed factor ``realtime=10.0``): the simulation is paced to the wall clock
+(times the factor); ``recv`` timeouts are wall-clock seconds.
+
+Fault injection (``faults=``, a string or a mapping, see :func:`parse_faults`).
+
+Entry point ``hisrig_sim`` (pyproject ``can.interface``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+import random
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, cast
+
+import can
+import cantools
+import cantools.database
+
+from hisrig.drivers.bus_timing import (
+    ERROR_FRAME_BITS,
+    Stuffing,
+    bits_to_ns,
+    frame_bits,
+    frame_duration_ns,
+)
+from hisrig.drivers.servo import ServoConfig, ServoController
+from hisrig.errors import DriverInitializationError, DriverTimeoutError
+from hisrig.model.params import RigParams, load_rig, parse_override, resolve_dbc_path
+from hisrig.units import ns_to_s
+
+__all__ = ["FaultSpec", "SignalSource", "SimulatedRigBus", "parse_faults"]
+
+log = logging.getLogger(__name__)
+
+COMMAND_MESSAGE = "ACT_CMD"
+STATUS_MESSAGE = "ACT_STATUS"
+ALIVE = "alive_counter"
+_INF = 1 << 62
+_NS = 1_000_000_000
+
+# event kinds (ordering among events at the same time: lower first)
+_EV_FAULT = 0
+_EV_SERVO = 1
+_EV_DAQ = 2
+_EV_STATUS = 3
+
+
+class SignalSource(Protocol):
+    """What the bus needs from the simulated rig (:class:`hisrig.sim.RigSimulator` has it)."""
+
+    @property
+    def t(self) -> float: ...
+
+    def advance(self, t_end: float) -> None: ...
+
+    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None: ...
+
+    def set_actuator_enabled(self, enabled: bool) -> None: ...
+
+    def read_sensors(self) -> dict[str, float]: ...
+
+    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None: ...
+
+    def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None: ...
+
+
+# ----------------------------------------------------------------------------- faults
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSpec:
+    """Injected faults of the simulated bus.
+
+    Attributes
+    ----------
+    drop : float
+        Probability that a frame is lost by every receiver (it still takes its wire time).
+    drop_ids : Mapping[int, float]
+        Per-identifier loss probability (overrides ``drop`` for that id).
+    error : float
+        Probability that a transmission is destroyed by a bus error: the wire carries the frame and
+        an error frame, hisrig receives an error frame (``is_error_frame``), and the sender
+        retransmits.
+    silent : tuple of (id or "daq" or "servo", start_s, end_s or None)
+        The sensor frame ``id`` (or the whole DAQ / servo node) stops transmitting from
+        ``start_s`` [s simulated] until ``end_s`` (None: for good).
+    bus_off : tuple of (start_s, end_s or None)
+        hisrig's controller is bus-off: it receives nothing and ``send`` raises
+        :class:`can.CanOperationError`; the state is ``can.BusState.ERROR``.
+
+    String form (comma separated items)::
+
+        drop=0.01            every frame lost with probability 0.01
+        drop:0x101=0.5       frames of id 0x101 lost with probability 0.5
+        error=0.001          bus error (error frame + retransmission) per transmission
+        silent=0x102@2.0     id 0x102 silent from 2.0 s;  silent=0x102@2.0-3.5 for a window
+                             (also written silent:0x102@2.0- )
+        silent=daq@1.0       the whole DAQ node silent from 1.0 s (also: servo@...)
+        busoff=3.0           hisrig's controller bus-off from 3.0 s;  busoff=3.0-3.5 for a window
+
+    The mapping form has the attribute names as keys, e.g.
+    ``{"drop": 0.01, "drop_ids": {0x101: 0.5}, "silent": [(0x102, 2.0, None)]}``.
+    """
+
+    drop: float = 0.0
+    drop_ids: Mapping[int, float] = field(default_factory=dict)
+    error: float = 0.0
+    silent: tuple[tuple[int | str, float, float | None], ...] = ()
+    bus_off: tuple[tuple[float, float | None], ...] = ()
+
+    def __post_init__(self) -> None:
+        for name, p in [
+            ("drop", self.drop),
+            ("error", self.error),
+            *((f"drop:{k:#x}", v) for k, v in self.drop_ids.items()),
+        ]:
+            if not (isinstance(p, int | float) and 0.0 <= p <= 1.0):
+                raise ValueError(f"faults {name}={p!r}: a probability must lie in [0, 1]")
+        for who, start, end in self.silent:
+            if not (isinstance(who, int) or who in ("daq", "servo")):
+                raise ValueError(f"faults silent={who!r}: expected a frame id, 'daq' or 'servo'")
+            _check_window("silent", start, end)
+        for start, end in self.bus_off:
+            _check_window("busoff", start, end)
+
+    @property
+    def any(self) -> bool:
+        """True when any fault is configured."""
+        return bool(self.drop or self.drop_ids or self.error or self.silent or self.bus_off)
+
+
+def _check_window(name: str, start: float, end: float | None) -> None:
+    if not (math.isfinite(start) and start >= 0):
+        raise ValueError(f"faults {name}: start time {start!r} must be >= 0 s")
+    if end is not None and not end > start:
+        raise ValueError(f"faults {name}: end time {end!r} must be after the start {start!r}")
+
+
+def _parse_id(text: str) -> int:
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise ValueError(f"faults: {text!r} is not a frame id (e.g. 0x102 or 258)") from None
+
+
+def _parse_window(text: str, item: str) -> tuple[float, float | None]:
+    m = re.fullmatch(r"\s*([0-9.eE+]+)\s*(?:-\s*([0-9.eE+]*))?\s*", text)
+    if not m:
+        raise ValueError(f"faults {item!r}: expected START or START-END in seconds")
+    return float(m.group(1)), (float(m.group(2)) if m.group(2) else None)
+
+
+def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
+    """Parse a fault specification (see :class:`FaultSpec` for the string and mapping forms)."""
+    if spec is None or spec == "":
+        return FaultSpec()
+    if isinstance(spec, FaultSpec):
+        return spec
+    if isinstance(spec, Mapping):
+        known = {"drop", "drop_ids", "error", "silent", "bus_off"}
+        unknown = set(spec) - known
+        if unknown:
+            raise ValueError(f"faults: unknown key(s) {sorted(unknown)} (known: {sorted(known)})")
+        return FaultSpec(
+            drop=float(spec.get("drop", 0.0)),
+            drop_ids={int(k): float(v) for k, v in dict(spec.get("drop_ids", {})).items()},
+            error=float(spec.get("error", 0.0)),
+            silent=tuple((w, float(s), None if e is None else float(e)) for w, s, e in spec.get("silent", ())),
+            bus_off=tuple((float(s), None if e is None else float(e)) for s, e in spec.get("bus_off", ())),
+        )
+    if not isinstance(spec, str):
+        raise TypeError(f"faults={spec!r}: expected a string, a mapping or a FaultSpec")
+    drop = error = 0.0
+    drop_ids: dict[int, float] = {}
+    silent: list[tuple[int | str, float, float | None]] = []
+    bus_off: list[tuple[float, float | None]] = []
+    for raw in spec.split(","):
+        item = raw.strip()
+        if not item:
+            continue
+        if item.lower().startswith("silent:"):  # silent:ID@START[-[END]]
+            key, value = "silent", item[7:]
+        else:
+            key, sep, value = item.partition("=")
+            key = key.strip().lower()
+            if not sep:
+                raise ValueError(f"faults {item!r}: expected KEY=VALUE")
+        try:
+            if key == "drop":
+                drop = float(value)
+            elif key.startswith("drop:"):
+                drop_ids[_parse_id(key[5:])] = float(value)
+            elif key == "error":
+                error = float(value)
+            elif key == "silent":
+                who_text, at, when = value.partition("@")
+                if not at:
+                    raise ValueError(f"faults {item!r}: expected silent=ID@START[-END]")
+                who_text = who_text.strip().lower()
+                who: int | str = who_text if who_text in ("daq", "servo") else _parse_id(who_text)
+                silent.append((who, *_parse_window(when, item)))
+            elif key in ("busoff", "bus_off"):
+                bus_off.append(_parse_window(value, item))
+            else:
+                raise ValueError(f"faults {item!r}: unknown fault {key!r} (drop, drop:ID, error, silent, busoff)")
+        except ValueError as err:
+            if str(err).startswith("faults"):
+                raise
+            raise ValueError(f"faults {item!r}: {err}") from None
+    return FaultSpec(drop=drop, drop_ids=drop_ids, error=error, silent=tuple(silent), bus_off=tuple(bus_off))
+
+
+# ----------------------------------------------------------------------------- codecs
+
+
+class _MessageCodec:
+    """Precompiled encoder/decoder of one DBC message (little-endian integer signals)."""
+
+    __slots__ = (
+        "_fast",
+        "_layout",
+        "dlc",
+        "frame_id",
+        "is_extended",
+        "message",
+        "name",
+        "signal_names",
+    )
+
+    def __init__(self, message: cantools.database.Message) -> None:
+        self.message = message
+        self.name: str = message.name
+        self.frame_id: int = message.frame_id
+        self.is_extended: bool = bool(message.is_extended_frame)
+        self.dlc: int = message.length
+        self.signal_names = tuple(s.name for s in message.signals)
+        layout = []
+        fast = not message.is_multiplexed()
+        for s in message.signals:
+            if s.byte_order != "little_endian" or s.is_float:
+                fast = False
+                break
+            lo_raw = -(1 << (s.length - 1)) if s.is_signed else 0
+            hi_raw = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
+            scale, offset = float(s.scale), float(s.offset)
+            if s.minimum is not None:
+                lo_raw = max(lo_raw, math.ceil(round((s.minimum - offset) / scale, 9)))
+            if s.maximum is not None:
+                hi_raw = min(hi_raw, math.floor(round((s.maximum - offset) / scale, 9)))
+            layout.append((s.name, scale, offset, lo_raw, hi_raw, s.start, s.length, s.is_signed))
+        self._fast = fast
+        self._layout = tuple(layout)
+
+    def encode(self, values: Mapping[str, float], alive: int | None = None) -> bytes:
+        """Payload of the message; missing signals encode as 0, out-of-range values saturate.
+
+        ``alive`` (if given) is the value of the ``alive_counter`` signal.
+        """
+        if alive is not None:
+            values = {**values, ALIVE: alive} if not self._fast else values
+        if not self._fast:
+            phys = {}
+            for s in self.message.signals:
+                v = float(values.get(s.name, 0.0))
+                if s.minimum is not None:
+                    v = max(v, float(s.minimum))
+                if s.maximum is not None:
+                    v = min(v, float(s.maximum))
+                phys[s.name] = v
+            return bytes(self.message.encode(phys, strict=False))
+        word = 0
+        get = values.get
+        for name, scale, offset, lo, hi, start, length, _signed in self._layout:
+            v = alive if (alive is not None and name == ALIVE) else get(name, 0.0)
+            if math.isnan(v):
+                v = 0.0
+            raw = round((v - offset) / scale) if scale != 1.0 or offset != 0.0 else round(v)
+            if raw < lo:
+                raw = lo
+            elif raw > hi:
+                raw = hi
+            if raw < 0:
+                raw += 1 << length
+            word |= raw << start
+        return word.to_bytes(self.dlc, "little")
+
+    def decode(self, data: bytes) -> dict[str, float]:
+        """Physical signal values of a payload."""
+        if not self._fast or len(data) < self.dlc:
+            decoded = self.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
+            return {k: float(v) for k, v in cast(Mapping[str, float], decoded).items()}
+        word = int.from_bytes(bytes(data[: self.dlc]), "little")
+        out = {}
+        for name, scale, offset, _lo, _hi, start, length, signed in self._layout:
+            raw = (word >> start) & ((1 << length) - 1)
+            if signed and raw >> (length - 1):
+                raw -= 1 << length
+            out[name] = raw * scale + offset
+        return out
+
+
+def _cycle_ns(message: cantools.database.Message) -> int | None:
+    cycle = message.cycle_time
+    if cycle is None or cycle <= 0:
+        return None
+    return round(cycle * 1_000_000)
+
+
+# ----------------------------------------------------------------------------- nodes and frames
+
+
+class _Frame:
+    __slots__ = ("brs", "data", "ext", "fd", "frame_id", "key", "node", "queued_ns", "remote")
+
+    def __init__(
+        self,
+        frame_id: int,
+        data: bytes,
+        ext: bool,
+        node: _Node,
+        queued_ns: int,
+        fd: bool = False,
+        brs: bool = False,
+        remote: bool = False,
+    ) -> None:
+        self.frame_id = frame_id
+        self.data = data
+        self.ext = ext
+        self.fd = fd
+        self.brs = brs
+        self.remote = remote
+        self.node = node
+        self.queued_ns = queued_ns
+        # arbitration priority: base id, then IDE (standard wins), then extension, then RTR
+        if ext:
+            self.key = ((frame_id >> 18) << 20) | (1 << 19) | ((frame_id & 0x3FFFF) << 1) | remote
+        else:
+            self.key = (frame_id << 20) | remote
+
+
+class _Node:
+    """A CAN node with a bounded, priority-ordered transmit queue."""
+
+    __slots__ = ("capacity", "dropped", "name", "queue", "sent", "seq", "silent")
+
+    def __init__(self, name: str, capacity: int) -> None:
+        self.name = name
+        self.capacity = capacity
+        self.queue: list[tuple[int, int, _Frame]] = []
+        self.seq = 0
+        self.dropped = 0
+        self.sent = 0
+        self.silent = False
+
+    def push(self, frame: _Frame, *, evict: bool = True) -> bool:
+        """Queue a frame; when full, the lowest-priority frame (new or queued) is dropped."""
+        q = self.queue
+        self.seq += 1
+        if len(q) >= self.capacity:
+            self.dropped += 1
+            if not evict:
+                return False
+            worst = max(range(len(q)), key=lambda i: (q[i][0], q[i][1]))
+            if q[worst][0] <= frame.key:
+                return False
+            q[worst] = (frame.key, self.seq, frame)
+            heapq.heapify(q)
+            return True
+        heapq.heappush(q, (frame.key, self.seq, frame))
+        return True
+
+
+@dataclass(frozen=True, slots=True)
+class _Periodic:
+    codec: _MessageCodec
+    every: int  # ticks
+
+
+# ----------------------------------------------------------------------------- the bus
+
+
+class SimulatedRigBus(can.BusABC):
+    """The simulated rig behind a CAN bus (module docstring).
+
+    Parameters
+    ----------
+    channel : str
+        Channel name reported on received frames (default ``"rig0"``).
+    rig : str, Path or RigParams
+        Rig file or embedded rig name (default ``"uts-half-car"``).
+    overrides : iterable of "KEY=VALUE" or mapping
+        ``--set`` overrides of the rig.
+    seed : int
+        Seed of the simulator's sensor noise and of the fault injection.
+    realtime : bool or float
+        False: virtual time (as fast as the reader); True: paced to the wall clock; a number > 0:
+        paced at that many simulated seconds per wall second.
+    bitrate : int, optional
+        Nominal bit rate [bit/s]; default the rig's ``can.bitrate``.
+    data_bitrate : int, optional
+        CAN FD data-phase bit rate [bit/s] (default: the nominal rate).
+    fd : bool
+        Accept CAN FD frames from :meth:`send`.
+    faults : str, mapping or FaultSpec, optional
+        Fault injection (:func:`parse_faults`).
+    sensor_rate_hz : float
+        DAQ sample rate [Hz]: the frames with the DBC's fastest cycle time go out at this rate.
+    start_time : float
+        Epoch offset [s] added to every timestamp (simulated time starts at 0).
+    stuffing : {"exact", "worst", "none"}
+        Stuff-bit model of the wire.
+    tx_queue_size, rx_queue_size : int
+        Capacity of each node's transmit queue and of hisrig's receive queue [frames].
+    receive_own_messages : bool
+        Deliver the frames hisrig sent back to its receive queue (``is_rx=False``) once on the wire.
+    servo : mapping, optional
+        Overrides of the servo settings (:class:`~hisrig.drivers.servo.ServoConfig`).
+    simulator : SignalSource, optional
+        Use this simulator instead of building :class:`hisrig.sim.RigSimulator` (tests).
+    max_block_s : float
+        Virtual time: ``recv()`` without a timeout raises
+        :class:`~hisrig.errors.DriverTimeoutError` when no frame arrives within this simulated
+        time [s] (a dead bus would otherwise spin forever).
+    can_filters : optional
+        python-can filters, applied where the frame enters the receive queue.
+    """
+
+    def __init__(
+        self,
+        channel: Any = "rig0",
+        can_filters: can.typechecking.CanFilters | None = None,
+        *,
+        rig: str | Path | RigParams = "uts-half-car",
+        overrides: Iterable[str] | Mapping[str, Any] = (),
+        seed: int = 0,
+        realtime: bool | float = False,
+        bitrate: int | None = None,
+        data_bitrate: int | None = None,
+        fd: bool = False,
+        faults: str | Mapping[str, Any] | FaultSpec | None = None,
+        sensor_rate_hz: float = 1000.0,
+        start_time: float = 0.0,
+        stuffing: Stuffing = "exact",
+        tx_queue_size: int = 32,
+        rx_queue_size: int = 8192,
+        receive_own_messages: bool = False,
+        servo: Mapping[str, Any] | None = None,
+        simulator: SignalSource | None = None,
+        max_block_s: float = 60.0,
+        **kwargs: Any,
+    ) -> None:
+        kwargs.pop("timing", None)  # python-can's config loader may add it
+        self._open = False
+        if isinstance(rig, RigParams):
+            items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
+            values = dict(items)
+            self._rig = rig.with_values(values) if values else rig
+        else:
+            self._rig = load_rig(rig, overrides)
+        if not (isinstance(sensor_rate_hz, int | float) and math.isfinite(sensor_rate_hz) and sensor_rate_hz > 0):
+            raise ValueError(f"{sensor_rate_hz=}: must be a finite rate > 0 Hz")
+        if stuffing not in ("exact", "worst", "none"):
+            raise ValueError(f"{stuffing=}: expected 'exact', 'worst' or 'none'")
+        for name, size in (("tx_queue_size", tx_queue_size), ("rx_queue_size", rx_queue_size)):
+            if not (isinstance(size, int) and size >= 1):
+                raise ValueError(f"{name}={size!r}: must be an integer >= 1")
+        self._bitrate = int(bitrate if bitrate is not None else self._rig.can.bitrate)
+        if self._bitrate <= 0:
+            raise ValueError(f"{bitrate=}: must be > 0 bit/s")
+        self._data_bitrate = int(data_bitrate) if data_bitrate else self._bitrate
+        self._fd = bool(fd)
+        self._stuffing: Stuffing = stuffing
+        self._faults = parse_faults(faults)
+        self._rng = random.Random(f"hisrig-simbus-faults-{seed}")
+        self._start_time = float(start_time)
+        self._speed: float | None = _speed_factor(realtime)
+        self.channel_info = f"hisrig simulated rig {self._rig.name!r} on {channel!r}"
+        self._channel = channel
+        self._receive_own = bool(receive_own_messages)
+        if not max_block_s > 0:
+            raise ValueError(f"{max_block_s=}: must be > 0 s")
+        self._max_block_ns = round(max_block_s * _NS)
+
+        # the database
+        try:
+            db = cantools.database.load_file(str(resolve_dbc_path(self._rig)))
+            self._db = cast(cantools.database.can.Database, db)
+        except Exception as err:
+            raise DriverInitializationError(f"rig can.dbc: cannot load the CAN database: {err}") from err
+        try:
+            self._cmd_codec = _MessageCodec(self._db.get_message_by_name(COMMAND_MESSAGE))
+            self._status_codec = _MessageCodec(self._db.get_message_by_name(STATUS_MESSAGE))
+        except KeyError as err:
+            raise DriverInitializationError(f"the rig's DBC lacks {err}: it needs ACT_CMD and ACT_STATUS") from err
+        sensor_msgs = [m for m in self._db.messages if m.name not in (COMMAND_MESSAGE, STATUS_MESSAGE) and _cycle_ns(m)]
+        if not sensor_msgs:
+            raise DriverInitializationError("the rig's DBC defines no periodic sensor frame")
+        fastest = min(_cycle_ns(m) or _INF for m in sensor_msgs)
+        self._tick_ns = round(_NS / sensor_rate_hz)
+        if self._tick_ns < 1000:
+            raise ValueError(f"{sensor_rate_hz=}: at most 1 MHz")
+        self._periodic = tuple(
+            _Periodic(
+                _MessageCodec(m),
+                1 if (_cycle_ns(m) or fastest) <= fastest else max(1, round((_cycle_ns(m) or 0) / self._tick_ns)),
+            )
+            for m in sorted(sensor_msgs, key=lambda m: m.frame_id)
+        )
+        self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
+        self._alive: dict[int, int] = {}
+
+        # nodes, queues, wire
+        self._daq = _Node("daq", tx_queue_size)
+        self._servo_node = _Node("servo", tx_queue_size)
+        self._host = _Node("host", tx_queue_size)
+        self._nodes = (self._daq, self._servo_node, self._host)
+        self._rx: deque[can.Message] = deque()
+        self._rx_capacity = rx_queue_size
+        self._events: list[tuple[int, int, int, int]] = []
+        self._event_seq = 0
+        self._now = 0
+        self._cur: _Frame | None = None
+        self._cur_start = 0
+        self._cur_end = 0
+        self._cur_error = False
+        self._wire_free = 0
+        self._busy_ns = 0
+        self._tick = 0
+        self._bus_off = False
+        self._silent_ids: set[int] = set()
+        self._stats: dict[str, Any] = {
+            "frames_on_wire": 0,
+            "frames_received": 0,
+            "rx_overflow": 0,
+            "dropped_fault": 0,
+            "error_frames": 0,
+            "retransmissions": 0,
+            "bus_off_lost": 0,
+            "tx_rejected": 0,
+        }
+        self._per_id: dict[int, int] = {}
+        self._host_log: deque[tuple[int, bytes]] = deque(maxlen=1024)
+        self._lock = threading.RLock()
+        self._closed = threading.Event()
+
+        # the simulated rig
+        if simulator is None:
+            try:
+                from hisrig.sim import RigSimulator
+            except ImportError as err:
+                raise DriverInitializationError(f"the rig simulator is unavailable: {err}") from err
+            simulator = RigSimulator(self._rig, seed=seed)
+        self._sim = simulator
+        self._readings: dict[str, float] = {}
+        self._readings_ns = -1
+        self.servo = ServoController(
+            simulator,
+            ServoConfig.from_mapping(self._rig.simulator, **dict(servo or {})),
+            self._actuator_position,
+        )
+        self._servo_deadline: int | None = None
+
+        # schedule
+        self._push_event(0, _EV_DAQ, 0)
+        self._push_event(0, _EV_STATUS, 0)
+        for i, (_who, start, end) in enumerate(self._faults.silent):
+            self._push_event(round(start * _NS), _EV_FAULT, 2 * i)
+            if end is not None:
+                self._push_event(round(end * _NS), _EV_FAULT, 2 * i + 1)
+        base = 2 * len(self._faults.silent)
+        for i, (start, end) in enumerate(self._faults.bus_off):
+            self._push_event(round(start * _NS), _EV_FAULT, base + 2 * i)
+            if end is not None:
+                self._push_event(round(end * _NS), _EV_FAULT, base + 2 * i + 1)
+        self._wall0 = time.perf_counter()
+        self._open = True
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    # ------------------------------------------------------------------ public extras
+    @property
+    def simulator(self) -> SignalSource:
+        """The simulated rig (:class:`hisrig.sim.RigSimulator`)."""
+        return self._sim
+
+    @property
+    def rig(self) -> RigParams:
+        """The resolved rig."""
+        return self._rig
+
+    @property
+    def sim_time(self) -> float:
+        """Current simulated time [s] (without ``start_time``)."""
+        with self._lock:
+            if self._speed is not None:
+                self._catch_up()
+            return _seconds(self._now)
+
+    @property
+    def sensor_ids(self) -> tuple[int, ...]:
+        """Identifiers of the DAQ node's sensor frames."""
+        return tuple(p.codec.frame_id for p in self._periodic)
+
+    @property
+    def status_id(self) -> int:
+        """Identifier of ``ACT_STATUS``."""
+        return self._status_codec.frame_id
+
+    @property
+    def command_id(self) -> int:
+        """Identifier of ``ACT_CMD``."""
+        return self._cmd_codec.frame_id
+
+    @property
+    def host_frames_on_wire(self) -> tuple[tuple[int, bytes], ...]:
+        """The last 1024 frames hisrig sent that completed on the wire, as ``(id, data)``."""
+        with self._lock:
+            return tuple(self._host_log)
+
+    @property
+    def bitrate(self) -> int:
+        """Nominal bit rate [bit/s]."""
+        return self._bitrate
+
+    @property
+    def faults(self) -> FaultSpec:
+        """The injected faults."""
+        return self._faults
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """Counters: frames on the wire and received, drops of every kind, bus load, per id."""
+        with self._lock:
+            out = dict(self._stats)
+            out["tx_dropped"] = {n.name: n.dropped for n in self._nodes}
+            out["tx_sent"] = {n.name: n.sent for n in self._nodes}
+            out["per_id"] = dict(sorted(self._per_id.items()))
+            out["sim_time_s"] = _seconds(self._now)
+            out["bus_load"] = self._busy_ns / self._now if self._now else 0.0
+            out["servo_state"] = self.servo.state.name.lower()
+            out["servo_fault"] = self.servo.fault.name.lower()
+            return out
+
+    @property
+    def state(self) -> can.BusState:
+        """``ERROR`` while the (injected) bus-off lasts, else ``ACTIVE``."""
+        return can.BusState.ERROR if self._bus_off else can.BusState.ACTIVE
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        raise NotImplementedError("the simulated bus state follows the injected faults")
+
+    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None:
+        """A force pulse on the sprung mass from now (forwarded to the simulator)."""
+        with self._lock:
+            self._sync_sim()
+            self._sim.apply_body_force(force_n, duration_s, roll_arm_m=roll_arm_m)
+
+    def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None:
+        """Hold the body at an offset and release it now (forwarded to the simulator)."""
+        with self._lock:
+            self._sync_sim()
+            self._sim.release_from(offset_bounce_m, offset_roll_rad)
+
+    def advance(self, duration_s: float) -> None:
+        """Virtual time: run the simulation ``duration_s`` further, queueing what arrives."""
+        if self._speed is not None:
+            raise can.CanOperationError("advance() is for virtual time; a paced bus follows the clock")
+        self._check_open()
+        with self._lock:
+            limit = self._now + round(duration_s * _NS)
+            self._run(limit, stop_on_rx=False)
+            self._now = max(self._now, limit)
+
+    # ------------------------------------------------------------------ python-can API
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Next received frame, or None after ``timeout``.
+
+        In virtual time the timeout is simulated seconds, so this overrides
+        :meth:`can.BusABC.recv`, whose loop measures timeouts with the wall clock (filters are
+        applied when a frame enters the receive queue, so nothing is left to filter here).  A paced
+        bus uses :meth:`can.BusABC.recv` unchanged.
+        """
+        if self._speed is None:
+            return self._recv_internal(timeout)[0]
+        return super().recv(timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._check_open()
+        if self._speed is None:
+            with self._lock:
+                rx = self._rx
+                if rx:
+                    return rx.popleft(), True
+                span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
+                limit = self._now + span
+                self._run(limit, stop_on_rx=True)
+                if rx:
+                    return rx.popleft(), True
+                self._now = max(self._now, limit)
+                if timeout is None:
+                    raise DriverTimeoutError(
+                        f"no frame reached hisrig in {span / _NS:.0f} s of simulated time (faults: {self._faults})"
+                    )
+                return None, True
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            with self._lock:
+                self._check_open()
+                self._catch_up()
+                if self._rx:
+                    return self._rx.popleft(), True
+                wake_wall = self._wall_of(self._next_time())
+            now = time.perf_counter()
+            if deadline is not None and now >= deadline:
+                return None, True
+            wait = min(wake_wall - now, 0.05)
+            if deadline is not None:
+                wait = min(wait, deadline - now)
+            if wait > 0 and self._closed.wait(wait):
+                self._check_open()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Queue ``msg`` for the wire at the current simulated time (hisrig's node).
+
+        Raises
+        ------
+        can.CanOperationError
+            When the bus is shut down or bus-off, the transmit queue is full, or the frame is
+            CAN FD on a classic bus.
+        """
+        self._check_open()
+        if msg.is_error_frame:
+            raise can.CanOperationError("cannot send an error frame")
+        if msg.is_fd and not self._fd:
+            raise can.CanOperationError("CAN FD frame on a classic bus (open it with fd=True)")
+        max_id = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
+        if not 0 <= msg.arbitration_id <= max_id:
+            raise can.CanOperationError(f"arbitration_id={msg.arbitration_id:#x} out of range")
+        with self._lock:
+            if self._speed is not None:
+                self._catch_up()
+            if self._bus_off:
+                self._stats["bus_off_lost"] += 1
+                raise can.CanOperationError("bus-off: the controller cannot transmit")
+            data = bytes(msg.data[: msg.dlc if not msg.is_fd else len(msg.data)])
+            frame = _Frame(
+                msg.arbitration_id,
+                data,
+                msg.is_extended_id,
+                self._host,
+                self._now,
+                fd=msg.is_fd,
+                brs=msg.bitrate_switch,
+                remote=msg.is_remote_frame,
+            )
+            if not self._host.push(frame, evict=False):
+                self._stats["tx_rejected"] += 1
+                raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        self._hw_filters = filters
+
+    def flush_tx_buffer(self) -> None:
+        """Discard the frames hisrig queued that have not reached the wire."""
+        with self._lock:
+            self._host.queue.clear()
+
+    def shutdown(self) -> None:
+        """Stop the bus (idempotent); later ``send``/``recv`` raise ``can.CanOperationError``."""
+        if not self._is_shutdown:
+            super().shutdown()
+        self._open = False
+        self._closed.set()
+
+    def _check_open(self) -> None:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+
+    # ------------------------------------------------------------------ the engine
+    def _push_event(self, t_ns: int, kind: int, arg: int) -> None:
+        self._event_seq += 1
+        heapq.heappush(self._events, (t_ns, kind, self._event_seq, arg))
+
+    def _next_time(self) -> int:
+        if self._cur is not None:
+            tw = self._cur_end
+        elif self._daq.queue or self._servo_node.queue or self._host.queue:
+            tw = max(self._now, self._wire_free)
+        else:
+            tw = _INF
+        tp = self._events[0][0] if self._events else _INF
+        return min(tw, tp)
+
+    def _run(self, limit: int, *, stop_on_rx: bool) -> None:
+        """Process the events up to ``limit`` [ns] in time order, or until a frame reaches us."""
+        events = self._events
+        rx = self._rx
+        nodes = self._nodes
+        while True:
+            cur = self._cur
+            if cur is not None:
+                tw = self._cur_end
+            elif nodes[0].queue or nodes[1].queue or nodes[2].queue:
+                tw = max(self._now, self._wire_free)
+            else:
+                tw = _INF
+            tp = events[0][0] if events else _INF
+            if tp <= tw:
+                if tp > limit:
+                    return
+                t, kind, _seq, arg = heapq.heappop(events)
+                self._now = t
+                if kind == _EV_DAQ:
+                    self._daq_tick(t)
+                elif kind == _EV_STATUS:
+                    self._status_tick(t)
+                elif kind == _EV_SERVO:
+                    self.servo.on_time(t)
+                    self._arm_servo_deadline()
+                else:
+                    self._fault_event(arg)
+            else:
+                if tw > limit:
+                    return
+                self._now = tw
+                if cur is not None:
+                    self._finish(cur, tw)
+                    if stop_on_rx and rx:
+                        return
+                else:
+                    self._arbitrate(tw)
+
+    def _arbitrate(self, t: int) -> None:
+        best: tuple[int, int, _Frame] | None = None
+        for node in self._nodes:
+            q = node.queue
+            if q and (best is None or q[0][0] < best[0]):
+                best = q[0]
+        assert best is not None
+        frame = best[2]
+        heapq.heappop(frame.node.queue)
+        error = bool(self._faults.error) and self._rng.random() < self._faults.error
+        if frame.remote:
+            bits = frame_bits(
+                frame.frame_id,
+                b"",
+                is_extended_id=frame.ext,
+                is_remote_frame=True,
+                dlc=len(frame.data),
+                stuffing=self._stuffing,
+            )
+        else:
+            bits = frame_bits(
+                frame.frame_id,
+                frame.data,
+                is_extended_id=frame.ext,
+                is_fd=frame.fd,
+                bitrate_switch=frame.brs,
+                stuffing=self._stuffing,
+            )
+        duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
+        ifs = bits_to_ns(3, self._bitrate)
+        if error:
+            duration += bits_to_ns(ERROR_FRAME_BITS, self._bitrate)
+        self._cur = frame
+        self._cur_error = error
+        self._cur_start = t
+        self._cur_end = t + duration - ifs
+        self._wire_free = t + duration
+        self._busy_ns += duration
+
+    def _finish(self, frame: _Frame, t: int) -> None:
+        self._cur = None
+        stats = self._stats
+        if self._cur_error:
+            stats["error_frames"] += 1
+            stats["retransmissions"] += 1
+            # retransmission: the frame competes again, ahead of its own node's later frames
+            heapq.heappush(frame.node.queue, (frame.key, -stats["retransmissions"], frame))
+            if not self._bus_off:
+                self._deliver_error(t)
+            return
+        stats["frames_on_wire"] += 1
+        frame.node.sent += 1
+        fid = frame.frame_id
+        self._per_id[fid] = self._per_id.get(fid, 0) + 1
+        faults = self._faults
+        if faults.drop or faults.drop_ids:
+            p = faults.drop_ids.get(fid, faults.drop)
+            if p and self._rng.random() < p:
+                stats["dropped_fault"] += 1
+                return
+        if fid == self._cmd_codec.frame_id and not frame.ext and frame.node is not self._servo_node:
+            self._servo_command(frame, t)
+        if frame.node is self._host:
+            self._host_log.append((fid, frame.data))
+            if not self._receive_own:
+                return
+        if self._bus_off:
+            stats["bus_off_lost"] += 1
+            return
+        if self._hw_filters is not None and not _match(self._hw_filters, fid, frame.ext):
+            return
+        if len(self._rx) >= self._rx_capacity:
+            stats["rx_overflow"] += 1
+            return
+        stats["frames_received"] += 1
+        self._rx.append(
+            can.Message(
+                timestamp=self._start_time + _seconds(t),
+                arbitration_id=fid,
+                is_extended_id=frame.ext,
+                is_remote_frame=frame.remote,
+                is_fd=frame.fd,
+                bitrate_switch=frame.brs,
+                dlc=len(frame.data),
+                data=frame.data,
+                channel=self._channel,
+                is_rx=frame.node is not self._host,
+                check=False,
+            )
+        )
+
+    def _deliver_error(self, t: int) -> None:
+        if len(self._rx) >= self._rx_capacity:
+            self._stats["rx_overflow"] += 1
+            return
+        self._rx.append(
+            can.Message(
+                timestamp=self._start_time + _seconds(t),
+                is_error_frame=True,
+                arbitration_id=0,
+                dlc=0,
+                channel=self._channel,
+                check=False,
+            )
+        )
+
+    # -- nodes -------------------------------------------------------------------------
+    def _readings_at(self, t: int) -> dict[str, float]:
+        if t != self._readings_ns:
+            self._advance_sim(t)
+            self._readings = self._sim.read_sensors()
+            self._readings_ns = t
+        return self._readings
+
+    def _advance_sim(self, t: int) -> None:
+        ts = _seconds(t)
+        if self._sim.t < ts:
+            self._sim.advance(ts)
+
+    def _actuator_position(self) -> float:
+        return float(self._readings_at(self._now).get("actuator_position", 0.0))
+
+    def _sync_sim(self) -> None:
+        if self._speed is not None:
+            self._catch_up()
+        self._advance_sim(self._now)
+
+    def _next_alive(self, frame_id: int) -> int:
+        a = (self._alive.get(frame_id, -1) + 1) & 0xFF
+        self._alive[frame_id] = a
+        return a
+
+    def _daq_tick(self, t: int) -> None:
+        tick = self._tick
+        self._tick = tick + 1
+        self._push_event(t + self._tick_ns, _EV_DAQ, 0)
+        daq = self._daq
+        if daq.silent:
+            return
+        values = None
+        silent = self._silent_ids
+        for p in self._periodic:
+            if tick % p.every:
+                continue
+            codec = p.codec
+            fid = codec.frame_id
+            if silent and fid in silent:
+                continue
+            if values is None:
+                values = self._readings_at(t)
+            daq.push(_Frame(fid, codec.encode(values, self._next_alive(fid)), codec.is_extended, daq, t))
+
+    def _status_tick(self, t: int) -> None:
+        self._push_event(t + self._status_period_ns, _EV_STATUS, 0)
+        node = self._servo_node
+        if node.silent:
+            return
+        servo = self.servo
+        servo.on_time(t)
+        codec = self._status_codec
+        fid = codec.frame_id
+        if fid in self._silent_ids:
+            return
+        age = servo.command_age_s(t)
+        values = {
+            "actuator_state": float(int(servo.state)),
+            "actuator_fault": float(int(servo.fault)),
+            "actuator_position": float(self._readings_at(t).get("actuator_position", 0.0)),
+            "actuator_command_age": min(age, 6.5535),
+            ALIVE: float(self._next_alive(fid)),
+        }
+        node.push(_Frame(fid, codec.encode(values), codec.is_extended, node, t))
+
+    def _servo_command(self, frame: _Frame, t: int) -> None:
+        if self._servo_node.silent:
+            return
+        values = self._cmd_codec.decode(frame.data)
+        self._advance_sim(t)  # the command acts at its arrival
+        servo = self.servo
+        servo.on_command(
+            t,
+            float(values.get("actuator_setpoint", 0.0)),
+            bool(round(values.get("enable", 0.0))),
+            int(values.get(ALIVE, 0)),
+        )
+        self._arm_servo_deadline()
+
+    def _arm_servo_deadline(self) -> None:
+        deadline = self.servo.next_deadline_ns()
+        if deadline is not None and deadline != self._servo_deadline:
+            self._servo_deadline = deadline
+            self._push_event(deadline, _EV_SERVO, 0)
+
+    def _fault_event(self, index: int) -> None:
+        n_silent = 2 * len(self._faults.silent)
+        if index < n_silent:
+            who, _start, _end = self._faults.silent[index // 2]
+            on = index % 2 == 0
+            if who == "daq":
+                self._daq.silent = on
+            elif who == "servo":
+                self._servo_node.silent = on
+            elif on:
+                self._silent_ids.add(int(who))
+            else:
+                self._silent_ids.discard(int(who))
+            log.debug("simbus: %s silent=%s at %.6f s", who, on, ns_to_s(self._now))
+            return
+        on = (index - n_silent) % 2 == 0
+        self._bus_off = on
+        if on:
+            self._host.queue.clear()
+        log.debug("simbus: bus-off=%s at %.6f s", on, ns_to_s(self._now))
+
+    # -- pacing ---------------------------------------------------------------------------
+    def _wall_of(self, t_ns: int) -> float:
+        assert self._speed is not None
+        if t_ns >= _INF:
+            return math.inf
+        return self._wall0 + t_ns / (_NS * self._speed)
+
+    def _catch_up(self) -> None:
+        assert self._speed is not None
+        target = round((time.perf_counter() - self._wall0) * self._speed * _NS)
+        if target > self._now:
+            self._run(target, stop_on_rx=False)
+            self._now = max(self._now, target)
+
+    _hw_filters: can.typechecking.CanFilters | None = None
+
+
+def _seconds(t_ns: int) -> float:
+    return float(ns_to_s(t_ns))
+
+
+def _match(filters: Sequence[Any], can_id: int, extended: bool) -> bool:
+    for f in filters:
+        if "extended" in f and f["extended"] != extended:
+            continue
+        if (f["can_id"] ^ can_id) & f["can_mask"] == 0:
+            return True
+    return False
+
+
+def _speed_factor(realtime: bool | float) -> float | None:
+    if realtime is False or realtime is None:
+        return None
+    if realtime is True:
+        return 1.0
+    if isinstance(realtime, str):
+        realtime = float(realtime)
+    if not (isinstance(realtime, int | float) and math.isfinite(realtime) and realtime > 0):
+        raise ValueError(f"{realtime=}: expected False, True or a speed factor > 0")
+    return float(realtime)
