@@ -1,0 +1,52 @@
+"""System identification for the HIS half-car rig (numpy/scipy and :mod:`hisrig.model` only).
+
+* :mod:`~hisrig.identification.free_decay`: modal parameters from free decays (ERA-seeded NLS,
+  stabilisation, zeta(A) backbones, log-decrement and Hilbert anchors).
+* :mod:`~hisrig.identification.frf`: H1/H2/Hv transmissibilities with coherence and Bendat &
+  Piersol error bounds; stepped-sine processing; bounce/roll signals.
+* :mod:`~hisrig.identification.valves`: effective valve loss coefficients fitted against the
+  impedance model (grey box, frequency domain), and the damping-matching inverse problem.
+* :mod:`~hisrig.identification.caveats`: the named warnings.
+
+Method choices and the measured pitfalls behind them: ``identification.md``.
+"""
+
+from __future__ import annotations
+
+from hisrig.identification.free_decay import (
+    AmplitudeDamping,
+    DecayEstimate,
+    FreeDecayFit,
+    ModeEstimate,
+    StabilisationRow,
+    fit_free_decay,
+    half_cycle_damping,
+    hilbert_damping,
+    log_decrement,
+)
+from hisrig.identification.frf import (
+    FrfEstimate,
+    SineDwellLine,
+    body_modal_signals,
+    estimate_frf,
+    estimate_frf_stepped_sine,
+    fit_sine_dwell,
+)
+
+__all__ = [
+    "AmplitudeDamping",
+    "DecayEstimate",
+    "FreeDecayFit",
+    "FrfEstimate",
+    "ModeEstimate",
+    "SineDwellLine",
+    "StabilisationRow",
+    "body_modal_signals",
+    "estimate_frf",
+    "estimate_frf_stepped_sine",
+    "fit_free_decay",
+    "fit_sine_dwell",
+    "half_cycle_damping",
+    "hilbert_damping",
+    "log_decrement",
+]

@@ -1,0 +1,1241 @@
+"""Modal parameters (natural frequency, damping ratio) from free-decay records.
+
+The main entry point, :func:`fit_free_decay`, follows identification.md §0–§1:
+
+1. an eigensystem realisation (ERA, Juang & Pappa 1985) with a *large* Hankel matrix (not the
+   2r x 2r default of python-control, which is biased or fails on noisy decays at 1-2 Hz and
+   zeta 0.25-0.35) gives seed poles and a stabilisation table across model orders;
+2. a nonlinear least-squares fit (``scipy.optimize.least_squares``) of a sum of damped modes with
+   poles common to all channels, per-channel cosine/sine amplitudes and a per-channel offset
+   refines them and gives a covariance, hence standard errors and 95 % intervals (Student t);
+3. the per-half-cycle decrement on a modally filtered channel gives the amplitude-dependent
+   damping zeta(A) with its valid amplitude range (above 10 noise sigma);
+4. named warnings (:mod:`hisrig.identification.caveats`) flag the known failure modes.
+
+Log decrement (:func:`log_decrement`) and the Hilbert envelope (:func:`hilbert_damping`) are
+provided as anchors: they see one blended "mode" when bounce and roll share a channel.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy import optimize, signal, stats
+
+from hisrig._typing import ComplexArray, FloatArray
+from hisrig.errors import FitDidNotConvergeError, InsufficientDataError
+from hisrig.identification import caveats
+from hisrig.identification.caveats import emit
+
+__all__ = [
+    "AmplitudeDamping",
+    "DecayEstimate",
+    "FreeDecayFit",
+    "ModeEstimate",
+    "StabilisationRow",
+    "estimate_noise_std",
+    "fit_free_decay",
+    "half_cycle_damping",
+    "hilbert_damping",
+    "log_decrement",
+]
+
+_MAX_ZETA = 0.99
+_MIN_ZETA = 1e-4
+
+
+# ============================================================================ result types
+
+
+@dataclass(frozen=True, slots=True)
+class AmplitudeDamping:
+    """Amplitude-dependent damping ratio from per-half-cycle decrements.
+
+    Attributes
+    ----------
+    channel : str
+        The (modally filtered) channel analysed, e.g. ``"bounce"`` or ``"body_disp_left"``.
+    t_s : FloatArray
+        Time of each estimate [s], shape (n,): midway between the two extrema.
+    amplitude : FloatArray
+        Geometric-mean amplitude sqrt(A_i A_{i+1}) [signal units], shape (n,).
+    zeta : FloatArray
+        zeta_i = d/sqrt(pi^2 + d^2) with d = ln(A_i/A_{i+1}) [-], shape (n,).
+    f_d_hz : FloatArray
+        Damped frequency from the extremum spacing, 1/(2 dt) [Hz], shape (n,).
+    valid : numpy.ndarray of bool
+        Both extrema above ``min_snr`` noise standard deviations, shape (n,).
+    valid_range : tuple of float
+        (lowest, highest) amplitude of the valid estimates [signal units]; (nan, nan) if none.
+    noise_std : float
+        Noise standard deviation used for validity [signal units].
+    min_snr : float
+        Validity threshold in noise standard deviations.
+    """
+
+    channel: str
+    t_s: FloatArray
+    amplitude: FloatArray
+    zeta: FloatArray
+    f_d_hz: FloatArray
+    valid: np.ndarray
+    valid_range: tuple[float, float]
+    noise_std: float
+    min_snr: float
+
+
+@dataclass(frozen=True, slots=True)
+class DecayEstimate:
+    """One-mode damping estimate of an anchor method (log decrement, Hilbert).
+
+    Attributes
+    ----------
+    method : str
+        ``"log_decrement_first_two"``, ``"log_decrement_regression"`` or ``"hilbert"``.
+    f_n_hz : float
+        Undamped natural frequency [Hz].
+    zeta : float
+        Damping ratio [-].
+    amplitude_range : tuple of float
+        Amplitudes (lowest, highest) of the data used [signal units].
+    n_points : int
+        Extrema (log decrement) or samples (Hilbert) used.
+    """
+
+    method: str
+    f_n_hz: float
+    zeta: float
+    amplitude_range: tuple[float, float]
+    n_points: int
+
+
+@dataclass(frozen=True, slots=True)
+class ModeEstimate:
+    """One identified mode.
+
+    Attributes
+    ----------
+    name : str
+        ``"bounce"`` / ``"roll"`` when a left/right body pair was fitted and the mode shape says
+        so, else ``"mode1"``, ``"mode2"``, ... (ascending frequency).
+    f_n_hz, f_d_hz : float
+        Undamped and damped natural frequency [Hz].
+    zeta : float
+        Viscous damping ratio [-] of the linear model over the fit window.
+    f_n_std, zeta_std : float
+        Standard errors (covariance of the NLS fit, scaled by the residual variance and corrected
+        for residual autocorrelation) [Hz], [-].
+    f_n_ci95, zeta_ci95 : tuple of float
+        95 % confidence intervals (Student t) [Hz], [-].
+    amplitudes : ComplexArray
+        Complex modal amplitude per channel at ``t_start`` (y_r(t) = Re(A e^{s (t - t_start)})),
+        shape (n_ch,) [signal units].
+    amplitude_range : tuple of float
+        Modal amplitude (envelope, on ``amplitude_channel``) at the start of the fit window and
+        where it falls to 3 noise sigma or the window ends [signal units]: the amplitudes that
+        zeta applies to.
+    amplitude_channel : str
+        The channel of ``amplitude_range`` (where this mode is largest).
+    phase_lr_deg : float or None
+        Phase of the right channel relative to the left [deg] when a left/right pair was given.
+    """
+
+    name: str
+    f_n_hz: float
+    f_d_hz: float
+    zeta: float
+    f_n_std: float
+    zeta_std: float
+    f_n_ci95: tuple[float, float]
+    zeta_ci95: tuple[float, float]
+    amplitudes: ComplexArray
+    amplitude_range: tuple[float, float]
+    amplitude_channel: str
+    phase_lr_deg: float | None = None
+
+    @property
+    def pole(self) -> complex:
+        """Continuous-time pole s = -zeta w_n + j w_d [rad/s]."""
+        wn = 2.0 * math.pi * self.f_n_hz
+        return complex(-self.zeta * wn, wn * math.sqrt(max(0.0, 1.0 - self.zeta**2)))
+
+
+@dataclass(frozen=True, slots=True)
+class StabilisationRow:
+    """Physical poles of the ERA realisation at one model order.
+
+    Attributes
+    ----------
+    order : int
+        State dimension of the realisation.
+    f_n_hz, zeta : tuple of float
+        Natural frequencies [Hz] and damping ratios [-] of the oscillatory poles in the band,
+        ascending in frequency.
+    stable : tuple of bool
+        True where the previous order has a pole within 1 % in f_n and 5 % in zeta.
+    """
+
+    order: int
+    f_n_hz: tuple[float, ...]
+    zeta: tuple[float, ...]
+    stable: tuple[bool, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class FreeDecayFit:
+    """Result of :func:`fit_free_decay`.
+
+    Attributes
+    ----------
+    modes : tuple of ModeEstimate
+        Identified modes, ascending in frequency.
+    channel_names : tuple of str
+        Names of the fitted channels.
+    t_start, t_end : float
+        Fit window [s] (times of the input ``t``).
+    fs_hz : float
+        Sampling rate [Hz].
+    offsets : FloatArray
+        Fitted per-channel offset, shape (n_ch,) [signal units].
+    amplitude_range : tuple of float
+        (lowest extremum above 3 noise sigma, highest extremum) of the data in the fit window,
+        over all channels after offset removal [signal units].
+    noise_std : FloatArray
+        Noise standard deviation per channel (from the residual of the decayed tail when the
+        record has one, else from third differences) [signal units], shape (n_ch,).
+    residual_rms : FloatArray
+        Residual RMS per channel where the response exceeds 3 noise sigma [signal units].
+    residual_to_noise : float
+        max over channels of residual_rms / noise_std; about 1 when the model explains the data.
+    covariance : FloatArray
+        Parameter covariance of the NLS fit as used for the standard errors, (p, p).
+    parameter_names : tuple of str
+        Names of the covariance rows (``f_n[k]``, ``zeta[k]``, ``a[c,k]``, ``b[c,k]``, ``offset[c]``).
+    covariance_inflation : float
+        Variance factor applied for coloured residuals (residual PSD in the modal band over its
+        mean; 1 for white residuals).
+    dof : int
+        Residual degrees of freedom.
+    stabilisation : tuple of StabilisationRow
+        ERA poles across model orders.
+    zeta_vs_amplitude : Mapping[str, AmplitudeDamping]
+        Half-cycle backbone per mode name (on a modally filtered channel).
+    warnings : tuple of str
+        ``"name: message"`` of every warning raised during the fit.
+    method : str
+        Description of the method and its settings (ERA order, Hankel shape, decimation).
+    era_order : int
+        ERA model order that seeded the NLS.
+    hankel_shape : tuple of int
+        Shape of the ERA Hankel matrix.
+    cycles_above_10_sigma : float
+        Number of cycles (half the number of extrema) above 10 noise sigma on the dominant channel.
+    filtered : bool
+        True when a low-pass filter was applied (or the input was declared filtered).
+    """
+
+    modes: tuple[ModeEstimate, ...]
+    channel_names: tuple[str, ...]
+    t_start: float
+    t_end: float
+    fs_hz: float
+    offsets: FloatArray
+    amplitude_range: tuple[float, float]
+    noise_std: FloatArray
+    residual_rms: FloatArray
+    residual_to_noise: float
+    covariance: FloatArray
+    parameter_names: tuple[str, ...]
+    covariance_inflation: float
+    dof: int
+    stabilisation: tuple[StabilisationRow, ...]
+    zeta_vs_amplitude: Mapping[str, AmplitudeDamping]
+    warnings: tuple[str, ...]
+    method: str
+    era_order: int
+    hankel_shape: tuple[int, int]
+    cycles_above_10_sigma: float
+    filtered: bool = False
+    _cos: FloatArray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    _sin: FloatArray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+
+    def mode(self, name: str) -> ModeEstimate:
+        """The mode called ``name``.
+
+        Raises
+        ------
+        KeyError
+            If no mode has that name.
+        """
+        for m in self.modes:
+            if m.name == name:
+                return m
+        raise KeyError(f"{name=} is not one of {[m.name for m in self.modes]}")
+
+    def reconstruct(self, t: ArrayLike, *, modes: Sequence[int] | None = None,
+                    include_offset: bool = True) -> FloatArray:
+        """Evaluate the fitted model.
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s], shape (n_t,), on the same clock as the fitted record.
+        modes : sequence of int, optional
+            Indices of the modes to include (default all).
+        include_offset : bool
+            Add the fitted per-channel offsets.
+
+        Returns
+        -------
+        FloatArray
+            Model response, shape (n_ch, n_t) [signal units].
+        """
+        tt = np.asarray(t, dtype=float)
+        tau = tt - self.t_start
+        idx = range(len(self.modes)) if modes is None else modes
+        out = np.zeros((len(self.channel_names), tt.size))
+        if include_offset:
+            out += self.offsets[:, None]
+        for k in idx:
+            m = self.modes[k]
+            s = m.pole
+            e = np.exp(s.real * tau)
+            out += e * (self._cos[:, k, None] * np.cos(s.imag * tau)
+                        + self._sin[:, k, None] * np.sin(s.imag * tau))
+        return out
+
+
+# ============================================================================ helpers
+
+
+def estimate_noise_std(y: ArrayLike) -> float:
+    """Robust white-noise standard deviation from third differences.
+
+    sigma = 1.4826 MAD(diff(y, 3)) / sqrt(20): insensitive to a smooth (oversampled) signal.
+    Underestimates the noise when it was low-pass filtered.
+
+    Parameters
+    ----------
+    y : array_like
+        Samples, shape (n,), n >= 8.
+
+    Returns
+    -------
+    float
+        Noise standard deviation [units of y].
+    """
+    arr = np.asarray(y, dtype=float)
+    if arr.ndim != 1 or arr.size < 8:
+        raise ValueError(f"y must be 1-D with at least 8 samples, got shape {arr.shape}")
+    d3 = np.diff(arr, 3)
+    mad = float(np.median(np.abs(d3 - np.median(d3))))
+    return 1.4826 * mad / math.sqrt(20.0)
+
+
+def _check_time(t: ArrayLike, n: int, name: str = "t") -> tuple[FloatArray, float]:
+    tt = np.asarray(t, dtype=float)
+    if tt.ndim != 1 or tt.size != n:
+        raise ValueError(f"{name} must be 1-D with {n} samples (the last axis of y), got shape {tt.shape}")
+    if not np.all(np.isfinite(tt)):
+        raise ValueError(f"{name} contains non-finite values")
+    dt = np.diff(tt)
+    if np.any(dt <= 0):
+        raise ValueError(f"{name} must be strictly increasing")
+    dt_med = float(np.median(dt))
+    if np.max(np.abs(dt - dt_med)) > 0.01 * dt_med:
+        raise ValueError(f"{name} is not uniformly sampled (resample onto a uniform grid first)")
+    return tt, 1.0 / dt_med
+
+
+def _lobes(y0: FloatArray, hysteresis: float) -> list[tuple[int, int]]:
+    """Index ranges [i0, i1) of half-cycle lobes beyond +-hysteresis, alternating in sign."""
+    state = np.zeros(y0.size, dtype=np.int8)
+    state[y0 > hysteresis] = 1
+    state[y0 < -hysteresis] = -1
+    nz = np.flatnonzero(state)
+    if nz.size == 0:
+        return []
+    s = state[nz]
+    change = np.flatnonzero(np.diff(s) != 0) + 1
+    starts = np.concatenate(([0], change))
+    ends = np.concatenate((change, [nz.size]))
+    return [(int(nz[a]), int(nz[b - 1]) + 1) for a, b in zip(starts, ends, strict=True)]
+
+
+def _extrema(t: FloatArray, y0: FloatArray, hysteresis: float) -> tuple[FloatArray, FloatArray]:
+    """Times and absolute amplitudes of the lobe extrema (parabolic refinement)."""
+    tx: list[float] = []
+    ax: list[float] = []
+    for i0, i1 in _lobes(y0, hysteresis):
+        seg = np.abs(y0[i0:i1])
+        j = i0 + int(np.argmax(seg))
+        w = max(2, (i1 - i0) // 10)
+        a, b = max(0, j - w), min(y0.size, j + w + 1)
+        if j - a >= 2 and b - j >= 3:
+            tt = t[a:b] - t[j]
+            c2, c1, c0 = np.polyfit(tt, np.abs(y0[a:b]), 2)
+            if c2 < 0:
+                tv = -c1 / (2 * c2)
+                if tt[0] <= tv <= tt[-1]:
+                    tx.append(float(t[j] + tv))
+                    ax.append(float(c0 - c1**2 / (4 * c2)))
+                    continue
+        tx.append(float(t[j]))
+        ax.append(float(abs(y0[j])))
+    return np.asarray(tx), np.asarray(ax)
+
+
+def half_cycle_damping(
+    t: ArrayLike,
+    y: ArrayLike,
+    *,
+    noise_std: float | None = None,
+    offset: float = 0.0,
+    min_snr: float = 10.0,
+    channel: str = "y",
+) -> AmplitudeDamping:
+    """Amplitude-dependent damping zeta(A) from successive extrema (half-cycle decrement).
+
+    Parameters
+    ----------
+    t : array_like
+        Times [s], shape (n,), uniformly sampled.
+    y : array_like
+        One (modally filtered) channel, shape (n,).
+    noise_std : float, optional
+        Noise standard deviation [units of y]; default from third differences.
+    offset : float
+        Static offset subtracted before finding extrema [units of y].
+    min_snr : float
+        An estimate is valid when both extrema exceed ``min_snr`` noise sigma (default 10).
+    channel : str
+        Name stored in the result.
+
+    Returns
+    -------
+    AmplitudeDamping
+        zeta_i = d/sqrt(pi^2 + d^2), d = ln(A_i/A_{i+1}), at A = sqrt(A_i A_{i+1}).
+
+    Notes
+    -----
+    Lobes are delimited with a hysteresis of 3 noise sigma around the offset; each extremum is
+    refined by a parabola through the samples around the largest one.  Exact for one linear
+    viscous mode; for a valve-damped (amplitude-dependent) rig it traces the backbone.
+    """
+    yy = np.asarray(y, dtype=float)
+    tt, _ = _check_time(t, yy.size)
+    sigma = estimate_noise_std(yy) if noise_std is None else float(noise_std)
+    y0 = yy - offset
+    tx, ax = _extrema(tt, y0, 3.0 * sigma)
+    if ax.size >= 2:
+        a1, a2 = ax[:-1], ax[1:]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.log(a1 / a2)
+        zeta = d / np.sqrt(math.pi**2 + d**2)
+        amp = np.sqrt(a1 * a2)
+        tm = 0.5 * (tx[:-1] + tx[1:])
+        fd = 1.0 / (2.0 * np.diff(tx))
+        valid = (np.minimum(a1, a2) > min_snr * sigma) & np.isfinite(zeta)
+    else:
+        zeta = amp = tm = fd = np.zeros(0)
+        valid = np.zeros(0, dtype=bool)
+    rng = (float(amp[valid].min()), float(amp[valid].max())) if valid.any() else (math.nan, math.nan)
+    return AmplitudeDamping(channel=channel, t_s=tm, amplitude=amp, zeta=zeta, f_d_hz=fd,
+                            valid=valid, valid_range=rng, noise_std=sigma, min_snr=min_snr)
+
+
+def log_decrement(
+    t: ArrayLike,
+    y: ArrayLike,
+    *,
+    method: Literal["first_two", "regression"] = "first_two",
+    noise_std: float | None = None,
+    offset: float | None = None,
+    min_snr: float = 4.0,
+) -> DecayEstimate:
+    """Logarithmic-decrement damping of a (single-mode) free decay: an anchor method.
+
+    Parameters
+    ----------
+    t, y : array_like
+        Times [s] and samples, shape (n,).
+    method : {"first_two", "regression"}
+        ``first_two``: delta = ln(x_1/x_2) of the first two positive peaks, zeta =
+        delta/sqrt(4 pi^2 + delta^2).  ``regression``: slope of ln|extremum| against time over the
+        extrema above ``min_snr`` sigma.
+    noise_std : float, optional
+        Noise standard deviation; default from third differences.
+    offset : float, optional
+        Static offset; default the median of the last 10 % of the record.
+    min_snr : float
+        Extrema below this many noise sigma are not used.
+
+    Returns
+    -------
+    DecayEstimate
+
+    Raises
+    ------
+    InsufficientDataError
+        Fewer than two usable peaks.
+    """
+    yy = np.asarray(y, dtype=float)
+    tt, _ = _check_time(t, yy.size)
+    sigma = estimate_noise_std(yy) if noise_std is None else float(noise_std)
+    off = float(np.median(yy[-max(8, yy.size // 10):])) if offset is None else float(offset)
+    y0 = yy - off
+    tx, ax = _extrema(tt, y0, 3.0 * sigma)
+    if tx.size:
+        sign = np.array([np.sign(y0[np.argmin(np.abs(tt - tk))]) for tk in tx])
+    else:
+        sign = np.zeros(0)
+    keep = ax > min_snr * sigma
+    tx, ax, sign = tx[keep], ax[keep], sign[keep]
+    if method == "first_two":
+        pos = np.flatnonzero(sign > 0)
+        if pos.size < 2:
+            raise InsufficientDataError("log_decrement: fewer than two positive peaks above the noise")
+        i, j = pos[0], pos[1]
+        delta = math.log(ax[i] / ax[j])
+        zeta = delta / math.sqrt(4 * math.pi**2 + delta**2)
+        fd = 1.0 / (tx[j] - tx[i])
+        return DecayEstimate("log_decrement_first_two", fd / math.sqrt(1 - zeta**2), zeta,
+                             (float(ax[j]), float(ax[i])), 2)
+    if method == "regression":
+        if tx.size < 3:
+            raise InsufficientDataError("log_decrement: fewer than three extrema above the noise")
+        slope = float(np.polyfit(tx, np.log(ax), 1)[0])
+        wd = math.pi / float(np.mean(np.diff(tx)))
+        sig = -slope
+        wn = math.hypot(sig, wd)
+        return DecayEstimate("log_decrement_regression", wn / (2 * math.pi), sig / wn,
+                             (float(ax.min()), float(ax.max())), int(tx.size))
+    raise ValueError(f"{method=} must be one of ['first_two', 'regression']")
+
+
+def hilbert_damping(
+    t: ArrayLike,
+    y: ArrayLike,
+    *,
+    noise_std: float | None = None,
+    offset: float | None = None,
+    min_snr: float = 4.0,
+) -> DecayEstimate:
+    """Hilbert-envelope damping of a (single-mode) free decay: an anchor method.
+
+    The slope of ln|z| (z the analytic signal) gives -sigma, the slope of the unwrapped phase gives
+    omega_d, over the first contiguous run of samples whose envelope exceeds ``min_snr`` noise sigma,
+    without its first and last period (end effects).  The record is zero-padded to twice its length
+    before the FFT-based transform so that the start does not wrap around onto the end.
+
+    Parameters
+    ----------
+    t, y : array_like
+        Times [s] and samples, shape (n,).
+    noise_std : float, optional
+        Noise standard deviation; default from third differences.
+    offset : float, optional
+        Static offset; default the median of the last 10 % of the record.
+    min_snr : float
+        Envelope threshold in noise sigma.
+
+    Returns
+    -------
+    DecayEstimate
+
+    Raises
+    ------
+    InsufficientDataError
+        Too few samples above the threshold.
+    """
+    yy = np.asarray(y, dtype=float)
+    tt, fs = _check_time(t, yy.size)
+    sigma = estimate_noise_std(yy) if noise_std is None else float(noise_std)
+    off = float(np.median(yy[-max(8, yy.size // 10):])) if offset is None else float(offset)
+    z = signal.hilbert(np.concatenate([yy - off, np.zeros(yy.size)]))[: yy.size]
+    env = np.abs(z)
+    ph = np.unwrap(np.angle(z))
+    above = np.flatnonzero(env > min_snr * sigma)
+    if above.size < 10:
+        raise InsufficientDataError("hilbert_damping: fewer than 10 samples above the noise threshold")
+    i0 = int(above[0])
+    gaps = np.flatnonzero(np.diff(above) > 1)
+    i1 = int(above[gaps[0]]) + 1 if gaps.size else int(above[-1]) + 1  # first contiguous run
+    wd0 = abs(np.polyfit(tt[i0:i1], ph[i0:i1], 1)[0])
+    period = 2 * math.pi / max(wd0, 1e-9)
+    j0 = i0 + int(period * fs)
+    j1 = i1 - int(period * fs)
+    if j1 - j0 < 10:
+        j0, j1 = i0, i1
+    seg = slice(j0, j1)
+    slope = float(np.polyfit(tt[seg], np.log(env[seg]), 1)[0])
+    wd = abs(float(np.polyfit(tt[seg], ph[seg], 1)[0]))
+    sig = -slope
+    wn = math.hypot(sig, wd)
+    return DecayEstimate("hilbert", wn / (2 * math.pi), sig / wn,
+                         (float(env[seg].min()), float(env[seg].max())), j1 - j0)
+
+
+# ============================================================================ ERA
+
+
+def _block_hankel(y: FloatArray, m: int, q: int, shift: int) -> FloatArray:
+    n_ch = y.shape[0]
+    h = np.empty((m * n_ch, q))
+    for c in range(n_ch):
+        w = np.lib.stride_tricks.sliding_window_view(y[c], q)
+        h[c::n_ch] = w[shift:shift + m]
+    return h
+
+
+@dataclass(frozen=True, slots=True)
+class _EraPoles:
+    s: ComplexArray          # continuous poles of the physical pairs (Im > 0)
+    amp: ComplexArray        # (n_ch, n_poles) complex amplitude at sample 0 (pair counted)
+    energy: FloatArray       # (n_poles,) weight for ranking
+
+
+class _Era:
+    """ERA on (already noise-normalised) data, one SVD reused for every order."""
+
+    def __init__(self, y: FloatArray, fs: float, m: int, q: int, rank: int) -> None:
+        self.fs = fs
+        self.n_ch = y.shape[0]
+        h0 = _block_hankel(y, m, q, 0)
+        self.h1 = _block_hankel(y, m, q, 1)
+        self.u, self.sv, self.vt = _truncated_svd(h0, rank)
+        self.g = self.u.T @ self.h1 @ self.vt.T       # U^T H1 V, shared by every order
+        self.shape = (int(h0.shape[0]), int(h0.shape[1]))
+
+    def poles(self, order: int, f_max: float) -> _EraPoles:
+        r = order
+        u, sv, vt = self.u[:, :r], self.sv[:r], self.vt[:r]
+        if sv[-1] <= 0:
+            return _EraPoles(np.zeros(0, complex), np.zeros((self.n_ch, 0), complex), np.zeros(0))
+        isq = 1.0 / np.sqrt(sv)
+        a = (isq[:, None] * self.g[:r, :r]) * isq[None, :]
+        c = u[: self.n_ch] * np.sqrt(sv)[None, :]
+        x0 = np.sqrt(sv) * vt[:, 0]
+        lam, phi = np.linalg.eig(a)
+        try:
+            coef = np.linalg.solve(phi, x0.astype(complex))
+        except np.linalg.LinAlgError:
+            coef = np.linalg.lstsq(phi, x0.astype(complex), rcond=None)[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.log(lam.astype(complex)) * self.fs
+        amp = (c @ phi) * coef[None, :]
+        wn = np.abs(s)
+        zeta = -s.real / np.where(wn > 0, wn, np.inf)
+        fn = wn / (2 * math.pi)
+        keep = (s.imag > 1e-9) & (zeta > 0) & (zeta < _MAX_ZETA) & (fn < f_max) & np.isfinite(s)
+        s_k = s[keep]
+        amp_k = 2.0 * amp[:, keep]
+        sig = np.maximum(-s_k.real, 1e-12)
+        energy = np.sum(np.abs(amp_k) ** 2, axis=0) / (2.0 * sig)
+        order_f = np.argsort(np.abs(s_k))
+        return _EraPoles(s_k[order_f], amp_k[:, order_f], energy[order_f])
+
+
+def _truncated_svd(h: FloatArray, rank: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Leading ``rank`` singular triplets (randomised range finder, fixed seed, 3 power steps).
+
+    Only the leading subspace enters the realisation, so a full SVD of the large Hankel matrix is
+    not needed; the fixed seed keeps results deterministic.
+    """
+    k = min(rank + 10, min(h.shape))
+    if k >= min(h.shape) - 1:
+        u, sv, vt = np.linalg.svd(h, full_matrices=False)
+        return u[:, :rank], sv[:rank], vt[:rank]
+    omega = np.random.default_rng(12345).standard_normal((h.shape[1], k))
+    qm, _ = np.linalg.qr(h @ omega)
+    for _ in range(3):
+        qm, _ = np.linalg.qr(h.T @ qm)
+        qm, _ = np.linalg.qr(h @ qm)
+    ub, sv, vt = np.linalg.svd(qm.T @ h, full_matrices=False)
+    return (qm @ ub)[:, :rank], sv[:rank], vt[:rank]
+
+
+def _zeta_fn(s: ComplexArray) -> tuple[FloatArray, FloatArray]:
+    wn = np.abs(s)
+    return wn / (2 * math.pi), -s.real / wn
+
+
+def _stabilisation(era: _Era, orders: Sequence[int], f_max: float) -> tuple[StabilisationRow, ...]:
+    rows: list[StabilisationRow] = []
+    prev_f: FloatArray = np.zeros(0)
+    prev_z: FloatArray = np.zeros(0)
+    for order in orders:
+        p = era.poles(order, f_max)
+        fn, z = _zeta_fn(p.s)
+        stable = []
+        for fi, zi in zip(fn, z, strict=True):
+            ok = bool(np.any((np.abs(prev_f - fi) <= 0.01 * fi) & (np.abs(prev_z - zi) <= 0.05 * zi)))
+            stable.append(ok)
+        rows.append(StabilisationRow(order, tuple(float(v) for v in fn), tuple(float(v) for v in z),
+                                     tuple(stable)))
+        prev_f, prev_z = fn, z
+    return tuple(rows)
+
+
+# ============================================================================ NLS
+
+
+class _DecayModel:
+    """Sum of damped modes with common poles; parameters [f_n(k), zeta(k), a(c,k), b(c,k), off(c)]."""
+
+    def __init__(self, tau: FloatArray, y: FloatArray, w: FloatArray, n_modes: int) -> None:
+        self.tau = tau
+        self.y = y
+        self.w = w  # 1/sigma per channel
+        self.n = n_modes
+        self.n_ch = y.shape[0]
+
+    @property
+    def n_par(self) -> int:
+        return 2 * self.n + 2 * self.n_ch * self.n + self.n_ch
+
+    def unpack(self, p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        n, nc = self.n, self.n_ch
+        fn = p[:n]
+        z = p[n:2 * n]
+        a = p[2 * n:2 * n + nc * n].reshape(nc, n)
+        b = p[2 * n + nc * n:2 * n + 2 * nc * n].reshape(nc, n)
+        off = p[2 * n + 2 * nc * n:]
+        return fn, z, a, b, off
+
+    def _basis(self, fn: FloatArray, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        wn = 2 * math.pi * fn
+        sig = z * wn
+        wd = wn * np.sqrt(np.maximum(1 - z**2, 1e-12))
+        e = np.exp(-np.outer(sig, self.tau))
+        ph = np.outer(wd, self.tau)
+        return e * np.cos(ph), e * np.sin(ph), sig, wd
+
+    def predict(self, p: FloatArray) -> FloatArray:
+        fn, z, a, b, off = self.unpack(p)
+        ec, es, _, _ = self._basis(fn, z)
+        return off[:, None] + a @ ec + b @ es
+
+    def residual(self, p: FloatArray) -> FloatArray:
+        return ((self.predict(p) - self.y) * self.w[:, None]).ravel()
+
+    def jacobian(self, p: FloatArray) -> FloatArray:
+        fn, z, a, b, _ = self.unpack(p)
+        n, nc, nt = self.n, self.n_ch, self.tau.size
+        ec, es, _, wd = self._basis(fn, z)
+        wn = 2 * math.pi * fn
+        sq = np.sqrt(np.maximum(1 - z**2, 1e-12))
+        jac = np.zeros((nc, nt, self.n_par))
+        tau = self.tau
+        for k in range(n):
+            yk = a[:, k, None] * ec[k] + b[:, k, None] * es[k]            # (nc, nt)
+            dy_dsig = -tau * yk
+            dy_dwd = tau * (-a[:, k, None] * es[k] + b[:, k, None] * ec[k])
+            jac[:, :, k] = dy_dsig * (2 * math.pi * z[k]) + dy_dwd * (2 * math.pi * sq[k])
+            jac[:, :, n + k] = dy_dsig * wn[k] + dy_dwd * (-wn[k] * z[k] / sq[k])
+            for c in range(nc):
+                jac[c, :, 2 * n + c * n + k] = ec[k]
+                jac[c, :, 2 * n + nc * n + c * n + k] = es[k]
+        for c in range(nc):
+            jac[c, :, 2 * n + 2 * nc * n + c] = 1.0
+        _ = wd
+        return (jac * self.w[:, None, None]).reshape(nc * nt, self.n_par)
+
+    def linear_seed(self, fn: FloatArray, z: FloatArray) -> FloatArray:
+        """Least-squares amplitudes and offsets for given poles."""
+        ec, es, _, _ = self._basis(fn, z)
+        basis = np.vstack([ec, es, np.ones((1, self.tau.size))]).T
+        coef, *_ = np.linalg.lstsq(basis, self.y.T, rcond=None)
+        a = coef[: self.n].T
+        b = coef[self.n: 2 * self.n].T
+        off = coef[2 * self.n]
+        return np.concatenate([fn, z, a.ravel(), b.ravel(), off])
+
+
+def _nls(model: _DecayModel, p0: FloatArray, f_max: float) -> optimize.OptimizeResult:
+    n = model.n
+    lo = np.full(model.n_par, -np.inf)
+    hi = np.full(model.n_par, np.inf)
+    lo[:n], hi[:n] = 1e-6, f_max
+    lo[n:2 * n], hi[n:2 * n] = _MIN_ZETA, _MAX_ZETA
+    p0 = p0.copy()
+    p0[:n] = np.clip(p0[:n], 2e-6, f_max * (1 - 1e-9))
+    p0[n:2 * n] = np.clip(p0[n:2 * n], 2 * _MIN_ZETA, 0.98)
+    # Levenberg-Marquardt (MINPACK) first: fast and robust from ERA seeds; the bounded trf solver
+    # only when LM leaves the physical region (zeta outside (0, 1) or f_n outside the band).
+    res = optimize.least_squares(model.residual, p0, jac=model.jacobian, method="lm",
+                                 x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=400)
+    ok = (np.all((res.x[:n] > lo[:n]) & (res.x[:n] < hi[:n]))
+          and np.all((res.x[n:2 * n] > lo[n:2 * n]) & (res.x[n:2 * n] < hi[n:2 * n])))
+    if ok and res.status > 0:
+        return res
+    return optimize.least_squares(model.residual, p0, jac=model.jacobian, bounds=(lo, hi),
+                                  method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12,
+                                  gtol=1e-10, max_nfev=400)
+
+
+# ============================================================================ checks
+
+
+def _clipped(y: FloatArray, offset: float, sigma: float, f_hz: float, fs: float) -> bool:
+    span = float(np.ptp(y))
+    if span <= 0:
+        return False
+    tol = 1e-9 * span
+    d = np.abs(np.diff(y))
+    nz = d[d > tol]
+    quantum = float(nz.min()) if nz.size else tol
+    for ext in (float(np.max(y)), float(np.min(y))):
+        amp = abs(ext - offset)
+        if amp <= 10.0 * sigma:
+            continue
+        at = np.abs(y - ext) <= max(tol, 1e-12)
+        run = _longest_run(at)
+        natural = fs * math.sqrt(2.0 * max(quantum, tol) / amp) / (2 * math.pi * max(f_hz, 1e-6))
+        if run >= max(3, int(3 * natural) + 1):
+            return True
+    return False
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    if not mask.any():
+        return 0
+    padded = np.concatenate(([0], mask.astype(np.int8), [0]))
+    edges = np.flatnonzero(np.diff(padded))
+    return int(np.max(edges[1::2] - edges[::2]))
+
+
+def _lr_pair(names: Sequence[str]) -> tuple[int, int] | None:
+    for i, a in enumerate(names):
+        if a.endswith("_left"):
+            base = a[: -len("_left")]
+            for j, b in enumerate(names):
+                if b == base + "_right":
+                    return i, j
+    return None
+
+
+# ============================================================================ main entry
+
+
+def fit_free_decay(
+    t: ArrayLike,
+    y: ArrayLike,
+    *,
+    n_modes: int = 2,
+    channel_names: Sequence[str] | None = None,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    lowpass_hz: float | None = None,
+    prefiltered: bool = False,
+    era_fs_hz: float = 200.0,
+    hankel_size: int = 300,
+    max_order: int | None = None,
+    f_max_hz: float | None = None,
+    confidence: float = 0.95,
+) -> FreeDecayFit:
+    """Fit damped modes to a free decay (one or several channels).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s], shape (n_t,), uniformly sampled.
+    y : array_like
+        Response, shape (n_t,) or (n_ch, n_t) (e.g. left and right body displacement) [any unit].
+    n_modes : int
+        Number of oscillatory modes (poles common to all channels).
+    channel_names : sequence of str, optional
+        Names of the channels.  When a ``*_left``/``*_right`` pair is present, modes are named
+        ``bounce`` (left and right in phase) and ``roll`` (anti-phase); otherwise ``mode1``, ...
+    t_start : float, optional
+        Start of the fit window [s].  Default: where the largest excursion (a release plateau or
+        the first peak) ends.
+    t_end : float, optional
+        End of the fit window [s]; default the end of the record.
+    lowpass_hz : float, optional
+        Zero-phase Butterworth low-pass (4th order) applied before fitting [Hz].
+    prefiltered : bool
+        Declare that the input was already filtered (anti-alias, decimation): the first-extremum
+        check is then applied too.
+    era_fs_hz : float
+        The ERA seed works on block averages at about this rate [Hz] (block averaging keeps the
+        poles of exponentials exactly; it only conditions the realisation).
+    hankel_size : int
+        Maximum number of block rows and columns of the ERA Hankel matrix.
+    max_order : int, optional
+        Highest order in the stabilisation table (default 2 n_modes + 10).
+    f_max_hz : float, optional
+        Highest admissible natural frequency [Hz]; default 0.45 of the ERA rate.
+    confidence : float
+        Level of the reported intervals (``*_ci95`` are at this level; default 0.95).
+
+    Returns
+    -------
+    FreeDecayFit
+
+    Raises
+    ------
+    ValueError
+        Malformed input (shapes, non-uniform sampling, non-finite values, bad options).
+    InsufficientDataError
+        The window is too short for the requested model.
+    FitDidNotConvergeError
+        The nonlinear fit failed.
+
+    Warns
+    -----
+    FewCyclesWarning, ModesMergedWarning, ShortRecordWarning, ClippedSignalWarning,
+    FilterTransientWarning
+        See :mod:`hisrig.identification.caveats`.
+
+    Notes
+    -----
+    Model per channel c: y_c(t) = o_c + sum_k e^{-zeta_k w_k tau} (a_ck cos w_dk tau + b_ck sin w_dk tau),
+    tau = t - t_start, w_dk = w_k sqrt(1 - zeta_k^2).  Residuals are weighted by 1/sigma_c (a first fit
+    then reweighting by the per-channel residual RMS).  The covariance is s^2 (J^T J)^-1 with s^2 the
+    reduced residual variance, multiplied by the ratio of the residual PSD in the modal band to its
+    mean when that exceeds 1.5 (coloured noise, e.g. an anti-alias filter).  Intervals are
+    Student t.  Calibration against synthetic truth: tests/identification/test_free_decay.py.
+    """
+    yy = np.asarray(y, dtype=float)
+    if yy.ndim == 1:
+        yy = yy[None, :]
+    if yy.ndim != 2 or yy.shape[1] < 8:
+        raise ValueError(f"y must have shape (n_t,) or (n_ch, n_t) with n_t >= 8, got {np.shape(y)}")
+    if not np.all(np.isfinite(yy)):
+        raise ValueError("y contains non-finite values (NaN or inf); drop or interpolate them first")
+    n_ch, n_t = yy.shape
+    tt, fs = _check_time(t, n_t)
+    if not isinstance(n_modes, int | np.integer) or n_modes < 1:
+        raise ValueError(f"{n_modes=} must be a positive integer")
+    names = tuple(channel_names) if channel_names is not None else tuple(
+        f"ch{i}" for i in range(n_ch)) if n_ch > 1 else ("y",)
+    if len(names) != n_ch:
+        raise ValueError(f"{len(names)=} channel names given for {n_ch=} channels")
+    if not 0 < confidence < 1:
+        raise ValueError(f"{confidence=} must lie in (0, 1)")
+    warn: list[str] = []
+
+    sigma0 = np.array([max(estimate_noise_std(yy[c]), 1e-300) for c in range(n_ch)])
+    filtered = prefiltered
+    if lowpass_hz is not None:
+        if not 0 < lowpass_hz < fs / 2:
+            raise ValueError(f"{lowpass_hz=} must lie in (0, fs/2 = {fs / 2:g}) Hz")
+        sos = signal.butter(4, lowpass_hz, fs=fs, output="sos")
+        yy = signal.sosfiltfilt(sos, yy, axis=1)
+        sigma0 = sigma0 * math.sqrt(min(1.0, 2 * lowpass_hz / fs))
+        filtered = True
+
+    # ---------------------------------------------------------------- fit window
+    ref = np.median(yy[:, -max(8, n_t // 10):], axis=1)
+    z = np.sqrt(np.sum(((yy - ref[:, None]) / sigma0[:, None]) ** 2, axis=0))
+    if t_start is None:
+        i_max = int(np.argmax(z))
+        below = z < z[i_max] - 6.0 * math.sqrt(n_ch)
+        k = 5
+        run = np.convolve(below[i_max:].astype(int), np.ones(k, dtype=int), "valid")
+        hit = np.flatnonzero(run == k)
+        i0 = i_max + (int(hit[0]) - 1 if hit.size else 0)
+        i0 = max(i0, i_max)
+    else:
+        if not tt[0] <= t_start < tt[-1]:
+            raise ValueError(f"{t_start=} lies outside the record [{tt[0]:g}, {tt[-1]:g}] s")
+        i0 = int(np.searchsorted(tt, t_start))
+    if t_end is None:
+        i1 = n_t
+    else:
+        if not tt[i0] < t_end <= tt[-1] + 0.5 / fs:
+            raise ValueError(f"{t_end=} must lie after t_start and within the record")
+        i1 = int(np.searchsorted(tt, t_end, side="right"))
+    n_par = 2 * n_modes + 2 * n_ch * n_modes + n_ch
+    n_w = i1 - i0
+    if n_w < max(3 * n_par, 30):
+        raise InsufficientDataError(
+            f"fit window has {n_w} samples, fewer than needed for {n_par} parameters "
+            f"(at least {max(3 * n_par, 30)})")
+    tw = tt[i0:i1]
+    yw = yy[:, i0:i1]
+    tau = tw - tw[0]
+
+    # ---------------------------------------------------------------- ERA seed
+    qd = max(1, round(fs / era_fs_hz))
+    nd = n_w // qd
+    yd = (yw[:, : nd * qd] / sigma0[:, None]).reshape(n_ch, nd, qd).mean(axis=2)
+    fs_d = fs / qd
+    f_max = 0.45 * fs_d if f_max_hz is None else float(f_max_hz)
+    if not 0 < f_max < fs / 2:
+        raise ValueError(f"{f_max_hz=} must lie in (0, fs/2)")
+    order_max = max_order if max_order is not None else 2 * n_modes + 10
+    m = min(hankel_size, (nd - 1) // 2)
+    if m * n_ch < order_max + 2 or m < order_max + 2:
+        raise InsufficientDataError(
+            f"record too short for an ERA of order {order_max}: {nd} samples at {fs_d:g} Hz")
+    era = _Era(yd, fs_d, m, m, order_max)
+    orders = list(range(2, order_max + 1, 2))
+    stab = _stabilisation(era, orders, f_max)
+    seed_order = 2 * n_modes + 2
+    seeds = era.poles(seed_order, f_max)
+    if seeds.s.size < n_modes:
+        for o in range(seed_order + 2, order_max + 1, 2):
+            cand = era.poles(o, f_max)
+            if cand.s.size >= n_modes:
+                seeds, seed_order = cand, o
+                break
+    if seeds.s.size >= n_modes:
+        pick = np.sort(np.argsort(seeds.energy)[::-1][:n_modes])
+        s_seed = seeds.s[pick]
+    else:
+        if seeds.s.size == 0:
+            f_guess = np.array([_dominant_frequency(yw[int(np.argmax(np.ptp(yw, axis=1)))], fs)])
+            z_guess = np.array([0.1])
+        else:
+            f_guess, z_guess = _zeta_fn(seeds.s)
+        base_f = np.resize(f_guess, n_modes)
+        spread = 1.0 + 0.15 * (np.arange(n_modes) - (n_modes - 1) / 2)
+        fn_s = np.sort(base_f * spread)
+        zs = np.resize(z_guess, n_modes)
+        wn = 2 * math.pi * fn_s
+        s_seed = -zs * wn + 1j * wn * np.sqrt(1 - zs**2)
+        emit(warn, caveats.ModesMergedWarning,
+             f"the realisation found {seeds.s.size} oscillatory pole(s) for {n_modes} requested modes; "
+             "the extra modes were seeded by spreading the found frequencies")
+    fn_seed, z_seed = _zeta_fn(s_seed)
+
+    # ---------------------------------------------------------------- NLS
+    model = _DecayModel(tau, yw, 1.0 / sigma0, n_modes)
+    p0 = model.linear_seed(fn_seed, z_seed)
+    res = _nls(model, p0, f_max)
+    if n_ch > 1:
+        r = res.fun.reshape(n_ch, n_w) / model.w[:, None]
+        rms = np.sqrt(np.mean(r**2, axis=1))
+        model = _DecayModel(tau, yw, 1.0 / np.maximum(rms, 1e-300), n_modes)
+        res = _nls(model, res.x, f_max)
+    if not res.success and res.status <= 0:
+        raise FitDidNotConvergeError(f"free-decay NLS did not converge: {res.message}")
+    p = res.x
+    jac = model.jacobian(p)
+    dof = n_ch * n_w - model.n_par
+    s2 = float(np.sum(res.fun**2)) / dof
+    jtj = jac.T @ jac
+    try:
+        cov = np.linalg.inv(jtj) * s2
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(jtj) * s2
+    resid = (model.predict(p) - yw)
+    fn, zeta, a, b, off = model.unpack(p)
+    inflation = _colour_factor(resid, fs, fn, zeta)
+    cov = cov * inflation
+    order_idx = np.argsort(fn)
+    tq = float(stats.t.ppf(0.5 + confidence / 2, max(dof, 1)))
+
+    # ---------------------------------------------------------------- noise and residual checks
+    env = np.zeros((n_ch, n_w))
+    wn_all = 2 * math.pi * fn
+    for k in range(n_modes):
+        env += np.hypot(a[:, k], b[:, k])[:, None] * np.exp(-zeta[k] * wn_all[k] * tau)[None, :]
+    noise = np.empty(n_ch)
+    res_rms = np.empty(n_ch)
+    for c in range(n_ch):
+        rc = resid[c]
+        tail = env[c] < 0.5 * sigma0[c]
+        if tail.sum() >= max(50, n_w // 10):
+            noise[c] = float(np.sqrt(np.mean(rc[tail] ** 2)))
+        else:
+            noise[c] = sigma0[c] if not filtered else float(np.sqrt(np.mean(rc**2)))
+        active = env[c] >= 3 * noise[c]
+        res_rms[c] = float(np.sqrt(np.mean(rc[active] ** 2))) if active.any() else float(
+            np.sqrt(np.mean(rc**2)))
+    ratio = float(np.max(res_rms / np.maximum(noise, 1e-300)))
+
+    # ---------------------------------------------------------------- mode naming and results
+    pair = _lr_pair(names)
+    cos_sorted = a[:, order_idx]
+    sin_sorted = b[:, order_idx]
+    modes_tmp: list[dict[str, object]] = []
+    for rank, k in enumerate(order_idx):
+        i_f, i_z = int(k), n_modes + int(k)
+        sd_f = math.sqrt(max(cov[i_f, i_f], 0.0))
+        sd_z = math.sqrt(max(cov[i_z, i_z], 0.0))
+        amps = a[:, k] - 1j * b[:, k]
+        ch_best = int(np.argmax(np.abs(amps) / np.maximum(noise, 1e-300)))
+        a0 = float(np.abs(amps[ch_best]))
+        decay = zeta[k] * wn_all[k]
+        floor = 3.0 * noise[ch_best]
+        a_end = a0 * math.exp(-decay * tau[-1])
+        lo = max(a_end, min(floor, a0))
+        phase_lr = None
+        if pair is not None:
+            phase_lr = float(np.degrees(np.angle(amps[pair[1]] * np.conj(amps[pair[0]]))))
+        modes_tmp.append({"rank": rank, "f": float(fn[k]), "z": float(zeta[k]), "sd_f": sd_f, "sd_z": sd_z,
+                              "amps": amps, "rng": (lo, a0), "ch": names[ch_best], "phase": phase_lr})
+    labels = [f"mode{i + 1}" for i in range(n_modes)]
+    if pair is not None:
+        cosines = [math.cos(math.radians(float(d["phase"]))) for d in modes_tmp]  # type: ignore[arg-type]
+        i_b = int(np.argmax(cosines))
+        i_r = int(np.argmin(cosines))
+        if cosines[i_b] > 0.5:
+            labels[i_b] = "bounce"
+        if cosines[i_r] < -0.5 and i_r != i_b:
+            labels[i_r] = "roll"
+    modes: list[ModeEstimate] = []
+    for d, lab in zip(modes_tmp, labels, strict=True):
+        f, zz, sd_f, sd_z = float(d["f"]), float(d["z"]), float(d["sd_f"]), float(d["sd_z"])  # type: ignore[arg-type]
+        fd = f * math.sqrt(max(0.0, 1 - zz**2))
+        modes.append(ModeEstimate(
+            name=lab, f_n_hz=f, f_d_hz=fd, zeta=zz, f_n_std=sd_f, zeta_std=sd_z,
+            f_n_ci95=(f - tq * sd_f, f + tq * sd_f), zeta_ci95=(zz - tq * sd_z, zz + tq * sd_z),
+            amplitudes=np.asarray(d["amps"], dtype=complex), amplitude_range=d["rng"],  # type: ignore[arg-type]
+            amplitude_channel=str(d["ch"]), phase_lr_deg=d["phase"]))  # type: ignore[arg-type]
+
+    # merged modes
+    for i in range(n_modes):
+        for j in range(i + 1, n_modes):
+            mi, mj = modes[i], modes[j]
+            close = abs(mi.pole - mj.pole) < 0.02 * abs(mi.pole)
+            ci, cj = int(order_idx[i]), int(order_idx[j])
+            corr = cov[ci, cj] / math.sqrt(max(cov[ci, ci] * cov[cj, cj], 1e-300))
+            if close or abs(corr) > 0.99:
+                emit(warn, caveats.ModesMergedWarning,
+                     f"modes {mi.name} ({mi.f_n_hz:.4g} Hz) and {mj.name} ({mj.f_n_hz:.4g} Hz) "
+                     f"map to one pole (|corr(f)| = {abs(corr):.3f}); fit fewer modes or use "
+                     "both body channels")
+
+    # modes that fit only noise: Wald statistic of the mode's amplitudes
+    cov_pinv = None
+    for rank, k in enumerate(order_idx):
+        idx = [2 * n_modes + c * n_modes + int(k) for c in range(n_ch)]
+        idx += [2 * n_modes + n_ch * n_modes + c * n_modes + int(k) for c in range(n_ch)]
+        sub = cov[np.ix_(idx, idx)]
+        vec = p[idx]
+        try:
+            chi2 = float(vec @ np.linalg.solve(sub, vec))
+        except np.linalg.LinAlgError:
+            cov_pinv = np.linalg.pinv(sub)
+            chi2 = float(vec @ cov_pinv @ vec)
+        if not chi2 > 100.0:
+            emit(warn, caveats.ModesMergedWarning,
+                 f"{modes[rank].name} ({modes[rank].f_n_hz:.4g} Hz, zeta {modes[rank].zeta:.3g}) is not "
+                 f"significant (amplitude {math.sqrt(max(chi2, 0.0)):.3g} standard errors): the data hold "
+                 "fewer modes than requested, or two modes merged into one pole")
+
+    # record length
+    f_low = min(m_.f_d_hz for m_ in modes)
+    periods = (tw[-1] - tw[0]) * f_low
+    if periods < 2.0 or n_w < 20 * n_par:
+        emit(warn, caveats.ShortRecordWarning,
+             f"fit window {tw[-1] - tw[0]:.3g} s holds {periods:.2g} periods of the lowest mode and "
+             f"{n_w} samples for {n_par} parameters")
+
+    # cycles above 10 sigma, on the channel with the largest normalised excursion
+    c_dom = int(np.argmax(np.max(np.abs(yw - off[:, None]), axis=1) / noise))
+    _, ax = _extrema(tw, yw[c_dom] - off[c_dom], 3.0 * noise[c_dom])
+    cycles = 0.5 * float(np.sum(ax > 10.0 * noise[c_dom]))
+    if cycles < 3.0:
+        emit(warn, caveats.FewCyclesWarning,
+             f"only {cycles:g} cycles above 10 noise sigma on {names[c_dom]}: damping rests on few "
+             "cycles; a larger release or a less noisy sensor helps")
+    all_ext = []
+    for c in range(n_ch):
+        _, axc = _extrema(tw, yw[c] - off[c], 3.0 * noise[c])
+        all_ext.extend(axc[axc > 3.0 * noise[c]].tolist())
+    amp_range = (float(min(all_ext)), float(max(all_ext))) if all_ext else (math.nan, math.nan)
+
+    # clipping (on the unfiltered samples of the window)
+    y_raw = np.asarray(y, dtype=float).reshape(n_ch, n_t)[:, i0:i1]
+    for c in range(n_ch):
+        if _clipped(y_raw[c], float(off[c]), float(noise[c]), modes[0].f_d_hz, fs):
+            emit(warn, caveats.ClippedSignalWarning,
+                 f"{names[c]} has flat tops at its extreme value: a clipped sensor biases damping; "
+                 "start the fit after the clipped peaks (--t-start) or use another sensor")
+
+    # filter transient: first extremum of the record inside the window
+    if filtered:
+        c = c_dom
+        tx_all, _ = _extrema(tt, yy[c] - off[c], 3.0 * noise[c])
+        settle = 2.0 / lowpass_hz if lowpass_hz is not None else 0.0
+        first = float(tx_all[0]) if tx_all.size else tt[0]
+        if tw[0] <= max(first, tt[0] + settle) + 0.5 / fs:
+            emit(warn, caveats.FilterTransientWarning,
+                 f"the fit window starts at {tw[0]:.4g} s, at or before the first extremum after "
+                 "filtering (start-up transient); start later (t_start) or fit the unfiltered data")
+
+    # zeta(A) per mode on a modally filtered channel
+    backbones: dict[str, AmplitudeDamping] = {}
+    for rank, k in enumerate(order_idx):
+        mode = modes[rank]
+        others = [int(j) for j in range(n_modes) if j != k]
+        if pair is not None and mode.name in ("bounce", "roll"):
+            il, ir = pair
+            sgn = 1.0 if mode.name == "bounce" else -1.0
+            comb = np.zeros(n_ch)
+            comb[il], comb[ir] = 0.5, 0.5 * sgn
+            label = mode.name
+        else:
+            comb = np.zeros(n_ch)
+            comb[int(np.argmax(np.abs(a[:, k] - 1j * b[:, k]) / noise))] = 1.0
+            label = f"{mode.name}@{names[int(np.argmax(comb))]}"
+        other = _partial(tau, a, b, fn, zeta, others)
+        yc = comb @ (yw - off[:, None] - other)
+        sig_c = float(math.sqrt(np.sum((comb * noise) ** 2)))
+        backbones[mode.name] = half_cycle_damping(tw, yc, noise_std=sig_c, channel=label)
+
+    # names of parameters for the covariance
+    pnames = [f"f_n[{k}]" for k in range(n_modes)] + [f"zeta[{k}]" for k in range(n_modes)]
+    pnames += [f"a[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
+    pnames += [f"b[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
+    pnames += [f"offset[{names[c]}]" for c in range(n_ch)]
+    method = (f"ERA seed (order {seed_order}, Hankel {era.shape[0]}x{era.shape[1]}, "
+              f"block-average x{qd} to {fs_d:g} Hz) + NLS (least_squares trf, analytic Jacobian, "
+              f"{n_modes} modes x {n_ch} channels)")
+    return FreeDecayFit(
+        modes=tuple(modes), channel_names=names, t_start=float(tw[0]), t_end=float(tw[-1]),
+        fs_hz=fs, offsets=off.copy(), amplitude_range=amp_range, noise_std=noise,
+        residual_rms=res_rms, residual_to_noise=ratio, covariance=cov,
+        parameter_names=tuple(pnames), covariance_inflation=inflation, dof=int(dof),
+        stabilisation=stab, zeta_vs_amplitude=backbones, warnings=tuple(warn), method=method,
+        era_order=seed_order, hankel_shape=era.shape, cycles_above_10_sigma=cycles,
+        filtered=filtered, _cos=cos_sorted, _sin=sin_sorted)
+
+
+def _partial(tau: FloatArray, a: FloatArray, b: FloatArray, fn: FloatArray, zeta: FloatArray,
+             idx: Sequence[int]) -> FloatArray:
+    out = np.zeros((a.shape[0], tau.size))
+    for k in idx:
+        wn = 2 * math.pi * fn[k]
+        wd = wn * math.sqrt(max(0.0, 1 - zeta[k] ** 2))
+        e = np.exp(-zeta[k] * wn * tau)
+        out += e * (a[:, k, None] * np.cos(wd * tau) + b[:, k, None] * np.sin(wd * tau))
+    return out
+
+
+def _colour_factor(resid: FloatArray, fs: float, fn: FloatArray, zeta: FloatArray) -> float:
+    """Variance factor for coloured residuals: residual PSD in the modal band over its mean PSD.
+
+    The white-noise covariance s^2 (J^T J)^-1 assumes a flat noise spectrum; the information of a
+    mode comes from the band around its frequency, so noise concentrated there (e.g. low-pass
+    filtered sensor noise) inflates the variance by S(f_mode)/mean(S).  Applied only when the ratio
+    exceeds 1.5 (a white residual stays at 1); never below 1.
+    """
+    n = resid.shape[1]
+    nper = int(min(256, max(16, n // 4)))
+    f, pxx = signal.welch(resid, fs=fs, nperseg=nper, axis=1)
+    band = np.zeros(f.size, dtype=bool)
+    df = fs / nper
+    for fk, zk in zip(fn, zeta, strict=True):
+        half = max(2.0 * zk * fk, df)
+        band |= (f >= fk - half) & (f <= fk + half)
+    if not band.any():
+        return 1.0
+    ratio = float(np.mean(np.mean(pxx[:, band], axis=1) / np.maximum(np.mean(pxx[:, 1:], axis=1), 1e-300)))
+    return ratio if ratio > 1.5 else 1.0
+
+
+def _dominant_frequency(y: FloatArray, fs: float) -> float:
+    spec = np.abs(np.fft.rfft(y - y.mean(), n=4 * y.size))
+    f = np.fft.rfftfreq(4 * y.size, 1 / fs)
+    return float(f[1 + int(np.argmax(spec[1:]))])
