@@ -121,9 +121,7 @@ class ActuatorLimits:
         if not math.isfinite(x):
             raise SetpointError(f"{what}={x} [m] is not finite")
         if abs(x) > self.stroke_m:
-            raise SetpointError(
-                f"{what}={x:.6g} [m] exceeds the stroke limit stroke_m={self.stroke_m:.6g} [m]"
-            )
+            raise SetpointError(f"{what}={x:.6g} [m] exceeds the stroke limit stroke_m={self.stroke_m:.6g} [m]")
         return x
 
 
@@ -373,13 +371,12 @@ class ActuatorCommander(can.Listener):
         self.clock = BusClock()
         self._lock = threading.RLock()
         self._state = _IDLE
-        self._limiter = RateLimiter(
-            limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s
-        )
+        self._limiter = RateLimiter(limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s)
         self._target = self.hold_position
         self._traj_t: npt.NDArray[np.float64] | None = None
         self._traj_x: npt.NDArray[np.float64] | None = None
         self._traj_t0: float | None = None
+        self._traj_dt = self.cycle_s
         self._cues: list[Cue] = []
         self._traj_done = threading.Event()
         self._traj_done.set()
@@ -451,9 +448,7 @@ class ActuatorCommander(can.Listener):
         elif self not in self._notifier.listeners:
             self._notifier.add_listener(self)
         if self.clock_mode == "wall":
-            self._thread = threading.Thread(
-                target=self._heartbeat, name="hisrig-actuator-heartbeat", daemon=True
-            )
+            self._thread = threading.Thread(target=self._heartbeat, name="hisrig-actuator-heartbeat", daemon=True)
             self._thread.start()
         try:
             if not self._wait(self._first_status, self.limits.startup_timeout_s):
@@ -465,9 +460,7 @@ class ActuatorCommander(can.Listener):
             with self._lock:
                 if self._state == _STARTING:
                     if self._hold_requested is None and self._status is not None:
-                        self.hold_position = self.limits.check_setpoint(
-                            self._status.position, what="hold_position"
-                        )
+                        self.hold_position = self.limits.check_setpoint(self._status.position, what="hold_position")
                     self._limiter.reset(self.hold_position)
                     self._target = self.hold_position
                     self._last_setpoint = self.hold_position
@@ -533,9 +526,7 @@ class ActuatorCommander(can.Listener):
                 log.exception("reading the bus failed while going to the safe state")
                 break
         if not self._stopped.is_set():
-            log.error(
-                "safe sequence did not finish within %.2f s: sending enable=0 directly", timeout
-            )
+            log.error("safe sequence did not finish within %.2f s: sending enable=0 directly", timeout)
             self._force_disable()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
@@ -654,6 +645,7 @@ class ActuatorCommander(can.Listener):
             if self._state != _RUNNING:
                 raise DriverError(f"cannot play a trajectory in state {self.state!r}")
             self._traj_t = np.arange(x.size, dtype=np.float64) * step
+            self._traj_dt = step
             self._traj_x = x
             self._traj_t0 = None
             self._cues = sorted(cues, key=lambda c: c[0])
@@ -716,11 +708,7 @@ class ActuatorCommander(can.Listener):
             n = self._iv_n
             mean = self._iv_sum / n if n else math.nan
             var = max(0.0, self._iv_sumsq / n - mean * mean) if n else math.nan
-            p99 = (
-                float(np.percentile(np.fromiter(self._intervals, float), 99))
-                if self._intervals
-                else math.nan
-            )
+            p99 = float(np.percentile(np.fromiter(self._intervals, float), 99)) if self._intervals else math.nan
             return CommanderStats(
                 frames_sent=self._frames_sent,
                 send_errors=self._send_errors,
@@ -847,11 +835,7 @@ class ActuatorCommander(can.Listener):
         y = self._limiter.step(r)
         y = min(max(y, -self.limits.stroke_m), self.limits.stroke_m)
         self._send(y, True, t)
-        if (
-            self._state == _STOPPING
-            and abs(y - self.hold_position) < _REST_TOLERANCE_M
-            and self._limiter.at_rest
-        ):
+        if self._state == _STOPPING and abs(y - self.hold_position) < _REST_TOLERANCE_M and self._limiter.at_rest:
             self._state = _DISABLING
             self._disable_left = self.disable_cycles
             self._enable = False
@@ -882,7 +866,14 @@ class ActuatorCommander(can.Listener):
             self._cues = []
             self._traj_done.set()
             return value
-        return float(np.interp(t_rel, self._traj_t, x))
+        pos = t_rel / self._traj_dt
+        k = int(pos)
+        frac = pos - k
+        if frac < 1e-9:
+            return float(x[k])
+        if frac > 1.0 - 1e-9:
+            return float(x[k + 1])
+        return float(x[k] + frac * (x[k + 1] - x[k]))
 
     def _send(self, setpoint: float, enable: bool, t: float) -> None:
         msg = self.codec.encode_command(setpoint, enable, timestamp=t)

@@ -38,6 +38,7 @@ from hisrig.errors import DriverTimeoutError, SetpointError
 
 __all__ = [
     "PROGRAM_KINDS",
+    "FreeDecayMethod",
     "Program",
     "ProgramKind",
     "ProgramStep",

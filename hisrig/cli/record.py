@@ -1,0 +1,273 @@
+"""``hisrig record``: acquire (and, with ``--test``, drive the actuator) to an MCAP recording.
+
+Bus flags are python-can's (``-i IFACE -c CHANNEL -b BITRATE``, ``--bus-kwargs``, ...), or
+``--simulated`` for the simulated rig (``can.Bus(interface="hisrig_sim")``): virtual time by
+default (as fast as the recording loop reads, deterministic per ``--seed``), ``--realtime`` to
+pace it to the wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any, cast
+
+from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
+
+TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "idle")
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``record``."""
+    import can.cli
+
+    p = subparsers.add_parser(
+        "record",
+        help="acquire (and drive the actuator) to an MCAP log",
+        description="Record the rig's CAN bus to MCAP; with --test also drive the actuator "
+        "through a test program (its steps become /events).",
+    )
+    p.add_argument("--out", required=True, metavar="FILE.mcap", help="output recording")
+    sim = p.add_argument_group("simulated rig")
+    sim.add_argument("--simulated", action="store_true", help="record the simulated rig (hisrig_sim)")
+    sim.add_argument("--realtime", action="store_true", help="pace the simulated rig to the wall clock")
+    sim.add_argument("--seed", type=int, default=0, help="simulator seed [0]")
+    sim.add_argument("--start-time", type=float, default=0.0, metavar="S", help="epoch offset of sim timestamps")
+    can.cli.add_bus_arguments(p)
+    add_rig_arguments(p)
+    t = p.add_argument_group("test program")
+    t.add_argument("--test", choices=TEST_KINDS, help="drive the actuator through this program")
+    t.add_argument("--amplitude", type=float, default=0.002, metavar="M", help="setpoint amplitude [m] (0.002)")
+    f = t.add_mutually_exclusive_group()
+    f.add_argument("--frequency", type=float, metavar="HZ", help="sine frequency [Hz] (2)")
+    f.add_argument("--f-start", type=float, metavar="HZ", help="start of a sweep / band [Hz] (0.5)")
+    t.add_argument("--f-end", type=float, metavar="HZ", help="end of a sweep / band [Hz] (20)")
+    t.add_argument(
+        "--duration",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="excitation (or recording) length [s] (10)",
+    )
+    t.add_argument("--settle", type=float, default=0.5, metavar="S", help="rest before/after [s]")
+    t.add_argument("--ramp", type=float, default=0.5, metavar="S", help="ramp in/out [s] (0.5)")
+    t.add_argument("--steps", type=int, default=8, help="stepped-sine: number of frequencies (8)")
+    t.add_argument("--sweep", choices=("linear", "log"), default="log", help="sweep law (log)")
+    t.add_argument(
+        "--decay",
+        choices=("pulse", "release", "step"),
+        help="free-decay excitation (pulse on the simulated rig, step on hardware)",
+    )
+    t.add_argument("--force", type=float, default=1000.0, metavar="N", help="pulse force [N]")
+    t.add_argument("--tail", type=float, default=0.0, metavar="S", help="keep recording after the program [s]")
+    lim = p.add_argument_group("actuator limits")
+    lim.add_argument("--stroke", type=float, metavar="M", help="|setpoint| limit [m] (servo's)")
+    lim.add_argument("--max-velocity", type=float, default=0.5, metavar="M_S", help="[m/s] (0.5)")
+    lim.add_argument("--max-acceleration", type=float, default=100.0, metavar="M_S2", help="[m/s^2] (100)")
+    rec = p.add_argument_group("recording")
+    rec.add_argument("--meta", action="append", default=[], metavar="K=V", help="metadata pair (repeatable)")
+    rec.add_argument("--operator", help="operator name (default: login name)")
+    rec.add_argument("--flush-period", type=float, default=1.0, metavar="S", help="crash-loss window [s] (<= 1)")
+    rec.add_argument("--max-bytes", type=int, metavar="N", help="rotate files at this size")
+    rec.add_argument("--max-file-duration", type=float, metavar="S", help="rotate files by time")
+    rec.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_json_argument(p)
+    p.set_defaults(func=_record)
+
+
+def _parse_meta(items: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--meta {item!r}: expected KEY=VALUE")
+        out[key.strip()] = value
+    return out
+
+
+def _program(args: argparse.Namespace, limits: Any, *, simulated: bool) -> Any:
+    from hisrig.drivers.programs import (
+        FreeDecayMethod,
+        free_decay_program,
+        idle_program,
+        random_program,
+        sine_program,
+        stepped_sine_program,
+        sweep_program,
+    )
+
+    kind = args.test
+    common = {"settle_s": args.settle}
+    f_start = 0.5 if args.f_start is None else args.f_start
+    f_end = 20.0 if args.f_end is None else args.f_end
+    if args.f_end is not None and kind == "sine":
+        raise ValueError("--f-end is for sweep, stepped-sine and random; sine takes --frequency")
+    if args.frequency is not None and kind in ("sweep", "stepped-sine", "random"):
+        raise ValueError(f"--test {kind} takes --f-start/--f-end, not --frequency")
+    if kind == "sine":
+        freq = 2.0 if args.frequency is None else args.frequency
+        return sine_program(args.amplitude, freq, args.duration, ramp_s=args.ramp, **common)
+    if kind == "stepped-sine":
+        return stepped_sine_program(
+            args.amplitude,
+            f_start,
+            f_end,
+            n_steps=args.steps,
+            dwell_s=args.duration / max(1, args.steps),
+            ramp_s=min(args.ramp, args.duration / max(1, args.steps) / 4),
+            **common,
+        )
+    if kind == "sweep":
+        return sweep_program(
+            args.amplitude, f_start, f_end, args.duration, method=args.sweep, ramp_s=args.ramp, **common
+        )
+    if kind == "random":
+        return random_program(args.amplitude, f_start, f_end, args.duration, seed=args.seed, ramp_s=args.ramp, **common)
+    if kind == "idle":
+        return idle_program(args.duration)
+    method = args.decay or ("pulse" if simulated else "step")
+    return free_decay_program(
+        args.duration,
+        method=cast(FreeDecayMethod, method),
+        amplitude_m=args.amplitude,
+        force_n=args.force,
+        limits=limits,
+        **common,
+    )
+
+
+def _open_bus(args: argparse.Namespace, rig: Any) -> Any:
+    import can
+    import can.cli
+
+    if args.simulated:
+        if "interface" in args or "channel" in args:
+            raise ValueError("--simulated and -i/-c are exclusive: give one bus")
+        kwargs: dict[str, Any] = {
+            "rig": rig,
+            "seed": args.seed,
+            "realtime": args.realtime,
+            "start_time": args.start_time,
+        }
+        if "bitrate" in args:
+            kwargs["bitrate"] = args.bitrate
+        kwargs.update(getattr(args, "bus_kwargs", {}) or {})
+        return can.Bus(interface="hisrig_sim", channel=getattr(args, "channel", "rig0"), **kwargs)
+    if args.realtime:
+        raise ValueError("--realtime is for --simulated")
+    if "interface" not in args or "channel" not in args:
+        raise ValueError("give a bus: --simulated, or -i IFACE -c CHANNEL [-b BITRATE]")
+    try:
+        return can.cli.create_bus_from_namespace(args)
+    except argparse.ArgumentError as err:
+        cause = err.__cause__
+        raise ValueError(f"cannot open the bus: {cause or err}") from err
+
+
+class _Progress:
+    """A tqdm bar on stderr driven by (elapsed, total) in seconds."""
+
+    def __init__(self, enabled: bool, desc: str) -> None:
+        self._bar: Any = None
+        self._enabled = enabled
+        self._desc = desc
+
+    def __call__(self, elapsed: float, total: float) -> None:
+        if not self._enabled:
+            return
+        if self._bar is None:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                self._enabled = False
+                return
+            self._bar = tqdm(total=round(total, 1), desc=self._desc, unit="s", file=sys.stderr, leave=False)
+        self._bar.n = round(min(elapsed, total), 1)
+        self._bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def _record(args: argparse.Namespace) -> int:
+    from hisrig.drivers.actuators import ActuatorLimits
+    from hisrig.drivers.programs import check_program
+    from hisrig.drivers.servo import ServoConfig
+    from hisrig.drivers.session import RecordingSession
+
+    if not args.out.endswith(".mcap"):
+        raise ValueError(f"--out {args.out!r}: the recording must be a .mcap file")
+    if not args.duration > 0:
+        raise ValueError(f"--duration {args.duration}: must be > 0 s")
+    rig = rig_from_args(args)
+    meta = _parse_meta(args.meta)
+    stroke = args.stroke if args.stroke is not None else ServoConfig.from_mapping(rig.simulator).stroke_m
+    limits = ActuatorLimits(
+        stroke_m=stroke,
+        max_velocity_m_s=args.max_velocity,
+        max_acceleration_m_s2=args.max_acceleration,
+    )
+    program = None
+    if args.test:
+        program = _program(args, limits, simulated=args.simulated)
+        check_program(program, limits)  # before any bus is opened
+    writer_options: dict[str, Any] = {}
+    if args.max_bytes is not None:
+        writer_options["max_bytes"] = args.max_bytes
+    if args.max_file_duration is not None:
+        writer_options["max_duration_s"] = args.max_file_duration
+    virtual = args.simulated and not args.realtime
+    total = program.duration_s if program is not None else args.duration
+    bar = _Progress(
+        enabled=not args.no_progress and sys.stderr.isatty() and total >= 2.0,
+        desc=f"record {args.test or 'passive'}",
+    )
+    bus = _open_bus(args, rig)
+    try:
+        with RecordingSession(
+            bus,
+            args.out,
+            rig=rig,
+            clock="bus" if virtual else "wall",
+            test=args.test,
+            parameters=dict(program.parameters) if program is not None else {"duration_s": total},
+            operator=args.operator,
+            metadata=meta,
+            limits=limits,
+            flush_period_s=args.flush_period,
+            writer_options=writer_options,
+        ) as session:
+            if program is not None:
+                session.run_program(program, progress=bar, tail_s=args.tail)
+            else:
+                session.add_event("record_start")
+                session.record_for(args.duration, progress=bar)
+                session.add_event("record_end")
+    finally:
+        bar.close()
+        bus.shutdown()  # after the session: the actuator's safe state went out first
+    summary = session.summary
+    assert summary is not None
+    doc = summary.to_dict()
+    doc.update(
+        rig=rig.name,
+        simulated=bool(args.simulated),
+        realtime=bool(args.realtime),
+        parameters=dict(program.parameters) if program is not None else {"duration_s": total},
+        metadata=meta,
+    )
+    if args.json:
+        print_json(doc)
+        return 0
+    print(
+        f"recorded {doc['out']}: {doc['frames']} frames ({doc['frames_tx']} sent), "
+        f"{doc['duration_s']:.3f} s, {doc['events']} events, {doc['dropped']} dropped"
+    )
+    act = doc.get("actuator")
+    if act:
+        print(
+            f"actuator: {act['frames_sent']} commands, velocity-limited {act['velocity_limited']}, "
+            f"acceleration-limited {act['acceleration_limited']}, fault: {act['fault'] or 'none'}"
+        )
+    return 0
