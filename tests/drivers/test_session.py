@@ -1,0 +1,263 @@
+"""RecordingSession: bus -> writer glue, tx logging, events, metadata, determinism, safe exit."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import signal
+import uuid
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import can
+import numpy as np
+import pytest
+
+from hisrig.drivers.actuators import ActuatorLimits
+from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.programs import free_decay_program, sine_program
+from hisrig.drivers.session import RecordingSession, terminate_on_sigterm
+from hisrig.errors import DriverError
+from hisrig.frames import ActuatorCommand
+from hisrig.model.params import load_rig
+
+pytestmark = pytest.mark.timeout(120)
+RIG = load_rig("uts-half-car")
+CODEC = FrameCodec()
+
+
+class WriterDouble:
+    """In-memory stand-in with McapCanWriter's listener/user API."""
+
+    instances: ClassVar[list[WriterDouble]] = []
+
+    def __init__(self, path: Path, **kwargs: Any) -> None:
+        self.path = Path(path)
+        self.kwargs = kwargs
+        self.rx: list[can.Message] = []
+        self.tx: list[can.Message] = []
+        self.events: list[tuple[str, float, dict[str, Any]]] = []
+        self.metadata: dict[str, dict[str, str]] = {k: dict(v) for k, v in kwargs["metadata"].items()}
+        self.stopped = False
+        WriterDouble.instances.append(self)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        assert not self.stopped
+        self.rx.append(msg)
+
+    def on_message_sent(self, msg: can.Message) -> None:
+        assert not self.stopped
+        self.tx.append(msg)
+
+    def add_event(self, name: str, timestamp_s: float, **data: Any) -> None:
+        self.events.append((name, timestamp_s, data))
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self.metadata[name] = dict(data)
+
+    def on_error(self, exc: Exception) -> None:
+        raise AssertionError(exc)
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        return {"frames": len(self.rx) + len(self.tx), "dropped_queue": 0, "queued": 0}
+
+    @property
+    def paths(self) -> list[Path]:
+        return [self.path]
+
+    def stop(self) -> None:
+        self.stopped = True
+
+
+def _session(bus: Any, tmp_path: Path, **kw: Any) -> RecordingSession:
+    kw.setdefault("clock", "bus")
+    return RecordingSession(bus, tmp_path / "run.mcap", rig=RIG, writer_factory=WriterDouble, **kw)
+
+
+def _tx_commands(writer: WriterDouble) -> list[ActuatorCommand]:
+    out = [CODEC.decode(m) for m in writer.tx]
+    assert all(isinstance(c, ActuatorCommand) for c in out)
+    return out  # type: ignore[return-value]
+
+
+def test_bus_clock_session_records_rx_tx_events_metadata(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    bus = make_toy_bus()
+    program = sine_program(0.002, 2.0, 1.0, ramp_s=0.25, settle_s=0.25)
+    with _session(
+        bus,
+        tmp_path,
+        operator="alice",
+        metadata={"specimen": "A1"},
+        writer_options={"max_bytes": 1_000_000, "max_duration_s": 60.0},
+        flush_period_s=0.5,
+    ) as session:
+        session.run_program(program, tail_s=0.1)
+        marker = session.add_event("marker", note="hello")
+    w = WriterDouble.instances[-1]
+    assert w.stopped
+    # pass-through of the writer options, rig, DBC and loss window
+    assert w.kwargs["max_bytes"] == 1_000_000 and w.kwargs["max_duration_s"] == 60.0
+    assert w.kwargs["flush_period_s"] == 0.5 and w.kwargs["rig"] is RIG
+    assert Path(w.kwargs["dbc"]).name == "uts-half-car.dbc"
+    run = w.metadata["run"]
+    for key in (
+        "test", "parameters", "operator", "rig", "mass_configuration", "mean_pressure_pa",
+        "hisrig_version", "host", "start_time",
+    ):  # fmt: skip
+        assert run[key] != "" or key == "test", key
+    assert run["operator"] == "alice" and run["rig"] == "uts-half-car"
+    assert float(run["mean_pressure_pa"]) == 20e5
+    assert json.loads(run["mass_configuration"])["sprung_mass"] == 1100.0
+    assert w.metadata["user"] == {"specimen": "A1"}
+    assert w.metadata["test"]["kind"] == "sine"
+    # events: every program step, at its program time after the first one
+    names = [e[0] for e in w.events]
+    steps = [s.name for s in program.steps]
+    assert names[0] == "actuator_enabled" and names[1 : 1 + len(steps)] == steps
+    assert names[-2:] == ["actuator_disabled", "marker"]
+    t_settle = w.events[1][1]
+    for (_, t, data), step in zip(w.events[1 : 1 + len(steps)], program.steps, strict=True):
+        assert t - t_settle == pytest.approx(step.t_s, abs=0.0021)
+        assert data["test"] == "sine"
+    assert marker == w.events[-1][1]
+    # tx: the whole heartbeat, 2 ms apart in simulated time, ending disabled
+    cmds = _tx_commands(w)
+    ts = np.array([m.timestamp for m in w.tx])
+    assert np.allclose(np.diff(ts), 0.002, atol=1e-9)
+    assert not cmds[-1].enable and cmds[0].enable is False  # starts disabled, ends disabled
+    on = np.array([c.setpoint for c in cmds if c.enable])
+    assert np.max(np.abs(on)) == pytest.approx(0.002, rel=1e-3)
+    # rx: frames of every sensor message and the status; summary consistent
+    ids = {m.arbitration_id for m in w.rx}
+    assert set(CODEC.sensor_ids) | {CODEC.status_id} <= ids
+    s = session.summary
+    assert s is not None
+    assert s.frames_rx == len(w.rx) and s.frames_tx == len(w.tx)
+    assert s.events == len(w.events) and s.test == "sine"
+    assert s.duration_s == pytest.approx(program.duration_s + 0.1, abs=0.1)
+    d = s.to_dict()
+    assert d["frames"] == len(w.rx) + len(w.tx) and d["dropped"] == 0
+    assert d["actuator"]["frames_sent"] == len(w.tx) and d["actuator"]["fault"] is None
+
+
+def test_bus_clock_session_is_deterministic(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    def run() -> tuple[list[tuple[float, bytes]], list[tuple[str, float]], list[tuple[float, int, bytes]]]:
+        bus = make_toy_bus(seed=5)
+        with _session(bus, tmp_path) as session:
+            session.run_program(free_decay_program(0.3, method="pulse", settle_s=0.1))
+        w = WriterDouble.instances[-1]
+        return (
+            [(m.timestamp, bytes(m.data)) for m in w.tx],
+            [(e[0], e[1]) for e in w.events],
+            [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in w.rx],
+        )
+
+    a, b = run(), run()
+    assert a[0] == b[0] and a[1] == b[1] and a[2] == b[2]
+    assert len(a[0]) > 100
+
+
+def test_passive_recording_duration(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    bus = make_toy_bus()
+    seen: list[tuple[float, float]] = []
+    with _session(bus, tmp_path) as session:
+        session.record_for(0.5, progress=lambda a, b: seen.append((a, b)))
+    w = WriterDouble.instances[-1]
+    ts = [m.timestamp for m in w.rx]
+    assert ts[-1] - ts[0] == pytest.approx(0.5, abs=0.002)
+    assert w.tx == [] and seen[-1] == (0.5, 0.5)
+    assert session.summary is not None and session.summary.commander is None
+
+
+def test_exception_inside_session_goes_safe_and_finishes(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    bus = make_toy_bus()
+    with pytest.raises(RuntimeError, match="operator abort"), _session(bus, tmp_path) as session:
+        cmd = session.commander()
+        cmd.start()
+        cmd.set_setpoint(0.003)
+        for _ in range(100):
+            session.pump()
+        raise RuntimeError("operator abort")
+    w = WriterDouble.instances[-1]
+    assert w.stopped
+    cmds = _tx_commands(w)
+    assert any(abs(c.setpoint - 0.003) < 1e-6 for c in cmds)
+    assert not cmds[-1].enable and abs(cmds[-1].setpoint) < 2e-6
+    assert bus.servo.state.name in ("HOLDING", "DISABLED")
+
+
+def test_sigterm_handler_installed_and_restored(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    bus = make_toy_bus()
+    with _session(bus, tmp_path):
+        assert signal.getsignal(signal.SIGTERM) is not before
+    assert signal.getsignal(signal.SIGTERM) is before
+    with terminate_on_sigterm(), pytest.raises(SystemExit) as exc:
+        signal.raise_signal(signal.SIGTERM)
+    assert exc.value.code == 143
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_session_argument_errors(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    bus = make_toy_bus()
+    with pytest.raises(ValueError, match="flush_period_s"):
+        _session(bus, tmp_path, flush_period_s=5.0)
+    with pytest.raises(ValueError, match="clock"):
+        _session(bus, tmp_path, clock="moon")
+    s = _session(bus, tmp_path)
+    with pytest.raises(DriverError, match="not running"):
+        s.add_event("x")
+    with s, pytest.raises(DriverError, match="pump"):
+        RecordingSession(bus, tmp_path / "b.mcap", rig=RIG, clock="wall", writer_factory=WriterDouble).pump()
+
+
+def _fake_servo_module() -> Any:
+    path = Path(__file__).with_name("test_actuators.py")
+    spec = importlib.util.spec_from_file_location("hisrig_test_actuators_fakes", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_wall_clock_session_on_virtual_bus(tmp_path: Path) -> None:
+    fakes = _fake_servo_module()
+    channel = f"sess-{uuid.uuid4().hex}"
+    servo = fakes.FakeServo(channel)
+    try:
+        with can.Bus(channel, interface="virtual") as bus:
+            with _session(bus, tmp_path, clock="wall", limits=ActuatorLimits()) as session:
+                session.run_program(sine_program(0.001, 3.0, 0.6, ramp_s=0.2, settle_s=0.1))
+            w = WriterDouble.instances[-1]
+    finally:
+        servo.close()
+    names = [e[0] for e in w.events]
+    assert "excitation_start" in names and names[-1] == "actuator_disabled"
+    cmds = _tx_commands(w)
+    assert len(cmds) == len(servo.received())
+    assert [c.setpoint for c in cmds] == pytest.approx([c.setpoint for c in servo.received()])
+    fakes.assert_safe_ending(servo.received())
+    statuses = [m for m in w.rx if m.arbitration_id == CODEC.status_id]
+    assert len(statuses) > 30
+
+
+def test_real_writer_round_trip(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    from hisrig.io import open_recording
+
+    bus = make_toy_bus()
+    out = tmp_path / "sine.mcap"
+    with RecordingSession(bus, out, rig=RIG, clock="bus", operator="bob", metadata={"k": "v"}) as session:
+        session.run_program(sine_program(0.002, 2.0, 0.5, ramp_s=0.1, settle_s=0.1))
+    rec = open_recording(out)
+    direction = rec.frames["direction"]
+    n_tx = int(np.sum(direction == 1))
+    assert session.summary is not None
+    assert n_tx == session.summary.frames_tx and n_tx > 100
+    assert int(np.sum(direction == 0)) == session.summary.frames_rx
+    names = [e["name"] for e in rec.events]
+    assert names[0] == "actuator_enabled" and "excitation_start" in names and names[-1] == "actuator_disabled"
+    assert rec.metadata["run"]["operator"] == "bob" and rec.metadata["user"] == {"k": "v"}
+    sig = rec.signals()
+    assert "actuator_setpoint" in sig.columns and sig["actuator_setpoint"].abs().max() == pytest.approx(0.002, rel=1e-3)
