@@ -62,7 +62,12 @@ class LumpedModel:
     input_names: tuple[str, ...]
 
     def eigenvalues(self) -> np.ndarray:
-        """Eigenvalues of ``A`` [rad/s] (complex)."""
+        """Eigenvalues of ``A`` [rad/s] (complex).
+
+        With hydraulics, ``A`` has one zero eigenvalue per circuit: the oil volume of a closed
+        circuit is conserved (``sum C_i P_i - (G Delta)_ports`` is constant), so the static
+        equilibrium depends on the charge.
+        """
         return np.linalg.eigvals(self.A)
 
     def frequency_response(self, f_hz: FloatArray) -> np.ndarray:
