@@ -40,5 +40,5 @@ def test_identified_free_decay_matches_the_roots():
     roots = {m.name: m for m in find_modes(rig, f_max_hz=50)}
     for name in ("bounce", "roll"):
         est = fit.mode(name)
-        assert abs(est.f_n_hz / roots[name].f_n_hz - 1) < 0.01, (name, est.f_n_hz, roots[name].f_n_hz)
-        assert abs(est.zeta / roots[name].zeta - 1) < 0.03, (name, est.zeta, roots[name].zeta)
+        assert abs(est.f_n_hz / roots[name].f_n_hz - 1) < 0.002, (name, est.f_n_hz, roots[name].f_n_hz)
+        assert abs(est.zeta / roots[name].zeta - 1) < 0.005, (name, est.zeta, roots[name].zeta)
