@@ -26,6 +26,7 @@ __all__ = [
     "TwoPort",
     "branch",
     "compliance_admittance",
+    "inertance",
     "line",
     "line_operators",
     "propagation_factor",
@@ -130,6 +131,13 @@ def resistance(r: float, shape: tuple[int, ...]) -> TwoPort:
     """Series (linearised) damper valve of loss coefficient ``r`` [Pa s/m^3]: ``[[1, -R], [0, 1]]``."""
     one = np.ones(shape, dtype=complex)
     return TwoPort(one, np.full(shape, -r, dtype=complex), np.zeros(shape, dtype=complex), one.copy())
+
+
+def inertance(s: ComplexArray, density: float, length: float, area: float) -> TwoPort:
+    """Series inertance of a short passage (length [m], area [m^2]): ``[[1, -s rho l / a], [0, 1]]``."""
+    s = np.asarray(s, dtype=complex)
+    one = np.ones_like(s)
+    return TwoPort(one, -s * density * length / area, np.zeros_like(s), one.copy())
 
 
 def branch(admittance: ComplexArray) -> TwoPort:

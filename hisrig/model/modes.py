@@ -56,6 +56,13 @@ class Mode:
         Share of the mode's peak energy stored in the fluid [-].
     participation : dict of str to float
         Kinetic-energy share of each modal coordinate (bounce, roll, wheel_hop_sync, wheel_hop_opp).
+    equivalent_stiffness, equivalent_damping : float
+        Parameters of the "equivalent" conventional strut for this mode [N/m], [N s/m]: the real
+        ``k_eq``, ``c_eq`` with ``k_eq + s_r c_eq = phi^H (s_r H(s_r)) phi / (phi^H phi)`` for the
+        strut-deflection pattern ``phi = L x_r``, plus the support spring and damper (the
+        Rayleigh-quotient definition of impedance-model.md §3.2; the thesis' own definition of
+        Table 4.3 is not known).  The line oil's inertia acts like mass on the strut, so wheel-hop
+        modes can show a negative equivalent stiffness.  NaN for fluid modes.
     """
 
     name: str
@@ -66,6 +73,8 @@ class Mode:
     shape: ComplexArray = field(repr=False)
     fluid_energy_fraction: float = 0.0
     participation: dict[str, float] = field(default_factory=dict, repr=False)
+    equivalent_stiffness: float = float("nan")
+    equivalent_damping: float = float("nan")
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready mapping (contract keys first)."""
@@ -78,6 +87,8 @@ class Mode:
             "s_im": self.s.imag,
             "fluid_energy_fraction": self.fluid_energy_fraction,
             "participation": self.participation,
+            "equivalent_stiffness": self.equivalent_stiffness,
+            "equivalent_damping": self.equivalent_damping,
             "shape": {
                 k: {"re": float(v.real), "im": float(v.imag)}
                 for k, v in zip(("y_s", "theta", "y_1", "y_2"), self.shape, strict=True)
@@ -269,10 +280,23 @@ def _classify(modes: list[Mode]) -> list[Mode]:
                 name = "other"
             else:
                 claimed.add(name)
+        keq, ceq = (mode.equivalent_stiffness, mode.equivalent_damping) if name != "fluid" else (float("nan"), float("nan"))
         out.append(
-            Mode(name, mode.s, mode.f_n_hz, mode.f_d_hz, mode.zeta, mode.shape, mode.fluid_energy_fraction, mode.participation)
+            Mode(name, mode.s, mode.f_n_hz, mode.f_d_hz, mode.zeta, mode.shape, mode.fluid_energy_fraction, mode.participation, keq, ceq)
         )
     return out
+
+
+def _equivalent_strut(model: HalfCarModel, s: complex, x: ComplexArray) -> tuple[float, float]:
+    phi = model.mech.L @ x
+    k_s = float(np.mean(model.rig.vehicle.spring_stiffness))
+    c_s = float(np.mean(model.rig.vehicle.spring_damping))
+    if not model.circuits:
+        return k_s, c_s
+    k_eff = model.strut_stiffness(np.array([s]))[0]
+    z = complex(np.conj(phi) @ k_eff @ phi / (np.conj(phi) @ phi))
+    c_eq = z.imag / s.imag
+    return z.real - s.real * c_eq + k_s, c_eq + c_s
 
 
 # ----------------------------------------------------------------------------- search
@@ -335,6 +359,7 @@ def find_modes(
         k = int(np.argmax(np.abs(x * weights)))
         x = x / (x[k] * weights[k])  # the largest of |y_s|, |b theta|, |y_1|, |y_2| is 1, real
         mech, fluid, part = _energies(model, s, x)
+        keq, ceq = _equivalent_strut(model, s, x)
         modes.append(
             Mode(
                 "other",
@@ -345,6 +370,8 @@ def find_modes(
                 x,
                 fluid / (mech + fluid) if mech + fluid > 0 else 0.0,
                 part,
+                keq,
+                ceq,
             )
         )
     if progress is not None:
