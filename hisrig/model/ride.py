@@ -164,7 +164,7 @@ def ride_indices(
         psd[name] = sg * (np.abs(h1) ** 2 + np.abs(h2) ** 2 + 2 * gamma * np.real(h1 * np.conj(h2)))
     psd["bounce_acc_weighted"] = psd["bounce_acc"] * np.abs(iso2631_weighting(f, bounce_weighting)) ** 2
     psd["roll_acc_weighted"] = psd["roll_acc"] * np.abs(iso2631_weighting(f, roll_weighting)) ** 2
-    indices = {k: float(math.sqrt(np.trapezoid(v, f))) for k, v in psd.items()}
+    indices = {k: float(math.sqrt(max(0.0, float(np.trapezoid(v, f))))) for k, v in psd.items()}
     ordered = {k: indices[k] for k in RIDE_INDICES} | {k: indices[k] for k in ("bounce_acc", "roll_acc")}
     settings: dict[str, object] = {
         "road_class": road_class,

@@ -139,7 +139,7 @@ class HalfCarModel:
         """``D(s) = s^2 M + s C + K + L^T K_eff(s) L``, shape ``(n, 4, 4)``."""
         s = np.atleast_1d(np.asarray(s, dtype=complex))
         m = self.mech
-        d = (s**2)[:, None, None] * m.M + s[:, None, None] * m.C + m.K
+        d: ComplexArray = (s**2)[:, None, None] * m.M + s[:, None, None] * m.C + m.K
         if self.circuits:
             if k_eff is None:
                 k_eff = self.strut_stiffness(s)
