@@ -8,6 +8,7 @@ forced vibration (:mod:`.response`), free vibration (:mod:`.modes`), the lumped 
 
 from __future__ import annotations
 
+from hisrig.model.modes import Mode, find_modes
 from hisrig.model.params import RigParams, default_rig, load_rig
 from hisrig.model.response import OUTPUT_UNITS, FrequencyResponse, frequency_response
 from hisrig.model.system import HalfCarModel
@@ -16,8 +17,10 @@ __all__ = [
     "OUTPUT_UNITS",
     "FrequencyResponse",
     "HalfCarModel",
+    "Mode",
     "RigParams",
     "default_rig",
+    "find_modes",
     "frequency_response",
     "load_rig",
 ]
