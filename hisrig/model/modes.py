@@ -18,13 +18,14 @@ second mode claiming a name already taken is ``other`` (e.g. a bushing mode).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hisrig._typing import ComplexArray, FloatArray
-from hisrig.errors import ModelError
+from hisrig.errors import HisrigWarning, ModelError
 from hisrig.model.circuit import CircuitModel
 from hisrig.model.lumped import lumped_model
 from hisrig.model.params import RigParams
@@ -337,6 +338,14 @@ def find_modes(
         If the roots cannot be found consistently (the count check fails after a scan).
     """
     model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
+    hyd = model.rig.hydraulics
+    if hyd.arrangement != "none" and not hyd.accumulator_active:
+        warnings.warn(
+            "mean_pressure <= accumulator precharge: the accumulator is bottomed out and adds no "
+            "gas compliance",
+            HisrigWarning,
+            stacklevel=2,
+        )
     seeds = _lumped_seeds(model.rig, f_max_hz * 1.25, f_min_hz)
     roots, fake = _refine(model, seeds, progress)
     if verify and not np.any(model.mech.kb):

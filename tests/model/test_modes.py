@@ -111,3 +111,22 @@ def test_mode_shapes_and_fluid_shapes():
 def test_bushing_modes_are_found():
     modes = find_modes(default_rig().with_values({"bushing.stiffness": 3e5, "bushing.damping": 300.0}), f_max_hz=300)
     assert {m.name for m in modes} >= MULTIBODY
+
+
+def test_bottomed_accumulator_warns_and_stiffens_roll():
+    from hisrig.errors import HisrigWarning
+
+    with pytest.warns(HisrigWarning, match="bottomed out"):
+        modes = find_modes(default_rig().with_values({"hydraulics.mean_pressure": 5e5}), f_max_hz=50)
+    roll = next(m for m in modes if m.name == "roll")
+    assert roll.f_n_hz > 3.0  # only oil compressibility left: far stiffer than with gas (2.35 Hz)
+
+
+def test_equivalent_conventional_strut():
+    modes = {m.name: m for m in find_modes(default_rig(), f_max_hz=50)}
+    conv = {m.name: m for m in find_modes(default_rig().with_values({"hydraulics.arrangement": "none"}), f_max_hz=50)}
+    assert conv["bounce"].equivalent_stiffness == pytest.approx(25000.0)
+    assert conv["bounce"].equivalent_damping == pytest.approx(0.0)
+    # the HIS adds roll stiffness and damping to the roll mode's equivalent strut
+    assert modes["roll"].equivalent_stiffness > 2 * 25000.0
+    assert modes["roll"].equivalent_damping > 1000.0
