@@ -32,6 +32,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -322,6 +323,11 @@ class ActuatorCommander(can.Listener):
         Called with every sent frame (e.g. ``McapCanWriter.on_message_sent``).
     disable_cycles : int
         Number of ``enable=0`` frames sent at the end of the safe sequence.
+    switch_interval_s : float or None
+        With ``clock="wall"``: the interpreter's thread switch interval while the commander runs
+        (``sys.setswitchinterval``; restored on close).  Python's default of 5 ms lets any busy
+        thread delay the 2 ms heartbeat by a full interval; 0.5 ms keeps it on time (see
+        ``benchmarks/bench_drivers.py``).  None leaves it alone.
 
     Examples
     --------
@@ -343,6 +349,7 @@ class ActuatorCommander(can.Listener):
         hold_position: float | None = None,
         on_tx: Callable[[can.Message], None] | None = None,
         disable_cycles: int = 5,
+        switch_interval_s: float | None = 0.0005,
     ) -> None:
         if clock not in _CLOCKS:
             raise ValueError(f"{clock=} must be one of {_CLOCKS}")
@@ -404,6 +411,10 @@ class ActuatorCommander(can.Listener):
         self._iv_max = 0.0
         self._last_setpoint = self.hold_position
         self._enable = False
+        if switch_interval_s is not None and not switch_interval_s > 0:
+            raise ValueError(f"{switch_interval_s=} must be > 0 or None")
+        self._switch_interval = switch_interval_s
+        self._saved_switch_interval: float | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
     def __enter__(self) -> Self:
@@ -448,6 +459,9 @@ class ActuatorCommander(can.Listener):
         elif self not in self._notifier.listeners:
             self._notifier.add_listener(self)
         if self.clock_mode == "wall":
+            if self._switch_interval is not None:
+                self._saved_switch_interval = sys.getswitchinterval()
+                sys.setswitchinterval(min(self._switch_interval, self._saved_switch_interval))
             self._thread = threading.Thread(target=self._heartbeat, name="hisrig-actuator-heartbeat", daemon=True)
             self._thread.start()
         try:
@@ -538,6 +552,9 @@ class ActuatorCommander(can.Listener):
                     self._notifier.remove_listener(self)
                 except ValueError:
                     pass
+        if self._saved_switch_interval is not None:
+            sys.setswitchinterval(self._saved_switch_interval)
+            self._saved_switch_interval = None
         if interrupted:
             log.warning("the actuator is in its safe state after an interrupt")
 

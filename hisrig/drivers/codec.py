@@ -161,6 +161,60 @@ class AliveCounterTracker:
         self._stats.clear()
 
 
+class _CompiledDecoder:
+    """A precompiled decoder of one DBC message with little-endian, non-multiplexed signals.
+
+    ``int.from_bytes`` once, then shift / mask / sign / scale per signal: the same arithmetic
+    as cantools' ``raw * scale + offset`` without its per-call dispatch.
+    """
+
+    __slots__ = ("fields", "length")
+
+    def __init__(self, fields: tuple[tuple[str, int, int, int, Any, Any, bool], ...], length: int):
+        self.fields = fields
+        self.length = length
+
+    @classmethod
+    def build(cls, message: Any) -> _CompiledDecoder | None:
+        """The decoder of ``message``, or None when cantools must do it (big-endian, mux, float)."""
+        if getattr(message, "is_multiplexed", lambda: False)() or message.is_container:
+            return None
+        fields = []
+        for sig in message.signals:
+            if sig.byte_order != "little_endian" or sig.is_float or sig.multiplexer_ids:
+                return None
+            sign = 1 << (sig.length - 1) if sig.is_signed else 0
+            as_int = isinstance(sig.scale, int) and isinstance(sig.offset, int)
+            fields.append((sig.name, sig.start, (1 << sig.length) - 1, sign, sig.scale, sig.offset, as_int))
+        return cls(tuple(fields), message.length)
+
+    def decode_sensor(self, data: bytes) -> tuple[dict[str, float], int | None]:
+        """Signals as floats without the alive counter, and the alive counter."""
+        raw = int.from_bytes(data, "little")
+        out: dict[str, float] = {}
+        alive = None
+        for name, shift, mask, sign, scale, offset, _ in self.fields:
+            v = (raw >> shift) & mask
+            if name == ALIVE_COUNTER:
+                alive = v
+                continue
+            if sign and v & sign:
+                v -= sign << 1
+            out[name] = float(v * scale + offset)
+        return out, alive
+
+    def decode(self, data: bytes) -> dict[str, float | int]:
+        """Every signal (SI), integers where the DBC scaling is integral."""
+        raw = int.from_bytes(data, "little")
+        out: dict[str, float | int] = {}
+        for name, shift, mask, sign, scale, offset, as_int in self.fields:
+            v = (raw >> shift) & mask
+            if sign and v & sign:
+                v -= sign << 1
+            out[name] = v * scale + offset if not as_int else int(v * scale + offset)
+        return out
+
+
 class FrameCodec:
     """Encode and decode the rig's CAN frames with its DBC.
 
@@ -207,9 +261,7 @@ class FrameCodec:
             try:
                 loaded = cantools.database.load_file(str(dbc), strict=True)
             except (OSError, cantools.database.UnsupportedDatabaseFormatError) as err:
-                raise DriverInitializationError(
-                    f"cannot load the CAN database {dbc=}: {err}"
-                ) from err
+                raise DriverInitializationError(f"cannot load the CAN database {dbc=}: {err}") from err
         if not isinstance(loaded, cantools.database.Database):
             raise DriverInitializationError(f"{dbc=} is not a CAN database")
         db: cantools.database.Database = loaded
@@ -217,18 +269,16 @@ class FrameCodec:
         self.allow_unknown = allow_unknown
         self.allow_dlc_mismatch = allow_dlc_mismatch
         self._messages: dict[int, Any] = {}
+        self._compiled: dict[int, _CompiledDecoder | None] = {}
         self._layouts: dict[int, MessageLayout] = {}
         self._by_name: dict[str, int] = {}
         for m in db.messages:
             names = tuple(s.name for s in m.signals if s.name != ALIVE_COUNTER)
             kind: MessageKind = (
-                "command"
-                if m.name == COMMAND_MESSAGE
-                else "status"
-                if m.name == STATUS_MESSAGE
-                else "sensor"
+                "command" if m.name == COMMAND_MESSAGE else "status" if m.name == STATUS_MESSAGE else "sensor"
             )
             self._messages[m.frame_id] = m
+            self._compiled[m.frame_id] = _CompiledDecoder.build(m)
             self._layouts[m.frame_id] = MessageLayout(
                 arbitration_id=m.frame_id,
                 name=m.name,
@@ -286,9 +336,7 @@ class FrameCodec:
     def _resolve(self, key: int | str) -> int:
         if isinstance(key, str):
             if key not in self._by_name:
-                raise FrameDecodeError(
-                    f"message {key!r} is not in the CAN database; known: {sorted(self._by_name)}"
-                )
+                raise FrameDecodeError(f"message {key!r} is not in the CAN database; known: {sorted(self._by_name)}")
             return self._by_name[key]
         if key not in self._layouts:
             raise FrameDecodeError(f"arbitration_id=0x{key:03X} is not in the CAN database")
@@ -312,15 +360,17 @@ class FrameCodec:
             raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} is not in the CAN database")
         if msg.is_error_frame or msg.is_remote_frame:
             what = "an error frame" if msg.is_error_frame else "a remote frame"
-            raise FrameDecodeError(
-                f"arbitration_id=0x{arb_id:03X} ({m.name}) is {what}, not a data frame"
-            )
+            raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} ({m.name}) is {what}, not a data frame")
         data = bytes(msg.data)
-        if len(data) != m.length and not self.allow_dlc_mismatch:
-            raise FrameDecodeError(
-                f"arbitration_id=0x{arb_id:03X} ({m.name}): "
-                f"expected dlc={m.length}, got dlc={len(data)}"
-            )
+        if len(data) != m.length:
+            if not self.allow_dlc_mismatch:
+                raise FrameDecodeError(
+                    f"arbitration_id=0x{arb_id:03X} ({m.name}): expected dlc={m.length}, got dlc={len(data)}"
+                )
+        else:
+            compiled = self._compiled[arb_id]
+            if compiled is not None:
+                return compiled.decode(data)
         try:
             decoded = m.decode(
                 data,
@@ -330,9 +380,7 @@ class FrameCodec:
                 allow_excess=True,
             )
         except (cantools.database.DecodeError, ValueError) as err:
-            raise FrameDecodeError(
-                f"arbitration_id=0x{arb_id:03X} ({m.name}): cannot decode: {err}"
-            ) from err
+            raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} ({m.name}): cannot decode: {err}") from err
         return dict(decoded)
 
     def decode(self, msg: can.Message) -> Frame | None:
@@ -345,6 +393,14 @@ class FrameCodec:
         FrameDecodeError
             As :meth:`decode_signals`; also an ``actuator_state`` outside the known states.
         """
+        arb_id = msg.arbitration_id
+        lay = self._layouts.get(arb_id)
+        if lay is not None and lay.kind == "sensor":  # the hot path: precompiled, no dict copies
+            compiled = self._compiled[arb_id]
+            data = msg.data
+            if compiled is not None and len(data) == lay.length and not msg.is_error_frame and not msg.is_remote_frame:
+                signals, alive_raw = compiled.decode_sensor(bytes(data))
+                return SensorFrame(float(msg.timestamp), arb_id, lay.name, signals, alive_raw)
         values = self.decode_signals(msg)
         if values is None:
             return None
@@ -402,9 +458,7 @@ class FrameCodec:
         try:
             data = m.encode(dict(signals), scaling=True, padding=False, strict=True)
         except (cantools.database.EncodeError, KeyError, ValueError) as err:
-            raise ValueError(
-                f"cannot encode {m.name} (0x{arb_id:03X}) from {dict(signals)}: {err}"
-            ) from err
+            raise ValueError(f"cannot encode {m.name} (0x{arb_id:03X}) from {dict(signals)}: {err}") from err
         return can.Message(
             timestamp=timestamp,
             arbitration_id=arb_id,
@@ -422,9 +476,7 @@ class FrameCodec:
             self._tx_counters[arb_id] = c
         return c
 
-    def encode_command(
-        self, setpoint: float, enable: bool, *, timestamp: float = 0.0
-    ) -> can.Message:
+    def encode_command(self, setpoint: float, enable: bool, *, timestamp: float = 0.0) -> can.Message:
         """An ``ACT_CMD`` frame with the next alive counter.
 
         Parameters
@@ -444,9 +496,7 @@ class FrameCodec:
         m = self._messages[self.command_id]
         sig = m.get_signal_by_name("actuator_setpoint")
         if not (sig.minimum <= setpoint <= sig.maximum):
-            raise SetpointError(
-                f"{setpoint=} [m] outside the ACT_CMD range [{sig.minimum}, {sig.maximum}] [m]"
-            )
+            raise SetpointError(f"{setpoint=} [m] outside the ACT_CMD range [{sig.minimum}, {sig.maximum}] [m]")
         values = {"actuator_setpoint": setpoint, "enable": int(bool(enable)), ALIVE_COUNTER: 0}
         values[ALIVE_COUNTER] = self.next_alive(self.command_id)
         return self.encode_signals(self.command_id, values, timestamp=timestamp)

@@ -40,11 +40,7 @@ def _signal_values(msg: cantools.database.can.Message) -> st.SearchStrategy[dict
     for sig in msg.signals:
         lo, hi = _raw_range(sig)
         fields[sig.name] = st.integers(lo, hi).map(
-            lambda r, s=sig: (
-                r * s.scale + s.offset
-                if not isinstance(s.scale, int)
-                else int(r * s.scale + s.offset)
-            )
+            lambda r, s=sig: r * s.scale + s.offset if not isinstance(s.scale, int) else int(r * s.scale + s.offset)
         )
     return st.fixed_dictionaries(fields)
 
@@ -56,9 +52,7 @@ def _close(a: float, b: float, lsb: float) -> bool:
 @pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
-def test_signal_round_trip_on_grid(
-    message: cantools.database.can.Message, data: st.DataObject
-) -> None:
+def test_signal_round_trip_on_grid(message: cantools.database.can.Message, data: st.DataObject) -> None:
     values = data.draw(_signal_values(message))
     msg = CODEC.encode_signals(message.frame_id, values)
     assert msg.dlc == message.length
@@ -72,9 +66,7 @@ def test_signal_round_trip_on_grid(
 @pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
-def test_signal_round_trip_within_quantisation(
-    message: cantools.database.can.Message, data: st.DataObject
-) -> None:
+def test_signal_round_trip_within_quantisation(message: cantools.database.can.Message, data: st.DataObject) -> None:
     """Arbitrary floats inside the range come back within half an LSB."""
     values: dict[str, float] = {}
     for sig in message.signals:
@@ -84,9 +76,7 @@ def test_signal_round_trip_within_quantisation(
     decoded = CODEC.decode_signals(CODEC.encode_signals(message.frame_id, values))
     assert decoded is not None
     for sig in message.signals:
-        assert abs(decoded[sig.name] - values[sig.name]) <= 0.5 * sig.scale * (1 + 1e-6) + 1e-12, (
-            sig.name
-        )
+        assert abs(decoded[sig.name] - values[sig.name]) <= 0.5 * sig.scale * (1 + 1e-6) + 1e-12, sig.name
 
 
 @settings(max_examples=100, deadline=None)
@@ -95,14 +85,10 @@ def test_signal_round_trip_within_quantisation(
     data=st.data(),
     ts=st.floats(0, 1e9),
 )
-def test_sensor_frame_round_trip(
-    message: cantools.database.can.Message, data: st.DataObject, ts: float
-) -> None:
+def test_sensor_frame_round_trip(message: cantools.database.can.Message, data: st.DataObject, ts: float) -> None:
     values = data.draw(_signal_values(message))
     counter = int(values.pop("alive_counter"))
-    frame = SensorFrame(
-        ts, message.frame_id, message.name, {k: float(v) for k, v in values.items()}, counter
-    )
+    frame = SensorFrame(ts, message.frame_id, message.name, {k: float(v) for k, v in values.items()}, counter)
     back = CODEC.decode(CODEC.encode(frame))
     assert isinstance(back, SensorFrame)
     assert back.name == frame.name and back.alive_counter == counter and back.timestamp == ts
@@ -133,9 +119,7 @@ def test_command_round_trip(raw: int, enable: bool, counter: int, ts: float) -> 
     age_raw=st.integers(0, 65535),
     counter=st.integers(0, 255),
 )
-def test_status_round_trip(
-    state: ActuatorState, fault: int, pos_raw: int, age_raw: int, counter: int
-) -> None:
+def test_status_round_trip(state: ActuatorState, fault: int, pos_raw: int, age_raw: int, counter: int) -> None:
     status = ActuatorStatus(1.5, state, fault, pos_raw * 2e-6, age_raw * 1e-4, counter)
     back = CODEC.decode(CODEC.encode(status))
     assert isinstance(back, ActuatorStatus)
@@ -166,9 +150,7 @@ def test_dlc_mismatch_opt_out() -> None:
         "RIG_ROAD",
         {"road_left": 0.001, "road_right": -0.002, "actuator_force": 10, "alive_counter": 3},
     )
-    longer = can.Message(
-        arbitration_id=0x100, data=bytes(good.data) + b"\xff", is_extended_id=False
-    )
+    longer = can.Message(arbitration_id=0x100, data=bytes(good.data) + b"\xff", is_extended_id=False)
     frame = lenient.decode(longer)
     assert isinstance(frame, SensorFrame)
     assert frame.signals["road_left"] == pytest.approx(0.001)
@@ -176,9 +158,7 @@ def test_dlc_mismatch_opt_out() -> None:
 
 
 def test_error_and_remote_frames_rejected() -> None:
-    err = can.Message(
-        arbitration_id=0x100, is_error_frame=True, data=bytes(7), is_extended_id=False
-    )
+    err = can.Message(arbitration_id=0x100, is_error_frame=True, data=bytes(7), is_extended_id=False)
     with pytest.raises(FrameDecodeError, match="error frame"):
         CODEC.decode(err)
     rtr = can.Message(arbitration_id=0x100, is_remote_frame=True, dlc=7, is_extended_id=False)
@@ -225,10 +205,7 @@ def test_layouts_from_dbc() -> None:
     assert CODEC.cycle_time_s(0x60) == pytest.approx(0.010)
     assert CODEC.cycle_time_s("RIG_ROAD") == pytest.approx(0.001)
     assert set(CODEC.sensor_ids) == {0x100, 0x101, 0x102, 0x103, 0x104, 0x180}
-    assert (
-        "pressure_right_bottom" in CODEC.sensor_signals
-        and "alive_counter" not in CODEC.sensor_signals
-    )
+    assert "pressure_right_bottom" in CODEC.sensor_signals and "alive_counter" not in CODEC.sensor_signals
     with pytest.raises(FrameDecodeError, match="NOPE"):
         CODEC.layout("NOPE")
 
@@ -248,3 +225,20 @@ def test_alive_tracker_counts_gaps_and_duplicates() -> None:
     assert tr.stats(0x999).frames == 0
     tr.reset()
     assert tr.all_stats() == {}
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
+@settings(max_examples=80, deadline=None)
+@given(payload=st.binary(min_size=8, max_size=8))
+def test_precompiled_decoder_matches_cantools(message: cantools.database.can.Message, payload: bytes) -> None:
+    data = payload[: message.length]
+    msg = can.Message(arbitration_id=message.frame_id, data=data, is_extended_id=False)
+    ours = CODEC.decode_signals(msg)
+    ref = message.decode(data, decode_choices=False, scaling=True)
+    assert ours == ref
+    assert all(type(ours[k]) is type(ref[k]) for k in ref)  # type: ignore[index]
+    if message.name.startswith("RIG_"):
+        frame = CODEC.decode(msg)
+        assert isinstance(frame, SensorFrame)
+        assert frame.alive_counter == ref["alive_counter"]
+        assert frame.signals == {k: float(v) for k, v in ref.items() if k != "alive_counter"}
