@@ -42,6 +42,7 @@ __all__ = [
     "FD_LENGTHS",
     "FrameBits",
     "Stuffing",
+    "classic_frame_bits",
     "count_stuff_bits",
     "crc15",
     "fd_length",
@@ -329,17 +330,41 @@ def frame_bits(
     elif stuffing == "worst":
         stuff = (stuffable - 1) // 4
     elif stuffing == "exact":
-        _, _, crc, packed = _classic_header(arbitration_id, is_extended_id, is_remote_frame, field)
-        state, stuff = packed >> 8, packed & 0xFF
-        if payload:
-            crc = _crc15_bytes(crc, payload)
-            state, n_data = _stuff_bytes(state, payload)
-            stuff += n_data
-        _, n_crc = _stuff_bits_value(state, crc, 15)
-        stuff += n_crc
+        stuff = _classic_exact_stuff(arbitration_id, payload, is_extended_id, is_remote_frame, field)
     else:
         raise ValueError(f"{stuffing=}: expected 'exact', 'worst' or 'none'")
     return FrameBits(stuffable + TRAILER_BITS + stuff, 0, stuff)
+
+
+def _classic_exact_stuff(
+    arbitration_id: int, payload: bytes, extended: bool, remote: bool, dlc: int
+) -> int:
+    _, _, crc, packed = _classic_header(arbitration_id, extended, remote, dlc)
+    state, stuff = packed >> 8, packed & 0xFF
+    crc_table = _CRC15_TABLE
+    stuff8 = _STUFF8
+    for byte in payload:  # CRC and stuffing of the data field in one pass
+        crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+        r = stuff8[state][byte]
+        state = r >> 4
+        stuff += r & 15
+    r = _STUFF_TABLES[7][state][crc >> 8]  # the 15 CRC bits: 7 + 8
+    state = r >> 4
+    return stuff + (r & 15) + (stuff8[state][crc & 0xFF] & 15)
+
+
+def classic_frame_bits(
+    arbitration_id: int, data: bytes, extended: bool = False, stuffing: Stuffing = "exact"
+) -> int:
+    """Total bits of a classic data frame (the fast path of :func:`frame_bits`, no checks)."""
+    stuffable = (54 if extended else 34) + 8 * len(data)
+    if stuffing == "exact":
+        return stuffable + TRAILER_BITS + _classic_exact_stuff(
+            arbitration_id, data, extended, False, len(data)
+        )
+    if stuffing == "worst":
+        return stuffable + TRAILER_BITS + (stuffable - 1) // 4
+    return stuffable + TRAILER_BITS
 
 
 def message_bits(msg: _MessageLike, stuffing: Stuffing = "exact") -> FrameBits:

@@ -51,7 +51,7 @@ import re
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, cast
@@ -64,6 +64,7 @@ from hisrig.drivers.bus_timing import (
     ERROR_FRAME_BITS,
     Stuffing,
     bits_to_ns,
+    classic_frame_bits,
     frame_bits,
     frame_duration_ns,
 )
@@ -261,6 +262,7 @@ class _MessageCodec:
     """Precompiled encoder/decoder of one DBC message (little-endian integer signals)."""
 
     __slots__ = (
+        "_compiled",
         "_fast",
         "_layout",
         "dlc",
@@ -294,39 +296,52 @@ class _MessageCodec:
             layout.append((s.name, scale, offset, lo_raw, hi_raw, s.start, s.length, s.is_signed))
         self._fast = fast
         self._layout = tuple(layout)
+        self._compiled = self._compile() if fast else None
+
+    def _compile(self) -> Callable[[Mapping[str, float], int | None], bytes]:
+        """Generate a straight-line encoder for this message (no per-signal loop)."""
+        lines = ["def encode(values, alive):", "    get = values.get", "    word = 0"]
+        for name, scale, offset, lo, hi, start, length, _signed in self._layout:
+            mask = (1 << length) - 1
+            if name == ALIVE:
+                lines.append(f"    v = get({name!r}, 0.0) if alive is None else alive")
+            else:
+                lines.append(f"    v = get({name!r}, 0.0)")
+            lines.append("    if v != v: v = 0.0")
+            if scale == 1.0 and offset == 0.0:
+                lines.append("    r = round(v)")
+            elif scale == 1.0:
+                lines.append(f"    r = round(v - {offset!r})")
+            else:
+                lines.append(f"    r = round((v - {offset!r}) / {scale!r})")
+            lines.append(f"    if r < {lo}: r = {lo}")
+            lines.append(f"    elif r > {hi}: r = {hi}")
+            lines.append(f"    word |= (r & {mask}) << {start}")
+        lines.append(f"    return word.to_bytes({self.dlc}, 'little')")
+        namespace: dict[str, Any] = {}
+        exec(compile("\n".join(lines), f"<encoder {self.name}>", "exec"), namespace)  # noqa: S102
+        return cast(Callable[[Mapping[str, float], int | None], bytes], namespace["encode"])
 
     def encode(self, values: Mapping[str, float], alive: int | None = None) -> bytes:
         """Payload of the message; missing signals encode as 0, out-of-range values saturate.
 
         ``alive`` (if given) is the value of the ``alive_counter`` signal.
         """
+        if self._compiled is not None:
+            return self._compiled(values, alive)
         if alive is not None:
-            values = {**values, ALIVE: alive} if not self._fast else values
-        if not self._fast:
-            phys = {}
-            for s in self.message.signals:
-                v = float(values.get(s.name, 0.0))
-                if s.minimum is not None:
-                    v = max(v, float(s.minimum))
-                if s.maximum is not None:
-                    v = min(v, float(s.maximum))
-                phys[s.name] = v
-            return bytes(self.message.encode(phys, strict=False))
-        word = 0
-        get = values.get
-        for name, scale, offset, lo, hi, start, length, _signed in self._layout:
-            v = alive if (alive is not None and name == ALIVE) else get(name, 0.0)
+            values = {**values, ALIVE: alive}
+        phys = {}
+        for s in self.message.signals:
+            v = float(values.get(s.name, 0.0))
             if math.isnan(v):
                 v = 0.0
-            raw = round((v - offset) / scale) if scale != 1.0 or offset != 0.0 else round(v)
-            if raw < lo:
-                raw = lo
-            elif raw > hi:
-                raw = hi
-            if raw < 0:
-                raw += 1 << length
-            word |= raw << start
-        return word.to_bytes(self.dlc, "little")
+            if s.minimum is not None:
+                v = max(v, float(s.minimum))
+            if s.maximum is not None:
+                v = min(v, float(s.maximum))
+            phys[s.name] = v
+        return bytes(self.message.encode(phys, strict=False))
 
     def decode(self, data: bytes) -> dict[str, float]:
         """Physical signal values of a payload."""
@@ -550,6 +565,7 @@ class SimulatedRigBus(can.BusABC):
             )
             for m in sorted(sensor_msgs, key=lambda m: m.frame_id)
         )
+        self._cmd_id = self._cmd_codec.frame_id
         self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
         self._alive: dict[int, int] = {}
 
@@ -572,16 +588,13 @@ class SimulatedRigBus(can.BusABC):
         self._tick = 0
         self._bus_off = False
         self._silent_ids: set[int] = set()
-        self._stats: dict[str, Any] = {
-            "frames_on_wire": 0,
-            "frames_received": 0,
-            "rx_overflow": 0,
-            "dropped_fault": 0,
-            "error_frames": 0,
-            "retransmissions": 0,
-            "bus_off_lost": 0,
-            "tx_rejected": 0,
-        }
+        self._c_wire = self._c_rx = self._c_overflow = self._c_drop = 0
+        self._c_error = self._c_bus_off = self._c_tx_rejected = 0
+        self._ns_per_bit = _NS // self._bitrate if _NS % self._bitrate == 0 else 0
+        self._ifs_ns = bits_to_ns(3, self._bitrate)
+        self._error_ns = bits_to_ns(ERROR_FRAME_BITS, self._bitrate)
+        self._p_error = self._faults.error
+        self._any_drop = bool(self._faults.drop or self._faults.drop_ids)
         self._per_id: dict[int, int] = {}
         self._host_log: deque[tuple[int, bytes]] = deque(maxlen=1024)
         self._lock = threading.RLock()
@@ -674,7 +687,16 @@ class SimulatedRigBus(can.BusABC):
     def stats(self) -> dict[str, Any]:
         """Counters: frames on the wire and received, drops of every kind, bus load, per id."""
         with self._lock:
-            out = dict(self._stats)
+            out: dict[str, Any] = {
+                "frames_on_wire": self._c_wire,
+                "frames_received": self._c_rx,
+                "rx_overflow": self._c_overflow,
+                "dropped_fault": self._c_drop,
+                "error_frames": self._c_error,
+                "retransmissions": self._c_error,
+                "bus_off_lost": self._c_bus_off,
+                "tx_rejected": self._c_tx_rejected,
+            }
             out["tx_dropped"] = {n.name: n.dropped for n in self._nodes}
             out["tx_sent"] = {n.name: n.sent for n in self._nodes}
             out["per_id"] = dict(sorted(self._per_id.items()))
@@ -784,7 +806,7 @@ class SimulatedRigBus(can.BusABC):
             if self._speed is not None:
                 self._catch_up()
             if self._bus_off:
-                self._stats["bus_off_lost"] += 1
+                self._c_bus_off += 1
                 raise can.CanOperationError("bus-off: the controller cannot transmit")
             data = bytes(msg.data[: msg.dlc if not msg.is_fd else len(msg.data)])
             frame = _Frame(
@@ -798,7 +820,7 @@ class SimulatedRigBus(can.BusABC):
                 remote=msg.is_remote_frame,
             )
             if not self._host.push(frame, evict=False):
-                self._stats["tx_rejected"] += 1
+                self._c_tx_rejected += 1
                 raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
@@ -883,91 +905,76 @@ class SimulatedRigBus(can.BusABC):
         assert best is not None
         frame = best[2]
         heapq.heappop(frame.node.queue)
-        error = bool(self._faults.error) and self._rng.random() < self._faults.error
-        if frame.remote:
+        error = self._p_error > 0.0 and self._rng.random() < self._p_error
+        if frame.fd or frame.remote:
             bits = frame_bits(
                 frame.frame_id,
-                b"",
-                is_extended_id=frame.ext,
-                is_remote_frame=True,
-                dlc=len(frame.data),
-                stuffing=self._stuffing,
-            )
-        else:
-            bits = frame_bits(
-                frame.frame_id,
-                frame.data,
+                b"" if frame.remote else frame.data,
                 is_extended_id=frame.ext,
                 is_fd=frame.fd,
                 bitrate_switch=frame.brs,
+                is_remote_frame=frame.remote,
+                dlc=len(frame.data) if frame.remote else None,
                 stuffing=self._stuffing,
             )
-        duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
-        ifs = bits_to_ns(3, self._bitrate)
+            duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
+        else:
+            n = classic_frame_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
+            duration = n * self._ns_per_bit if self._ns_per_bit else bits_to_ns(n, self._bitrate)
         if error:
-            duration += bits_to_ns(ERROR_FRAME_BITS, self._bitrate)
+            duration += self._error_ns
         self._cur = frame
         self._cur_error = error
-        self._cur_start = t
-        self._cur_end = t + duration - ifs
+        self._cur_end = t + duration - self._ifs_ns
         self._wire_free = t + duration
         self._busy_ns += duration
 
     def _finish(self, frame: _Frame, t: int) -> None:
         self._cur = None
-        stats = self._stats
         if self._cur_error:
-            stats["error_frames"] += 1
-            stats["retransmissions"] += 1
+            self._c_error += 1
             # retransmission: the frame competes again, ahead of its own node's later frames
-            heapq.heappush(frame.node.queue, (frame.key, -stats["retransmissions"], frame))
+            heapq.heappush(frame.node.queue, (frame.key, -self._c_error, frame))
             if not self._bus_off:
                 self._deliver_error(t)
             return
-        stats["frames_on_wire"] += 1
-        frame.node.sent += 1
+        self._c_wire += 1
+        node = frame.node
+        node.sent += 1
         fid = frame.frame_id
-        self._per_id[fid] = self._per_id.get(fid, 0) + 1
-        faults = self._faults
-        if faults.drop or faults.drop_ids:
-            p = faults.drop_ids.get(fid, faults.drop)
+        per_id = self._per_id
+        per_id[fid] = per_id.get(fid, 0) + 1
+        if self._any_drop:
+            p = self._faults.drop_ids.get(fid, self._faults.drop)
             if p and self._rng.random() < p:
-                stats["dropped_fault"] += 1
+                self._c_drop += 1
                 return
-        if fid == self._cmd_codec.frame_id and not frame.ext and frame.node is not self._servo_node:
+        if fid == self._cmd_id and node is not self._servo_node and not frame.ext:
             self._servo_command(frame, t)
-        if frame.node is self._host:
+        if node is self._host:
             self._host_log.append((fid, frame.data))
             if not self._receive_own:
                 return
         if self._bus_off:
-            stats["bus_off_lost"] += 1
+            self._c_bus_off += 1
             return
         if self._hw_filters is not None and not _match(self._hw_filters, fid, frame.ext):
             return
-        if len(self._rx) >= self._rx_capacity:
-            stats["rx_overflow"] += 1
+        rx = self._rx
+        if len(rx) >= self._rx_capacity:
+            self._c_overflow += 1
             return
-        stats["frames_received"] += 1
-        self._rx.append(
-            can.Message(
-                timestamp=self._start_time + _seconds(t),
-                arbitration_id=fid,
-                is_extended_id=frame.ext,
-                is_remote_frame=frame.remote,
-                is_fd=frame.fd,
-                bitrate_switch=frame.brs,
-                dlc=len(frame.data),
-                data=frame.data,
-                channel=self._channel,
-                is_rx=frame.node is not self._host,
-                check=False,
+        self._c_rx += 1
+        rx.append(
+            _message(
+                self._start_time + _seconds(t), fid, frame.ext, frame.data, self._channel,
+                node is not self._host, frame.fd, frame.brs, frame.remote,
             )
-        )
+        )  # fmt: skip
 
     def _deliver_error(self, t: int) -> None:
         if len(self._rx) >= self._rx_capacity:
-            self._stats["rx_overflow"] += 1
+            self._c_overflow += 1
             return
         self._rx.append(
             can.Message(
@@ -1103,6 +1110,41 @@ class SimulatedRigBus(can.BusABC):
             self._now = max(self._now, target)
 
     _hw_filters: can.typechecking.CanFilters | None = None
+
+
+_MESSAGE_SLOTS = frozenset(
+    ("arbitration_id", "bitrate_switch", "channel", "data", "dlc", "error_state_indicator",
+     "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx", "timestamp")
+)  # fmt: skip
+_FAST_MESSAGE = _MESSAGE_SLOTS == set(can.Message.__slots__) - {"__weakref__"}
+
+
+def _message(
+    ts: float, fid: int, ext: bool, data: bytes, channel: Any, is_rx: bool,
+    fd: bool, brs: bool, remote: bool,
+) -> can.Message:  # fmt: skip
+    """A received :class:`can.Message`, built without ``Message.__init__`` when its slots are
+    the known ones (3x faster; the result equals the constructor's, see the tests)."""
+    if not _FAST_MESSAGE:  # pragma: no cover - another python-can layout
+        return can.Message(
+            timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_remote_frame=remote,
+            is_fd=fd, bitrate_switch=brs, dlc=len(data), data=data, channel=channel,
+            is_rx=is_rx, check=False,
+        )  # fmt: skip
+    m = object.__new__(can.Message)
+    m.timestamp = ts
+    m.arbitration_id = fid
+    m.is_extended_id = ext
+    m.is_remote_frame = remote
+    m.is_error_frame = False
+    m.channel = channel
+    m.is_fd = fd
+    m.is_rx = is_rx
+    m.bitrate_switch = brs
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(data)
+    return m
 
 
 def _seconds(t_ns: int) -> float:

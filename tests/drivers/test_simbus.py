@@ -362,3 +362,35 @@ def test_can_bus_entry_point_and_overrides(toy_source: Any) -> None:
         assert bus.rig.can.bitrate == 500_000
         msg = bus.recv(timeout=0.01)
         assert msg is not None and msg.channel == "rig0"
+
+
+def test_real_simulator_same_seed_bit_identical() -> None:
+    pytest.importorskip("hisrig.sim")
+
+    def run(seed: int) -> list[tuple[float, int, bytes]]:
+        with SimulatedRigBus("rig0", seed=seed) as bus:
+            out = []
+            while (msg := bus.recv(timeout=1.0)) is not None and msg.timestamp <= 0.5:
+                out.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+                if msg.arbitration_id == 0x104 and len(out) % 10 == 0:
+                    bus.send(_cmd(0.002 * min(1.0, msg.timestamp * 5), True, (len(out) // 10) & 0xFF))
+            return out
+
+    a, b, c = run(7), run(7), run(8)
+    assert len(a) > 2500 and a == b
+    press_a = [x[2] for x in a if x[1] == 0x103]
+    press_c = [x[2] for x in c if x[1] == 0x103]
+    assert press_a != press_c  # the sensor noise differs with the seed
+    # exact stuffing: the payload (noise) moves frames on the wire by whole bit times
+    assert [x[1] for x in a[:50]] == [x[1] for x in c[:50]]
+
+
+def test_fast_message_equals_constructor() -> None:
+    from hisrig.drivers.simbus import _message
+
+    fast = _message(1.25, 0x101, False, b"\x01\x02", "rig0", True, False, False, False)
+    ref = can.Message(
+        timestamp=1.25, arbitration_id=0x101, is_extended_id=False, data=b"\x01\x02", channel="rig0", is_rx=True
+    )
+    assert fast.equals(ref, timestamp_delta=0.0)
+    assert repr(fast) == repr(ref) and str(fast) == str(ref)

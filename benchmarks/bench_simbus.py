@@ -1,0 +1,183 @@
+"""Benchmark of the simulated rig bus (``hisrig_sim``) against python-can's ``virtual`` interface.
+
+Measured in the same run (medians of ``--repeat`` runs):
+
+* anchor: python-can ``virtual`` send + recv throughput (one sender bus, one receiver bus) [frames/s];
+* anchor: the bare simulator (``RigSimulator.advance`` + ``read_sensors`` at 1 kHz), real-time factor;
+* ``hisrig_sim`` in virtual time with every sensor frame on the bus at 1 kHz (5 frames per ms +
+  ACT_STATUS + oil temperature), read by a consumer that also sends ACT_CMD at 500 Hz:
+  real-time factor (simulated seconds per wall second) and frames per second, with exact and with
+  worst-case stuffing;
+* the same bus with a toy signal source (the bus machinery alone).
+
+Target (issue 3): real-time factor >= 20.  Usage::
+
+    python benchmarks/bench_simbus.py [--seconds 2.0] [--repeat 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+import uuid
+from typing import Any
+
+import can
+import cantools
+
+from hisrig.drivers.simbus import SimulatedRigBus
+from hisrig.model.params import load_rig, resolve_dbc_path
+
+TARGET_RTF = 20.0
+
+
+def bench_virtual(n: int) -> float:
+    """python-can virtual: frames/s for send on one bus + recv on another."""
+    channel = f"bench-{uuid.uuid4().hex}"
+    tx = can.Bus(channel, interface="virtual")
+    rx = can.Bus(channel, interface="virtual")
+    msg = can.Message(arbitration_id=0x101, data=bytes(range(7)), is_extended_id=False)
+    try:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            tx.send(msg)
+            rx.recv(timeout=1.0)
+        return n / (time.perf_counter() - t0)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def bench_physics(seconds: float) -> float:
+    """Bare simulator at 1 kHz sampling: simulated seconds per wall second."""
+    from hisrig.sim import RigSimulator
+
+    sim = RigSimulator(load_rig(), seed=0)
+    sim.advance(0.01)  # compile / warm up
+    n = round(seconds * 1000)
+    t0 = time.perf_counter()
+    base = sim.t
+    for i in range(1, n + 1):
+        sim.advance(base + i * 1e-3)
+        sim.read_sensors()
+    return seconds / (time.perf_counter() - t0)
+
+
+class _Toy:
+    """Constant-ish signal source: the bus machinery alone."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self._k = 0
+
+    def advance(self, t_end: float) -> None:
+        self.t = t_end
+
+    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
+        pass
+
+    def set_actuator_enabled(self, enabled: bool) -> None:
+        pass
+
+    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None:
+        pass
+
+    def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None:
+        pass
+
+    def read_sensors(self) -> dict[str, float]:
+        self._k += 1
+        s = math.sin(self._k * 0.01)
+        return {
+            "road_left": 1e-3 * s, "road_right": 0.0, "actuator_force": 100 * s,
+            "body_disp_left": 2e-3 * s, "body_disp_right": -2e-3 * s, "body_acc_left": s,
+            "body_acc_right": -s, "wheel_disp_left": 1e-3 * s, "wheel_disp_right": 0.0,
+            "pressure_left_top": 20e5 + 1e4 * s, "pressure_left_bottom": 20e5 - 1e4 * s,
+            "pressure_right_top": 20e5, "pressure_right_bottom": 20e5, "oil_temperature": 25.0,
+            "actuator_position": 1e-3 * s,
+        }  # fmt: skip
+
+
+def bench_simbus(seconds: float, *, stuffing: str = "exact", toy: bool = False) -> tuple[float, float, dict[str, Any]]:
+    """Virtual-time consumer loop: returns (real-time factor, frames/s, bus stats)."""
+    db = cantools.database.load_file(str(resolve_dbc_path(load_rig())))
+    cmd = db.get_message_by_name("ACT_CMD")
+    kwargs: dict[str, Any] = {"simulator": _Toy()} if toy else {}
+    with SimulatedRigBus("rig0", seed=0, stuffing=stuffing, **kwargs) as bus:  # type: ignore[arg-type]
+        bus.advance(0.01)  # warm up
+        while bus.recv(timeout=0) is not None:
+            pass
+        t_start = bus.sim_time
+        t_end = t_start + seconds
+        next_cmd = t_start
+        alive = 0
+        frames = 0
+        t0 = time.perf_counter()
+        while True:
+            msg = bus.recv(timeout=1.0)
+            frames += 1
+            if msg is None or msg.timestamp >= t_end:
+                break
+            if msg.timestamp >= next_cmd:
+                data = cmd.encode({"actuator_setpoint": 0.0, "enable": 0, "alive_counter": alive})
+                bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+                alive = (alive + 1) & 0xFF
+                next_cmd += 0.002
+        wall = time.perf_counter() - t0
+        return seconds / wall, frames / wall, bus.stats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per run")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+
+    def med(f: Any, *a: Any, **k: Any) -> Any:
+        results = [f(*a, **k) for _ in range(args.repeat)]
+        if isinstance(results[0], tuple):
+            return (*(statistics.median(r[i] for r in results) for i in range(2)), results[-1][2])
+        return statistics.median(results)
+
+    virtual_fps = med(bench_virtual, 20_000)
+    physics_rtf = med(bench_physics, args.seconds)
+    rtf, fps, stats = med(bench_simbus, args.seconds)
+    rtf_worst, fps_worst, _ = med(bench_simbus, args.seconds, stuffing="worst")
+    rtf_toy, fps_toy, _ = med(bench_simbus, args.seconds, toy=True)
+    offered = stats["frames_on_wire"] / stats["sim_time_s"]
+    result = {
+        "anchor_virtual_send_recv_fps": virtual_fps,
+        "anchor_physics_only_rtf": physics_rtf,
+        "simbus_rtf": rtf,
+        "simbus_fps": fps,
+        "simbus_rtf_worst_stuffing": rtf_worst,
+        "simbus_fps_worst_stuffing": fps_worst,
+        "simbus_toy_source_rtf": rtf_toy,
+        "simbus_toy_source_fps": fps_toy,
+        "bus_frames_per_sim_second": offered,
+        "bus_load": stats["bus_load"],
+        "ratio_simbus_fps_to_virtual_fps": fps / virtual_fps,
+        "ratio_simbus_rtf_to_physics_rtf": rtf / physics_rtf,
+        "target_rtf": TARGET_RTF,
+        "meets_target": rtf >= TARGET_RTF,
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
+    print(f"python-can virtual send+recv (anchor):   {virtual_fps:10.0f} frames/s")
+    print(f"RigSimulator alone at 1 kHz (anchor):     {physics_rtf:10.1f} x real time")
+    print(f"hisrig_sim, all sensors @1 kHz, exact:    {rtf:10.1f} x real time, {fps:8.0f} frames/s")
+    print(f"hisrig_sim, worst-case stuffing:          {rtf_worst:10.1f} x real time, {fps_worst:8.0f} frames/s")
+    print(f"hisrig_sim, toy source (bus only):        {rtf_toy:10.1f} x real time, {fps_toy:8.0f} frames/s")
+    print(f"bus: {offered:.0f} frames per simulated second, load {stats['bus_load']:.1%}")
+    print(f"ratio simbus frames/s : virtual frames/s = {fps / virtual_fps:.2f}")
+    print(f"ratio simbus RTF : physics-only RTF     = {rtf / physics_rtf:.2f}")
+    print(f"target >= {TARGET_RTF:.0f}x real time: {'met' if rtf >= TARGET_RTF else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()

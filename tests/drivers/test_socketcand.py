@@ -1,0 +1,190 @@
+"""socketcand server: protocol framing, python-can's client in-process, and ``hisrig sim-server``."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from typing import Any
+
+import can
+import cantools
+import pytest
+from can.interfaces.socketcand.socketcand import (
+    convert_ascii_message_to_can_message,
+    convert_can_message_to_ascii_message,
+)
+
+from hisrig.drivers.socketcand import SocketcandServer, format_frame, parse_send
+from hisrig.model.params import load_rig, resolve_dbc_path
+
+pytestmark = pytest.mark.timeout(120)
+
+DB = cantools.database.load_file(str(resolve_dbc_path(load_rig())))
+CMD = DB.get_message_by_name("ACT_CMD")
+
+
+def test_frame_lines_round_trip_through_python_can_parser() -> None:
+    for msg in [
+        can.Message(timestamp=12.3456789, arbitration_id=0x101, data=bytes(range(7)), is_extended_id=False),
+        can.Message(timestamp=0.000001, arbitration_id=0x1ABCDEF0, data=b"\xff", is_extended_id=True),
+        can.Message(timestamp=5.0, arbitration_id=0x7FF, data=b"", is_extended_id=False),
+    ]:
+        line = format_frame(msg)
+        back = convert_ascii_message_to_can_message(line)
+        assert back is not None
+        assert back.arbitration_id == msg.arbitration_id
+        assert back.is_extended_id == msg.is_extended_id
+        assert bytes(back.data) == bytes(msg.data)
+        assert back.timestamp == pytest.approx(msg.timestamp, abs=1e-6)
+    assert format_frame(can.Message(timestamp=1.5, arbitration_id=0x101, data=b"\x01\xab", is_extended_id=False)) == (
+        "< frame 101 1.500000 01AB >"
+    )
+    err = convert_ascii_message_to_can_message(format_frame(can.Message(timestamp=2.0, is_error_frame=True)))
+    assert err is not None and err.is_error_frame
+
+
+def test_send_lines_from_python_can_client_parse() -> None:
+    for msg in [
+        can.Message(arbitration_id=0x50, data=bytes([0, 1, 0x10, 0xFF, 0, 0, 0, 9]), is_extended_id=False),
+        can.Message(arbitration_id=0x12345, data=b"\x07", is_extended_id=True),
+        can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False),
+    ]:
+        line = convert_can_message_to_ascii_message(msg)
+        got = parse_send(line[1:-1].strip())
+        assert (got.arbitration_id, got.is_extended_id, bytes(got.data)) == (
+            msg.arbitration_id, msg.is_extended_id, bytes(msg.data),
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="DLC"):
+        parse_send("send 050 3 1 2")
+    with pytest.raises(ValueError, match="expected"):
+        parse_send("frame 050")
+
+
+def test_refuses_non_loopback_bind() -> None:
+    bus = can.Bus("x", interface="virtual")
+    try:
+        with pytest.raises(ValueError, match="loopback"):
+            SocketcandServer(bus, "0.0.0.0", 0)
+        with pytest.raises(ValueError, match="loopback"):
+            SocketcandServer(bus, "8.8.8.8", 0)
+    finally:
+        bus.shutdown()
+
+
+def _recv_until(bus: can.BusABC, pred: Any, timeout: float = 5.0) -> can.Message:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        msg = bus.recv(timeout=0.2)
+        if msg is not None and pred(msg):
+            return msg
+    raise AssertionError("expected frame did not arrive")
+
+
+def test_python_can_client_against_in_process_server(make_toy_bus: Any) -> None:
+    rig = make_toy_bus(realtime=True)
+    with SocketcandServer(rig, "127.0.0.1", 0, channel="rig0") as server:
+        assert server.host == "127.0.0.1" and server.port > 0
+        # the handshake, and a wrong channel refused (raw socket: python-can leaks its socket then)
+        with socket.create_connection(("127.0.0.1", server.port), timeout=5) as raw:
+            assert raw.recv(64) == b"< hi >"
+            raw.sendall(b"< open nope >")
+            assert raw.recv(256).startswith(b"< error could not open bus")
+            raw.sendall(b"< rawmode >")
+            assert raw.recv(256).startswith(b"< error open a channel first")
+            raw.sendall(b"< echo >")
+            assert raw.recv(64) == b"< echo >"
+        client = can.Bus(interface="socketcand", host="127.0.0.1", port=server.port, channel="rig0")
+        try:
+            first = _recv_until(client, lambda m: m.arbitration_id == 0x100)
+            assert first.dlc == 7 and first.channel == "rig0"
+            for i in range(25):
+                data = CMD.encode({"actuator_setpoint": 0.002, "enable": 1, "alive_counter": i})
+                client.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+                time.sleep(0.002)
+            status = _recv_until(
+                client,
+                lambda m: m.arbitration_id == 0x60 and DB.decode_message(0x60, m.data)["actuator_state"] != "disabled",
+            )
+            assert DB.decode_message(0x60, status.data)["actuator_state"] in ("enabled", "fault")
+        finally:
+            client.shutdown()
+    assert server.stats["frames_in"] == 25
+    assert server.stats["frames_out"] > 0
+    assert rig.servo.commands_accepted >= 1
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_sim_server_cross_process() -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hisrig", "sim-server", "--host", "127.0.0.1", "--port", "0", "--seed", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("listening on 127.0.0.1:"), (line, proc.stderr.read() if proc.poll() is not None else "")  # type: ignore[union-attr]
+        port = int(line.split(":")[1].split()[0])
+        client = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="rig0")
+        try:
+            ids = set()
+            end = time.monotonic() + 5.0
+            while len(ids) < 6 and time.monotonic() < end:
+                msg = client.recv(timeout=0.5)
+                if msg is not None:
+                    ids.add(msg.arbitration_id)
+            assert {0x100, 0x101, 0x102, 0x103, 0x104, 0x60} <= ids
+            # ACT_CMD at ~500 Hz: ACT_STATUS follows (enabled, pad moving to the setpoint)
+            sent = 0
+            followed = None
+            end = time.monotonic() + 10.0
+            while followed is None and time.monotonic() < end:
+                data = CMD.encode({"actuator_setpoint": 0.002, "enable": 1, "alive_counter": sent & 0xFF})
+                client.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+                sent += 1
+                deadline = time.monotonic() + 0.002
+                while time.monotonic() < deadline:
+                    msg = client.recv(timeout=0.001)
+                    if msg is not None and msg.arbitration_id == 0x60:
+                        st = DB.decode_message(0x60, msg.data)
+                        if st["actuator_state"] == "enabled" and abs(st["actuator_position"] - 0.002) < 5e-4:
+                            followed = st
+            assert followed is not None, "ACT_STATUS never showed the pad following the setpoint"
+        finally:
+            client.shutdown()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+    assert proc.returncode == 0, err
+    stats = json.loads(err.strip().splitlines()[-1])
+    assert sent - 2 <= stats["server"]["frames_in"] <= sent  # the last may be in flight at SIGTERM
+    assert stats["bus"]["servo_state"] in ("enabled", "fault")
+
+
+def test_sim_server_refuses_remote_host() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "hisrig", "sim-server", "--host", "0.0.0.0", "--port", str(_free_port())],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 1
+    assert "loopback" in out.stderr and out.stderr.startswith("error:")
