@@ -164,6 +164,16 @@ def _open_bus(args: argparse.Namespace, rig: Any) -> Any:
         raise ValueError(f"cannot open the bus: {cause or err}") from err
 
 
+def _virtual_time(args: argparse.Namespace) -> bool:
+    """True when the bus is the simulated rig on virtual time (heartbeat on the bus clock)."""
+    if args.simulated:
+        return not args.realtime
+    if getattr(args, "interface", None) == "hisrig_sim":
+        realtime = (getattr(args, "bus_kwargs", None) or {}).get("realtime", False)
+        return realtime in (False, 0, "0", "false", "False", None)
+    return False
+
+
 class _Progress:
     """A tqdm bar on stderr driven by (elapsed, total) in seconds."""
 
@@ -217,7 +227,7 @@ def _record(args: argparse.Namespace) -> int:
         writer_options["max_bytes"] = args.max_bytes
     if args.max_file_duration is not None:
         writer_options["max_duration_s"] = args.max_file_duration
-    virtual = args.simulated and not args.realtime
+    virtual = _virtual_time(args)
     total = program.duration_s if program is not None else args.duration
     bar = _Progress(
         enabled=not args.no_progress and sys.stderr.isatty() and total >= 2.0,

@@ -328,6 +328,9 @@ class ActuatorCommander(can.Listener):
         (``sys.setswitchinterval``; restored on close).  Python's default of 5 ms lets any busy
         thread delay the 2 ms heartbeat by a full interval; 0.5 ms keeps it on time (see
         ``benchmarks/bench_drivers.py``).  None leaves it alone.
+    bus_clock : BusClock, optional
+        Share the bus clock of a stream that already follows the bus (a recording session), so
+        the first commands are stamped in the bus's time base too.
 
     Examples
     --------
@@ -350,6 +353,7 @@ class ActuatorCommander(can.Listener):
         on_tx: Callable[[can.Message], None] | None = None,
         disable_cycles: int = 5,
         switch_interval_s: float | None = 0.0005,
+        bus_clock: BusClock | None = None,
     ) -> None:
         if clock not in _CLOCKS:
             raise ValueError(f"{clock=} must be one of {_CLOCKS}")
@@ -375,7 +379,7 @@ class ActuatorCommander(can.Listener):
         self._own_notifier = False
         self._hold_requested = hold_position
         self.hold_position = 0.0 if hold_position is None else hold_position
-        self.clock = BusClock()
+        self.clock = bus_clock if bus_clock is not None else BusClock()
         self._lock = threading.RLock()
         self._state = _IDLE
         self._limiter = RateLimiter(limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s)

@@ -514,6 +514,7 @@ class RecordingSession:
                 pump=self._pump_once,
                 clock="bus",
                 on_tx=self._gate.on_message_sent,
+                bus_clock=self.stream.clock,
                 **kwargs,
             )
             self._listeners.append(cmd)
@@ -524,6 +525,7 @@ class RecordingSession:
                 notifier=self._notifier,
                 clock="wall",
                 on_tx=self._gate.on_message_sent,
+                bus_clock=self.stream.clock,
                 **kwargs,
             )
         self._commander = cmd

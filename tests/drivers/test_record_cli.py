@@ -139,3 +139,14 @@ def test_sigterm_during_simulated_run_goes_safe_and_finishes_file(tmp_path: Path
     assert not cmds[-1].enable and abs(cmds[-1].setpoint) < 2e-6  # type: ignore[union-attr]
     last_on = max(i for i, c in enumerate(cmds) if c.enable)  # type: ignore[union-attr]
     assert abs(cmds[last_on].setpoint) < 2e-6  # type: ignore[union-attr]
+
+
+def test_hisrig_sim_through_python_can_flags_uses_bus_clock(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "flags.mcap"
+    argv = ["record", "-i", "hisrig_sim", "-c", "rig0", "--test", "idle", "--duration", "0.5"]
+    assert main([*argv, "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["simulated"] is False and doc["actuator"]["fault"] is None
+    # virtual time: the heartbeat is exact, one command per 2 ms of simulated time
+    assert doc["actuator"]["overruns"] == 0
+    assert doc["frames_tx"] == pytest.approx(doc["duration_s"] / 0.002, abs=3)

@@ -261,3 +261,21 @@ def test_real_writer_round_trip(make_toy_bus: Callable[..., Any], tmp_path: Path
     assert rec.metadata["run"]["operator"] == "bob" and rec.metadata["user"] == {"k": "v"}
     sig = rec.signals()
     assert "actuator_setpoint" in sig.columns and sig["actuator_setpoint"].abs().max() == pytest.approx(0.002, rel=1e-3)
+
+
+def test_wall_clock_session_on_paced_sim_stamps_tx_in_bus_time(
+    make_toy_bus: Callable[..., Any], tmp_path: Path
+) -> None:
+    """Regression: the first commands were stamped with time.time() before a frame arrived."""
+    bus = make_toy_bus(realtime=True)
+    with _session(bus, tmp_path, clock="wall") as session:
+        session.run_program(sine_program(0.001, 2.0, 0.4, ramp_s=0.1, settle_s=0.1))
+    w = WriterDouble.instances[-1]
+    rx_t = [m.timestamp for m in w.rx]
+    tx_t = [m.timestamp for m in w.tx]
+    assert min(rx_t) < 0.5 and max(rx_t) < 30.0  # simulated time from 0, not the epoch
+    assert min(tx_t) >= min(rx_t) - 0.05 and max(tx_t) <= max(rx_t) + 0.05
+    for _, t, _ in w.events:
+        assert min(rx_t) - 0.05 <= t <= max(rx_t) + 0.05
+    cmds = _tx_commands(w)
+    assert not cmds[-1].enable
