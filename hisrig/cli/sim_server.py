@@ -27,7 +27,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "sim-server",
         help="the simulated rig as a socketcand server on loopback",
-        description=__doc__.split("\n\n")[0] if __doc__ else None,
+        description="The simulated rig served over the socketcand protocol on loopback "
+        "(python-can: interface='socketcand', host=127.0.0.1, port=PORT, channel=rig0).",
     )
     p.add_argument("--host", default="127.0.0.1", help="bind address (loopback only) [127.0.0.1]")
     p.add_argument("--port", type=int, default=29536, help="TCP port, 0 = pick a free one [29536]")

@@ -368,6 +368,13 @@ def _cycle_ns(message: cantools.database.Message) -> int | None:
 # ----------------------------------------------------------------------------- nodes and frames
 
 
+def _priority(frame_id: int, ext: bool, remote: bool = False) -> int:
+    """Arbitration key (lower wins): base id, then IDE (standard wins), extension, then RTR."""
+    if ext:
+        return ((frame_id >> 18) << 20) | (1 << 19) | ((frame_id & 0x3FFFF) << 1) | remote
+    return (frame_id << 20) | remote
+
+
 class _Frame:
     __slots__ = ("brs", "data", "ext", "fd", "frame_id", "key", "node", "queued_ns", "remote")
 
@@ -390,11 +397,7 @@ class _Frame:
         self.remote = remote
         self.node = node
         self.queued_ns = queued_ns
-        # arbitration priority: base id, then IDE (standard wins), then extension, then RTR
-        if ext:
-            self.key = ((frame_id >> 18) << 20) | (1 << 19) | ((frame_id & 0x3FFFF) << 1) | remote
-        else:
-            self.key = (frame_id << 20) | remote
+        self.key = _priority(frame_id, ext, remote)
 
 
 class _Node:
@@ -747,6 +750,10 @@ class SimulatedRigBus(can.BusABC):
         bus uses :meth:`can.BusABC.recv` unchanged.
         """
         if self._speed is None:
+            if self._open:
+                with self._lock:
+                    if self._rx:
+                        return self._rx.popleft()
             return self._recv_internal(timeout)[0]
         return super().recv(timeout)
 
@@ -1031,7 +1038,14 @@ class SimulatedRigBus(can.BusABC):
                 continue
             if values is None:
                 values = self._readings_at(t)
-            daq.push(_Frame(fid, codec.encode(values, self._next_alive(fid)), codec.is_extended, daq, t))
+            alive = self._alive[fid] = (self._alive.get(fid, -1) + 1) & 0xFF
+            frame = _Frame(fid, codec.encode(values, alive), codec.is_extended, daq, t)
+            q = daq.queue
+            if len(q) < daq.capacity:
+                daq.seq += 1
+                heapq.heappush(q, (frame.key, daq.seq, frame))
+            else:
+                daq.push(frame)
 
     def _status_tick(self, t: int) -> None:
         self._push_event(t + self._status_period_ns, _EV_STATUS, 0)
