@@ -515,8 +515,8 @@ class ActuatorCommander(can.Listener):
     def close(self, timeout: float | None = None) -> None:
         """Go to the safe state (ramp to hold, then disable) and stop; idempotent.
 
-        Waits for the safe sequence to finish (at most ``timeout`` [s], default: the ramp time
-        plus two seconds).  Further ``KeyboardInterrupt`` s during the wait are ignored (and
+        Waits for the safe sequence to finish (at most ``timeout`` [s] of wall time; default
+        twice the ramp time plus 2 s, or ten times plus 10 s with a ``pump``).  Further ``KeyboardInterrupt`` s during the wait are ignored (and
         logged) so that the sequence completes.  If the heartbeat cannot finish it (the bus
         went silent in ``clock="bus"`` mode, a dead thread), ``enable=0`` is sent directly.
         """
@@ -528,10 +528,12 @@ class ActuatorCommander(can.Listener):
             self._begin_stop("close")
             distance = abs(self._last_setpoint - self.hold_position)
         if timeout is None:
-            timeout = 2.0 + 2.0 * (
+            ramp = (
                 distance / self.limits.safe_velocity_m_s
                 + self.limits.safe_velocity_m_s / self.limits.safe_acceleration_m_s2
             )
+            # a pumped virtual-time bus may run slower than real time: allow more wall time
+            timeout = 2.0 + 2.0 * ramp if self._pump is None else 10.0 + 10.0 * ramp
         deadline = time.perf_counter() + timeout
         interrupted = False
         while not self._stopped.is_set() and time.perf_counter() < deadline:

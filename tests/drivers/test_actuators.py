@@ -46,9 +46,7 @@ CODEC = FrameCodec()
 class FakeServo:
     """A servo node on a virtual bus: follows ACT_CMD, publishes ACT_STATUS every 10 ms."""
 
-    def __init__(
-        self, channel: str, *, status_period: float = 0.01, start_position: float = 0.0
-    ) -> None:
+    def __init__(self, channel: str, *, status_period: float = 0.01, start_position: float = 0.0) -> None:
         self.codec = FrameCodec()
         self.bus = can.Bus(channel, interface="virtual")
         self.status_period = status_period
@@ -87,9 +85,7 @@ class FakeServo:
 
     def _send_status(self, now: float) -> None:
         age = 0.0 if self.last_cmd_perf is None else min(now - self.last_cmd_perf, 6.5)
-        status = ActuatorStatus(
-            0.0, self.state, self.fault, round(self.position / 2e-6) * 2e-6, age, 0
-        )
+        status = ActuatorStatus(0.0, self.state, self.fault, round(self.position / 2e-6) * 2e-6, age, 0)
         msg = self.codec.encode(status)
         self.codec_counter = getattr(self, "codec_counter", -1) + 1
         msg.data[7] = self.codec_counter % 256
@@ -131,9 +127,7 @@ FAST = ActuatorLimits(
 )
 
 
-def assert_safe_ending(
-    cmds: list[ActuatorCommand], hold: float = 0.0, *, limits: ActuatorLimits = FAST
-) -> None:
+def assert_safe_ending(cmds: list[ActuatorCommand], hold: float = 0.0, *, limits: ActuatorLimits = FAST) -> None:
     """Ramp to hold within the safe limits, then enable=0 frames only (and at least one)."""
     assert cmds, "no command frames"
     enables = [c.enable for c in cmds]
@@ -142,18 +136,12 @@ def assert_safe_ending(
     tail = cmds[last_on + 1 :]
     assert len(tail) >= 1 and all(not c.enable for c in tail)
     for c in tail:
-        assert abs(c.setpoint - hold) <= 2e-6, (
-            f"disable frame at {c.setpoint} instead of hold {hold}"
-        )
+        assert abs(c.setpoint - hold) <= 2e-6, f"disable frame at {c.setpoint} instead of hold {hold}"
     if last_on >= 0:
-        assert abs(cmds[last_on].setpoint - hold) <= 2e-6, (
-            "not at the hold position before disabling"
-        )
+        assert abs(cmds[last_on].setpoint - hold) <= 2e-6, "not at the hold position before disabling"
 
 
-def assert_within_rate_limits(
-    setpoints: np.ndarray, v_max: float, a_max: float, dt: float = DT
-) -> None:
+def assert_within_rate_limits(setpoints: np.ndarray, v_max: float, a_max: float, dt: float = DT) -> None:
     q = 1e-7  # DBC quantisation of actuator_setpoint
     v = np.diff(setpoints) / dt
     assert np.max(np.abs(v), initial=0.0) <= v_max + 2 * q / dt
@@ -214,9 +202,7 @@ def test_rate_limiter_step_settles_without_big_overshoot() -> None:
     y, nv, na = limit_trajectory(np.full(3000, 0.01), DT, v_max=0.05, a_max=1.0, y0=0.0)
     assert nv > 0 and na > 0
     assert abs(y[-1] - 0.01) < 1e-9
-    assert (
-        np.max(y) - 0.01 < 1e-5
-    )  # the discrete braking distance leaves at most a hair of overshoot
+    assert np.max(y) - 0.01 < 1e-5  # the discrete braking distance leaves at most a hair of overshoot
     # minimum time: accelerate 0.05 s, cruise, brake: about 0.01/0.05 + 0.05 = 0.25 s
     t_reach = np.argmax(np.abs(y - 0.01) < 1e-6) * DT
     assert 0.24 < t_reach < 0.3
@@ -361,9 +347,7 @@ def test_play_trajectory_follows_and_fires_cues(rig_pair: tuple[can.BusABC, Fake
     assert [f[0] for f in fired] == ["start", "mid"]
     assert fired[1][1] - fired[0][1] == pytest.approx(0.5, abs=0.05)
     on = np.array([c.setpoint for c in servo.received() if c.enable])
-    assert np.max(np.abs(on)) == pytest.approx(
-        np.max(np.abs(traj)), rel=0.01
-    )  # wall-clock sampling
+    assert np.max(np.abs(on)) == pytest.approx(np.max(np.abs(traj)), rel=0.01)  # wall-clock sampling
     assert cmd.stats.velocity_limited == 0
 
 
@@ -435,9 +419,7 @@ def test_sigterm_goes_safe(tmp_path: Path) -> None:
 
     out = tmp_path / "cmds.json"
     script = _CHILD.format(test_file=str(Path(__file__).resolve()), out=str(out))
-    with subprocess.Popen(
-        [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True
-    ) as proc:
+    with subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True) as proc:
         try:
             assert proc.stdout is not None
             assert proc.stdout.readline().strip() == "ready"
@@ -458,9 +440,7 @@ def test_sigterm_goes_safe(tmp_path: Path) -> None:
 
 
 def _sim_commander(bus: Any, sent: list[can.Message], **kw: Any) -> ActuatorCommander:
-    return ActuatorCommander(
-        bus, CODEC, limits=kw.pop("limits", FAST), clock="bus", on_tx=sent.append, **kw
-    )
+    return ActuatorCommander(bus, CODEC, limits=kw.pop("limits", FAST), clock="bus", on_tx=sent.append, **kw)
 
 
 def _decode_all(sent: list[can.Message]) -> list[ActuatorCommand]:
@@ -546,10 +526,7 @@ def test_sim_run_is_deterministic(make_toy_bus: Callable[..., Any]) -> None:
         with _sim_commander(bus, sent) as cmd:
             cmd.play(0.002 * np.sin(2 * np.pi * 3 * t) * np.sin(np.pi * t / t[-1]) ** 2)
             cmd.wait(timeout=20)
-        return [
-            (m.timestamp, c.setpoint, c.enable)
-            for m, c in zip(sent, _decode_all(sent), strict=True)
-        ]
+        return [(m.timestamp, c.setpoint, c.enable) for m, c in zip(sent, _decode_all(sent), strict=True)]
 
     a, b = run(), run()
     # the start of playback depends on when the main thread called play(); compare the shape
@@ -571,3 +548,59 @@ def test_module_importable_without_side_effects() -> None:
         check=True,
     )
     assert out.stdout.strip() == "1"
+
+
+def test_commander_over_socketcand_drives_paced_sim(make_toy_bus: Callable[..., Any]) -> None:
+    """Wall-clock heartbeat through python-can's socketcand client to the simulated servo."""
+    from hisrig.drivers.socketcand import SocketcandServer
+
+    sim = make_toy_bus(realtime=True)
+    with SocketcandServer(sim).start() as server:
+        client = can.Bus(interface="socketcand", host="127.0.0.1", port=server.port, channel="rig0")
+        try:
+            with ActuatorCommander(client, CODEC, limits=FAST) as cmd:
+                t = np.arange(250) * DT
+                cmd.play(0.002 * np.sin(2 * np.pi * 2 * t) * np.sin(np.pi * t / t[-1]) ** 2)
+                assert cmd.wait(timeout=10)
+                status = cmd.status
+        finally:
+            client.shutdown()
+    assert status is not None and status.state == ActuatorState.ENABLED
+    targets = np.array([x for _, x in sim.simulator.targets])
+    assert np.max(np.abs(targets)) == pytest.approx(
+        0.002 * np.max(np.sin(2 * np.pi * 2 * t) * np.sin(np.pi * t / t[-1]) ** 2), rel=0.02
+    )
+    assert abs(targets[-1]) < 2e-6
+    assert sim.servo.state.name in ("HOLDING", "DISABLED") and sim.servo.fault.name == "NONE"
+
+
+def test_commander_is_thread_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    bus, servo = rig_pair
+    errors: list[BaseException] = []
+    slow = ActuatorLimits(
+        max_velocity_m_s=0.05, max_acceleration_m_s2=5.0, safe_velocity_m_s=0.05, safe_acceleration_m_s2=5.0
+    )
+    with ActuatorCommander(bus, CODEC, limits=slow) as cmd:
+
+        def hammer(seed: int) -> None:
+            rng = np.random.default_rng(seed)
+            try:
+                for _ in range(200):
+                    cmd.set_setpoint(float(rng.uniform(-0.004, 0.004)))
+                    _ = cmd.stats
+                    time.sleep(0.001)
+            except BaseException as err:  # noqa: BLE001 - collected for the assertion
+                errors.append(err)
+
+        threads = [threading.Thread(target=hammer, args=(i,)) for i in range(4)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    assert errors == []
+    cmds = servo.received()
+    counters = [c.alive_counter for c in cmds]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
+    on = np.array([c.setpoint for c in cmds if c.enable])
+    assert_within_rate_limits(on, slow.max_velocity_m_s, slow.max_acceleration_m_s2)
+    assert_safe_ending(cmds)

@@ -156,3 +156,46 @@ def test_stream_option_errors() -> None:
         SensorStream(None, CODEC, errors="ignore")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="late_factor"):
         SensorStream(None, CODEC, late_factor=1.0)
+
+
+def test_stream_over_socketcand_loopback(make_toy_bus: Callable[..., Any]) -> None:
+    """The same stream on python-can's socketcand client, served by hisrig's loopback server."""
+    from hisrig.drivers.socketcand import SocketcandServer
+
+    sim = make_toy_bus(realtime=True)
+    with SocketcandServer(sim).start() as server:
+        client = can.Bus(interface="socketcand", host="127.0.0.1", port=server.port, channel="rig0")
+        try:
+            stream = SensorStream(client, CODEC)
+            frames = list(stream.iter_frames(timeout=2.0, max_frames=600))
+        finally:
+            client.shutdown()
+    assert len(frames) == 600
+    st = stream.stats
+    assert st.decode_errors == 0 and st.unknown == 0
+    assert st.per_id[0x100].frames >= 90 and st.per_id[0x100].missing == 0
+    assert set(frames[-1].signals) <= set(CODEC.sensor_signals)
+
+
+@pytest.mark.hardware
+def test_stream_on_real_adapter() -> None:
+    """``-m hardware`` with HISRIG_CAN_INTERFACE / HISRIG_CAN_CHANNEL [/ HISRIG_CAN_BITRATE] set."""
+    import os
+
+    iface = os.environ.get("HISRIG_CAN_INTERFACE")
+    channel = os.environ.get("HISRIG_CAN_CHANNEL")
+    if not iface or not channel:
+        pytest.skip("set HISRIG_CAN_INTERFACE and HISRIG_CAN_CHANNEL")
+    kwargs: dict[str, Any] = {}
+    if os.environ.get("HISRIG_CAN_BITRATE"):
+        kwargs["bitrate"] = int(os.environ["HISRIG_CAN_BITRATE"])
+    with can.Bus(channel, interface=iface, **kwargs) as bus:
+        stream = SensorStream(bus, CODEC, errors="count")
+        frames = list(stream.iter_frames(timeout=1.0, max_frames=5000))
+    assert frames, "no sensor frames from the rig"
+    st = stream.stats
+    assert st.decode_errors == 0
+    for s in st.per_id.values():
+        cycle = CODEC.layout(s.arbitration_id).cycle_time_s
+        if cycle and s.frames > 10:
+            assert s.mean_interval_s == pytest.approx(cycle, rel=0.05)
