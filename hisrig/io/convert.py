@@ -58,9 +58,7 @@ def convert(
     if s.resolve() == d.resolve():
         raise ValueError(f"output {str(d)!r} must differ from the input")
     if _suffix(d) not in MCAP_SUFFIXES + CAN_LOG_SUFFIXES:
-        raise ValueError(
-            f"output {str(d)!r}: unknown suffix (expected .mcap .blf .asc .trc .csv .log)"
-        )
+        raise ValueError(f"output {str(d)!r}: unknown suffix (expected .mcap .blf .asc .trc .csv .log)")
     rig_params = None
     if rig is not None:
         from hisrig.model.params import RigParams, load_rig
@@ -70,9 +68,7 @@ def convert(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", HisrigWarning)
         if _suffix(d) in MCAP_SUFFIXES:
-            w = McapCanWriter(
-                d, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}}
-            )
+            w = McapCanWriter(d, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}})
             try:
                 for m in iter_messages(s):
                     w.write(m)

@@ -15,6 +15,7 @@ Conventions:
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,9 +89,7 @@ class DbcLayout:
 
         try:
             if isinstance(source, bytes):
-                db = cantools.database.load_string(
-                    source.decode("utf-8", "replace"), database_format="dbc"
-                )
+                db = cantools.database.load_string(source.decode("utf-8", "replace"), database_format="dbc")
                 self.text = source.decode("utf-8", "replace")
             elif isinstance(source, os.PathLike) or (
                 isinstance(source, str) and "\n" not in source and Path(source).exists()
@@ -102,9 +101,7 @@ class DbcLayout:
                 self.text = str(source)
                 db = cantools.database.load_string(self.text, database_format="dbc")
         except Exception as err:  # cantools raises many types for bad input
-            raise RecordingFormatError(
-                f"cannot read the CAN database: {type(err).__name__}: {err}"
-            ) from err
+            raise RecordingFormatError(f"cannot read the CAN database: {type(err).__name__}: {err}") from err
         msgs: dict[tuple[int, bool], MessageLayout] = {}
         for m in db.messages:  # type: ignore[union-attr]
             sigs = tuple(
@@ -144,6 +141,26 @@ class DbcLayout:
     def describe_ids(self) -> str:
         """``0x050 ACT_CMD, 0x100 RIG_ROAD, ...`` for error messages."""
         return ", ".join(f"0x{k[0]:03X} {m.name}" for k, m in sorted(self.messages.items()))
+
+
+_LAYOUTS: dict[str, DbcLayout] = {}
+
+
+def dbc_layout(source: str | os.PathLike[str] | bytes) -> DbcLayout:
+    """:class:`DbcLayout` of a DBC file or text, parsed once per distinct text (cached)."""
+    if isinstance(source, bytes):
+        text = source.decode("utf-8", "replace")
+    elif isinstance(source, os.PathLike) or (isinstance(source, str) and "\n" not in source and Path(source).exists()):
+        text = Path(source).read_text(encoding="utf-8", errors="replace")
+    else:
+        text = str(source)
+    key = hashlib.sha256(text.encode()).hexdigest()
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        layout = _LAYOUTS[key] = DbcLayout(text)
+        if len(_LAYOUTS) > 64:
+            _LAYOUTS.pop(next(iter(_LAYOUTS)))
+    return layout
 
 
 def extract_raw(data: npt.NDArray[np.uint8], sig: SignalLayout) -> npt.NDArray[np.uint64]:
@@ -217,10 +234,15 @@ def frames_of_message(frames: FrameArray, msg: MessageLayout) -> FrameArray:
 
 
 def decode_message(
-    frames: FrameArray, msg: MessageLayout, *, include: set[str] | None = None
+    frames: FrameArray,
+    msg: MessageLayout,
+    *,
+    include: set[str] | None = None,
+    preselected: bool = False,
 ) -> DecodedMessage:
-    """Decode every frame of ``msg`` in ``frames`` at once."""
-    sub = frames_of_message(frames, msg)
+    """Decode every frame of ``msg`` in ``frames`` at once (``preselected``: ``frames`` holds
+    only data frames of ``msg`` already)."""
+    sub = frames if preselected else frames_of_message(frames, msg)
     width = max(8, msg.length, *(s.bytes_needed for s in msg.signals)) if msg.signals else 8
     data = sub["data"][:, :width]
     length = sub["length"]

@@ -170,8 +170,7 @@ def decode_batch(data: bytes | memoryview, dtype: np.dtype[Any] = FRAME_DTYPE) -
         from hisrig.errors import RecordingFormatError
 
         raise RecordingFormatError(
-            f"frame batch of {len(data)} bytes is not a multiple of the record size "
-            f"{dtype.itemsize}"
+            f"frame batch of {len(data)} bytes is not a multiple of the record size {dtype.itemsize}"
         )
     return np.frombuffer(data, dtype=dtype)
 

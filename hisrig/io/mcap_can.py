@@ -30,6 +30,7 @@ import collections
 import json
 import logging
 import math
+import operator
 import os
 import platform
 import socket
@@ -151,39 +152,34 @@ class ChannelTable:
         return v if t == "str" else doc.get("name")
 
 
+_FIELDS = operator.attrgetter(
+    "timestamp",
+    "arbitration_id",
+    "is_extended_id",
+    "is_remote_frame",
+    "is_error_frame",
+    "is_fd",
+    "bitrate_switch",
+    "error_state_indicator",
+    "dlc",
+    "channel",
+    "data",
+    "is_rx",
+)
+
+
 def messages_to_frames(
-    items: Sequence[tuple[can.Message, int | None]] | Sequence[can.Message],
+    items: Sequence[can.Message],
     channels: ChannelTable,
+    direction: int | None = None,
 ) -> FrameArray:
-    """Records of python-can messages; ``items`` are messages or ``(message, direction)`` pairs
-    (direction None: from ``msg.is_rx``).  Raises ValueError naming a bad field."""
+    """Records of python-can messages (direction from ``msg.is_rx`` unless ``direction`` is
+    given).  Raises ValueError naming a bad field."""
     n = len(items)
     out = np.zeros(n, dtype=FRAME_DTYPE)
     if n == 0:
         return out
-    pairs: Sequence[tuple[can.Message, int | None]]
-    if isinstance(items[0], tuple):
-        pairs = items  # type: ignore[assignment]
-    else:
-        pairs = [(m, None) for m in items]  # type: ignore[misc]
-    rows = [
-        (
-            m.timestamp,
-            m.arbitration_id,
-            m.is_extended_id,
-            m.is_remote_frame,
-            m.is_error_frame,
-            m.is_fd,
-            m.bitrate_switch,
-            m.error_state_indicator,
-            m.dlc,
-            m.channel,
-            m.data,
-            (DIRECTION_RX if m.is_rx else DIRECTION_TX) if d is None else d,
-        )
-        for m, d in pairs  # type: ignore[misc]
-    ]
-    cols = list(zip(*rows, strict=True))
+    cols = list(zip(*map(_FIELDS, items), strict=True))
     try:
         out["timestamp_ns"] = timestamps_to_ns(np.array(cols[0], dtype=np.float64))
         ids = np.array(cols[1], dtype=np.int64)
@@ -193,12 +189,11 @@ def messages_to_frames(
         bad = int(np.flatnonzero((ids < 0) | (ids > 0x1FFFFFFF))[0])
         raise ValueError(f"arbitration_id={int(ids[bad])}: outside 0..0x1FFFFFFF")
     out["arbitration_id"] = ids
-    flags = np.array(cols[2], dtype=np.uint16) * FLAG_EXTENDED
-    flags |= np.array(cols[3], dtype=np.uint16) * FLAG_REMOTE
-    flags |= np.array(cols[4], dtype=np.uint16) * FLAG_ERROR
-    flags |= np.array(cols[5], dtype=np.uint16) * FLAG_FD
-    flags |= np.array(cols[6], dtype=np.uint16) * FLAG_BRS
-    flags |= np.array(cols[7], dtype=np.uint16) * FLAG_ESI
+    flags = np.zeros(n, dtype=np.uint16)
+    for col, bit in ((2, FLAG_EXTENDED), (3, FLAG_REMOTE), (4, FLAG_ERROR), (5, FLAG_FD), (6, FLAG_BRS), (7, FLAG_ESI)):
+        c = cols[col]
+        if any(c):
+            flags |= np.array(c, dtype=np.uint16) * np.uint16(bit)
     out["flags"] = flags
     dlc = np.array(cols[8], dtype=np.int64)
     if dlc.min() < 0 or dlc.max() > 255:  # stored as given (logs carry odd DLCs on error frames)
@@ -207,18 +202,24 @@ def messages_to_frames(
     out["dlc"] = dlc
     chans = cols[9]
     first = chans[0]
-    if all(c is first or c == first for c in chans):
+    if chans.count(first) == n:
         out["channel"] = channels.index(first)
     else:
         out["channel"] = [channels.index(c) for c in chans]
-    out["direction"] = cols[11]
+    if direction is None:
+        out["direction"] = np.logical_not(np.array(cols[11], dtype=bool))
+    else:
+        out["direction"] = direction
     datas = cols[10]
-    lengths = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+    lengths = np.fromiter(map(len, datas), dtype=np.int64, count=n)
     if lengths.max() > 64:
         bad = int(np.flatnonzero(lengths > 64)[0])
         raise ValueError(f"frame {bad}: data of {int(lengths[bad])} bytes (more than 64)")
     out["length"] = lengths
-    joined = np.frombuffer(b"".join(bytes(d) for d in datas), dtype=np.uint8)
+    try:
+        joined = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    except TypeError:  # data given as lists of ints
+        joined = np.frombuffer(b"".join(bytes(d) for d in datas), dtype=np.uint8)
     if lengths.min() == lengths.max():
         w = int(lengths[0])
         if w:
@@ -339,11 +340,11 @@ class McapCanWriter(MessageWriter):
         batch_frames: int = 256,
         batch_period_s: float = 0.01,
         compression: str = "zstd",
-        compression_level: int = 3,
+        compression_level: int = 1,
         fsync: bool = False,
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
-        signals_rate_hz: float | None = 100.0,
+        signals_rate_hz: float | None = 20.0,
         bitrate: int | None = None,
         chunk_size: int = 4 << 20,
         **kwargs: Any,
@@ -382,9 +383,7 @@ class McapCanWriter(MessageWriter):
 
             self._dbc_path = resolve_dbc_path(rig)
         self._dbc = DbcLayout(self._dbc_path) if self._dbc_path is not None else None
-        self._user_metadata = {
-            str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()
-        }
+        self._user_metadata = {str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()}
         self._flush_period = float(flush_period_s)
         self._qmax = int(queue_size)
         self._decode = bool(decode_signals) and self._dbc is not None
@@ -396,15 +395,12 @@ class McapCanWriter(MessageWriter):
         self._fsync = bool(fsync)
         self._max_bytes = max_bytes
         self._max_duration_ns = None if max_duration_s is None else int(max_duration_s * 1e9)
-        self._sig_period_ns = (
-            None if signals_rate_hz is None else max(1, int(1e9 / signals_rate_hz))
-        )
-        self._bitrate = (
-            bitrate if bitrate is not None else (rig.can.bitrate if rig is not None else None)
-        )
+        self._sig_period_ns = None if signals_rate_hz is None else max(1, int(1e9 / signals_rate_hz))
+        self._bitrate = bitrate if bitrate is not None else (rig.can.bitrate if rig is not None else None)
         self._start_wall = datetime.now(UTC)
 
-        self._q: collections.deque[tuple[can.Message, int | None]] = collections.deque()
+        self._q: collections.deque[can.Message] = collections.deque()
+        self._qtx: collections.deque[can.Message] = collections.deque()
         self._cmds: collections.deque[tuple[str, tuple[Any, ...]]] = collections.deque()
         self._dropped_queue = 0
         self._after_stop = 0
@@ -426,6 +422,7 @@ class McapCanWriter(MessageWriter):
         self._sig_bucket: dict[tuple[int, bool], int] = {}
         self._bus_states = 0
         self._invalid = 0
+        self._acct: list[FrameArray] = []
         self._attachments: list[tuple[str, bytes, str]] = []
         self._extra_metadata: list[tuple[str, dict[str, str]]] = []
         self._paths: list[Path] = []
@@ -444,7 +441,7 @@ class McapCanWriter(MessageWriter):
         """Queue a received frame (``direction`` from ``msg.is_rx``); never blocks."""
         q = self._q
         if len(q) < self._qmax and not self._stopping:
-            q.append((msg, None))
+            q.append(msg)
         elif self._stopping:
             self._after_stop += 1
         else:
@@ -452,23 +449,27 @@ class McapCanWriter(MessageWriter):
 
     def on_message_sent(self, msg: can.Message) -> None:
         """Queue a frame hisrig sent (direction tx); never blocks."""
-        q = self._q
+        q = self._qtx
         if len(q) < self._qmax and not self._stopping:
-            q.append((msg, DIRECTION_TX))
+            q.append(msg)
         elif self._stopping:
             self._after_stop += 1
         else:
             self._dropped_queue += 1
 
     def write(self, msg: can.Message, *, direction: int | None = None) -> None:
-        """Queue a frame for offline conversion: waits for room instead of dropping."""
+        """Queue a frame for offline conversion: waits for room instead of dropping.
+
+        ``direction`` :data:`~hisrig.io.frames.DIRECTION_TX` forces tx; else ``msg.is_rx`` counts.
+        """
         if self._stopping:
             raise RecordingError("write() after stop()")
-        while len(self._q) >= self._qmax:
+        q = self._qtx if direction == DIRECTION_TX else self._q
+        while len(q) >= self._qmax:
             if self._error is not None:
                 raise RecordingError(f"recording failed: {self._error}") from self._error
             time.sleep(0.001)
-        self._q.append((msg, direction))
+        q.append(msg)
 
     def on_error(self, exc: Exception) -> None:
         """A Notifier error: recorded as an event (the recording continues)."""
@@ -503,7 +504,7 @@ class McapCanWriter(MessageWriter):
             "frames": self._frames,
             "dropped_queue": self._dropped_queue,
             "dropped_after_stop": self._after_stop,
-            "queued": len(self._q),
+            "queued": len(self._q) + len(self._qtx),
             "batches": self._batches,
             "files": len(self._paths),
             **self._losses(),
@@ -551,9 +552,7 @@ class McapCanWriter(MessageWriter):
         assert self._base is not None
         if not self._rotating:
             return self._base
-        return self._base.with_name(
-            f"{self._base.stem}_{self._file_index:03d}{self._base.suffix or '.mcap'}"
-        )
+        return self._base.with_name(f"{self._base.stem}_{self._file_index:03d}{self._base.suffix or '.mcap'}")
 
     def _open_file(self) -> None:
         if self._ext_stream is not None:
@@ -576,14 +575,10 @@ class McapCanWriter(MessageWriter):
         self._channels_written = 0
         self._file_t0 = None
         sid = w.add_schema(SCHEMA_NAME, SCHEMA_ENCODING, schema_json())
-        self._ch_frames = w.add_channel(
-            FRAMES_TOPIC, MESSAGE_ENCODING, sid, {"record_size": str(FRAME_DTYPE.itemsize)}
-        )
+        self._ch_frames = w.add_channel(FRAMES_TOPIC, MESSAGE_ENCODING, sid, {"record_size": str(FRAME_DTYPE.itemsize)})
 
         def json_channel(topic: str, schema: dict[str, Any]) -> int:
-            s = w.add_schema(
-                str(schema.get("title", topic)), "jsonschema", json.dumps(schema).encode()
-            )
+            s = w.add_schema(str(schema.get("title", topic)), "jsonschema", json.dumps(schema).encode())
             return w.add_channel(topic, "json", s)
 
         self._ch_channels = json_channel(CHANNELS_TOPIC, _CHANNEL_SCHEMA)
@@ -645,10 +640,7 @@ class McapCanWriter(MessageWriter):
         self._write_losses(self._t_last or 0)
         w.add_metadata(
             "hisrig.channels",
-            {
-                str(i): json.dumps(self._channels.to_json(i))
-                for i in range(len(self._channels.values))
-            },
+            {str(i): json.dumps(self._channels.to_json(i)) for i in range(len(self._channels.values))},
         )
         w.add_metadata("hisrig.losses", {k: json.dumps(v) for k, v in self._losses().items()})
         w.finish()
@@ -674,9 +666,7 @@ class McapCanWriter(MessageWriter):
 
     def _write_channel(self, i: int, t_ns: int) -> None:
         assert self._w is not None
-        self._w.add_message(
-            self._ch_channels, max(t_ns, 0), json.dumps(self._channels.to_json(i)).encode()
-        )
+        self._w.add_message(self._ch_channels, max(t_ns, 0), json.dumps(self._channels.to_json(i)).encode())
 
     def _write_losses(self, t_ns: int) -> None:
         assert self._w is not None
@@ -692,34 +682,42 @@ class McapCanWriter(MessageWriter):
             log.exception("McapCanWriter thread failed")
 
     def _loop(self) -> None:
-        q, cmds = self._q, self._cmds
-        pending: list[tuple[can.Message, int | None]] = []
+        q, qtx, cmds = self._q, self._qtx, self._cmds
+        pending: list[can.Message] = []
+        pending_tx: list[can.Message] = []
         t_batch = t_flush = time.monotonic()
         while True:
             stopping = self._stopping
-            n = min(len(q), self._batch - len(pending))
-            for _ in range(n):
-                pending.append(q.popleft())
+            n = min(len(q), 16 * self._batch - len(pending))
+            if n:
+                pending.extend([q.popleft() for _ in range(n)])
+            while qtx:
+                pending_tx.append(qtx.popleft())
             now = time.monotonic()
-            if pending and (
-                len(pending) >= self._batch or now - t_batch >= self._batch_period or stopping
+            if (pending or pending_tx) and (
+                len(pending) + len(pending_tx) >= self._batch or now - t_batch >= self._batch_period or stopping
             ):
-                self._write_batch(pending)
-                pending = []
+                self._write_batch(pending, pending_tx)
+                pending, pending_tx = [], []
                 t_batch = now
             while cmds:
                 self._command(*cmds.popleft())
-            if now - t_flush >= self._flush_period:
+            if now - t_flush >= self._flush_period or (
+                stopping and not q and not qtx and not pending and not pending_tx and not cmds
+            ):
+                self._run_accounting()
                 self._write_losses(self._t_last or 0)
                 assert self._w is not None
                 self._w.flush(fsync=self._fsync)
                 t_flush = now
-            if stopping and not q and not pending and not cmds:
-                return
+                if stopping and not q and not qtx and not cmds:
+                    return
+            elif sum(map(len, self._acct)) >= 16384:
+                self._run_accounting()
             if not q:
                 time.sleep(0.002)
-            elif n < 64:
-                time.sleep(0)
+            else:
+                time.sleep(0)  # hand the GIL to the receive thread between batches
 
     def _command(self, kind: str, args: tuple[Any, ...]) -> None:
         w = self._w
@@ -742,32 +740,35 @@ class McapCanWriter(MessageWriter):
             self._attachments.append(args)
             w.add_attachment(args[0], args[1], args[2])
 
-    def _write_batch(self, items: list[tuple[can.Message, int | None]]) -> None:
+    def _to_frames(self, items: list[can.Message], direction: int | None) -> FrameArray:
         try:
-            frames = messages_to_frames(items, self._channels)
+            return messages_to_frames(items, self._channels, direction)
         except (ValueError, TypeError, AttributeError, RecordingError):
             # one bad message must not lose the batch: convert one by one, count the bad ones
             good = []
             for it in items:
                 try:
-                    messages_to_frames([it], self._channels)
+                    messages_to_frames([it], ChannelTable(), direction)
                     good.append(it)
                 except (ValueError, TypeError, AttributeError, RecordingError) as err:
                     self._invalid += 1
                     log.warning("McapCanWriter: frame not recorded: %s", err)
-            frames = messages_to_frames(good, self._channels)
-            if len(frames) == 0:
-                return
+            return messages_to_frames(good, self._channels, direction)
+
+    def _write_batch(self, items: list[can.Message], tx: list[can.Message] | None = None) -> None:
+        frames = self._to_frames(items, None)
+        if tx:
+            frames = np.concatenate([frames, self._to_frames(tx, DIRECTION_TX)])
+        if len(frames) == 0:
+            return
         assert self._w is not None
         t = frames["timestamp_ns"]
         t0 = int(t.min())
         if self._rotating and self._file_t0 is not None:
             too_big = self._max_bytes is not None and self._w.tell() >= self._max_bytes
-            too_long = (
-                self._max_duration_ns is not None
-                and int(t.max()) - self._file_t0 >= self._max_duration_ns
-            )
+            too_long = self._max_duration_ns is not None and int(t.max()) - self._file_t0 >= self._max_duration_ns
             if too_big or too_long:
+                self._run_accounting()
                 self._close_file()
                 self._file_index += 1
                 self._open_file()
@@ -778,11 +779,21 @@ class McapCanWriter(MessageWriter):
         while self._channels_written < len(self._channels.values):
             self._write_channel(self._channels_written, t0)
             self._channels_written += 1
-        self._w.add_message(
-            self._ch_frames, max(t0, 0), encode_batch(frames), sequence=self._batches
-        )
-        self._batches += 1
+        for i in range(0, len(frames), self._batch):
+            part = frames[i : i + self._batch]
+            t_part = int(part["timestamp_ns"].min())
+            self._w.add_message(self._ch_frames, max(t_part, 0), encode_batch(part), sequence=self._batches)
+            self._batches += 1
         self._frames += len(frames)
+        self._acct.append(frames)
+
+    def _run_accounting(self) -> None:
+        """Loss accounting and decoded-signal messages for the batches written since last time
+        (amortised over many batches: numpy's per-call overhead dominates small batches)."""
+        if not self._acct:
+            return
+        frames = np.concatenate(self._acct) if len(self._acct) > 1 else self._acct[0]
+        self._acct = []
         self._account(frames)
 
     def _account(self, frames: FrameArray) -> None:
@@ -819,9 +830,7 @@ class McapCanWriter(MessageWriter):
                     sel = sel[sel["length"] >= sig.bytes_needed]
                     if len(sel) == 0:
                         continue
-                    c = extract_raw(sel["data"][:, : max(8, sig.bytes_needed)], sig).astype(
-                        np.int64
-                    )
+                    c = extract_raw(sel["data"][:, : max(8, sig.bytes_needed)], sig).astype(np.int64)
                     akey = (fid, d, is_ext, ch)
                     prev = self._alive_last.get(akey)
                     if prev is not None:
@@ -853,18 +862,22 @@ class McapCanWriter(MessageWriter):
         dec = decode_message(sub, msg)
         chan = sub["channel"].tolist()
         ch = self._ch_signals[key]
-        names = list(dec.values)
-        cols = [dec.values[nm].tolist() for nm in names]
+        keys = [json.dumps(nm) for nm in dec.values]
+        cols = [v.tolist() for v in dec.values.values()]
+        add = self._w.add_message
+        isnan = math.isnan
         for i, tn in enumerate(dec.timestamp_ns.tolist()):
-            doc: dict[str, Any] = {
-                "timestamp": {"sec": tn // 1_000_000_000, "nsec": tn % 1_000_000_000},
-                "time_s": tn / 1e9,
-                "channel": chan[i],
-            }
-            for nm, col in zip(names, cols, strict=True):
+            # hand-built JSON (finite floats print as valid JSON numbers, NaN as null)
+            head = (
+                f'{{"timestamp":{{"sec":{tn // 1_000_000_000},"nsec":{tn % 1_000_000_000}}},'
+                f'"time_s":{tn / 1e9!r},"channel":{chan[i]}'
+            )
+            parts = [head]
+            for k, col in zip(keys, cols, strict=True):
                 v = col[i]
-                doc[nm] = None if math.isnan(v) else v
-            self._w.add_message(ch, max(tn, 0), json.dumps(doc).encode())
+                parts.append(f",{k}:null" if isnan(v) or math.isinf(v) else f",{k}:{v!r}")
+            parts.append("}")
+            add(ch, max(tn, 0), "".join(parts).encode())
 
 
 def _jsonable(obj: Any) -> Any:

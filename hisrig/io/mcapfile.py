@@ -53,6 +53,7 @@ from hisrig.errors import RecordingFormatError
 
 MAGIC: Final = b"\x89MCAP0\r\n"
 _U64 = struct.Struct("<Q")
+_U16 = struct.Struct("<H")
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")
@@ -277,9 +278,7 @@ class McapFileWriter:
         off, length = self._write_record(rec)
         self._metadata_indexes.append(MetadataIndex(offset=off, length=length, name=name))
 
-    def add_attachment(
-        self, name: str, data: bytes, media_type: str, log_time: int = 0, create_time: int = 0
-    ) -> None:
+    def add_attachment(self, name: str, data: bytes, media_type: str, log_time: int = 0, create_time: int = 0) -> None:
         """Write an attachment record now (closes the open chunk first)."""
         self.close_chunk()
         rec = Attachment(
@@ -330,9 +329,7 @@ class McapFileWriter:
             for r in recs:
                 r.write(b)
             offsets.append(
-                SummaryOffset(
-                    group_opcode=opcode, group_start=summary_start + g0, group_length=b.count - g0
-                )
+                SummaryOffset(group_opcode=opcode, group_start=summary_start + g0, group_length=b.count - g0)
             )
 
         group(Opcode.SCHEMA, list(self._schemas.values()))
@@ -361,9 +358,7 @@ class McapFileWriter:
             o.write(b)
         summary = b.end()
         crc = zlib.crc32(summary)
-        crc = zlib.crc32(
-            struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc
-        )
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._s.write(summary)
         self._write_record(
             Footer(
@@ -479,9 +474,7 @@ class McapScan:
                 scan.truncated = True
                 scan.problems.append(f"file truncated inside the magic ({size} bytes)")
                 return scan
-            raise RecordingFormatError(
-                f"{str(p)!r}: not an MCAP file (bad magic {bytes(buf[:8])!r})"
-            )
+            raise RecordingFormatError(f"{str(p)!r}: not an MCAP file (bad magic {bytes(buf[:8])!r})")
         scan._walk()
         return scan
 
@@ -512,9 +505,7 @@ class McapScan:
                 if op == Opcode.CHUNK or length > size:
                     nxt = self._resync(pos + 1) if length > size else None
                     if nxt is not None:
-                        self._damage(
-                            pos, nxt, f"record opcode 0x{op:02x} with impossible length {length}"
-                        )
+                        self._damage(pos, nxt, f"record opcode 0x{op:02x} with impossible length {length}")
                         pos = nxt
                         continue
                 self._truncate(pos, f"record opcode 0x{op:02x} ({length} bytes)")
@@ -524,9 +515,7 @@ class McapScan:
                 done = self._record(op, body, pos, end)
             except (EOFError, struct.error, UnicodeDecodeError, ValueError, IndexError) as err:
                 nxt = self._resync(pos + 1)
-                self._damage(
-                    pos, nxt, f"undecodable record opcode 0x{op:02x}: {type(err).__name__} {err}"
-                )
+                self._damage(pos, nxt, f"undecodable record opcode 0x{op:02x}: {type(err).__name__} {err}")
                 if nxt is None:
                     return
                 pos = nxt
@@ -544,8 +533,7 @@ class McapScan:
         self.truncated = True
         self.lost_bytes += self.size - pos
         self.problems.append(
-            f"file truncated at byte {pos} of {self.size}: {what} is incomplete; "
-            f"{self.size - pos} trailing bytes lost"
+            f"file truncated at byte {pos} of {self.size}: {what} is incomplete; {self.size - pos} trailing bytes lost"
         )
 
     def _damage(self, pos: int, nxt: int | None, why: str) -> None:
@@ -565,9 +553,7 @@ class McapScan:
         (dlen,) = _U64.unpack_from(body, 32 + clen)
         doff = 40 + clen
         if doff + dlen != len(body):
-            raise ValueError(
-                f"chunk data length {dlen} does not match the record length {len(body)}"
-            )
+            raise ValueError(f"chunk data length {dlen} does not match the record length {len(body)}")
         if usize > MAX_UNCOMPRESSED_CHUNK or t1 < t0:
             raise ValueError(f"implausible chunk header (uncompressed {usize} B, times {t0}..{t1})")
         return ChunkInfo(
@@ -614,9 +600,7 @@ class McapScan:
             self.schemas[s.id] = SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
         elif op == Opcode.CHANNEL:
             c = Channel.read(_stream(body))
-            self.channels[c.id] = ChannelInfo(
-                c.id, c.topic, c.message_encoding, c.schema_id, c.metadata
-            )
+            self.channels[c.id] = ChannelInfo(c.id, c.topic, c.message_encoding, c.schema_id, c.metadata)
         elif op == Opcode.METADATA:
             m = Metadata.read(_stream(body))
             self.metadata.append((m.name, dict(m.metadata)))
@@ -625,9 +609,7 @@ class McapScan:
             (crc,) = struct.unpack_from("<I", body, len(body) - 4)
             if crc and zlib.crc32(body[:-4]) != crc:
                 raise ValueError(f"attachment {a.name!r}: CRC mismatch")
-            self.attachments.append(
-                AttachmentInfo(a.name, a.media_type, a.log_time, a.create_time, bytes(a.data))
-            )
+            self.attachments.append(AttachmentInfo(a.name, a.media_type, a.log_time, a.create_time, bytes(a.data)))
         elif op == Opcode.FOOTER:
             self.complete = bytes(self._buf[end : end + 8]) == MAGIC
             if not self.complete:
@@ -646,9 +628,7 @@ class McapScan:
             self._lost_chunk(chunk, f"cannot decompress ({type(err).__name__}: {err})")
             return None
         if len(raw) != chunk.uncompressed_size:
-            self._lost_chunk(
-                chunk, f"decompressed to {len(raw)} bytes, header says {chunk.uncompressed_size}"
-            )
+            self._lost_chunk(chunk, f"decompressed to {len(raw)} bytes, header says {chunk.uncompressed_size}")
             return None
         if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
             self._lost_chunk(chunk, "CRC mismatch of the decompressed records")
@@ -662,8 +642,7 @@ class McapScan:
         self.lost_chunks += 1
         self.lost_bytes += chunk.length
         self.problems.append(
-            f"{key} ({chunk.length} bytes, log time {chunk.start_ns}..{chunk.end_ns} ns) "
-            f"skipped: {why}"
+            f"{key} ({chunk.length} bytes, log time {chunk.start_ns}..{chunk.end_ns} ns) skipped: {why}"
         )
 
     def iter_messages(
@@ -684,9 +663,7 @@ class McapScan:
             if isinstance(block, tuple):
                 body = memoryview(self._buf)[block[0] + 9 : block[1]]
                 msg = _message(body)
-                if lo <= msg.log_time < hi and (
-                    channel_ids is None or msg.channel_id in channel_ids
-                ):
+                if lo <= msg.log_time < hi and (channel_ids is None or msg.channel_id in channel_ids):
                     yield msg
                 continue
             if block.end_ns < lo or block.start_ns >= hi:
@@ -703,30 +680,27 @@ class McapScan:
         pos, n = 0, len(raw)
         while pos < n:
             if pos + 9 > n:
-                self.problems.append(
-                    f"chunk at byte {chunk.offset}: trailing {n - pos} bytes ignored"
-                )
+                self.problems.append(f"chunk at byte {chunk.offset}: trailing {n - pos} bytes ignored")
                 return
             op, length = _REC.unpack_from(raw, pos)
             end = pos + 9 + length
             if end > n:
-                self.problems.append(
-                    f"chunk at byte {chunk.offset}: record at {pos} overruns the chunk"
-                )
+                self.problems.append(f"chunk at byte {chunk.offset}: record at {pos} overruns the chunk")
                 return
             body = view[pos + 9 : end]
             try:
                 if op == Opcode.MESSAGE:
+                    if channel_ids is not None and length >= 2:
+                        (cid,) = _U16.unpack_from(raw, pos + 9)
+                        if cid not in channel_ids:
+                            pos = end
+                            continue
                     msg = _message(body)
-                    if lo <= msg.log_time < hi and (
-                        channel_ids is None or msg.channel_id in channel_ids
-                    ):
+                    if lo <= msg.log_time < hi and (channel_ids is None or msg.channel_id in channel_ids):
                         yield msg
                 elif op == Opcode.SCHEMA:
                     s = Schema.read(_stream(body))
-                    self.schemas.setdefault(
-                        s.id, SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
-                    )
+                    self.schemas.setdefault(s.id, SchemaInfo(s.id, s.name, s.encoding, bytes(s.data)))
                 elif op == Opcode.CHANNEL:
                     c = Channel.read(_stream(body))
                     self.channels.setdefault(
@@ -778,10 +752,7 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
     scan = McapScan.open(src)
     try:
         # decompress everything once so that channels defined inside chunks are known
-        msgs = [
-            (m.channel_id, m.sequence, m.log_time, m.publish_time, bytes(m.data))
-            for m in scan.iter_messages()
-        ]
+        msgs = [(m.channel_id, m.sequence, m.log_time, m.publish_time, bytes(m.data)) for m in scan.iter_messages()]
         with open(dst, "wb") as f:
             w = McapFileWriter(f, profile=scan.profile, library=scan.library or "hisrig recover")
             sid_map: dict[int, int] = {}
@@ -789,9 +760,7 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
                 sid_map[sid] = w.add_schema(s.name, s.encoding, s.data)
             cid_map: dict[int, int] = {}
             for cid, c in sorted(scan.channels.items()):
-                cid_map[cid] = w.add_channel(
-                    c.topic, c.message_encoding, sid_map.get(c.schema_id, 0), c.metadata
-                )
+                cid_map[cid] = w.add_channel(c.topic, c.message_encoding, sid_map.get(c.schema_id, 0), c.metadata)
             for name, meta in scan.metadata:
                 w.add_metadata(name, meta)
             for a in scan.attachments:

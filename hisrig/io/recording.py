@@ -32,7 +32,14 @@ import numpy as np
 import numpy.typing as npt
 
 from hisrig.errors import FrameDecodeError, HisrigWarning, RecordingFormatError
-from hisrig.io.dbc import ALIVE_COUNTER, DbcLayout, DecodedMessage, decode_message, extract_raw
+from hisrig.io.dbc import (
+    ALIVE_COUNTER,
+    DbcLayout,
+    DecodedMessage,
+    dbc_layout,
+    decode_message,
+    extract_raw,
+)
 from hisrig.io.frames import (
     FLAG_ERROR,
     FLAG_EXTENDED,
@@ -140,16 +147,16 @@ class Recording:
         if not self._dbc_loaded:
             self._dbc_loaded = True
             if self._dbc_override is not None:
-                self._dbc = DbcLayout(self._dbc_override)
+                self._dbc = dbc_layout(self._dbc_override)
             else:
                 blob = self._embedded_dbc()
                 if blob is not None:
-                    self._dbc = DbcLayout(blob)
+                    self._dbc = dbc_layout(blob)
                 else:
                     from hisrig.model.params import default_rig, resolve_dbc_path
 
                     rig = self.rig or default_rig()
-                    self._dbc = DbcLayout(resolve_dbc_path(rig))
+                    self._dbc = dbc_layout(resolve_dbc_path(rig))
         return self._dbc
 
     def decode(
@@ -172,11 +179,17 @@ class Recording:
         if dbc is None:
             raise FrameDecodeError(f"{self.path}: no CAN database to decode signals with")
         out: dict[str, DecodedMessage] = {}
+        flags = frames["flags"]
+        data = (flags & (FLAG_ERROR | FLAG_REMOTE)) == 0
+        keys = frames["arbitration_id"].astype(np.int64) | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
+        keys[~data] = -1
+        order = np.argsort(keys, kind="stable")  # group the frames by id once
+        sorted_keys = keys[order]
         for m in dbc.messages.values():
-            d = decode_message(frames, m)
-            if len(d.timestamp_ns):
-                out[m.name] = d
-        data = (frames["flags"] & (FLAG_ERROR | FLAG_REMOTE)) == 0
+            k = m.frame_id | (int(m.extended) << 32)
+            lo, hi = np.searchsorted(sorted_keys, [k, k + 1])
+            if hi > lo:
+                out[m.name] = decode_message(frames[order[lo:hi]], m, preselected=True)
         if not out and np.any(data):
             ids = sorted(
                 {
@@ -244,9 +257,7 @@ class Recording:
         units = {}
         if not decoded:
             return pd.DataFrame(index=pd.Index([], name="time", dtype=float))
-        base_name = max(
-            decoded, key=lambda k: (len(decoded[k].timestamp_ns), -decoded[k].message.frame_id)
-        )
+        base_name = max(decoded, key=lambda k: (len(decoded[k].timestamp_ns), -decoded[k].message.frame_id))
         tb = decoded[base_name].timestamp_ns
         order = np.argsort(tb, kind="stable")
         tb = tb[order]
@@ -309,9 +320,7 @@ class Recording:
         out["dropped"] = out["dropped_queue"] + sum(missed.values())
         return out
 
-    def info(
-        self, *, bitrate: float | None = None, data_bitrate: float | None = None
-    ) -> dict[str, Any]:
+    def info(self, *, bitrate: float | None = None, data_bitrate: float | None = None) -> dict[str, Any]:
         """Summary for ``hisrig info`` (contract keys ``frames``, ``duration_s``, ``dropped``,
         ``topics``, ``metadata``, plus ``rates_hz`` per id, ``bus_load_percent``, ``losses``,
         ``attachments``)."""
@@ -319,9 +328,7 @@ class Recording:
         t = frames["timestamp_ns"]
         duration = float((int(t.max()) - int(t.min())) / 1e9) if len(t) > 1 else 0.0
         if bitrate is None:
-            b = self.metadata.get("hisrig", {}).get("bitrate") or self.metadata.get("rig", {}).get(
-                "bitrate"
-            )
+            b = self.metadata.get("hisrig", {}).get("bitrate") or self.metadata.get("rig", {}).get("bitrate")
             rig = self.rig
             bitrate = float(b) if b else (float(rig.can.bitrate) if rig is not None else 1e6)
         ratio = (data_bitrate / bitrate) if data_bitrate else 1.0
@@ -357,9 +364,7 @@ class Recording:
             "bitrate": bitrate,
             "bus_load_percent": load,
             "losses": losses,
-            "attachments": {
-                k: {"media_type": v[0], "bytes": len(v[1])} for k, v in self.attachments.items()
-            },
+            "attachments": {k: {"media_type": v[0], "bytes": len(v[1])} for k, v in self.attachments.items()},
             "events": len(self.events),
         }
 
@@ -383,9 +388,7 @@ def _to_ns(t_s: float | None) -> int | None:
     return round(float(t_s) * 1e9)
 
 
-def _column_names(
-    decoded: dict[str, DecodedMessage], include_counters: bool
-) -> dict[tuple[str, str], str]:
+def _column_names(decoded: dict[str, DecodedMessage], include_counters: bool) -> dict[tuple[str, str], str]:
     count: dict[str, int] = {}
     for d in decoded.values():
         for s in d.values:
@@ -407,9 +410,7 @@ def _frame_accounting(frames: FrameArray, dbc: DbcLayout | None) -> tuple[dict[s
     unknown: dict[str, int] = {}
     wrong: dict[str, int] = {}
     data = frames[(frames["flags"] & (FLAG_ERROR | FLAG_REMOTE)) == 0]
-    keys = data["arbitration_id"].astype(np.int64) | (
-        ((data["flags"] & FLAG_EXTENDED) != 0).astype(np.int64) << 32
-    )
+    keys = data["arbitration_id"].astype(np.int64) | (((data["flags"] & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
     for k in np.unique(keys).tolist():
         fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
         sub = data[keys == k]
@@ -506,20 +507,24 @@ class McapRecording(Recording):
                     continue
                 dt = dtype_from_schema(schema.data)
                 if dt.itemsize != FRAME_DTYPE.itemsize or dt.names != FRAME_DTYPE.names:
-                    raise RecordingFormatError(
-                        f"{self.path}: frame schema layout differs from {SCHEMA_NAME}"
-                    )
+                    raise RecordingFormatError(f"{self.path}: frame schema layout differs from {SCHEMA_NAME}")
                 out[cid] = dt
         return out
 
     def iter_frame_batches(
-        self, start_ns: int | None = None, end_ns: int | None = None
-    ) -> Iterator[tuple[FrameArray, Any]]:
+        self,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        *,
+        raw: bool = False,
+        gather: bool = False,
+    ) -> Iterator[tuple[Any, Any]]:
         """``(frames, ChannelTable)`` per batch message in file order (frames exactly in range)."""
         from hisrig.io.mcap_can import ChannelTable
 
         scan = self._scan
-        full = start_ns is None and end_ns is None
+        # a gathering pass (whole file) also collects events, losses, topic counts, sequences
+        full = gather and start_ns is None and end_ns is None
         lo = None if start_ns is None else start_ns - BATCH_SPAN_MARGIN_NS
         fch = self._frame_channels()
         table = ChannelTable()
@@ -528,7 +533,10 @@ class McapRecording(Recording):
             self._sequences = []
             self._topic_counts = {}
             self._events = []
-        for m in scan.iter_messages(start_ns=lo, end_ns=end_ns):
+        ids = None
+        if not full and fch:
+            ids = set(fch) | {c for c, ch in scan.channels.items() if ch.topic == "/can/channels"}
+        for m in scan.iter_messages(start_ns=lo, end_ns=end_ns, channel_ids=ids):
             if full:
                 self._topic_counts[m.channel_id] = self._topic_counts.get(m.channel_id, 0) + 1
             if not fch:
@@ -538,9 +546,10 @@ class McapRecording(Recording):
                 if full:
                     self._sequences.append(m.sequence)
                 if len(m.data) % dt.itemsize:
-                    scan.problems.append(
-                        f"frame batch at log time {m.log_time} has a partial record"
-                    )
+                    scan.problems.append(f"frame batch at log time {m.log_time} has a partial record")
+                    continue
+                if raw:  # the caller filters by time
+                    yield m.data, table
                     continue
                 fr = np.frombuffer(bytes(m.data), dtype=FRAME_DTYPE)
                 if start_ns is not None or end_ns is not None:
@@ -584,14 +593,23 @@ class McapRecording(Recording):
 
     def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
         """Frames in ``[start_ns, end_ns)``; chunks outside the window are not decompressed."""
-        parts = [fr for fr, _ in self.iter_frame_batches(start_ns, end_ns)]
-        if not parts:
-            return np.zeros(0, dtype=FRAME_DTYPE)
-        return np.concatenate(parts)
+        blobs = [bytes(b) for b, _ in self.iter_frame_batches(start_ns, end_ns, raw=True)]
+        out = _join_frames(blobs)
+        if start_ns is None and end_ns is None:
+            return out
+        t = out["timestamp_ns"]
+        sel = np.ones(len(out), dtype=bool)
+        if start_ns is not None:
+            sel &= t >= start_ns
+        if end_ns is not None:
+            sel &= t < end_ns
+        return out[sel]
 
     def _ensure_full(self) -> None:
         if not self._full_pass:
-            self._frames = self.frames_between()
+            blobs = [bytes(b) for b, _ in self.iter_frame_batches(raw=True, gather=True)]
+            if self._frames is None:
+                self._frames = _join_frames(blobs)
 
     @property
     def channel_names(self) -> list[Any]:
@@ -685,15 +703,23 @@ class McapRecording(Recording):
         return out
 
 
+def _join_frames(blobs: list[bytes]) -> FrameArray:
+    out = np.empty(sum(map(len, blobs)) // FRAME_DTYPE.itemsize, dtype=FRAME_DTYPE)
+    u8 = out.view(np.uint8)
+    pos = 0
+    for b in blobs:
+        u8[pos : pos + len(b)] = np.frombuffer(b, dtype=np.uint8)
+        pos += len(b)
+    return out
+
+
 # ============================================================================ python-can logs
 
 
 class LogRecording(Recording):
     """A python-can log read whole with python-can's reader for its suffix."""
 
-    def __init__(
-        self, path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None
-    ) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None) -> None:
         super().__init__(Path(path), dbc)
         from hisrig.io.mcap_can import read_can_log
 
@@ -716,9 +742,7 @@ class LogRecording(Recording):
         return list(self._table.values)
 
 
-def open_recording(
-    path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None
-) -> Recording:
+def open_recording(path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None) -> Recording:
     """Open a recording: MCAP (tolerant of truncation and damage) or any python-can log.
 
     Parameters
@@ -738,15 +762,12 @@ def open_recording(
         raise FileNotFoundError(f"recording {str(p)!r} does not exist")
     suffixes = [s.lower() for s in p.suffixes]
     suffix = (
-        suffixes[-2]
-        if suffixes and suffixes[-1] == ".gz" and len(suffixes) > 1
-        else (suffixes[-1] if suffixes else "")
+        suffixes[-2] if suffixes and suffixes[-1] == ".gz" and len(suffixes) > 1 else (suffixes[-1] if suffixes else "")
     )
     if suffix in MCAP_SUFFIXES:
         return McapRecording(p, dbc=dbc)
     if suffix in CAN_LOG_SUFFIXES:
         return LogRecording(p, dbc=dbc)
     raise RecordingFormatError(
-        f"recording {str(p)!r}: unknown suffix {suffix!r} "
-        "(expected .mcap, .blf, .asc, .trc, .csv, .log)"
+        f"recording {str(p)!r}: unknown suffix {suffix!r} (expected .mcap, .blf, .asc, .trc, .csv, .log)"
     )

@@ -165,7 +165,7 @@ def test_rotation_by_duration_and_size(tmp_path, make_messages):
 
 
 def test_writer_failure_surfaces_in_stop(tmp_path, make_messages, monkeypatch):
-    def boom(self, items):
+    def boom(self, *args):
         raise OSError("disk full")
 
     monkeypatch.setattr(McapCanWriter, "_write_batch", boom)

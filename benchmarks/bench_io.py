@@ -1,0 +1,181 @@
+"""Recording benchmarks: hisrig MCAP against python-can BLF and cantools, measured in one run.
+
+Run with ``python benchmarks/bench_io.py [--frames N]`` (about a minute).  Prints, for the same
+synthetic rig frames (the DBC's sensor messages, encoded with cantools):
+
+1. write throughput, frames/s into ``McapCanWriter`` vs ``can.BLFWriter`` (target >= 2x),
+   each timed from the first ``on_message_received`` to the end of ``stop()``;
+2. file size, bytes/frame vs BLF (target <= 1x);
+3. recording -> DataFrame of physical signals: ``open_recording(mcap).signals()`` vs
+   ``BLFReader`` + cantools ``decode_message`` per frame (target >= 20x);
+4. receive-path stall: per-call latency of ``on_message_received`` (max and p99.99) while
+   recording, hisrig vs BLFWriter (target < 1 ms).
+
+Ratios are against anchors measured in the same run (acquisition.md §4); absolute numbers depend
+on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pandas as pd
+
+from hisrig.io import open_recording
+from hisrig.io.mcap_can import McapCanWriter
+from hisrig.model.params import load_rig, resolve_dbc_path
+
+NAMES = ("RIG_ROAD", "RIG_BODY_DISP", "RIG_BODY_ACC", "RIG_PRESS_LEFT", "RIG_PRESS_RIGHT")
+
+
+def make_frames(db: cantools.database.Database, n: int) -> list[can.Message]:
+    """``n`` sensor frames of a 1 kHz rig (5 frames per cycle), noisy signals, alive counters."""
+    rng = np.random.default_rng(1)
+    msgs = []
+    cycles = n // len(NAMES)
+    for k in range(cycles):
+        t = 1.7e9 + k * 1e-3
+        for j, name in enumerate(NAMES):
+            m = db.get_message_by_name(name)
+            vals = {}
+            for s in m.signals:
+                if s.name == "alive_counter":
+                    vals[s.name] = k % 256
+                elif s.name.startswith("pressure"):
+                    vals[s.name] = 2.0e6 + 2e4 * np.sin(2 * np.pi * 2.0 * k * 1e-3) + rng.normal(0, 300)
+                elif s.name.startswith("body_acc"):
+                    vals[s.name] = 3.0 * np.sin(2 * np.pi * 1.3 * k * 1e-3) + rng.normal(0, 0.05)
+                elif s.name == "actuator_force":
+                    vals[s.name] = round(800 * np.sin(2 * np.pi * 1.3 * k * 1e-3) + rng.normal(0, 3))
+                else:
+                    vals[s.name] = 0.01 * np.sin(2 * np.pi * 1.3 * k * 1e-3) + rng.normal(0, 2e-6)
+            msgs.append(
+                can.Message(
+                    timestamp=t + j * 25e-6,
+                    arbitration_id=m.frame_id,
+                    is_extended_id=False,
+                    data=m.encode(vals),
+                    channel=0,
+                )
+            )
+    return msgs
+
+
+def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple[float, np.ndarray]:
+    gc.collect()
+    lat = np.empty(len(msgs), dtype=np.int64) if latencies else np.empty(0, dtype=np.int64)
+    pc = time.perf_counter_ns
+    t0 = time.perf_counter()
+    w = make()
+    cb = w.on_message_received
+    if latencies:
+        for i, m in enumerate(msgs):
+            a = pc()
+            cb(m)
+            lat[i] = pc() - a
+    else:
+        for m in msgs:
+            cb(m)
+    w.stop()
+    return time.perf_counter() - t0, lat
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=200_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    rig = load_rig()
+    dbc = resolve_dbc_path(rig)
+    db = cantools.database.load_file(str(dbc))
+    print(f"building {args.frames} frames ...", flush=True)
+    msgs = make_frames(db, args.frames)
+    n = len(msgs)
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        blf, mc = tmp / "x.blf", tmp / "x.mcap"
+
+        def blf_writer():
+            return can.BLFWriter(str(blf))
+
+        def mcap_writer():
+            return McapCanWriter(mc, rig=rig, queue_size=n + 1)
+
+        t_blf, t_mc = [], []
+        for _ in range(args.repeat):
+            t_blf.append(time_writer(blf_writer, msgs)[0])
+            t_mc.append(time_writer(mcap_writer, msgs)[0])
+        fps_blf, fps_mc = n / statistics.median(t_blf), n / statistics.median(t_mc)
+        size_blf, size_mc = blf.stat().st_size / n, mc.stat().st_size / n
+        with open_recording(mc) as rec:
+            assert len(rec.frames) == n and rec.losses["dropped"] == 0
+
+        # recording -> DataFrame of physical signals
+        def anchor_decode() -> pd.DataFrame:
+            rows: dict[int, list] = {}
+            with can.BLFReader(str(blf)) as r:
+                for m in r:
+                    d = db.decode_message(m.arbitration_id, m.data)
+                    d["time"] = m.timestamp
+                    rows.setdefault(m.arbitration_id, []).append(d)
+            return pd.concat([pd.DataFrame(v).set_index("time") for v in rows.values()], axis=1)
+
+        def hisrig_decode() -> pd.DataFrame:
+            with open_recording(mc) as rec:
+                return rec.signals()
+
+        t_anchor, t_ours = [], []
+        for _ in range(args.repeat):
+            gc.collect()
+            t0 = time.perf_counter()
+            a = anchor_decode()
+            t_anchor.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            b = hisrig_decode()
+            t_ours.append(time.perf_counter() - t0)
+        assert len(b) == n // len(NAMES) and len(a) >= len(b)
+        dec_anchor, dec_ours = statistics.median(t_anchor), statistics.median(t_ours)
+
+        # receive-path stalls while recording
+        _, lat_blf = time_writer(blf_writer, msgs, latencies=True)
+        _, lat_mc = time_writer(mcap_writer, msgs, latencies=True)
+
+    def q(lat: np.ndarray, p: float) -> float:
+        return float(np.percentile(lat, p)) / 1e6
+
+    print(f"\nframes: {n} (8-byte-class rig sensor frames, 1 kHz x 5 ids), repeat {args.repeat}\n")
+    print(f"{'benchmark':44s} {'hisrig':>14s} {'anchor':>14s} {'ratio':>9s}  target")
+    print(
+        f"{'write frames/s (MCAP vs BLFWriter)':44s} {fps_mc:14,.0f} {fps_blf:14,.0f} {fps_mc / fps_blf:8.2f}x  >= 2x"
+    )
+    print(f"{'bytes/frame (MCAP vs BLF)':44s} {size_mc:14.2f} {size_blf:14.2f} {size_mc / size_blf:8.2f}x  <= 1x")
+    print(
+        f"{'recording -> DataFrame [s] (vs cantools)':44s} {dec_ours:14.4f} {dec_anchor:14.4f} "
+        f"{dec_anchor / dec_ours:8.1f}x  >= 20x"
+    )
+    print(
+        f"{'receive call max [ms] (vs BLFWriter)':44s} {lat_mc.max() / 1e6:14.3f} "
+        f"{lat_blf.max() / 1e6:14.3f} {lat_blf.max() / max(lat_mc.max(), 1):8.1f}x  < 1 ms"
+    )
+    print(
+        f"{'receive call p99.99 [ms] (vs BLFWriter)':44s} {q(lat_mc, 99.99):14.4f} "
+        f"{q(lat_blf, 99.99):14.4f} {q(lat_blf, 99.99) / max(q(lat_mc, 99.99), 1e-9):8.1f}x  < 1 ms"
+    )
+    print(f"{'receive calls > 1 ms':44s} {int(np.sum(lat_mc > 1e6)):14d} {int(np.sum(lat_blf > 1e6)):14d}")
+    print(f"{'receive call p50 [us]':44s} {q(lat_mc, 50) * 1e3:14.3f} {q(lat_blf, 50) * 1e3:14.3f}")
+    bus_limit = 7407.0
+    print(
+        f"\nMCAP write throughput / 1 Mbit/s worst-case bus limit ({bus_limit:.0f} frames/s): {fps_mc / bus_limit:.0f}x"
+    )
+
+
+if __name__ == "__main__":
+    main()
