@@ -155,6 +155,7 @@ class RateLimiter:
         self.y = float(y0)
         self.v = 0.0
         self._r_prev: float | None = None
+        self.a_brake: float | None = None
         self.velocity_limited = 0
         self.acceleration_limited = 0
 
@@ -164,10 +165,15 @@ class RateLimiter:
         self.v = 0.0
         self._r_prev = None
 
-    def set_limits(self, v_max: float, a_max: float) -> None:
-        """Change the limits (the state is kept)."""
+    def set_limits(self, v_max: float, a_max: float, *, a_brake: float | None = None) -> None:
+        """Change the limits (the state is kept).
+
+        ``a_brake`` [m/s²]: the deceleration allowed while the output moves faster than the new
+        ``v_max`` (going safe from a fast motion must not coast at the gentle acceleration).
+        """
         self.v_max = float(v_max)
         self.a_max = float(a_max)
+        self.a_brake = float(a_brake) if a_brake is not None else None
 
     def step(self, r: float) -> float:
         """Advance one cycle towards reference ``r`` [m]; returns the new output [m]."""
@@ -189,6 +195,8 @@ class RateLimiter:
             v_des = math.copysign(self.v_max, v_des)
         dv_max = self.a_max * dt
         dv = v_des - self.v
+        if self.a_brake is not None and abs(self.v) > self.v_max and dv * self.v < 0:
+            dv_max = max(self.a_max, self.a_brake) * dt  # slowing down from above v_max
         if abs(dv) > dv_max + tol * 1e3 * dt:
             self.acceleration_limited += 1
             dv = math.copysign(dv_max, dv)
@@ -590,6 +598,7 @@ class ActuatorCommander(can.Listener):
             self._limiter.set_limits(
                 min(self.limits.safe_velocity_m_s, self.limits.max_velocity_m_s),
                 min(self.limits.safe_acceleration_m_s2, self.limits.max_acceleration_m_s2),
+                a_brake=self.limits.max_acceleration_m_s2,
             )
         self._traj_x = None
         self._cues = []

@@ -604,3 +604,32 @@ def test_commander_is_thread_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> Non
     on = np.array([c.setpoint for c in cmds if c.enable])
     assert_within_rate_limits(on, slow.max_velocity_m_s, slow.max_acceleration_m_s2)
     assert_safe_ending(cmds)
+
+
+def test_going_safe_from_fast_motion_brakes_hard_then_ramps_gently(make_toy_bus: Callable[..., Any]) -> None:
+    """Regression: the ramp to hold used the gentle acceleration from full speed and overshot."""
+    bus = make_toy_bus()
+    sent: list[can.Message] = []
+    flag: list[float] = []
+
+    def pump() -> None:  # single-threaded virtual time: exact and deterministic
+        m = bus.recv(timeout=0.05)
+        if m is not None:
+            cmd.on_message_received(m)
+
+    cmd = ActuatorCommander(bus, CODEC, limits=FAST, clock="bus", pump=pump, on_tx=sent.append)
+    t = np.arange(5000) * DT
+    fast = 0.01 * np.sin(2 * np.pi * 4.0 * t) * np.minimum(1.0, t / 0.25)  # up to 0.25 m/s
+    with pytest.raises(RuntimeError, match="abort"), cmd:
+        cmd.play(fast, cues=[(0.625, flag.append)])  # a zero crossing at full speed
+        while not flag:
+            pump()
+        raise RuntimeError("abort")
+    cmds = _decode_all(sent)
+    on = np.array([c.setpoint for c in cmds if c.enable])
+    after = np.array([c.setpoint for m, c in zip(sent, cmds, strict=True) if m.timestamp > flag[0]])
+    # from about 0.25 m/s at x = 0: braking at max_acceleration stops within v^2/2a = 0.3 mm
+    # (plus two cycles of reaction); coasting at safe_acceleration would run out 6 mm
+    assert np.max(np.abs(after)) <= 0.25**2 / (2 * FAST.max_acceleration_m_s2) + 2 * 0.25 * DT + 2e-4
+    assert_within_rate_limits(on, FAST.max_velocity_m_s, FAST.max_acceleration_m_s2)
+    assert_safe_ending(cmds)
