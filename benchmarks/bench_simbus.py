@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import time
 import uuid
@@ -66,6 +67,20 @@ def bench_physics(seconds: float) -> float:
     return seconds / (time.perf_counter() - t0)
 
 
+def bench_physics_cpu(seconds: float) -> float:
+    """As :func:`bench_physics`, per second of process CPU time."""
+    from hisrig.sim import RigSimulator
+
+    sim = RigSimulator(load_rig(), seed=0)
+    sim.advance(0.01)
+    base = sim.t
+    c0 = time.process_time()
+    for i in range(1, round(seconds * 1000) + 1):
+        sim.advance(base + i * 1e-3)
+        sim.read_sensors()
+    return seconds / (time.process_time() - c0)
+
+
 class _Toy:
     """Constant-ish signal source: the bus machinery alone."""
 
@@ -102,7 +117,11 @@ class _Toy:
 
 
 def bench_simbus(seconds: float, *, stuffing: str = "exact", toy: bool = False) -> tuple[float, float, dict[str, Any]]:
-    """Virtual-time consumer loop: returns (real-time factor, frames/s, bus stats)."""
+    """Virtual-time consumer loop: returns (real-time factor, frames/s, bus stats).
+
+    The bus stats carry ``cpu_rtf``: simulated seconds per second of this process's CPU time
+    (insensitive to other load on the machine).
+    """
     db = cantools.database.load_file(str(resolve_dbc_path(load_rig())))
     cmd = db.get_message_by_name("ACT_CMD")
     kwargs: dict[str, Any] = {"simulator": _Toy()} if toy else {}
@@ -116,6 +135,7 @@ def bench_simbus(seconds: float, *, stuffing: str = "exact", toy: bool = False) 
         alive = 0
         frames = 0
         t0 = time.perf_counter()
+        c0 = time.process_time()
         while True:
             msg = bus.recv(timeout=1.0)
             frames += 1
@@ -127,7 +147,10 @@ def bench_simbus(seconds: float, *, stuffing: str = "exact", toy: bool = False) 
                 alive = (alive + 1) & 0xFF
                 next_cmd += 0.002
         wall = time.perf_counter() - t0
-        return seconds / wall, frames / wall, bus.stats
+        cpu = time.process_time() - c0
+        stats = bus.stats
+        stats["cpu_rtf"] = seconds / cpu
+        return seconds / wall, frames / wall, stats
 
 
 def main() -> None:
@@ -145,6 +168,7 @@ def main() -> None:
 
     virtual_fps = med(bench_virtual, 20_000)
     physics_rtf = med(bench_physics, args.seconds)
+    physics_cpu_rtf = med(bench_physics_cpu, args.seconds)
     rtf, fps, stats = med(bench_simbus, args.seconds)
     rtf_worst, fps_worst, _ = med(bench_simbus, args.seconds, stuffing="worst")
     rtf_toy, fps_toy, _ = med(bench_simbus, args.seconds, toy=True)
@@ -152,6 +176,8 @@ def main() -> None:
     result = {
         "anchor_virtual_send_recv_fps": virtual_fps,
         "anchor_physics_only_rtf": physics_rtf,
+        "anchor_physics_only_cpu_rtf": physics_cpu_rtf,
+        "simbus_cpu_rtf": stats["cpu_rtf"],
         "simbus_rtf": rtf,
         "simbus_fps": fps,
         "simbus_rtf_worst_stuffing": rtf_worst,
@@ -164,6 +190,7 @@ def main() -> None:
         "ratio_simbus_rtf_to_physics_rtf": rtf / physics_rtf,
         "target_rtf": TARGET_RTF,
         "meets_target": rtf >= TARGET_RTF,
+        "load_average_1min": os.getloadavg()[0],
     }
     if args.json:
         print(json.dumps(result, indent=2))
@@ -171,12 +198,19 @@ def main() -> None:
     print(f"python-can virtual send+recv (anchor):   {virtual_fps:10.0f} frames/s")
     print(f"RigSimulator alone at 1 kHz (anchor):     {physics_rtf:10.1f} x real time")
     print(f"hisrig_sim, all sensors @1 kHz, exact:    {rtf:10.1f} x real time, {fps:8.0f} frames/s")
+    print(
+        f"  per process CPU second (load-free):     {stats['cpu_rtf']:10.1f} x real time "
+        f"(physics alone {physics_cpu_rtf:.1f} x)"
+    )
     print(f"hisrig_sim, worst-case stuffing:          {rtf_worst:10.1f} x real time, {fps_worst:8.0f} frames/s")
     print(f"hisrig_sim, toy source (bus only):        {rtf_toy:10.1f} x real time, {fps_toy:8.0f} frames/s")
     print(f"bus: {offered:.0f} frames per simulated second, load {stats['bus_load']:.1%}")
     print(f"ratio simbus frames/s : virtual frames/s = {fps / virtual_fps:.2f}")
     print(f"ratio simbus RTF : physics-only RTF     = {rtf / physics_rtf:.2f}")
-    print(f"target >= {TARGET_RTF:.0f}x real time: {'met' if rtf >= TARGET_RTF else 'NOT met'}")
+    print(
+        f"target >= {TARGET_RTF:.0f}x real time: {'met' if rtf >= TARGET_RTF else 'NOT met'}"
+        f"  (1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
+    )
 
 
 if __name__ == "__main__":

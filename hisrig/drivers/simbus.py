@@ -511,7 +511,12 @@ class SimulatedRigBus(can.BusABC):
         max_block_s: float = 60.0,
         **kwargs: Any,
     ) -> None:
-        kwargs.pop("timing", None)  # python-can's config loader may add it
+        # python-can's config loader may add generic keys; anything else is most likely a typo
+        generic = {"timing", "auto_reset", "state", "app_name", "serial", "poll_interval"}
+        unknown = sorted(k for k in kwargs if k not in generic)
+        if unknown:
+            log.warning("SimulatedRigBus: ignoring unknown argument(s) %s", ", ".join(unknown))
+        kwargs = {}
         self._open = False
         if isinstance(rig, RigParams):
             items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
