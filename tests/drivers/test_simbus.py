@@ -394,3 +394,23 @@ def test_fast_message_equals_constructor() -> None:
     )
     assert fast.equals(ref, timestamp_delta=0.0)
     assert repr(fast) == repr(ref) and str(fast) == str(ref)
+
+
+def test_speed_factor_paces_faster_than_the_clock(make_toy_bus: Any) -> None:
+    bus = make_toy_bus(realtime=20.0)
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < 0.2:
+        bus.recv(timeout=0.05)
+    wall = time.perf_counter() - t0
+    assert bus.sim_time == pytest.approx(20.0 * wall, rel=0.25)
+    with pytest.raises(can.CanOperationError, match="virtual time"):
+        bus.advance(0.1)
+
+
+def test_drivers_package_import_is_light() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, hisrig.drivers; print('can' in sys.modules, 'cantools' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
