@@ -242,9 +242,7 @@ def _run(
                     u = -1.0
                     sm[S_FSAT] += 1.0
             wsv = par[P_WSV]
-            spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (
-                1.0 + 2.0 * par[P_ZSV] * wsv * dt
-            )
+            spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (1.0 + 2.0 * par[P_ZSV] * wsv * dt)
             sp = sm[S_SP + j] + dt * spd
             if sp > 1.0:
                 sp = 1.0

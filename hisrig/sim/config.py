@@ -183,14 +183,8 @@ def simulator_config_from_mapping(data: Mapping[str, Any]) -> SimulatorConfig:
             offsets: dict[str, float] = {}
             for sig, off in value.items():
                 if sig not in SENSOR_SIGNALS:
-                    raise RigFileError(
-                        f"{name}.{sig}: not a sensor signal (known: {', '.join(SENSOR_SIGNALS)})"
-                    )
-                if (
-                    isinstance(off, bool)
-                    or not isinstance(off, int | float)
-                    or not math.isfinite(off)
-                ):
+                    raise RigFileError(f"{name}.{sig}: not a sensor signal (known: {', '.join(SENSOR_SIGNALS)})")
+                if isinstance(off, bool) or not isinstance(off, int | float) or not math.isfinite(off):
                     raise RigFileError(f"{name}.{sig}: expected a finite number, got {off!r}")
                 offsets[sig] = float(off)
             kwargs[key] = types.MappingProxyType(offsets)
@@ -231,8 +225,7 @@ def simulator_config_from_mapping(data: Mapping[str, Any]) -> SimulatorConfig:
         )
     if cfg.anti_alias_cutoff > 0 and cfg.anti_alias_cutoff * 4.0 * cfg.time_step > 1.0:
         raise RigFileError(
-            f"simulator.anti_alias_cutoff: {cfg.anti_alias_cutoff!r} Hz is too high for "
-            f"time_step {cfg.time_step!r} s"
+            f"simulator.anti_alias_cutoff: {cfg.anti_alias_cutoff!r} Hz is too high for time_step {cfg.time_step!r} s"
         )
     return cfg
 

@@ -116,8 +116,8 @@ def sine_dwell(
     for i, f in enumerate(f_arr):
         sim = RigSimulator(rig, seed=seed)
         t_settle = max(settle_cycles / f, settle_min_s)
-        n_total = int(math.ceil((t_settle + measure_cycles / f) * sample_rate))
-        n_meas = int(round(measure_cycles / f * sample_rate))
+        n_total = math.ceil((t_settle + measure_cycles / f) * sample_rate)
+        n_meas = round(measure_cycles / f * sample_rate)
         rows = np.zeros((n_meas, len(outputs) + 1))
         tt = np.zeros(n_meas)
         w = 2.0 * math.pi * f

@@ -42,9 +42,7 @@ CHAMBER_VOLUME_FLOOR = 1.0e-5
 
 
 @lru_cache(maxsize=16)
-def friction_terms(
-    n_terms: int, omega_hat_max: float = 2.0e4
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
+def friction_terms(n_terms: int, omega_hat_max: float = 2.0e4) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Fitted ``(n_i, m_i)`` of the frequency-dependent friction, dimensionless (see module doc).
 
     Parameters

@@ -106,9 +106,7 @@ class RigSimulator:
         self._rng = np.random.default_rng(seed)
         self._noise = np.zeros((0, K.N_CH))
         self._noise_pos = 0
-        self._sigma = np.array(
-            [getattr(cfg, _NOISE_GROUP[n]) if n in _NOISE_GROUP else 0.0 for n in SENSOR_SIGNALS]
-        )
+        self._sigma = np.array([getattr(cfg, _NOISE_GROUP[n]) if n in _NOISE_GROUP else 0.0 for n in SENSOR_SIGNALS])
         self._offset = np.array([cfg.sensor_offsets.get(n, 0.0) for n in SENSOR_SIGNALS])
         self.fault: str | None = None
         self.fault_log: list[FaultEvent] = []
@@ -176,14 +174,8 @@ class RigSimulator:
         dt = self._dt
         self._fr_alpha = 1.0 / (1.0 + dt * net.fr_b)
         self._fr_beta = dt * net.fr_b / (1.0 + dt * net.fr_b)
-        ri_sum = (
-            (net.link_ri * (1.0 - self._fr_beta)[None, :]).sum(axis=1)
-            if net.link_i.size
-            else np.zeros(0)
-        )
-        self._link_den = 1.0 + dt * (net.link_r + ri_sum) / np.where(
-            net.link_i > 0, net.link_i, 1.0
-        )
+        ri_sum = (net.link_ri * (1.0 - self._fr_beta)[None, :]).sum(axis=1) if net.link_i.size else np.zeros(0)
+        self._link_den = 1.0 + dt * (net.link_r + ri_sum) / np.where(net.link_i > 0, net.link_i, 1.0)
 
     def _reset_state(self) -> None:
         net = self.network
@@ -264,21 +256,27 @@ class RigSimulator:
         K.run(n, self._dt, self._step, self._par, self._st, self._netf, self._neti, self._lay)
         t0 = self.t
         self._step = target
-        fault = self._stroke_fault
+        active: set[str] = set()
+        if self._stroke_fault:
+            active.add(self._stroke_fault)
         if sm[K.S_FSAT] or sm[K.S_FLIFT] or sm[K.S_FCAV] or sm[K.S_FEND]:
-            flags = {
-                "flow_saturation": sm[K.S_FSAT],
-                "tyre_lift_off": sm[K.S_FLIFT],
-                "cavitation": sm[K.S_FCAV],
-                "end_stop": sm[K.S_FEND],
-            }
-            fault = next(name for name in FAULTS if flags.get(name, 0.0) > 0 or name == fault)
-        if fault is not None and fault != self.fault:
-            self.fault_log.append(FaultEvent(t0, fault))
-        self.fault = fault
+            for name, idx in (
+                ("flow_saturation", K.S_FSAT),
+                ("tyre_lift_off", K.S_FLIFT),
+                ("cavitation", K.S_FCAV),
+                ("end_stop", K.S_FEND),
+            ):
+                if sm[idx] > 0:
+                    active.add(name)
+        for name in FAULTS:
+            if name in active and name not in self._active:
+                self.fault_log.append(FaultEvent(t0, name))
+        self._active = active
+        self.fault = next((name for name in FAULTS if name in active), None)
         self._stroke_fault = None
 
     _stroke_fault: str | None = None
+    _active: set[str] = set()  # noqa: RUF012 - replaced per instance in advance()
 
     def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
         """Set the position-loop target of the pad actuators [m] (None: unchanged).
@@ -298,10 +296,7 @@ class RigSimulator:
             if not math.isfinite(value):
                 raise ValueError(f"{name}={value!r} must be finite")
             if idx == K.P_TGT_R and not self.config.right_pad_driven and value != 0.0:
-                raise ValueError(
-                    f"right={value!r}: the right pad is fixed "
-                    "(set simulator.right_pad_driven = true)"
-                )
+                raise ValueError(f"right={value!r}: the right pad is fixed (set simulator.right_pad_driven = true)")
             if abs(value) > stroke:
                 value = math.copysign(stroke, value)
                 self._stroke_fault = "stroke_limit"
@@ -316,9 +311,7 @@ class RigSimulator:
         """Whether the position loop is enabled."""
         return bool(self._par[K.P_ENABLED] > 0.5)
 
-    def apply_body_force(
-        self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0
-    ) -> None:
+    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None:
         """A rectangular force pulse on the sprung mass, starting now.
 
         Parameters
@@ -332,9 +325,7 @@ class RigSimulator:
             positive arm rolls the body left side up).
         """
         if not (math.isfinite(force_n) and duration_s > 0 and math.isfinite(roll_arm_m)):
-            raise ValueError(
-                f"{force_n=}, {duration_s=}, {roll_arm_m=}: need finite values, duration > 0"
-            )
+            raise ValueError(f"{force_n=}, {duration_s=}, {roll_arm_m=}: need finite values, duration > 0")
         self._par[K.P_FEXT] = force_n
         self._par[K.P_ARM] = roll_arm_m
         self._par[K.P_TON] = self.t - 0.5 * self._dt
@@ -428,9 +419,7 @@ class RigSimulator:
         n_circ = len(net.circuits)
         beta = rig.hydraulics.fluid.bulk_modulus
         gas_of = {
-            int(net.node_circuit[n]): int(net.node_gas[n])
-            for n in range(net.node_c0.size)
-            if net.node_gas[n] >= 0
+            int(net.node_circuit[n]): int(net.node_gas[n]) for n in range(net.node_c0.size) if net.node_gas[n] >= 0
         }
         c_oil = [
             float(net.node_c0[(net.node_circuit == c) & (net.node_gas < 0)].sum())
@@ -468,10 +457,7 @@ class RigSimulator:
                     vbar = net.gas_vbar[gas_of[c]]
                     vgas = vbar - (out_vol - c_oil[c] * pc[c])
                     vgas = max(vgas, 1e-9)
-                    rc.append(
-                        (pc[c] - net.gas_pbar_abs * ((vbar / vgas) ** net.polytropic_index - 1.0))
-                        / 1e5
-                    )
+                    rc.append((pc[c] - net.gas_pbar_abs * ((vbar / vgas) ** net.polytropic_index - 1.0)) / 1e5)
                 else:
                     rc.append((c_oil[c] * pc[c] - out_vol) * 1e9)
             r.append(np.array(rc))
@@ -506,10 +492,32 @@ class RigSimulator:
             g = int(net.node_gas[n])
             if g >= 0:
                 vbar = net.gas_vbar[g]
-                self._vg[g] = vbar * (1.0 + pc[c] / net.gas_pbar_abs) ** (
-                    -1.0 / net.polytropic_index
-                )
+                self._vg[g] = vbar * (1.0 + pc[c] / net.gas_pbar_abs) ** (-1.0 / net.polytropic_index)
                 self._p[n] = net.gas_pbar_abs * ((vbar / self._vg[g]) ** net.polytropic_index - 1.0)
         self._ql[:] = 0.0
         self._w[:] = 0.0
         self._qv[:] = 0.0
+        self._refresh_outputs()
+
+    def _refresh_outputs(self) -> None:
+        """Recompute the truth channels from the state (after a state change outside the kernel)."""
+        sm, out, par = self._sm, self._out, self._par
+        b1, b2 = self.rig.vehicle.half_track
+        ys, th, y1, y2 = sm[K.S_Q : K.S_Q + 4]
+        kt = self.rig.vehicle.tyre_stiffness
+        sm[K.S_FT] = kt[0] * (sm[K.S_PAD] - y1)
+        sm[K.S_FT + 1] = kt[1] * (sm[K.S_PAD + 1] - y2)
+        out[0], out[1] = sm[K.S_PAD], sm[K.S_PAD + 1]
+        out[2] = par[K.P_T1] + sm[K.S_FT] + par[K.P_MPAD] * (GRAVITY + sm[K.S_PADA])
+        out[3], out[4] = ys + b1 * th, ys - b2 * th
+        out[5] = sm[K.S_QDD] + b1 * sm[K.S_QDD + 1]
+        out[6] = sm[K.S_QDD] - b2 * sm[K.S_QDD + 1]
+        out[7], out[8] = y1, y2
+        for k in range(4):
+            node = int(self.network.port_node[k])
+            out[9 + k] = par[K.P_PBAR] + self._p[node] if node >= 0 else 0.0
+        out[13] = sm[K.S_TEMP]
+        out[14] = par[K.P_TGT_L]
+        out[15] = sm[K.S_PAD]
+        self._filt[:, 0] = out
+        self._filt[:, 1] = 0.0

@@ -352,27 +352,19 @@ def equivalent_linear_rig(
                 x = amp(f"susp_defl_{side}")
                 if sine:
                     w = 2 * math.pi * float(f[0])
-                    seal.append(
-                        4.0 * cfg.seal_friction / (math.pi * max(w * x, cfg.seal_friction_velocity))
-                    )
+                    seal.append(4.0 * cfg.seal_friction / (math.pi * max(w * x, cfg.seal_friction_velocity)))
                 else:
                     h = (
                         fr.get(f"susp_defl_{side}", "road_left") * left
                         + fr.get(f"susp_defl_{side}", "road_right") * right
                     )
                     sv = float(np.sqrt(np.sum((np.abs(h) * weights * 2 * math.pi * f) ** 2)))
-                    seal.append(
-                        math.sqrt(2.0 / math.pi)
-                        * cfg.seal_friction
-                        / max(sv, cfg.seal_friction_velocity)
-                    )
+                    seal.append(math.sqrt(2.0 / math.pi) * cfg.seal_friction / max(sv, cfg.seal_friction_velocity))
             new_seal = (seal[0], seal[1])
         change = max(
             abs(math.log(max(new_c, 1e-300) / max(r_c, 1e-300))) if r_c > 0 else 0.0,
             abs(math.log(max(new_a, 1e-300) / max(r_a, 1e-300))) if r_a > 0 else 0.0,
-            max(
-                abs(a - b) / (abs(a) + abs(b) + 1.0) for a, b in zip(new_seal, c_seal, strict=True)
-            ),
+            max(abs(a - b) / (abs(a) + abs(b) + 1.0) for a, b in zip(new_seal, c_seal, strict=True)),
         )
         # geometric relaxation keeps the fixed-point iteration from oscillating
         r_c = math.sqrt(r_c * new_c) if r_c > 0 and new_c > 0 else new_c
@@ -397,9 +389,7 @@ def equivalent_linear_rig(
             break
     if not math.isfinite(r_c) or not math.isfinite(r_a):
         raise ModelError(f"harmonic balance diverged for {excitation=}")
-    return EquivalentLinearRig(
-        current, r_c, r_a, r_eq, q_amp, (c_seal[0], c_seal[1]), it, converged
-    )
+    return EquivalentLinearRig(current, r_c, r_a, r_eq, q_amp, (c_seal[0], c_seal[1]), it, converged)
 
 
 def _energy_mean(r: list[float], q: list[float], nominal: float, law: ValveLaw) -> float:

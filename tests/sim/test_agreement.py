@@ -1,0 +1,89 @@
+"""Small-amplitude agreement of the nonlinear simulation with the impedance model.
+
+Tolerances (stated honestly):
+
+- linear valves (``simulator.valve_law = "linear"``, no seal friction): the lumped-segment,
+  fixed-step simulation reproduces the distributed-line impedance model within 1 % in magnitude
+  and 1° in phase over 0.5-20 Hz (measured: <= 0.3 %, <= 0.1°);
+- quadratic valves at 2 mm against the harmonic-balance equivalent linear rig: within 6 % / 6°
+  on the directly driven side (body_disp_left, roll), 6 % / 10° for bounce and 16 % / 10° on the
+  far side (body_disp_right).  The residual is mostly the one-coefficient-per-valve-group form of
+  the rig file: the harmonic balance has to give all four cylinder valves one energy-weighted R,
+  while in the simulation the driven side's valves see up to three times the far side's flow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hisrig.model import find_modes, frequency_response
+from hisrig.model.params import load_rig
+from hisrig.sim.compare import compare_steps
+from hisrig.sim.experiments import sine_dwell
+from hisrig.sim.valves import SineExcitation, equivalent_linear_rig
+
+OUTPUTS = ("body_disp_left", "body_disp_right", "bounce", "roll")
+
+
+def _errors(h_sim, h_model):
+    return np.abs(np.abs(h_sim) / np.abs(h_model) - 1.0), np.abs(np.degrees(np.angle(h_sim / h_model)))
+
+
+def test_linear_valves_reproduce_the_impedance_model():
+    rig = load_rig("uts-half-car", {"simulator.valve_law": "linear", "simulator.seal_friction": 0.0})
+    f = [0.7, 2.3, 6.0, 15.0]
+    res = sine_dwell(rig, f, 0.002, outputs=OUTPUTS, settle_min_s=2.0, measure_cycles=3)
+    fr = frequency_response(rig, f, outputs=list(OUTPUTS))
+    for out in OUTPUTS:
+        mag, ph = _errors(res.get(out), fr.get(out, "road_left"))
+        assert mag.max() < 0.01, (out, mag)
+        assert ph.max() < 1.0, (out, ph)
+
+
+def test_quadratic_valves_at_2mm_agree_with_the_equivalent_linear_rig():
+    rig = load_rig("uts-half-car")
+    f = [1.0, 3.0, 8.0, 20.0]
+    res = sine_dwell(rig, f, 0.002, outputs=OUTPUTS, settle_min_s=2.0, measure_cycles=4)
+    tol = {"body_disp_left": (0.06, 6.0), "roll": (0.06, 6.0), "bounce": (0.06, 10.0), "body_disp_right": (0.16, 10.0)}
+    worse_nominal = 0
+    for i, fi in enumerate(f):
+        eq = equivalent_linear_rig(rig, SineExcitation(float(res.road_amplitude[i]), fi))
+        fr = frequency_response(eq.rig, [fi], outputs=list(OUTPUTS))
+        fr_nom = frequency_response(rig, [fi], outputs=list(OUTPUTS))
+        for out in OUTPUTS:
+            mag, ph = _errors(res.get(out)[i : i + 1], fr.get(out, "road_left"))
+            assert mag[0] < tol[out][0], (out, fi, mag)
+            assert ph[0] < tol[out][1], (out, fi, ph)
+            mag_nom, _ = _errors(res.get(out)[i : i + 1], fr_nom.get(out, "road_left"))
+            worse_nominal += int(mag_nom[0] > mag[0])
+    # the nominal (rig-file) coefficients describe the 2 mm simulation worse than harmonic balance
+    assert worse_nominal >= 12
+
+
+def test_linear_valve_steps_reproduce_the_model_modes():
+    rig = load_rig("uts-half-car", {"simulator.valve_law": "linear", "simulator.seal_friction": 0.0})
+    cmp = compare_steps(rig, [0.002], duration=2.5)
+    by_name = {m.name: m for m in cmp.modes}
+    for name, (tol_f, tol_z) in {
+        "bounce": (0.005, 0.02),
+        "roll": (0.005, 0.02),
+        "wheel_hop_sync": (0.015, 0.03),
+        "wheel_hop_opp": (0.02, 0.05),
+    }.items():
+        m = by_name[name]
+        s = m.simulated[0.002]
+        assert s.f_n_hz == pytest.approx(m.model_f_n_hz, rel=tol_f), name
+        assert s.zeta == pytest.approx(m.model_zeta, rel=tol_z), name
+    names = {m.name for m in find_modes(rig, f_max_hz=60.0)}
+    assert {"bounce", "roll"} <= names
+
+
+def test_quadratic_valves_make_the_modes_amplitude_dependent():
+    rig = load_rig("uts-half-car")
+    cmp = compare_steps(rig, [0.002, 0.02], duration=2.5)
+    roll = next(m for m in cmp.modes if m.name == "roll")
+    small, large = roll.simulated[0.002], roll.simulated[0.02]
+    assert abs(large.f_n_hz / small.f_n_hz - 1.0) > 0.03
+    bounce = next(m for m in cmp.modes if m.name == "bounce")
+    assert abs(bounce.simulated[0.02].zeta / bounce.simulated[0.002].zeta - 1.0) > 0.05

@@ -1,0 +1,31 @@
+"""``hisrig sim compare``."""
+
+from __future__ import annotations
+
+import json
+
+from hisrig.cli import main
+
+
+def test_sim_compare_json(capsys):
+    rc = main(["sim", "compare", "--json", "--amplitudes", "0.002,0.02", "--duration", "2"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    names = [m["name"] for m in doc["modes"]]
+    assert names[:2] == ["bounce", "roll"]
+    for m in doc["modes"]:
+        assert set(m["simulated"]) == {"2mm", "20mm"}
+        for s in m["simulated"].values():
+            assert {"f_n_hz", "zeta", "f_n_diff_percent", "zeta_diff_percent", "identifiable"} <= set(s)
+        assert m["model"]["f_n_hz"] > 0
+    assert doc["valve_law"] == "quadratic"
+
+
+def test_sim_compare_table_and_errors(capsys):
+    assert main(["sim", "compare", "--amplitudes", "0.002", "--duration", "1.5"]) == 0
+    out = capsys.readouterr().out
+    assert "bounce" in out and "model f_n" in out
+    assert main(["sim", "compare", "--amplitudes", "x"]) == 1
+    assert "error: --amplitudes" in capsys.readouterr().err
+    assert main(["sim", "compare", "--set", "hydraulics.arrangement=none"]) == 1
+    assert "needs a hydraulic arrangement" in capsys.readouterr().err
