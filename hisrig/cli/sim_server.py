@@ -20,6 +20,7 @@ import threading
 from typing import Any
 
 from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
+from hisrig.errors import HisrigError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -88,6 +89,8 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"listening on {server.host}:{server.port} channel {args.channel}")
             sys.stdout.flush()
             server.serve_forever(stop, args.duration)
+            if server.error is not None:
+                raise HisrigError(f"the simulated rig stopped: {server.error}") from server.error
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

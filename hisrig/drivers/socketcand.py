@@ -174,10 +174,12 @@ class SocketcandServer:
         self._clients: list[_Client] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._stopped = False
         self._threads: list[threading.Thread] = []
         self.stats: dict[str, int] = {"clients": 0, "frames_out": 0, "frames_in": 0, "dropped": 0,
                                       "bad_commands": 0}  # fmt: skip
         self.on_error: Callable[[BaseException], None] | None = None
+        self.error: BaseException | None = None  # why the pump stopped, if it failed
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> Self:
@@ -190,8 +192,9 @@ class SocketcandServer:
 
     def stop(self) -> None:
         """Close every client and the listening socket, and join the threads (idempotent)."""
-        if self._stop.is_set():
+        if self._stopped:
             return
+        self._stopped = True
         self._stop.set()
         with self._lock:
             clients = list(self._clients)
@@ -242,10 +245,11 @@ class SocketcandServer:
         while not self._stop.is_set():
             try:
                 msg = bus.recv(timeout=0.05)
-            except can.CanOperationError as err:
+            except Exception as err:  # noqa: BLE001 - the bus died: stop serving, and say why
                 if self._stop.is_set():
                     break
                 log.error("socketcand pump: %s", err)
+                self.error = err
                 if self.on_error:
                     self.on_error(err)
                 self._stop.set()

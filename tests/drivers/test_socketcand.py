@@ -188,3 +188,23 @@ def test_sim_server_refuses_remote_host() -> None:
     )
     assert out.returncode == 1
     assert "loopback" in out.stderr and out.stderr.startswith("error:")
+
+
+def test_pump_failure_stops_the_server_with_the_reason() -> None:
+    class Broken(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="broken")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            pass
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            raise RuntimeError("simulator exploded")
+
+    bus = Broken()
+    try:
+        with SocketcandServer(bus, "127.0.0.1", 0) as server:
+            server.serve_forever(duration_s=5.0)
+            assert isinstance(server.error, RuntimeError)
+    finally:
+        bus.shutdown()
