@@ -38,6 +38,12 @@ timestamps.
 
 Fault injection (``faults=``, a string or a mapping, see :func:`parse_faults`).
 
+Performance (``benchmarks/bench_simbus.py``): the bus is event driven in pure Python, about
+20 us of CPU per frame on the reference machine (a third of it the exact stuff-bit count and the
+``recv`` path), so with every sensor frame at 1 kHz (about 5,600 frames per simulated second) the
+simulated rig runs about 5-6x faster than real time per CPU second; the physics alone runs about
+40x.  ``stuffing="worst"`` saves the stuff-bit count.
+
 Entry point ``hisrig_sim`` (pyproject ``can.interface``).
 """
 
