@@ -15,7 +15,7 @@ hisrig's path with an anchor measured alongside.
 from __future__ import annotations
 
 import math
-import statistics
+import os
 import sys
 import threading
 import time
@@ -112,7 +112,17 @@ def heartbeat_commander(load: bool) -> dict[str, float]:
     return out
 
 
-def heartbeat_send_periodic(load: bool) -> dict[str, float]:
+def heartbeat_send_periodic(load: bool, switch_interval: float | None = None) -> dict[str, float]:
+    saved = sys.getswitchinterval()
+    if switch_interval is not None:
+        sys.setswitchinterval(switch_interval)
+    try:
+        return _send_periodic(load)
+    finally:
+        sys.setswitchinterval(saved)
+
+
+def _send_periodic(load: bool) -> dict[str, float]:
     channel = uuid.uuid4().hex
     rx = _Receiver(channel)
     stop = threading.Event()
@@ -189,31 +199,48 @@ def virtual_time_loop(sim_s: float = 1.0) -> tuple[float, float]:
 
 def _row(name: str, d: dict[str, Any]) -> str:
     return (
-        f"{name:<34} mean {d['mean_ms']:.3f} ms  std {d['std_ms']:.3f}  p99 {d['p99_ms']:.3f}  "
+        f"{name:<52} mean {d['mean_ms']:.3f} ms  std {d['std_ms']:.3f}  p99 {d['p99_ms']:.3f}  "
         f"max {d['max_ms']:.2f}  >4ms {int(d['late_gt_4ms'])}/{int(d['n'])}"
     )
 
 
 def main() -> int:
-    print(f"ACT_CMD heartbeat, period {PERIOD * 1e3:.0f} ms, {RUN_S:.0f} s each, receiver-side intervals")
-    results = {}
+    rounds = 3
+    print(
+        f"ACT_CMD heartbeat, period {PERIOD * 1e3:.0f} ms, {RUN_S:.0f} s per run, {rounds} rounds "
+        f"(alternating), receiver-side intervals; load average {os.getloadavg()[0]:.1f}"
+    )
+    results: dict[tuple[str, bool], list[dict[str, float]]] = {}
+    for _ in range(rounds):
+        for load in (False, True):
+            results.setdefault(("own", load), []).append(heartbeat_commander(load))
+            results.setdefault(("periodic", load), []).append(heartbeat_send_periodic(load))
+            results.setdefault(("periodic_si", load), []).append(heartbeat_send_periodic(load, switch_interval=0.0005))
     for load in (False, True):
         tag = "loaded" if load else "idle"
-        results[("own", load)] = heartbeat_commander(load)
-        results[("periodic", load)] = heartbeat_send_periodic(load)
-        print(_row(f"commander thread ({tag})", results[("own", load)]))
-        print(_row(f"python-can send_periodic ({tag})", results[("periodic", load)]))
+        for key, name in (
+            ("own", "commander thread"),
+            ("periodic", "python-can send_periodic"),
+            ("periodic_si", "send_periodic + switchinterval 0.5ms"),
+        ):
+            runs = results[(key, load)]
+            med = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+            med["max_ms"] = max(r["max_ms"] for r in runs)
+            print(_row(f"{name} ({tag}), median", med))
     for load in (False, True):
-        own, per = results[("own", load)], results[("periodic", load)]
+        own = float(np.median([r["std_ms"] for r in results[("own", load)]]))
+        per = float(np.median([r["std_ms"] for r in results[("periodic", load)]]))
+        own99 = float(np.median([r["p99_ms"] for r in results[("own", load)]]))
+        per99 = float(np.median([r["p99_ms"] for r in results[("periodic", load)]]))
         tag = "loaded" if load else "idle"
         print(
-            f"jitter ratio send_periodic/commander ({tag}): std {per['std_ms'] / own['std_ms']:.2f}x, "
-            f"p99 |dev| {abs(per['p99_ms'] - 2) / max(1e-6, abs(own['p99_ms'] - 2)):.2f}x"
+            f"jitter ratio send_periodic/commander ({tag}): std {per / own:.2f}x, "
+            f"p99-2ms {(per99 - 2) / max(1e-6, own99 - 2):.2f}x"
         )
     anchor, ours = decode_ratio()
     print(
         f"decode: cantools decode_message {anchor:,.0f} frames/s, FrameCodec.decode {ours:,.0f} "
-        f"frames/s, ratio {ours / anchor:.2f}"
+        f"frames/s (typed SensorFrame records), ratio {ours / anchor:.2f}"
     )
     bare, ours = virtual_time_loop()
     print(
@@ -221,7 +248,6 @@ def main() -> int:
         f"{ours:,.0f} frames/s, overhead ratio {bare / ours:.2f}x "
         f"({ours / 6200:.1f}x faster than real time at ~6.2k frames/s)"
     )
-    _ = statistics
     return 0
 
 
