@@ -890,7 +890,7 @@ def fit_free_decay(
     Warns
     -----
     FewCyclesWarning, ModesMergedWarning, ShortRecordWarning, ClippedSignalWarning,
-    FilterTransientWarning
+    FilterTransientWarning, ModelErrorWarning
         See :mod:`hisrig.identification.caveats`.
 
     Notes
@@ -1122,6 +1122,13 @@ def fit_free_decay(
                  f"{modes[rank].name} ({modes[rank].f_n_hz:.4g} Hz, zeta {modes[rank].zeta:.3g}) is not "
                  f"significant (amplitude {math.sqrt(max(chi2, 0.0)):.3g} standard errors): the data hold "
                  "fewer modes than requested, or two modes merged into one pole")
+
+    # model error: residual well above the noise where the response is large
+    if ratio > 2.0:
+        emit(warn, caveats.ModelErrorWarning,
+             f"residual RMS is {ratio:.3g} x the noise where the response exceeds 3 sigma: the linear "
+             "modal model does not explain the decay (amplitude-dependent valve damping, clipping, "
+             "more modes?); use zeta(A) (zeta_vs_amplitude) rather than one zeta")
 
     # record length
     f_low = min(m_.f_d_hz for m_ in modes)

@@ -193,6 +193,8 @@ class ValveFit:
         Measured and fitted transmissibilities per test and signal on ``f_hz``.
     sigma : tuple of Mapping[str, FloatArray]
         B&P standard deviation per line.
+    f_signal : tuple of Mapping[str, FloatArray]
+        Frequencies [Hz] of the lines used per test and signal (the arrays of ``measured``).
     fitted_rigs : tuple of RigParams
         The rig of each test with the fitted values.
     flow_levels : tuple of Mapping[str, float]
@@ -230,6 +232,7 @@ class ValveFit:
     measured: tuple[Mapping[str, ComplexArray], ...]
     modelled: tuple[Mapping[str, ComplexArray], ...]
     sigma: tuple[Mapping[str, FloatArray], ...]
+    f_signal: tuple[Mapping[str, FloatArray], ...]
     fitted_rigs: tuple[RigParams, ...]
     flow_levels: tuple[Mapping[str, float], ...]
     settings: Mapping[str, Any]
@@ -624,6 +627,7 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
     meas_all: list[dict[str, ComplexArray]] = []
     model_all: list[dict[str, ComplexArray]] = []
     sig_all: list[dict[str, FloatArray]] = []
+    fsig_all: list[dict[str, FloatArray]] = []
     fp_test: dict[str, dict[str, float]] = {}
     pooled: dict[str, tuple[list[ComplexArray], list[ComplexArray]]] = {}
     runs: dict[str, RunsTest] = {}
@@ -637,13 +641,14 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
         meas_i: dict[str, ComplexArray] = {}
         model_i: dict[str, ComplexArray] = {}
         sig_i: dict[str, FloatArray] = {}
+        fsig_i: dict[str, FloatArray] = {}
         fp_test[t.label] = {}
         for j, o in enumerate(t.outputs):
             m = t.mask[j]
             if not m.any():
                 continue
             hmeas, hmod, sg = t.h[j, m], hm[j, m], t.sigma[j, m]
-            meas_i[o], model_i[o], sig_i[o] = hmeas, hmod, sg
+            meas_i[o], model_i[o], sig_i[o], fsig_i[o] = hmeas, hmod, sg, t.f[m]
             sse += float(np.sum(np.abs(hmod - hmeas) ** 2))
             fp_test[t.label][o] = _fit_percent(hmeas, hmod)
             pooled.setdefault(o, ([], []))
@@ -666,6 +671,7 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
         meas_all.append(meas_i)
         model_all.append(model_i)
         sig_all.append(sig_i)
+        fsig_all.append(fsig_i)
         fitted = t.rig.with_values({k: float(v) for k, v in zip(keys, values, strict=True)})
         rigs.append(fitted)
         flows.append(_flow_levels(fitted, t, keys, values))
@@ -696,7 +702,7 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
         runs_total=RunsTest(tot_runs, tot_mu, (tot_runs - tot_mu) / math.sqrt(tot_var) if tot_var > 0 else 0.0),
         worst_lines=tuple(worst[:20]), tests=tuple(t.label for t in prob.tests),
         f_hz=tuple(t.f for t in prob.tests), measured=tuple(meas_all), modelled=tuple(model_all),
-        sigma=tuple(sig_all), fitted_rigs=tuple(rigs), flow_levels=tuple(flows), settings=settings,
+        sigma=tuple(sig_all), f_signal=tuple(fsig_all), fitted_rigs=tuple(rigs), flow_levels=tuple(flows), settings=settings,
         n_evaluations=prob.n_eval, warnings=tuple(warn))
 
 
@@ -732,7 +738,8 @@ def _combine(fits: Sequence[_Solved], rig: RigParams, keys: Sequence[str],
         worst_lines=tuple(sorted((w for r in reports for w in r.worst_lines), key=lambda w: -w[3])[:20]),
         tests=tuple(r.tests[0] for r in reports), f_hz=tuple(r.f_hz[0] for r in reports),
         measured=tuple(r.measured[0] for r in reports), modelled=tuple(r.modelled[0] for r in reports),
-        sigma=tuple(r.sigma[0] for r in reports), fitted_rigs=tuple(r.fitted_rigs[0] for r in reports),
+        sigma=tuple(r.sigma[0] for r in reports), f_signal=tuple(r.f_signal[0] for r in reports),
+        fitted_rigs=tuple(r.fitted_rigs[0] for r in reports),
         flow_levels=tuple(r.flow_levels[0] for r in reports),
         settings={**reports[0].settings, "per_test": True, "n_parameters": p},
         n_evaluations=sum(r.n_evaluations for r in reports),

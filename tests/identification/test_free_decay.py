@@ -147,8 +147,9 @@ def test_amplitude_dependent_damping_backbone() -> None:
     assert np.all(np.abs(bb.zeta[good] / truth[good] - 1) < 0.1)
     assert bb.valid_range[1] > 0.015
     # the linear NLS fit cannot represent a 3:1 variation of zeta: residual >> noise
-    fit = _fit_quiet(T, y, n_modes=1)
-    assert fit.residual_to_noise > 1.5
+    with pytest.warns(caveats.ModelErrorWarning, match="does not explain"):
+        fit = _fit_quiet(T, y, n_modes=1)
+    assert fit.residual_to_noise > 2
     assert "mode1" in fit.zeta_vs_amplitude
 
 
@@ -176,6 +177,7 @@ def test_clipped_sensor_warning() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", caveats.FewCyclesWarning)
         warnings.simplefilter("ignore", caveats.ModesMergedWarning)
+        warnings.simplefilter("ignore", caveats.ModelErrorWarning)
         with pytest.warns(caveats.ClippedSignalWarning, match="flat tops"):
             fit_free_decay(T, y, n_modes=2)
 

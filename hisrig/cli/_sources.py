@@ -1,0 +1,419 @@
+"""Loading a SOURCE for the identification commands: a CSV (contract §2) or a recording.
+
+A SOURCE is
+
+* a CSV with a header row, a first column ``time`` [s] and one column per canonical signal, or
+* an ``.mcap`` recording (or any python-can log), decoded with :func:`hisrig.io.open_recording`
+  (imported lazily, so CSV sources never need the ``[io]`` extra).
+
+Signals are put on one uniform time grid (the median sample interval): NaN gaps (dropped frames)
+are interpolated linearly and reported, leading and trailing NaN are trimmed.  The derived
+signals ``bounce``, ``roll`` (from ``body_disp_left/right``) and ``bounce_acc``, ``roll_acc``
+(from ``body_acc_left/right``) are available by name (bounce = (b2 L + b1 R)/(b1 + b2),
+roll = (L - R)/(b1 + b2) with the rig's half-track).
+
+``fit valves`` takes per-source rig conditions as ``SOURCE@KEY=VALUE[,KEY=VALUE...]``, e.g.
+``run15.csv@hydraulics.mean_pressure=15e5``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hisrig._typing import FloatArray
+from hisrig.errors import HisrigError, HisrigWarning, RecordingFormatError
+from hisrig.model.params import RigParams
+
+DERIVED = {
+    "bounce": ("body_disp_left", "body_disp_right", 0),
+    "roll": ("body_disp_left", "body_disp_right", 1),
+    "bounce_acc": ("body_acc_left", "body_acc_right", 0),
+    "roll_acc": ("body_acc_left", "body_acc_right", 1),
+}
+"""Derived signal -> (left source, right source, 0 bounce / 1 roll)."""
+
+
+@dataclass(frozen=True)
+class Source:
+    """Signals of one SOURCE on a uniform time grid.
+
+    Attributes
+    ----------
+    path : str
+        The file.
+    t : FloatArray
+        Uniform times [s], shape (n,).
+    fs : float
+        Sampling rate [Hz].
+    signals : dict of str to FloatArray
+        Canonical signals, each shape (n,).
+    rig : RigParams or None
+        The rig attached to a recording.
+    metadata : dict
+        Recording metadata (empty for CSV).
+    events : list of dict
+        Recording events (``name``, ``timestamp_s``, ``data``), empty for CSV.
+    notes : list of str
+        What was done to the data (resampling, gaps filled).
+    """
+
+    path: str
+    t: FloatArray
+    fs: float
+    signals: dict[str, FloatArray]
+    rig: RigParams | None = None
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def names(self) -> list[str]:
+        """Available canonical signals plus the derivable ones."""
+        out = list(self.signals)
+        for d, (left, right, _) in DERIVED.items():
+            if left in self.signals and right in self.signals:
+                out.append(d)
+        return out
+
+    def get(self, name: str, half_track: tuple[float, float] | None = None) -> FloatArray:
+        """One signal (canonical or derived).
+
+        Raises
+        ------
+        ValueError
+            If the signal is not in the source and cannot be derived.
+        """
+        if name in self.signals:
+            return self.signals[name]
+        if name in DERIVED:
+            left, right, which = DERIVED[name]
+            if left in self.signals and right in self.signals:
+                from hisrig.identification.frf import body_modal_signals
+
+                if half_track is None:
+                    half_track = self.rig.vehicle.half_track if self.rig is not None else (0.75, 0.75)
+                return body_modal_signals(self.signals[left], self.signals[right], half_track)[which]
+            raise ValueError(f"{self.path}: {name!r} needs {left!r} and {right!r}, which are not both present")
+        raise ValueError(f"{self.path}: no signal {name!r}; available: {', '.join(self.names)}")
+
+    def require(self, needed: Sequence[str]) -> Source:
+        """A copy with only the signals behind ``needed``, trimmed to their common valid span.
+
+        Raises
+        ------
+        HisrigError
+            A needed signal is missing.
+        """
+        base: list[str] = []
+        for n in needed:
+            if n in self.signals:
+                base.append(n)
+            elif n in DERIVED:
+                base += [DERIVED[n][0], DERIVED[n][1]]
+            else:
+                raise HisrigError(f"{self.path}: no signal {n!r}; available: {', '.join(self.names)}")
+        missing = [b for b in base if b not in self.signals]
+        if missing:
+            raise HisrigError(f"{self.path}: missing {missing} (needed for {list(needed)}); "
+                              f"available: {', '.join(self.names)}")
+        use = {k: self.signals[k] for k in dict.fromkeys(base)}
+        t, use, more = _fill(self.t, use, self.path)
+        return Source(self.path, t, self.fs, use, self.rig, self.metadata, self.events,
+                      [*self.notes, *more])
+
+    def window(self, t_start: float | None, t_end: float | None) -> Source:
+        """A copy restricted to t_start <= t <= t_end [s]."""
+        keep = np.ones(self.t.size, dtype=bool)
+        if t_start is not None:
+            keep &= self.t >= t_start
+        if t_end is not None:
+            keep &= self.t <= t_end
+        if keep.sum() < 8:
+            raise ValueError(f"{self.path}: the window [{t_start}, {t_end}] s holds fewer than 8 samples")
+        return Source(self.path, self.t[keep], self.fs, {k: v[keep] for k, v in self.signals.items()},
+                      self.rig, self.metadata, self.events, self.notes)
+
+
+def split_source_spec(spec: str) -> tuple[str, list[str]]:
+    """Split ``PATH@KEY=VALUE,KEY=VALUE`` into the path and ``KEY=VALUE`` overrides.
+
+    The split is at the last ``@`` whose remainder contains ``=``; a path without one is returned
+    unchanged.
+    """
+    if "@" in spec:
+        head, _, tail = spec.rpartition("@")
+        if "=" in tail and head:
+            return head, [s.strip() for s in tail.split(",") if s.strip()]
+    return spec, []
+
+
+def _uniform(t: FloatArray, cols: dict[str, FloatArray], path: str) -> tuple[FloatArray, dict[str, FloatArray], list[str]]:
+    notes: list[str] = []
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    cols = {k: v[order] for k, v in cols.items()}
+    if t.size < 8:
+        raise HisrigError(f"{path}: fewer than 8 samples")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        keep = np.concatenate(([True], dt > 0))
+        t = t[keep]
+        cols = {k: v[keep] for k, v in cols.items()}
+        notes.append(f"dropped {int((~keep).sum())} samples with repeated time stamps")
+        dt = np.diff(t)
+    step = float(np.median(dt))
+    if np.max(np.abs(dt - step)) > 0.01 * step:
+        # refine the interval by a straight-line fit of time against the sample number (robust to
+        # jitter and to dropped samples)
+        k = np.round((t - t[0]) / step)
+        step = float(np.polyfit(k, t, 1)[0])
+        grid = t[0] + step * np.arange(math.floor((t[-1] - t[0]) / step + 1e-9) + 1)
+        out = {}
+        for k, v in cols.items():
+            ok = np.isfinite(v)
+            if ok.sum() < 2:
+                out[k] = np.full(grid.size, np.nan)
+                continue
+            vv = np.interp(grid, t[ok], v[ok], left=np.nan, right=np.nan)
+            # do not bridge long gaps: NaN where the nearest original sample is far away
+            idx = np.clip(np.searchsorted(t[ok], grid), 1, ok.sum() - 1)
+            gap = np.minimum(np.abs(t[ok][idx] - grid), np.abs(t[ok][idx - 1] - grid))
+            vv[gap > 2.5 * step] = np.nan
+            out[k] = vv
+        notes.append(f"resampled onto a uniform {1 / step:.6g} Hz grid (time-stamp jitter "
+                     f"{np.max(np.abs(dt - step)) / step * 100:.2g} % of the interval)")
+        return grid, out, notes
+    return t, cols, notes
+
+
+def _fill(t: FloatArray, cols: dict[str, FloatArray], path: str) -> tuple[FloatArray, dict[str, FloatArray], list[str]]:
+    """Trim leading/trailing NaN of the used columns and interpolate interior gaps (reported)."""
+    notes: list[str] = []
+    ok_all = np.ones(t.size, dtype=bool)
+    for v in cols.values():
+        ok_all &= np.isfinite(v)
+    if not ok_all.any():
+        raise HisrigError(f"{path}: the requested signals have no common valid samples")
+    first, last = int(np.argmax(ok_all)), int(t.size - np.argmax(ok_all[::-1]))
+    t = t[first:last]
+    out = {}
+    for k, v in cols.items():
+        v = v[first:last].copy()
+        bad = ~np.isfinite(v)
+        if bad.any():
+            frac = bad.mean()
+            v[bad] = np.interp(t[bad], t[~bad], v[~bad])
+            msg = f"{k}: {int(bad.sum())} missing samples ({100 * frac:.2g} %) interpolated"
+            notes.append(msg)
+            if frac > 0.01:
+                warnings.warn(f"{path}: {msg}", HisrigWarning, stacklevel=3)
+        out[k] = v
+    if first > 0 or last < ok_all.size:
+        notes.append(f"trimmed to {t[0]:.6g}-{t[-1]:.6g} s where all requested signals are valid")
+    return t, out, notes
+
+
+def _read_csv(path: Path) -> tuple[FloatArray, dict[str, FloatArray]]:
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise HisrigError(f"{path}: empty CSV") from None
+        if not header or header[0] != "time":
+            raise HisrigError(f"{path}: the first CSV column must be 'time' [s], got {header[:1]}")
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        if data.shape[1] == len(header):
+            return data[:, 0], {h: data[:, i] for i, h in enumerate(header) if i > 0}
+    except ValueError:
+        pass   # empty fields or odd rows: the tolerant parser below
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        next(reader)
+        rows = [r for r in reader if r]
+    try:
+        data = np.array([[float(x) if x.strip() not in ("", "nan", "NaN") else np.nan for x in r]
+                         for r in rows], dtype=float)
+    except ValueError as err:
+        raise HisrigError(f"{path}: non-numeric value in the CSV ({err})") from err
+    if data.ndim != 2 or data.shape[1] != len(header):
+        raise HisrigError(f"{path}: every CSV row must have {len(header)} columns")
+    return data[:, 0], {h: data[:, i] for i, h in enumerate(header) if i > 0}
+
+
+def load_source(spec: str, needed: Sequence[str] | None = None) -> Source:
+    """Load a SOURCE (CSV or recording).
+
+    Parameters
+    ----------
+    spec : str
+        Path (a trailing ``@KEY=VALUE,...`` is ignored here; see :func:`split_source_spec`).
+    needed : sequence of str, optional
+        Canonical or derived signal names that will be used: only their common valid span is kept.
+
+    Returns
+    -------
+    Source
+
+    Raises
+    ------
+    HisrigError
+        Unreadable file or missing signals.
+    """
+    path_s, _ = split_source_spec(spec)
+    path = Path(path_s)
+    if not path.exists():
+        raise HisrigError(f"{path}: no such file")
+    rig = None
+    metadata: dict[str, dict[str, str]] = {}
+    events: list[dict[str, Any]] = []
+    if path.suffix.lower() == ".csv" and _looks_like_signal_csv(path):
+        t, cols = _read_csv(path)
+    else:
+        try:
+            from hisrig.io import open_recording
+        except ImportError as err:
+            raise HisrigError(f"{path}: reading recordings needs the [io] extra ({err})") from err
+        try:
+            rec = open_recording(path)
+            df = rec.signals()
+            rig = rec.rig
+            metadata = dict(rec.metadata)
+            events = list(rec.events)
+        except (RecordingFormatError, ValueError) as err:
+            raise HisrigError(f"{path}: cannot read the recording: {err}") from err
+        t = np.asarray(df.index, dtype=float)
+        cols = {str(c): np.asarray(df[c], dtype=float) for c in df.columns}
+    t, cols, notes = _uniform(np.asarray(t, dtype=float), cols, str(path))
+    fs = 1.0 / float(np.median(np.diff(t)))
+    src = Source(str(path), t, fs, cols, rig, metadata, events, notes)
+    return src.require(needed) if needed else src
+
+
+def _looks_like_signal_csv(path: Path) -> bool:
+    with path.open(newline="") as fh:
+        first = fh.readline()
+    return first.split(",")[0].strip() == "time"
+
+
+def source_rig(src: Source, base: RigParams, overrides: Sequence[str]) -> RigParams:
+    """The rig of a source: its attached rig (else ``base``) with ``KEY=VALUE`` overrides."""
+    from hisrig.model.params import parse_override
+
+    rig = src.rig if src.rig is not None else base
+    if overrides:
+        rig = rig.with_values(dict(parse_override(o) for o in overrides))
+    return rig
+
+
+def dwell_steps(events: Sequence[dict[str, Any]], settle_s: float) -> list[tuple[float, float, float]]:
+    """Stepped-sine dwells from ``dwell``/``steady`` events: (t_start, t_end, f_hz) per dwell.
+
+    The window of dwell i runs from its ``steady`` event (ramp-in complete) to the start of the
+    next dwell (or ``excitation_end``) minus the ramp duration; ``settle_s`` more is skipped later.
+    """
+    dwells = [e for e in events if e.get("name") == "dwell"]
+    steady = {int(e.get("data", {}).get("index", -1)): float(e["timestamp_s"])
+              for e in events if e.get("name") == "steady"}
+    ends = [float(e["timestamp_s"]) for e in events if e.get("name") == "excitation_end"]
+    out = []
+    for i, e in enumerate(dwells):
+        data = e.get("data", {})
+        f = data.get("frequency_hz")
+        if f is None:
+            continue
+        t0 = float(e["timestamp_s"])
+        t_next = float(dwells[i + 1]["timestamp_s"]) if i + 1 < len(dwells) else (ends[0] if ends else math.inf)
+        t_st = steady.get(int(data.get("index", i)), t0)
+        ramp = max(0.0, t_st - t0)
+        out.append((t_st, t_next - ramp, float(f)))
+    _ = settle_s
+    return out
+
+
+def excitation_kind(src: Source) -> str | None:
+    """The test program kind from the events (``test`` field) or metadata, if recorded."""
+    for e in src.events:
+        kind = e.get("data", {}).get("test")
+        if kind:
+            return str(kind)
+    for name, data in src.metadata.items():
+        for k in ("test", "kind", "test_kind", "program"):
+            if k in data and ("test" in name or k != "kind"):
+                return str(data[k])
+    return None
+
+
+def excitation_window(src: Source) -> tuple[float | None, float | None]:
+    """(start, end) of the excitation from ``excitation_start``/``excitation_end`` events."""
+    t0 = t1 = None
+    for e in src.events:
+        if e.get("name") == "excitation_start" and t0 is None:
+            t0 = float(e["timestamp_s"])
+        if e.get("name") == "excitation_end":
+            t1 = float(e["timestamp_s"])
+    return t0, t1
+
+
+def transmissibility(
+    src: Source,
+    input_name: str,
+    outputs: Sequence[str],
+    *,
+    method: str = "auto",
+    estimator: str = "H1",
+    nperseg: int | None = None,
+    overlap: float = 0.5,
+    window: str = "hann",
+    coherence_min: float = 0.5,
+    f_max_hz: float | None = None,
+    settle_s: float = 1.0,
+    half_track: tuple[float, float] | None = None,
+) -> Any:
+    """Transmissibility estimate from a source: stepped sine when dwell events exist, else Welch.
+
+    Returns
+    -------
+    hisrig.identification.frf.FrfEstimate
+    """
+    from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine
+
+    kind = excitation_kind(src)
+    steps = dwell_steps(src.events, settle_s)
+    if method == "auto":
+        method = "stepped-sine" if steps else "welch"
+    if method not in ("welch", "stepped-sine"):
+        raise ValueError(f"{method=} must be one of ['auto', 'welch', 'stepped-sine']")
+    x = src.get(input_name, half_track)
+    y = np.vstack([src.get(o, half_track) for o in outputs])
+    if method == "stepped-sine":
+        if not steps:
+            raise HisrigError(f"{src.path}: no 'dwell' events with frequency_hz for a stepped-sine analysis")
+        return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=settle_s,
+                                         coherence_threshold=coherence_min, input_name=input_name,
+                                         output_names=list(outputs))
+    t0, t1 = excitation_window(src)
+    sel = np.ones(src.t.size, dtype=bool)
+    if t0 is not None:
+        sel &= src.t >= t0
+    if t1 is not None:
+        sel &= src.t <= t1
+    if sel.sum() < 64:
+        sel[:] = True
+    n = int(sel.sum())
+    if nperseg is None:
+        nperseg = int(min(8192, 2 ** max(5, math.floor(math.log2(max(n // 8, 32))))))
+    excitation = "sweep" if kind == "sweep" else "random"
+    return estimate_frf(x[sel], y[:, sel], src.fs, estimator=estimator, nperseg=nperseg,  # type: ignore[arg-type]
+                        window=window, overlap=overlap, excitation=excitation,  # type: ignore[arg-type]
+                        coherence_threshold=coherence_min, f_max_hz=f_max_hz,
+                        input_name=input_name, output_names=list(outputs))

@@ -1,0 +1,238 @@
+"""``hisrig identify {free-decay,transmissibility}``: modal fits and transmissibility estimates.
+
+SOURCE is a CSV (contract §2) or a recording; see :mod:`hisrig.cli._sources`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from typing import Any
+
+import numpy as np
+
+from hisrig.cli._common import add_json_argument, format_table, print_json
+from hisrig.errors import HisrigError
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``identify``."""
+    p = subparsers.add_parser("identify", help="free-decay modal fit, transmissibility estimation")
+    sub = p.add_subparsers(dest="identify_command", metavar="SUBCOMMAND")
+    sub.required = True
+
+    fd = sub.add_parser("free-decay", help="natural frequencies and damping ratios from a free decay")
+    fd.add_argument("source", metavar="SOURCE", help="recording (.mcap) or CSV with a time column")
+    fd.add_argument("--signals", metavar="A,B",
+                    help="channels to fit (default body_disp_left,body_disp_right, else body_acc_*)")
+    fd.add_argument("--modes", type=int, default=2, help="number of modes (2)")
+    fd.add_argument("--t-start", type=float, default=None, metavar="S",
+                    help="start of the fit window [s] (default: end of the release plateau / first peak)")
+    fd.add_argument("--t-end", type=float, default=None, metavar="S", help="end of the fit window [s]")
+    fd.add_argument("--lowpass", type=float, default=None, metavar="HZ",
+                    help="zero-phase low-pass before fitting [Hz] (warns about the start transient)")
+    fd.add_argument("--f-max", type=float, default=None, metavar="HZ",
+                    help="highest admissible natural frequency [Hz]")
+    fd.add_argument("--plot", metavar="FILE.png", help="draw the reconstruction and zeta(A)")
+    add_json_argument(fd)
+    fd.set_defaults(func=_free_decay)
+
+    tr = sub.add_parser("transmissibility",
+                        help="transmissibility estimate with coherence and error bounds")
+    tr.add_argument("source", metavar="SOURCE", help="recording (.mcap) or CSV with a time column")
+    tr.add_argument("--input", default="road_left", metavar="SIG", help="input signal (road_left)")
+    tr.add_argument("--output", action="append", required=True, metavar="SIG",
+                    help="output signal (repeatable or comma-separated; also bounce, roll, "
+                         "bounce_acc, roll_acc)")
+    tr.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv"], help="estimator (H1)")
+    tr.add_argument("--method", default="auto", choices=["auto", "welch", "stepped-sine"],
+                    help="auto: stepped sine when the recording has dwell events, else Welch")
+    tr.add_argument("--nperseg", type=int, default=None,
+                    help="Welch segment length [samples] (default: about 8 segments, at most 8192)")
+    tr.add_argument("--overlap", type=float, default=0.5, help="Welch overlap fraction (0.5)")
+    tr.add_argument("--window", default="hann", help="Welch window (hann)")
+    tr.add_argument("--coherence-min", type=float, default=0.5,
+                    help="lines below this coherence are marked invalid (0.5)")
+    tr.add_argument("--f-max", type=float, default=None, metavar="HZ", help="highest line [Hz]")
+    tr.add_argument("--settle", type=float, default=1.0, metavar="S",
+                    help="stepped sine: settle time after each dwell's ramp-in [s] (1.0)")
+    tr.add_argument("--plot", metavar="FILE.png", help="draw |T|, phase and coherence")
+    add_json_argument(tr)
+    tr.set_defaults(func=_transmissibility)
+
+
+def _collect(caught: list[warnings.WarningMessage], known: tuple[str, ...]) -> list[str]:
+    """Warning strings: the result's named ones, plus any other caught warnings."""
+    out = list(known)
+    for w in caught:
+        msg = str(w.message)
+        if not any(k.endswith(msg) for k in known):
+            name = getattr(w.category, "name", None)
+            out.append(f"{name}: {msg}" if isinstance(name, str) else msg)
+    return out
+
+
+def _default_signals(names: list[str]) -> list[str]:
+    for pair in (("body_disp_left", "body_disp_right"), ("body_acc_left", "body_acc_right")):
+        if all(p in names for p in pair):
+            return list(pair)
+    for single in ("body_disp_left", "body_disp_right", "body_acc_left", "body_acc_right", "bounce"):
+        if single in names:
+            return [single]
+    raise HisrigError(f"no body signal in the source; give --signals (available: {', '.join(names)})")
+
+
+def _free_decay(args: argparse.Namespace) -> int:
+    from hisrig.cli._sources import load_source
+    from hisrig.identification.free_decay import fit_free_decay
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        probe = load_source(args.source)
+        if args.signals:
+            names = [s.strip() for s in args.signals.split(",") if s.strip()]
+        else:
+            names = _default_signals(probe.names)
+        src = probe.require(names)
+        decay = [float(e["timestamp_s"]) for e in src.events if e.get("name") == "decay"]
+        if decay and args.t_start is None:
+            src = src.window(decay[0], None)    # free response only: after the pulse / release
+        y = np.vstack([src.get(n) for n in names])
+        fit = fit_free_decay(src.t, y, n_modes=args.modes, channel_names=names, t_start=args.t_start,
+                             t_end=args.t_end, lowpass_hz=args.lowpass, f_max_hz=args.f_max)
+        anchors = _anchors(src.t, y, fit, names)
+    warn = _collect(caught, fit.warnings)
+    doc: dict[str, Any] = {
+        "modes": [{
+            "name": m.name, "f_n_hz": m.f_n_hz, "zeta": m.zeta,
+            "f_n_ci95": list(m.f_n_ci95), "zeta_ci95": list(m.zeta_ci95),
+            "f_d_hz": m.f_d_hz, "f_n_std": m.f_n_std, "zeta_std": m.zeta_std,
+            "amplitude_range": list(m.amplitude_range), "amplitude_channel": m.amplitude_channel,
+            "phase_lr_deg": m.phase_lr_deg,
+        } for m in fit.modes],
+        "warnings": warn,
+        "source": src.path,
+        "signals": names,
+        "fit": {
+            "t_start": fit.t_start, "t_end": fit.t_end, "fs_hz": fit.fs_hz,
+            "amplitude_range": list(fit.amplitude_range),
+            "noise_std": fit.noise_std.tolist(), "residual_rms": fit.residual_rms.tolist(),
+            "residual_to_noise": fit.residual_to_noise, "cycles_above_10_sigma": fit.cycles_above_10_sigma,
+            "covariance_inflation": fit.covariance_inflation, "dof": fit.dof, "method": fit.method,
+            "offsets": fit.offsets.tolist(), "notes": src.notes,
+        },
+        "stabilisation": [{"order": r.order, "f_n_hz": list(r.f_n_hz), "zeta": list(r.zeta),
+                           "stable": list(r.stable)} for r in fit.stabilisation],
+        "zeta_vs_amplitude": {k: {"channel": b.channel, "amplitude": b.amplitude.tolist(),
+                                  "zeta": b.zeta.tolist(), "f_d_hz": b.f_d_hz.tolist(),
+                                  "valid": b.valid.tolist(), "valid_range": list(b.valid_range),
+                                  "min_snr": b.min_snr}
+                              for k, b in fit.zeta_vs_amplitude.items()},
+        "anchors": anchors,
+    }
+    if args.plot:
+        from hisrig.plotting import plot_free_decay
+
+        plot_free_decay(fit, src.t, y, args.plot)
+    if args.json:
+        print_json(doc)
+        return 0
+    rows = [[m.name, m.f_n_hz, f"[{m.f_n_ci95[0]:.4g}, {m.f_n_ci95[1]:.4g}]", m.zeta,
+             f"[{m.zeta_ci95[0]:.4g}, {m.zeta_ci95[1]:.4g}]",
+             f"{m.amplitude_range[0]:.3g}..{m.amplitude_range[1]:.3g} ({m.amplitude_channel})"]
+            for m in fit.modes]
+    print(format_table(["mode", "f_n [Hz]", "95% CI", "zeta", "95% CI", "amplitude range"], rows))
+    print(f"fit window {fit.t_start:.4g}-{fit.t_end:.4g} s, residual/noise {fit.residual_to_noise:.3g}, "
+          f"{fit.cycles_above_10_sigma:g} cycles above 10 sigma; {fit.method}")
+    for k, b in fit.zeta_vs_amplitude.items():
+        if b.valid.any():
+            pts = ", ".join(f"{z:.3f}@{a:.3g}" for a, z in zip(b.amplitude[b.valid], b.zeta[b.valid], strict=True))
+            print(f"zeta(A) {k} [{b.channel}]: {pts}")
+    for w in warn:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _anchors(t: np.ndarray, y: np.ndarray, fit: Any, names: list[str]) -> dict[str, Any]:
+    """Log decrement and Hilbert on the first mode's modally filtered channel (anchors)."""
+    from hisrig.identification.free_decay import hilbert_damping, log_decrement
+
+    out: dict[str, Any] = {}
+    win = (t >= fit.t_start) & (t <= fit.t_end)
+    c = int(np.argmax(fit.noise_std ** -1 * np.ptp(y[:, win], axis=1)))
+    yc = y[c, win] - fit.offsets[c]
+    for key, fn in (("log_decrement", lambda: log_decrement(t[win], yc, noise_std=float(fit.noise_std[c]), offset=0.0)),
+                    ("hilbert", lambda: hilbert_damping(t[win], yc, noise_std=float(fit.noise_std[c]), offset=0.0))):
+        try:
+            est = fn()
+            out[key] = {"channel": names[c], "f_n_hz": est.f_n_hz, "zeta": est.zeta,
+                        "amplitude_range": list(est.amplitude_range)}
+        except (HisrigError, ValueError) as err:
+            out[key] = {"channel": names[c], "error": str(err)}
+    return out
+
+
+def _transmissibility(args: argparse.Namespace) -> int:
+    from hisrig.cli._sources import load_source, transmissibility
+
+    outputs = [s.strip() for o in args.output for s in o.split(",") if s.strip()]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        src = load_source(args.source, [args.input, *outputs])
+        est = transmissibility(src, args.input, outputs, method=args.method, estimator=args.estimator,
+                               nperseg=args.nperseg, overlap=args.overlap, window=args.window,
+                               coherence_min=args.coherence_min, f_max_hz=args.f_max,
+                               settle_s=args.settle)
+    warn = _collect(caught, est.warnings)
+    doc: dict[str, Any] = {
+        "f_hz": est.f_hz.tolist(),
+        "outputs": {},
+        "input": est.input,
+        "estimator": est.estimator,
+        "excitation": est.excitation,
+        "window": est.window,
+        "nperseg": est.nperseg,
+        "overlap": est.overlap,
+        "n_seg": est.n_seg,
+        "n_eff": est.n_eff,
+        "fs_hz": est.fs_hz,
+        "df_hz": (est.fs_hz / est.nperseg) if est.nperseg else None,
+        "coherence_threshold": est.coherence_threshold,
+        "source": src.path,
+        "notes": src.notes,
+        "warnings": warn,
+    }
+    for i, o in enumerate(est.outputs):
+        entry: dict[str, Any] = {
+            "re": est.h[i].real.tolist(), "im": est.h[i].imag.tolist(),
+            "coherence": est.coherence[i].tolist(), "mag_err": est.mag_err[i].tolist(),
+            "rel_err": est.rel_err[i].tolist(), "circle_radius95": est.circle_radius95[i].tolist(),
+            "valid": est.valid[i].tolist(),
+        }
+        if est.harmonic_distortion is not None:
+            entry["harmonic_distortion"] = est.harmonic_distortion[i].tolist()
+        doc["outputs"][o] = entry
+    if est.input_amplitude is not None:
+        doc["input_amplitude"] = est.input_amplitude.tolist()
+    if args.plot:
+        from hisrig.plotting import plot_transmissibility
+
+        plot_transmissibility(est, args.plot)
+    if args.json:
+        print_json(doc)
+        return 0
+    print(f"{est.estimator} ({est.excitation}) of {', '.join(est.outputs)} per {est.input}: "
+          f"{est.f_hz.size} lines, nperseg {est.nperseg}, n_seg {est.n_seg}, n_eff {est.n_eff:.1f}, "
+          f"coherence threshold {est.coherence_threshold:g}")
+    for i, o in enumerate(est.outputs):
+        v = est.valid[i]
+        if not v.any():
+            print(f"{o}: no valid line")
+            continue
+        k = int(np.argmax(np.where(v, np.abs(est.h[i]), -np.inf)))
+        print(f"{o}: peak |T| {abs(est.h[i, k]):.4g} ± {est.mag_err[i, k]:.2g} at {est.f_hz[k]:.3f} Hz; "
+              f"{int(v.sum())}/{v.size} valid lines")
+    for w in warn:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0

@@ -1,0 +1,172 @@
+"""Plots of identification results (needs the ``[plot]`` extra: matplotlib, imported lazily, Agg).
+
+Each function consumes result objects of :mod:`hisrig.identification` and writes one PNG.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from hisrig._typing import PathLike
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hisrig.identification.free_decay import FreeDecayFit
+    from hisrig.identification.frf import FrfEstimate
+    from hisrig.identification.valves import ValveFit
+
+
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError("plotting needs matplotlib: pip install 'hisrig[plot]'") from err
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_free_decay(fit: FreeDecayFit, t: ArrayLike, y: ArrayLike, path: PathLike, *,
+                    title: str | None = None) -> None:
+    """Reconstruction over the data, and the zeta(A) backbones with the NLS zeta per mode.
+
+    Parameters
+    ----------
+    fit : FreeDecayFit
+        The result of :func:`~hisrig.identification.free_decay.fit_free_decay`.
+    t : array_like
+        Times of the record [s], shape (n,).
+    y : array_like
+        The fitted channels, shape (n,) or (n_ch, n).
+    path : path
+        Output PNG.
+    title : str, optional
+        Figure title.
+    """
+    plt = _pyplot()
+    tt = np.asarray(t, dtype=float)
+    yy = np.atleast_2d(np.asarray(y, dtype=float))
+    fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(9, 10))
+    win = (tt >= fit.t_start) & (tt <= fit.t_end)
+    model = fit.reconstruct(tt[win])
+    for c, name in enumerate(fit.channel_names):
+        (line,) = ax0.plot(tt, yy[c], lw=0.7, alpha=0.6, label=f"{name} (data)")
+        ax0.plot(tt[win], model[c], lw=1.4, color=line.get_color(), ls="--", label=f"{name} (fit)")
+        ax1.plot(tt[win], yy[c, win] - model[c], lw=0.6, color=line.get_color(), label=name)
+    ax0.axvline(fit.t_start, color="k", lw=0.6, ls=":")
+    ax0.set_ylabel("response")
+    ax0.legend(fontsize=7, ncol=2)
+    ax0.set_title(title or "free decay: " + ", ".join(
+        f"{m.name} {m.f_n_hz:.3f} Hz, zeta {m.zeta:.3f}±{1.96 * m.zeta_std:.3f}" for m in fit.modes),
+        fontsize=9)
+    ax1.set_ylabel(f"residual (rms/noise {fit.residual_to_noise:.2f})")
+    ax1.set_xlabel("t [s]")
+    for mode in fit.modes:
+        bb = fit.zeta_vs_amplitude.get(mode.name)
+        if bb is None or bb.amplitude.size == 0:
+            continue
+        (pts,) = ax2.plot(bb.amplitude[bb.valid], bb.zeta[bb.valid], "o", label=f"{bb.channel} half-cycle")
+        ax2.plot(bb.amplitude[~bb.valid], bb.zeta[~bb.valid], "x", color=pts.get_color(), alpha=0.4)
+        lo, hi = mode.amplitude_range
+        ax2.hlines(mode.zeta, lo, hi, color=pts.get_color(), lw=2, label=f"{mode.name} NLS")
+    ax2.set_xscale("log")
+    ax2.set_xlabel("amplitude")
+    ax2.set_ylabel("zeta")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_transmissibility(est: FrfEstimate, path: PathLike, *, title: str | None = None) -> None:
+    """|T| with +-2 sigma bands, phase and coherence of every output.
+
+    Parameters
+    ----------
+    est : FrfEstimate
+        The estimate.
+    path : path
+        Output PNG.
+    title : str, optional
+        Figure title.
+    """
+    plt = _pyplot()
+    fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    for i, name in enumerate(est.outputs):
+        mag = np.abs(est.h[i])
+        (line,) = ax0.loglog(est.f_hz, mag, lw=1.0, label=name)
+        err = np.nan_to_num(est.mag_err[i])
+        ax0.fill_between(est.f_hz, np.maximum(mag - 2 * err, mag * 1e-3), mag + 2 * err,
+                         color=line.get_color(), alpha=0.2)
+        bad = ~est.valid[i]
+        ax0.plot(est.f_hz[bad], mag[bad], "x", ms=3, color=line.get_color(), alpha=0.5)
+        ax1.semilogx(est.f_hz, np.degrees(np.unwrap(np.angle(est.h[i]))), lw=1.0)
+        ax2.semilogx(est.f_hz, est.coherence[i], lw=1.0)
+    ax2.axhline(est.coherence_threshold, color="k", ls=":", lw=0.8)
+    ax0.set_ylabel(f"|T| per {est.input}")
+    ax0.legend(fontsize=8)
+    ax1.set_ylabel("phase [deg]")
+    ax2.set_ylabel("coherence")
+    ax2.set_xlabel("f [Hz]")
+    ax0.set_title(title or f"{est.estimator}, {est.excitation}, nperseg {est.nperseg}, "
+                  f"n_eff {est.n_eff:.1f} (bands: ±2σ; x: below coherence {est.coherence_threshold:g})",
+                  fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_valve_fit(fit: ValveFit, path: PathLike, *, signals: Sequence[str] | None = None) -> None:
+    """Measured vs fitted |T| and phase with ±2σ bands: one column per test, two rows per signal.
+
+    Parameters
+    ----------
+    fit : ValveFit
+        The result of :func:`~hisrig.identification.valves.fit_valve_coefficients`.
+    path : path
+        Output PNG.
+    signals : sequence of str, optional
+        Signals to draw (default all).
+    """
+    plt = _pyplot()
+    sigs = list(signals) if signals is not None else sorted({s for m in fit.measured for s in m})
+    n_t = len(fit.tests)
+    fig, axes = plt.subplots(2 * len(sigs), n_t, figsize=(4.2 * n_t, 3.2 * len(sigs) + 0.6),
+                             squeeze=False, sharex=True)
+    for j, label in enumerate(fit.tests):
+        for i, s in enumerate(sigs):
+            am, ap = axes[2 * i, j], axes[2 * i + 1, j]
+            if s not in fit.measured[j]:
+                am.set_visible(False)
+                ap.set_visible(False)
+                continue
+            meas, mod, sg = fit.measured[j][s], fit.modelled[j][s], fit.sigma[j][s]
+            ff = fit.f_signal[j][s]
+            mag = np.abs(meas)
+            am.fill_between(ff, np.maximum(mag - 2 * sg, 1e-3 * mag), mag + 2 * sg, alpha=0.25,
+                            color="C0", lw=0)
+            am.loglog(ff, mag, ".", ms=2, color="C0", label="measured")
+            am.loglog(ff, np.abs(mod), "-", color="C3", lw=1.2, label="fitted model")
+            dph = 2 * np.degrees(sg / np.maximum(mag, 1e-300))   # phase std ~ eps [rad]
+            ph = np.degrees(np.angle(meas))
+            ap.fill_between(ff, ph - dph, ph + dph, alpha=0.25, color="C0", lw=0)
+            ap.semilogx(ff, ph, ".", ms=2, color="C0")
+            ap.semilogx(ff, np.degrees(np.angle(mod)), "-", color="C3", lw=1.2)
+            fp = fit.fit_percent_by_test.get(label, {}).get(s, math.nan)
+            am.set_title(f"{label}: {s} (fit {fp:.1f} %)", fontsize=8)
+            if j == 0:
+                am.set_ylabel("|T|")
+                ap.set_ylabel("phase [deg]")
+            if i == len(sigs) - 1:
+                ap.set_xlabel("f [Hz]")
+    axes[0, 0].legend(fontsize=7)
+    vals = ", ".join(f"{p.name.split('.')[-1]} = {p.value:.3g} ± {p.std:.2g}" for p in fit.parameters)
+    fig.suptitle(f"{vals}; reduced χ² {fit.reduced_chi2:.3g}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
