@@ -279,3 +279,25 @@ def test_wall_clock_session_on_paced_sim_stamps_tx_in_bus_time(
         assert min(rx_t) - 0.05 <= t <= max(rx_t) + 0.05
     cmds = _tx_commands(w)
     assert not cmds[-1].enable
+
+
+def test_ctrl_c_while_pumping_virtual_time_goes_safe(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    """KeyboardInterrupt arrives in the reading (main) thread mid-program: safe state, file done."""
+    bus = make_toy_bus()
+    program = sine_program(0.003, 2.0, 4.0, ramp_s=0.2, settle_s=0.1)
+
+    def interrupt(_t: float) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt), _session(bus, tmp_path) as session, session.commander() as cmd:
+        cmd.play(program.setpoints, dt=program.dt, cues=[(1.2, interrupt)])
+        cmd.wait()  # pumps the bus in this thread; the interrupt surfaces here
+    w = WriterDouble.instances[-1]
+    assert w.stopped
+    cmds = _tx_commands(w)
+    on = np.array([c.setpoint for c in cmds if c.enable])
+    assert np.max(np.abs(on)) > 0.002  # it was moving
+    assert not cmds[-1].enable and abs(cmds[-1].setpoint) < 2e-6
+    last_on = max(i for i, c in enumerate(cmds) if c.enable)
+    assert abs(cmds[last_on].setpoint) < 2e-6
+    assert bus.servo.state.name in ("HOLDING", "DISABLED")
