@@ -394,6 +394,7 @@ class _Frame:
         fd: bool = False,
         brs: bool = False,
         remote: bool = False,
+        key: int | None = None,
     ) -> None:
         self.frame_id = frame_id
         self.data = data
@@ -403,7 +404,7 @@ class _Frame:
         self.remote = remote
         self.node = node
         self.queued_ns = queued_ns
-        self.key = _priority(frame_id, ext, remote)
+        self.key = _priority(frame_id, ext, remote) if key is None else key
 
 
 class _Node:
@@ -442,6 +443,7 @@ class _Node:
 class _Periodic:
     codec: _MessageCodec
     every: int  # ticks
+    key: int  # arbitration priority
 
 
 # ----------------------------------------------------------------------------- the bus
@@ -572,12 +574,16 @@ class SimulatedRigBus(can.BusABC):
         self._tick_ns = round(_NS / sensor_rate_hz)
         if self._tick_ns < 1000:
             raise ValueError(f"{sensor_rate_hz=}: at most 1 MHz")
+        codecs = [_MessageCodec(m) for m in sorted(sensor_msgs, key=lambda m: m.frame_id)]
         self._periodic = tuple(
             _Periodic(
-                _MessageCodec(m),
-                1 if (_cycle_ns(m) or fastest) <= fastest else max(1, round((_cycle_ns(m) or 0) / self._tick_ns)),
+                c,
+                1
+                if (_cycle_ns(c.message) or fastest) <= fastest
+                else max(1, round((_cycle_ns(c.message) or 0) / self._tick_ns)),
+                _priority(c.frame_id, c.is_extended),
             )
-            for m in sorted(sensor_msgs, key=lambda m: m.frame_id)
+            for c in codecs
         )
         self._cmd_id = self._cmd_codec.frame_id
         self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
@@ -588,6 +594,8 @@ class SimulatedRigBus(can.BusABC):
         self._servo_node = _Node("servo", tx_queue_size)
         self._host = _Node("host", tx_queue_size)
         self._nodes = (self._daq, self._servo_node, self._host)
+        self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
+        self._classic_bits = classic_frame_bits
         self._rx: deque[can.Message] = deque()
         self._rx_capacity = rx_queue_size
         self._events: list[tuple[int, int, int, int]] = []
@@ -760,32 +768,37 @@ class SimulatedRigBus(can.BusABC):
         applied when a frame enters the receive queue, so nothing is left to filter here).  A paced
         bus uses :meth:`can.BusABC.recv` unchanged.
         """
-        if self._speed is None:
-            if self._open:
-                with self._lock:
-                    if self._rx:
-                        return self._rx.popleft()
-            return self._recv_internal(timeout)[0]
-        return super().recv(timeout)
+        if self._speed is not None:
+            return super().recv(timeout)
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        with self._lock:
+            rx = self._rx
+            if rx:
+                return rx.popleft()
+            return self._recv_virtual(timeout)
+
+    def _recv_virtual(self, timeout: float | None) -> can.Message | None:
+        rx = self._rx
+        span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
+        limit = self._now + span
+        self._run(limit, stop_on_rx=True)
+        if rx:
+            return rx.popleft()
+        self._now = max(self._now, limit)
+        if timeout is None:
+            raise DriverTimeoutError(
+                f"no frame reached hisrig in {span / _NS:.0f} s of simulated time (faults: {self._faults})"
+            )
+        return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()
         if self._speed is None:
             with self._lock:
-                rx = self._rx
-                if rx:
-                    return rx.popleft(), True
-                span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
-                limit = self._now + span
-                self._run(limit, stop_on_rx=True)
-                if rx:
-                    return rx.popleft(), True
-                self._now = max(self._now, limit)
-                if timeout is None:
-                    raise DriverTimeoutError(
-                        f"no frame reached hisrig in {span / _NS:.0f} s of simulated time (faults: {self._faults})"
-                    )
-                return None, True
+                if self._rx:
+                    return self._rx.popleft(), True
+                return self._recv_virtual(timeout), True
         deadline = None if timeout is None else time.perf_counter() + timeout
         while True:
             with self._lock:
@@ -879,20 +892,22 @@ class SimulatedRigBus(can.BusABC):
         """Process the events up to ``limit`` [ns] in time order, or until a frame reaches us."""
         events = self._events
         rx = self._rx
-        nodes = self._nodes
+        q0, q1, q2 = self._queues
+        heappop = heapq.heappop
         while True:
             cur = self._cur
             if cur is not None:
                 tw = self._cur_end
-            elif nodes[0].queue or nodes[1].queue or nodes[2].queue:
-                tw = max(self._now, self._wire_free)
+            elif q0 or q1 or q2:
+                tw = self._wire_free
+                tw = max(tw, self._now)
             else:
                 tw = _INF
             tp = events[0][0] if events else _INF
             if tp <= tw:
                 if tp > limit:
                     return
-                t, kind, _seq, arg = heapq.heappop(events)
+                t, kind, _seq, arg = heappop(events)
                 self._now = t
                 if kind == _EV_DAQ:
                     self._daq_tick(t)
@@ -915,14 +930,13 @@ class SimulatedRigBus(can.BusABC):
                     self._arbitrate(tw)
 
     def _arbitrate(self, t: int) -> None:
-        best: tuple[int, int, _Frame] | None = None
-        for node in self._nodes:
-            q = node.queue
-            if q and (best is None or q[0][0] < best[0]):
-                best = q[0]
-        assert best is not None
-        frame = best[2]
-        heapq.heappop(frame.node.queue)
+        q0, q1, q2 = self._queues
+        q = q0
+        if not q or (q1 and q1[0][0] < q[0][0]):
+            q = q1
+        if not q or (q2 and q2[0][0] < q[0][0]):
+            q = q2
+        frame = heapq.heappop(q)[2]
         error = self._p_error > 0.0 and self._rng.random() < self._p_error
         if frame.fd or frame.remote:
             bits = frame_bits(
@@ -937,7 +951,7 @@ class SimulatedRigBus(can.BusABC):
             )
             duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
         else:
-            n = classic_frame_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
+            n = self._classic_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
             duration = n * self._ns_per_bit if self._ns_per_bit else bits_to_ns(n, self._bitrate)
         if error:
             duration += self._error_ns
@@ -1050,7 +1064,7 @@ class SimulatedRigBus(can.BusABC):
             if values is None:
                 values = self._readings_at(t)
             alive = self._alive[fid] = (self._alive.get(fid, -1) + 1) & 0xFF
-            frame = _Frame(fid, codec.encode(values, alive), codec.is_extended, daq, t)
+            frame = _Frame(fid, codec.encode(values, alive), codec.is_extended, daq, t, False, False, False, p.key)
             q = daq.queue
             if len(q) < daq.capacity:
                 daq.seq += 1
@@ -1172,8 +1186,7 @@ def _message(
     return m
 
 
-def _seconds(t_ns: int) -> float:
-    return float(ns_to_s(t_ns))
+_seconds = cast(Callable[[int], float], ns_to_s)  # int ns -> float s (hisrig.units)
 
 
 def _match(filters: Sequence[Any], can_id: int, extended: bool) -> bool:
