@@ -90,7 +90,7 @@ def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=200_000)
+    ap.add_argument("--frames", type=int, default=150_000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     rig = load_rig()
@@ -115,6 +115,13 @@ def main() -> None:
             t_mc.append(time_writer(mcap_writer, msgs)[0])
         fps_blf, fps_mc = n / statistics.median(t_blf), n / statistics.median(t_mc)
         size_blf, size_mc = blf.stat().st_size / n, mc.stat().st_size / n
+        raw = tmp / "raw.mcap"
+
+        def raw_writer() -> McapCanWriter:
+            return McapCanWriter(raw, rig=rig, queue_size=n + 1, decode_signals=False)
+
+        time_writer(raw_writer, msgs)
+        size_raw = raw.stat().st_size / n
         with open_recording(mc) as rec:
             assert len(rec.frames) == n and rec.losses["dropped"] == 0
 
@@ -151,26 +158,49 @@ def main() -> None:
     def q(lat: np.ndarray, p: float) -> float:
         return float(np.percentile(lat, p)) / 1e6
 
-    print(f"\nframes: {n} (8-byte-class rig sensor frames, 1 kHz x 5 ids), repeat {args.repeat}\n")
-    print(f"{'benchmark':44s} {'hisrig':>14s} {'anchor':>14s} {'ratio':>9s}  target")
-    print(
-        f"{'write frames/s (MCAP vs BLFWriter)':44s} {fps_mc:14,.0f} {fps_blf:14,.0f} {fps_mc / fps_blf:8.2f}x  >= 2x"
+    def row(name: str, ours: str, anchor: str, ratio: str = "", target: str = "") -> None:
+        print(f"{name:46s} {ours:>12s} {anchor:>12s} {ratio:>9s}  {target}")
+
+    print(f"\nframes: {n} (rig sensor frames, 1 kHz x 5 ids, 7-byte payloads), repeat {args.repeat}")
+    print("anchors: python-can BLFWriter/BLFReader, cantools decode_message, same run\n")
+    row("benchmark", "hisrig", "anchor", "ratio", "target")
+    row(
+        "write frames/s (McapCanWriter vs BLFWriter)",
+        f"{fps_mc:,.0f}",
+        f"{fps_blf:,.0f}",
+        f"{fps_mc / fps_blf:.2f}x",
+        ">= 2x",
     )
-    print(f"{'bytes/frame (MCAP vs BLF)':44s} {size_mc:14.2f} {size_blf:14.2f} {size_mc / size_blf:8.2f}x  <= 1x")
-    print(
-        f"{'recording -> DataFrame [s] (vs cantools)':44s} {dec_ours:14.4f} {dec_anchor:14.4f} "
-        f"{dec_anchor / dec_ours:8.1f}x  >= 20x"
+    row("bytes/frame (MCAP vs BLF)", f"{size_mc:.2f}", f"{size_blf:.2f}", f"{size_mc / size_blf:.2f}x", "<= 1x")
+    row(
+        "  frames only (no /signals preview topics)",
+        f"{size_raw:.2f}",
+        f"{size_blf:.2f}",
+        f"{size_raw / size_blf:.2f}x",
     )
-    print(
-        f"{'receive call max [ms] (vs BLFWriter)':44s} {lat_mc.max() / 1e6:14.3f} "
-        f"{lat_blf.max() / 1e6:14.3f} {lat_blf.max() / max(lat_mc.max(), 1):8.1f}x  < 1 ms"
+    row(
+        "recording -> DataFrame [s] (vs cantools)",
+        f"{dec_ours:.4f}",
+        f"{dec_anchor:.4f}",
+        f"{dec_anchor / dec_ours:.1f}x",
+        ">= 20x",
     )
-    print(
-        f"{'receive call p99.99 [ms] (vs BLFWriter)':44s} {q(lat_mc, 99.99):14.4f} "
-        f"{q(lat_blf, 99.99):14.4f} {q(lat_blf, 99.99) / max(q(lat_mc, 99.99), 1e-9):8.1f}x  < 1 ms"
+    row(
+        "receive call max [ms] (vs BLFWriter)",
+        f"{lat_mc.max() / 1e6:.3f}",
+        f"{lat_blf.max() / 1e6:.3f}",
+        f"{lat_blf.max() / max(lat_mc.max(), 1):.1f}x",
+        "< 1 ms",
     )
-    print(f"{'receive calls > 1 ms':44s} {int(np.sum(lat_mc > 1e6)):14d} {int(np.sum(lat_blf > 1e6)):14d}")
-    print(f"{'receive call p50 [us]':44s} {q(lat_mc, 50) * 1e3:14.3f} {q(lat_blf, 50) * 1e3:14.3f}")
+    row(
+        "receive call p99.99 [ms] (vs BLFWriter)",
+        f"{q(lat_mc, 99.99):.4f}",
+        f"{q(lat_blf, 99.99):.4f}",
+        f"{q(lat_blf, 99.99) / max(q(lat_mc, 99.99), 1e-9):.1f}x",
+        "< 1 ms",
+    )
+    row("receive calls > 1 ms", f"{int(np.sum(lat_mc > 1e6))}", f"{int(np.sum(lat_blf > 1e6))}")
+    row("receive call p50 [us]", f"{q(lat_mc, 50) * 1e3:.3f}", f"{q(lat_blf, 50) * 1e3:.3f}")
     bus_limit = 7407.0
     print(
         f"\nMCAP write throughput / 1 Mbit/s worst-case bus limit ({bus_limit:.0f} frames/s): {fps_mc / bus_limit:.0f}x"

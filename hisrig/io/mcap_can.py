@@ -27,6 +27,7 @@ the chunk at least every ``flush_period_s`` so a killed recorder loses at most t
 from __future__ import annotations
 
 import collections
+import functools
 import json
 import logging
 import math
@@ -47,7 +48,7 @@ import numpy as np
 from can.io.generic import MessageReader, MessageWriter
 
 from hisrig.errors import HisrigWarning, RecordingError
-from hisrig.io.dbc import ALIVE_COUNTER, DbcLayout, MessageLayout, decode_message, extract_raw
+from hisrig.io.dbc import ALIVE_COUNTER, MessageLayout, dbc_layout, decode_message, extract_raw
 from hisrig.io.frames import (
     DIRECTION_RX,
     DIRECTION_TX,
@@ -277,8 +278,7 @@ def _signal_schema(msg: MessageLayout) -> dict[str, Any]:
             "type": "object",
             "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
         },
-        "time_s": {"type": "number", "description": "frame timestamp [s]"},
-        "channel": {"type": "integer"},
+        "channel": {"type": "integer", "description": "bus channel index (several buses only)"},
     }
     for s in msg.signals:
         props[s.name] = {"type": ["number", "null"], "description": f"[{s.unit or '-'}]"}
@@ -319,7 +319,8 @@ class McapCanWriter(MessageWriter):
     max_duration_s : float, optional
         Rotate to a new file when its frames span this long [s].
     signals_rate_hz : float or None
-        Rate of the decoded ``/signals/*`` messages per DBC message [Hz]; None writes every frame.
+        Rate of the decoded ``/signals/*`` preview messages per DBC message [Hz] (default 10:
+        a Foxglove preview; the raw frames hold every sample); None writes every frame.
     bitrate : int, optional
         Nominal bit rate [bit/s] stored in the metadata (bus-load statistics); default: the rig's.
     chunk_size : int
@@ -344,7 +345,7 @@ class McapCanWriter(MessageWriter):
         fsync: bool = False,
         max_bytes: int | None = None,
         max_duration_s: float | None = None,
-        signals_rate_hz: float | None = 20.0,
+        signals_rate_hz: float | None = 10.0,
         bitrate: int | None = None,
         chunk_size: int = 4 << 20,
         **kwargs: Any,
@@ -382,7 +383,7 @@ class McapCanWriter(MessageWriter):
             from hisrig.model.params import resolve_dbc_path
 
             self._dbc_path = resolve_dbc_path(rig)
-        self._dbc = DbcLayout(self._dbc_path) if self._dbc_path is not None else None
+        self._dbc = dbc_layout(self._dbc_path) if self._dbc_path is not None else None
         self._user_metadata = {str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()}
         self._flush_period = float(flush_period_s)
         self._qmax = int(queue_size)
@@ -590,9 +591,7 @@ class McapCanWriter(MessageWriter):
                 self._ch_signals[key] = json_channel(SIGNALS_PREFIX + m.name, _signal_schema(m))
         meta = {
             "hisrig_version": __version__,
-            "host": socket.gethostname(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
+            **_host_info(),
             "start_time": self._start_wall.isoformat(),
             "pid": str(os.getpid()),
             "flush_period_s": repr(self._flush_period),
@@ -688,7 +687,7 @@ class McapCanWriter(MessageWriter):
         t_batch = t_flush = time.monotonic()
         while True:
             stopping = self._stopping
-            n = min(len(q), 16 * self._batch - len(pending))
+            n = min(len(q), 4 * self._batch - len(pending))
             if n:
                 pending.extend([q.popleft() for _ in range(n)])
             while qtx:
@@ -712,7 +711,7 @@ class McapCanWriter(MessageWriter):
                 t_flush = now
                 if stopping and not q and not qtx and not cmds:
                     return
-            elif sum(map(len, self._acct)) >= 16384:
+            elif sum(map(len, self._acct)) >= 8192:
                 self._run_accounting()
             if not q:
                 time.sleep(0.002)
@@ -799,23 +798,37 @@ class McapCanWriter(MessageWriter):
     def _account(self, frames: FrameArray) -> None:
         flags = frames["flags"]
         err = (flags & FLAG_ERROR) != 0
-        self._error_frames += int(np.count_nonzero(err))
+        n_err = int(np.count_nonzero(err))
+        self._error_frames += n_err
         if self._dbc is None:
             return
-        data_frames = frames[~err & ((flags & FLAG_REMOTE) == 0)]
-        ids = data_frames["arbitration_id"]
-        ext = (data_frames["flags"] & FLAG_EXTENDED) != 0
-        keys = ids.astype(np.int64) | (ext.astype(np.int64) << 32)
-        uniq = np.unique(keys)
-        for k in uniq.tolist():
+        good = ~err & ((flags & FLAG_REMOTE) == 0)
+        idx = np.flatnonzero(good) if n_err or not good.all() else None
+        # work on small contiguous columns, grouped by (id, extended) with one argsort
+        ids = frames["arbitration_id"].astype(np.int64)
+        keys = ids | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
+        if idx is not None:
+            keys = keys[idx]
+        o = np.argsort(keys, kind="stable")
+        keys_sorted = keys[o]
+        order = idx[o] if idx is not None else o
+        bounds = np.flatnonzero(np.diff(keys_sorted)) + 1
+        starts = np.concatenate(([0], bounds)).tolist()
+        ends = np.concatenate((bounds, [len(keys_sorted)])).tolist()
+        length = frames["length"]
+        for lo, hi in zip(starts, ends, strict=True):
+            if hi <= lo:
+                continue
+            k = int(keys_sorted[lo])
+            rows = order[lo:hi]
             fid, is_ext = k & 0xFFFFFFFF, bool(k >> 32)
             msg = self._dbc.messages.get((fid, is_ext))
             label = f"0x{fid:X}" if is_ext else f"0x{fid:03X}"
-            sub = data_frames[keys == k]
             if msg is None:
-                self._unknown[label] = self._unknown.get(label, 0) + len(sub)
+                self._unknown[label] = self._unknown.get(label, 0) + (hi - lo)
                 continue
-            bad = int(np.count_nonzero(sub["length"] != msg.length))
+            lens = length[rows]
+            bad = int(np.count_nonzero(lens != msg.length))
             if bad:
                 self._wrong_dlc[label] = self._wrong_dlc.get(label, 0) + bad
             try:
@@ -823,14 +836,16 @@ class McapCanWriter(MessageWriter):
             except KeyError:
                 sig = None
             if sig is not None:
-                cd = sub["channel"].astype(np.int64) * 2 + sub["direction"].astype(np.int64)
-                for code in np.unique(cd).tolist():
+                width = max(8, sig.bytes_needed)
+                data = frames["data"][rows, :width]
+                cd = frames["channel"][rows].astype(np.int64) * 2 + frames["direction"][rows]
+                codes = np.unique(cd).tolist() if len(cd) and cd.min() != cd.max() else [int(cd[0])]
+                for code in codes:
                     ch, d = code // 2, code % 2
-                    sel = sub[cd == code]
-                    sel = sel[sel["length"] >= sig.bytes_needed]
-                    if len(sel) == 0:
+                    sel = (cd == code) & (lens >= sig.bytes_needed)
+                    if not sel.any():
                         continue
-                    c = extract_raw(sel["data"][:, : max(8, sig.bytes_needed)], sig).astype(np.int64)
+                    c = extract_raw(data[sel], sig).astype(np.int64)
                     akey = (fid, d, is_ext, ch)
                     prev = self._alive_last.get(akey)
                     if prev is not None:
@@ -844,12 +859,12 @@ class McapCanWriter(MessageWriter):
                     if rep:
                         self._alive_repeats[label] = self._alive_repeats.get(label, 0) + rep
             if self._decode and (fid, is_ext) in self._ch_signals:
-                self._write_signals(sub, msg)
+                self._write_signals(frames, rows, msg)
 
-    def _write_signals(self, sub: FrameArray, msg: MessageLayout) -> None:
+    def _write_signals(self, frames: FrameArray, rows: Any, msg: MessageLayout) -> None:
         assert self._w is not None
         key = (msg.frame_id, msg.extended)
-        t = sub["timestamp_ns"].astype(np.int64)
+        t = frames["timestamp_ns"][rows]
         if self._sig_period_ns is not None:
             bucket = t // self._sig_period_ns
             _, first = np.unique(bucket, return_index=True)
@@ -858,9 +873,11 @@ class McapCanWriter(MessageWriter):
             if len(first) == 0:
                 return
             self._sig_bucket[key] = int(bucket[first[-1]])
-            sub = sub[first]
-        dec = decode_message(sub, msg)
+            rows = rows[first]
+        sub = frames[rows]
+        dec = decode_message(sub, msg, preselected=True)
         chan = sub["channel"].tolist()
+        multi_channel = len(self._channels.values) > 1
         ch = self._ch_signals[key]
         keys = [json.dumps(nm) for nm in dec.values]
         cols = [v.tolist() for v in dec.values.values()]
@@ -868,16 +885,21 @@ class McapCanWriter(MessageWriter):
         isnan = math.isnan
         for i, tn in enumerate(dec.timestamp_ns.tolist()):
             # hand-built JSON (finite floats print as valid JSON numbers, NaN as null)
-            head = (
-                f'{{"timestamp":{{"sec":{tn // 1_000_000_000},"nsec":{tn % 1_000_000_000}}},'
-                f'"time_s":{tn / 1e9!r},"channel":{chan[i]}'
-            )
+            head = f'{{"timestamp":{{"sec":{tn // 1_000_000_000},"nsec":{tn % 1_000_000_000}}}'
+            if multi_channel:
+                head += f',"channel":{chan[i]}'
             parts = [head]
             for k, col in zip(keys, cols, strict=True):
                 v = col[i]
                 parts.append(f",{k}:null" if isnan(v) or math.isinf(v) else f",{k}:{v!r}")
             parts.append("}")
             add(ch, max(tn, 0), "".join(parts).encode())
+
+
+@functools.cache
+def _host_info() -> dict[str, str]:
+    return {"host": socket.gethostname(), "platform": platform.platform(),
+            "python": platform.python_version()}
 
 
 def _jsonable(obj: Any) -> Any:
