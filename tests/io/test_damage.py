@@ -151,6 +151,19 @@ def test_recover_makes_a_valid_indexed_file(recording, tmp_path):
     assert main(["recover", str(src), "--out", str(tmp_path / "cli.mcap"), "--json"]) == 0
 
 
+def test_info_reports_damage(recording, tmp_path, capsys):
+    import json
+
+    path, _ = recording
+    chunks = _chunk_frames(path)
+    p = tmp_path / "t.mcap"
+    p.write_bytes(path.read_bytes()[: chunks[3][0].offset + 7])
+    assert main(["info", str(p), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == sum(len(f) for _, f in chunks[:3])
+    assert doc["losses"]["file_damage"]["truncated"] and doc["warnings"]
+
+
 def test_not_mcap_and_empty_files_are_clear_errors(tmp_path):
     empty = tmp_path / "e.mcap"
     empty.write_bytes(b"")

@@ -116,6 +116,24 @@ def test_every_reference_log_converts_to_mcap_and_back(tmp_path, shared_logs, sa
         assert n_again == len(expected) - n_remote, f.name  # TRCWriter cannot write remote frames
 
 
+def test_python_can_logreader_uses_the_mcap_entry_point(tmp_path, same):
+    from hisrig.io.mcap_can import McapCanReader
+
+    msgs = _mixed_messages()
+    path = tmp_path / "e.mcap"
+    with can.Logger(str(path)) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    reader = can.LogReader(str(path))
+    assert isinstance(reader, McapCanReader)
+    with reader:
+        back = list(reader)
+    assert [same(a, b) for a, b in zip(msgs, back, strict=True)] == [[]] * len(msgs)
+    with can.LogReader(str(path)) as r, can.Logger(str(tmp_path / "e.asc")) as out:
+        for m in r:  # python-can's own conversion loop works on .mcap
+            out.on_message_received(m)
+
+
 def test_gzipped_log_opens(tmp_path, shared_logs):
     f = shared_logs / "test_CanMessage.asc.gz"
     with gzip.open(f) as g:
