@@ -54,8 +54,8 @@ P_FEXT, P_ARM, P_TON, P_TOFF = 33, 34, 35, 36
 P_TGT_L, P_TGT_R, P_ENABLED = 37, 38, 39
 P_CTH, P_HLOSS, P_TAMB = 40, 41, 42
 P_AA_ON, P_AA_P00, P_AA_P01, P_AA_P10, P_AA_P11, P_AA_G0, P_AA_G1 = 43, 44, 45, 46, 47, 48, 49
-P_PBAR, P_G, P_PVAP, P_VFLOOR = 50, 51, 52, 53
-N_PAR = 54
+P_PBAR, P_G, P_PVAP, P_VFLOOR, P_DT = 50, 51, 52, 53, 54
+N_PAR = 55
 
 # ---- mechanical / misc state indices
 S_Q, S_QD, S_QDD = 0, 4, 8  # 4 each: y_s, theta, y_1, y_2
@@ -148,6 +148,7 @@ def _run(
     gas_vbar: np.ndarray,
     ch_filtered: np.ndarray,
     group_start: np.ndarray,
+    scr: np.ndarray,
 ) -> None:
     """Advance the state arrays by ``n_steps`` steps of ``dt`` (see the module docstring)."""
     nn = node_c0.shape[0]
@@ -155,15 +156,24 @@ def _run(
     nv = valve_a.shape[0]
     nt = fr_alpha.shape[0]
     n_groups = group_start.shape[0] - 1
-    cmp_ = np.zeros(nn)
-    pstar = np.zeros(nn)
-    inflow = np.zeros(nn)
-    jac = np.zeros((nv, nv))
-    bmat = np.zeros((nv, nv))
-    res = np.zeros(nv)
-    dq = np.zeros(nv)
-    qtry = np.zeros(nv)
-    ch = np.zeros(N_CH)
+    o = 0
+    cmp_ = scr[o : o + nn]
+    o += nn
+    pstar = scr[o : o + nn]
+    o += nn
+    inflow = scr[o : o + nn]
+    o += nn
+    jac = scr[o : o + nv * nv].reshape((nv, nv))
+    o += nv * nv
+    bmat = scr[o : o + nv * nv].reshape((nv, nv))
+    o += nv * nv
+    res = scr[o : o + nv]
+    o += nv
+    dq = scr[o : o + nv]
+    o += nv
+    qtry = scr[o : o + nv]
+    o += nv
+    ch = scr[o : o + N_CH]
     b1 = par[P_B1]
     b2 = par[P_B2]
     rigid = par[P_RIGID] > 0.5
@@ -443,24 +453,22 @@ L_NN, L_NG, L_NL, L_NT, L_NV, L_NGR = 0, 1, 2, 3, 4, 5
 
 
 @njit(cache=True)
-def run(
-    n_steps: int,
-    dt: float,
-    step0: int,
-    par: np.ndarray,
-    st: np.ndarray,
-    netf: np.ndarray,
-    neti: np.ndarray,
-    lay: np.ndarray,
-) -> None:
-    """Advance the packed state ``st`` by ``n_steps`` steps (layout: :func:`pack_layout`)."""
+def run(n_steps: int, step0: int, st: np.ndarray, netf: np.ndarray, neti: np.ndarray, lay: np.ndarray) -> None:
+    """Advance the packed state ``st`` by ``n_steps`` steps.
+
+    ``st`` holds ``[par (N_PAR) | sm | p | vg | ql | w | qv | filt | out | scratch]``; ``netf`` and
+    ``neti`` the network constants (see :class:`hisrig.sim.RigSimulator`); ``lay`` the sizes
+    ``[nn, ng, nl, nt, nv, n_groups]``.
+    """
     nn = lay[L_NN]
     ng = lay[L_NG]
     nl = lay[L_NL]
     nt = lay[L_NT]
     nv = lay[L_NV]
     ngr = lay[L_NGR]
-    o = 0
+    par = st[0:N_PAR]
+    dt = par[P_DT]
+    o = N_PAR
     sm = st[o : o + N_STATE]
     o += N_STATE
     p = st[o : o + nn]
@@ -476,6 +484,8 @@ def run(
     filt = st[o : o + 2 * N_CH].reshape((N_CH, 2))
     o += 2 * N_CH
     out = st[o : o + N_CH]
+    o += N_CH
+    scr = st[o:]
     o = 0
     node_c0 = netf[o : o + nn]
     o += nn
@@ -555,4 +565,5 @@ def run(
         gas_vbar,
         ch_filtered,
         group_start,
+        scr,
     )

@@ -170,6 +170,7 @@ class RigSimulator:
         par[K.P_G] = GRAVITY
         par[K.P_PVAP] = VAPOUR_PRESSURE_GAUGE
         par[K.P_VFLOOR] = 1.0e-7
+        par[K.P_DT] = self._dt
         self._par = par
         dt = self._dt
         self._fr_alpha = 1.0 / (1.0 + dt * net.fr_b)
@@ -181,10 +182,13 @@ class RigSimulator:
         net = self.network
         nn, ng, nl = net.node_c0.size, net.gas_vbar.size, net.link_a.size
         nt, nv = net.fr_b.size, net.valve_a.size
-        sizes = [K.N_STATE, nn, ng, nl, nl * nt, nv, 2 * K.N_CH, K.N_CH]
+        scratch = 3 * nn + 2 * nv * nv + 3 * nv + K.N_CH
+        sizes = [K.N_PAR, K.N_STATE, nn, ng, nl, nl * nt, nv, 2 * K.N_CH, K.N_CH, scratch]
         self._st = np.zeros(sum(sizes))
         views = np.split(self._st, np.cumsum(sizes)[:-1])
-        self._sm, self._p, self._vg, self._ql, w, self._qv, filt, self._out = views
+        par, self._sm, self._p, self._vg, self._ql, w, self._qv, filt, self._out, _ = views
+        par[:] = self._par
+        self._par = par
         self._w = w.reshape(nl, nt)
         self._filt = filt.reshape(K.N_CH, 2)
         self._sm[K.S_TEMP] = self.config.oil_temperature
@@ -225,6 +229,10 @@ class RigSimulator:
             self._out[9 + k] = self._par[K.P_PBAR] if net.port_node[k] >= 0 else 0.0
         self._out[13] = self.config.oil_temperature
         self._filt[:, 0] = self._out
+        self._raw = self._filt[:, 0] if self._par[K.P_AA_ON] > 0.5 else self._out
+        self._setpoint_reading = float(self._offset[14])
+        self._noise = np.zeros((0, K.N_CH))
+        self._noise_pos = _NOISE_BLOCK
 
     # ------------------------------------------------------------------ interface
     @property
@@ -253,7 +261,7 @@ class RigSimulator:
             return
         sm = self._sm
         sm[K.S_FSAT : K.S_FEND + 1] = 0.0
-        K.run(n, self._dt, self._step, self._par, self._st, self._netf, self._neti, self._lay)
+        K.run(n, self._step, self._st, self._netf, self._neti, self._lay)
         t0 = self.t
         self._step = target
         active: set[str] = set()
@@ -301,6 +309,7 @@ class RigSimulator:
                 value = math.copysign(stroke, value)
                 self._stroke_fault = "stroke_limit"
             self._par[idx] = value
+        self._setpoint_reading = float(self._par[K.P_TGT_L] + self._offset[14])
 
     def set_actuator_enabled(self, enabled: bool) -> None:
         """Enable the position loop; disabled closes the servo valve (pads held hydraulically)."""
@@ -342,15 +351,11 @@ class RigSimulator:
         self._set_held_equilibrium(offset_bounce_m, offset_roll_rad)
 
     # ------------------------------------------------------------------ sensors
-    def _noise_row(self) -> np.ndarray:
-        """Next row of scaled noise plus offsets (drawn in blocks: deterministic per seed)."""
-        if self._noise_pos >= self._noise.shape[0]:
-            block = self._rng.standard_normal((_NOISE_BLOCK, K.N_CH))
-            self._noise = block * self._sigma + self._offset
-            self._noise_pos = 0
-        row = self._noise[self._noise_pos]
-        self._noise_pos += 1
-        return row
+    def _refill_noise(self) -> None:
+        """Draw the next block of scaled noise plus offsets (blocks keep it deterministic per seed)."""
+        block = self._rng.standard_normal((_NOISE_BLOCK, K.N_CH))
+        self._noise = block * self._sigma + self._offset
+        self._noise_pos = 0
 
     def read_sensors(self) -> dict[str, float]:
         """Every canonical sensor signal (contract §2) at :attr:`t`, with the sensor model.
@@ -360,10 +365,16 @@ class RigSimulator:
         (``actuator_force``) reads the total force under the pad: static wheel load, pad weight,
         dynamic tyre force and pad inertia.
         """
-        raw = self._filt[:, 0] if self._par[K.P_AA_ON] > 0.5 else self._out
-        vals = (raw + self._noise_row()).tolist()
-        vals[14] = float(self._par[K.P_TGT_L] + self._offset[14])
-        return dict(zip(SENSOR_SIGNALS, vals, strict=True))
+        return dict(zip(SENSOR_SIGNALS, self.read_sensor_values(), strict=True))
+
+    def read_sensor_values(self) -> list[float]:
+        """The values of :meth:`read_sensors` as a list in :data:`SENSOR_SIGNALS` order (faster)."""
+        if self._noise_pos >= _NOISE_BLOCK:
+            self._refill_noise()
+        vals = (self._raw + self._noise[self._noise_pos]).tolist()
+        self._noise_pos += 1
+        vals[14] = self._setpoint_reading
+        return vals
 
     def truth(self) -> dict[str, float]:
         """Noise-free physical state (same names as :meth:`read_sensors`, unfiltered, plus extras).
