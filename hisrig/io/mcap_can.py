@@ -685,8 +685,10 @@ class McapCanWriter(MessageWriter):
         pending: list[can.Message] = []
         pending_tx: list[can.Message] = []
         t_batch = t_flush = time.monotonic()
+        left = 0
         while True:
             stopping = self._stopping
+            producing = len(q) > left  # frames arrived since the last pass: a live receiver
             n = min(len(q), 4 * self._batch - len(pending))
             if n:
                 pending.extend([q.popleft() for _ in range(n)])
@@ -713,9 +715,10 @@ class McapCanWriter(MessageWriter):
                     return
             elif sum(map(len, self._acct)) >= 8192:
                 self._run_accounting()
+            left = len(q)
             if not q:
                 time.sleep(0.002)
-            else:
+            elif producing:
                 time.sleep(0)  # hand the GIL to the receive thread between batches
 
     def _command(self, kind: str, args: tuple[Any, ...]) -> None:
@@ -898,8 +901,7 @@ class McapCanWriter(MessageWriter):
 
 @functools.cache
 def _host_info() -> dict[str, str]:
-    return {"host": socket.gethostname(), "platform": platform.platform(),
-            "python": platform.python_version()}
+    return {"host": socket.gethostname(), "platform": platform.platform(), "python": platform.python_version()}
 
 
 def _jsonable(obj: Any) -> Any:

@@ -130,3 +130,18 @@ def test_recorded_bus_interface(rec_path):
 
     with pytest.raises(DriverInitializationError, match="does not exist"):
         can.Bus(interface="hisrig_replay", channel="/nonexistent.mcap")
+
+
+def test_recorded_bus_through_a_notifier_into_a_new_recording(rec_path, tmp_path):
+    out = tmp_path / "again.mcap"
+    bus = can.Bus(interface="hisrig_replay", channel=str(rec_path), speed=0)
+    writer = McapCanWriter(out)
+    notifier = can.Notifier(bus, [writer], timeout=0.01)
+    deadline = time.monotonic() + 20
+    while not bus.exhausted and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.05)
+    notifier.stop()
+    bus.shutdown()
+    with open_recording(rec_path) as a, open_recording(out) as b:
+        np.testing.assert_array_equal(a.frames, b.frames)
