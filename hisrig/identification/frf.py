@@ -40,6 +40,7 @@ __all__ = [
     "effective_averages",
     "estimate_frf",
     "estimate_frf_stepped_sine",
+    "estimate_rig_transmissibility",
     "fit_sine_dwell",
     "stack_estimates",
 ]
@@ -242,6 +243,57 @@ def body_modal_signals(
     if lv.shape != rv.shape:
         raise ValueError(f"left and right must have the same shape, got {lv.shape} and {rv.shape}")
     return (b2 * lv + b1 * rv) / (b1 + b2), (lv - rv) / (b1 + b2)
+
+
+def estimate_rig_transmissibility(
+    signals: Mapping[str, ArrayLike],
+    fs: float,
+    *,
+    half_track: tuple[float, float],
+    input_name: str = "road_left",
+    outputs: Sequence[str] | None = None,
+    **options: object,
+) -> FrfEstimate:
+    """Transmissibilities of the rig's body signals per a pad input (Welch).
+
+    Parameters
+    ----------
+    signals : Mapping[str, array_like]
+        Canonical signals sampled together (``road_left``, ``body_disp_left`` ...), each (n,).
+    fs : float
+        Sampling rate [Hz].
+    half_track : tuple of float
+        (b1, b2) [m], for bounce and roll.
+    input_name : str
+        The input signal (``road_left``).
+    outputs : sequence of str, optional
+        Default: each body signal present plus the derived ``bounce``/``roll`` (from
+        ``body_disp_*``) and ``bounce_acc``/``roll_acc`` (from ``body_acc_*``).
+    **options
+        Passed to :func:`estimate_frf` (``estimator``, ``nperseg``, ``window``, ...).
+
+    Returns
+    -------
+    FrfEstimate
+    """
+    sig = {k: np.asarray(v, dtype=float) for k, v in signals.items()}
+    derived: dict[str, FloatArray] = {}
+    for kind, (nb, nr) in (("disp", ("bounce", "roll")), ("acc", ("bounce_acc", "roll_acc"))):
+        left, right = sig.get(f"body_{kind}_left"), sig.get(f"body_{kind}_right")
+        if left is not None and right is not None:
+            derived[nb], derived[nr] = body_modal_signals(left, right, half_track)
+    avail = {**sig, **derived}
+    if outputs is None:
+        outputs = [k for k in ("body_disp_left", "body_disp_right", "bounce", "roll", "body_acc_left",
+                               "body_acc_right", "bounce_acc", "roll_acc") if k in avail]
+    missing = [o for o in [input_name, *outputs] if o not in avail]
+    if missing:
+        raise ValueError(f"signals {missing} are missing (available: {sorted(avail)})")
+    if not outputs:
+        raise ValueError("no body signal among the signals: give outputs")
+    y = np.vstack([avail[o] for o in outputs])
+    return estimate_frf(avail[input_name], y, fs, input_name=input_name, output_names=list(outputs),
+                        **options)  # type: ignore[arg-type]
 
 
 # ============================================================================ Welch estimate
@@ -472,7 +524,7 @@ def _sine_ls(t: FloatArray, v: FloatArray, f: float, n_harm: int) -> tuple[Compl
         sd[k] = math.sqrt(0.5 * (cov[i, i] + cov[i + 1, i + 1]))
     var_v = float(np.var(v))
     fund = 0.5 * abs(ph[0]) ** 2
-    return ph, sd, (fund / var_v if var_v > 0 else 0.0)
+    return ph, sd, (min(1.0, fund / var_v) if var_v > 0 else 0.0)
 
 
 def fit_sine_dwell(

@@ -22,6 +22,7 @@ from hisrig.identification.frf import (
     effective_averages,
     estimate_frf,
     estimate_frf_stepped_sine,
+    estimate_rig_transmissibility,
     fit_sine_dwell,
 )
 
@@ -204,3 +205,24 @@ def test_bad_inputs_and_low_coherence() -> None:
         est = estimate_frf(u, 2 * u + 0.01 * rng.normal(size=4000), FS, nperseg=256)
     assert est.valid.all()
     assert math.isclose(float(np.median(np.abs(est.h))), 2.0, rel_tol=1e-3)
+
+
+def test_rig_transmissibility_bounce_and_roll() -> None:
+    rng = np.random.default_rng(12)
+    n = int(120 * FS)
+    u = random_input(rng, n)
+    zl, zr = simulate(u)
+    est = estimate_rig_transmissibility({"road_left": u, "body_disp_left": zl, "body_disp_right": zr},
+                                        FS, half_track=(A, A), nperseg=4096, f_max_hz=5.0)
+    assert est.outputs == ("body_disp_left", "body_disp_right", "bounce", "roll")
+    f = est.f_hz
+    w = 2 * np.pi * f / FS
+    _, hy = signal.freqz(B_Y, A_Y, worN=w)
+    _, ht = signal.freqz(B_T, A_T, worN=w)
+    direct = estimate_frf(u, np.vstack([(zl + zr) / 2, (zl - zr) / (2 * A)]), FS, nperseg=4096, f_max_hz=5.0)
+    assert np.allclose(est.get("bounce"), direct.h[0]) and np.allclose(est.get("roll"), direct.h[1])
+    sel = (f > 0.8) & (f < 3.0)   # up to the leakage error of short segments (tau/T), the modal FRFs
+    assert np.max(np.abs(est.get("bounce")[sel] / hy[sel] - 1)) < 0.08
+    assert np.max(np.abs(est.get("roll")[sel] / ht[sel] - 1)) < 0.08
+    with pytest.raises(ValueError, match="missing"):
+        estimate_rig_transmissibility({"road_left": u}, FS, half_track=(A, A), outputs=["roll"])
