@@ -174,3 +174,17 @@ def test_writer_failure_surfaces_in_stop(tmp_path, make_messages, monkeypatch):
         w.on_message_received(m)
     with pytest.raises(RecordingError, match="disk full"):
         w.stop()
+
+
+def test_recording_file_names(tmp_path):
+    from datetime import UTC, datetime
+
+    from hisrig.io.naming import recording_filename, unique_path
+
+    when = datetime(2026, 12, 12, 15, 30, tzinfo=UTC)
+    name = recording_filename("free decay", "uts-half-car", when)
+    assert name == "20261212-1530_free-decay_uts-half-car.mcap"
+    (tmp_path / name).write_bytes(b"")
+    assert unique_path(tmp_path, name).name == "20261212-1530_free-decay_uts-half-car-2.mcap"
+    with pytest.raises(ValueError, match="test"):
+        recording_filename("///", "rig", when)
