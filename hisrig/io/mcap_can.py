@@ -153,19 +153,29 @@ class ChannelTable:
         return v if t == "str" else doc.get("name")
 
 
-_FIELDS = operator.attrgetter(
-    "timestamp",
-    "arbitration_id",
-    "is_extended_id",
-    "is_remote_frame",
-    "is_error_frame",
-    "is_fd",
-    "bitrate_switch",
-    "error_state_indicator",
-    "dlc",
-    "channel",
-    "data",
-    "is_rx",
+_GET = {
+    name: operator.attrgetter(name)
+    for name in (
+        "timestamp",
+        "arbitration_id",
+        "is_extended_id",
+        "is_remote_frame",
+        "is_error_frame",
+        "is_fd",
+        "bitrate_switch",
+        "error_state_indicator",
+        "dlc",
+        "channel",
+        "data",
+        "is_rx",
+    )
+}
+_FLAG_ATTRS = (
+    ("is_remote_frame", FLAG_REMOTE),
+    ("is_error_frame", FLAG_ERROR),
+    ("is_fd", FLAG_FD),
+    ("bitrate_switch", FLAG_BRS),
+    ("error_state_indicator", FLAG_ESI),
 )
 
 
@@ -175,43 +185,46 @@ def messages_to_frames(
     direction: int | None = None,
 ) -> FrameArray:
     """Records of python-can messages (direction from ``msg.is_rx`` unless ``direction`` is
-    given).  Raises ValueError naming a bad field."""
+    given).  Raises ValueError naming a bad field.
+
+    One C-level pass per field (``np.fromiter(map(attrgetter))``): no per-frame Python code.
+    """
     n = len(items)
     out = np.zeros(n, dtype=FRAME_DTYPE)
     if n == 0:
         return out
-    cols = list(zip(*map(_FIELDS, items), strict=True))
+    g = _GET
     try:
-        out["timestamp_ns"] = timestamps_to_ns(np.array(cols[0], dtype=np.float64))
-        ids = np.array(cols[1], dtype=np.int64)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"bad timestamp or arbitration_id in a frame: {err}") from err
+        ts = np.fromiter(map(g["timestamp"], items), dtype=np.float64, count=n)
+        out["timestamp_ns"] = timestamps_to_ns(ts)
+        ids = np.fromiter(map(g["arbitration_id"], items), dtype=np.int64, count=n)
+        dlc = np.fromiter(map(g["dlc"], items), dtype=np.int64, count=n)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ValueError(f"bad timestamp, arbitration_id or dlc in a frame: {err}") from err
     if ids.min() < 0 or ids.max() > 0x1FFFFFFF:
         bad = int(np.flatnonzero((ids < 0) | (ids > 0x1FFFFFFF))[0])
         raise ValueError(f"arbitration_id={int(ids[bad])}: outside 0..0x1FFFFFFF")
     out["arbitration_id"] = ids
-    flags = np.zeros(n, dtype=np.uint16)
-    for col, bit in ((2, FLAG_EXTENDED), (3, FLAG_REMOTE), (4, FLAG_ERROR), (5, FLAG_FD), (6, FLAG_BRS), (7, FLAG_ESI)):
-        c = cols[col]
-        if any(c):
-            flags |= np.array(c, dtype=np.uint16) * np.uint16(bit)
+    flags = np.fromiter(map(g["is_extended_id"], items), dtype=np.uint16, count=n) * np.uint16(FLAG_EXTENDED)
+    for name, bit in _FLAG_ATTRS:
+        if any(map(g[name], items)):
+            flags |= np.fromiter(map(g[name], items), dtype=np.uint16, count=n) * np.uint16(bit)
     out["flags"] = flags
-    dlc = np.array(cols[8], dtype=np.int64)
     if dlc.min() < 0 or dlc.max() > 255:  # stored as given (logs carry odd DLCs on error frames)
         bad = int(np.flatnonzero((dlc < 0) | (dlc > 255))[0])
         raise ValueError(f"dlc={int(dlc[bad])}: outside 0..255")
     out["dlc"] = dlc
-    chans = cols[9]
+    chans = list(map(g["channel"], items))
     first = chans[0]
     if chans.count(first) == n:
         out["channel"] = channels.index(first)
     else:
         out["channel"] = [channels.index(c) for c in chans]
     if direction is None:
-        out["direction"] = np.logical_not(np.array(cols[11], dtype=bool))
+        out["direction"] = ~np.fromiter(map(g["is_rx"], items), dtype=bool, count=n)
     else:
         out["direction"] = direction
-    datas = cols[10]
+    datas = list(map(g["data"], items))
     lengths = np.fromiter(map(len, datas), dtype=np.int64, count=n)
     if lengths.max() > 64:
         bad = int(np.flatnonzero(lengths > 64)[0])
