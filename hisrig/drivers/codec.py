@@ -203,6 +203,15 @@ class _CompiledDecoder:
             out[name] = float(v * scale + offset)
         return out, alive
 
+    def encode(self, values: Mapping[str, float | int]) -> bytes:
+        """The payload for in-range ``values`` of every signal (cantools' rounding, no checks)."""
+        raw = 0
+        for name, shift, mask, _sign, scale, offset, as_int in self.fields:
+            v = values[name]
+            r = round(v - offset) if as_int and scale == 1 else round((v - offset) / scale)
+            raw |= (r & mask) << shift
+        return raw.to_bytes(self.length, "little")
+
     def decode(self, data: bytes) -> dict[str, float | int]:
         """Every signal (SI), integers where the DBC scaling is integral."""
         raw = int.from_bytes(data, "little")
@@ -497,9 +506,22 @@ class FrameCodec:
         sig = m.get_signal_by_name("actuator_setpoint")
         if not (sig.minimum <= setpoint <= sig.maximum):
             raise SetpointError(f"{setpoint=} [m] outside the ACT_CMD range [{sig.minimum}, {sig.maximum}] [m]")
-        values = {"actuator_setpoint": setpoint, "enable": int(bool(enable)), ALIVE_COUNTER: 0}
-        values[ALIVE_COUNTER] = self.next_alive(self.command_id)
-        return self.encode_signals(self.command_id, values, timestamp=timestamp)
+        values = {
+            "actuator_setpoint": setpoint,
+            "enable": int(bool(enable)),
+            ALIVE_COUNTER: self.next_alive(self.command_id),
+        }
+        compiled = self._compiled[self.command_id]
+        if compiled is None:
+            return self.encode_signals(self.command_id, values, timestamp=timestamp)
+        data = compiled.encode(values)  # the 2 ms hot path: precompiled, range checked above
+        return can.Message(
+            timestamp=timestamp,
+            arbitration_id=self.command_id,
+            is_extended_id=bool(m.is_extended_frame),
+            data=data,
+            dlc=len(data),
+        )
 
     def encode(self, frame: Frame) -> can.Message:
         """The CAN frame of a decoded record (inverse of :meth:`decode`, up to quantisation)."""

@@ -143,8 +143,7 @@ class SessionSummary:
             "frames_tx": self.frames_tx,
             "frames": self.frames_rx + self.frames_tx,
             "events": self.events,
-            "dropped": int(self.writer.get("dropped_queue", 0))
-            + int(self.stream.get("missing", 0)),
+            "dropped": int(self.writer.get("dropped_queue", 0)) + int(self.stream.get("missing", 0)),
             "stream": dict(self.stream),
             "actuator": None if self.commander is None else dict(self.commander),
             "writer": {k: v for k, v in self.writer.items() if _plain(v)},
@@ -230,6 +229,9 @@ class RecordingSession:
         :class:`~hisrig.io.mcap_can.McapCanWriter`.
     handle_sigterm : bool
         Install :func:`terminate_on_sigterm` while the session runs (main thread only).
+    first_frame_timeout_s : float
+        How long to wait for the bus's first frame before a program or a timed recording [s]
+        (wall clock; a simulated rig may compile its model first).
     """
 
     def __init__(
@@ -249,6 +251,7 @@ class RecordingSession:
         writer_options: Mapping[str, Any] | None = None,
         writer_factory: Callable[..., Any] | None = None,
         handle_sigterm: bool = True,
+        first_frame_timeout_s: float = 10.0,
     ) -> None:
         if clock not in _CLOCKS:
             raise ValueError(f"{clock=} must be one of {_CLOCKS}")
@@ -268,6 +271,7 @@ class RecordingSession:
         self.writer_options = dict(writer_options or {})
         self._writer_factory = writer_factory or _default_writer
         self._handle_sigterm = handle_sigterm
+        self.first_frame_timeout_s = float(first_frame_timeout_s)
         self.writer: Any = None
         self.stream = SensorStream(None, self.codec, errors="count")
         self._gate: _Gate | None = None
@@ -444,9 +448,9 @@ class RecordingSession:
         """Current bus time [s] (the newest frame's time in virtual time)."""
         return self.stream.clock.now(extrapolate=self.clock == "wall")
 
-    def wait_first_frame(self, timeout: float = 2.0) -> bool:
-        """Wait (wall clock) until a frame was received; True when one was."""
-        deadline = time.perf_counter() + timeout
+    def wait_first_frame(self, timeout: float | None = None) -> bool:
+        """Wait (wall clock, default ``first_frame_timeout_s``) for a first frame; True when one came."""
+        deadline = time.perf_counter() + (self.first_frame_timeout_s if timeout is None else timeout)
         while self.stream.clock.last is None:
             if time.perf_counter() > deadline:
                 return False
@@ -456,15 +460,13 @@ class RecordingSession:
                 time.sleep(0.005)
         return True
 
-    def record_for(
-        self, duration_s: float, *, progress: Callable[[float, float], None] | None = None
-    ) -> None:
+    def record_for(self, duration_s: float, *, progress: Callable[[float, float], None] | None = None) -> None:
         """Record ``duration_s`` [s] of bus time without driving the actuator."""
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ValueError(f"{duration_s=} must be a finite number > 0")
         self._check_running()
         if not self.wait_first_frame():
-            raise DriverTimeoutError("no frame received within 2 s: is the bus connected?")
+            raise DriverTimeoutError(f"no frame received within {self.first_frame_timeout_s} s: is the bus connected?")
         t_end = self.now() + duration_s
         t0 = t_end - duration_s
         last_report = 0.0
@@ -559,7 +561,7 @@ class RecordingSession:
             {k: json.dumps(v) for k, v in program.parameters.items()} | {"kind": program.kind},
         )
         if not self.wait_first_frame():
-            raise DriverTimeoutError("no frame received within 2 s: is the bus connected?")
+            raise DriverTimeoutError(f"no frame received within {self.first_frame_timeout_s} s: is the bus connected?")
 
         def on_step(step: ProgramStep, t_bus: float) -> None:
             data = dict(step.data)
@@ -570,9 +572,7 @@ class RecordingSession:
 
         with self.commander() as cmd:
             self.add_event("actuator_enabled", hold_position_m=cmd.hold_position)
-            run_program(
-                program, cmd, bus=self.bus, on_step=on_step, progress=progress, timeout=timeout
-            )
+            run_program(program, cmd, bus=self.bus, on_step=on_step, progress=progress, timeout=timeout)
         self.add_event("actuator_disabled")
         if tail_s > 0:
             self.record_for(tail_s)

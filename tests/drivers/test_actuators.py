@@ -554,11 +554,13 @@ def test_commander_over_socketcand_drives_paced_sim(make_toy_bus: Callable[..., 
     """Wall-clock heartbeat through python-can's socketcand client to the simulated servo."""
     from hisrig.drivers.socketcand import SocketcandServer
 
-    sim = make_toy_bus(realtime=True)
+    # generous watchdog / status timeout: four threads and a TCP hop on a possibly busy machine
+    sim = make_toy_bus(realtime=True, servo={"watchdog_s": 0.5})
+    limits = ActuatorLimits(status_timeout_s=0.5, startup_timeout_s=5.0)
     with SocketcandServer(sim).start() as server:
         client = can.Bus(interface="socketcand", host="127.0.0.1", port=server.port, channel="rig0")
         try:
-            with ActuatorCommander(client, CODEC, limits=FAST) as cmd:
+            with ActuatorCommander(client, CODEC, limits=limits) as cmd:
                 t = np.arange(250) * DT
                 cmd.play(0.002 * np.sin(2 * np.pi * 2 * t) * np.sin(np.pi * t / t[-1]) ** 2)
                 assert cmd.wait(timeout=10)

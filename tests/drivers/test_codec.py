@@ -242,3 +242,15 @@ def test_precompiled_decoder_matches_cantools(message: cantools.database.can.Mes
         assert isinstance(frame, SensorFrame)
         assert frame.alive_counter == ref["alive_counter"]
         assert frame.signals == {k: float(v) for k, v in ref.items() if k != "alive_counter"}
+
+
+@settings(max_examples=150, deadline=None)
+@given(setpoint=st.floats(-0.1, 0.1), enable=st.booleans())
+def test_precompiled_command_encoder_matches_cantools(setpoint: float, enable: bool) -> None:
+    codec = FrameCodec()
+    msg = codec.encode_command(setpoint, enable)
+    ref = DB.get_message_by_name("ACT_CMD").encode(
+        {"actuator_setpoint": setpoint, "enable": int(enable), "alive_counter": 0}, strict=True
+    )
+    assert bytes(msg.data) == ref
+    assert msg.arbitration_id == 0x50 and msg.dlc == 8 and not msg.is_extended_id

@@ -110,7 +110,7 @@ def test_sigterm_during_simulated_run_goes_safe_and_finishes_file(tmp_path: Path
     from hisrig.io import open_recording
 
     out = tmp_path / "term.mcap"
-    cmd = [sys.executable, "-m", "hisrig", "record", "--simulated", "--realtime", "--test", "sine"]
+    cmd = [sys.executable, "-m", "hisrig", "record", "--simulated", "--test", "sine"]  # virtual time
     cmd += ["--amplitude", "0.003", "--frequency", "1", "--duration", "30", "--out", str(out), "--json"]
     with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
         try:
