@@ -15,8 +15,9 @@ client ``< echo >``                        ``< echo >``
 =========================================  =================================================
 
 python-can's client reads the replies to ``open`` and ``rawmode`` with one ``recv`` each and
-compares them literally, so the server waits ``stream_delay_s`` (20 ms) after the ``rawmode``
-reply before it streams frames to that client.
+compares them literally, so the server sends the ``rawmode`` reply on its own and waits
+``stream_delay_s`` (20 ms) before it streams frames to that client.  In raw mode the lines are
+padded into 64-byte slots aligned to the client's 1024-byte reads (:data:`SLOT`).
 
 One pump thread reads the bus and fans frames out to every client in raw mode through a bounded
 queue per client (a client that cannot keep up loses frames, counted in
@@ -80,6 +81,32 @@ def parse_send(body: str) -> can.Message:
     )
 
 
+_RAW = object()
+"""Queue marker: the ``rawmode`` reply has been queued; stream frames after it."""
+
+SLOT = 64
+"""Raw-mode lines are padded with spaces to multiples of this many bytes, and no line straddles a
+multiple of :data:`RECV_CHUNK`: python-can's client reads 1024 bytes at a time and logs a warning
+for every message cut in two, so aligned slots keep its log quiet.  Spaces inside ``< ... >``
+before the ``>`` and between messages are ignored by its parser."""
+RECV_CHUNK = 1024
+
+
+def _pack_slots(lines: list[str], offset: int) -> tuple[bytes, int]:
+    """Pad ``lines`` into aligned slots (see :data:`SLOT`); returns the bytes and the new offset."""
+    out = []
+    for line in lines:
+        n = len(line)
+        size = -(-n // SLOT) * SLOT
+        room = RECV_CHUNK - offset % RECV_CHUNK
+        if size > room:  # would straddle a chunk boundary: fill up to it first
+            out.append(" " * room)
+            offset += room
+        out.append(line[:-1] + " " * (size - n) + ">" if size > n else line)
+        offset += size
+    return "".join(out).encode("ascii"), offset
+
+
 def _safe(text: str) -> str:
     return text.replace("<", "(").replace(">", ")")
 
@@ -101,7 +128,7 @@ class _Client:
     def __init__(self, sock: socket.socket, addr: Any, queue_size: int) -> None:
         self.sock = sock
         self.addr = addr
-        self.queue: queue.Queue[str | None] = queue.Queue(maxsize=queue_size)
+        self.queue: queue.Queue[str | object | None] = queue.Queue(maxsize=queue_size)
         self.raw = threading.Event()
         self.closed = threading.Event()
         self.dropped = 0
@@ -267,6 +294,7 @@ class SocketcandServer:
                     self.stats["dropped"] += 1
 
     def _client_writer(self, client: _Client) -> None:
+        offset = 0  # bytes sent since raw mode began (for the slot alignment)
         while not client.closed.is_set():
             try:
                 item = client.queue.get(timeout=0.2)
@@ -275,7 +303,7 @@ class SocketcandServer:
             if item is None:
                 break
             lines = [item]
-            while len(lines) < 512:
+            while len(lines) < 512 and lines[-1] is not _RAW:
                 try:
                     nxt = client.queue.get_nowait()
                 except queue.Empty:
@@ -284,11 +312,24 @@ class SocketcandServer:
                     client.closed.set()
                     break
                 lines.append(nxt)
+            start_raw = lines[-1] is _RAW
+            if start_raw:
+                lines.pop()
+            text = [x for x in lines if isinstance(x, str)]
+            if client.raw.is_set():
+                payload, offset = _pack_slots(text, offset)
+            else:
+                payload = "".join(text).encode("ascii")
             try:
-                client.sock.sendall("".join(lines).encode("ascii"))
+                if payload:
+                    client.sock.sendall(payload)
             except OSError:
                 break
-            self.stats["frames_out"] += sum(1 for x in lines if x.startswith("< frame"))
+            self.stats["frames_out"] += sum(1 for x in text if x.startswith("< frame"))
+            if start_raw:  # the rawmode reply is out on its own: stream after a pause
+                time.sleep(self._stream_delay)
+                offset = 0
+                client.raw.set()
         self._drop_client(client)
 
     def _reply(self, client: _Client, text: str) -> None:
@@ -349,12 +390,7 @@ class SocketcandServer:
             return opened
         if word == "rawmode":
             self._reply(client, "< ok >")
-
-            def _go() -> None:
-                time.sleep(self._stream_delay)
-                client.raw.set()
-
-            threading.Thread(target=_go, daemon=True).start()
+            client.queue.put(_RAW)  # the writer switches to raw mode once the reply is sent
             return opened
         if word == "send":
             try:

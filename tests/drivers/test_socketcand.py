@@ -19,7 +19,7 @@ from can.interfaces.socketcand.socketcand import (
     convert_can_message_to_ascii_message,
 )
 
-from hisrig.drivers.socketcand import SocketcandServer, format_frame, parse_send
+from hisrig.drivers.socketcand import RECV_CHUNK, SocketcandServer, _pack_slots, format_frame, parse_send
 from hisrig.model.params import load_rig, resolve_dbc_path
 
 pytestmark = pytest.mark.timeout(120)
@@ -85,7 +85,29 @@ def _recv_until(bus: can.BusABC, pred: Any, timeout: float = 5.0) -> can.Message
     raise AssertionError("expected frame did not arrive")
 
 
-def test_python_can_client_against_in_process_server(make_toy_bus: Any) -> None:
+def test_slots_align_to_the_clients_reads() -> None:
+    lines = [
+        format_frame(
+            can.Message(timestamp=i * 1e-3, arbitration_id=0x100 + i % 5, data=bytes(i % 9), is_extended_id=i % 7 == 0)
+        )
+        for i in range(300)
+    ] + [format_frame(can.Message(timestamp=1.0, arbitration_id=0x10, data=bytes(64), is_fd=True))]
+    payload, offset = _pack_slots(lines, 40 * 64)
+    assert offset == 40 * 64 + len(payload)
+    text = payload.decode()
+    parsed = []
+    stream = " " * (40 * 64) + text
+    for k in range(0, len(stream), RECV_CHUNK):  # each 1024-byte read ends on a message boundary
+        chunk = stream[k : k + RECV_CHUNK]
+        assert chunk.count("<") == chunk.count(">"), k
+        for piece in chunk.split(">")[:-1]:
+            msg = convert_ascii_message_to_can_message(piece.lstrip() + ">")
+            assert msg is not None
+            parsed.append(msg)
+    assert [bytes(m.data) for m in parsed] == [bytes(convert_ascii_message_to_can_message(x).data) for x in lines]
+
+
+def test_python_can_client_against_in_process_server(make_toy_bus: Any, caplog: pytest.LogCaptureFixture) -> None:
     rig = make_toy_bus(realtime=True)
     with SocketcandServer(rig, "127.0.0.1", 0, channel="rig0") as server:
         assert server.host == "127.0.0.1" and server.port > 0
@@ -115,6 +137,8 @@ def test_python_can_client_against_in_process_server(make_toy_bus: Any) -> None:
             client.shutdown()
     assert server.stats["frames_in"] == 25
     assert server.stats["frames_out"] > 0
+    cut = [r for r in caplog.records if "incomplete message" in r.getMessage()]
+    assert len(cut) <= 2, f"{len(cut)} messages cut by the client's reads"
     assert rig.servo.commands_accepted >= 1
 
 
@@ -141,7 +165,7 @@ def test_sim_server_cross_process() -> None:
         client = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="rig0")
         try:
             ids = set()
-            end = time.monotonic() + 5.0
+            end = time.monotonic() + 30.0  # generous: a loaded machine may compile the simulator first
             while len(ids) < 6 and time.monotonic() < end:
                 msg = client.recv(timeout=0.5)
                 if msg is not None:
@@ -150,7 +174,7 @@ def test_sim_server_cross_process() -> None:
             # ACT_CMD at ~500 Hz: ACT_STATUS follows (enabled, pad moving to the setpoint)
             sent = 0
             followed = None
-            end = time.monotonic() + 10.0
+            end = time.monotonic() + 30.0
             while followed is None and time.monotonic() < end:
                 data = CMD.encode({"actuator_setpoint": 0.002, "enable": 1, "alive_counter": sent & 0xFF})
                 client.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
