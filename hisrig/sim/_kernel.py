@@ -216,9 +216,15 @@ def _run(
             if rigid:
                 fb = fspring + fstrut
             else:
-                fbush = par[P_KB] * (yb - sm[S_Z + i]) + par[P_CB] * (ybd - sm[S_ZD + i])
+                # bushing damper implicit in the strut-top velocity (stable for any c_b)
+                mb = par[P_MB]
+                cb = par[P_CB]
+                zd = (sm[S_ZD + i] + dt * (par[P_KB] * (yb - sm[S_Z + i]) + cb * ybd + fstrut) / mb) / (
+                    1.0 + dt * cb / mb
+                )
+                fbush = par[P_KB] * (yb - sm[S_Z + i]) + cb * (ybd - zd)
                 fb = fspring - fbush
-                sm[S_ZD + i] += dt * (fbush + fstrut) / par[P_MB]
+                sm[S_ZD + i] = zd
             fwheel = -fspring - fstrut + ft
             sm[S_QDD + 2 + i] = fwheel / par[P_M1 + i]
             if i == 0:

@@ -23,7 +23,7 @@ key                            default      meaning
 ``seal_friction``              2.0          Coulomb seal friction per cylinder [N]
 ``seal_friction_velocity``     1e-3         tanh smoothing velocity of the seal friction [m/s]
 ``tyre_lift_off``              true         unilateral tyre contact (no tension)
-``strut_mass``                 2.0          moving strut mass between top-mount bushing and piston
+``strut_mass``                 0.5          moving strut mass between top-mount bushing and piston
                                             [kg]; used only when the rig has a bushing
 ``right_pad_driven``           false        a second servo actuator under the right pad
 ``actuator_bandwidth``         60.0         position-loop bandwidth [Hz] (proportional gain 2π·f)
@@ -97,7 +97,7 @@ class SimulatorConfig:
     seal_friction: float = 2.0
     seal_friction_velocity: float = 1.0e-3
     tyre_lift_off: bool = True
-    strut_mass: float = 2.0
+    strut_mass: float = 0.5
     right_pad_driven: bool = False
     actuator_bandwidth: float = 60.0
     servo_valve_frequency: float = 150.0

@@ -92,7 +92,9 @@ class RigSimulator:
 
     Notes
     -----
-    Simulated time is quantised to ``simulator.time_step``; :meth:`advance` never passes ``t_end``.
+    Simulated time is quantised to the time step (``simulator.time_step``, divided by an integer
+    when the rig's fastest oscillation needs it, see :meth:`highest_frequency`); :meth:`advance`
+    never passes ``t_end``.
     The first call compiles the integrator (numba, cached on disk afterwards).
     """
 
@@ -101,7 +103,7 @@ class RigSimulator:
         self.config: SimulatorConfig = simulator_config(rig)
         cfg = self.config
         self.network: FluidNetwork = build_network(rig, cfg)
-        self._dt = cfg.time_step
+        self._dt = cfg.time_step  # may be divided by an integer in _check_stability
         self._step = 0
         self._rng = np.random.default_rng(seed)
         self._noise = np.zeros((0, K.N_CH))
@@ -111,6 +113,7 @@ class RigSimulator:
         self.fault: str | None = None
         self.fault_log: list[FaultEvent] = []
         self._build_parameters()
+        self._check_stability()
         self._reset_state()
 
     # ------------------------------------------------------------------ construction
@@ -177,6 +180,46 @@ class RigSimulator:
         self._fr_beta = dt * net.fr_b / (1.0 + dt * net.fr_b)
         ri_sum = (net.link_ri * (1.0 - self._fr_beta)[None, :]).sum(axis=1) if net.link_i.size else np.zeros(0)
         self._link_den = 1.0 + dt * (net.link_r + ri_sum) / np.where(net.link_i > 0, net.link_i, 1.0)
+
+    def highest_frequency(self) -> float:
+        """Estimate of the fastest explicitly integrated oscillation ω_max [rad/s].
+
+        Line segments (√2 × the two-node frequency of each link, an upper bound of the chain's
+        highest mode), the wheel and strut-top masses against tyre, spring, bushing and the
+        chamber oil columns with closed valves.  The scheme is stable for ω_max·dt below about 2.5
+        with this (conservative) estimate: 8 segments per metre at dt = 1e-4 s (2.49) ran stable,
+        9 (2.80) did not; :class:`RigSimulator` divides ``simulator.time_step``
+        by the smallest integer that keeps ω_max·dt below 2.2.
+        """
+        net, rig = self.network, self.rig
+        beta = rig.hydraulics.fluid.bulk_modulus
+        c = net.node_c0.copy()
+        for k in range(4):
+            if net.port_node[k] >= 0:
+                c[net.port_node[k]] += net.port_v0[k] / beta
+        w = [0.0]
+        for a, b, inert in zip(net.link_a, net.link_b, net.link_i, strict=True):
+            w.append(math.sqrt(2.0 * (1.0 / c[a] + 1.0 / c[b]) / inert))
+        k_ch = [
+            sum(net.port_g[k] ** 2 * beta / net.port_v0[k] for k in (2 * i, 2 * i + 1) if net.port_node[k] >= 0)
+            for i in range(2)
+        ]
+        v = rig.vehicle
+        for i in range(2):
+            k_wheel = v.tyre_stiffness[i] + v.spring_stiffness[i] + k_ch[i]
+            w.append(math.sqrt(k_wheel / v.unsprung_mass[i]))
+            if not rig.bushing.rigid:
+                w.append(math.sqrt((rig.bushing.stiffness + k_ch[i]) / self.config.strut_mass))
+        return max(w)
+
+    def _check_stability(self) -> None:
+        """Divide the configured step by the smallest integer that makes ω_max·dt < 2.3."""
+        w = self.highest_frequency()
+        n_sub = max(1, math.ceil(w * self._dt / 2.2))
+        if n_sub > 1:
+            self._dt = self.config.time_step / n_sub
+            self._par[K.P_DT] = self._dt
+            self._build_parameters()
 
     def _reset_state(self) -> None:
         net = self.network

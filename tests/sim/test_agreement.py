@@ -87,3 +87,34 @@ def test_quadratic_valves_make_the_modes_amplitude_dependent():
     assert abs(large.f_n_hz / small.f_n_hz - 1.0) > 0.03
     bounce = next(m for m in cmp.modes if m.name == "bounce")
     assert abs(bounce.simulated[0.02].zeta / bounce.simulated[0.002].zeta - 1.0) > 0.05
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"hydraulics.arrangement": "anti-synchronous"},
+        {"hydraulics.cylinder.orientation": "rod-down"},
+        {"hydraulics.valves.cylinder_position": 0.3, "hydraulics.accumulator.position": 0.4},
+        {"hydraulics.accumulator.position": 0.0},
+        {"hydraulics.fluid.line_model": "linear-friction"},
+        {"vehicle.half_track": [0.7, 0.8], "vehicle.unsprung_mass": [50.0, 60.0]},
+    ],
+    ids=[
+        "anti-synchronous",
+        "rod-down",
+        "valve-and-accumulator-positions",
+        "accumulator-at-port",
+        "linear-friction",
+        "asymmetric-car",
+    ],
+)
+def test_topology_variants_match_the_impedance_model(overrides):
+    rig = load_rig("uts-half-car", {"simulator.valve_law": "linear", "simulator.seal_friction": 0.0, **overrides})
+    outs = ("bounce", "roll", "wheel_disp_left", "pressure_left_top", "pressure_right_bottom")
+    f = [1.5, 8.0]
+    res = sine_dwell(rig, f, 0.002, outputs=outs, settle_min_s=2.0, measure_cycles=3)
+    fr = frequency_response(rig, f, outputs=list(outs))
+    for out in outs:
+        mag, ph = _errors(res.get(out), fr.get(out, "road_left"))
+        assert mag.max() < 0.01, (out, mag)
+        assert ph.max() < 0.5, (out, ph)

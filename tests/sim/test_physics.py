@@ -149,3 +149,36 @@ def test_sensor_offsets_and_noise(rig):
     assert np.mean(force) == pytest.approx(static - 6000.0, abs=1.0)
     p = np.array([v["pressure_left_top"] for v in vals])
     assert np.std(p) == pytest.approx(1000.0, rel=0.15)
+
+
+def test_time_step_is_subdivided_when_the_rig_needs_it(rig):
+    assert RigSimulator(rig).time_step == 1e-4
+    sim = RigSimulator(rig.with_values({"simulator.line_segments_per_metre": 12.0}))
+    assert sim.time_step == pytest.approx(1e-4 / 2)
+    assert sim.highest_frequency() * sim.time_step < 2.2
+    sim.set_pad_target(left=0.002)
+    sim.advance(0.3)
+    assert np.isfinite(sim.truth()["pressure_left_top"])
+
+
+def test_bushing_with_a_light_strut_matches_the_impedance_model():
+    from hisrig.model import frequency_response
+    from hisrig.sim.experiments import sine_dwell
+
+    rig = load_rig(
+        "uts-half-car",
+        {
+            "simulator.valve_law": "linear",
+            "simulator.seal_friction": 0.0,
+            "bushing.stiffness": 3e5,
+            "bushing.damping": 500.0,
+            "simulator.strut_mass": 0.2,
+        },
+    )
+    f = [1.0, 8.0]
+    res = sine_dwell(rig, f, 0.002, outputs=("bounce", "roll"), settle_min_s=2.0, measure_cycles=3)
+    fr = frequency_response(rig, f, outputs=["bounce", "roll"])
+    for out in ("bounce", "roll"):
+        ratio = res.get(out) / fr.get(out, "road_left")
+        assert np.abs(np.abs(ratio) - 1).max() < 0.01
+        assert np.abs(np.degrees(np.angle(ratio))).max() < 0.5
