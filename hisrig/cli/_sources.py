@@ -385,7 +385,30 @@ def transmissibility(
     -------
     hisrig.identification.frf.FrfEstimate
     """
-    from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine
+    return transmissibility_checked(
+        src, input_name, outputs, method=method, estimator=estimator, nperseg=nperseg,
+        overlap=overlap, window=window, coherence_min=coherence_min, f_max_hz=f_max_hz,
+        settle_s=settle_s, half_track=half_track, check=False)[0]
+
+
+def transmissibility_checked(
+    src: Source,
+    input_name: str,
+    outputs: Sequence[str],
+    *,
+    method: str = "auto",
+    estimator: str = "H1",
+    nperseg: int | None = None,
+    overlap: float = 0.5,
+    window: str = "hann",
+    coherence_min: float = 0.5,
+    f_max_hz: float | None = None,
+    settle_s: float = 1.0,
+    half_track: tuple[float, float] | None = None,
+    check: bool = True,
+) -> tuple[Any, dict[str, Any] | None]:
+    """As :func:`transmissibility`, plus the nperseg / 2 nperseg resolution check (Welch only)."""
+    from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine, resolution_check
 
     kind = excitation_kind(src)
     steps = dwell_steps(src.events, settle_s)
@@ -400,7 +423,7 @@ def transmissibility(
             raise HisrigError(f"{src.path}: no 'dwell' events with frequency_hz for a stepped-sine analysis")
         return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=settle_s,
                                          coherence_threshold=coherence_min, input_name=input_name,
-                                         output_names=list(outputs))
+                                         output_names=list(outputs)), None
     t0, t1 = excitation_window(src)
     sel = np.ones(src.t.size, dtype=bool)
     if t0 is not None:
@@ -413,7 +436,18 @@ def transmissibility(
     if nperseg is None:
         nperseg = int(min(8192, 2 ** max(5, math.floor(math.log2(max(n // 8, 32))))))
     excitation = "sweep" if kind == "sweep" else "random"
-    return estimate_frf(x[sel], y[:, sel], src.fs, estimator=estimator, nperseg=nperseg,  # type: ignore[arg-type]
-                        window=window, overlap=overlap, excitation=excitation,  # type: ignore[arg-type]
-                        coherence_threshold=coherence_min, f_max_hz=f_max_hz,
-                        input_name=input_name, output_names=list(outputs))
+    opts: dict[str, Any] = {"estimator": estimator, "window": window, "overlap": overlap,
+                            "coherence_threshold": coherence_min, "f_max_hz": f_max_hz}
+    est = estimate_frf(x[sel], y[:, sel], src.fs, nperseg=nperseg, excitation=excitation,  # type: ignore[arg-type]
+                       input_name=input_name, output_names=list(outputs), **opts)
+    chk = None
+    if check and excitation == "random" and 4 * nperseg <= n:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", HisrigWarning)
+            res = resolution_check(x[sel], y[:, sel], src.fs, nperseg=nperseg, **opts)
+        chk = {"nperseg": nperseg, "compared_with": 2 * nperseg,
+               "ratio": {o: float(v) for o, v in zip(outputs, res["ratio"], strict=True)},
+               "max_rel_diff": {o: float(v) for o, v in zip(outputs, res["max_rel_diff"], strict=True)},
+               "note": "median |H_n - H_2n| / combined std over valid lines; about 1 (or below) "
+                       "when the estimate is not resolution-biased, >> 1 means leakage bias"}
+    return est, chk

@@ -174,16 +174,16 @@ def _anchors(t: np.ndarray, y: np.ndarray, fit: Any, names: list[str]) -> dict[s
 
 
 def _transmissibility(args: argparse.Namespace) -> int:
-    from hisrig.cli._sources import load_source, transmissibility
+    from hisrig.cli._sources import load_source, transmissibility_checked
 
     outputs = [s.strip() for o in args.output for s in o.split(",") if s.strip()]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         src = load_source(args.source, [args.input, *outputs])
-        est = transmissibility(src, args.input, outputs, method=args.method, estimator=args.estimator,
-                               nperseg=args.nperseg, overlap=args.overlap, window=args.window,
-                               coherence_min=args.coherence_min, f_max_hz=args.f_max,
-                               settle_s=args.settle)
+        est, check = transmissibility_checked(
+            src, args.input, outputs, method=args.method, estimator=args.estimator,
+            nperseg=args.nperseg, overlap=args.overlap, window=args.window,
+            coherence_min=args.coherence_min, f_max_hz=args.f_max, settle_s=args.settle)
     warn = _collect(caught, est.warnings)
     doc: dict[str, Any] = {
         "f_hz": est.f_hz.tolist(),
@@ -201,6 +201,7 @@ def _transmissibility(args: argparse.Namespace) -> int:
         "coherence_threshold": est.coherence_threshold,
         "source": src.path,
         "notes": src.notes,
+        "resolution_check": check,
         "warnings": warn,
     }
     for i, o in enumerate(est.outputs):

@@ -30,16 +30,20 @@ from hisrig.identification.frf import (
     body_modal_signals,
     estimate_frf,
     estimate_frf_stepped_sine,
+    estimate_rig_transmissibility,
     fit_sine_dwell,
+    resolution_check,
 )
 from hisrig.identification.valves import (
     DampingMatch,
     ParameterEstimate,
     ValveFit,
     ValveTest,
+    ValveValidation,
     equivalent_strut_damping,
     fit_valve_coefficients,
     fit_valves_to_damping,
+    validate_valve_fit,
 )
 
 __all__ = [
@@ -54,10 +58,12 @@ __all__ = [
     "StabilisationRow",
     "ValveFit",
     "ValveTest",
+    "ValveValidation",
     "body_modal_signals",
     "equivalent_strut_damping",
     "estimate_frf",
     "estimate_frf_stepped_sine",
+    "estimate_rig_transmissibility",
     "fit_free_decay",
     "fit_sine_dwell",
     "fit_valve_coefficients",
@@ -65,4 +71,6 @@ __all__ = [
     "half_cycle_damping",
     "hilbert_damping",
     "log_decrement",
+    "resolution_check",
+    "validate_valve_fit",
 ]

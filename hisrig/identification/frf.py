@@ -42,6 +42,7 @@ __all__ = [
     "estimate_frf_stepped_sine",
     "estimate_rig_transmissibility",
     "fit_sine_dwell",
+    "resolution_check",
     "stack_estimates",
 ]
 
@@ -461,6 +462,56 @@ def estimate_frf(
         window=str(window), nperseg=nperseg, overlap=float(overlap), n_seg=int(n_seg),
         n_eff=float(n_eff), fs_hz=float(fs), coherence_threshold=float(coherence_threshold),
         input_psd=guu, warnings=tuple(warn))
+
+
+def resolution_check(
+    x: ArrayLike,
+    y: ArrayLike,
+    fs: float,
+    *,
+    nperseg: int,
+    **options: object,
+) -> dict[str, FloatArray]:
+    """Leakage/resolution bias check: compare the estimate at ``nperseg`` with ``2 nperseg``.
+
+    The lines of the coarse estimate are every other line of the fine one, so they are compared
+    directly.  For an unbiased estimate the differences are random: their size relative to the
+    combined B&P standard deviation is about 1; values well above 1 mean resolution (leakage) bias
+    at that segment length (identification.md §0 finding 4, §5).
+
+    Parameters
+    ----------
+    x, y, fs
+        As for :func:`estimate_frf`.
+    nperseg : int
+        The segment length to check (the record must hold 2 segments of 2 nperseg).
+    **options
+        Passed to :func:`estimate_frf` (``estimator``, ``window``, ``overlap``, ...).
+
+    Returns
+    -------
+    dict
+        ``ratio``: per output, median over lines valid in both of |H_n - H_2n| / sqrt(s_n^2 + s_2n^2);
+        ``max_rel_diff``: per output, the largest |H_n - H_2n| / |H_2n| over those lines.
+    """
+    coarse = estimate_frf(x, y, fs, nperseg=nperseg, **options)  # type: ignore[arg-type]
+    fine = estimate_frf(x, y, fs, nperseg=2 * nperseg, **options)  # type: ignore[arg-type]
+    idx = np.searchsorted(fine.f_hz, coarse.f_hz)
+    ok_idx = (idx < fine.f_hz.size)
+    idx = np.clip(idx, 0, fine.f_hz.size - 1)
+    match = ok_idx & np.isclose(fine.f_hz[idx], coarse.f_hz)
+    n_out = coarse.h.shape[0]
+    ratio = np.full(n_out, np.nan)
+    max_rel = np.full(n_out, np.nan)
+    for i in range(n_out):
+        both = match & coarse.valid[i] & fine.valid[i, idx]
+        if not both.any():
+            continue
+        d = np.abs(coarse.h[i, both] - fine.h[i, idx[both]])
+        s = np.hypot(coarse.mag_err[i, both], fine.mag_err[i, idx[both]])
+        ratio[i] = float(np.median(d / np.maximum(s, 1e-300)))
+        max_rel[i] = float(np.max(d / np.maximum(np.abs(fine.h[i, idx[both]]), 1e-300)))
+    return {"ratio": ratio, "max_rel_diff": max_rel}
 
 
 # ============================================================================ stepped sine

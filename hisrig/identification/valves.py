@@ -43,9 +43,11 @@ __all__ = [
     "RunsTest",
     "ValveFit",
     "ValveTest",
+    "ValveValidation",
     "equivalent_strut_damping",
     "fit_valve_coefficients",
     "fit_valves_to_damping",
+    "validate_valve_fit",
 ]
 
 CYLINDER_KEY = "hydraulics.valves.cylinder"
@@ -800,6 +802,82 @@ def _turbulent_factor() -> float:
     except ImportError:  # pragma: no cover - sim layer absent
         return 8.0 / (3.0 * math.pi)
     return float(TURBULENT_FACTOR)
+
+
+@dataclass(frozen=True, slots=True)
+class ValveValidation:
+    """A fitted valve model checked against a held-out test (identification.md §5, item 7).
+
+    Attributes
+    ----------
+    test : str
+        Label of the held-out test.
+    chi2, reduced_chi2 : float
+        Weighted residual sum of squares and chi2 / (2 x lines) (no parameters are fitted).
+    dof : int
+        2 x lines.
+    fit_percent : Mapping[str, float]
+        MATLAB-style fit per signal [%].
+    sse : float
+        Unweighted sum |T_model - T_meas|^2.
+    """
+
+    test: str
+    chi2: float
+    reduced_chi2: float
+    dof: int
+    fit_percent: Mapping[str, float]
+    sse: float
+
+
+def validate_valve_fit(
+    fit: ValveFit,
+    test: ValveTest,
+    *,
+    band_hz: tuple[float, float] | None = (0.3, 8.0),
+    coherence_min: float | None = None,
+) -> ValveValidation:
+    """Evaluate a joint valve fit on a test that was not used to fit it.
+
+    Parameters
+    ----------
+    fit : ValveFit
+        A joint fit (not ``per_test``).
+    test : ValveTest
+        The held-out test (another amplitude, pressure or excitation type).
+    band_hz, coherence_min
+        Line selection as in :func:`fit_valve_coefficients`.
+
+    Returns
+    -------
+    ValveValidation
+
+    Raises
+    ------
+    ValueError
+        For a per-test fit (its values belong to single tests).
+    """
+    if any(p.test is not None for p in fit.parameters):
+        raise ValueError("validate_valve_fit needs a joint fit; this one has per-test values")
+    label = test.label or "validation"
+    prep = _prepare(test, label, band_hz, coherence_min)
+    keys = [p.key for p in fit.parameters]
+    x = np.log([p.value for p in fit.parameters])
+    prob = _Problem([prep], keys)
+    hm = prob.model(x, 0)
+    prep = prep.reweighted(hm)
+    r = (hm - prep.h)[prep.mask] / prep.sigma[prep.mask]
+    chi2 = float(np.sum(np.abs(r) ** 2))
+    dof = int(2 * r.size)
+    fp = {}
+    sse = 0.0
+    for j, o in enumerate(prep.outputs):
+        m = prep.mask[j]
+        if m.any():
+            fp[o] = _fit_percent(prep.h[j, m], hm[j, m])
+            sse += float(np.sum(np.abs(hm[j, m] - prep.h[j, m]) ** 2))
+    return ValveValidation(test=label, chi2=chi2, reduced_chi2=chi2 / max(dof, 1), dof=dof,
+                           fit_percent=fp, sse=sse)
 
 
 # ============================================================================ damping inverse problem

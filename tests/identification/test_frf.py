@@ -24,6 +24,7 @@ from hisrig.identification.frf import (
     estimate_frf_stepped_sine,
     estimate_rig_transmissibility,
     fit_sine_dwell,
+    resolution_check,
 )
 
 FS = 200.0
@@ -226,3 +227,16 @@ def test_rig_transmissibility_bounce_and_roll() -> None:
     assert np.max(np.abs(est.get("roll")[sel] / ht[sel] - 1)) < 0.08
     with pytest.raises(ValueError, match="missing"):
         estimate_rig_transmissibility({"road_left": u}, FS, half_track=(A, A), outputs=["roll"])
+
+
+def test_resolution_check_flags_short_segments() -> None:
+    rng = np.random.default_rng(21)
+    n = int(600 * FS)
+    u = random_input(rng, n)
+    zl, _ = simulate(u)
+    zl = zl + 0.05 * zl.std() * rng.normal(size=n)
+    short = resolution_check(u, zl, FS, nperseg=256, f_max_hz=5.0)     # 1.3 s segments: biased
+    long_ = resolution_check(u, zl, FS, nperseg=4096, f_max_hz=5.0)    # 20 s segments
+    assert short["ratio"][0] > 2.0
+    assert long_["ratio"][0] < 1.5
+    assert long_["max_rel_diff"][0] < short["max_rel_diff"][0]

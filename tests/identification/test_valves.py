@@ -17,6 +17,7 @@ from hisrig.identification.valves import (
     equivalent_strut_damping,
     fit_valve_coefficients,
     fit_valves_to_damping,
+    validate_valve_fit,
 )
 from hisrig.model import frequency_response, load_rig
 from hisrig.model.modes import find_modes
@@ -184,3 +185,19 @@ def test_fit_valves_to_damping_round_trip() -> None:
         equivalent_strut_damping(start, ACCUMULATOR_KEY, match.values[ACCUMULATOR_KEY]))
     with pytest.raises(ValueError, match="zeta_bounce"):
         fit_valves_to_damping(start, 1.5, 0.3)
+
+
+def test_validation_on_held_out_test() -> None:
+    rng = np.random.default_rng(6)
+    tests = make_tests(rng)
+    fit = fit_valve_coefficients(RIG, tests[:2])
+    held = validate_valve_fit(fit, tests[2])
+    assert held.test == "25bar"
+    assert 0.8 < held.reduced_chi2 < 1.3
+    assert set(held.fit_percent) == set(OUTS)
+    # a held-out test at other conditions than its rig claims is rejected by the check
+    wrong = ValveTest(RIG.with_values({"hydraulics.mean_pressure": 10e5}), tests[2].frf, "mislabelled")
+    assert validate_valve_fit(fit, wrong).reduced_chi2 > 5
+    per = fit_valve_coefficients(RIG, tests[:1], per_test=True)
+    with pytest.raises(ValueError, match="joint fit"):
+        validate_valve_fit(per, tests[2])
