@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import itertools
 import json
 import logging
 import math
@@ -704,7 +705,7 @@ class McapCanWriter(MessageWriter):
             producing = len(q) > left  # frames arrived since the last pass: a live receiver
             n = min(len(q), 4 * self._batch - len(pending))
             if n:
-                pending.extend([q.popleft() for _ in range(n)])
+                pending.extend(itertools.starmap(q.popleft, itertools.repeat((), n)))
             while qtx:
                 pending_tx.append(qtx.popleft())
             now = time.monotonic()
