@@ -93,7 +93,7 @@ class ActuatorLimits:
     max_acceleration_m_s2: float = 100.0
     safe_velocity_m_s: float = 0.05
     safe_acceleration_m_s2: float = 2.0
-    status_timeout_s: float = 0.1
+    status_timeout_s: float = 0.2
     startup_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:

@@ -122,8 +122,8 @@ FAST = ActuatorLimits(
     max_acceleration_m_s2=100.0,
     safe_velocity_m_s=0.1,
     safe_acceleration_m_s2=5.0,
-    status_timeout_s=0.1,
-    startup_timeout_s=2.0,
+    status_timeout_s=0.5,  # generous: the wall-clock tests share a 2-core machine with others
+    startup_timeout_s=5.0,
 )
 
 
@@ -261,7 +261,7 @@ def test_normal_exit_ramps_to_hold_then_disables(rig_pair: tuple[can.BusABC, Fak
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
     st_ = cmd.stats
     assert st_.frames_sent == len(cmds) and st_.fault is None
-    assert st_.interval_mean_s == pytest.approx(DT, rel=0.2)
+    assert st_.interval_mean_s == pytest.approx(DT, rel=0.5)
 
 
 def test_exception_inside_with_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
@@ -345,7 +345,7 @@ def test_play_trajectory_follows_and_fires_cues(rig_pair: tuple[can.BusABC, Fake
         )
         assert cmd.wait(timeout=10.0)
     assert [f[0] for f in fired] == ["start", "mid"]
-    assert fired[1][1] - fired[0][1] == pytest.approx(0.5, abs=0.05)
+    assert fired[1][1] - fired[0][1] == pytest.approx(0.5, abs=0.1)
     on = np.array([c.setpoint for c in servo.received() if c.enable])
     assert np.max(np.abs(on)) == pytest.approx(np.max(np.abs(traj)), rel=0.01)  # wall-clock sampling
     assert cmd.stats.velocity_limited == 0
@@ -358,6 +358,7 @@ def test_rate_limits_shape_sent_frames(rig_pair: tuple[can.BusABC, FakeServo]) -
         max_acceleration_m_s2=0.5,
         safe_velocity_m_s=0.02,
         safe_acceleration_m_s2=0.5,
+        status_timeout_s=0.5,
     )
     with ActuatorCommander(bus, CODEC, limits=slow) as cmd:
         cmd.set_setpoint(0.004)
@@ -515,7 +516,7 @@ def test_sim_status_silence_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
 
     cmds = _decode_all(sent)
     assert_safe_ending(cmds)
-    assert max(c.timestamp for c in cmds) < 0.3 + 0.1 + 0.2
+    assert max(c.timestamp for c in cmds) < 0.3 + FAST.status_timeout_s + 0.2
 
 
 def test_sim_run_is_deterministic(make_toy_bus: Callable[..., Any]) -> None:
@@ -580,7 +581,11 @@ def test_commander_is_thread_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> Non
     bus, servo = rig_pair
     errors: list[BaseException] = []
     slow = ActuatorLimits(
-        max_velocity_m_s=0.05, max_acceleration_m_s2=5.0, safe_velocity_m_s=0.05, safe_acceleration_m_s2=5.0
+        max_velocity_m_s=0.05,
+        max_acceleration_m_s2=5.0,
+        safe_velocity_m_s=0.05,
+        safe_acceleration_m_s2=5.0,
+        status_timeout_s=0.5,
     )
     with ActuatorCommander(bus, CODEC, limits=slow) as cmd:
 

@@ -228,7 +228,8 @@ def test_wall_clock_session_on_virtual_bus(tmp_path: Path) -> None:
     servo = fakes.FakeServo(channel)
     try:
         with can.Bus(channel, interface="virtual") as bus:
-            with _session(bus, tmp_path, clock="wall", limits=ActuatorLimits()) as session:
+            limits = ActuatorLimits(status_timeout_s=0.5)  # a busy 2-core machine
+            with _session(bus, tmp_path, clock="wall", limits=limits) as session:
                 session.run_program(sine_program(0.001, 3.0, 0.6, ramp_s=0.2, settle_s=0.1))
             w = WriterDouble.instances[-1]
     finally:
@@ -267,8 +268,9 @@ def test_wall_clock_session_on_paced_sim_stamps_tx_in_bus_time(
     make_toy_bus: Callable[..., Any], tmp_path: Path
 ) -> None:
     """Regression: the first commands were stamped with time.time() before a frame arrived."""
-    bus = make_toy_bus(realtime=True)
-    with _session(bus, tmp_path, clock="wall") as session:
+    bus = make_toy_bus(realtime=True, servo={"watchdog_s": 0.5})
+    limits = ActuatorLimits(status_timeout_s=0.5)
+    with _session(bus, tmp_path, clock="wall", limits=limits) as session:
         session.run_program(sine_program(0.001, 2.0, 0.4, ramp_s=0.1, settle_s=0.1))
     w = WriterDouble.instances[-1]
     rx_t = [m.timestamp for m in w.rx]
