@@ -146,3 +146,22 @@ def test_source_helpers(tmp_path: Path) -> None:
               {"name": "steady", "timestamp_s": 4.5, "data": {"index": 1}},
               {"name": "excitation_end", "timestamp_s": 8.0, "data": {}}]
     assert dwell_steps(events, 1.0) == [(0.5, 3.5, 1.0), (4.5, 7.5, 2.0)]
+
+
+def test_free_decay_from_a_simulated_mcap_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A recording of the simulated rig: signals decoded by hisrig.io, the decay event honoured."""
+    pytest.importorskip("mcap")
+    rec = tmp_path / "fd.mcap"
+    assert main(["record", "--out", str(rec), "--simulated", "--test", "free-decay", "--duration", "4",
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    doc = run_json(capsys, ["identify", "free-decay", str(rec), "--json"])
+    names = [m["name"] for m in doc["modes"]]
+    assert names == ["bounce", "roll"]
+    assert doc["signals"] == ["body_disp_left", "body_disp_right"]
+    assert 0.8 < doc["modes"][0]["f_n_hz"] < 1.3        # the linear model's bounce is 1.05 Hz
+    assert doc["fit"]["t_start"] >= 0.5                  # after the pulse ('decay' event)
+    assert doc["fit"]["fs_hz"] == pytest.approx(1000.0, rel=1e-3)
+    # the simulator's orifice valves make damping amplitude dependent: flagged, zeta(A) reported
+    assert any(w.startswith("model_error") for w in doc["warnings"])
+    assert any(v["valid"] for v in doc["zeta_vs_amplitude"].values())
