@@ -491,6 +491,11 @@ class SimulatedRigBus(can.BusABC):
         Virtual time: ``recv()`` without a timeout raises
         :class:`~hisrig.errors.DriverTimeoutError` when no frame arrives within this simulated
         time [s] (a dead bus would otherwise spin forever).
+    max_lag_s : float or None
+        Paced bus: when the host falls behind the clock by more than this [s] (a JIT compile, a
+        GC pause, a loaded machine), the simulated rig waits for it instead of flooding the
+        receive queue; the total slip is ``stats["clock_slip_s"]``.  None: strict wall clock
+        (a stalled reader then loses frames to the bounded receive queue, as on a real bus).
     can_filters : optional
         python-can filters, applied where the frame enters the receive queue.
     """
@@ -517,6 +522,7 @@ class SimulatedRigBus(can.BusABC):
         servo: Mapping[str, Any] | None = None,
         simulator: SignalSource | None = None,
         max_block_s: float = 60.0,
+        max_lag_s: float | None = 0.25,
         **kwargs: Any,
     ) -> None:
         # python-can's config loader may add generic keys; anything else is most likely a typo
@@ -555,6 +561,10 @@ class SimulatedRigBus(can.BusABC):
         if not max_block_s > 0:
             raise ValueError(f"{max_block_s=}: must be > 0 s")
         self._max_block_ns = round(max_block_s * _NS)
+        if max_lag_s is not None and not max_lag_s > 0:
+            raise ValueError(f"{max_lag_s=}: must be > 0 s or None")
+        self._max_lag_ns = None if max_lag_s is None else round(max_lag_s * _NS)
+        self._slip_ns = 0
 
         # the database
         try:
@@ -718,6 +728,7 @@ class SimulatedRigBus(can.BusABC):
                 "retransmissions": self._c_error,
                 "bus_off_lost": self._c_bus_off,
                 "tx_rejected": self._c_tx_rejected,
+                "clock_slip_s": _seconds(self._slip_ns),
             }
             out["tx_dropped"] = {n.name: n.dropped for n in self._nodes}
             out["tx_sent"] = {n.name: n.sent for n in self._nodes}
@@ -1144,6 +1155,13 @@ class SimulatedRigBus(can.BusABC):
     def _catch_up(self) -> None:
         assert self._speed is not None
         target = round((time.perf_counter() - self._wall0) * self._speed * _NS)
+        lag = target - self._now
+        if self._max_lag_ns is not None and lag > self._max_lag_ns:
+            # the host stalled (JIT compile, GC, a loaded machine): the simulated rig waits for it
+            slip = lag - self._max_lag_ns
+            self._wall0 += slip / (self._speed * _NS)
+            self._slip_ns += slip
+            target -= slip
         if target > self._now:
             self._run(target, stop_on_rx=False)
             self._now = max(self._now, target)

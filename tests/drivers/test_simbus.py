@@ -397,7 +397,7 @@ def test_fast_message_equals_constructor() -> None:
 
 
 def test_speed_factor_paces_faster_than_the_clock(make_toy_bus: Any) -> None:
-    bus = make_toy_bus(realtime=20.0)
+    bus = make_toy_bus(realtime=20.0, max_lag_s=None)  # strict: a loaded machine must not slip
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < 0.2:
         bus.recv(timeout=0.05)
@@ -414,3 +414,16 @@ def test_drivers_package_import_is_light() -> None:
     code = "import sys, hisrig.drivers; print('can' in sys.modules, 'cantools' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_paced_bus_waits_for_a_stalled_host_or_drops_when_strict(make_toy_bus: Any) -> None:
+    tolerant = make_toy_bus(realtime=True)
+    strict = make_toy_bus(realtime=True, max_lag_s=None, rx_queue_size=100)
+    tolerant.recv(timeout=0.01)
+    strict.recv(timeout=0.01)
+    time.sleep(0.5)  # the host stalls
+    tolerant.recv(timeout=0.01)
+    strict.recv(timeout=0.01)
+    slow, fast = tolerant.stats, strict.stats
+    assert slow["clock_slip_s"] > 0.2 and slow["rx_overflow"] == 0
+    assert fast["clock_slip_s"] == 0.0 and fast["rx_overflow"] > 1000
