@@ -1,0 +1,33 @@
+"""Test campaigns: plans (TOML), the runner, the analysis of every test and the report.
+
+* :mod:`~hisrig.campaign.plan`: plan model and validation (pure, besides loading the rig);
+* :mod:`~hisrig.campaign.runner`: runs a plan on a bus (simulated or real), one MCAP per test and
+  a resumable campaign index;
+* :mod:`~hisrig.campaign.analysis`: identification of every test, the valve fit and the
+  simulator's truth;
+* :mod:`~hisrig.campaign.report`: the HTML/JSON/PNG report.
+"""
+
+from __future__ import annotations
+
+from hisrig.campaign.plan import (
+    EMBEDDED_PLANS,
+    FORCED_KINDS,
+    TEST_KINDS,
+    CampaignPlan,
+    PlanError,
+    TestSpec,
+    load_plan,
+    parse_plan,
+)
+
+__all__ = [
+    "EMBEDDED_PLANS",
+    "FORCED_KINDS",
+    "TEST_KINDS",
+    "CampaignPlan",
+    "PlanError",
+    "TestSpec",
+    "load_plan",
+    "parse_plan",
+]

@@ -1,0 +1,927 @@
+"""Analysis of a campaign: identification of every test, the valve fit and the simulator's truth.
+
+Per test (in parallel worker processes, :func:`analyse_test`):
+
+free decay
+    :func:`~hisrig.identification.fit_free_decay` on the left/right body displacements from the
+    ``decay`` event to the end of the program: bounce and roll f_n, zeta with 95 % intervals, the
+    half-cycle zeta(A) backbones, the reconstruction; for a test with damper valves also the
+    approximate valve coefficients that match the bounce and roll damping
+    (:func:`~hisrig.identification.valves.fit_valves_to_damping`, thesis Table 7.6).
+forced (random, sweep, sine, stepped sine)
+    :func:`~hisrig.identification.estimate_frf` (H1, Welch) or the stepped-sine fit, from the left
+    pad ``road_left`` to ``bounce`` and ``roll`` (from the body displacements), with coherence and
+    Bendat & Piersol error bars, over the steady part of the excitation.
+
+Across tests (:func:`analyse_campaign`): the valve fit (:func:`fit_valve_coefficients`) of the
+forced tests per arrangement (and line diameter / mass configuration) jointly over the mean
+pressures, and per test (per pressure, thesis Table 7.7); the model's modes for every fitted rig.
+
+Truth, for a simulated campaign (:mod:`hisrig.sim.valves`): the simulator's quadratic valves are
+replaced by their harmonic-balance equivalent linear rig (:func:`equivalent_linear_rig`) at the
+test amplitude: for a random test the statistical linearisation under the measured pad RMS; for a
+free decay the describing function of a free oscillation in the bounce or roll pattern whose
+strut deflection matches the decay's amplitude (the fluid network sees only the strut
+velocities, so a symmetric bounce or antisymmetric roll sine input has the same valve flows per
+unit deflection as the free mode).  A decay spans a range of amplitudes, so its truth is the
+range of zeta_true(A) over the fit's amplitude range.
+
+This module does no plotting; it reads recordings only in :func:`load_test_record`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hisrig._typing import FloatArray
+from hisrig.model.params import RigParams, load_rig
+
+CYLINDER_VALVES = ("left_top", "left_bottom", "right_top", "right_bottom")
+ACCUMULATOR_VALVES = ("accumulator_a", "accumulator_b")
+
+__all__ = [
+    "CampaignAnalysis",
+    "TestRecord",
+    "analyse_campaign",
+    "analyse_test",
+    "free_decay_truth",
+    "load_test_record",
+    "uniform_time",
+]
+
+log = logging.getLogger(__name__)
+
+BODY = ("body_disp_left", "body_disp_right")
+FORCED_OUTPUTS = ("bounce", "roll")
+NPERSEG = 4096
+"""Welch segment of the random tests (4.1 s at 1 kHz, 0.24 Hz lines)."""
+FIT_BAND_HZ = (0.5, 8.0)
+"""Band of the valve fit [Hz]: the body modes and wheel hop, where the coherence is high."""
+
+
+# ----------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True, slots=True)
+class TestRecord:
+    """One recorded test, on a uniform time base.
+
+    Attributes
+    ----------
+    name : str
+    kind : str
+    file : str
+    spec : Mapping[str, Any]
+        The plan's test description (:meth:`TestSpec.to_dict`).
+    t : FloatArray
+        Uniform sample times [s] from the first sample (shape (n,)).
+    t0 : float
+        Bus time of ``t = 0`` [s].
+    fs_hz : float
+    signals : Mapping[str, FloatArray]
+        Canonical signals on ``t`` (SI).
+    events : tuple of dict
+        ``name``, ``t`` (on ``t``), ``data``.
+    parameters : Mapping[str, Any]
+        The program's parameters (as recorded).
+    rig_overrides : Mapping[str, Any]
+        Rig overrides of the test (the conditions).
+    simulated : bool
+    max_jitter_s : float
+        Largest distance of a frame time from its uniform slot [s].
+    """
+
+    __test__ = False
+
+    name: str
+    kind: str
+    file: str
+    spec: Mapping[str, Any]
+    t: FloatArray
+    t0: float
+    fs_hz: float
+    signals: Mapping[str, FloatArray]
+    events: tuple[dict[str, Any], ...]
+    parameters: Mapping[str, Any]
+    rig_overrides: Mapping[str, Any]
+    simulated: bool
+    max_jitter_s: float
+
+    def event(self, name: str, *, last: bool = False) -> float | None:
+        """Time of the first (or last) event called ``name`` on ``t`` [s], or None."""
+        hits = [e["t"] for e in self.events if e["name"] == name]
+        if not hits:
+            return None
+        return float(hits[-1] if last else hits[0])
+
+
+def uniform_time(timestamps: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """Snap frame timestamps to their nominal sample slots.
+
+    The sensor frames of the rig are sampled on a fixed cycle and arrive with a small bus delay;
+    identification needs uniform samples.  Each row is put in slot ``round((t - t[0]) / T)``
+    (T the median interval).
+
+    Returns
+    -------
+    slots : FloatArray
+        Slot index of each row (float, integral values), shape (n,).
+    t_uniform : FloatArray
+        ``slots * T``, shape (n,) [s] from the first row.
+    period : float
+        T [s].
+
+    Raises
+    ------
+    ValueError
+        Fewer than 16 rows, or two rows in one slot (the frames are not periodic).
+    """
+    tb = np.asarray(timestamps, dtype=float)
+    if tb.size < 16:
+        raise ValueError(f"a test needs at least 16 samples, got {tb.size}")
+    rel = tb - tb[0]
+    period = float(np.median(np.diff(tb)))
+    if not period > 0:
+        raise ValueError(f"the sample interval {period=} must be > 0")
+    # refine the period on growing windows so that slot rounding never drifts (a median of
+    # float differences of epoch times is only good to ~1e-7 s)
+    n = min(tb.size, 512)
+    while True:
+        k = np.round(rel[:n] / period)
+        if n >= 16 and k[-1] > 0:
+            period = float(np.polyfit(k, rel[:n], 1)[0])
+        if n == tb.size:
+            break
+        n = min(tb.size, n * 8)
+    k = np.round(rel / period)
+    if np.any(np.diff(k) < 1):
+        raise ValueError("two samples fall in one sample slot: the sensor frames are not periodic")
+    return k, k * period, period
+
+
+def load_test_record(path: str | Path, entry: Mapping[str, Any], *, simulated: bool) -> TestRecord:
+    """Read one campaign recording onto a uniform time base (missing samples interpolated).
+
+    Parameters
+    ----------
+    path : path
+        The ``.mcap`` file.
+    entry : Mapping
+        Its campaign-index entry (``name``, ``kind``, ``spec``).
+    simulated : bool
+        Whether the campaign ran on the simulated rig.
+    """
+    from hisrig.io import open_recording
+
+    with open_recording(path) as rec:
+        df = rec.signals()
+        events = rec.events
+        meta = rec.metadata
+    k, tu, period = uniform_time(df.index.to_numpy())
+    n = int(k[-1]) + 1
+    t = np.arange(n) * period
+    t0 = float(df.index[0])
+    jitter = float(np.max(np.abs(df.index.to_numpy() - t0 - tu)))
+    signals: dict[str, FloatArray] = {}
+    for col in df.columns:
+        v = df[col].to_numpy(dtype=float)
+        ok = np.isfinite(v)
+        if not np.any(ok):
+            continue
+        signals[str(col)] = np.interp(t, tu[ok], v[ok])
+    ev = tuple(
+        {"name": e["name"], "t": float(e["timestamp_s"]) - t0, "data": e.get("data", {})} for e in events
+    )
+    try:
+        params = json.loads(meta.get("run", {}).get("parameters", "{}"))
+    except json.JSONDecodeError:
+        params = {}
+    spec = entry.get("spec", {})
+    return TestRecord(
+        name=str(entry["name"]),
+        kind=str(entry["kind"]),
+        file=Path(path).name,
+        spec=spec,
+        t=t,
+        t0=t0,
+        fs_hz=1.0 / period,
+        signals=signals,
+        events=ev,
+        parameters=params,
+        rig_overrides=dict(spec.get("overrides", {})),
+        simulated=simulated,
+        max_jitter_s=jitter,
+    )
+
+
+# ----------------------------------------------------------------------------- truth
+
+
+def _mode(modes: Sequence[Any], name: str) -> Any:
+    for m in modes:
+        if m.name == name:
+            return m
+    return None
+
+
+def free_decay_truth(
+    rig: RigParams,
+    mode: str,
+    amplitudes_m: Sequence[float],
+    f_hz: float,
+    *,
+    tol: float = 0.01,
+    max_iter: int = 10,
+) -> list[dict[str, float]]:
+    """True bounce or roll f_n and zeta of the simulated rig at decay amplitudes.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The test's rig (the simulator's nominal valve coefficients, its ``[simulator]`` table).
+    mode : {"bounce", "roll"}
+    amplitudes_m : sequence of float
+        Body displacement amplitudes at the strut [m] (the decay envelope on the left or right
+        body channel), each > 0.
+    f_hz : float
+        Frequency of the oscillation [Hz] (the identified f_n).
+    tol : float
+        Relative change of the pad amplitude at which the iteration stops.
+    max_iter : int
+        Iteration limit per amplitude.
+
+    Returns
+    -------
+    list of dict
+        Per amplitude: ``f_n_hz``, ``zeta`` of the equivalent linear rig's mode, ``cylinder`` and
+        ``accumulator`` (its effective coefficients [Pa s/m^3]), ``amplitude_m``, ``converged``.
+
+    Notes
+    -----
+    A sine at ``f_hz`` on both pads in phase (bounce) or in anti-phase (roll), its amplitude chosen
+    so that the strut deflection equals the free mode's deflection at this body amplitude (from
+    the mode shape), drives the valves as a single-mode free oscillation does.  Harmonic balance
+    (:func:`equivalent_linear_rig`) gives the effective coefficients, the modes of that linear rig
+    are the truth; pad amplitude and rig are iterated to a fixed point (warm-started from the
+    previous amplitude).  A decay that mixes bounce and roll drives the valves harder than either
+    mode alone, so this truth is approximate for mixed decays.
+    """
+    from hisrig.model import frequency_response
+    from hisrig.model.modes import find_modes
+    from hisrig.sim.valves import SineExcitation, equivalent_linear_rig
+
+    if mode not in ("bounce", "roll"):
+        raise ValueError(f"{mode=} must be 'bounce' or 'roll'")
+    if not f_hz > 0 or any(not a > 0 for a in amplitudes_m):
+        raise ValueError(f"{amplitudes_m=} and {f_hz=} must be > 0")
+    pads = "bounce" if mode == "bounce" else "roll"
+    sign = 1.0 if mode == "bounce" else -1.0
+    b1 = rig.vehicle.half_track[0]
+    current = rig
+    cyl, acc = rig.hydraulics.valves.cylinder, rig.hydraulics.valves.accumulator
+    out: list[dict[str, float]] = []
+    if rig.hydraulics.arrangement == "none":
+        # the simulator has no cylinders (and no seal friction) without the hydraulic system: it is
+        # linear and the nominal rig is the truth (equivalent_linear_rig would add seal damping)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m = _mode(find_modes(rig, f_max_hz=30.0), mode)
+        return [{"f_n_hz": float(m.f_n_hz) if m is not None else math.nan,
+                 "zeta": float(m.zeta) if m is not None else math.nan, "cylinder": float(cyl),
+                 "accumulator": float(acc), "amplitude_m": float(a), "converged": True} for a in amplitudes_m]
+    for amplitude_m in amplitudes_m:
+        pad_old = math.inf
+        converged = False
+        m = None
+        for _ in range(max_iter):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                m = _mode(find_modes(current, f_max_hz=30.0), mode)
+            if m is None:
+                break
+            y_s, theta, y_1, _y_2 = m.shape
+            body = y_s + b1 * theta
+            defl = abs(body - y_1) / max(abs(body), 1e-12)
+            fr = frequency_response(current, [f_hz], outputs=["susp_defl_left"])
+            h = abs(fr.get("susp_defl_left", "road_left")[0] + sign * fr.get("susp_defl_left", "road_right")[0])
+            pad = amplitude_m * defl / max(h, 1e-12)
+            if abs(pad / pad_old - 1.0) < tol:
+                converged = True
+                break
+            pad_old = pad
+            eq = equivalent_linear_rig(rig, SineExcitation(pad, f_hz, pads))  # type: ignore[arg-type]
+            current, cyl, acc = eq.rig, eq.cylinder, eq.accumulator
+        out.append({
+            "f_n_hz": float(m.f_n_hz) if m is not None else math.nan,
+            "zeta": float(m.zeta) if m is not None else math.nan,
+            "cylinder": float(cyl), "accumulator": float(acc), "amplitude_m": float(amplitude_m),
+            "converged": converged,
+        })
+    return out
+
+
+def forced_truth(rig: RigParams, *, kind: str, parameters: Mapping[str, Any], pad_rms_m: float,
+                 pad_amplitude_m: float) -> dict[str, Any]:
+    """Effective valve coefficients of the simulated rig under a forced test.
+
+    Random (and sweep) tests use the Gaussian statistical linearisation over the band with the
+    measured pad RMS; sine and stepped-sine tests the first-harmonic describing function at the
+    (geometric mid-band) frequency with the measured amplitude.
+    """
+    from hisrig.sim.valves import RandomExcitation, SineExcitation, equivalent_linear_rig
+
+    if kind in ("random", "sweep"):
+        exc: Any = RandomExcitation(float(pad_rms_m), float(parameters["f_start_hz"]), float(parameters["f_end_hz"]),
+                                    "left")
+    elif kind == "sine":
+        exc = SineExcitation(float(pad_amplitude_m), float(parameters["frequency_hz"]), "left")
+    else:
+        f = math.sqrt(float(parameters["f_start_hz"]) * float(parameters["f_end_hz"]))
+        exc = SineExcitation(float(pad_amplitude_m), f, "left")
+    eq = equivalent_linear_rig(rig, exc)
+    ranges = {}
+    for key, group in (("hydraulics.valves.cylinder", CYLINDER_VALVES), ("hydraulics.valves.accumulator",
+                                                                        ACCUMULATOR_VALVES)):
+        r = np.array([eq.r_eq[v] for v in group if v in eq.r_eq])
+        q = np.array([eq.q_amplitude[v] for v in group if v in eq.q_amplitude])
+        if r.size and float(np.sum(q)) > 0:
+            defs = [float(np.mean(r)), float(np.sum(r * q) / np.sum(q)), float(np.sum(r * q * q) / np.sum(q * q))]
+            ranges[key] = [min(defs), max(defs)]
+    return {
+        "hydraulics.valves.cylinder": float(eq.cylinder),
+        "hydraulics.valves.accumulator": float(eq.accumulator),
+        "group_range": ranges,
+        "per_valve": {"r_eq": dict(eq.r_eq), "flow": dict(eq.q_amplitude)},
+        "seal_damping": [float(x) for x in eq.seal_damping],
+        "excitation": {"kind": kind, "pad_rms_m": float(pad_rms_m), "pad_amplitude_m": float(pad_amplitude_m)},
+        "converged": bool(eq.converged),
+        "rig_values": {
+            "hydraulics.valves.cylinder": float(eq.cylinder),
+            "hydraulics.valves.accumulator": float(eq.accumulator),
+            "vehicle.spring_damping": list(eq.rig.vehicle.spring_damping),
+        },
+    }
+
+
+# ----------------------------------------------------------------------------- per test
+
+
+def _collect(fn: Callable[[], Any]) -> tuple[Any, list[str]]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = fn()
+    msgs = []
+    for w in caught:
+        name = getattr(w.category, "name", w.category.__name__)
+        msgs.append(f"{name}: {w.message}")
+    return out, msgs
+
+
+def _ci(x: Sequence[float]) -> list[float]:
+    return [float(x[0]), float(x[1])]
+
+
+def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
+    """Free-decay identification of one test (JSON part and plot arrays)."""
+    from hisrig.identification import fit_free_decay
+
+    t_decay = rec.event("decay")
+    if t_decay is None:
+        t_decay = rec.event("step")
+    if t_decay is None:
+        raise ValueError(f"test {rec.name!r}: no 'decay' event in {rec.file}")
+    t_end = rec.event("end", last=True) or float(rec.t[-1])
+    sel = (rec.t >= t_decay) & (rec.t <= t_end)
+    y = np.vstack([rec.signals[c][sel] for c in BODY])
+    tt = rec.t[sel]
+    fit, warns = _collect(lambda: fit_free_decay(tt, y, n_modes=2, channel_names=list(BODY)))
+    modes = []
+    for m in fit.modes:
+        modes.append({
+            "name": m.name, "f_n_hz": m.f_n_hz, "f_d_hz": m.f_d_hz, "zeta": m.zeta,
+            "f_n_std": m.f_n_std, "zeta_std": m.zeta_std,
+            "f_n_ci95": _ci(m.f_n_ci95), "zeta_ci95": _ci(m.zeta_ci95),
+            "amplitude_range_m": [float(m.amplitude_range[0]), float(m.amplitude_range[1])],
+            "amplitude_channel": m.amplitude_channel,
+        })
+    backbones = {}
+    for name, bb in fit.zeta_vs_amplitude.items():
+        backbones[name] = {
+            "channel": bb.channel,
+            "amplitude": np.asarray(bb.amplitude, dtype=float).tolist(),
+            "zeta": np.asarray(bb.zeta, dtype=float).tolist(),
+            "valid": np.asarray(bb.valid, dtype=bool).tolist(),
+            "valid_range": [float(bb.valid_range[0]), float(bb.valid_range[1])],
+        }
+    doc: dict[str, Any] = {
+        "test": rec.name,
+        "kind": rec.kind,
+        "file": rec.file,
+        "conditions": dict(rec.spec.get("conditions", {})),
+        "config": _config(rig),
+        "excitation": {"method": rec.parameters.get("method"), "force_n": rec.parameters.get("force_n"),
+                       "pulse_s": rec.parameters.get("pulse_s"), "roll_arm_m": rec.parameters.get("roll_arm_m")},
+        "fit_window_s": [float(fit.t_start - rec.t[0]), float(fit.t_end - rec.t[0])],
+        "fs_hz": fit.fs_hz,
+        "method": fit.method,
+        "residual_to_noise": fit.residual_to_noise,
+        "cycles_above_10_sigma": fit.cycles_above_10_sigma,
+        "noise_std_m": np.asarray(fit.noise_std).tolist(),
+        "modes": modes,
+        "zeta_vs_amplitude": backbones,
+        "stabilisation": [
+            {"order": r.order, "f_n_hz": list(r.f_n_hz), "zeta": list(r.zeta), "stable": list(r.stable)}
+            for r in fit.stabilisation
+        ],
+        "warnings": sorted(set(list(fit.warnings) + warns)),
+        "model_nominal": _model_modes(rig),
+    }
+    # approximate valve coefficients from the decay (Table 7.6)
+    h = rig.hydraulics
+    names = [m["name"] for m in modes]
+    if h.arrangement != "none" and h.valves.cylinder > 0 and {"bounce", "roll"} <= set(names):
+        from hisrig.identification.valves import fit_valves_to_damping
+
+        mb = next(m for m in modes if m["name"] == "bounce")
+        mr = next(m for m in modes if m["name"] == "roll")
+        try:
+            match, w2 = _collect(lambda: fit_valves_to_damping(
+                rig, mb["zeta"], mr["zeta"], zeta_bounce_std=mb["zeta_std"], zeta_roll_std=mr["zeta_std"]))
+            doc["valve_match"] = {
+                "values": dict(match.values),
+                "std": dict(match.std) if match.std is not None else None,
+                "ci95": {k: list(v) for k, v in match.ci95.items()} if match.ci95 is not None else None,
+                "zeta_model": dict(match.zeta_model),
+                "f_n_model_hz": dict(match.f_n_model_hz),
+                "at_bound": dict(match.at_bound),
+                "equivalent_damping": dict(match.equivalent_damping),
+                "warnings": list(match.warnings),
+            }
+            doc["warnings"] = sorted(set(doc["warnings"]) | set(w2))
+        except Exception as err:  # noqa: BLE001 - reported, not fatal
+            doc["valve_match"] = {"error": f"{type(err).__name__}: {err}"}
+            doc["warnings"].append(f"valve_match: {err}")
+    if rec.simulated:
+        doc["truth"] = _free_decay_truth_doc(rig, modes)
+    # plot arrays (decimated to 200 Hz)
+    step = max(1, round(fit.fs_hz / 200.0))
+    tp = tt[::step]
+    recon = fit.reconstruct(tp)
+    plot = {"t": (tp - tt[0]).tolist(), "y": y[:, ::step].tolist(), "fit": recon.tolist(), "channels": list(BODY)}
+    return {"doc": doc, "plot": plot}
+
+
+def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for m in modes:
+        if m["name"] not in ("bounce", "roll"):
+            continue
+        lo, hi = m["amplitude_range_m"]
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > 0):
+            continue
+        # the upper half (in log amplitude) of the decay carries the weight of the NLS fit; the tail
+        # is dominated by noise and, on the simulated rig, by the smoothed seal friction
+        lo = max(lo, hi / 20.0)
+        amps = [hi, math.sqrt(hi * math.sqrt(lo * hi)), math.sqrt(lo * hi)]
+        rows = free_decay_truth(rig, m["name"], amps, m["f_n_hz"])
+        z = [r["zeta"] for r in rows if math.isfinite(r["zeta"])]
+        f = [r["f_n_hz"] for r in rows if math.isfinite(r["f_n_hz"])]
+        out[m["name"]] = {
+            "points": rows,
+            "zeta_range": [min(z), max(z)] if z else [math.nan, math.nan],
+            "f_n_range_hz": [min(f), max(f)] if f else [math.nan, math.nan],
+        }
+    return out
+
+
+def _model_modes(rig: RigParams) -> list[dict[str, Any]]:
+    from hisrig.model.modes import find_modes
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        modes = find_modes(rig, f_max_hz=30.0)
+    return [{"name": m.name, "f_n_hz": m.f_n_hz, "f_d_hz": m.f_d_hz, "zeta": m.zeta} for m in modes]
+
+
+def _config(rig: RigParams) -> dict[str, Any]:
+    h = rig.hydraulics
+    return {
+        "arrangement": h.arrangement,
+        "mean_pressure_pa": h.mean_pressure,
+        "line_diameter_m": h.line.diameter,
+        "valves_cylinder": h.valves.cylinder,
+        "valves_accumulator": h.valves.accumulator,
+        "sprung_mass": rig.vehicle.sprung_mass,
+        "roll_inertia": rig.vehicle.roll_inertia,
+    }
+
+
+def _steady_window(rec: TestRecord) -> tuple[float, float]:
+    t_a = rec.event("excitation_start")
+    t_b = rec.event("ramp_out") or rec.event("excitation_end")
+    if t_a is None or t_b is None:
+        raise ValueError(f"test {rec.name!r}: no excitation_start/excitation_end events in {rec.file}")
+    ramp = float(rec.parameters.get("ramp_s", 0.0) or 0.0)
+    return t_a + ramp, t_b
+
+
+def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
+    """Transmissibility estimate of one forced test (JSON part, the FrfEstimate, plot arrays)."""
+    from hisrig.identification import body_modal_signals, estimate_frf, estimate_frf_stepped_sine
+
+    x_all = rec.signals["road_left"]
+    bounce, roll = body_modal_signals(rec.signals[BODY[0]], rec.signals[BODY[1]], rig.vehicle.half_track)
+    y_all = np.vstack([bounce, roll])
+    if rec.kind == "stepped-sine":
+        dwells = [e for e in rec.events if e["name"] == "dwell"]
+        t_end = rec.event("excitation_end") or float(rec.t[-1])
+        steps = []
+        for i, e in enumerate(dwells):
+            t1 = dwells[i + 1]["t"] if i + 1 < len(dwells) else t_end
+            steps.append((e["t"], t1, float(e["data"]["frequency_hz"])))
+        dwell = float(rec.parameters.get("dwell_s", 2.0))
+        frf, warns = _collect(lambda: estimate_frf_stepped_sine(
+            rec.t, x_all, y_all, steps, settle_s=min(1.0, dwell / 3), output_names=list(FORCED_OUTPUTS)))
+        ta, tb = steps[0][0], steps[-1][1]
+    else:
+        ta, tb = _steady_window(rec)
+        sel = (rec.t >= ta) & (rec.t < tb)
+        n = int(sel.sum())
+        nperseg = NPERSEG if n >= 3 * NPERSEG else max(256, 2 ** int(math.log2(max(n // 3, 256))))
+        excitation = {"random": "random", "sweep": "sweep", "sine": "random"}.get(rec.kind, "random")
+        frf, warns = _collect(lambda: estimate_frf(
+            x_all[sel], y_all[:, sel], rec.fs_hz, nperseg=nperseg, excitation=excitation,  # type: ignore[arg-type]
+            f_max_hz=25.0, output_names=list(FORCED_OUTPUTS)))
+    sel = (rec.t >= ta) & (rec.t < tb)
+    pad = x_all[sel] - float(np.mean(x_all[sel]))
+    pad_rms = float(np.sqrt(np.mean(pad**2)))
+    pad_amp = float(np.max(np.abs(pad)))
+    doc: dict[str, Any] = {
+        "test": rec.name,
+        "kind": rec.kind,
+        "file": rec.file,
+        "conditions": dict(rec.spec.get("conditions", {})),
+        "config": _config(rig),
+        "excitation": {"kind": rec.kind, "pad_rms_m": pad_rms, "pad_peak_m": pad_amp,
+                       "parameters": dict(rec.parameters), "window_s": [ta, tb]},
+        "estimator": {"estimator": frf.estimator, "window": frf.window, "nperseg": frf.nperseg,
+                      "overlap": frf.overlap, "n_seg": frf.n_seg, "n_eff": frf.n_eff, "fs_hz": frf.fs_hz,
+                      "df_hz": (frf.fs_hz / frf.nperseg) if frf.nperseg else None,
+                      "coherence_threshold": frf.coherence_threshold},
+        "outputs": {},
+        "warnings": sorted(set(list(frf.warnings) + warns)),
+        "sensor_jitter_s": rec.max_jitter_s,
+    }
+    for i, name in enumerate(frf.outputs):
+        h = frf.h[i]
+        band = (frf.f_hz >= 0.5) & (frf.f_hz <= 20.0)
+        j = int(np.argmax(np.where(band, np.abs(h), -1)))
+        doc["outputs"][name] = {
+            "peak_f_hz": float(frf.f_hz[j]), "peak_mag": float(abs(h[j])),
+            "mean_coherence_0.5_8hz": float(np.mean(frf.coherence[i][(frf.f_hz >= 0.5) & (frf.f_hz <= 8.0)]))
+            if np.any((frf.f_hz >= 0.5) & (frf.f_hz <= 8.0)) else math.nan,
+        }
+    if rec.simulated:
+        try:
+            doc["truth"] = forced_truth(rig, kind=rec.kind, parameters=rec.parameters, pad_rms_m=pad_rms,
+                                        pad_amplitude_m=pad_amp)
+        except Exception as err:  # noqa: BLE001 - the truth is optional in the report
+            doc["truth"] = {"error": f"{type(err).__name__}: {err}"}
+    return {"doc": doc, "frf": frf}
+
+
+def _rig_of(plan_rig: str, overrides: Mapping[str, Any]) -> RigParams:
+    return load_rig(plan_rig, dict(overrides))
+
+
+def analyse_test(job: Mapping[str, Any]) -> dict[str, Any]:
+    """Identify one test (worker entry point; picklable arguments and result).
+
+    Parameters
+    ----------
+    job : Mapping
+        ``path``, ``entry`` (campaign-index entry), ``rig`` (plan rig), ``simulated``.
+
+    Returns
+    -------
+    dict
+        ``doc`` (JSON part), ``plot`` (arrays for figures), ``frf`` (forced tests), ``wall_s``,
+        or ``error``.
+    """
+    t0 = time.perf_counter()
+    entry = job["entry"]
+    try:
+        rec = load_test_record(job["path"], entry, simulated=bool(job["simulated"]))
+        rig = _rig_of(job["rig"], rec.rig_overrides)
+        if rec.kind == "free-decay":
+            out = analyse_free_decay(rec, rig)
+        elif rec.kind in ("random", "sweep", "sine", "stepped-sine"):
+            out = analyse_forced(rec, rig)
+        else:
+            out = {"doc": {"test": rec.name, "kind": rec.kind, "file": rec.file, "warnings": [],
+                           "note": "idle record: nothing to identify"}}
+    except Exception as err:
+        log.exception("analysis of %s failed", entry.get("name"))
+        return {"error": f"{type(err).__name__}: {err}", "name": entry.get("name"), "wall_s": time.perf_counter() - t0}
+    out["wall_s"] = time.perf_counter() - t0
+    out["name"] = entry["name"]
+    return out
+
+
+# ----------------------------------------------------------------------------- across tests
+
+
+@dataclass(frozen=True, slots=True)
+class CampaignAnalysis:
+    """Everything the report shows.
+
+    Attributes
+    ----------
+    doc : dict
+        The JSON document (``campaign``, ``free_decay``, ``transmissibility``, ``valve_fit``,
+        ``modes``, ``checks``, ``warnings``, ``timing``).
+    plots : Mapping[str, Any]
+        Arrays for the figures: ``free_decay`` per test, ``frf`` per test (FrfEstimate),
+        ``valve_fits`` (ValveFit per group), ``rigs`` (per test).
+    """
+
+    doc: dict[str, Any]
+    plots: Mapping[str, Any]
+
+
+def _param_doc(p: Any, truth: float | None = None, truth_range: Sequence[float] | None = None) -> dict[str, Any]:
+    d = {"value": p.value, "std": p.std, "ci95": [float(p.ci95[0]), float(p.ci95[1])], "at_bound": bool(p.at_bound),
+         "bounds": list(p.bounds), "equivalent_damping": p.equivalent_damping, "std_unscaled": p.std_unscaled,
+         "std_scaled": p.std_scaled}
+    if truth is not None:
+        d["truth"] = truth
+        d["truth_in_ci95"] = bool(p.ci95[0] <= truth <= p.ci95[1])
+        d["error_percent"] = 100.0 * (p.value / truth - 1.0) if truth else math.nan
+    if truth_range is not None:
+        d["truth_group_range"] = list(truth_range)
+        d["truth_group_range_overlaps_ci95"] = bool(truth_range[1] >= p.ci95[0] and truth_range[0] <= p.ci95[1])
+    return d
+
+
+def _fit_doc(fit: Any) -> dict[str, Any]:
+    return {
+        "sse": fit.sse, "chi2": fit.chi2, "dof": fit.dof, "reduced_chi2": fit.reduced_chi2,
+        "reduced_chi2_range": list(fit.reduced_chi2_range), "fit_percent": dict(fit.fit_percent),
+        "fit_percent_by_test": {k: dict(v) for k, v in fit.fit_percent_by_test.items()},
+        "correlation": np.asarray(fit.correlation).tolist(), "condition_number": fit.condition_number,
+        "covariance_basis": fit.covariance_basis,
+        "runs_total": {"runs": fit.runs_total.runs, "expected": fit.runs_total.expected, "z": fit.runs_total.z},
+        "worst_lines": [list(w) for w in fit.worst_lines],
+        "flow_levels": [dict(x) for x in fit.flow_levels],
+        "settings": json.loads(json.dumps(fit.settings, default=str)),
+        "n_evaluations": fit.n_evaluations,
+        "warnings": list(fit.warnings),
+    }
+
+
+def _group_key(doc: Mapping[str, Any]) -> str:
+    c = doc["config"]
+    key = f"{c['arrangement']} d{c['line_diameter_m'] * 1e3:g}mm"
+    mass = doc.get("conditions", {}).get("mass")
+    return f"{key} {mass}" if mass else key
+
+
+def _fit_group(ref: RigParams, tests: Sequence[Any], per_test: bool) -> tuple[Any, list[str]]:
+    from hisrig.identification.valves import fit_valve_coefficients
+
+    return _collect(lambda: fit_valve_coefficients(ref, tests, band_hz=FIT_BAND_HZ, per_test=per_test))
+
+
+def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, RigParams],
+                     frfs: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The valve fit per group (arrangement, line, mass) jointly over pressures, and per test.
+
+    Returns
+    -------
+    docs : dict
+        ``groups``: {group: {"tests", "joint": {...}, "per_test": {test: {...}}}}.
+    fits : dict
+        The ValveFit objects: ``{group: {"joint": fit, "per_test": fit}}``.
+    """
+    from hisrig.identification.valves import ValveTest
+
+    groups: dict[str, list[Mapping[str, Any]]] = {}
+    for d in forced:
+        if d["config"]["arrangement"] == "none" or d["config"]["valves_cylinder"] <= 0:
+            continue
+        groups.setdefault(_group_key(d), []).append(d)
+    docs: dict[str, Any] = {}
+    fits: dict[str, Any] = {}
+    for g, members in groups.items():
+        members = sorted(members, key=lambda d: d["config"]["mean_pressure_pa"])
+        tests = [ValveTest(rigs[d["test"]], frfs[d["test"]], d["test"]) for d in members]
+        ref = rigs[members[0]["test"]]
+        gdoc: dict[str, Any] = {"tests": [d["test"] for d in members],
+                                "mean_pressure_pa": [d["config"]["mean_pressure_pa"] for d in members]}
+        gfit: dict[str, Any] = {}
+        for mode, per_test in (("joint", False), ("per_test", True)):
+            try:
+                fit, warns = _fit_group(ref, tests, per_test)
+            except Exception as err:  # noqa: BLE001 - reported in the document, the other group goes on
+                gdoc[mode] = {"error": f"{type(err).__name__}: {err}"}
+                continue
+            gfit[mode] = fit
+            fdoc = _fit_doc(fit)
+            fdoc["warnings"] = sorted(set(fdoc["warnings"]) | set(warns))
+            params: dict[str, Any] = {}
+            for p in fit.parameters:
+                truth, truth_range = None, None
+                if p.test is not None:
+                    t = next(d for d in members if d["test"] == p.test).get("truth", {})
+                    truth = t.get(p.key)
+                    truth_range = t.get("group_range", {}).get(p.key)
+                params[p.name] = _param_doc(p, truth, truth_range)
+            if not per_test:
+                truths = [d.get("truth", {}) for d in members]
+                for p in fit.parameters:
+                    vals = [t.get(p.key) for t in truths if t.get(p.key) is not None]
+                    if vals:
+                        params[p.name]["truth_range"] = [min(vals), max(vals)]
+                        params[p.name]["truth_range_overlaps_ci95"] = bool(
+                            max(vals) >= p.ci95[0] and min(vals) <= p.ci95[1])
+            fdoc["parameters"] = params
+            gdoc[mode] = fdoc
+        docs[g] = gdoc
+        fits[g] = gfit
+    return {"groups": docs}, fits
+
+
+def _fitted_modes(fits: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for g, gf in fits.items():
+        fit = gf.get("per_test")
+        if fit is None:
+            continue
+        for label, rig in zip(fit.tests, fit.fitted_rigs, strict=True):
+            out[label] = {"group": g, "modes": _model_modes(rig)}
+    return out
+
+
+def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Identified against true values (simulated campaigns)."""
+    checks: list[dict[str, Any]] = []
+    for fd in doc["free_decay"]:
+        truth = fd.get("truth") or {}
+        for m in fd.get("modes", []):
+            t = truth.get(m["name"])
+            if t is None:
+                continue
+            lo, hi = t["zeta_range"]
+            ci = m["zeta_ci95"]
+            checks.append({
+                "what": f"{fd['test']}: {m['name']} zeta", "identified": m["zeta"], "ci95": ci,
+                "truth": [lo, hi], "truth_kind": "zeta of the equivalent linear rig over the decay's amplitude range",
+                "pass": bool(ci[1] >= lo and ci[0] <= hi),
+            })
+            flo, fhi = t["f_n_range_hz"]
+            fci = m["f_n_ci95"]
+            checks.append({
+                "what": f"{fd['test']}: {m['name']} f_n [Hz]", "identified": m["f_n_hz"], "ci95": fci,
+                "truth": [flo, fhi], "truth_kind": "f_n of the equivalent linear rig over the decay's amplitude range",
+                "pass": bool(fci[1] >= flo and fci[0] <= fhi),
+            })
+    for g, gd in doc["valve_fit"]["groups"].items():
+        pt = gd.get("per_test", {})
+        for name, p in pt.get("parameters", {}).items():
+            if "truth" not in p or p["truth"] is None:
+                continue
+            rng = p.get("truth_group_range")
+            checks.append({
+                "what": f"{g}: {name}", "identified": p["value"], "ci95": p["ci95"],
+                "truth": rng if rng is not None else p["truth"],
+                "truth_energy_weighted": p["truth"],
+                "truth_kind": "harmonic-balance R_eq at the test amplitude, one coefficient per valve group: from the "
+                              "plain to the energy-weighted mean of the per-valve R_eq",
+                "pass": bool(p["truth_group_range_overlaps_ci95"] if rng is not None else p["truth_in_ci95"]),
+            })
+    return checks
+
+
+def analyse_campaign(
+    out_dir: str | Path,
+    *,
+    jobs: int = 1,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> CampaignAnalysis:
+    """Analyse every complete test of a campaign folder.
+
+    Parameters
+    ----------
+    out_dir : path
+        Campaign folder (with ``campaign.json``).
+    jobs : int
+        Worker processes for the per-test identification.
+    progress : callable, optional
+        ``progress(stage, done, total)``.
+
+    Raises
+    ------
+    ValueError
+        No campaign index, or no complete test.
+    """
+    from hisrig.campaign.runner import CampaignIndex
+
+    t_start = time.perf_counter()
+    folder = Path(out_dir)
+    index = CampaignIndex.load(folder)
+    if index is None:
+        raise ValueError(f"{folder}: no campaign index ({folder / 'campaign.json'}); run the campaign first")
+    simulated = bool(index.doc["simulated"])
+    entries = [e for e in index.tests if e["status"] == "complete" and e.get("file")]
+    missing = [e["name"] for e in index.tests if e not in entries]
+    if not entries:
+        raise ValueError(f"{folder}: no complete test to analyse (run or resume the campaign)")
+    jobs_list = [{"path": str(folder / e["file"]), "entry": e, "rig": index.doc["rig"], "simulated": simulated}
+                 for e in entries]
+    results: list[dict[str, Any]] = []
+    if jobs > 1 and len(jobs_list) > 1:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            for i, r in enumerate(pool.map(analyse_test, jobs_list)):
+                results.append(r)
+                if progress is not None:
+                    progress("identify", i + 1, len(jobs_list))
+    else:
+        for i, j in enumerate(jobs_list):
+            results.append(analyse_test(j))
+            if progress is not None:
+                progress("identify", i + 1, len(jobs_list))
+    t_ident = time.perf_counter() - t_start
+    free_decay, forced, errors = [], [], []
+    plots: dict[str, Any] = {"free_decay": {}, "frf": {}, "rigs": {}, "valve_fits": {}}
+    for r in results:
+        if "error" in r:
+            errors.append({"test": r["name"], "error": r["error"]})
+            continue
+        d = r["doc"]
+        if d["kind"] == "free-decay":
+            free_decay.append(d)
+            plots["free_decay"][d["test"]] = r["plot"]
+        elif "frf" in r:
+            forced.append(d)
+            plots["frf"][d["test"]] = r["frf"]
+    overrides = {e["name"]: e["spec"]["overrides"] for e in entries}
+    rigs = {d["test"]: _rig_of(index.doc["rig"], overrides[d["test"]]) for d in forced}
+    plots["rigs"] = rigs
+    if progress is not None:
+        progress("valve fit", 0, 1)
+    t_fit0 = time.perf_counter()
+    valve_doc, fits = fit_valve_groups(forced, rigs, plots["frf"]) if forced else ({"groups": {}}, {})
+    plots["valve_fits"] = fits
+    t_fit = time.perf_counter() - t_fit0
+    if progress is not None:
+        progress("valve fit", 1, 1)
+    # the truth model responses (simulated): equivalent linear rig per forced test
+    if simulated:
+        for d in forced:
+            t = d.get("truth", {})
+            if "rig_values" in t:
+                with contextlib.suppress(Exception):
+                    plots["rigs"][d["test"] + "#truth"] = rigs[d["test"]].with_values(t["rig_values"])
+    warnings_all = []
+    for d in free_decay + forced:
+        warnings_all += [{"test": d["test"], "warning": w} for w in d.get("warnings", [])]
+    for g, gd in valve_doc["groups"].items():
+        for mode in ("joint", "per_test"):
+            for w in gd.get(mode, {}).get("warnings", []):
+                warnings_all.append({"test": f"valve fit {g} ({mode})", "warning": w})
+    doc: dict[str, Any] = {
+        "campaign": {
+            "dir": str(folder), "plan": index.doc["plan"]["name"], "plan_source": index.doc["plan"]["source"],
+            "description": index.doc["plan"].get("description", ""),
+            "simulated": simulated, "seed": index.doc["seed"], "rig": index.doc["rig"],
+            "tests": [{"name": e["name"], "kind": e["kind"], "file": e.get("file"), "status": e["status"],
+                       "conditions": e["spec"].get("conditions", {})} for e in index.tests],
+            "not_analysed": missing,
+        },
+        "free_decay": free_decay,
+        "transmissibility": forced,
+        "valve_fit": valve_doc,
+        "modes": {"nominal": _model_modes(load_rig(index.doc["rig"], {})), "fitted": _fitted_modes(fits)},
+        "errors": errors,
+        "warnings": warnings_all,
+        "timing": {"identify_s": t_ident, "valve_fit_s": t_fit,
+                   "per_test_s": {r["name"]: r.get("wall_s") for r in results}},
+    }
+    doc["checks"] = _checks(doc) if simulated else []
+    doc["timing"]["total_s"] = time.perf_counter() - t_start
+    return CampaignAnalysis(doc, plots)

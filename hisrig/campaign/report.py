@@ -1,0 +1,427 @@
+"""The campaign report: one self-contained HTML file, the results as JSON and the plots as PNG.
+
+``write_report(analysis, out_dir)`` writes::
+
+    out_dir/report.html      plots embedded as base64 PNG, every table and warning
+    out_dir/analysis.json    the analysis document (:attr:`CampaignAnalysis.doc`)
+    out_dir/*.png            every figure
+
+Figures (thesis numbering): free-decay traces with their fits (Fig. 7.11), zeta(A) backbones
+against the truth, transmissibilities per arrangement and pressure (Figs 7.12-7.14), measured
+against fitted model responses (Figs 7.15-7.20) and the fitted valve coefficients against
+pressure (Table 7.7).  matplotlib is imported lazily with the Agg backend.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hisrig.campaign.analysis import CampaignAnalysis
+
+__all__ = ["write_report"]
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1200px;color:#222}
+h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
+th{background:#f3f3f3}td.l,th.l{text-align:left}.pass{color:#070}.fail{color:#b00;font-weight:bold}
+img{max-width:100%;border:1px solid #eee;margin:.4em 0}.warn{color:#8a5a00}code{background:#f6f6f6;padding:0 .2em}
+.small{font-size:.85em;color:#555}
+"""
+
+
+def _f(v: Any, fmt: str = ".4g") -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int | float):
+        if not math.isfinite(float(v)):
+            return "–"
+        return format(float(v), fmt)
+    return html.escape(str(v))
+
+
+def _ci(ci: Sequence[float] | None, fmt: str = ".4g") -> str:
+    if not ci:
+        return "–"
+    return f"[{_f(ci[0], fmt)}, {_f(ci[1], fmt)}]"
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> str:
+    out = ["<table><tr>"]
+    out += [f"<th class='{'l' if i < left else ''}'>{html.escape(h)}</th>" for i, h in enumerate(headers)]
+    out.append("</tr>")
+    for r in rows:
+        out.append("<tr>" + "".join(f"<td class='{'l' if i < left else ''}'>{c}</td>" for i, c in enumerate(r)) + "</tr>")
+    out.append("</table>")
+    return "".join(out)
+
+
+class _Figures:
+    """Saves figures as PNG and keeps their base64 for the HTML."""
+
+    def __init__(self, out_dir: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        self.plt = plt
+        self.out_dir = out_dir
+        self.files: dict[str, str] = {}
+
+    def save(self, fig: Any, name: str) -> str:
+        path = self.out_dir / f"{name}.png"
+        fig.savefig(path, dpi=90, bbox_inches="tight")
+        self.plt.close(fig)
+        self.files[name] = base64.b64encode(path.read_bytes()).decode("ascii")
+        return name
+
+    def img(self, name: str, alt: str) -> str:
+        return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{self.files[name]}'>"
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _fig_decays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
+    names = []
+    for fd in doc["free_decay"]:
+        p = plots["free_decay"].get(fd["test"])
+        if p is None:
+            continue
+        fig, axes = figs.plt.subplots(len(p["channels"]), 1, figsize=(9, 4.5), sharex=True)
+        t = np.asarray(p["t"])
+        for i, (ax, ch) in enumerate(zip(np.atleast_1d(axes), p["channels"], strict=True)):
+            ax.plot(t, 1e3 * np.asarray(p["y"][i]), lw=0.8, label="measured")
+            ax.plot(t, 1e3 * np.asarray(p["fit"][i]), lw=1.2, ls="--", label="fit")
+            ax.set_ylabel(f"{ch} [mm]")
+            ax.grid(alpha=0.3)
+        np.atleast_1d(axes)[0].legend(loc="upper right")
+        np.atleast_1d(axes)[-1].set_xlabel("time after the pulse [s]")
+        modes = ", ".join(f"{m['name']} {m['f_n_hz']:.3f} Hz, ζ={m['zeta']:.3f}" for m in fd["modes"])
+        fig.suptitle(f"{fd['test']}: free decay and fit ({modes})", fontsize=10)
+        names.append(figs.save(fig, f"decay_{fd['test']}"))
+    return names
+
+
+def _fig_backbones(figs: _Figures, doc: Mapping[str, Any]) -> list[str]:
+    names = []
+    for fd in doc["free_decay"]:
+        bbs = fd.get("zeta_vs_amplitude", {})
+        if not bbs:
+            continue
+        fig, ax = figs.plt.subplots(figsize=(7, 3.8))
+        for mode, bb in bbs.items():
+            a = np.asarray(bb["amplitude"], dtype=float)
+            z = np.asarray(bb["zeta"], dtype=float)
+            v = np.asarray(bb["valid"], dtype=bool)
+            if a.size:
+                ax.semilogx(1e3 * a[v], z[v], "o", ms=4, label=f"{mode}: half-cycle ζ(A)")
+            truth = (fd.get("truth") or {}).get(mode)
+            if truth:
+                pts = sorted(truth["points"], key=lambda r: r["amplitude_m"])
+                ax.semilogx([1e3 * r["amplitude_m"] for r in pts], [r["zeta"] for r in pts], "-", lw=1.5,
+                            label=f"{mode}: truth (equivalent linear rig)")
+            m = next((m for m in fd["modes"] if m["name"] == mode), None)
+            if m is not None:
+                lo, hi = m["amplitude_range_m"]
+                ax.hlines(m["zeta"], 1e3 * max(lo, hi / 20), 1e3 * hi, lw=3, alpha=0.4, color="k")
+        ax.set_xlabel("amplitude [mm]")
+        ax.set_ylabel("ζ [-]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+        ax.set_title(f"{fd['test']}: amplitude-dependent damping (bar: NLS ζ over its amplitude range)", fontsize=9)
+        names.append(figs.save(fig, f"zeta_amplitude_{fd['test']}"))
+    return names
+
+
+def _by_group(doc: Mapping[str, Any]) -> dict[str, list[Mapping[str, Any]]]:
+    groups: dict[str, list[Mapping[str, Any]]] = {}
+    for d in doc["transmissibility"]:
+        c = d["config"]
+        groups.setdefault(f"{c['arrangement']} d{c['line_diameter_m'] * 1e3:g}mm", []).append(d)
+    for v in groups.values():
+        v.sort(key=lambda d: d["config"]["mean_pressure_pa"])
+    return groups
+
+
+def _fig_transmissibility(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
+    names = []
+    for g, members in _by_group(doc).items():
+        fig, axes = figs.plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+        for d in members:
+            frf = plots["frf"][d["test"]]
+            lab = f"{d['config']['mean_pressure_pa'] / 1e5:g} bar"
+            for j, out in enumerate(frf.outputs[:2]):
+                i = frf.index(out)
+                f = frf.f_hz
+                keep = (f >= 0.3) & (f <= 20)
+                mag = np.abs(frf.h[i][keep])
+                err = frf.mag_err[i][keep]
+                (line,) = axes[0, j].loglog(f[keep], mag, lw=1, label=lab)
+                axes[0, j].fill_between(f[keep], np.maximum(mag - 2 * err, 1e-6), mag + 2 * err,
+                                        color=line.get_color(), alpha=0.2)
+                axes[1, j].semilogx(f[keep], frf.coherence[i][keep], lw=1, color=line.get_color())
+                unit = "[m/m]" if out == "bounce" else "[rad/m]"
+                axes[0, j].set_title(f"{out} / road_left {unit}", fontsize=9)
+        for ax in axes.flat:
+            ax.grid(alpha=0.3, which="both")
+        axes[1, 0].set_ylabel("coherence γ²")
+        axes[0, 0].set_ylabel("|T| (band: ±2ε)")
+        axes[1, 0].set_xlabel("f [Hz]")
+        axes[1, 1].set_xlabel("f [Hz]")
+        axes[0, 0].legend(fontsize=8)
+        fig.suptitle(f"Transmissibilities, {g}, left pad input (Figs 7.12-7.14)", fontsize=10)
+        names.append(figs.save(fig, f"transmissibility_{_slug(g)}"))
+    return names
+
+
+def _slug(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-." else "_" for c in s)
+
+
+def _fig_fit_overlays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
+    from hisrig.model import frequency_response
+
+    names = []
+    for g, fits in plots["valve_fits"].items():
+        fit = fits.get("per_test")
+        if fit is None:
+            continue
+        for k, label in enumerate(fit.tests):
+            frf = plots["frf"][label]
+            f_fit = fit.f_hz[k]
+            fig, axes = figs.plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+            f_model = np.geomspace(0.3, 20, 300)
+            nominal = frequency_response(plots["rigs"][label], f_model, outputs=["bounce", "roll"])
+            fitted = frequency_response(fit.fitted_rigs[k], f_model, outputs=["bounce", "roll"])
+            truth_rig = plots["rigs"].get(label + "#truth")
+            truth = frequency_response(truth_rig, f_model, outputs=["bounce", "roll"]) if truth_rig else None
+            for j, out in enumerate(("bounce", "roll")):
+                i = frf.index(out)
+                keep = (frf.f_hz >= 0.3) & (frf.f_hz <= 20)
+                f = frf.f_hz[keep]
+                h = frf.h[i][keep]
+                e = frf.mag_err[i][keep]
+                axes[0, j].loglog(f, np.abs(h), ".", ms=3, color="k", label="measured")
+                axes[0, j].fill_between(f, np.maximum(np.abs(h) - 2 * e, 1e-6), np.abs(h) + 2 * e, color="k", alpha=0.12)
+                axes[1, j].semilogx(f, np.degrees(np.angle(h)), ".", ms=3, color="k")
+                for resp, name, style in ((nominal, "model, nominal R", ":"), (fitted, "model, fitted R", "-"),
+                                          (truth, "model, true R_eq", "--")):
+                    if resp is None:
+                        continue
+                    hm = resp.get(out, "road_left")
+                    axes[0, j].loglog(f_model, np.abs(hm), style, lw=1.3, label=name)
+                    axes[1, j].semilogx(f_model, np.degrees(np.angle(hm)), style, lw=1.3)
+                axes[0, j].axvspan(float(f_fit.min()), float(f_fit.max()), color="y", alpha=0.08)
+                axes[0, j].set_title(f"{out} / road_left", fontsize=9)
+            for ax in axes.flat:
+                ax.grid(alpha=0.3, which="both")
+            axes[0, 0].set_ylabel("|T|")
+            axes[1, 0].set_ylabel("phase [deg]")
+            axes[1, 0].set_xlabel("f [Hz]")
+            axes[1, 1].set_xlabel("f [Hz]")
+            axes[0, 0].legend(fontsize=7)
+            fig.suptitle(f"{label} ({g}): measured against fitted model (Figs 7.15-7.20); shaded: fit band", fontsize=10)
+            names.append(figs.save(fig, f"fit_{_slug(label)}"))
+    return names
+
+
+def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
+    groups = doc["valve_fit"]["groups"]
+    if not groups:
+        return None
+    fig, axes = figs.plt.subplots(1, 2, figsize=(11, 3.8))
+    for g, gd in groups.items():
+        pt = gd.get("per_test", {}).get("parameters", {})
+        for ax, key in zip(axes, ("hydraulics.valves.cylinder", "hydraulics.valves.accumulator"), strict=True):
+            xs, ys, lo, hi, tr = [], [], [], [], []
+            for test, pa in zip(gd["tests"], gd["mean_pressure_pa"], strict=True):
+                p = pt.get(f"{key}@{test}")
+                if p is None:
+                    continue
+                xs.append(pa / 1e5)
+                ys.append(p["value"])
+                lo.append(p["value"] - p["ci95"][0])
+                hi.append(p["ci95"][1] - p["value"])
+                tr.append(p.get("truth"))
+            if not xs:
+                continue
+            eb = ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", capsize=3, label=f"{g} fitted (95 % CI)")
+            if all(t is not None for t in tr):
+                ax.plot(xs, tr, "x--", color=eb[0].get_color(), label=f"{g} truth R_eq")
+            ax.set_title(key, fontsize=9)
+            ax.set_xlabel("mean pressure [bar]")
+            ax.set_ylabel("R [Pa s/m³]")
+            ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Effective valve loss coefficients per pressure (Table 7.7)", fontsize=10)
+    return figs.save(fig, "valve_coefficients")
+
+
+# ----------------------------------------------------------------------------- HTML
+
+
+def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) -> str:
+    c = doc["campaign"]
+    parts = [(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>hisrig campaign {html.escape(c['plan'])}</title>"
+             f"<style>{_CSS}</style></head><body>")]
+    parts.append(f"<h1>hisrig campaign report: {html.escape(c['plan'])}</h1>")
+    parts.append(f"<p>{html.escape(c.get('description', ''))}</p>")
+    parts.append(f"<p class='small'>folder <code>{html.escape(c['dir'])}</code>, plan {html.escape(c['plan_source'])}, "
+                 f"rig {html.escape(c['rig'])}, {'simulated rig' if c['simulated'] else 'real rig'}, seed {c['seed']}</p>")
+    rows = [[html.escape(t["name"]), t["kind"], html.escape(json.dumps(t["conditions"])), html.escape(str(t["file"])),
+             t["status"]] for t in c["tests"]]
+    parts.append("<h2>Tests</h2>" + _table(["test", "kind", "conditions", "file", "status"], rows, left=5))
+    # checks
+    if doc.get("checks"):
+        ok = sum(1 for x in doc["checks"] if x["pass"])
+        parts.append(f"<h2>Identified against the simulator's truth ({ok}/{len(doc['checks'])} within the intervals)</h2>")
+        rows = []
+        for x in doc["checks"]:
+            tr = x["truth"]
+            trs = _ci(tr) if isinstance(tr, list) else _f(tr)
+            cls = "pass" if x["pass"] else "fail"
+            rows.append([html.escape(x["what"]), _f(x["identified"]), _ci(x["ci95"]), trs,
+                         f"<span class='{cls}'>{'pass' if x['pass'] else 'FAIL'}</span>", html.escape(x["truth_kind"])])
+        parts.append(_table(["quantity", "identified", "95 % CI", "truth", "", "truth definition"], rows))
+    # free decays
+    parts.append("<h2>Free vibration: natural frequencies and damping per condition (Tables 7.4-7.6)</h2>")
+    rows = []
+    for fd in doc["free_decay"]:
+        cfg = fd["config"]
+        cond = f"{cfg['arrangement']}, {cfg['mean_pressure_pa'] / 1e5:g} bar, R_c={_f(cfg['valves_cylinder'], '.3g')}"
+        for m in fd["modes"]:
+            tr = (fd.get("truth") or {}).get(m["name"], {})
+            nominal = next((x for x in fd.get("model_nominal", []) if x["name"] == m["name"]), None)
+            rows.append([html.escape(fd["test"]), html.escape(cond), m["name"], _f(m["f_n_hz"]), _ci(m["f_n_ci95"]),
+                         _f(m["zeta"]), _ci(m["zeta_ci95"]),
+                         _ci([1e3 * m["amplitude_range_m"][0], 1e3 * m["amplitude_range_m"][1]], ".3g"),
+                         _ci(tr.get("f_n_range_hz")), _ci(tr.get("zeta_range")),
+                         _f(nominal["f_n_hz"]) if nominal else "–", _f(nominal["zeta"]) if nominal else "–"])
+    parts.append(_table(["test", "condition", "mode", "f_n [Hz]", "95 % CI", "ζ", "95 % CI", "amplitude [mm]",
+                         "true f_n range", "true ζ range", "nominal model f_n", "nominal model ζ"], rows, left=3))
+    vm = [(fd["test"], fd["valve_match"]) for fd in doc["free_decay"] if fd.get("valve_match") and "values" in fd["valve_match"]]
+    if vm:
+        rows = []
+        for test, m in vm:
+            for k, v in m["values"].items():
+                rows.append([html.escape(test), k, _f(v), _ci((m.get("ci95") or {}).get(k)),
+                             _f((m.get("equivalent_damping") or {}).get(k))])
+        parts.append("<p>Approximate valve loss coefficients from the free decay with valves (matching the model's "
+                     "bounce and roll damping to the identified ζ, Table 7.6):</p>")
+        parts.append(_table(["test", "key", "R [Pa s/m³]", "95 % CI", "c = A²R [N s/m]"], rows, left=2))
+    for name in fig_names["decays"]:
+        parts.append(figs.img(name, name))
+    for name in fig_names["backbones"]:
+        parts.append(figs.img(name, name))
+    # forced
+    parts.append("<h2>Forced vibration: transmissibilities per arrangement and pressure (Figs 7.12-7.14)</h2>")
+    rows = []
+    for d in doc["transmissibility"]:
+        e = d["estimator"]
+        for out, o in d["outputs"].items():
+            rows.append([html.escape(d["test"]), d["config"]["arrangement"], _f(d["config"]["mean_pressure_pa"] / 1e5),
+                         out, _f(o["peak_f_hz"]), _f(o["peak_mag"]), _f(o["mean_coherence_0.5_8hz"], ".3f"),
+                         f"{e['estimator']}, {e['window']}, nperseg {e['nperseg']}, n_eff {_f(e['n_eff'], '.3g')}",
+                         _f(1e3 * d["excitation"]["pad_rms_m"], ".3g")])
+    parts.append(_table(["test", "arrangement", "bar", "output", "peak f [Hz]", "peak |T|", "mean γ² 0.5-8 Hz",
+                         "estimator", "pad RMS [mm]"], rows, left=2))
+    for name in fig_names["transmissibility"]:
+        parts.append(figs.img(name, name))
+    # valve fit
+    parts.append("<h2>Fitted valve loss coefficients (Table 7.7)</h2>")
+    parts.append("<p>Complex transmissibilities of bounce and roll, weighted by their Bendat &amp; Piersol errors, "
+                 "fitted with the impedance model in log parameters; per arrangement jointly over the pressures, "
+                 "and per test (pressure). SSE is the unweighted complex sum of squares, as in Table 7.7.</p>")
+    for g, gd in doc["valve_fit"]["groups"].items():
+        for mode in ("per_test", "joint"):
+            fd_ = gd.get(mode, {})
+            if "error" in fd_:
+                parts.append(f"<p class='fail'>{html.escape(g)} ({mode}): {html.escape(fd_['error'])}</p>")
+                continue
+            rows = []
+            for name, p in fd_.get("parameters", {}).items():
+                truth = p.get("truth")
+                trs = _f(truth) if truth is not None else (_ci(p.get("truth_range")) if p.get("truth_range") else "–")
+                inside = p.get("truth_in_ci95", p.get("truth_range_overlaps_ci95"))
+                rows.append([html.escape(name), _f(p["value"]), _f(p["std"]), _ci(p["ci95"]), _f(p["at_bound"]),
+                             _f(p["equivalent_damping"]), trs,
+                             "–" if inside is None else f"<span class='{'pass' if inside else 'fail'}'>{_f(inside)}</span>"])
+            parts.append(f"<h3>{html.escape(g)}: {'per pressure' if mode == 'per_test' else 'joint over pressures'}</h3>")
+            parts.append(_table(["parameter", "value [Pa s/m³]", "std", "95 % CI", "at bound", "c = A²R [N s/m]",
+                                 "truth", "truth in CI"], rows))
+            parts.append(f"<p class='small'>SSE {_f(fd_.get('sse'))}, reduced χ² {_f(fd_.get('reduced_chi2'))} "
+                         f"(expected {_ci(fd_.get('reduced_chi2_range'), '.3g')}), fit % "
+                         f"{html.escape(json.dumps({k: round(v, 1) for k, v in fd_.get('fit_percent', {}).items()}))}, "
+                         f"condition number {_f(fd_.get('condition_number'), '.3g')}, covariance "
+                         f"{html.escape(str(fd_.get('covariance_basis')))}, runs z "
+                         f"{_f((fd_.get('runs_total') or {}).get('z'), '.3g')}</p>")
+    if fig_names.get("valves"):
+        parts.append(figs.img(fig_names["valves"], "valve coefficients"))
+    parts.append("<h2>Measured against fitted model responses (Figs 7.15-7.20)</h2>")
+    for name in fig_names["overlays"]:
+        parts.append(figs.img(name, name))
+    # modes
+    parts.append("<h2>Model modes for the identified parameters</h2>")
+    rows = []
+    for m in doc["modes"]["nominal"]:
+        rows.append(["nominal rig", m["name"], _f(m["f_n_hz"]), _f(m["zeta"])])
+    for label, md in doc["modes"]["fitted"].items():
+        for m in md["modes"]:
+            rows.append([html.escape(f"{label} (fitted R)"), m["name"], _f(m["f_n_hz"]), _f(m["zeta"])])
+    parts.append(_table(["rig", "mode", "f_n [Hz]", "ζ"], rows, left=2))
+    # warnings
+    parts.append(f"<h2>Warnings ({len(doc['warnings'])})</h2>")
+    if doc["warnings"]:
+        parts.append("<ul>" + "".join(f"<li class='warn'><b>{html.escape(w['test'])}</b>: {html.escape(w['warning'])}</li>"
+                                       for w in doc["warnings"]) + "</ul>")
+    else:
+        parts.append("<p>none</p>")
+    if doc.get("errors"):
+        parts.append("<h2>Errors</h2><ul>" + "".join(
+            f"<li class='fail'>{html.escape(e['test'])}: {html.escape(e['error'])}</li>" for e in doc["errors"]) + "</ul>")
+    t = doc.get("timing", {})
+    parts.append(f"<p class='small'>analysis {_f(t.get('total_s'), '.3g')} s (identification "
+                 f"{_f(t.get('identify_s'), '.3g')} s, valve fit {_f(t.get('valve_fit_s'), '.3g')} s)</p>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, Any]:
+    """Write ``report.html``, ``analysis.json`` and the PNG figures into ``out_dir``.
+
+    Returns
+    -------
+    dict
+        ``html``, ``json`` (paths) and ``figures`` (PNG paths).
+    """
+    from hisrig.cli._common import to_jsonable
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    doc, plots = analysis.doc, analysis.plots
+    figs = _Figures(out)
+    names: dict[str, Any] = {
+        "decays": _fig_decays(figs, doc, plots),
+        "backbones": _fig_backbones(figs, doc),
+        "transmissibility": _fig_transmissibility(figs, doc, plots),
+        "overlays": _fig_fit_overlays(figs, doc, plots),
+        "valves": _fig_valves(figs, doc),
+    }
+    json_path = out / "analysis.json"
+    json_path.write_text(json.dumps(to_jsonable(doc), indent=1, allow_nan=False), encoding="utf-8")
+    html_path = out / "report.html"
+    html_path.write_text(_html(doc, figs, names), encoding="utf-8")
+    return {"html": str(html_path), "json": str(json_path),
+            "figures": [str(out / f"{n}.png") for n in figs.files]}

@@ -1,0 +1,273 @@
+"""``hisrig campaign``: run a test campaign from a plan, and analyse it into a report.
+
+``hisrig campaign run PLAN --out DIR (--simulated | -i IFACE -c CHANNEL) [--yes] [--seed N]``
+    Runs the plan's tests in order (one MCAP each plus ``DIR/campaign.json``); resumes an
+    interrupted campaign in the same folder.  On the real rig the operator is asked to set each
+    test's conditions and confirm (``--yes`` skips the question); on the simulated rig the
+    conditions are applied to the simulator as rig overrides.
+``hisrig campaign analyse DIR [--jobs N] [--json]``
+    Identification of every test, the valve fit and the report (``DIR/report/``).
+``hisrig campaign show PLAN [--json]``
+    The validated test matrix of a plan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from hisrig.cli._common import add_json_argument, format_table, print_json
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``campaign run|analyse|show``."""
+    p = subparsers.add_parser("campaign", help="run and analyse test campaigns",
+                              description="Run a test campaign from a plan (TOML), and analyse it into a report.")
+    sub = p.add_subparsers(dest="campaign_command", metavar="ACTION")
+    sub.required = True
+
+    r = sub.add_parser("run", help="run (or resume) a campaign", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("plan", help="plan file (TOML) or embedded plan name ('default')")
+    r.add_argument("--out", required=True, metavar="DIR", help="campaign folder (created; resumed if it exists)")
+    r.add_argument("--simulated", action="store_true", help="run on the simulated rig (hisrig_sim)")
+    r.add_argument("--yes", action="store_true", help="do not ask the operator to confirm each test's conditions")
+    r.add_argument("--seed", type=int, default=0, help="campaign seed; test i uses seed + i [0]")
+    r.add_argument("--jobs", type=int, default=None, help="parallel tests on the simulated rig [min(2, CPUs)]")
+    r.add_argument("--start-time", type=float, default=None, metavar="EPOCH_S",
+                   help="campaign start [s since 1970 UTC]: file names and simulated clock [now]")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="rig override for every test (repeatable)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    import can.cli
+
+    can.cli.add_bus_arguments(r)
+    add_json_argument(r)
+    r.set_defaults(func=_run)
+
+    for name in ("analyse", "analyze"):
+        a = sub.add_parser(name, help="identify every test, fit the valves, write the report" if name == "analyse"
+                           else argparse.SUPPRESS)
+        a.add_argument("dir", metavar="DIR", help="campaign folder")
+        a.add_argument("--jobs", type=int, default=None, help="worker processes [min(2, CPUs)]")
+        a.add_argument("--report", metavar="DIR", default=None, help="report folder [DIR/report]")
+        a.add_argument("--no-progress", action="store_true", help="no progress on stderr")
+        add_json_argument(a)
+        a.set_defaults(func=_analyse)
+
+    s = sub.add_parser("show", help="the validated test matrix of a plan")
+    s.add_argument("plan", help="plan file (TOML) or embedded plan name ('default')")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    add_json_argument(s)
+    s.set_defaults(func=_show)
+
+
+def default_jobs() -> int:
+    """min(2, CPU count)."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+class CampaignProgress:
+    """One tqdm bar on stderr over the planned seconds of the tests being recorded."""
+
+    def __init__(self, total_s: float, *, enabled: bool, desc: str = "campaign") -> None:
+        self._done: dict[str, float] = {}
+        self._lock = threading.Lock()
+        self._bar: Any = None
+        self._last = 0.0
+        self._interval = 0.25 if sys.stderr.isatty() else 10.0
+        self._totals: dict[str, float] = {}
+        if enabled and total_s > 0:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self._bar = tqdm(total=round(total_s, 1), desc=desc, unit="s", file=sys.stderr, leave=True,
+                             mininterval=0.5 if sys.stderr.isatty() else 5.0, dynamic_ncols=True,
+                             bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} rig-s [{elapsed}<{remaining}]{postfix}")
+
+    def __call__(self, name: str, elapsed: float, total: float) -> None:
+        if self._bar is None:
+            return
+        with self._lock:
+            if self._bar is None:
+                return
+            self._done[name] = min(elapsed, total)
+            self._totals[name] = total
+            now = time.monotonic()
+            if now - self._last < self._interval:
+                return
+            self._last = now
+            self._bar.n = min(round(sum(self._done.values()), 1), self._bar.total)
+            self._bar.set_postfix_str(", ".join(k for k, v in self._done.items() if v < self._totals.get(k, 1e99))
+                                      or name, refresh=False)
+            self._bar.refresh()
+
+    def note(self, name: str, status: str) -> None:
+        if self._bar is not None:
+            self._bar.write(f"  {name}: {status}", file=sys.stderr)
+        else:
+            print(f"  {name}: {status}", file=sys.stderr)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._bar is not None:
+                self._bar.close()
+                self._bar = None
+
+
+def _confirm_factory(yes: bool, simulated: bool) -> Any:
+    if yes:
+        return None
+    if simulated and not sys.stdin.isatty():
+        return None  # conditions are applied to the simulator; nothing to set by hand
+
+    def confirm(test: Any) -> bool:
+        cond = ", ".join(f"{k}={v}" for k, v in test.conditions.items()) or "as before"
+        print(f"\nnext test {test.name!r} ({test.kind}): set the rig to {cond}", file=sys.stderr)
+        print(f"  rig configuration {test.config_label}; overrides {dict(test.overrides)}", file=sys.stderr)
+        if not sys.stdin.isatty():
+            raise ValueError("cannot ask the operator to confirm the conditions without a terminal: pass --yes")
+        answer = input("press Enter when ready (q to stop): ").strip().lower()
+        return answer not in ("q", "quit", "n", "no")
+
+    return confirm
+
+
+def run_plan(args: argparse.Namespace, plan: Any, out: Path, *, simulated: bool, bus: Any = None) -> Any:
+    """Run a plan with progress on stderr (shared by ``campaign run`` and ``demo``)."""
+    from hisrig.campaign.runner import CampaignIndex, run_campaign
+
+    jobs = args.jobs if args.jobs is not None else default_jobs()
+    index = CampaignIndex.load(out)
+    done = set()
+    if index is not None:
+        done = {e["name"] for e in index.tests if e["status"] == "complete"}
+    total = sum(t.planned_duration_s for t in plan.tests if t.name not in done)
+    bar = CampaignProgress(total, enabled=not getattr(args, "no_progress", False), desc=f"campaign {plan.name}")
+    try:
+        return run_campaign(
+            plan, out, simulated=simulated, bus=bus, seed=args.seed, jobs=jobs,
+            start_time=getattr(args, "start_time", None), confirm=_confirm_factory(args.yes, simulated),
+            progress=bar, on_test_done=bar.note,
+        )
+    finally:
+        bar.close()
+
+
+def _run(args: argparse.Namespace) -> int:
+    from hisrig.campaign import load_plan
+
+    plan = load_plan(args.plan, rig_overrides=args.overrides)
+    out = Path(args.out)
+    bus = None
+    if args.simulated:
+        if "interface" in args or "channel" in args:
+            raise ValueError("--simulated and -i/-c are exclusive: give one bus")
+    else:
+        if "interface" not in args or "channel" not in args:
+            raise ValueError("give a bus: --simulated, or -i IFACE -c CHANNEL [-b BITRATE]")
+        import can.cli
+
+        try:
+            bus = can.cli.create_bus_from_namespace(args)
+        except argparse.ArgumentError as err:
+            raise ValueError(f"cannot open the bus: {err.__cause__ or err}") from err
+    try:
+        result = run_plan(args, plan, out, simulated=args.simulated, bus=bus)
+    finally:
+        if bus is not None:
+            bus.shutdown()
+    doc = {"out": str(result.out_dir), "index": str(result.index), "recorded": list(result.recorded),
+           "skipped": list(result.skipped), "wall_s": result.wall_s}
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"campaign {plan.name}: {len(result.recorded)} recorded, {len(result.skipped)} kept, "
+              f"{result.wall_s:.1f} s; index {result.index}")
+    return 0
+
+
+class _AnalyseProgress:
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.enabled:
+            print(f"  {stage}: {done}/{total}", file=sys.stderr)
+
+
+def analyse_folder(folder: Path, report_dir: Path, *, jobs: int, progress: bool) -> tuple[Any, dict[str, Any]]:
+    """Analyse a campaign folder and write the report (shared by ``campaign analyse`` and ``demo``)."""
+    from hisrig.campaign.analysis import analyse_campaign
+    from hisrig.campaign.report import write_report
+
+    analysis = analyse_campaign(folder, jobs=jobs, progress=_AnalyseProgress(progress))
+    files = write_report(analysis, report_dir)
+    return analysis, files
+
+
+def _analyse(args: argparse.Namespace) -> int:
+    folder = Path(args.dir)
+    report = Path(args.report) if args.report else folder / "report"
+    jobs = args.jobs if args.jobs is not None else default_jobs()
+    analysis, files = analyse_folder(folder, report, jobs=jobs, progress=not args.no_progress)
+    if args.json:
+        doc = dict(analysis.doc)
+        doc["report"] = files
+        print_json(doc)
+        return 0
+    print(summary_text(analysis.doc))
+    print(f"report: {files['html']}")
+    return 0
+
+
+def summary_text(doc: dict[str, Any]) -> str:
+    """A short table of the identified values (against the truth on the simulated rig)."""
+    rows: list[list[Any]] = []
+    for fd in doc["free_decay"]:
+        for m in fd["modes"]:
+            tr = (fd.get("truth") or {}).get(m["name"], {})
+            zr = tr.get("zeta_range")
+            rows.append([fd["test"], f"{m['name']} zeta", m["zeta"], f"[{m['zeta_ci95'][0]:.4g}, {m['zeta_ci95'][1]:.4g}]",
+                         f"[{zr[0]:.4g}, {zr[1]:.4g}]" if zr else "-"])
+            fr = tr.get("f_n_range_hz")
+            rows.append([fd["test"], f"{m['name']} f_n [Hz]", m["f_n_hz"],
+                         f"[{m['f_n_ci95'][0]:.4g}, {m['f_n_ci95'][1]:.4g}]", f"[{fr[0]:.4g}, {fr[1]:.4g}]" if fr else "-"])
+    for g, gd in doc["valve_fit"]["groups"].items():
+        for name, p in gd.get("per_test", {}).get("parameters", {}).items():
+            key, _, test = name.partition("@")
+            rng = p.get("truth_group_range")
+            truth = f"{p['truth']:.4g} [{rng[0]:.3g}, {rng[1]:.3g}]" if p.get("truth") is not None and rng else "-"
+            rows.append([test, key.replace("hydraulics.valves.", "R_"), p["value"],
+                         f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", truth])
+        for name, p in gd.get("joint", {}).get("parameters", {}).items():
+            rng = p.get("truth_range")
+            rows.append([f"{g} (joint)", name.replace("hydraulics.valves.", "R_"), p["value"],
+                         f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", f"[{rng[0]:.3g}, {rng[1]:.3g}]" if rng else "-"])
+    text = format_table(["test", "quantity", "identified", "95 % CI", "truth"], rows)
+    checks = doc.get("checks") or []
+    if checks:
+        ok = sum(1 for c in checks if c["pass"])
+        text += f"\n{ok}/{len(checks)} identified values agree with the truth within their 95 % intervals"
+    return text
+
+
+def _show(args: argparse.Namespace) -> int:
+    from hisrig.campaign import load_plan
+
+    plan = load_plan(args.plan, rig_overrides=args.overrides)
+    if args.json:
+        print_json({"name": plan.name, "description": plan.description, "source": plan.source, "digest": plan.digest,
+                    "planned_duration_s": plan.planned_duration_s, "tests": [t.to_dict() for t in plan.tests]})
+        return 0
+    rows = [[t.index, t.name, t.kind, t.config_label, round(t.planned_duration_s, 1),
+             ", ".join(f"{k}={v}" for k, v in t.conditions.items())] for t in plan.tests]
+    print(f"plan {plan.name} ({plan.source}): {len(plan.tests)} tests, {plan.planned_duration_s:.0f} s of rig time")
+    print(format_table(["#", "test", "kind", "rig config", "s", "conditions"], rows))
+    return 0

@@ -1,0 +1,200 @@
+"""Campaign runner and analysis end to end on the simulated rig; resume after SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hisrig.campaign import parse_plan
+from hisrig.campaign.runner import INDEX_NAME, CampaignError, CampaignIndex, run_campaign, verify_recording
+
+TINY = """
+name = "tiny"
+[rig]
+rig = "uts-half-car"
+[defaults]
+settle = 0.2
+[[tests]]
+name = "fd"
+kind = "free-decay"
+duration = 2.5
+[tests.conditions]
+mean_pressure = 10.0e5
+[[tests]]
+name = "rnd"
+kind = "random"
+amplitude = 0.004
+duration = 6.0
+ramp = 0.3
+[tests.conditions]
+mean_pressure = 20.0e5
+"""
+
+RESUME = """
+name = "resume"
+[defaults]
+settle = 0.2
+[[tests]]
+name = "one"
+kind = "idle"
+duration = 1.0
+[[tests]]
+name = "two"
+kind = "random"
+amplitude = 0.003
+duration = 6.0
+[[tests]]
+name = "three"
+kind = "idle"
+duration = 1.0
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("campaign") / "tiny"
+    plan = parse_plan(TINY, source="tiny.toml")
+    result = run_campaign(plan, out, simulated=True, seed=5, jobs=1, start_time=1767225600.0)
+    assert result.recorded == ("fd", "rnd") and result.skipped == ()
+    return out
+
+
+def test_campaign_writes_index_and_named_recordings(tiny_campaign: Path) -> None:
+    index = json.loads((tiny_campaign / INDEX_NAME).read_text())
+    assert index["format"] == "hisrig-campaign-index" and index["seed"] == 5 and index["simulated"] is True
+    files = sorted(p.name for p in tiny_campaign.glob("*.mcap"))
+    assert files == ["20260101-0000_fd_ao-10bar-d13.3.mcap", "20260101-0001_rnd_ao-20bar-d13.3.mcap"]
+    for entry in index["tests"]:
+        assert entry["status"] == "complete"
+        assert verify_recording(tiny_campaign / entry["file"], expected_frames=entry["summary"]["frames"]) is None
+    from hisrig.io import open_recording
+
+    with open_recording(tiny_campaign / files[1]) as rec:
+        user = rec.metadata["user"]
+        assert user["campaign"] == "tiny" and user["campaign_test"] == "rnd"
+        assert json.loads(user["rig_overrides"]) == {"hydraulics.mean_pressure": 2000000.0}
+        assert rec.rig is not None and rec.rig.hydraulics.mean_pressure == 20e5  # conditions reached the sim
+        assert rec.metadata["run"]["test"] == "random"
+        assert rec.signals().index[0] >= 1767225600.0 + 60  # simulated clock at the planned offset
+
+
+def test_rerun_skips_finished_tests(tiny_campaign: Path) -> None:
+    plan = parse_plan(TINY, source="tiny.toml")
+    before = {p.name: p.stat().st_mtime_ns for p in tiny_campaign.glob("*.mcap")}
+    result = run_campaign(plan, tiny_campaign, simulated=True, seed=5, jobs=1)
+    assert result.recorded == () and result.skipped == ("fd", "rnd")
+    assert {p.name: p.stat().st_mtime_ns for p in tiny_campaign.glob("*.mcap")} == before
+    with pytest.raises(CampaignError, match="seed=5"):
+        run_campaign(plan, tiny_campaign, simulated=True, seed=6, jobs=1)
+    other = parse_plan(TINY.replace("duration = 6.0", "duration = 7.0"))
+    with pytest.raises(CampaignError, match="another plan"):
+        run_campaign(other, tiny_campaign, simulated=True, seed=5, jobs=1)
+
+
+def test_analysis_and_report(tiny_campaign: Path) -> None:
+    from hisrig.campaign.analysis import analyse_campaign
+    from hisrig.campaign.report import write_report
+
+    analysis = analyse_campaign(tiny_campaign, jobs=1)
+    doc = analysis.doc
+    assert doc["errors"] == []
+    (fd,) = doc["free_decay"]
+    assert {m["name"] for m in fd["modes"]} == {"bounce", "roll"}
+    bounce = next(m for m in fd["modes"] if m["name"] == "bounce")
+    assert bounce["f_n_ci95"][0] < bounce["f_n_hz"] < bounce["f_n_ci95"][1]
+    assert 0.8 < bounce["f_n_hz"] < 1.3 and 0.05 < bounce["zeta"] < 0.6
+    assert "bounce" in fd["truth"] and len(fd["truth"]["bounce"]["points"]) == 3
+    (tr,) = doc["transmissibility"]
+    assert set(tr["outputs"]) == {"bounce", "roll"}
+    assert tr["truth"]["hydraulics.valves.cylinder"] > 0
+    (group,) = doc["valve_fit"]["groups"].values()
+    params = group["per_test"]["parameters"]
+    assert set(params) == {"hydraulics.valves.cylinder@rnd", "hydraulics.valves.accumulator@rnd"}
+    assert all(p["ci95"][0] < p["value"] < p["ci95"][1] for p in params.values())
+    assert doc["checks"], "a simulated campaign compares identified values with the truth"
+    files = write_report(analysis, tiny_campaign / "report")
+    html = Path(files["html"]).read_text()
+    assert html.count("src='data:image/png;base64,") >= 4
+    assert "Table 7.7" in html and "Warnings" in html
+    js = json.loads(Path(files["json"]).read_text())
+    assert js["valve_fit"]["groups"] and js["free_decay"][0]["test"] == "fd"
+    assert all(Path(f).stat().st_size > 1000 for f in files["figures"])
+
+
+def test_cli_show_and_analyse_json(tiny_campaign: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hisrig.cli import main
+
+    assert main(["campaign", "show", "default", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["tests"]) == 9
+    assert main(["campaign", "analyse", str(tiny_campaign), "--jobs", "1", "--json", "--no-progress"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert Path(doc["report"]["html"]).exists()
+    assert main(["campaign", "analyse", str(tiny_campaign / "nothing")]) == 1
+    assert "no campaign index" in capsys.readouterr().err
+
+
+def test_resume_after_sigkill_during_test_two(tmp_path: Path) -> None:
+    plan_path = tmp_path / "resume.toml"
+    plan_path.write_text(RESUME)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hisrig", "campaign", "run", str(plan_path), "--out", str(out), "--simulated",
+           "--yes", "--jobs", "1", "--seed", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            idx = out / INDEX_NAME
+            if idx.exists():
+                try:
+                    e = json.loads(idx.read_text())["tests"][1]
+                except (json.JSONDecodeError, KeyError):
+                    e = {}
+                part = out / str(e.get("partial"))
+                if e.get("status") == "running" and part.exists() and part.stat().st_size > 50_000:
+                    break
+            assert time.monotonic() < deadline, "test 2 never started"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+    index = CampaignIndex.load(out)
+    assert index is not None
+    assert [e["status"] for e in index.tests] == ["complete", "running", "pending"]
+    first = out / index.tests[0]["file"]
+    stat = first.stat()
+    assert list(out.glob("*_two_*.partial.mcap")), "the broken test left its partial file"
+    plan = parse_plan(RESUME, source=str(plan_path))
+    result = run_campaign(plan, out, simulated=True, seed=2, jobs=1)
+    assert result.skipped == ("one",) and result.recorded == ("two", "three")
+    assert first.stat().st_mtime_ns == stat.st_mtime_ns and first.stat().st_ino == stat.st_ino
+    assert not list(out.glob("*.partial.mcap"))
+    index = CampaignIndex.load(out)
+    assert index is not None and [e["status"] for e in index.tests] == ["complete"] * 3
+    for e in index.tests:
+        assert verify_recording(out / e["file"], expected_frames=e["summary"]["frames"]) is None
+
+
+def test_broken_finished_file_is_redone(tmp_path: Path) -> None:
+    plan = parse_plan(RESUME.replace("duration = 6.0", "duration = 1.0"), source="r.toml")
+    out = tmp_path / "r"
+    run_campaign(plan, out, simulated=True, seed=0, jobs=1)
+    index = CampaignIndex.load(out)
+    assert index is not None
+    victim = out / index.tests[2]["file"]
+    data = victim.read_bytes()
+    victim.write_bytes(data[: len(data) // 2])  # truncated after the fact
+    assert verify_recording(victim) is not None
+    result = run_campaign(plan, out, simulated=True, seed=0, jobs=1)
+    assert result.recorded == ("three",) and result.skipped == ("one", "two")
