@@ -44,6 +44,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--bitrate", type=int, default=None, help="bus bit rate [the rig's can.bitrate]")
     p.add_argument("--faults", default=None, help="fault injection, e.g. 'drop=0.01,silent=0x102@2.0'")
     p.add_argument("--sensor-rate", type=float, default=1000.0, help="DAQ sample rate [Hz] [1000]")
+    p.add_argument(
+        "--max-lag", type=float, default=0.25,
+        help="when this process falls behind the clock by more than this [s], the rig waits; 0 = strict [0.25]",
+    )  # fmt: skip
     p.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     p.add_argument(
         "--allow-remote", action="store_true",
@@ -68,6 +72,7 @@ def _run(args: argparse.Namespace) -> int:
         bitrate=args.bitrate,
         faults=args.faults,
         sensor_rate_hz=args.sensor_rate,
+        max_lag_s=args.max_lag if args.max_lag > 0 else None,
     )
     stop = threading.Event()
     try:
