@@ -29,10 +29,11 @@ effective coefficients → repeat until the coefficients settle.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -207,12 +208,17 @@ class EquivalentLinearRig:
     Attributes
     ----------
     rig : RigParams
-        The rig with the effective coefficients ``hydraulics.valves.cylinder`` / ``.accumulator``
-        (and, with seal friction, an equivalent ``vehicle.spring_damping``).
+        The rig with the effective *group* coefficients ``hydraulics.valves.cylinder`` and
+        ``hydraulics.valves.accumulator`` (energy-weighted over the valves of a group) and, with
+        seal friction, the equivalent ``vehicle.spring_damping``: what a fit of the rig-file
+        coefficients to this test should find.
+    model : HalfCarModel
+        The impedance model with a separate R_eq for each of the six valves (the harmonic-balance
+        solution itself; pass it to :func:`hisrig.model.frequency_response`).
     cylinder, accumulator : float
-        The effective group coefficients [Pa s/m³] (energy-weighted over the valves of a group).
+        The effective group coefficients [Pa s/m³].
     r_eq : Mapping[str, float]
-        R_eq per valve [Pa s/m³] (keys ``left_top`` ... ``accumulator_b``).
+        R_eq per valve [Pa s/m³] (keys ``left_top`` ... ``right_bottom``, ``accumulator_a/b``).
     q_amplitude : Mapping[str, float]
         Flow amplitude (sine) or RMS (random) per valve [m³/s].
     seal_damping : tuple[float, float]
@@ -222,6 +228,7 @@ class EquivalentLinearRig:
     """
 
     rig: RigParams
+    model: Any
     cylinder: float
     accumulator: float
     r_eq: Mapping[str, float]
@@ -238,15 +245,48 @@ def _pad_vector(pads: str) -> tuple[float, float]:
     return table[pads]
 
 
+_PORT_NAMES = CYLINDER_VALVES  # port order [1t, 1b, 2t, 2b]
+
+
+def per_valve_model(rig: RigParams, r: Mapping[str, float]) -> Any:
+    """A :class:`hisrig.model.HalfCarModel` of ``rig`` with one loss coefficient per valve.
+
+    Parameters
+    ----------
+    rig : RigParams
+    r : Mapping[str, float]
+        R [Pa s/m³] by valve name (``left_top`` ... ``right_bottom``, ``accumulator_a/b``); valves
+        not named keep the rig's group coefficient.
+    """
+    from hisrig.model import HalfCarModel
+
+    model = HalfCarModel(rig)
+    layouts = []
+    for lay in model.circuits:
+        elements = []
+        for el in lay.elements:
+            name = None
+            if el.kind == "valve":
+                name = _PORT_NAMES[lay.ports[0] if el.tag == "a" else lay.ports[1]]
+            elif el.kind == "accumulator":
+                name = f"accumulator_{lay.name.lower()}"
+            if name is not None and name in r:
+                el = dataclasses.replace(el, value=float(r[name]))
+            elements.append(el)
+        layouts.append(dataclasses.replace(lay, elements=tuple(elements)))
+    model.circuits = layouts
+    return model
+
+
 def equivalent_linear_rig(
     rig: RigParams,
     excitation: SineExcitation | RandomExcitation,
     *,
-    tol: float = 1e-4,
-    max_iter: int = 50,
+    tol: float = 1e-5,
+    max_iter: int = 60,
     n_band: int = 200,
 ) -> EquivalentLinearRig:
-    """Harmonic balance: the linear rig whose valve coefficients equal the simulator's R_eq.
+    """Harmonic balance: the linear model whose valve coefficients equal the simulator's R_eq.
 
     Parameters
     ----------
@@ -256,7 +296,7 @@ def equivalent_linear_rig(
         Pad motion.  A sine uses first-harmonic describing functions at its frequency; a random
         input uses Gaussian statistical linearisation with the flow RMS over the band.
     tol : float
-        Relative change of the coefficients at which the iteration stops.
+        Largest relative change of any coefficient at which the iteration stops.
     max_iter : int
         Iteration limit.
     n_band : int
@@ -268,128 +308,107 @@ def equivalent_linear_rig(
 
     Notes
     -----
-    The rig file has one coefficient per valve group, so the four cylinder valves (and the two
-    accumulator valves) are combined with energy weights, ``R = Σ R_i Q̂_i² / Σ Q̂_i²``, which keeps
-    the total dissipated power of the group.  Seal friction F_c (``simulator.seal_friction``) is
-    added as the describing-function viscous damping ``4 F_c / (π ω X̂)`` (sine) or
-    ``sqrt(2/π) F_c / σ_v`` (random) of each strut to ``vehicle.spring_damping``.
+    Each of the six valves gets its own R_eq(Q̂_i) (:attr:`EquivalentLinearRig.model`).  The rig
+    file has one coefficient per valve group, so :attr:`EquivalentLinearRig.rig` combines the four
+    cylinder valves (and the two accumulator valves) with energy weights, ``R = Σ R_i Q̂_i² / Σ
+    Q̂_i²``, which keeps the power dissipated by the group.  Seal friction F_c
+    (``simulator.seal_friction``) is added as the describing-function viscous damping
+    ``4 F_c / (π ω X̂)`` (sine) or ``sqrt(2/π) F_c / σ_v`` (random) of each strut to
+    ``vehicle.spring_damping``.  Iteration: geometric relaxation of the coefficients
+    (``R ← sqrt(R · R_eq(Q̂(R)))``), a contraction for these monotone laws.
     """
     from hisrig.model import frequency_response
 
     cfg = simulator_config(rig)
     law_c, law_a = valve_laws(rig, cfg)
-    if rig.hydraulics.arrangement == "none" and cfg.seal_friction == 0:
-        return EquivalentLinearRig(
-            rig,
-            rig.hydraulics.valves.cylinder,
-            rig.hydraulics.valves.accumulator,
-            {},
-            {},
-            (0.0, 0.0),
-            0,
-            True,
-        )
     left, right = _pad_vector(excitation.pads)
     if isinstance(excitation, SineExcitation):
         if not (excitation.amplitude > 0 and excitation.f_hz > 0):
             raise ValueError(f"{excitation=}: amplitude and f_hz must be > 0")
         f = np.array([float(excitation.f_hz)])
-        weights = np.array([excitation.amplitude])  # amplitude per frequency
+        weights = np.array([excitation.amplitude])
         sine = True
     else:
         if not (excitation.rms > 0 and 0 < excitation.f_min_hz < excitation.f_max_hz):
             raise ValueError(f"{excitation=}: need rms > 0 and 0 < f_min_hz < f_max_hz")
         f = np.linspace(excitation.f_min_hz, excitation.f_max_hz, n_band)
-        df = f[1] - f[0]
         psd = excitation.rms**2 / (excitation.f_max_hz - excitation.f_min_hz)
-        weights = np.sqrt(psd * df) * np.ones_like(f)  # RMS per band line
+        weights = np.sqrt(psd * (f[1] - f[0])) * np.ones_like(f)  # RMS per band line
         sine = False
-    names = [f"flow_valve_{n}" for n in CYLINDER_VALVES + ACCUMULATOR_VALVES]
     hydraulic = rig.hydraulics.arrangement != "none"
-    outputs = ([*names] if hydraulic else []) + ["susp_defl_left", "susp_defl_right"]
-    r_c, r_a = rig.hydraulics.valves.cylinder, rig.hydraulics.valves.accumulator
-    c_seal = (0.0, 0.0)
+    valves: tuple[str, ...] = (CYLINDER_VALVES + ACCUMULATOR_VALVES) if hydraulic else ()
+    if hydraulic and not rig.hydraulics.accumulator_active:
+        valves = CYLINDER_VALVES
+    laws = {n: (law_a if n.startswith("accumulator") else law_c) for n in valves}
+    nominal = {
+        n: (rig.hydraulics.valves.accumulator if n.startswith("accumulator") else rig.hydraulics.valves.cylinder)
+        for n in valves
+    }
+    outputs = [f"flow_valve_{n}" for n in valves] + ["susp_defl_left", "susp_defl_right"]
     base_damping = rig.vehicle.spring_damping
-    current = rig
-    converged = False
-    r_eq: dict[str, float] = {}
+    r = dict(nominal)
+    c_seal = (0.0, 0.0)
     q_amp: dict[str, float] = {}
+    r_new: dict[str, float] = {}
+    converged = False
     it = 0
+    current_rig = rig
+    model = per_valve_model(rig, r)
     for it in range(1, max_iter + 1):
-        fr = frequency_response(current, f, outputs=outputs)
+        fr = frequency_response(model, f, outputs=outputs)
 
-        def amp(name: str, fr: object = fr) -> float:
-            h = fr.get(name, "road_left") * left + fr.get(name, "road_right") * right  # type: ignore[attr-defined]
-            mag = np.abs(h) * weights
-            if sine:
-                return float(mag[0])
-            return float(np.sqrt(np.sum(mag**2)))  # RMS
+        def amplitude(name: str, fr: Any = fr, scale: FloatArray | None = None) -> float:
+            h = fr.get(name, "road_left") * left + fr.get(name, "road_right") * right
+            mag = np.abs(h) * weights * (1.0 if scale is None else scale)
+            return float(mag[0]) if sine else float(np.sqrt(np.sum(mag**2)))
 
-        new_c, new_a = r_c, r_a
-        if hydraulic:
-            for name in CYLINDER_VALVES + ACCUMULATOR_VALVES:
-                q = amp(f"flow_valve_{name}")
-                law = law_a if name.startswith("accumulator") else law_c
-                fn = law.equivalent_resistance if sine else law.random_equivalent_resistance
-                q_amp[name] = q
-                r_eq[name] = float(fn(q))
-            new_c = _energy_mean(
-                [r_eq[n] for n in CYLINDER_VALVES],
-                [q_amp[n] for n in CYLINDER_VALVES],
-                rig.hydraulics.valves.cylinder,
-                law_c,
-            )
-            new_a = _energy_mean(
-                [r_eq[n] for n in ACCUMULATOR_VALVES],
-                [q_amp[n] for n in ACCUMULATOR_VALVES],
-                rig.hydraulics.valves.accumulator,
-                law_a,
-            )
-        new_seal = c_seal
+        change = 0.0
+        for n in valves:
+            q_amp[n] = amplitude(f"flow_valve_{n}")
+            fn = laws[n].equivalent_resistance if sine else laws[n].random_equivalent_resistance
+            r_new[n] = float(fn(q_amp[n]))
+            if r[n] > 0 and r_new[n] > 0:
+                change = max(change, abs(math.log(r_new[n] / r[n])))
+        seal = [0.0, 0.0]
         if cfg.seal_friction > 0:
-            seal = []
-            for side in ("left", "right"):
-                x = amp(f"susp_defl_{side}")
+            for i, side in enumerate(("left", "right")):
                 if sine:
-                    w = 2 * math.pi * float(f[0])
-                    seal.append(4.0 * cfg.seal_friction / (math.pi * max(w * x, cfg.seal_friction_velocity)))
+                    v = 2 * math.pi * float(f[0]) * amplitude(f"susp_defl_{side}")
+                    seal[i] = 4.0 * cfg.seal_friction / (math.pi * max(v, cfg.seal_friction_velocity))
                 else:
-                    h = (
-                        fr.get(f"susp_defl_{side}", "road_left") * left
-                        + fr.get(f"susp_defl_{side}", "road_right") * right
-                    )
-                    sv = float(np.sqrt(np.sum((np.abs(h) * weights * 2 * math.pi * f) ** 2)))
-                    seal.append(math.sqrt(2.0 / math.pi) * cfg.seal_friction / max(sv, cfg.seal_friction_velocity))
-            new_seal = (seal[0], seal[1])
-        change = max(
-            abs(math.log(max(new_c, 1e-300) / max(r_c, 1e-300))) if r_c > 0 else 0.0,
-            abs(math.log(max(new_a, 1e-300) / max(r_a, 1e-300))) if r_a > 0 else 0.0,
-            max(abs(a - b) / (abs(a) + abs(b) + 1.0) for a, b in zip(new_seal, c_seal, strict=True)),
-        )
-        # geometric relaxation keeps the fixed-point iteration from oscillating
-        r_c = math.sqrt(r_c * new_c) if r_c > 0 and new_c > 0 else new_c
-        r_a = math.sqrt(r_a * new_a) if r_a > 0 and new_a > 0 else new_a
-        c_seal = tuple(
-            0.5 * (a + b) if it > 1 else b
-            for a, b in zip(
-                c_seal,
-                new_seal,  # type: ignore[assignment]
-                strict=True,
-            )
-        )
-        values: dict[str, object] = {
-            "vehicle.spring_damping": [base_damping[0] + c_seal[0], base_damping[1] + c_seal[1]],
-        }
-        if hydraulic:
-            values["hydraulics.valves.cylinder"] = r_c
-            values["hydraulics.valves.accumulator"] = r_a
-        current = rig.with_values(values)
+                    v = amplitude(f"susp_defl_{side}", scale=2 * math.pi * f)
+                    seal[i] = math.sqrt(2.0 / math.pi) * cfg.seal_friction / max(v, cfg.seal_friction_velocity)
+            change = max(change, *(abs(a - b) / (a + b + 1.0) for a, b in zip(seal, c_seal, strict=True)))
         if change < tol:
             converged = True
             break
-    if not math.isfinite(r_c) or not math.isfinite(r_a):
+        for n in valves:
+            r[n] = math.sqrt(r[n] * r_new[n]) if r[n] > 0 and r_new[n] > 0 else r_new[n]
+        c_seal = (seal[0], seal[1]) if it == 1 else (0.5 * (c_seal[0] + seal[0]), 0.5 * (c_seal[1] + seal[1]))
+        current_rig = rig.with_values(
+            {"vehicle.spring_damping": [base_damping[0] + c_seal[0], base_damping[1] + c_seal[1]]}
+        )
+        model = per_valve_model(current_rig, r)
+    if not all(math.isfinite(v) for v in r.values()):
         raise ModelError(f"harmonic balance diverged for {excitation=}")
-    return EquivalentLinearRig(current, r_c, r_a, r_eq, q_amp, (c_seal[0], c_seal[1]), it, converged)
+    r_c = (
+        _energy_mean(
+            [r[n] for n in CYLINDER_VALVES if n in r],
+            [q_amp[n] for n in CYLINDER_VALVES if n in q_amp],
+            rig.hydraulics.valves.cylinder,
+            law_c,
+        )
+        if hydraulic
+        else rig.hydraulics.valves.cylinder
+    )
+    acc = [n for n in ACCUMULATOR_VALVES if n in r]
+    r_a = (
+        _energy_mean([r[n] for n in acc], [q_amp[n] for n in acc], rig.hydraulics.valves.accumulator, law_a)
+        if acc
+        else rig.hydraulics.valves.accumulator
+    )
+    group_rig = current_rig.with_values({"hydraulics.valves.cylinder": r_c, "hydraulics.valves.accumulator": r_a})
+    return EquivalentLinearRig(group_rig, model, r_c, r_a, dict(r), dict(q_amp), (c_seal[0], c_seal[1]), it, converged)
 
 
 def _energy_mean(r: list[float], q: list[float], nominal: float, law: ValveLaw) -> float:

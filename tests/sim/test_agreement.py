@@ -5,11 +5,13 @@ Tolerances (stated honestly):
 - linear valves (``simulator.valve_law = "linear"``, no seal friction): the lumped-segment,
   fixed-step simulation reproduces the distributed-line impedance model within 1 % in magnitude
   and 1° in phase over 0.5-20 Hz (measured: <= 0.3 %, <= 0.1°);
-- quadratic valves at 2 mm against the harmonic-balance equivalent linear rig: within 6 % / 6°
-  on the directly driven side (body_disp_left, roll), 6 % / 10° for bounce and 16 % / 10° on the
-  far side (body_disp_right).  The residual is mostly the one-coefficient-per-valve-group form of
-  the rig file: the harmonic balance has to give all four cylinder valves one energy-weighted R,
-  while in the simulation the driven side's valves see up to three times the far side's flow.
+- quadratic valves at 2 mm against the harmonic-balance linearisation with one R_eq per valve
+  (:attr:`EquivalentLinearRig.model`): within 4 % and 3° (measured over 1-20 Hz: <= 3.3 %,
+  <= 1.5°; the rest is higher harmonics and the describing-function treatment of seal friction);
+- against the rig-file form with one energy-weighted coefficient per valve group
+  (:attr:`EquivalentLinearRig.rig`, what a fit of ``hydraulics.valves.*`` should find): 6 % / 6°
+  on the driven side (body_disp_left, roll), 6 % / 10° for bounce and 18 % / 11° on the far side
+  (body_disp_right), because the driven side's valves see up to three times the far side's flow.
 """
 
 from __future__ import annotations
@@ -45,17 +47,26 @@ def test_quadratic_valves_at_2mm_agree_with_the_equivalent_linear_rig():
     rig = load_rig("uts-half-car")
     f = [1.0, 3.0, 8.0, 20.0]
     res = sine_dwell(rig, f, 0.002, outputs=OUTPUTS, settle_min_s=2.0, measure_cycles=4)
-    tol = {"body_disp_left": (0.06, 6.0), "roll": (0.06, 6.0), "bounce": (0.06, 10.0), "body_disp_right": (0.16, 10.0)}
+    tol_group = {
+        "body_disp_left": (0.06, 6.0),
+        "roll": (0.06, 6.0),
+        "bounce": (0.06, 10.0),
+        "body_disp_right": (0.18, 11.0),
+    }
     worse_nominal = 0
     for i, fi in enumerate(f):
         eq = equivalent_linear_rig(rig, SineExcitation(float(res.road_amplitude[i]), fi))
-        fr = frequency_response(eq.rig, [fi], outputs=list(OUTPUTS))
+        assert eq.converged
+        fr_valve = frequency_response(eq.model, [fi], outputs=list(OUTPUTS))
+        fr_group = frequency_response(eq.rig, [fi], outputs=list(OUTPUTS))
         fr_nom = frequency_response(rig, [fi], outputs=list(OUTPUTS))
         for out in OUTPUTS:
-            mag, ph = _errors(res.get(out)[i : i + 1], fr.get(out, "road_left"))
-            assert mag[0] < tol[out][0], (out, fi, mag)
-            assert ph[0] < tol[out][1], (out, fi, ph)
-            mag_nom, _ = _errors(res.get(out)[i : i + 1], fr_nom.get(out, "road_left"))
+            h = res.get(out)[i : i + 1]
+            mag, ph = _errors(h, fr_valve.get(out, "road_left"))
+            assert mag[0] < 0.04 and ph[0] < 3.0, (out, fi, mag, ph)
+            mag, ph = _errors(h, fr_group.get(out, "road_left"))
+            assert mag[0] < tol_group[out][0] and ph[0] < tol_group[out][1], (out, fi, mag, ph)
+            mag_nom, _ = _errors(h, fr_nom.get(out, "road_left"))
             worse_nominal += int(mag_nom[0] > mag[0])
     # the nominal (rig-file) coefficients describe the 2 mm simulation worse than harmonic balance
     assert worse_nominal >= 12

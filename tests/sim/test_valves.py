@@ -69,12 +69,13 @@ def test_harmonic_balance_is_a_fixed_point(rig):
     eq = equivalent_linear_rig(rig, exc)
     assert eq.converged
     law_c, law_a = valve_laws(rig)
-    fr = frequency_response(eq.rig, [2.0], outputs=[f"flow_valve_{n}" for n in eq.q_amplitude])
+    fr = frequency_response(eq.model, [2.0], outputs=[f"flow_valve_{n}" for n in eq.q_amplitude])
     q = {n: abs(fr.get(f"flow_valve_{n}", "road_left")[0]) * 0.002 for n in eq.q_amplitude}
     for n, qa in q.items():
-        assert qa == pytest.approx(eq.q_amplitude[n], rel=2e-3)
+        assert qa == pytest.approx(eq.q_amplitude[n], rel=1e-4)
         law = law_a if n.startswith("accumulator") else law_c
-        assert eq.r_eq[n] == pytest.approx(float(law.equivalent_resistance(qa)), rel=5e-3)
+        # the fixed point: each valve's coefficient is its own describing function
+        assert eq.r_eq[n] == pytest.approx(float(law.equivalent_resistance(qa)), rel=1e-4)
     w = np.array([q[n] ** 2 for n in ("left_top", "left_bottom", "right_top", "right_bottom")])
     r = np.array([eq.r_eq[n] for n in ("left_top", "left_bottom", "right_top", "right_bottom")])
     assert eq.cylinder == pytest.approx(float((r * w).sum() / w.sum()), rel=5e-3)
