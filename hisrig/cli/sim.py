@@ -67,13 +67,21 @@ def _compare(args: argparse.Namespace) -> int:
         doc["valve_laminar_flow"] = cfg.valve_laminar_flow
         print_json(doc)
         return 0
-    headers = ["mode", "test", "model f_n [Hz]", "model zeta"]
+    headers = ["mode", "test", "model f_n [Hz]", "model zeta", "lin f_n", "lin zeta"]
     for a in amps:
         tag = f"{a * 1e3:g} mm"
         headers += [f"{tag} f_n", f"{tag} zeta", f"{tag} df_n %", f"{tag} dzeta %"]
     rows = []
     for m in result.modes:
-        row: list[object] = [m.name, m.test, m.model_f_n_hz, m.model_zeta]
+        ref = m.linear_reference
+        row: list[object] = [
+            m.name,
+            m.test,
+            m.model_f_n_hz,
+            m.model_zeta,
+            ref.f_n_hz if ref else "-",
+            ref.zeta if ref else "-",
+        ]
         for a in amps:
             s = m.simulated[a]
             mark = "" if s.identifiable else "?"
@@ -90,6 +98,10 @@ def _compare(args: argparse.Namespace) -> int:
     )
     print(f"# bounce test: {result.excitation['bounce']}; roll test: {result.excitation['roll']}")
     print(format_table(headers, rows))
+    print(
+        f"# lin = simulated {amps[0] * 1e3:g} mm steps with linear valves and no seal friction "
+        "(the simulation's own agreement with the model)"
+    )
     if any(not s.identifiable for m in result.modes for s in m.simulated.values()):
         print("# ? = not identifiable from this response (large fit uncertainty)")
     return 0

@@ -139,10 +139,11 @@ class ModeComparison:
     model_f_n_hz: float
     model_zeta: float
     simulated: Mapping[float, SimulatedMode]
+    linear_reference: SimulatedMode | None = None
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready mapping."""
-        sim = {}
+        sim: dict[str, object] = {}
         for amp, m in self.simulated.items():
             sim[f"{amp * 1e3:g}mm"] = {
                 "amplitude_m": amp,
@@ -160,6 +161,14 @@ class ModeComparison:
             "test": self.test,
             "model": {"f_n_hz": self.model_f_n_hz, "zeta": self.model_zeta},
             "simulated": sim,
+            "linear_valve_reference": None
+            if self.linear_reference is None
+            else {
+                "f_n_hz": self.linear_reference.f_n_hz,
+                "zeta": self.linear_reference.zeta,
+                "f_n_diff_percent": 100.0 * (self.linear_reference.f_n_hz / self.model_f_n_hz - 1.0),
+                "zeta_diff_percent": 100.0 * (self.linear_reference.zeta / self.model_zeta - 1.0),
+            },
         }
 
 
@@ -199,6 +208,7 @@ def compare_steps(
     *,
     duration: float = 3.0,
     sample_rate: float = 250.0,
+    linear_reference: bool = True,
     callback: Callable[[int, int], None] | None = None,
 ) -> StepComparison:
     """Modal parameters of the impedance model and of simulated pad steps (thesis Tables 6.1-6.5).
@@ -213,6 +223,10 @@ def compare_steps(
         Record length per step [s].
     sample_rate : float
         Sampling of the fitted signals [Hz].
+    linear_reference : bool
+        Also run the first amplitude with linear valves and no seal friction
+        (``simulator.valve_law = "linear"``): the simulation's own fidelity to the impedance
+        model, separated from the valve nonlinearity.
     callback : callable, optional
         ``callback(done, total)`` after each simulated step.
 
@@ -226,16 +240,21 @@ def compare_steps(
     for m in find_modes(rig, f_max_hz=60.0):
         if m.name != "fluid" and m.name not in model_modes:
             model_modes[m.name] = m
-    total = 2 * len(amplitudes)
+    runs: list[tuple[RigParams, float, str]] = [(rig, float(a), f"{a}") for a in amplitudes]
+    if linear_reference:
+        lin = rig.with_values({"simulator.valve_law": "linear", "simulator.seal_friction": 0.0})
+        runs.append((lin, float(amplitudes[0]), "linear"))
+    total = 2 * len(runs)
     done = 0
     results: dict[str, dict[float, SimulatedMode]] = {}
+    reference: dict[str, SimulatedMode] = {}
     for pattern, names in TEST_MODES.items():
         present = [n for n in names if n in model_modes]
         if not present:
             continue
         guesses = [(model_modes[n].f_n_hz, model_modes[n].zeta) for n in present]
-        for amp in amplitudes:
-            resp = step_response(rig, amp, pattern, duration=duration, sample_rate=sample_rate)  # type: ignore[arg-type]
+        for run_rig, amp, label in runs:
+            resp = step_response(run_rig, amp, pattern, duration=duration, sample_rate=sample_rate)  # type: ignore[arg-type]
             fitted = _fit_modes(resp, guesses)
             for name, dm in zip(present, fitted.modes, strict=True):
                 ok = (
@@ -245,9 +264,11 @@ def compare_steps(
                     and math.isfinite(dm.zeta)
                     and fitted.fit_percent >= 90.0
                 )
-                results.setdefault(name, {})[float(amp)] = SimulatedMode(
-                    dm.f_n_hz, dm.zeta, dm.f_n_std, dm.zeta_std, bool(ok), fitted.fit_percent
-                )
+                sm = SimulatedMode(dm.f_n_hz, dm.zeta, dm.f_n_std, dm.zeta_std, bool(ok), fitted.fit_percent)
+                if label == "linear":
+                    reference[name] = sm
+                else:
+                    results.setdefault(name, {})[amp] = sm
             done += 1
             if callback is not None:
                 callback(done, total)
@@ -259,6 +280,7 @@ def compare_steps(
             model_modes[name].f_n_hz,
             model_modes[name].zeta,
             results[name],
+            reference.get(name),
         )
         for name in order
         if name in results

@@ -74,7 +74,7 @@ def test_quadratic_valves_at_2mm_agree_with_the_equivalent_linear_rig():
 
 def test_linear_valve_steps_reproduce_the_model_modes():
     rig = load_rig("uts-half-car", {"simulator.valve_law": "linear", "simulator.seal_friction": 0.0})
-    cmp = compare_steps(rig, [0.002], duration=2.5)
+    cmp = compare_steps(rig, [0.002], duration=2.5, linear_reference=False)
     by_name = {m.name: m for m in cmp.modes}
     for name, (tol_f, tol_z) in {
         "bounce": (0.005, 0.02),
@@ -92,7 +92,7 @@ def test_linear_valve_steps_reproduce_the_model_modes():
 
 def test_quadratic_valves_make_the_modes_amplitude_dependent():
     rig = load_rig("uts-half-car")
-    cmp = compare_steps(rig, [0.002, 0.02], duration=2.5)
+    cmp = compare_steps(rig, [0.002, 0.02], duration=2.5, linear_reference=False)
     roll = next(m for m in cmp.modes if m.name == "roll")
     small, large = roll.simulated[0.002], roll.simulated[0.02]
     assert abs(large.f_n_hz / small.f_n_hz - 1.0) > 0.03

@@ -18,6 +18,10 @@ def test_sim_compare_json(capsys):
         for s in m["simulated"].values():
             assert {"f_n_hz", "zeta", "f_n_diff_percent", "zeta_diff_percent", "identifiable"} <= set(s)
         assert m["model"]["f_n_hz"] > 0
+        ref = m["linear_valve_reference"]
+        if m["name"] in ("bounce", "roll"):  # linear valves reproduce the model closely
+            assert abs(ref["f_n_diff_percent"]) < 1.0
+            assert abs(ref["zeta_diff_percent"]) < 3.0
     assert doc["valve_law"] == "quadratic"
 
 
