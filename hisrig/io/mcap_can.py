@@ -727,7 +727,7 @@ class McapCanWriter(MessageWriter):
                 t_flush = now
                 if stopping and not q and not qtx and not cmds:
                     return
-            elif sum(map(len, self._acct)) >= 8192:
+            elif sum(map(len, self._acct)) >= 32768:
                 self._run_accounting()
             left = len(q)
             if not q:
