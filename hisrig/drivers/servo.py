@@ -13,6 +13,8 @@ State machine (``ACT_STATUS.actuator_state``)::
 * HOLDING (after a disable): servo valve closed, pad held hydraulically, then DISABLED.
 * FAULT: the pad holds the position measured when the fault occurred; commands with
   ``enable=1`` are ignored until a command with ``enable=0`` clears the fault.
+* With ``following_error_m > 0``: ENABLED and ``|position - setpoint|`` above it for
+  ``following_time_s`` (checked at each status frame) -> FAULT (following_error).
 * The 8-bit ``alive_counter`` must change from frame to frame: a repeated counter marks a stale
   (frozen) sender, and the frame is rejected (it does not feed the watchdog); a jump of more than
   one is accepted and counted as a gap.
@@ -66,6 +68,8 @@ _ALIASES: dict[str, tuple[str, ...]] = {
     "watchdog_s": ("watchdog_s", "servo_watchdog_s", "watchdog", "actuator_watchdog_s"),
     "stroke_m": ("stroke_m", "servo_stroke_m", "stroke", "actuator_stroke", "actuator_stroke_m"),
     "hold_time_s": ("hold_time_s", "servo_hold_time_s", "hold_time"),
+    "following_error_m": ("following_error_m", "servo_following_error_m"),
+    "following_time_s": ("following_time_s", "servo_following_time_s"),
 }
 
 
@@ -81,17 +85,26 @@ class ServoConfig:
         Largest accepted ``|setpoint|`` [m].
     hold_time_s : float
         Time in HOLDING after a disable before DISABLED [s].
+    following_error_m : float
+        Largest ``|position - setpoint|`` while enabled [m]; 0 (default) disables the check.
+    following_time_s : float
+        How long the following error may exceed the limit before the fault [s].
     """
 
     watchdog_s: float = 0.05
     stroke_m: float = 0.05
     hold_time_s: float = 0.5
+    following_error_m: float = 0.0
+    following_time_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("watchdog_s", "stroke_m", "hold_time_s"):
+        for name in ("watchdog_s", "stroke_m", "hold_time_s", "following_time_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"servo {name}={value!r}: must be a finite number > 0")
+        fe = self.following_error_m
+        if not (isinstance(fe, int | float) and math.isfinite(fe) and fe >= 0):
+            raise ValueError(f"servo following_error_m={fe!r}: must be a finite number >= 0")
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any] | None, **overrides: Any) -> ServoConfig:
@@ -134,6 +147,8 @@ class ServoController:
         self._read_position = read_position
         self._watchdog_ns = round(config.watchdog_s * 1e9)
         self._hold_ns = round(config.hold_time_s * 1e9)
+        self._following_ns = round(config.following_time_s * 1e9)
+        self._following_since: int | None = None
         self.state = ServoState.DISABLED
         self.fault = ServoFault.NONE
         self.setpoint = 0.0
@@ -193,6 +208,21 @@ class ServoController:
                 self._fault(t_ns, ServoFault.WATCHDOG, was_enabled=True)
         elif self.state is ServoState.HOLDING and t_ns >= (self._hold_until_ns or 0):
             self._enter(t_ns, ServoState.DISABLED, ServoFault.NONE)
+
+    def check_following(self, t_ns: int, position: float) -> None:
+        """Following-error check at ``t_ns`` with the measured ``position`` [m] (status ticks)."""
+        limit = self.config.following_error_m
+        if not limit or self.state is not ServoState.ENABLED:
+            self._following_since = None
+            return
+        if abs(position - self.setpoint) <= limit:
+            self._following_since = None
+            return
+        if self._following_since is None:
+            self._following_since = t_ns
+        elif t_ns - self._following_since >= self._following_ns:
+            self._following_since = None
+            self._fault(t_ns, ServoFault.FOLLOWING_ERROR, was_enabled=True)
 
     def next_deadline_ns(self) -> int | None:
         """Next time [ns] at which :meth:`on_time` may change the state, or None."""

@@ -1095,10 +1095,12 @@ class SimulatedRigBus(can.BusABC):
         if fid in self._silent_ids:
             return
         age = servo.command_age_s(t)
+        position = float(self._readings_at(t).get("actuator_position", 0.0))
+        servo.check_following(t, position)
         values = {
             "actuator_state": float(int(servo.state)),
             "actuator_fault": float(int(servo.fault)),
-            "actuator_position": float(self._readings_at(t).get("actuator_position", 0.0)),
+            "actuator_position": position,
             "actuator_command_age": min(age, 6.5535),
             ALIVE: float(self._next_alive(fid)),
         }

@@ -202,3 +202,33 @@ def test_real_simulator_pad_follows_setpoint() -> None:
             if msg is not None and msg.arbitration_id == 0x100:
                 road = DB.decode_message(0x100, msg.data)["road_left"]
         assert road == pytest.approx(0.003, abs=3e-4)
+
+
+def test_following_error_fault_when_enabled() -> None:
+    servo, act = _servo(following_error_m=0.001, following_time_s=0.02)
+    _feed(servo, 0, 1, 0.004, True, 0)
+    servo.check_following(0, 0.0)  # 4 mm behind: the timer starts
+    servo.check_following(10 * MS, 0.0035)  # within 1 mm: reset
+    servo.check_following(20 * MS, 0.0)
+    servo.check_following(30 * MS, 0.0)
+    assert servo.state is ServoState.ENABLED
+    act.position = 0.0
+    servo.check_following(40 * MS, 0.0)
+    assert (servo.state, servo.fault) == (ServoState.FAULT, ServoFault.FOLLOWING_ERROR)
+    assert act.targets[-1] == 0.0
+    off, _ = _servo()  # disabled by default
+    _feed(off, 0, 1, 0.004, True, 0)
+    for k in range(10):
+        off.check_following(k * 10 * MS, 0.0)
+    assert off.state is ServoState.ENABLED
+
+
+def test_bus_following_error_with_a_slow_pad(make_toy_bus: Any, toy_source: Any) -> None:
+    from hisrig.drivers.simbus import SimulatedRigBus
+
+    with SimulatedRigBus(
+        "rig0", simulator=toy_source(0, tau_s=0.5), servo={"following_error_m": 0.001, "following_time_s": 0.03}
+    ) as bus:
+        _, status = _drive(bus, 0.3, 0.01, True, 0)
+        assert status[-1]["actuator_state"] == "fault"
+        assert status[-1]["actuator_fault"] == "following_error"
