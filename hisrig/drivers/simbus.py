@@ -850,7 +850,10 @@ class SimulatedRigBus(can.BusABC):
             if self._bus_off:
                 self._c_bus_off += 1
                 raise can.CanOperationError("bus-off: the controller cannot transmit")
-            data = bytes(msg.data[: msg.dlc if not msg.is_fd else len(msg.data)])
+            if msg.is_remote_frame:  # no payload: keep the requested length as zero bytes
+                data = bytes(min(msg.dlc, 8))
+            else:
+                data = bytes(msg.data[: msg.dlc if not msg.is_fd else len(msg.data)])
             frame = _Frame(
                 msg.arbitration_id,
                 data,
@@ -1008,10 +1011,19 @@ class SimulatedRigBus(can.BusABC):
             self._c_overflow += 1
             return
         self._c_rx += 1
+        if frame.remote:
+            rx.append(
+                can.Message(
+                    timestamp=self._start_time + _seconds(t), arbitration_id=fid, is_extended_id=frame.ext,
+                    is_remote_frame=True, dlc=len(frame.data), channel=self._channel,
+                    is_rx=node is not self._host,
+                )
+            )  # fmt: skip
+            return
         rx.append(
             _message(
                 self._start_time + _seconds(t), fid, frame.ext, frame.data, self._channel,
-                node is not self._host, frame.fd, frame.brs, frame.remote,
+                node is not self._host, frame.fd, frame.brs, False,
             )
         )  # fmt: skip
 

@@ -427,3 +427,11 @@ def test_paced_bus_waits_for_a_stalled_host_or_drops_when_strict(make_toy_bus: A
     slow, fast = tolerant.stats, strict.stats
     assert slow["clock_slip_s"] > 0.2 and slow["rx_overflow"] == 0
     assert fast["clock_slip_s"] == 0.0 and fast["rx_overflow"] > 1000
+
+
+def test_remote_frames_keep_their_length(make_toy_bus: Any) -> None:
+    bus = make_toy_bus(receive_own_messages=True)
+    bus.set_filters([{"can_id": 0x321, "can_mask": 0x7FF}])
+    bus.send(can.Message(arbitration_id=0x321, is_remote_frame=True, dlc=6, is_extended_id=False))
+    msg = bus.recv(timeout=0.01)
+    assert msg is not None and msg.is_remote_frame and msg.dlc == 6 and len(msg.data) == 0
