@@ -90,6 +90,19 @@ class RigSimulator:
         Seed of the sensor noise (``np.random.default_rng(seed)``); same seed and same calls give
         bit-identical samples.
 
+    Attributes
+    ----------
+    rig : RigParams
+    config : SimulatorConfig
+        The validated ``[simulator]`` table.
+    network : FluidNetwork
+        The lumped fluid network (nodes, line segments, valves, gas volumes).
+    fault : str or None
+        The highest-priority physical fault condition during the last :meth:`advance` (one of
+        :data:`FAULTS`), None when there was none; it clears when the condition ends.
+    fault_log : list of FaultEvent
+        Onset time of every fault condition.
+
     Notes
     -----
     Simulated time is quantised to the time step (``simulator.time_step``, divided by an integer

@@ -129,3 +129,19 @@ def test_topology_variants_match_the_impedance_model(overrides):
         mag, ph = _errors(res.get(out), fr.get(out, "road_left"))
         assert mag.max() < 0.01, (out, mag)
         assert ph.max() < 0.5, (out, ph)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("amplitude", [0.002, 0.02])
+def test_full_band_agreement_with_per_valve_harmonic_balance(amplitude):
+    """0.5-20 Hz, nine dwells (slow); measured <= 5.3 %/6.3° at 0.5 Hz, <= 3.3 %/1.7° above."""
+    rig = load_rig("uts-half-car")
+    f = [0.5, 1.0, 1.5, 2.3, 3.0, 5.0, 8.0, 12.0, 20.0]
+    res = sine_dwell(rig, f, amplitude, outputs=OUTPUTS, measure_cycles=6)
+    for i, fi in enumerate(f):
+        eq = equivalent_linear_rig(rig, SineExcitation(float(res.road_amplitude[i]), fi))
+        fr = frequency_response(eq.model, [fi], outputs=list(OUTPUTS))
+        for out in OUTPUTS:
+            mag, ph = _errors(res.get(out)[i : i + 1], fr.get(out, "road_left"))
+            tol = (0.06, 7.0) if fi < 0.8 else (0.04, 3.0)
+            assert mag[0] < tol[0] and ph[0] < tol[1], (out, fi, mag, ph)
