@@ -336,9 +336,7 @@ def frame_bits(
     return FrameBits(stuffable + TRAILER_BITS + stuff, 0, stuff)
 
 
-def _classic_exact_stuff(
-    arbitration_id: int, payload: bytes, extended: bool, remote: bool, dlc: int
-) -> int:
+def _classic_exact_stuff(arbitration_id: int, payload: bytes, extended: bool, remote: bool, dlc: int) -> int:
     _, _, crc, packed = _classic_header(arbitration_id, extended, remote, dlc)
     state, stuff = packed >> 8, packed & 0xFF
     crc_table = _CRC15_TABLE
@@ -353,15 +351,11 @@ def _classic_exact_stuff(
     return stuff + (r & 15) + (stuff8[state][crc & 0xFF] & 15)
 
 
-def classic_frame_bits(
-    arbitration_id: int, data: bytes, extended: bool = False, stuffing: Stuffing = "exact"
-) -> int:
+def classic_frame_bits(arbitration_id: int, data: bytes, extended: bool = False, stuffing: Stuffing = "exact") -> int:
     """Total bits of a classic data frame (the fast path of :func:`frame_bits`, no checks)."""
     stuffable = (54 if extended else 34) + 8 * len(data)
     if stuffing == "exact":
-        return stuffable + TRAILER_BITS + _classic_exact_stuff(
-            arbitration_id, data, extended, False, len(data)
-        )
+        return stuffable + TRAILER_BITS + _classic_exact_stuff(arbitration_id, data, extended, False, len(data))
     if stuffing == "worst":
         return stuffable + TRAILER_BITS + (stuffable - 1) // 4
     return stuffable + TRAILER_BITS
