@@ -72,7 +72,7 @@ CH_FILTERED = np.array([1.0] * 13 + [0.0, 0.0, 1.0])
 """Which sensor channels pass the anti-alias filter (not temperature, not the setpoint)."""
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _valve_h(q: float, k: float, qt: float, lin: float) -> tuple[float, float]:
     if lin > 0.5:
         return k * q, k
@@ -80,7 +80,7 @@ def _valve_h(q: float, k: float, qt: float, lin: float) -> tuple[float, float]:
     return k * q * s, k * (2.0 * q * q + qt * qt) / s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
     """Solve a x = b in place (b <- x), Gaussian elimination with partial pivoting."""
     for c in range(n):
@@ -112,7 +112,7 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
         b[c] = s / a[c, c]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run(
     n_steps: int,
     dt: float,
