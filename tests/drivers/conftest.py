@@ -13,7 +13,9 @@ the far node).  It yields a :class:`BusPair`:
 
 ``ToySource`` -- a tiny deterministic stand-in for :class:`hisrig.sim.RigSimulator` (sines plus
 seeded noise, a first-order pad that follows its target) for tests of the bus mechanics that must
-not depend on the physics; ``toy_bus(**kwargs)`` builds a ``SimulatedRigBus`` on it.
+not depend on the physics.  Fixtures: ``make_toy_bus(**kwargs)`` builds a ``SimulatedRigBus`` on
+it (shut down after the test), ``toy_source`` is the class (test modules cannot import conftest
+under ``--import-mode=importlib``).
 """
 
 from __future__ import annotations
