@@ -796,10 +796,10 @@ class McapCanWriter(MessageWriter):
             self._write_channel(self._channels_written, t0)
             self._channels_written += 1
         for i in range(0, len(frames), self._batch):
-            part = frames[i : i + self._batch]
-            t_part = int(part["timestamp_ns"].min())
-            self._w.add_message(self._ch_frames, max(t_part, 0), encode_batch(part), sequence=self._batches)
-            self._batches += 1
+            for part in _split_span(frames[i : i + self._batch]):
+                t_part = int(part["timestamp_ns"].min())
+                self._w.add_message(self._ch_frames, max(t_part, 0), encode_batch(part), sequence=self._batches)
+                self._batches += 1
         self._frames += len(frames)
         self._acct.append(frames)
 
@@ -911,6 +911,22 @@ class McapCanWriter(MessageWriter):
                 parts.append(f",{k}:null" if isnan(v) or math.isinf(v) else f",{k}:{v!r}")
             parts.append("}")
             add(ch, max(tn, 0), "".join(parts).encode())
+
+
+MAX_BATCH_SPAN_NS = 1_000_000_000
+"""A ``/can/frames`` message never spans more frame time than this [ns] (its log_time is its
+first frame's), so time-range reads need only look this far back."""
+
+
+def _split_span(frames: FrameArray) -> list[FrameArray]:
+    """``frames`` cut into runs whose timestamps lie within one MAX_BATCH_SPAN_NS bucket."""
+    t = frames["timestamp_ns"]
+    t0 = int(t.min())
+    if int(t.max()) - t0 < MAX_BATCH_SPAN_NS:
+        return [frames]
+    bucket = (t - t0) // MAX_BATCH_SPAN_NS
+    cuts = (np.flatnonzero(np.diff(bucket)) + 1).tolist()
+    return [frames[a:b] for a, b in zip([0, *cuts], [*cuts, len(frames)], strict=True)]
 
 
 @functools.cache

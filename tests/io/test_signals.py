@@ -248,3 +248,19 @@ def test_python_can_log_decodes_like_mcap(tmp_path, make_messages):
         da, db_ = a.signals(), b.signals()
     np.testing.assert_allclose(da.to_numpy(), db_.to_numpy())
     np.testing.assert_allclose(da.index.to_numpy(), db_.index.to_numpy(), atol=1e-6)
+
+
+def test_range_read_of_a_sparse_log(tmp_path):
+    """Frames seconds apart (a converted log): batches never span more than 1 s, so a range
+    read in the middle finds its frames."""
+    msgs = [
+        can.Message(timestamp=10.0 * k, arbitration_id=384, is_extended_id=False, data=bytes(3)) for k in range(300)
+    ]
+    path = tmp_path / "sparse.mcap"
+    with McapCanWriter(path) as w:
+        for m in msgs:
+            w.write(m)
+    with open_recording(path) as rec:
+        part = rec.frames_between(1000 * 10**9, 1100 * 10**9)
+        assert len(part) == 10
+        assert len(rec.signal_series(1000.0, 1100.0)["oil_temperature"]) == 10
