@@ -165,6 +165,7 @@ class Recording:
         end_s: float | None = None,
         *,
         frames: FrameArray | None = None,
+        channel: Any = None,
     ) -> dict[str, DecodedMessage]:
         """Every DBC message in the window decoded on its own timestamps, by message name.
 
@@ -175,6 +176,15 @@ class Recording:
         """
         if frames is None:
             frames = self.frames_between(_to_ns(start_s), _to_ns(end_s))
+        if channel is not None:
+            names = self.channel_names
+            if channel in names:
+                idx = names.index(channel)
+            elif isinstance(channel, int) and 0 <= channel < len(names):
+                idx = channel
+            else:
+                raise ValueError(f"channel={channel!r}: not a channel of the recording ({names})")
+            frames = frames[frames["channel"] == idx]
         dbc = self.dbc
         if dbc is None:
             raise FrameDecodeError(f"{self.path}: no CAN database to decode signals with")
@@ -214,11 +224,13 @@ class Recording:
         end_s: float | None = None,
         *,
         include_counters: bool = False,
+        channel: Any = None,
     ) -> dict[str, Any]:
-        """Each signal as a pandas Series on its own frame timestamps [s], in SI units."""
+        """Each signal as a pandas Series on its own frame timestamps [s], in SI units
+        (``channel``: only the frames of that bus, by name or index)."""
         import pandas as pd
 
-        decoded = self.decode(start_s, end_s)
+        decoded = self.decode(start_s, end_s, channel=channel)
         names = _column_names(decoded, include_counters)
         out: dict[str, Any] = {}
         for mname, d in decoded.items():
@@ -235,6 +247,7 @@ class Recording:
         end_s: float | None = None,
         *,
         include_counters: bool = False,
+        channel: Any = None,
     ) -> Any:
         """Decoded SI signals aligned on one time base (see the module docstring).
 
@@ -244,6 +257,9 @@ class Recording:
             Window of frame timestamps [s] (``start_s <= t < end_s``); read lazily by chunk.
         include_counters : bool
             Also return the alive counters (as ``<MESSAGE>.alive_counter``).
+        channel : str or int, optional
+            Only the frames of this bus (channel name as recorded, or channel index); default:
+            all buses (the same id on two buses then interleaves: pass ``channel``).
 
         Returns
         -------
@@ -252,7 +268,7 @@ class Recording:
         """
         import pandas as pd
 
-        decoded = self.decode(start_s, end_s)
+        decoded = self.decode(start_s, end_s, channel=channel)
         names = _column_names(decoded, include_counters)
         units = {}
         if not decoded:

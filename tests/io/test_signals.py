@@ -264,3 +264,21 @@ def test_range_read_of_a_sparse_log(tmp_path):
         part = rec.frames_between(1000 * 10**9, 1100 * 10**9)
         assert len(part) == 10
         assert len(rec.signal_series(1000.0, 1100.0)["oil_temperature"]) == 10
+
+
+def test_two_buses_are_decoded_separately(tmp_path, make_messages):
+    a = make_messages(50, channel="can0")
+    b = make_messages(50, t0=0.0002, channel="can1")
+    path = tmp_path / "two.mcap"
+    with McapCanWriter(path) as w:
+        for m in sorted(a + b, key=lambda m: m.timestamp):
+            w.on_message_received(m)
+    with open_recording(path) as rec:
+        assert rec.channel_names == ["can0", "can1"]
+        d0 = rec.signals(channel="can0")
+        d1 = rec.signals(channel=1)
+        assert rec.losses["alive_counter_missed"] == {}  # counted per bus
+        with pytest.raises(ValueError, match="channel"):
+            rec.signals(channel="can9")
+    assert len(d0) == len(d1) == 50
+    np.testing.assert_allclose(d1.index.to_numpy() - d0.index.to_numpy(), 0.0002, atol=1e-12)
