@@ -566,6 +566,8 @@ def test_commander_over_socketcand_drives_paced_sim(make_toy_bus: Callable[..., 
                 cmd.play(0.002 * np.sin(2 * np.pi * 2 * t) * np.sin(np.pi * t / t[-1]) ** 2)
                 assert cmd.wait(timeout=10)
                 status = cmd.status
+            # the last frames cross the TCP hop after the commander is done
+            assert wait_for(lambda: sim.servo.state.name in ("HOLDING", "DISABLED"), timeout=10)
         finally:
             client.shutdown()
     assert status is not None and status.state == ActuatorState.ENABLED
