@@ -712,7 +712,7 @@ class _DecayModel:
         wn = 2 * math.pi * fn
         sig = z * wn
         wd = wn * np.sqrt(np.maximum(1 - z**2, 1e-12))
-        e = np.exp(-np.outer(sig, self.tau))
+        e = np.exp(np.minimum(-np.outer(sig, self.tau), 700.0))   # LM may try zeta < 0
         ph = np.outer(wd, self.tau)
         return e * np.cos(ph), e * np.sin(ph), sig, wd
 
@@ -853,8 +853,8 @@ def fit_free_decay(
         Names of the channels.  When a ``*_left``/``*_right`` pair is present, modes are named
         ``bounce`` (left and right in phase) and ``roll`` (anti-phase); otherwise ``mode1``, ...
     t_start : float, optional
-        Start of the fit window [s].  Default: where the largest excursion (a release plateau or
-        the first peak) ends.
+        Start of the fit window [s].  Default: the largest excursion (the peak at a release from
+        rest or the first peak after a pulse), or the end of a hold plateau at that level.
     t_end : float, optional
         End of the fit window [s]; default the end of the record.
     lowpass_hz : float, optional
@@ -940,8 +940,10 @@ def fit_free_decay(
         k = 5
         run = np.convolve(below[i_max:].astype(int), np.ones(k, dtype=int), "valid")
         hit = np.flatnonzero(run == k)
-        i0 = i_max + (int(hit[0]) - 1 if hit.size else 0)
-        i0 = max(i0, i_max)
+        plateau = int(hit[0]) if hit.size else 0
+        # a short "plateau" is the rounded top of a peak (release from rest, first peak after a
+        # pulse): the free decay starts at the peak.  A long one is a hold: start at its end.
+        i0 = i_max if plateau <= max(10, round(0.05 * fs)) else i_max + plateau - 1
     else:
         if not tt[0] <= t_start < tt[-1]:
             raise ValueError(f"{t_start=} lies outside the record [{tt[0]:g}, {tt[-1]:g}] s")
