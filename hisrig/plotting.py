@@ -98,15 +98,23 @@ def plot_transmissibility(est: FrfEstimate, path: PathLike, *, title: str | None
     plt = _pyplot()
     fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     for i, name in enumerate(est.outputs):
+        ok = est.valid[i]
         mag = np.abs(est.h[i])
-        (line,) = ax0.loglog(est.f_hz, mag, lw=1.0, label=name)
+        mag_ok = np.where(ok, mag, np.nan)
+        (line,) = ax0.loglog(est.f_hz, mag_ok, lw=1.0, label=name)
         err = np.nan_to_num(est.mag_err[i])
         ax0.fill_between(est.f_hz, np.maximum(mag - 2 * err, mag * 1e-3), mag + 2 * err,
-                         color=line.get_color(), alpha=0.2)
-        bad = ~est.valid[i]
-        ax0.plot(est.f_hz[bad], mag[bad], "x", ms=3, color=line.get_color(), alpha=0.5)
-        ax1.semilogx(est.f_hz, np.degrees(np.unwrap(np.angle(est.h[i]))), lw=1.0)
+                         where=ok, color=line.get_color(), alpha=0.2)
+        ax0.plot(est.f_hz[~ok], mag[~ok], ".", ms=2, color=line.get_color(), alpha=0.25)
+        phase = np.degrees(np.angle(est.h[i]))
+        if ok.any():
+            phase = np.where(ok, np.degrees(np.unwrap(np.where(ok, np.angle(est.h[i]), 0.0))), np.nan)
+        ax1.semilogx(est.f_hz, phase, lw=1.0)
         ax2.semilogx(est.f_hz, est.coherence[i], lw=1.0)
+    if est.valid.any():
+        fv = est.f_hz[est.valid.any(axis=0)]
+        for ax in (ax0, ax1, ax2):
+            ax.set_xlim(fv.min() / 1.2, fv.max() * 1.2)
     ax2.axhline(est.coherence_threshold, color="k", ls=":", lw=0.8)
     ax0.set_ylabel(f"|T| per {est.input}")
     ax0.legend(fontsize=8)
@@ -114,7 +122,7 @@ def plot_transmissibility(est: FrfEstimate, path: PathLike, *, title: str | None
     ax2.set_ylabel("coherence")
     ax2.set_xlabel("f [Hz]")
     ax0.set_title(title or f"{est.estimator}, {est.excitation}, nperseg {est.nperseg}, "
-                  f"n_eff {est.n_eff:.1f} (bands: ±2σ; x: below coherence {est.coherence_threshold:g})",
+                  f"n_eff {est.n_eff:.1f} (bands: ±2σ; dots: below coherence {est.coherence_threshold:g})",
                   fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
