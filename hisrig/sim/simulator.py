@@ -435,7 +435,7 @@ class RigSimulator:
     def truth(self) -> dict[str, float]:
         """Noise-free physical state (same names as :meth:`read_sensors`, unfiltered, plus extras).
 
-        Extras: ``bounce``, ``roll``, ``bounce_acc``, ``roll_acc``, ``bounce_vel``, ``roll_vel``,
+        Extras: ``bounce``, ``roll``, ``bounce_acc``, ``roll_acc``, ``bounce_vel``, ``roll_vel``, ``wheel_vel_left/right``,
         ``susp_defl_left/right`` (strut extension at the body), ``tyre_force_left/right``
         (dynamic), ``strut_force_left/right`` (dynamic HIS force), ``gas_pressure_a/b`` (absolute),
         ``gas_volume_a/b``, ``valve_flow_<port or accumulator_a/b>``, ``pad_velocity_left/right``,
@@ -451,6 +451,8 @@ class RigSimulator:
             roll=float(th),
             bounce_vel=float(sm[K.S_QD]),
             roll_vel=float(sm[K.S_QD + 1]),
+            wheel_vel_left=float(sm[K.S_QD + 2]),
+            wheel_vel_right=float(sm[K.S_QD + 3]),
             bounce_acc=float(sm[K.S_QDD]),
             roll_acc=float(sm[K.S_QDD + 1]),
             susp_defl_left=float(ys + b1 * th - y1),

@@ -182,3 +182,30 @@ def test_bushing_with_a_light_strut_matches_the_impedance_model():
         ratio = res.get(out) / fr.get(out, "road_left")
         assert np.abs(np.abs(ratio) - 1).max() < 0.01
         assert np.abs(np.degrees(np.angle(ratio))).max() < 0.5
+
+
+def test_undamped_mechanics_conserve_energy():
+    rig = load_rig("uts-half-car", {"hydraulics.arrangement": "none"})
+    v = rig.vehicle
+    b1, b2 = v.half_track
+    lmat = np.array([[1, b1, -1, 0], [1, -b2, 0, -1]], dtype=float)
+    k = lmat.T @ np.diag(v.spring_stiffness) @ lmat + np.diag([0, 0, *v.tyre_stiffness])
+    m = np.array([v.sprung_mass, v.roll_inertia, *v.unsprung_mass])
+    sim = RigSimulator(rig)
+    sim.release_from(0.01, 0.01)
+
+    def energy():
+        tr = sim.truth()
+        x = np.array([tr["bounce"], tr["roll"], tr["wheel_disp_left"], tr["wheel_disp_right"]])
+        vel = np.array([tr["bounce_vel"], tr["roll_vel"], tr["wheel_vel_left"], tr["wheel_vel_right"]])
+        return 0.5 * float(m @ vel**2) + 0.5 * float(x @ k @ x)
+
+    e0 = energy()
+    es = []
+    for step in range(1, 201):
+        sim.advance(step * 0.1)
+        es.append(energy())
+    es = np.array(es)
+    # symplectic: a bounded O(omega dt) ripple, no drift over 20 s (~ 240 wheel-hop periods)
+    assert np.abs(es / e0 - 1.0).max() < 5e-3
+    assert abs(es[-50:].mean() / es[:50].mean() - 1.0) < 1e-3
