@@ -284,6 +284,7 @@ class RecordingSession:
         self._summary: SessionSummary | None = None
         self._running = False
         self._pumped = 0
+        self._programs = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def __enter__(self) -> Self:
@@ -509,6 +510,8 @@ class RecordingSession:
             raise DriverError("the session already has an active commander")
         assert self._gate is not None
         kwargs.setdefault("limits", self.limits)
+        if self._commander is not None:  # a finished one: stop dispatching frames to it
+            self._listeners = [x for x in self._listeners if x is not self._commander]
         if self.clock == "bus":
             cmd = ActuatorCommander(
                 self.bus,
@@ -556,9 +559,10 @@ class RecordingSession:
         self._check_running()
         self.test = program.kind
         self.parameters = dict(program.parameters)
+        self._programs += 1
+        name = "test" if self._programs == 1 else f"test.{self._programs}"  # one per program
         self.writer.add_metadata(
-            "test",
-            {k: json.dumps(v) for k, v in program.parameters.items()} | {"kind": program.kind},
+            name, {k: json.dumps(v) for k, v in program.parameters.items()} | {"kind": program.kind}
         )
         if not self.wait_first_frame():
             raise DriverTimeoutError(f"no frame received within {self.first_frame_timeout_s} s: is the bus connected?")

@@ -303,3 +303,19 @@ def test_ctrl_c_while_pumping_virtual_time_goes_safe(make_toy_bus: Callable[...,
     last_on = max(i for i, c in enumerate(cmds) if c.enable)
     assert abs(cmds[last_on].setpoint) < 2e-6
     assert bus.servo.state.name in ("HOLDING", "DISABLED")
+
+
+def test_several_programs_in_one_session(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    bus = make_toy_bus()
+    with _session(bus, tmp_path) as session:
+        session.run_program(sine_program(0.001, 2.0, 0.3, ramp_s=0.1, settle_s=0.05))
+        session.run_program(free_decay_program(0.2, method="pulse", settle_s=0.05))
+        n_listeners = len(session._listeners)
+    w = WriterDouble.instances[-1]
+    assert n_listeners == 3  # gate, stream and only the active commander
+    assert w.metadata["test"]["kind"] == "sine" and w.metadata["test.2"]["kind"] == "free-decay"
+    names = [e[0] for e in w.events]
+    assert names.count("actuator_enabled") == 2 and names.count("actuator_disabled") == 2
+    assert len(bus.simulator.forces) == 1
+    cmds = _tx_commands(w)
+    assert not cmds[-1].enable
