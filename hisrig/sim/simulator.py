@@ -249,6 +249,10 @@ class RigSimulator:
         self._filt = filt.reshape(K.N_CH, 2)
         self._sm[K.S_TEMP] = self.config.oil_temperature
         self._vg[:] = net.gas_vbar
+        self._gas_index = [
+            (int(net.node_gas[n]), n, "ab"[int(net.node_circuit[n])]) for n in range(nn) if net.node_gas[n] >= 0
+        ]
+        self._valve_keys = [f"valve_flow_{name}" for name in net.valve_names]
         self._netf = np.concatenate(
             [
                 net.node_c0,
@@ -435,46 +439,43 @@ class RigSimulator:
     def truth(self) -> dict[str, float]:
         """Noise-free physical state (same names as :meth:`read_sensors`, unfiltered, plus extras).
 
-        Extras: ``bounce``, ``roll``, ``bounce_acc``, ``roll_acc``, ``bounce_vel``, ``roll_vel``, ``wheel_vel_left/right``,
-        ``susp_defl_left/right`` (strut extension at the body), ``tyre_force_left/right``
+        Extras: ``bounce``, ``roll``, ``bounce_acc``, ``roll_acc``, ``bounce_vel``, ``roll_vel``,
+        ``wheel_vel_left/right``, ``susp_defl_left/right`` (strut extension at the body), ``tyre_force_left/right``
         (dynamic), ``strut_force_left/right`` (dynamic HIS force), ``gas_pressure_a/b`` (absolute),
         ``gas_volume_a/b``, ``valve_flow_<port or accumulator_a/b>``, ``pad_velocity_left/right``,
         ``spool_left/right`` (normalised), ``dissipated_energy`` [J].
         """
         out = dict(zip(SENSOR_SIGNALS, self._out.tolist(), strict=True))
         out["actuator_setpoint"] = float(self._par[K.P_TGT_L])
-        sm = self._sm
+        sm = self._sm.tolist()
         b1, b2 = self.rig.vehicle.half_track
         ys, th, y1, y2 = sm[K.S_Q : K.S_Q + 4]
         out.update(
-            bounce=float(ys),
-            roll=float(th),
-            bounce_vel=float(sm[K.S_QD]),
-            roll_vel=float(sm[K.S_QD + 1]),
-            wheel_vel_left=float(sm[K.S_QD + 2]),
-            wheel_vel_right=float(sm[K.S_QD + 3]),
-            bounce_acc=float(sm[K.S_QDD]),
-            roll_acc=float(sm[K.S_QDD + 1]),
-            susp_defl_left=float(ys + b1 * th - y1),
-            susp_defl_right=float(ys - b2 * th - y2),
-            tyre_force_left=float(sm[K.S_FT]),
-            tyre_force_right=float(sm[K.S_FT + 1]),
-            strut_force_left=float(sm[K.S_FH]),
-            strut_force_right=float(sm[K.S_FH + 1]),
-            pad_velocity_left=float(sm[K.S_PADV]),
-            pad_velocity_right=float(sm[K.S_PADV + 1]),
-            spool_left=float(sm[K.S_SP]),
-            spool_right=float(sm[K.S_SP + 1]),
-            dissipated_energy=float(sm[K.S_WORK]),
+            bounce=ys,
+            roll=th,
+            bounce_vel=sm[K.S_QD],
+            roll_vel=sm[K.S_QD + 1],
+            wheel_vel_left=sm[K.S_QD + 2],
+            wheel_vel_right=sm[K.S_QD + 3],
+            bounce_acc=sm[K.S_QDD],
+            roll_acc=sm[K.S_QDD + 1],
+            susp_defl_left=ys + b1 * th - y1,
+            susp_defl_right=ys - b2 * th - y2,
+            tyre_force_left=sm[K.S_FT],
+            tyre_force_right=sm[K.S_FT + 1],
+            strut_force_left=sm[K.S_FH],
+            strut_force_right=sm[K.S_FH + 1],
+            pad_velocity_left=sm[K.S_PADV],
+            pad_velocity_right=sm[K.S_PADV + 1],
+            spool_left=sm[K.S_SP],
+            spool_right=sm[K.S_SP + 1],
+            dissipated_energy=sm[K.S_WORK],
         )
-        net = self.network
-        for g in range(net.gas_vbar.size):
-            n = int(np.flatnonzero(net.node_gas == g)[0])
-            name = "ab"[int(net.node_circuit[n])]
-            out[f"gas_pressure_{name}"] = float(net.gas_pbar_abs + self._p[n])
-            out[f"gas_volume_{name}"] = float(self._vg[g])
-        for name, q in zip(net.valve_names, self._qv.tolist(), strict=True):
-            out[f"valve_flow_{name}"] = q
+        p, vg = self._p.tolist(), self._vg.tolist()
+        for g, n, name in self._gas_index:
+            out[f"gas_pressure_{name}"] = self.network.gas_pbar_abs + p[n]
+            out[f"gas_volume_{name}"] = vg[g]
+        out.update(zip(self._valve_keys, self._qv.tolist(), strict=True))
         return out
 
     # ------------------------------------------------------------------ statics
