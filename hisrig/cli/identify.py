@@ -145,6 +145,10 @@ def _free_decay(args: argparse.Namespace) -> int:
     print(format_table(["mode", "f_n [Hz]", "95% CI", "zeta", "95% CI", "amplitude range"], rows))
     print(f"fit window {fit.t_start:.4g}-{fit.t_end:.4g} s, residual/noise {fit.residual_to_noise:.3g}, "
           f"{fit.cycles_above_10_sigma:g} cycles above 10 sigma; {fit.method}")
+    stab = "; ".join(f"{r.order}: " + "/".join(f"{f:.3g}{'*' if st else ''}" for f, st in
+                                                 zip(r.f_n_hz, r.stable, strict=True) if f < 20)
+                     for r in fit.stabilisation)
+    print(f"stabilisation (order: f_n [Hz] below 20 Hz, * = stable): {stab}")
     for k, b in fit.zeta_vs_amplitude.items():
         if b.valid.any():
             pts = ", ".join(f"{z:.3f}@{a:.3g}" for a, z in zip(b.amplitude[b.valid], b.zeta[b.valid], strict=True))

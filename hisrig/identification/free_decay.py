@@ -1199,7 +1199,7 @@ def fit_free_decay(
     pnames += [f"b[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
     pnames += [f"offset[{names[c]}]" for c in range(n_ch)]
     method = (f"ERA seed (order {seed_order}, Hankel {era.shape[0]}x{era.shape[1]}, "
-              f"block-average x{qd} to {fs_d:g} Hz) + NLS (least_squares trf, analytic Jacobian, "
+              f"block-average x{qd} to {fs_d:g} Hz) + NLS (least_squares LM, bounded TRF fallback, analytic Jacobian, "
               f"{n_modes} modes x {n_ch} channels)")
     return FreeDecayFit(
         modes=tuple(modes), channel_names=names, t_start=float(tw[0]), t_end=float(tw[-1]),

@@ -367,6 +367,13 @@ def estimate_frf(
         More than half of the excited lines fall below the coherence threshold.
     ErrorModelWarning
         For a sweep.
+
+    Notes
+    -----
+    Spectra: one-sided, segments detrended (mean) and windowed, G_uy = mean(conj(U) Y) (the
+    ``scipy.signal.csd`` convention), so H1 = G_uy / G_uu.  The random-error formulas are those of
+    H1 (Bendat & Piersol); for H2 and Hv they are used as an approximation.  ``n_eff`` replaces the
+    number of segments in every error formula (nu = 2 n_eff for the confidence circle).
     """
     xx = np.asarray(x, dtype=float)
     if xx.ndim != 1 or xx.size < 16:
