@@ -188,3 +188,30 @@ def test_recording_file_names(tmp_path):
     assert unique_path(tmp_path, name).name == "20261212-1530_free-decay_uts-half-car-2.mcap"
     with pytest.raises(ValueError, match="test"):
         recording_filename("///", "rig", when)
+
+
+def test_open_recording_is_readable_within_one_flush_period(tmp_path, make_messages):
+    import warnings
+
+    from hisrig.errors import HisrigWarning
+
+    path = tmp_path / "live.mcap"
+    msgs = make_messages(200)
+    w = McapCanWriter(path, flush_period_s=0.1, fsync=True)
+    try:
+        for m in msgs:
+            w.on_message_received(m)
+        deadline = time.monotonic() + 10
+        n = 0
+        while time.monotonic() < deadline:
+            time.sleep(0.15)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                with open_recording(path) as rec:
+                    n = len(rec.frames)
+            if n == len(msgs):
+                break
+        assert n == len(msgs)  # everything flushed while the writer still runs
+        assert any(issubclass(c.category, HisrigWarning) for c in caught)  # not closed yet
+    finally:
+        w.stop()
