@@ -3,13 +3,18 @@
 Bus flags are python-can's (``-i IFACE -c CHANNEL -b BITRATE``, ``--bus-kwargs``, ...), or
 ``--simulated`` for the simulated rig (``can.Bus(interface="hisrig_sim")``): virtual time by
 default (as fast as the recording loop reads, deterministic per ``--seed``), ``--realtime`` to
-pace it to the wall clock.
+pace it to the wall clock.  ``kill -USR1 PID`` adds a ``marker`` event; SIGTERM and Ctrl-C stop
+the run with the actuator in its safe state and the file finished.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from typing import Any, cast
 
 from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
@@ -164,6 +169,25 @@ def _open_bus(args: argparse.Namespace, rig: Any) -> Any:
         raise ValueError(f"cannot open the bus: {cause or err}") from err
 
 
+@contextlib.contextmanager
+def _markers_on_sigusr1(session: Any) -> Iterator[None]:
+    """``kill -USR1 PID`` writes a ``marker`` event (numbered) while recording."""
+    if not hasattr(signal, "SIGUSR1") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    count = [0]
+
+    def _mark(_signum: int, _frame: Any) -> None:
+        count[0] += 1
+        session.add_event("marker", index=count[0], source="SIGUSR1")
+
+    previous = signal.signal(signal.SIGUSR1, _mark)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+
+
 def _virtual_time(args: argparse.Namespace) -> bool:
     """True when the bus is the simulated rig on virtual time (heartbeat on the bus clock)."""
     if args.simulated:
@@ -235,19 +259,22 @@ def _record(args: argparse.Namespace) -> int:
     )
     bus = _open_bus(args, rig)
     try:
-        with RecordingSession(
-            bus,
-            args.out,
-            rig=rig,
-            clock="bus" if virtual else "wall",
-            test=args.test,
-            parameters=dict(program.parameters) if program is not None else {"duration_s": total},
-            operator=args.operator,
-            metadata=meta,
-            limits=limits,
-            flush_period_s=args.flush_period,
-            writer_options=writer_options,
-        ) as session:
+        with (
+            RecordingSession(
+                bus,
+                args.out,
+                rig=rig,
+                clock="bus" if virtual else "wall",
+                test=args.test,
+                parameters=dict(program.parameters) if program is not None else {"duration_s": total},
+                operator=args.operator,
+                metadata=meta,
+                limits=limits,
+                flush_period_s=args.flush_period,
+                writer_options=writer_options,
+            ) as session,
+            _markers_on_sigusr1(session),
+        ):
             if program is not None:
                 session.run_program(program, progress=bar, tail_s=args.tail)
             else:

@@ -117,7 +117,9 @@ def test_sigterm_during_simulated_run_goes_safe_and_finishes_file(tmp_path: Path
             deadline = time.time() + 60
             while time.time() < deadline and (not out.exists() or out.stat().st_size < 20_000):
                 time.sleep(0.1)  # the writer flushes every second: the run is under way
-            time.sleep(1.5)
+            time.sleep(1.0)
+            proc.send_signal(signal.SIGUSR1)  # an operator marker
+            time.sleep(0.5)
             proc.send_signal(signal.SIGTERM)
             _, stderr = proc.communicate(timeout=60)
         finally:
@@ -125,6 +127,8 @@ def test_sigterm_during_simulated_run_goes_safe_and_finishes_file(tmp_path: Path
                 proc.kill()
     assert proc.returncode == 143, stderr
     rec = open_recording(out)
+    markers = [e for e in rec.events if e["name"] == "marker"]
+    assert len(markers) == 1 and markers[0]["data"] == {"index": 1, "source": "SIGUSR1"}
     assert not rec.losses["file_damage"]["truncated"]
     tx = rec.frames[rec.frames["direction"] == 1]
     cmds = [
