@@ -424,9 +424,12 @@ class RecordingSession:
             for listener in listeners:
                 try:
                     listener.on_message_received(msg)
-                except Exception as err:
+                except Exception as err:  # as can.Notifier: report, keep the others going
                     log.exception("listener %s failed", listener)
-                    listener.on_error(err)
+                    try:
+                        listener.on_error(err)
+                    except NotImplementedError:
+                        pass
         self._pumped += n
         if self._pumped >= 20_000:
             self._pumped = 0

@@ -319,3 +319,19 @@ def test_several_programs_in_one_session(make_toy_bus: Callable[..., Any], tmp_p
     assert len(bus.simulator.forces) == 1
     cmds = _tx_commands(w)
     assert not cmds[-1].enable
+
+
+def test_pump_survives_a_failing_listener(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    class Broken(can.Listener):
+        calls = 0
+
+        def on_message_received(self, msg: can.Message) -> None:
+            Broken.calls += 1
+            raise RuntimeError("listener bug")
+
+    bus = make_toy_bus()
+    with _session(bus, tmp_path) as session:
+        session._listeners.append(Broken())
+        assert session.pump(10) == 10
+    assert Broken.calls == 10
+    assert len(WriterDouble.instances[-1].rx) == 10
