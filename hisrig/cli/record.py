@@ -227,7 +227,6 @@ class _Progress:
 def _record(args: argparse.Namespace) -> int:
     from hisrig.drivers.actuators import ActuatorLimits
     from hisrig.drivers.programs import check_program
-    from hisrig.drivers.servo import ServoConfig
     from hisrig.drivers.session import RecordingSession
 
     if not args.out.endswith(".mcap"):
@@ -236,12 +235,10 @@ def _record(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration {args.duration}: must be > 0 s")
     rig = rig_from_args(args)
     meta = _parse_meta(args.meta)
-    stroke = args.stroke if args.stroke is not None else ServoConfig.from_mapping(rig.simulator).stroke_m
-    limits = ActuatorLimits(
-        stroke_m=stroke,
-        max_velocity_m_s=args.max_velocity,
-        max_acceleration_m_s2=args.max_acceleration,
-    )
+    overrides = {"max_velocity_m_s": args.max_velocity, "max_acceleration_m_s2": args.max_acceleration}
+    if args.stroke is not None:
+        overrides["stroke_m"] = args.stroke
+    limits = ActuatorLimits.from_rig(rig, **overrides)
     program = None
     if args.test:
         program = _program(args, limits, simulated=args.simulated)

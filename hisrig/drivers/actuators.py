@@ -48,6 +48,7 @@ from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.sensors import BusClock
 from hisrig.errors import ActuatorFault, DriverError, DriverTimeoutError, SetpointError
 from hisrig.frames import ActuatorState, ActuatorStatus
+from hisrig.model.params import RigParams
 
 __all__ = [
     "ActuatorCommander",
@@ -109,6 +110,18 @@ class ActuatorLimits:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ActuatorLimits.{name}={value!r} must be a finite number > 0")
+
+    @classmethod
+    def from_rig(cls, rig: RigParams, **overrides: float) -> ActuatorLimits:
+        """Limits with the stroke of the rig's servo (``[simulator]`` servo settings) and overrides.
+
+        Other fields take their defaults unless given as keyword arguments.
+        """
+        from hisrig.drivers.servo import ServoConfig
+
+        values: dict[str, float] = {"stroke_m": ServoConfig.from_mapping(rig.simulator).stroke_m}
+        values.update(overrides)
+        return cls(**values)
 
     def check_setpoint(self, setpoint: float, *, what: str = "setpoint") -> float:
         """``setpoint`` as float if ``|setpoint| <= stroke_m``.

@@ -642,3 +642,13 @@ def test_going_safe_from_fast_motion_brakes_hard_then_ramps_gently(make_toy_bus:
     assert np.max(np.abs(after)) <= 0.25**2 / (2 * FAST.max_acceleration_m_s2) + 2 * 0.25 * DT + 2e-4
     assert_within_rate_limits(on, FAST.max_velocity_m_s, FAST.max_acceleration_m_s2)
     assert_safe_ending(cmds)
+
+
+def test_limits_from_rig_use_the_servo_stroke() -> None:
+    from hisrig.model.params import load_rig
+
+    rig = load_rig("uts-half-car")
+    assert ActuatorLimits.from_rig(rig).stroke_m == 0.05
+    lim = ActuatorLimits.from_rig(rig, max_velocity_m_s=0.2)
+    assert lim.max_velocity_m_s == 0.2 and lim.stroke_m == 0.05
+    assert ActuatorLimits.from_rig(rig, stroke_m=0.02).stroke_m == 0.02
