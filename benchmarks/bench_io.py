@@ -69,8 +69,10 @@ def make_frames(db: cantools.database.Database, n: int) -> list[can.Message]:
     return msgs
 
 
-def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple[float, np.ndarray]:
+def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple[float, np.ndarray, float]:
+    """Wall time, per-call latencies [ns] (if asked) and process CPU time (all threads)."""
     gc.collect()
+    c0 = time.process_time()
     lat = np.empty(len(msgs), dtype=np.int64) if latencies else np.empty(0, dtype=np.int64)
     pc = time.perf_counter_ns
     t0 = time.perf_counter()
@@ -85,7 +87,7 @@ def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple
         for m in msgs:
             cb(m)
     w.stop()
-    return time.perf_counter() - t0, lat
+    return time.perf_counter() - t0, lat, time.process_time() - c0
 
 
 def main() -> None:
@@ -109,11 +111,16 @@ def main() -> None:
         def mcap_writer():
             return McapCanWriter(mc, rig=rig, queue_size=n + 1)
 
-        t_blf, t_mc = [], []
+        t_blf, t_mc, c_blf, c_mc = [], [], [], []
         for _ in range(args.repeat):
-            t_blf.append(time_writer(blf_writer, msgs)[0])
-            t_mc.append(time_writer(mcap_writer, msgs)[0])
+            wall, _, cpu = time_writer(blf_writer, msgs)
+            t_blf.append(wall)
+            c_blf.append(cpu)
+            wall, _, cpu = time_writer(mcap_writer, msgs)
+            t_mc.append(wall)
+            c_mc.append(cpu)
         fps_blf, fps_mc = n / statistics.median(t_blf), n / statistics.median(t_mc)
+        cpu_blf, cpu_mc = statistics.median(c_blf) / n * 1e6, statistics.median(c_mc) / n * 1e6
         size_blf, size_mc = blf.stat().st_size / n, mc.stat().st_size / n
         raw = tmp / "raw.mcap"
 
@@ -152,8 +159,8 @@ def main() -> None:
         dec_anchor, dec_ours = statistics.median(t_anchor), statistics.median(t_ours)
 
         # receive-path stalls while recording
-        _, lat_blf = time_writer(blf_writer, msgs, latencies=True)
-        _, lat_mc = time_writer(mcap_writer, msgs, latencies=True)
+        _, lat_blf, _ = time_writer(blf_writer, msgs, latencies=True)
+        _, lat_mc, _ = time_writer(mcap_writer, msgs, latencies=True)
 
     def q(lat: np.ndarray, p: float) -> float:
         return float(np.percentile(lat, p)) / 1e6
@@ -171,6 +178,7 @@ def main() -> None:
         f"{fps_mc / fps_blf:.2f}x",
         ">= 2x",
     )
+    row("  CPU us/frame, all threads (anchor/hisrig)", f"{cpu_mc:.3f}", f"{cpu_blf:.3f}", f"{cpu_blf / cpu_mc:.2f}x")
     row("bytes/frame (MCAP vs BLF)", f"{size_mc:.2f}", f"{size_blf:.2f}", f"{size_mc / size_blf:.2f}x", "<= 1x")
     row(
         "  frames only (no /signals preview topics)",
