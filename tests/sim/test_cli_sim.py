@@ -33,3 +33,17 @@ def test_sim_compare_table_and_errors(capsys):
     assert "error: --amplitudes" in capsys.readouterr().err
     assert main(["sim", "compare", "--set", "hydraulics.arrangement=none"]) == 1
     assert "needs a hydraulic arrangement" in capsys.readouterr().err
+
+
+def test_sim_frf_json_and_plot(capsys, tmp_path):
+    png = tmp_path / "frf.png"
+    rc = main(["sim", "frf", "--json", "--frequencies", "2,8", "--plot", str(png)])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["f_hz"] == [2.0, 8.0]
+    for entry in doc["outputs"].values():
+        sim = complex(entry["simulated"]["re"][1], entry["simulated"]["im"][1])
+        hb = complex(entry["harmonic_balance"]["re"][1], entry["harmonic_balance"]["im"][1])
+        assert abs(sim / hb - 1) < 0.05
+    assert png.stat().st_size > 1000
+    assert main(["sim", "frf", "--frequencies", "0"]) == 1
