@@ -19,6 +19,8 @@ key                            default      meaning
 ``valve_law``                  "quadratic"  ``"quadratic"`` Δp = K·Q·sqrt(Q²+Q_t²) or ``"linear"``
 ``valve_reference_flow``       1e-4         flow amplitude Q_ref [m³/s] at which the quadratic law's
                                             describing function equals the rig's coefficient R
+                                            (6 L/min: the cylinder-valve flow of a 2 mm left-pad
+                                            sine near 8 Hz, or of 20 mm near 1 Hz)
 ``valve_laminar_flow``         2e-5         transition flow Q_t [m³/s] of the laminar region
 ``seal_friction``              2.0          Coulomb seal friction per cylinder [N]
 ``seal_friction_velocity``     1e-3         tanh smoothing velocity of the seal friction [m/s]

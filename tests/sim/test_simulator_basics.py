@@ -78,3 +78,30 @@ def test_time_never_goes_back(rig):
     assert sim.t <= 0.0105 + 1e-12
     with pytest.raises(ValueError, match="t_end"):
         sim.advance(0.001)
+
+
+def test_plain_python_kernel_matches_the_compiled_one(tmp_path):
+    """Without numba (NUMBA_DISABLE_JIT) the same kernel runs as plain Python, same results."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import json\n"
+        "from hisrig.model.params import load_rig\n"
+        "from hisrig.sim import RigSimulator\n"
+        "s = RigSimulator(load_rig('uts-half-car'))\n"
+        "s.set_pad_target(left=0.004)\n"
+        "s.advance(0.03)\n"
+        "print(json.dumps(s.truth()))\n"
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    py = json.loads(out.stdout)
+    sim = RigSimulator(load_rig("uts-half-car"))
+    sim.set_pad_target(left=0.004)
+    sim.advance(0.03)
+    jit = sim.truth()
+    for name in ("bounce", "roll", "wheel_disp_left", "pressure_left_top", "valve_flow_left_top"):
+        assert py[name] == pytest.approx(jit[name], rel=1e-9, abs=1e-15), name
