@@ -4,14 +4,31 @@ See ``impedance-model.md``: fluid elements as two-port transfer matrices (:mod:`
 circuits and their impedance matrices (:mod:`.circuit`), the coupled 4-DOF system (:mod:`.system`),
 forced vibration (:mod:`.response`), free vibration (:mod:`.modes`), the lumped R-I-C approximation
 (:mod:`.lumped`) and ride evaluation (:mod:`.ride`).
+
+Names are imported on first use so that ``import hisrig`` (and every CLI call) does not pay for
+scipy.special until the model is actually evaluated.
 """
 
 from __future__ import annotations
 
-from hisrig.model.modes import Mode, find_modes
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from hisrig.model.params import RigParams, default_rig, load_rig
-from hisrig.model.response import OUTPUT_UNITS, FrequencyResponse, frequency_response
-from hisrig.model.system import HalfCarModel
+
+if TYPE_CHECKING:
+    from hisrig.model.modes import Mode, find_modes
+    from hisrig.model.response import OUTPUT_UNITS, FrequencyResponse, frequency_response
+    from hisrig.model.system import HalfCarModel
+
+_LAZY = {
+    "Mode": "hisrig.model.modes",
+    "find_modes": "hisrig.model.modes",
+    "OUTPUT_UNITS": "hisrig.model.response",
+    "FrequencyResponse": "hisrig.model.response",
+    "frequency_response": "hisrig.model.response",
+    "HalfCarModel": "hisrig.model.system",
+}
 
 __all__ = [
     "OUTPUT_UNITS",
@@ -24,3 +41,11 @@ __all__ = [
     "frequency_response",
     "load_rig",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'hisrig.model' has no attribute {name!r}")
