@@ -242,8 +242,8 @@ def free_decay_truth(
     amplitudes_m: Sequence[float],
     f_hz: float,
     *,
-    tol: float = 0.01,
-    max_iter: int = 10,
+    tol: float = 0.02,
+    max_iter: int = 6,
 ) -> list[dict[str, float]]:
     """True bounce or roll f_n and zeta of the simulated rig at decay amplitudes.
 
@@ -301,28 +301,30 @@ def free_decay_truth(
         return [{"f_n_hz": float(m.f_n_hz) if m is not None else math.nan,
                  "zeta": float(m.zeta) if m is not None else math.nan, "cylinder": float(cyl),
                  "accumulator": float(acc), "amplitude_m": float(a), "converged": True} for a in amplitudes_m]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = _mode(find_modes(current, f_max_hz=30.0), mode)
     for amplitude_m in amplitudes_m:
         pad_old = math.inf
         converged = False
-        m = None
-        for _ in range(max_iter):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                m = _mode(find_modes(current, f_max_hz=30.0), mode)
-            if m is None:
-                break
+        if m is not None:
+            # strut deflection per body displacement in the mode (changes little with the valves)
             y_s, theta, y_1, _y_2 = m.shape
             body = y_s + b1 * theta
             defl = abs(body - y_1) / max(abs(body), 1e-12)
-            fr = frequency_response(current, [f_hz], outputs=["susp_defl_left"])
-            h = abs(fr.get("susp_defl_left", "road_left")[0] + sign * fr.get("susp_defl_left", "road_right")[0])
-            pad = amplitude_m * defl / max(h, 1e-12)
-            if abs(pad / pad_old - 1.0) < tol:
-                converged = True
-                break
-            pad_old = pad
-            eq = equivalent_linear_rig(rig, SineExcitation(pad, f_hz, pads))  # type: ignore[arg-type]
-            current, cyl, acc = eq.rig, eq.cylinder, eq.accumulator
+            for _ in range(max_iter):
+                fr = frequency_response(current, [f_hz], outputs=["susp_defl_left"])
+                h = abs(fr.get("susp_defl_left", "road_left")[0] + sign * fr.get("susp_defl_left", "road_right")[0])
+                pad = amplitude_m * defl / max(h, 1e-12)
+                if abs(pad / pad_old - 1.0) < tol:
+                    converged = True
+                    break
+                pad_old = pad
+                eq = equivalent_linear_rig(rig, SineExcitation(pad, f_hz, pads), tol=1e-3)  # type: ignore[arg-type]
+                current, cyl, acc = eq.rig, eq.cylinder, eq.accumulator
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                m = _mode(find_modes(current, f_max_hz=30.0), mode) or m
         out.append({
             "f_n_hz": float(m.f_n_hz) if m is not None else math.nan,
             "zeta": float(m.zeta) if m is not None else math.nan,

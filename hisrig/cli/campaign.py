@@ -109,6 +109,9 @@ class CampaignProgress:
             self._bar.refresh()
 
     def note(self, name: str, status: str) -> None:
+        with self._lock:
+            if name in self._totals:
+                self._done[name] = self._totals[name]
         if self._bar is not None:
             self._bar.write(f"  {name}: {status}", file=sys.stderr)
         else:

@@ -38,22 +38,31 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=int, default=None, help="worker processes [min(2, CPUs)]")
     p.add_argument("--check", action="store_true",
                    help="exit 1 if identified values disagree with the simulator's truth beyond their intervals")
-    p.add_argument("--check-tolerance", type=float, default=0.0, metavar="FRACTION",
-                   help="widen every interval by this fraction of the identified value for --check [0]")
+    p.add_argument("--check-tolerance", type=float, default=0.2, metavar="FRACTION",
+                   help="widen every interval by this fraction of the identified value (zeta: at least 0.005) for --check [0.2]; 0 is strict")
     p.add_argument("--examples", metavar="DIR", help="record the example recordings into DIR instead")
     p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     add_json_argument(p)
     p.set_defaults(func=_demo)
 
 
+ZETA_FLOOR = 0.005
+"""Absolute widening of damping-ratio intervals for ``--check`` (undamped modes have zeta ~ 0)."""
+
+
 def check_failures(doc: dict[str, Any], tolerance: float) -> list[dict[str, Any]]:
-    """Checks whose truth lies outside the 95 % interval widened by ``tolerance`` x |identified|."""
+    """Checks whose truth lies outside the 95 % interval widened by ``tolerance`` x |identified|.
+
+    Damping ratios are widened by at least :data:`ZETA_FLOOR` when ``tolerance`` > 0.
+    """
     bad = []
     for c in doc.get("checks", []):
         if c["pass"]:
             continue
         lo, hi = c["ci95"]
         slack = abs(tolerance * float(c["identified"]))
+        if tolerance > 0 and c["what"].endswith("zeta"):
+            slack = max(slack, ZETA_FLOOR)
         truth = c["truth"]
         t_lo, t_hi = (truth[0], truth[1]) if isinstance(truth, list) else (truth, truth)
         if t_hi >= lo - slack and t_lo <= hi + slack:

@@ -61,7 +61,7 @@ duration = 1.0
 def tiny_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("campaign") / "tiny"
     plan = parse_plan(TINY, source="tiny.toml")
-    result = run_campaign(plan, out, simulated=True, seed=5, jobs=1, start_time=1767225600.0)
+    result = run_campaign(plan, out, simulated=True, seed=5, jobs=2, start_time=1767225600.0)  # worker processes
     assert result.recorded == ("fd", "rnd") and result.skipped == ()
     return out
 
@@ -128,15 +128,13 @@ def test_analysis_and_report(tiny_campaign: Path) -> None:
     assert all(Path(f).stat().st_size > 1000 for f in files["figures"])
 
 
-def test_cli_show_and_analyse_json(tiny_campaign: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_show_and_errors(tiny_campaign: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from hisrig.cli import main
 
     assert main(["campaign", "show", "default", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert len(doc["tests"]) == 9
-    assert main(["campaign", "analyse", str(tiny_campaign), "--jobs", "1", "--json", "--no-progress"]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    assert Path(doc["report"]["html"]).exists()
+    # (the analyse command itself runs end to end in tests/campaign/test_demo.py through ``hisrig demo``)
     assert main(["campaign", "analyse", str(tiny_campaign / "nothing")]) == 1
     assert "no campaign index" in capsys.readouterr().err
 
