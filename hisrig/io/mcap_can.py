@@ -896,21 +896,26 @@ class McapCanWriter(MessageWriter):
         chan = sub["channel"].tolist()
         multi_channel = len(self._channels.values) > 1
         ch = self._ch_signals[key]
-        keys = [json.dumps(nm) for nm in dec.values]
-        cols = [v.tolist() for v in dec.values.values()]
+        # hand-built JSON, one string column per signal (finite floats print as valid JSON
+        # numbers via repr, NaN/inf as null)
+        strcols = []
+        for name, v in dec.values.items():
+            k = f",{json.dumps(name)}:"
+            sv = [k + repr(x) for x in v.tolist()]
+            for i in np.flatnonzero(~np.isfinite(v)).tolist():
+                sv[i] = k + "null"
+            strcols.append(sv)
+        ts = dec.timestamp_ns.tolist()
+        if multi_channel:
+            heads = [
+                f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}},"channel":{c}'
+                for t, c in zip(ts, chan, strict=True)
+            ]
+        else:
+            heads = [f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}' for t in ts]
         add = self._w.add_message
-        isnan = math.isnan
-        for i, tn in enumerate(dec.timestamp_ns.tolist()):
-            # hand-built JSON (finite floats print as valid JSON numbers, NaN as null)
-            head = f'{{"timestamp":{{"sec":{tn // 1_000_000_000},"nsec":{tn % 1_000_000_000}}}'
-            if multi_channel:
-                head += f',"channel":{chan[i]}'
-            parts = [head]
-            for k, col in zip(keys, cols, strict=True):
-                v = col[i]
-                parts.append(f",{k}:null" if isnan(v) or math.isinf(v) else f",{k}:{v!r}")
-            parts.append("}")
-            add(ch, max(tn, 0), "".join(parts).encode())
+        for t, head, *vals in zip(ts, heads, *strcols, strict=True):
+            add(ch, max(0, t), (head + "".join(vals) + "}").encode())
 
 
 MAX_BATCH_SPAN_NS = 1_000_000_000
