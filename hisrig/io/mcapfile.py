@@ -746,39 +746,56 @@ class RecoverReport:
 
 
 def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> RecoverReport:
-    """Copy every intact record of ``src`` into a new valid, indexed MCAP file ``dst``."""
+    """Copy every intact record of ``src`` into a new valid, indexed MCAP file ``dst``.
+
+    Streams chunk by chunk (memory: one chunk); schemas and channels first seen inside a chunk
+    (other writers) are registered when they appear.
+    """
     if Path(src).resolve() == Path(dst).resolve():
         raise ValueError(f"{dst=}: must differ from the damaged input")
     scan = McapScan.open(src)
     try:
-        # decompress everything once so that channels defined inside chunks are known
-        msgs = [(m.channel_id, m.sequence, m.log_time, m.publish_time, bytes(m.data)) for m in scan.iter_messages()]
         with open(dst, "wb") as f:
             w = McapFileWriter(f, profile=scan.profile, library=scan.library or "hisrig recover")
             sid_map: dict[int, int] = {}
-            for sid, s in sorted(scan.schemas.items()):
-                sid_map[sid] = w.add_schema(s.name, s.encoding, s.data)
             cid_map: dict[int, int] = {}
-            for cid, c in sorted(scan.channels.items()):
+
+            def register(cid: int) -> int | None:
+                c = scan.channels.get(cid)
+                if c is None:
+                    return None
+                if c.schema_id and c.schema_id not in sid_map:
+                    sch = scan.schemas.get(c.schema_id)
+                    if sch is None:
+                        return None
+                    sid_map[c.schema_id] = w.add_schema(sch.name, sch.encoding, sch.data)
                 cid_map[cid] = w.add_channel(c.topic, c.message_encoding, sid_map.get(c.schema_id, 0), c.metadata)
+                return cid_map[cid]
+
+            for cid in sorted(scan.channels):
+                register(cid)
             for name, meta in scan.metadata:
                 w.add_metadata(name, meta)
             for a in scan.attachments:
                 w.add_attachment(a.name, a.data, a.media_type, a.log_time, a.create_time)
-            orphan = 0
-            for cid, seq, lt, pt, data in msgs:
-                if cid not in cid_map:
-                    orphan += 1
-                    continue
-                w.add_message(cid_map[cid], lt, data, pt, seq)
+            orphan = n = 0
+            for m in scan.iter_messages():
+                out = cid_map.get(m.channel_id)
+                if out is None:
+                    out = register(m.channel_id)
+                    if out is None:
+                        orphan += 1
+                        continue
+                w.add_message(out, m.log_time, bytes(m.data), m.publish_time, m.sequence)
+                n += 1
             problems = list(scan.problems)
             if orphan:
-                problems.append(f"{orphan} messages dropped: their channel record was lost")
+                problems.append(f"{orphan} messages dropped: their channel or schema record was lost")
             w.add_metadata(
                 "hisrig.recovered",
                 {
                     "source": str(src),
-                    "messages": str(len(msgs) - orphan),
+                    "messages": str(n),
                     "lost_chunks": str(scan.lost_chunks),
                     "lost_bytes": str(scan.lost_bytes),
                     "problems": "\n".join(problems),
@@ -786,7 +803,7 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
             )
             w.finish()
         return RecoverReport(
-            messages=len(msgs) - orphan,
+            messages=n,
             chunks_lost=scan.lost_chunks,
             lost_bytes=scan.lost_bytes,
             problems=tuple(problems),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -175,3 +176,25 @@ def test_not_mcap_and_empty_files_are_clear_errors(tmp_path):
         open_recording(junk)
     with pytest.raises(ValueError, match="differ"):
         recover_mcap(junk, junk)
+
+
+def test_recover_a_truncated_file_of_the_reference_python_writer(tmp_path):
+    """Schemas and channels inside chunks (mcap's own Writer): still recovered chunk by chunk."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=2000)
+        w.start()
+        c = w.register_channel("/x", "json", w.register_schema("x", "jsonschema", b"{}"))
+        for i in range(500):
+            w.add_message(c, i * 1000, b'{"a":%d}' % i, i * 1000)
+        w.finish()
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    rep = recover_mcap(cut, tmp_path / "fixed.mcap")
+    assert 0 < rep.messages < 500 and rep.problems
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        got = [json.loads(m.data)["a"] for _, _, m in make_reader(f).iter_messages()]
+    assert got == list(range(rep.messages))
