@@ -68,6 +68,8 @@ S_WORK = 38  # cumulative dissipated energy [J]
 N_STATE = 39
 
 N_CH = 16
+RES_TOL2 = 1e-14
+"""Squared valve-equation residual [Pa²] below which Newton stops (1e-7 Pa, far below noise)."""
 CH_FILTERED = np.array([1.0] * 13 + [0.0, 0.0, 1.0])
 """Which sensor channels pass the anti-alias filter (not temperature, not the setpoint)."""
 
@@ -360,6 +362,8 @@ def _run(
                     res[iv] = r
                     norm_old += r * r
                 for _it in range(40):
+                    if norm_old <= RES_TOL2:
+                        break
                     for iv in range(m_):
                         v = v0 + iv
                         _, dh = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
@@ -396,7 +400,7 @@ def _run(
                         scale = max(scale, abs(qtry[iv]))
                         qv[v] = qtry[iv]
                     norm_old = norm_new
-                    if big <= 1e-14 + 1e-11 * scale:
+                    if big <= 1e-14 + 1e-11 * scale or norm_new <= RES_TOL2:
                         break
             for v in range(nv):
                 av = valve_a[v]
