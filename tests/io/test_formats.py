@@ -149,3 +149,22 @@ def test_unknown_suffix_is_a_clear_error(tmp_path):
     p.write_text("hello")
     with pytest.raises(RecordingFormatError, match="unknown suffix"):
         open_recording(p)
+
+
+def test_golden_v1_file_still_reads(same):
+    """A committed recording of format v1 (hisrig.can_frame_batch.v1) and what it holds."""
+    import json
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data"
+    expected = json.loads((data / "golden_v1.json").read_text())
+    back = list(iter_messages(data / "golden_v1.mcap"))
+    want = [can.Message(**{**e, "data": bytes.fromhex(e["data"])}, check=False) for e in expected["frames"]]
+    assert len(back) == len(want)
+    for a, b in zip(want, back, strict=True):
+        assert same(a, b) == []
+    with open_recording(data / "golden_v1.mcap") as rec:
+        assert rec.events == expected["events"]
+        assert rec.metadata["test"] == expected["metadata"]["test"]
+        assert rec.rig is not None and rec.rig.name == "uts-half-car"
+        assert rec.losses["file_damage"]["complete"]
