@@ -290,7 +290,9 @@ class RigSimulator:
         self._out[13] = self.config.oil_temperature
         self._filt[:, 0] = self._out
         self._raw = self._filt[:, 0] if self._par[K.P_AA_ON] > 0.5 else self._out
-        self._setpoint_reading = float(self._offset[14])
+        self._offset_setpoint = float(self._offset[14])
+        self._setpoint_reading = self._offset_setpoint
+        self._stroke = self.config.actuator_stroke
         self._noise = np.zeros((0, K.N_CH))
         self._noise_pos = _NOISE_BLOCK
 
@@ -356,20 +358,24 @@ class RigSimulator:
         ValueError
             For a non-finite target, or a non-zero right target when the right pad is not driven.
         """
-        stroke = self.config.actuator_stroke
-        for name, value, idx in (("left", left, K.P_TGT_L), ("right", right, K.P_TGT_R)):
-            if value is None:
-                continue
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(f"{name}={value!r} must be finite")
-            if idx == K.P_TGT_R and not self.config.right_pad_driven and value != 0.0:
+        if left is not None:
+            self._par[K.P_TGT_L] = self._clip_target("left", left)
+            self._setpoint_reading = float(self._par[K.P_TGT_L]) + self._offset_setpoint
+        if right is not None:
+            value = self._clip_target("right", right)
+            if value != 0.0 and not self.config.right_pad_driven:
                 raise ValueError(f"right={value!r}: the right pad is fixed (set simulator.right_pad_driven = true)")
-            if abs(value) > stroke:
-                value = math.copysign(stroke, value)
-                self._stroke_fault = "stroke_limit"
-            self._par[idx] = value
-        self._setpoint_reading = float(self._par[K.P_TGT_L] + self._offset[14])
+            self._par[K.P_TGT_R] = value
+
+    def _clip_target(self, name: str, value: float) -> float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{name}={value!r} must be finite")
+        stroke = self._stroke
+        if value > stroke or value < -stroke:
+            value = math.copysign(stroke, value)
+            self._stroke_fault = "stroke_limit"
+        return value
 
     def set_actuator_enabled(self, enabled: bool) -> None:
         """Enable the position loop; disabled closes the servo valve (pads held hydraulically)."""
