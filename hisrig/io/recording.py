@@ -41,8 +41,10 @@ from hisrig.io.dbc import (
     extract_raw,
 )
 from hisrig.io.frames import (
+    FLAG_BRS,
     FLAG_ERROR,
     FLAG_EXTENDED,
+    FLAG_FD,
     FLAG_REMOTE,
     FRAME_DTYPE,
     FRAMES_TOPIC,
@@ -77,6 +79,7 @@ class Recording:
         self._dbc: DbcLayout | None = None
         self._dbc_loaded = False
         self._frames: FrameArray | None = None
+        self._stats: FrameStats | None = None
 
     # -- overridden ----------------------------------------------------------------
     def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
@@ -110,6 +113,18 @@ class Recording:
 
     def _writer_losses(self) -> dict[str, Any]:
         return {}
+
+    def stats(self) -> FrameStats:
+        """Frame statistics of the whole recording (computed once, in constant memory for MCAP)."""
+        if self._stats is None:
+            st = FrameStats(self.dbc)
+            for part in self._frame_parts():
+                st.update(part)
+            self._stats = st
+        return self._stats
+
+    def _frame_parts(self) -> Iterator[FrameArray]:
+        yield self.frames
 
     def _file_damage(self) -> dict[str, Any]:
         return {
@@ -317,19 +332,17 @@ class Recording:
         (truncation, lost chunks/bytes/batches, problem descriptions), ``dropped`` (total frames
         known to be missing: queue overflows + alive-counter gaps).
         """
-        frames = self.frames
+        st = self.stats()
         w = self._writer_losses()
-        dbc = self.dbc
-        missed, repeats, unknown, wrong = _frame_accounting(frames, dbc)
-        n_err = int(np.count_nonzero(frames["flags"] & FLAG_ERROR))
+        missed = dict(st.missed)
         out: dict[str, Any] = {
             "dropped_queue": int(w.get("dropped_queue", 0)),
             "alive_counter_missed": missed,
-            "alive_counter_repeats": repeats,
-            "error_frames": n_err,
+            "alive_counter_repeats": dict(st.repeats),
+            "error_frames": st.error_frames,
             "bus_state_changes": int(w.get("bus_state_changes", 0)),
-            "unknown_ids": unknown,
-            "wrong_dlc": wrong,
+            "unknown_ids": dict(st.unknown),
+            "wrong_dlc": dict(st.wrong_dlc),
             "invalid_frames": int(w.get("invalid_frames", 0)),
             "file_damage": self._file_damage(),
         }
@@ -340,21 +353,16 @@ class Recording:
         """Summary for ``hisrig info`` (contract keys ``frames``, ``duration_s``, ``dropped``,
         ``topics``, ``metadata``, plus ``rates_hz`` per id, ``bus_load_percent``, ``losses``,
         ``attachments``)."""
-        frames = self.frames
-        t = frames["timestamp_ns"]
-        duration = float((int(t.max()) - int(t.min())) / 1e9) if len(t) > 1 else 0.0
+        st = self.stats()
+        duration = (st.t_max - st.t_min) / 1e9 if st.t_min is not None and st.t_max is not None else 0.0
         if bitrate is None:
             b = self.metadata.get("hisrig", {}).get("bitrate") or self.metadata.get("rig", {}).get("bitrate")
             rig = self.rig
             bitrate = float(b) if b else (float(rig.can.bitrate) if rig is not None else 1e6)
         ratio = (data_bitrate / bitrate) if data_bitrate else 1.0
-        keys = frames["arbitration_id"].astype(np.int64) | (
-            ((frames["flags"] & FLAG_EXTENDED) != 0).astype(np.int64) << 32
-        )
-        uniq, counts = np.unique(keys, return_counts=True)
         dbc = self.dbc
         per_id: dict[str, Any] = {}
-        for k, c in zip(uniq.tolist(), counts.tolist(), strict=True):
+        for k, c in sorted(st.counts.items()):
             fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
             m = dbc.messages.get((fid, ext)) if dbc is not None else None
             per_id[_label(fid, ext)] = {
@@ -362,17 +370,16 @@ class Recording:
                 "frames": c,
                 "rate_hz": c / duration if duration > 0 else None,
             }
-        bits = float(np.sum(frame_bits(frames, data_bitrate_ratio=ratio))) if len(frames) else 0.0
-        load = 100.0 * bits / (bitrate * duration) if duration > 0 else None
+        load = 100.0 * st.bits(ratio) / (bitrate * duration) if duration > 0 else None
         losses = self.losses
         return {
             "path": str(self.path),
             "format": self.path.suffix.lower().lstrip("."),
-            "frames": len(frames),
+            "frames": st.frames,
             "duration_s": duration,
             "dropped": int(losses["dropped"]),
-            "start_s": float(t.min() / 1e9) if len(t) else None,
-            "end_s": float(t.max() / 1e9) if len(t) else None,
+            "start_s": st.t_min / 1e9 if st.t_min is not None else None,
+            "end_s": st.t_max / 1e9 if st.t_max is not None else None,
             "topics": self.topics(),
             "metadata": self.metadata,
             "channels": [str(c) for c in self.channel_names],
@@ -420,44 +427,99 @@ def _column_names(decoded: dict[str, DecodedMessage], include_counters: bool) ->
     return out
 
 
-def _frame_accounting(frames: FrameArray, dbc: DbcLayout | None) -> tuple[dict[str, int], ...]:
-    missed: dict[str, int] = {}
-    repeats: dict[str, int] = {}
-    unknown: dict[str, int] = {}
-    wrong: dict[str, int] = {}
-    data = frames[(frames["flags"] & (FLAG_ERROR | FLAG_REMOTE)) == 0]
-    keys = data["arbitration_id"].astype(np.int64) | (((data["flags"] & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
-    for k in np.unique(keys).tolist():
-        fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
-        sub = data[keys == k]
-        label = _label(fid, ext)
-        m = dbc.messages.get((fid, ext)) if dbc is not None else None
-        if m is None:
-            unknown[label] = len(sub)
-            continue
-        bad = int(np.count_nonzero(sub["length"] != m.length))
-        if bad:
-            wrong[label] = bad
-        try:
-            sig = m.signal(ALIVE_COUNTER)
-        except KeyError:
-            continue
-        code = sub["channel"].astype(np.int64) * 2 + sub["direction"].astype(np.int64)
-        for c in np.unique(code).tolist():
-            sel = sub[code == c]
-            sel = sel[np.argsort(sel["timestamp_ns"], kind="stable")]
-            sel = sel[sel["length"] >= sig.bytes_needed]
-            if len(sel) < 2:
+class FrameStats:
+    """Statistics accumulated over frame arrays fed in file order (constant memory).
+
+    Frame counts per id, time span, bus bits, error frames, and against the DBC: unknown ids,
+    wrong DLCs and alive-counter gaps/repeats per (id, channel, direction), continued across
+    :meth:`update` calls.
+    """
+
+    def __init__(self, dbc: DbcLayout | None) -> None:
+        self.dbc = dbc
+        self.frames = 0
+        self.t_min: int | None = None
+        self.t_max: int | None = None
+        self.counts: dict[int, int] = {}
+        self.bits_nominal = 0.0
+        self.bits_brs_data = 0.0
+        self.error_frames = 0
+        self.missed: dict[str, int] = {}
+        self.repeats: dict[str, int] = {}
+        self.unknown: dict[str, int] = {}
+        self.wrong_dlc: dict[str, int] = {}
+        self._last: dict[tuple[int, int], int] = {}
+
+    def bits(self, data_bitrate_ratio: float = 1.0) -> float:
+        """Bus bits of all frames (data phase of bit-rate-switched FD frames at the data rate)."""
+        return self.bits_nominal - self.bits_brs_data * (1.0 - 1.0 / data_bitrate_ratio)
+
+    def update(self, frames: FrameArray) -> None:
+        """Account for the next frames of the recording."""
+        if len(frames) == 0:
+            return
+        self.frames += len(frames)
+        t = frames["timestamp_ns"]
+        lo, hi = int(t.min()), int(t.max())
+        self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+        self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+        flags = frames["flags"]
+        bits = frame_bits(frames)
+        self.bits_nominal += float(bits.sum())
+        brs = ((flags & FLAG_BRS) != 0) & ((flags & FLAG_FD) != 0) & ((flags & FLAG_ERROR) == 0)
+        if brs.any():
+            n = frames["length"][brs].astype(np.float64)
+            self.bits_brs_data += float(np.sum(5.0 + 8.0 * n + np.where(n <= 16, 27.0, 32.0)))
+        err = (flags & FLAG_ERROR) != 0
+        self.error_frames += int(np.count_nonzero(err))
+        keys = frames["arbitration_id"].astype(np.int64) | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
+        uniq, cnt = np.unique(keys, return_counts=True)
+        for k, c in zip(uniq.tolist(), cnt.tolist(), strict=True):
+            self.counts[k] = self.counts.get(k, 0) + c
+        data_rows = np.flatnonzero((flags & (FLAG_ERROR | FLAG_REMOTE)) == 0)
+        dkeys = keys[data_rows]
+        o = np.argsort(dkeys, kind="stable")
+        sk = dkeys[o]
+        rows_sorted = data_rows[o]
+        bounds = np.flatnonzero(np.diff(sk)) + 1
+        for a, b in zip([0, *bounds.tolist()], [*bounds.tolist(), len(sk)], strict=True):
+            if b <= a:
                 continue
-            cnt = extract_raw(sel["data"][:, : max(8, sig.bytes_needed)], sig).astype(np.int64)
-            d = np.diff(cnt) % 256
-            n_missed = int(np.sum((d[d != 0] - 1) % 256))
-            n_rep = int(np.count_nonzero(d == 0))
-            if n_missed:
-                missed[label] = missed.get(label, 0) + n_missed
-            if n_rep:
-                repeats[label] = repeats.get(label, 0) + n_rep
-    return missed, repeats, unknown, wrong
+            k = int(sk[a])
+            fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
+            label = _label(fid, ext)
+            m = self.dbc.messages.get((fid, ext)) if self.dbc is not None else None
+            if m is None:
+                self.unknown[label] = self.unknown.get(label, 0) + (b - a)
+                continue
+            rows = rows_sorted[a:b]
+            lens = frames["length"][rows]
+            bad = int(np.count_nonzero(lens != m.length))
+            if bad:
+                self.wrong_dlc[label] = self.wrong_dlc.get(label, 0) + bad
+            try:
+                sig = m.signal(ALIVE_COUNTER)
+            except KeyError:
+                continue
+            rows = rows[np.argsort(t[rows], kind="stable")]
+            rows = rows[frames["length"][rows] >= sig.bytes_needed]
+            if len(rows) == 0:
+                continue
+            code = frames["channel"][rows].astype(np.int64) * 2 + frames["direction"][rows]
+            cnt_all = extract_raw(frames["data"][rows, : max(8, sig.bytes_needed)], sig).astype(np.int64)
+            for c in np.unique(code).tolist():
+                counter = cnt_all[code == c]
+                prev = self._last.get((k, c))
+                if prev is not None:
+                    counter = np.concatenate(([prev], counter))
+                self._last[(k, c)] = int(counter[-1])
+                d = np.diff(counter) % 256
+                n_missed = int(np.sum((d[d != 0] - 1) % 256))
+                n_rep = int(np.count_nonzero(d == 0))
+                if n_missed:
+                    self.missed[label] = self.missed.get(label, 0) + n_missed
+                if n_rep:
+                    self.repeats[label] = self.repeats.get(label, 0) + n_rep
 
 
 # ============================================================================ MCAP
@@ -623,9 +685,22 @@ class McapRecording(Recording):
 
     def _ensure_full(self) -> None:
         if not self._full_pass:
-            blobs = [bytes(b) for b, _ in self.iter_frame_batches(raw=True, gather=True)]
-            if self._frames is None:
-                self._frames = _join_frames(blobs)
+            for _ in self._frame_parts():
+                pass
+
+    def _frame_parts(self) -> Iterator[FrameArray]:
+        """The frames in parts of about 16k (the first whole pass also gathers events etc.)."""
+        gather = not self._full_pass
+        blobs: list[bytes] = []
+        size = 0
+        for b, _ in self.iter_frame_batches(raw=True, gather=gather):
+            blobs.append(bytes(b))
+            size += len(b)
+            if size >= 16384 * FRAME_DTYPE.itemsize:
+                yield _join_frames(blobs)
+                blobs, size = [], 0
+        if blobs:
+            yield _join_frames(blobs)
 
     @property
     def channel_names(self) -> list[Any]:
@@ -714,7 +789,7 @@ class McapRecording(Recording):
                 "schema": schema.name if schema else None,
             }
             if ch.topic == FRAMES_TOPIC:
-                entry["frames"] = len(self.frames)
+                entry["frames"] = self.stats().frames
             out[ch.topic] = entry
         return out
 
