@@ -4,7 +4,13 @@
 - :mod:`hisrig.sim.valves` — the nonlinear valve law, its describing function and the
   harmonic-balance :func:`equivalent_linear_rig`;
 - :mod:`hisrig.sim.config` — the ``[simulator]`` table of a rig file;
-- :mod:`hisrig.sim.compare` — step-response comparison with the impedance model (thesis ch. 6).
+- :mod:`hisrig.sim.compare` — step-response comparison with the impedance model (thesis ch. 6,
+  ``hisrig sim compare``); :mod:`hisrig.sim.experiments` — simulated sine dwells and pad steps
+  (``hisrig sim frf``); :mod:`hisrig.sim.fitting` — damped-sinusoid least squares.
+
+Fidelity (tests/sim): with linear valves the simulation reproduces the impedance model within
+0.3 % / 0.1° over 0.5-20 Hz; with the quadratic valves the per-valve harmonic balance of
+:func:`equivalent_linear_rig` describes 2 mm and 20 mm sine dwells within about 3 % / 2°.
 """
 
 from __future__ import annotations
