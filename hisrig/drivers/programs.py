@@ -180,9 +180,7 @@ def _frame(
     t_exc = n_settle * dt
     t_end = (x.size - 1) * dt
     all_steps = [ProgramStep(0.0, "settle", {"duration_s": settle_s})]
-    all_steps += [
-        ProgramStep(s.t_s + t_exc, s.name, s.data, s.action, s.action_kwargs) for s in steps
-    ]
+    all_steps += [ProgramStep(s.t_s + t_exc, s.name, s.data, s.action, s.action_kwargs) for s in steps]
     all_steps.append(ProgramStep(t_end, "end", {}))
     all_steps.sort(key=lambda s: s.t_s)
     return Program(kind, dict(params), dt, x, tuple(all_steps))
@@ -241,9 +239,7 @@ def sine_program(
     ramp_s = _non_negative("ramp_s", ramp_s)
     settle_s = _non_negative("settle_s", settle_s)
     if frequency_hz >= 0.5 / dt:
-        raise ValueError(
-            f"{frequency_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}"
-        )
+        raise ValueError(f"{frequency_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}")
     n = _n_samples(duration_s, dt) + 1
     nr = _ramp_samples(ramp_s, dt, n)
     t = np.arange(n) * dt
@@ -257,9 +253,7 @@ def sine_program(
         "offset_m": offset_m,
     }
     steps = [
-        ProgramStep(
-            0.0, "excitation_start", {"frequency_hz": frequency_hz, "amplitude_m": amplitude_m}
-        ),
+        ProgramStep(0.0, "excitation_start", {"frequency_hz": frequency_hz, "amplitude_m": amplitude_m}),
         ProgramStep(nr * dt, "steady", {"frequency_hz": frequency_hz}),
         ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
         ProgramStep((n - 1) * dt, "excitation_end", {}),
@@ -291,9 +285,7 @@ def stepped_sine_program(
     if n_steps < 1:
         raise ValueError(f"{n_steps=} must be >= 1")
     if max(f_start_hz, f_end_hz) >= 0.5 / dt:
-        raise ValueError(
-            f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz"
-        )
+        raise ValueError(f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz")
     freqs = np.geomspace(f_start_hz, f_end_hz, n_steps) if n_steps > 1 else np.array([f_start_hz])
     n = _n_samples(dwell_s, dt) + 1
     nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
@@ -303,16 +295,10 @@ def stepped_sine_program(
     for i, f in enumerate(freqs):
         t0 = i * n * dt
         parts.append(amplitude_m * np.sin(2 * np.pi * f * t) * env)
-        steps.append(
-            ProgramStep(
-                t0, "dwell", {"index": i, "frequency_hz": float(f), "amplitude_m": amplitude_m}
-            )
-        )
+        steps.append(ProgramStep(t0, "dwell", {"index": i, "frequency_hz": float(f), "amplitude_m": amplitude_m}))
         steps.append(ProgramStep(t0 + nr * dt, "steady", {"index": i, "frequency_hz": float(f)}))
     x = np.concatenate(parts)
-    steps.insert(
-        0, ProgramStep(0.0, "excitation_start", {"frequencies_hz": [float(f) for f in freqs]})
-    )
+    steps.insert(0, ProgramStep(0.0, "excitation_start", {"frequencies_hz": [float(f) for f in freqs]}))
     steps.append(ProgramStep((x.size - 1) * dt, "excitation_end", {}))
     params = {
         "amplitude_m": amplitude_m,
@@ -324,9 +310,7 @@ def stepped_sine_program(
         "settle_s": settle_s,
         "offset_m": offset_m,
     }
-    return _frame(
-        "stepped-sine", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps
-    )
+    return _frame("stepped-sine", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
 
 
 def sweep_program(
@@ -354,9 +338,7 @@ def sweep_program(
     f1 = _positive("f_end_hz", f_end_hz)
     duration_s = _positive("duration_s", duration_s)
     if max(f0, f1) >= 0.5 / dt:
-        raise ValueError(
-            f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz"
-        )
+        raise ValueError(f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz")
     n = _n_samples(duration_s, dt) + 1
     nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
     t = np.arange(n) * dt
@@ -415,9 +397,7 @@ def random_program(
     f = np.fft.rfftfreq(n, dt)
     band = (f >= f_lo) & (f <= f_hi)
     if not np.any(band):
-        raise ValueError(
-            f"the band {f_lo}..{f_hi} Hz holds no frequency line of a {duration_s} s record"
-        )
+        raise ValueError(f"the band {f_lo}..{f_hi} Hz holds no frequency line of a {duration_s} s record")
     rng = np.random.default_rng(seed)
     spec = np.zeros(f.size, dtype=np.complex128)
     spec[band] = np.exp(2j * np.pi * rng.random(int(band.sum())))
@@ -436,9 +416,7 @@ def random_program(
         "offset_m": offset_m,
     }
     steps = [
-        ProgramStep(
-            0.0, "excitation_start", {"f_start_hz": f_lo, "f_end_hz": f_hi, "seed": int(seed)}
-        ),
+        ProgramStep(0.0, "excitation_start", {"f_start_hz": f_lo, "f_end_hz": f_hi, "seed": int(seed)}),
         ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
         ProgramStep((n - 1) * dt, "excitation_end", {}),
     ]
@@ -593,9 +571,7 @@ def check_program(program: Program, limits: ActuatorLimits, *, tolerance: float 
     x = program.setpoints
     dt = program.dt
     if x.ndim != 1 or x.size == 0 or not np.all(np.isfinite(x)):
-        raise SetpointError(
-            f"program {program.kind!r}: setpoints must be a non-empty finite 1-D array"
-        )
+        raise SetpointError(f"program {program.kind!r}: setpoints must be a non-empty finite 1-D array")
     i = int(np.argmax(np.abs(x)))
     if abs(x[i]) > limits.stroke_m * (1 + tolerance):
         raise SetpointError(

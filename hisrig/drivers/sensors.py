@@ -261,13 +261,9 @@ class SensorStream(can.Listener):
                 self._unknown += 1
                 if arb_id not in self._unknown_seen:
                     self._unknown_seen.add(arb_id)
-                    log.warning(
-                        "frames with arbitration_id=0x%03X are not in the CAN database", arb_id
-                    )
+                    log.warning("frames with arbitration_id=0x%03X are not in the CAN database", arb_id)
                 if self.errors == "raise" and not self.codec.allow_unknown:
-                    raise FrameDecodeError(
-                        f"arbitration_id=0x{arb_id:03X} is not in the CAN database"
-                    )
+                    raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} is not in the CAN database")
                 return None
             try:
                 frame = self.codec.decode(msg)
@@ -317,9 +313,7 @@ class SensorStream(can.Listener):
         accounted for and skipped, unless ``include_actuator`` is set.
         """
         if self.bus is None:
-            raise ValueError(
-                "this SensorStream has no bus (bus=None); use it as a Notifier listener"
-            )
+            raise ValueError("this SensorStream has no bus (bus=None); use it as a Notifier listener")
         deadline = None if timeout is None else time.perf_counter() + timeout
         while True:
             remaining = None if deadline is None else max(0.0, deadline - time.perf_counter())
@@ -332,9 +326,7 @@ class SensorStream(can.Listener):
             if deadline is not None and time.perf_counter() >= deadline:
                 return None
 
-    def iter_frames(
-        self, *, timeout: float = 1.0, max_frames: int | None = None
-    ) -> Iterator[Frame]:
+    def iter_frames(self, *, timeout: float = 1.0, max_frames: int | None = None) -> Iterator[Frame]:
         """Yield frames until ``timeout`` [s] passes without one, or ``max_frames`` were yielded."""
         n = 0
         while max_frames is None or n < max_frames:
