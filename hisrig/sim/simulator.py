@@ -218,11 +218,16 @@ class RigSimulator:
             for i in range(2)
         ]
         v = rig.vehicle
+        # the smoothed seal friction acts as a viscous rate F_c/(v_eps m) near zero velocity; an
+        # explicit rate r is stable for r·dt < 2, like an oscillator with ω = r
+        c_seal = self.config.seal_friction / self.config.seal_friction_velocity if net.port_node.max() >= 0 else 0.0
         for i in range(2):
             k_wheel = v.tyre_stiffness[i] + v.spring_stiffness[i] + k_ch[i]
             w.append(math.sqrt(k_wheel / v.unsprung_mass[i]))
+            w.append(c_seal / v.unsprung_mass[i])
             if not rig.bushing.rigid:
                 w.append(math.sqrt((rig.bushing.stiffness + k_ch[i]) / self.config.strut_mass))
+                w.append(c_seal / self.config.strut_mass)  # (the bushing damper is implicit)
         return max(w)
 
     def _check_stability(self) -> None:
