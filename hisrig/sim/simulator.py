@@ -199,7 +199,8 @@ class RigSimulator:
 
         Line segments (√2 × the two-node frequency of each link, an upper bound of the chain's
         highest mode), the wheel and strut-top masses against tyre, spring, bushing and the
-        chamber oil columns with closed valves.  The scheme is stable for ω_max·dt below about 2.5
+        chamber oil columns with closed valves, and the viscous rate of the smoothed seal friction.
+        The scheme is stable for ω_max·dt below about 2.5
         with this (conservative) estimate: 8 segments per metre at dt = 1e-4 s (2.49) ran stable,
         9 (2.80) did not; :class:`RigSimulator` divides ``simulator.time_step``
         by the smallest integer that keeps ω_max·dt below 2.2.

@@ -209,3 +209,12 @@ def test_undamped_mechanics_conserve_energy():
     # symplectic: a bounded O(omega dt) ripple, no drift over 20 s (~ 240 wheel-hop periods)
     assert np.abs(es / e0 - 1.0).max() < 5e-3
     assert abs(es[-50:].mean() / es[:50].mean() - 1.0) < 1e-3
+
+
+def test_large_seal_friction_behind_a_bushing_stays_stable(rig):
+    sim = RigSimulator(rig.with_values({"bushing.stiffness": 3e5, "simulator.seal_friction": 100.0}))
+    assert sim.time_step < 1e-4  # subdivided for the friction's viscous rate on the strut mass
+    sim.set_pad_target(left=0.005)
+    sim.advance(0.5)
+    tr = sim.truth()
+    assert np.isfinite(tr["bounce"]) and abs(tr["bounce"]) < 0.01
