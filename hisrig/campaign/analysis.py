@@ -591,6 +591,8 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
         band = (frf.f_hz >= 0.5) & (frf.f_hz <= 20.0)
         j = int(np.argmax(np.where(band, np.abs(h), -1)))
         doc["outputs"][name] = {
+            "f_hz": frf.f_hz[band].tolist(), "re": h[band].real.tolist(), "im": h[band].imag.tolist(),
+            "coherence": frf.coherence[i][band].tolist(), "mag_err": frf.mag_err[i][band].tolist(),
             "peak_f_hz": float(frf.f_hz[j]), "peak_mag": float(abs(h[j])),
             "mean_coherence_0.5_8hz": float(np.mean(frf.coherence[i][(frf.f_hz >= 0.5) & (frf.f_hz <= 8.0)]))
             if np.any((frf.f_hz >= 0.5) & (frf.f_hz <= 8.0)) else math.nan,

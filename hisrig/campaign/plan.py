@@ -88,8 +88,9 @@ TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "idle")
 FORCED_KINDS = ("sine", "stepped-sine", "sweep", "random")
 """Kinds that drive the pad and give transmissibilities."""
 
-EMBEDDED_PLANS = ("default",)
-"""Plans shipped in ``hisrig/campaign`` (``default_plan.toml``)."""
+EMBEDDED_PLANS = ("default", "examples")
+"""Plans shipped in ``hisrig/campaign`` (``<name>_plan.toml``): the thesis campaign of ``hisrig demo``
+and the example recordings of ``recordings/examples``."""
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 

@@ -295,6 +295,19 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
             rows.append([html.escape(x["what"]), _f(x["identified"]), _ci(x["ci95"]), trs,
                          f"<span class='{cls}'>{'pass' if x['pass'] else 'FAIL'}</span>", html.escape(x["truth_kind"])])
         parts.append(_table(["quantity", "identified", "95 % CI", "truth", "", "truth definition"], rows))
+        parts.append(
+            "<p class='small'>The truth is the impedance model of the simulator's equivalent linear rig "
+            "(<code>hisrig.sim.valves.equivalent_linear_rig</code>) at the test amplitude. It is approximate where "
+            "the simulator is nonlinear or differs from the model: the rig file has one coefficient per valve group "
+            "while the four cylinder valves see flows (and so effective coefficients) differing by a factor of up to "
+            "four under a left-pad input, so the group truth is the range from the plain to the energy-weighted mean; "
+            "the Gaussian statistical linearisation of the accumulator valves has measured 10-25 % below the fitted "
+            "value with quadratic valves, while with linear valves (<code>simulator.valve_law = \"linear\"</code>) "
+            "the fit recovers the truth within 1.5 %; a decay spans amplitudes, so its truth is a range; without "
+            "valves the damping is line friction, modelled differently in the simulator (lumped segments) and the "
+            "impedance model; without the hydraulic system the model has no damping at all (ζ = 0). "
+            "<code>hisrig demo --check</code> therefore widens every interval by <code>--check-tolerance</code> "
+            "(default 20 % of the value, ζ at least 0.005).</p>")
     # free decays
     parts.append("<h2>Free vibration: natural frequencies and damping per condition (Tables 7.4-7.6)</h2>")
     rows = []
@@ -304,10 +317,11 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
         for m in fd["modes"]:
             tr = (fd.get("truth") or {}).get(m["name"], {})
             nominal = next((x for x in fd.get("model_nominal", []) if x["name"] == m["name"]), None)
-            rows.append([html.escape(fd["test"]), html.escape(cond), m["name"], _f(m["f_n_hz"]), _ci(m["f_n_ci95"]),
+            rows.append([html.escape(fd["test"]), html.escape(cond), m["name"], _f(m["f_n_hz"], ".5g"),
+                         _ci(m["f_n_ci95"], ".5g"),
                          _f(m["zeta"]), _ci(m["zeta_ci95"]),
                          _ci([1e3 * m["amplitude_range_m"][0], 1e3 * m["amplitude_range_m"][1]], ".3g"),
-                         _ci(tr.get("f_n_range_hz")), _ci(tr.get("zeta_range")),
+                         _ci(tr.get("f_n_range_hz"), ".5g"), _ci(tr.get("zeta_range")),
                          _f(nominal["f_n_hz"]) if nominal else "–", _f(nominal["zeta"]) if nominal else "–"])
     parts.append(_table(["test", "condition", "mode", "f_n [Hz]", "95 % CI", "ζ", "95 % CI", "amplitude [mm]",
                          "true f_n range", "true ζ range", "nominal model f_n", "nominal model ζ"], rows, left=3))

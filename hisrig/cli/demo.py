@@ -76,7 +76,7 @@ def _examples(args: argparse.Namespace) -> int:
     from hisrig.cli.campaign import run_plan
 
     out = Path(args.examples)
-    plan = load_plan(_examples_plan())
+    plan = load_plan("examples")
     ns = argparse.Namespace(jobs=1, seed=0, start_time=EXAMPLES_START_TIME, yes=True, no_progress=args.no_progress)
     result = run_plan(ns, plan, out, simulated=True)
     files = sorted(p.name for p in out.glob("*.mcap"))
@@ -85,12 +85,6 @@ def _examples(args: argparse.Namespace) -> int:
     else:
         print(f"example recordings in {out}: {', '.join(files)}")
     return 0
-
-
-def _examples_plan() -> str:
-    from importlib import resources
-
-    return str(resources.files("hisrig.campaign").joinpath("examples_plan.toml"))
 
 
 def _demo(args: argparse.Namespace) -> int:

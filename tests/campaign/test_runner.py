@@ -196,3 +196,48 @@ def test_broken_finished_file_is_redone(tmp_path: Path) -> None:
     assert verify_recording(victim) is not None
     result = run_campaign(plan, out, simulated=True, seed=0, jobs=1)
     assert result.recorded == ("three",) and result.skipped == ("one", "two")
+
+
+def test_sigterm_during_a_test_leaves_finished_files_and_a_readable_partial(tmp_path: Path) -> None:
+    plan_path = tmp_path / "resume.toml"
+    plan_path.write_text(RESUME)
+    out = tmp_path / "term"
+    cmd = [sys.executable, "-m", "hisrig", "campaign", "run", str(plan_path), "--out", str(out), "--simulated",
+           "--yes", "--jobs", "1", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            idx = out / INDEX_NAME
+            e = {}
+            if idx.exists():
+                try:
+                    e = json.loads(idx.read_text())["tests"][1]
+                except (json.JSONDecodeError, KeyError):
+                    e = {}
+            part = out / str(e.get("partial"))
+            if e.get("status") == "running" and part.exists() and part.stat().st_size > 50_000:
+                break
+            assert time.monotonic() < deadline, "test 2 never started"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode != 0
+    index = CampaignIndex.load(out)
+    assert index is not None
+    assert [e["status"] for e in index.tests] == ["complete", "aborted", "pending"], err
+    assert verify_recording(out / index.tests[0]["file"]) is None
+    (partial,) = out.glob("*_two_*.partial.mcap")
+    assert verify_recording(partial) is None  # the session unwound: the file was finished, not cut
+    from hisrig.io import open_recording
+
+    with open_recording(partial) as rec:
+        names = [e["name"] for e in rec.events]
+        enable = rec.signals()["enable"].dropna().to_numpy()
+    assert "actuator_enabled" in names and enable.max() == 1
+    assert enable[-1] == 0  # the commander sent its safe state (disabled) while unwinding
