@@ -488,24 +488,35 @@ class McapCanWriter(MessageWriter):
 
     def on_error(self, exc: Exception) -> None:
         """A Notifier error: recorded as an event (the recording continues)."""
+        if self._stopping:
+            log.error("McapCanWriter: bus error after stop(): %s", exc)
+            return
         self.add_event("notifier_error", time.time(), error=f"{type(exc).__name__}: {exc}")
 
     # ---------------------------------------------------------------- user API
     def add_event(self, name: str, timestamp_s: float, **data: Any) -> None:
         """A test step or marker on ``/events`` at ``timestamp_s`` [s] (frame clock)."""
+        self._command_after_stop_check()
         self._cmds.append(("event", (str(name), float(timestamp_s), data)))
 
     def add_bus_state(self, state: Any, timestamp_s: float) -> None:
         """A bus-state change (e.g. ``can.BusState.ERROR``): an event, counted in the losses."""
+        self._command_after_stop_check()
         self._cmds.append(("bus_state", (str(getattr(state, "name", state)), float(timestamp_s))))
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """A metadata record (written soon; repeated in rotated files)."""
+        self._command_after_stop_check()
         self._cmds.append(("metadata", (str(name), {str(k): str(v) for k, v in data.items()})))
 
     def add_attachment(self, name: str, data: bytes, media_type: str) -> None:
         """An attachment (written soon; repeated in rotated files)."""
+        self._command_after_stop_check()
         self._cmds.append(("attachment", (str(name), bytes(data), str(media_type))))
+
+    def _command_after_stop_check(self) -> None:
+        if self._stopping:
+            raise RecordingError("the recording is stopped: events, metadata and attachments cannot be added")
 
     @property
     def paths(self) -> list[Path]:

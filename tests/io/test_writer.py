@@ -215,3 +215,17 @@ def test_open_recording_is_readable_within_one_flush_period(tmp_path, make_messa
         assert any(issubclass(c.category, HisrigWarning) for c in caught)  # not closed yet
     finally:
         w.stop()
+
+
+def test_adding_to_a_stopped_recording_is_an_error(tmp_path):
+    w = McapCanWriter(tmp_path / "s.mcap")
+    w.on_error(RuntimeError("bus hiccup"))  # recorded as an event
+    w.stop()
+    with pytest.raises(RecordingError, match="stopped"):
+        w.add_event("late", 1.0)
+    with pytest.raises(RecordingError, match="stopped"):
+        w.add_metadata("late", {"a": "b"})
+    w.on_message_received(can.Message(arbitration_id=1))
+    assert w.stats["dropped_after_stop"] == 1
+    with open_recording(tmp_path / "s.mcap") as rec:
+        assert [e["name"] for e in rec.events] == ["notifier_error"]
