@@ -241,3 +241,23 @@ def test_sigterm_during_a_test_leaves_finished_files_and_a_readable_partial(tmp_
         enable = rec.signals()["enable"].dropna().to_numpy()
     assert "actuator_enabled" in names and enable.max() == 1
     assert enable[-1] == 0  # the commander sent its safe state (disabled) while unwinding
+
+
+def test_operator_confirmation_and_real_rig_arguments(tmp_path: Path) -> None:
+    plan = parse_plan(RESUME, source="r.toml")
+    seen = []
+
+    def refuse(test):  # type: ignore[no-untyped-def]
+        seen.append((test.name, dict(test.conditions)))
+        return False
+
+    with pytest.raises(CampaignError, match="stopped by the operator before test 'one'"):
+        run_campaign(plan, tmp_path / "c", simulated=True, jobs=1, confirm=refuse)
+    assert seen == [("one", {})]
+    index = CampaignIndex.load(tmp_path / "c")
+    assert index is not None and [e["status"] for e in index.tests] == ["pending"] * 3
+    with pytest.raises(ValueError, match="needs bus="):
+        run_campaign(plan, tmp_path / "d", simulated=False)
+    from hisrig.cli import main
+
+    assert main(["campaign", "run", "default", "--out", str(tmp_path / "e")]) == 1  # no bus given
