@@ -145,3 +145,15 @@ def test_recorded_bus_through_a_notifier_into_a_new_recording(rec_path, tmp_path
     bus.shutdown()
     with open_recording(rec_path) as a, open_recording(out) as b:
         np.testing.assert_array_equal(a.frames, b.frames)
+
+
+def test_recorded_bus_loops_with_increasing_timestamps(tmp_path):
+    path = tmp_path / "loop.mcap"
+    with McapCanWriter(path) as w:
+        for k in range(5):
+            w.on_message_received(can.Message(timestamp=1.0 + 0.01 * k, arbitration_id=k, is_extended_id=False))
+    with can.Bus(interface="hisrig_replay", channel=str(path), speed=0, loop=True) as bus:
+        got = [bus.recv(timeout=1.0) for _ in range(12)]
+    assert [m.arbitration_id for m in got] == [0, 1, 2, 3, 4] * 2 + [0, 1]
+    ts = [m.timestamp for m in got]
+    assert np.all(np.diff(ts) > 0)
