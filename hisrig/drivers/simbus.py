@@ -65,10 +65,15 @@ from typing import Any, Protocol, cast
 import can
 import cantools
 import cantools.database
+import numpy as np
 
 from hisrig.drivers.bus_timing import (
+    _CRC15_TABLE,
+    _STUFF_TABLES,
     ERROR_FRAME_BITS,
+    TRAILER_BITS,
     Stuffing,
+    _classic_header,
     bits_to_ns,
     classic_frame_bits,
     frame_bits,
@@ -382,7 +387,7 @@ def _priority(frame_id: int, ext: bool, remote: bool = False) -> int:
 
 
 class _Frame:
-    __slots__ = ("brs", "data", "ext", "fd", "frame_id", "key", "node", "queued_ns", "remote")
+    __slots__ = ("brs", "data", "dur", "ext", "fd", "frame_id", "key", "node", "queued_ns", "remote")
 
     def __init__(
         self,
@@ -395,7 +400,9 @@ class _Frame:
         brs: bool = False,
         remote: bool = False,
         key: int | None = None,
+        dur: int = -1,
     ) -> None:
+        self.dur = dur  # wire time [ns] without errors, intermission included (-1: not computed yet)
         self.frame_id = frame_id
         self.data = data
         self.ext = ext
@@ -598,6 +605,7 @@ class SimulatedRigBus(can.BusABC):
         self._cmd_id = self._cmd_codec.frame_id
         self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
         self._alive: dict[int, int] = {}
+        self._daq_alive = np.full(len(self._periodic), -1, dtype=np.int64)  # per periodic frame
 
         # nodes, queues, wire
         self._daq = _Node("daq", tx_queue_size)
@@ -628,6 +636,10 @@ class SimulatedRigBus(can.BusABC):
         self._p_error = self._faults.error
         self._any_drop = bool(self._faults.drop or self._faults.drop_ids)
         self._per_id: dict[int, int] = {}
+        # the plan (tick-batched fast path, see _make_plan): queued frames in wire order, last first
+        self._plan: list[tuple[int, int, _Frame]] = []
+        self._plan_ok = self._p_error == 0.0 and self._speed is None
+        self._kernel = self._build_kernel()
         self._host_log: deque[tuple[int, bytes]] = deque(maxlen=1024)
         self._lock = threading.RLock()
         self._closed = threading.Event()
@@ -787,12 +799,20 @@ class SimulatedRigBus(can.BusABC):
             rx = self._rx
             if rx:
                 return rx.popleft()
+            if self._plan:  # fast path: the next planned frame (filters may hide some)
+                span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
+                limit = self._now + span
+                while self._plan and self._deliver_planned(limit):
+                    if rx:
+                        return rx.popleft()
+                return self._recv_virtual(timeout, limit)
             return self._recv_virtual(timeout)
 
-    def _recv_virtual(self, timeout: float | None) -> can.Message | None:
+    def _recv_virtual(self, timeout: float | None, limit: int | None = None) -> can.Message | None:
         rx = self._rx
         span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
-        limit = self._now + span
+        if limit is None:
+            limit = self._now + span
         self._run(limit, stop_on_rx=True)
         if rx:
             return rx.popleft()
@@ -864,6 +884,8 @@ class SimulatedRigBus(can.BusABC):
                 brs=msg.bitrate_switch,
                 remote=msg.is_remote_frame,
             )
+            self._frame_ns(frame)
+            self._unplan()
             if not self._host.push(frame, evict=False):
                 self._c_tx_rejected += 1
                 raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
@@ -874,6 +896,7 @@ class SimulatedRigBus(can.BusABC):
     def flush_tx_buffer(self) -> None:
         """Discard the frames hisrig queued that have not reached the wire."""
         with self._lock:
+            self._unplan()
             self._host.queue.clear()
 
     def shutdown(self) -> None:
@@ -902,13 +925,71 @@ class SimulatedRigBus(can.BusABC):
         tp = self._events[0][0] if self._events else _INF
         return min(tw, tp)
 
+    def _make_plan(self) -> None:
+        """Take the queued frames out of the node queues, in the order they will win arbitration.
+
+        Called only while the wire is idle and no frame can be retransmitted (no ``error`` fault).
+        Until a frame is queued again (which calls :meth:`_unplan` first), the frames go out in
+        this order back to back, so :meth:`_deliver_planned` sends them one by one without
+        arbitration; it hands over to the general engine (:meth:`_unplan`) as soon as a timed
+        event comes first.  The order is that of :meth:`_arbitrate` (lowest key; on equal keys
+        the DAQ before the servo before hisrig; within a node first queued first).
+        """
+        q0, q1, q2 = self._queues
+        if q1 or q2:
+            merged = [(k, 0, s, f) for k, s, f in q0]
+            merged += [(k, 1, s, f) for k, s, f in q1]
+            merged += [(k, 2, s, f) for k, s, f in q2]
+            merged.sort(reverse=True)
+            self._plan = [(k, s, f) for k, _i, s, f in merged]
+            q1.clear()
+            q2.clear()
+        else:
+            q0.sort(reverse=True)
+            self._plan = q0[:]
+        q0.clear()
+
+    def _unplan(self) -> None:
+        """Put the planned frames back into their node queues (the general engine's state)."""
+        plan = self._plan
+        if plan:
+            for entry in plan:
+                heapq.heappush(entry[2].node.queue, entry)
+            plan.clear()
+
+    def _deliver_planned(self, limit: int) -> bool:
+        """Send the next planned frame if nothing else happens before it ends (else unplan)."""
+        plan = self._plan
+        frame = plan[-1][2]
+        start = max(self._wire_free, self._now)
+        dur = frame.dur
+        if dur < 0:
+            dur = self._frame_ns(frame)
+        end = start + dur - self._ifs_ns
+        events = self._events
+        if end > limit or (events and events[0][0] <= end):
+            self._unplan()
+            return False
+        plan.pop()
+        self._wire_free = start + dur
+        self._busy_ns += dur
+        self._cur_end = end
+        self._now = end
+        self._finish(frame, end)
+        return True
+
     def _run(self, limit: int, *, stop_on_rx: bool) -> None:
         """Process the events up to ``limit`` [ns] in time order, or until a frame reaches us."""
         events = self._events
         rx = self._rx
         q0, q1, q2 = self._queues
         heappop = heapq.heappop
+        plan_ok = self._plan_ok
         while True:
+            if self._plan and self._deliver_planned(limit):
+                if stop_on_rx and rx:
+                    return
+                continue
             cur = self._cur
             if cur is not None:
                 tw = self._cur_end
@@ -939,9 +1020,13 @@ class SimulatedRigBus(can.BusABC):
                 if cur is not None:
                     self._finish(cur, tw)
                     if stop_on_rx and rx:
+                        if plan_ok and (q0 or q1 or q2):
+                            self._make_plan()
                         return
                 else:
                     self._arbitrate(tw)
+            if plan_ok and self._cur is None and (q0 or q1 or q2):
+                self._make_plan()
 
     def _arbitrate(self, t: int) -> None:
         q0, q1, q2 = self._queues
@@ -952,6 +1037,17 @@ class SimulatedRigBus(can.BusABC):
             q = q2
         frame = heapq.heappop(q)[2]
         error = self._p_error > 0.0 and self._rng.random() < self._p_error
+        duration = frame.dur if frame.dur >= 0 else self._frame_ns(frame)
+        if error:
+            duration += self._error_ns
+        self._cur = frame
+        self._cur_error = error
+        self._cur_end = t + duration - self._ifs_ns
+        self._wire_free = t + duration
+        self._busy_ns += duration
+
+    def _frame_ns(self, frame: _Frame) -> int:
+        """Wire time of ``frame`` without errors [ns] (intermission included); stored on it."""
         if frame.fd or frame.remote:
             bits = frame_bits(
                 frame.frame_id,
@@ -967,13 +1063,8 @@ class SimulatedRigBus(can.BusABC):
         else:
             n = self._classic_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
             duration = n * self._ns_per_bit if self._ns_per_bit else bits_to_ns(n, self._bitrate)
-        if error:
-            duration += self._error_ns
-        self._cur = frame
-        self._cur_error = error
-        self._cur_end = t + duration - self._ifs_ns
-        self._wire_free = t + duration
-        self._busy_ns += duration
+        frame.dur = duration
+        return duration
 
     def _finish(self, frame: _Frame, t: int) -> None:
         self._cur = None
@@ -1068,6 +1159,60 @@ class SimulatedRigBus(can.BusABC):
         self._alive[frame_id] = a
         return a
 
+    def _build_kernel(self) -> tuple[Any, ...] | None:
+        """Tables of the numba DAQ-tick kernel (:mod:`hisrig.drivers._wire_kernel`), or None.
+
+        None (the Python encoders are used) when numba is missing or a sensor frame is not made
+        of little-endian integer signals only, or when frames are extended (kept simple).
+        """
+        if not all(p.codec._fast for p in self._periodic):
+            return None
+        try:
+            from hisrig.drivers import _wire_kernel as wk
+        except ImportError:  # pragma: no cover - numba is part of the [rig] extra
+            return None
+        names: list[str] = []
+        sig_i: list[list[int]] = []
+        sig_f: list[list[float]] = []
+        frame_i: list[list[int]] = []
+        for f, p in enumerate(self._periodic):
+            codec = p.codec
+            first = len(sig_i)
+            for name, scale, offset, lo, hi, start, length, _signed in codec._layout:
+                if name == ALIVE:
+                    src = wk.F_ALIVE_SLOT
+                else:
+                    if name not in names:
+                        names.append(name)
+                    src = names.index(name)
+                sig_i.append([src, start, length, f])
+                sig_f.append([scale, offset, float(lo), float(hi)])
+            dlc = codec.dlc
+            stuffable = (54 if codec.is_extended else 34) + 8 * dlc
+            _, _, crc, packed = _classic_header(codec.frame_id, codec.is_extended, False, dlc)
+            fixed = stuffable + TRAILER_BITS
+            if self._stuffing == "worst":
+                fixed += (stuffable - 1) // 4
+            exact = self._stuffing == "exact"
+            frame_i.append([p.every, first, len(sig_i), dlc, crc, packed >> 8, packed & 0xFF, fixed, int(exact)])
+        n = len(self._periodic)
+        stuff7 = np.array(_STUFF_TABLES[7], dtype=np.int64)
+        stuff8 = np.array(_STUFF_TABLES[8], dtype=np.int64)
+        tables = (
+            np.array(sig_i, dtype=np.int64).reshape(-1, wk.I_COLUMNS),
+            np.array(sig_f, dtype=np.float64).reshape(-1, 4),
+            np.array(frame_i, dtype=np.int64),
+            np.ones(n, dtype=np.int8),
+            self._daq_alive,
+            np.array(_CRC15_TABLE, dtype=np.int64),
+            stuff8,
+            stuff7,
+            np.zeros(n, dtype=np.int64),
+            np.zeros(n, dtype=np.uint64),
+            np.zeros(n, dtype=np.int64),
+        )
+        return (wk.daq_tick, tuple(names), tables)
+
     def _daq_tick(self, t: int) -> None:
         tick = self._tick
         self._tick = tick + 1
@@ -1075,9 +1220,35 @@ class SimulatedRigBus(can.BusABC):
         daq = self._daq
         if daq.silent:
             return
-        values = None
         silent = self._silent_ids
-        for p in self._periodic:
+        if self._kernel is not None and not silent:
+            kernel, names, tables = self._kernel
+            get = self._readings_at(t).get
+            n = kernel(np.array([get(k, 0.0) for k in names], dtype=np.float64), tick, *tables)
+            if n >= 0:
+                out_idx, out_word, out_bits = tables[-3:]
+                npb = self._ns_per_bit
+                periodic = self._periodic
+                q = daq.queue
+                for f, word, bits in zip(
+                    out_idx[:n].tolist(), out_word[:n].tolist(), out_bits[:n].tolist(), strict=True
+                ):
+                    p = periodic[f]
+                    codec = p.codec
+                    frame = _Frame(
+                        codec.frame_id, word.to_bytes(codec.dlc, "little"), codec.is_extended, daq, t,
+                        False, False, False, p.key, bits * npb if npb else bits_to_ns(bits, self._bitrate),
+                    )  # fmt: skip
+                    if len(q) < daq.capacity:
+                        daq.seq += 1
+                        heapq.heappush(q, (frame.key, daq.seq, frame))
+                    else:
+                        daq.push(frame)
+                return
+            # an infinite value: the Python encoders raise the error
+        values = None
+        alive_of = self._daq_alive
+        for i, p in enumerate(self._periodic):
             if tick % p.every:
                 continue
             codec = p.codec
@@ -1086,7 +1257,8 @@ class SimulatedRigBus(can.BusABC):
                 continue
             if values is None:
                 values = self._readings_at(t)
-            alive = self._alive[fid] = (self._alive.get(fid, -1) + 1) & 0xFF
+            alive = (int(alive_of[i]) + 1) & 0xFF
+            alive_of[i] = alive
             frame = _Frame(fid, codec.encode(values, alive), codec.is_extended, daq, t, False, False, False, p.key)
             q = daq.queue
             if len(q) < daq.capacity:

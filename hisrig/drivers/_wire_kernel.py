@@ -1,0 +1,106 @@
+"""numba kernel of the simulated bus's DAQ tick: encode every due sensor frame and count its bits.
+
+One call per DAQ tick replaces, per frame, the generated Python encoder of
+:class:`hisrig.drivers.simbus._MessageCodec` and :func:`hisrig.drivers.bus_timing.classic_frame_bits`
+(exact stuffing).  The arithmetic is the same as theirs, operation for operation, so the payloads and
+bit counts are identical (``tests/drivers/test_simbus_fast.py`` checks both against the Python code):
+
+* a signal's raw value is ``round((v - offset) / scale)`` (round half to even, as Python's
+  ``round``), NaN encodes as 0, the raw value saturates to ``[lo, hi]``;
+* the exact stuff-bit count runs the CRC-15 and the stuffing automaton of ``bus_timing`` over the
+  data bytes (the id-dependent header state is precomputed per frame).
+
+A value of +-inf (which the Python encoder rejects with ``OverflowError``) makes the kernel return
+-1 so that the caller re-encodes with the Python path and raises the same error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "daq_tick"]
+
+# columns of the per-signal integer table ``sig_i``
+S_SRC, S_START, S_LENGTH, S_FRAME = 0, 1, 2, 3
+I_COLUMNS = 4
+F_ALIVE_SLOT = -2
+"""``sig_i[:, S_SRC]`` value of the alive counter (``-1``: a signal the simulator does not provide)."""
+# columns of the per-frame integer table ``frame_i``
+FR_EVERY, FR_SIG0, FR_SIG1, FR_DLC, FR_CRC, FR_STATE, FR_STUFF, FR_FIXED, FR_EXACT = range(9)
+
+
+@njit(cache=True, nogil=True)
+def daq_tick(  # pragma: no cover - compiled
+    vals: npt.NDArray[np.float64],
+    tick: int,
+    sig_i: npt.NDArray[np.int64],
+    sig_f: npt.NDArray[np.float64],
+    frame_i: npt.NDArray[np.int64],
+    active: npt.NDArray[np.int8],
+    alive: npt.NDArray[np.int64],
+    crc_table: npt.NDArray[np.int64],
+    stuff8: npt.NDArray[np.int64],
+    stuff7: npt.NDArray[np.int64],
+    out_idx: npt.NDArray[np.int64],
+    out_word: npt.NDArray[np.uint64],
+    out_bits: npt.NDArray[np.int64],
+) -> int:
+    """Encode the frames due at ``tick``; returns how many (``out_*[:n]``), or -1 on an infinite value.
+
+    ``sig_f[:, 0..3]`` = scale, offset, lo, hi of each signal.  ``alive`` is updated for the frames
+    encoded (only when the whole tick succeeds).
+    """
+    n_val = vals.shape[0]
+    for k in range(n_val):
+        v = vals[k]
+        if np.isinf(v):
+            return -1
+    n = 0
+    for f in range(frame_i.shape[0]):
+        if tick % frame_i[f, FR_EVERY] != 0 or active[f] == 0:
+            continue
+        a = (alive[f] + 1) & 0xFF
+        word = np.uint64(0)
+        for s in range(frame_i[f, FR_SIG0], frame_i[f, FR_SIG1]):
+            src = sig_i[s, S_SRC]
+            if src == F_ALIVE_SLOT:
+                v = float(a)
+            elif src < 0:
+                v = 0.0
+            else:
+                v = vals[src]
+            if np.isnan(v):
+                v = 0.0
+            r = np.rint((v - sig_f[s, 1]) / sig_f[s, 0])
+            if r < sig_f[s, 2]:
+                r = sig_f[s, 2]
+            elif r > sig_f[s, 3]:
+                r = sig_f[s, 3]
+            length = sig_i[s, S_LENGTH]
+            mask = (np.uint64(1) << np.uint64(length)) - np.uint64(1)
+            word |= (np.uint64(np.int64(r)) & mask) << np.uint64(sig_i[s, S_START])
+        out_idx[n] = f
+        out_word[n] = word
+        if frame_i[f, FR_EXACT]:
+            crc = frame_i[f, FR_CRC]
+            state = frame_i[f, FR_STATE]
+            stuff = frame_i[f, FR_STUFF]
+            for b in range(frame_i[f, FR_DLC]):
+                byte = np.int64((word >> np.uint64(8 * b)) & np.uint64(0xFF))
+                crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+                r8 = stuff8[state, byte]
+                state = r8 >> 4
+                stuff += r8 & 15
+            r7 = stuff7[state, crc >> 8]
+            state = r7 >> 4
+            stuff += (r7 & 15) + (stuff8[state, crc & 0xFF] & 15)
+            out_bits[n] = frame_i[f, FR_FIXED] + stuff
+        else:
+            out_bits[n] = frame_i[f, FR_FIXED]
+        n += 1
+    for k in range(n):
+        f = out_idx[k]
+        alive[f] = (alive[f] + 1) & 0xFF
+    return n
