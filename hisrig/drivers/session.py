@@ -366,10 +366,10 @@ class RecordingSession:
                 self._commander.close()
         finally:
             try:
+                if self._gate is not None:  # first: nothing after this instant is recorded
+                    self._gate.open = False
                 if self._notifier is not None:
                     self._notifier.stop()
-                if self._gate is not None:
-                    self._gate.open = False
                 if self.writer is not None:
                     self.writer.stop()
             finally:
