@@ -21,7 +21,7 @@ def _suffix(path: Path) -> str:
 
 def iter_messages(path: str | os.PathLike[str]) -> Iterator[Any]:
     """python-can messages of any recording in file order (MCAP read damage-tolerantly)."""
-    import can
+    from hisrig.io.mcap_can import iter_log_messages
 
     p = Path(path)
     suffix = _suffix(p)
@@ -30,8 +30,7 @@ def iter_messages(path: str | os.PathLike[str]) -> Iterator[Any]:
 
         yield from McapCanReader(p)
     elif suffix in CAN_LOG_SUFFIXES:
-        with can.LogReader(str(p)) as reader:
-            yield from reader
+        yield from iter_log_messages(p)
     else:
         raise RecordingFormatError(f"{str(p)!r}: unknown recording suffix {suffix!r}")
 
@@ -48,9 +47,7 @@ def convert(
     MCAP output carries the frames losslessly (plus ``rig``/``dbc`` attachments when given);
     python-can formats keep what they can hold (e.g. ASC/TRC round timestamps).
     """
-    import can
-
-    from hisrig.io.mcap_can import McapCanWriter
+    from hisrig.io.mcap_can import McapCanWriter, open_log_writer
 
     s, d = Path(src), Path(dst)
     if not s.exists():
@@ -85,7 +82,7 @@ def convert(
                 n -= bad
         else:
             skipped = 0
-            with can.Logger(str(d)) as logger:
+            with open_log_writer(d) as logger:
                 for m in iter_messages(s):
                     if _suffix(d) == ".trc" and m.is_remote_frame:
                         skipped += 1  # python-can's TRCWriter cannot write remote frames

@@ -1045,6 +1045,17 @@ def read_can_log(path: str | os.PathLike[str]) -> tuple[FrameArray, ChannelTable
     return frames, table
 
 
+def iter_log_messages(path: str | os.PathLike[str]) -> Iterator[can.Message]:
+    """Messages of a python-can log (.blf .asc .trc .csv .log, .gz) from python-can's reader."""
+    with can.LogReader(str(path)) as reader:
+        yield from reader
+
+
+def open_log_writer(path: str | os.PathLike[str]) -> MessageWriter:
+    """python-can's writer for the suffix of ``path`` (``can.Logger``)."""
+    return can.Logger(str(path))
+
+
 def write_can_log(path: str | os.PathLike[str], messages: Iterable[can.Message]) -> int:
     """Write messages with python-can's writer for the suffix of ``path``; returns the count."""
     n = 0
