@@ -245,7 +245,7 @@ def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
     for g, gd in groups.items():
         pt = gd.get("per_test", {}).get("parameters", {})
         for ax, key in zip(axes, ("hydraulics.valves.cylinder", "hydraulics.valves.accumulator"), strict=True):
-            xs, ys, lo, hi, tr = [], [], [], [], []
+            xs, ys, lo, hi, tr, tr_lo, tr_hi = [], [], [], [], [], [], []
             for test, pa in zip(gd["tests"], gd["mean_pressure_pa"], strict=True):
                 p = pt.get(f"{key}@{test}")
                 if p is None:
@@ -255,11 +255,16 @@ def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
                 lo.append(p["value"] - p["ci95"][0])
                 hi.append(p["ci95"][1] - p["value"])
                 tr.append(p.get("truth"))
+                rng = p.get("truth_group_range") or [p.get("truth"), p.get("truth")]
+                tr_lo.append(rng[0])
+                tr_hi.append(rng[1])
             if not xs:
                 continue
             eb = ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", capsize=3, label=f"{g} fitted (95 % CI)")
             if all(t is not None for t in tr):
-                ax.plot(xs, tr, "x--", color=eb[0].get_color(), label=f"{g} truth R_eq")
+                ax.plot(xs, tr, "x--", color=eb[0].get_color(), label=f"{g} truth R_eq (energy-weighted)")
+                ax.vlines([x + 0.25 for x in xs], tr_lo, tr_hi, color=eb[0].get_color(), lw=4, alpha=0.35,
+                          label=f"{g} truth range over the valve group")
             ax.set_title(key, fontsize=9)
             ax.set_xlabel("mean pressure [bar]")
             ax.set_ylabel("R [Pa s/m³]")
