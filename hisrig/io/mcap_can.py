@@ -64,6 +64,7 @@ from hisrig.io.frames import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     SCHEMA_NAME,
+    ChannelTable,
     FrameArray,
     encode_batch,
     schema_json,
@@ -104,54 +105,6 @@ _LOSSES_SCHEMA = {"title": "hisrig.losses", "type": "object"}
 
 
 # ============================================================================ frames <-> messages
-
-
-class ChannelTable:
-    """Bus channel values (``Message.channel``: str, int or None) <-> uint8 channel indexes."""
-
-    def __init__(self, values: Iterable[Any] = ()) -> None:
-        self.values: list[Any] = []
-        self._index: dict[Any, int] = {}
-        for v in values:
-            self.index(v)
-
-    def index(self, value: Any) -> int:
-        """Index of ``value``, assigning the next free one on first sight."""
-        key = (
-            type(value).__name__,
-            value if isinstance(value, int | str | type(None)) else str(value),
-        )
-        i = self._index.get(key)
-        if i is None:
-            if len(self.values) >= 255:
-                raise RecordingError(f"more than 255 bus channels (channel={value!r})")
-            i = self._index[key] = len(self.values)
-            self.values.append(value if isinstance(value, int | str | type(None)) else str(value))
-        return i
-
-    def value(self, index: int) -> Any:
-        """The channel value of ``index`` (the index itself if unknown)."""
-        return self.values[index] if 0 <= index < len(self.values) else index
-
-    def to_json(self, index: int) -> dict[str, Any]:
-        """The ``/can/channels`` message for ``index``."""
-        v = self.values[index]
-        return {
-            "index": index,
-            "name": "" if v is None else str(v),
-            "value": v,
-            "type": type(v).__name__,
-        }
-
-    @staticmethod
-    def value_from_json(doc: Mapping[str, Any]) -> Any:
-        """Inverse of :meth:`to_json`."""
-        t, v = doc.get("type"), doc.get("value")
-        if t == "int":
-            return int(v)  # type: ignore[arg-type]
-        if t == "NoneType":
-            return None
-        return v if t == "str" else doc.get("name")
 
 
 _GET = {

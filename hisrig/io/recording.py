@@ -49,6 +49,7 @@ from hisrig.io.frames import (
     FRAME_DTYPE,
     FRAMES_TOPIC,
     SCHEMA_NAME,
+    ChannelTable,
     FrameArray,
     dtype_from_schema,
     frame_bits,
@@ -598,8 +599,6 @@ class McapRecording(Recording):
         gather: bool = False,
     ) -> Iterator[tuple[Any, Any]]:
         """``(frames, ChannelTable)`` per batch message in file order (frames exactly in range)."""
-        from hisrig.io.mcap_can import ChannelTable
-
         scan = self._scan
         # a gathering pass (whole file) also collects events, losses, topic counts, sequences
         full = gather and start_ns is None and end_ns is None
