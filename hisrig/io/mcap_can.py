@@ -141,7 +141,7 @@ def messages_to_frames(
     """Records of python-can messages (direction from ``msg.is_rx`` unless ``direction`` is
     given).  Raises ValueError naming a bad field.
 
-    One C-level pass per field (``np.fromiter(map(attrgetter))``): no per-frame Python code.
+    One C-level pass per field (``list(map(attrgetter))``): no per-frame Python code.
     """
     n = len(items)
     out = np.zeros(n, dtype=FRAME_DTYPE)
@@ -149,20 +149,20 @@ def messages_to_frames(
         return out
     g = _GET
     try:
-        ts = np.fromiter(map(g["timestamp"], items), dtype=np.float64, count=n)
+        ts = np.array(list(map(g["timestamp"], items)), dtype=np.float64)
         out["timestamp_ns"] = timestamps_to_ns(ts)
-        ids = np.fromiter(map(g["arbitration_id"], items), dtype=np.int64, count=n)
-        dlc = np.fromiter(map(g["dlc"], items), dtype=np.int64, count=n)
+        ids = np.array(list(map(g["arbitration_id"], items)), dtype=np.int64)
+        dlc = np.array(list(map(g["dlc"], items)), dtype=np.int64)
     except (TypeError, ValueError, OverflowError) as err:
         raise ValueError(f"bad timestamp, arbitration_id or dlc in a frame: {err}") from err
     if ids.min() < 0 or ids.max() > 0x1FFFFFFF:
         bad = int(np.flatnonzero((ids < 0) | (ids > 0x1FFFFFFF))[0])
         raise ValueError(f"arbitration_id={int(ids[bad])}: outside 0..0x1FFFFFFF")
     out["arbitration_id"] = ids
-    flags = np.fromiter(map(g["is_extended_id"], items), dtype=np.uint16, count=n) * np.uint16(FLAG_EXTENDED)
+    flags = np.array(list(map(g["is_extended_id"], items)), dtype=bool).astype(np.uint16) * np.uint16(FLAG_EXTENDED)
     for name, bit in _FLAG_ATTRS:
         if any(map(g[name], items)):
-            flags |= np.fromiter(map(g[name], items), dtype=np.uint16, count=n) * np.uint16(bit)
+            flags |= np.array(list(map(g[name], items)), dtype=bool).astype(np.uint16) * np.uint16(bit)
     out["flags"] = flags
     if dlc.min() < 0 or dlc.max() > 255:  # stored as given (logs carry odd DLCs on error frames)
         bad = int(np.flatnonzero((dlc < 0) | (dlc > 255))[0])
@@ -175,7 +175,7 @@ def messages_to_frames(
     else:
         out["channel"] = [channels.index(c) for c in chans]
     if direction is None:
-        out["direction"] = ~np.fromiter(map(g["is_rx"], items), dtype=bool, count=n)
+        out["direction"] = ~np.array(list(map(g["is_rx"], items)), dtype=bool)
     else:
         out["direction"] = direction
     datas = list(map(g["data"], items))
