@@ -38,28 +38,23 @@ def daq_tick(  # pragma: no cover - compiled
     sig_i: npt.NDArray[np.int64],
     sig_f: npt.NDArray[np.float64],
     frame_i: npt.NDArray[np.int64],
-    active: npt.NDArray[np.int8],
     alive: npt.NDArray[np.int64],
-    crc_table: npt.NDArray[np.int64],
-    stuff8: npt.NDArray[np.int64],
-    stuff7: npt.NDArray[np.int64],
-    out_idx: npt.NDArray[np.int64],
-    out_word: npt.NDArray[np.uint64],
-    out_bits: npt.NDArray[np.int64],
+    tab: npt.NDArray[np.int64],
+    out: npt.NDArray[np.uint64],
 ) -> int:
-    """Encode the frames due at ``tick``; returns how many (``out_*[:n]``), or -1 on an infinite value.
+    """Encode the frames due at ``tick``; returns how many, or -1 on an infinite value.
 
-    ``sig_f[:, 0..3]`` = scale, offset, lo, hi of each signal.  ``alive`` is updated for the frames
-    encoded (only when the whole tick succeeds).
+    ``sig_f[:, 0..3]`` = scale, offset, lo, hi of each signal.  ``tab`` rows 0..10 are the 8-bit
+    stuffing table, rows 11..21 the 7-bit one, row 22 the CRC-15 table (``bus_timing``).  Row ``k``
+    of ``out`` is ``(frame index, payload as a little-endian word, bits on the wire)`` of the
+    ``k``-th encoded frame.  ``alive`` is updated for the frames encoded (only on success).
     """
-    n_val = vals.shape[0]
-    for k in range(n_val):
-        v = vals[k]
-        if np.isinf(v):
+    for k in range(vals.shape[0]):
+        if np.isinf(vals[k]):
             return -1
     n = 0
     for f in range(frame_i.shape[0]):
-        if tick % frame_i[f, FR_EVERY] != 0 or active[f] == 0:
+        if tick % frame_i[f, FR_EVERY] != 0:
             continue
         a = (alive[f] + 1) & 0xFF
         word = np.uint64(0)
@@ -78,29 +73,29 @@ def daq_tick(  # pragma: no cover - compiled
                 r = sig_f[s, 2]
             elif r > sig_f[s, 3]:
                 r = sig_f[s, 3]
-            length = sig_i[s, S_LENGTH]
-            mask = (np.uint64(1) << np.uint64(length)) - np.uint64(1)
+            mask = (np.uint64(1) << np.uint64(sig_i[s, S_LENGTH])) - np.uint64(1)
             word |= (np.uint64(np.int64(r)) & mask) << np.uint64(sig_i[s, S_START])
-        out_idx[n] = f
-        out_word[n] = word
         if frame_i[f, FR_EXACT]:
             crc = frame_i[f, FR_CRC]
             state = frame_i[f, FR_STATE]
             stuff = frame_i[f, FR_STUFF]
             for b in range(frame_i[f, FR_DLC]):
                 byte = np.int64((word >> np.uint64(8 * b)) & np.uint64(0xFF))
-                crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
-                r8 = stuff8[state, byte]
+                crc = ((crc << 8) & 0x7FFF) ^ tab[22, ((crc >> 7) ^ byte) & 0xFF]
+                r8 = tab[state, byte]
                 state = r8 >> 4
                 stuff += r8 & 15
-            r7 = stuff7[state, crc >> 8]
+            r7 = tab[11 + state, crc >> 8]
             state = r7 >> 4
-            stuff += (r7 & 15) + (stuff8[state, crc & 0xFF] & 15)
-            out_bits[n] = frame_i[f, FR_FIXED] + stuff
+            stuff += (r7 & 15) + (tab[state, crc & 0xFF] & 15)
+            bits = frame_i[f, FR_FIXED] + stuff
         else:
-            out_bits[n] = frame_i[f, FR_FIXED]
+            bits = frame_i[f, FR_FIXED]
+        out[n, 0] = f
+        out[n, 1] = word
+        out[n, 2] = bits
         n += 1
     for k in range(n):
-        f = out_idx[k]
+        f = out[k, 0]
         alive[f] = (alive[f] + 1) & 0xFF
     return n

@@ -606,6 +606,7 @@ class SimulatedRigBus(can.BusABC):
         self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
         self._alive: dict[int, int] = {}
         self._daq_alive = np.full(len(self._periodic), -1, dtype=np.int64)  # per periodic frame
+        self._daq_meta = tuple((p.codec.frame_id, p.codec.dlc, p.codec.is_extended, p.key) for p in self._periodic)
 
         # nodes, queues, wire
         self._daq = _Node("daq", tx_queue_size)
@@ -639,7 +640,9 @@ class SimulatedRigBus(can.BusABC):
         # the plan (tick-batched fast path, see _make_plan): queued frames in wire order, last first
         self._plan: list[tuple[int, int, _Frame]] = []
         self._plan_ok = self._p_error == 0.0 and self._speed is None
-        self._kernel = self._build_kernel()
+        self._span_timeout: float | None = None
+        self._span_ns = 0
+        self._update_plain()
         self._host_log: deque[tuple[int, bytes]] = deque(maxlen=1024)
         self._lock = threading.RLock()
         self._closed = threading.Event()
@@ -652,8 +655,11 @@ class SimulatedRigBus(can.BusABC):
                 raise DriverInitializationError(f"the rig simulator is unavailable: {err}") from err
             simulator = RigSimulator(self._rig, seed=seed)
         self._sim = simulator
-        self._readings: dict[str, float] = {}
+        self._readings: dict[str, float] | None = {}
         self._readings_ns = -1
+        self._values: list[float] = []
+        self._sim_values, self._sim_signals = _sample_vector_api(simulator)
+        self._kernel = self._build_kernel()
         self.servo = ServoController(
             simulator,
             ServoConfig.from_mapping(self._rig.simulator, **dict(servo or {})),
@@ -799,14 +805,105 @@ class SimulatedRigBus(can.BusABC):
             rx = self._rx
             if rx:
                 return rx.popleft()
-            if self._plan:  # fast path: the next planned frame (filters may hide some)
-                span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
-                limit = self._now + span
-                while self._plan and self._deliver_planned(limit):
+            plan = self._plan
+            if plan and self._plain and plan[-1][2].node is self._daq:
+                # fast path: the next planned frame is a sensor frame that nothing can stop
+                # (_recv_planned -> _deliver_planned -> _finish -> _message, inlined)
+                frame = plan[-1][2]
+                now = self._now
+                if timeout is None:
+                    span = self._max_block_ns
+                elif timeout == self._span_timeout:
+                    span = self._span_ns
+                else:
+                    span = self._span_ns = max(0, round(timeout * _NS))
+                    self._span_timeout = timeout
+                wire_free = self._wire_free
+                start = wire_free if wire_free > now else now  # noqa: FURB136 (hot path: no call)
+                dur = frame.dur
+                end = start + dur - self._ifs_ns
+                if dur >= 0 and end - now <= span and end < self._events[0][0]:
+                    plan.pop()
+                    self._wire_free = start + dur
+                    self._busy_ns += dur
+                    self._cur_end = end
+                    self._now = end
+                    self._c_wire += 1
+                    self._c_rx += 1
+                    self._daq.sent += 1
+                    fid = frame.frame_id
+                    per_id = self._per_id
+                    per_id[fid] = per_id.get(fid, 0) + 1
+                    m = _new_message(can.Message)
+                    m.timestamp = self._start_time + _seconds(end)
+                    m.arbitration_id = fid
+                    m.is_extended_id = frame.ext
+                    m.is_remote_frame = False
+                    m.is_error_frame = False
+                    m.channel = self._channel
+                    m.is_fd = frame.fd
+                    m.is_rx = True
+                    m.bitrate_switch = frame.brs
+                    m.error_state_indicator = False
+                    data = frame.data
+                    m.data = bytearray(data)
+                    m.dlc = len(data)
+                    return m
+            return self._recv_planned(timeout)
+
+    def _recv_planned(self, timeout: float | None) -> can.Message | None:
+        """Virtual-time ``recv`` with an empty receive queue (lock held): planned frames first."""
+        rx = self._rx
+        span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
+        limit = self._now + span
+        daq = self._daq
+        while True:
+            plan = self._plan
+            if plan:
+                frame = plan[-1][2]
+                if (
+                    frame.node is daq
+                    and frame.frame_id != self._cmd_id
+                    and self._hw_filters is None
+                    and not self._any_drop
+                    and not self._bus_off
+                ):  # a sensor frame that nothing can stop: _deliver_planned + _finish, inlined
+                    now = self._now
+                    wire_free = self._wire_free
+                    start = wire_free if wire_free > now else now  # noqa: FURB136 (hot path: no call)
+                    dur = frame.dur
+                    end = start + dur - self._ifs_ns
+                    if dur >= 0 and end <= limit and end < self._events[0][0]:
+                        plan.pop()
+                        self._wire_free = start + dur
+                        self._busy_ns += dur
+                        self._cur_end = end
+                        self._now = end
+                        self._c_wire += 1
+                        self._c_rx += 1
+                        daq.sent += 1
+                        fid = frame.frame_id
+                        per_id = self._per_id
+                        per_id[fid] = per_id.get(fid, 0) + 1
+                        return _message(
+                            self._start_time + _seconds(end), fid, frame.ext, frame.data, self._channel,
+                            True, frame.fd, frame.brs, False,
+                        )  # fmt: skip
+                if self._deliver_planned(limit):
                     if rx:
                         return rx.popleft()
-                return self._recv_virtual(timeout, limit)
-            return self._recv_virtual(timeout)
+                    continue
+            self._run(limit, stop_on_rx=True, stop_on_plan=True)
+            if rx:
+                return rx.popleft()
+            if not self._plan:
+                break
+        self._now = max(self._now, limit)
+        if timeout is None:
+            raise DriverTimeoutError(
+                f"no frame reached hisrig in {span / _NS:.0f} s of simulated time (faults: {self._faults})"
+            )
+        return None
 
     def _recv_virtual(self, timeout: float | None, limit: int | None = None) -> can.Message | None:
         rx = self._rx
@@ -892,6 +989,17 @@ class SimulatedRigBus(can.BusABC):
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         self._hw_filters = filters
+        self._update_plain()
+
+    def _update_plain(self) -> None:
+        """``_plain``: a planned sensor frame reaches hisrig unconditionally (recv's fast path)."""
+        self._plain = (
+            _FAST_MESSAGE
+            and self._cmd_id not in self.sensor_ids
+            and self._hw_filters is None
+            and not self._any_drop
+            and not self._bus_off
+        )
 
     def flush_tx_buffer(self) -> None:
         """Discard the frames hisrig queued that have not reached the wire."""
@@ -978,8 +1086,11 @@ class SimulatedRigBus(can.BusABC):
         self._finish(frame, end)
         return True
 
-    def _run(self, limit: int, *, stop_on_rx: bool) -> None:
-        """Process the events up to ``limit`` [ns] in time order, or until a frame reaches us."""
+    def _run(self, limit: int, *, stop_on_rx: bool, stop_on_plan: bool = False) -> None:
+        """Process the events up to ``limit`` [ns] in time order, or until a frame reaches us.
+
+        ``stop_on_plan``: also return as soon as a plan (:meth:`_make_plan`) exists.
+        """
         events = self._events
         rx = self._rx
         q0, q1, q2 = self._queues
@@ -1025,8 +1136,11 @@ class SimulatedRigBus(can.BusABC):
                         return
                 else:
                     self._arbitrate(tw)
-            if plan_ok and self._cur is None and (q0 or q1 or q2):
-                self._make_plan()
+            if plan_ok and self._cur is None:
+                if q0 or q1 or q2:
+                    self._make_plan()
+                if stop_on_plan and self._plan:
+                    return
 
     def _arbitrate(self, t: int) -> None:
         q0, q1, q2 = self._queues
@@ -1136,10 +1250,20 @@ class SimulatedRigBus(can.BusABC):
     # -- nodes -------------------------------------------------------------------------
     def _readings_at(self, t: int) -> dict[str, float]:
         if t != self._readings_ns:
-            self._advance_sim(t)
+            self._sample(t)
+        readings = self._readings
+        if readings is None:  # sampled as a vector: the dict read_sensors() would have returned
+            readings = self._readings = dict(zip(self._sim_signals, self._values, strict=True))
+        return readings
+
+    def _sample(self, t: int) -> None:
+        self._advance_sim(t)
+        if self._sim_values is not None:
+            self._values = self._sim_values()
+            self._readings = None
+        else:
             self._readings = self._sim.read_sensors()
-            self._readings_ns = t
-        return self._readings
+        self._readings_ns = t
 
     def _advance_sim(self, t: int) -> None:
         ts = _seconds(t)
@@ -1171,7 +1295,7 @@ class SimulatedRigBus(can.BusABC):
             from hisrig.drivers import _wire_kernel as wk
         except ImportError:  # pragma: no cover - numba is part of the [rig] extra
             return None
-        names: list[str] = []
+        names: list[str] = list(self._sim_signals)
         sig_i: list[list[int]] = []
         sig_f: list[list[float]] = []
         frame_i: list[list[int]] = []
@@ -1181,10 +1305,13 @@ class SimulatedRigBus(can.BusABC):
             for name, scale, offset, lo, hi, start, length, _signed in codec._layout:
                 if name == ALIVE:
                     src = wk.F_ALIVE_SLOT
-                else:
-                    if name not in names:
-                        names.append(name)
+                elif name in names:
                     src = names.index(name)
+                elif self._sim_values is not None:
+                    src = -1  # not a sensor signal: encodes as 0
+                else:
+                    names.append(name)
+                    src = len(names) - 1
                 sig_i.append([src, start, length, f])
                 sig_f.append([scale, offset, float(lo), float(hi)])
             dlc = codec.dlc
@@ -1196,20 +1323,17 @@ class SimulatedRigBus(can.BusABC):
             exact = self._stuffing == "exact"
             frame_i.append([p.every, first, len(sig_i), dlc, crc, packed >> 8, packed & 0xFF, fixed, int(exact)])
         n = len(self._periodic)
-        stuff7 = np.array(_STUFF_TABLES[7], dtype=np.int64)
-        stuff8 = np.array(_STUFF_TABLES[8], dtype=np.int64)
+        tab = np.zeros((23, 256), dtype=np.int64)
+        tab[0:11] = np.array(_STUFF_TABLES[8], dtype=np.int64)
+        tab[11:22, :128] = np.array(_STUFF_TABLES[7], dtype=np.int64)
+        tab[22] = np.array(_CRC15_TABLE, dtype=np.int64)
         tables = (
             np.array(sig_i, dtype=np.int64).reshape(-1, wk.I_COLUMNS),
             np.array(sig_f, dtype=np.float64).reshape(-1, 4),
             np.array(frame_i, dtype=np.int64),
-            np.ones(n, dtype=np.int8),
             self._daq_alive,
-            np.array(_CRC15_TABLE, dtype=np.int64),
-            stuff8,
-            stuff7,
-            np.zeros(n, dtype=np.int64),
-            np.zeros(n, dtype=np.uint64),
-            np.zeros(n, dtype=np.int64),
+            tab,
+            np.zeros((n, 3), dtype=np.uint64),
         )
         return (wk.daq_tick, tuple(names), tables)
 
@@ -1223,16 +1347,40 @@ class SimulatedRigBus(can.BusABC):
         silent = self._silent_ids
         if self._kernel is not None and not silent:
             kernel, names, tables = self._kernel
-            get = self._readings_at(t).get
-            n = kernel(np.array([get(k, 0.0) for k in names], dtype=np.float64), tick, *tables)
+            if self._sim_values is not None:
+                if t != self._readings_ns:
+                    self._sample(t)
+                vals = np.array(self._values, dtype=np.float64)
+            else:
+                get = self._readings_at(t).get
+                vals = np.array([get(k, 0.0) for k in names], dtype=np.float64)
+            n = kernel(vals, tick, *tables)
             if n >= 0:
-                out_idx, out_word, out_bits = tables[-3:]
+                rows = tables[-1][:n].tolist()
                 npb = self._ns_per_bit
-                periodic = self._periodic
                 q = daq.queue
-                for f, word, bits in zip(
-                    out_idx[:n].tolist(), out_word[:n].tolist(), out_bits[:n].tolist(), strict=True
-                ):
+                if (
+                    npb
+                    and self._plan_ok
+                    and self._cur is None
+                    and not (q or self._plan or self._servo_node.queue or self._host.queue)
+                    and n <= daq.capacity
+                ):  # idle wire and empty queues: the frames go straight into the plan, in key order
+                    meta = self._daq_meta
+                    seq = daq.seq
+                    plan = []
+                    for f, word, bits in rows:
+                        fid, dlc, ext, key = meta[f]
+                        seq += 1
+                        plan.append(
+                            (key, seq, _Frame(fid, word.to_bytes(dlc, "little"), ext, daq, t, False, False, False, key, bits * npb))
+                        )  # fmt: skip
+                    daq.seq = seq
+                    plan.sort(reverse=True)
+                    self._plan = plan
+                    return
+                periodic = self._periodic
+                for f, word, bits in rows:
                     p = periodic[f]
                     codec = p.codec
                     frame = _Frame(
@@ -1260,6 +1408,7 @@ class SimulatedRigBus(can.BusABC):
             alive = (int(alive_of[i]) + 1) & 0xFF
             alive_of[i] = alive
             frame = _Frame(fid, codec.encode(values, alive), codec.is_extended, daq, t, False, False, False, p.key)
+            self._frame_ns(frame)
             q = daq.queue
             if len(q) < daq.capacity:
                 daq.seq += 1
@@ -1327,6 +1476,7 @@ class SimulatedRigBus(can.BusABC):
             return
         on = (index - n_silent) % 2 == 0
         self._bus_off = on
+        self._update_plain()
         if on:
             self._host.queue.clear()
         log.debug("simbus: bus-off=%s at %.6f s", on, ns_to_s(self._now))
@@ -1360,6 +1510,7 @@ _MESSAGE_SLOTS = frozenset(
      "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx", "timestamp")
 )  # fmt: skip
 _FAST_MESSAGE = _MESSAGE_SLOTS == set(can.Message.__slots__) - {"__weakref__"}
+_new_message = object.__new__
 
 
 def _message(
@@ -1391,6 +1542,21 @@ def _message(
 
 
 _seconds = cast(Callable[[int], float], ns_to_s)  # int ns -> float s (hisrig.units)
+
+
+def _sample_vector_api(sim: Any) -> tuple[Callable[[], list[float]] | None, tuple[str, ...]]:
+    """``(sim.read_sensor_values, SENSOR_SIGNALS)`` when ``sim`` is a :class:`hisrig.sim.RigSimulator`
+    whose ``read_sensors()`` is ``dict(zip(SENSOR_SIGNALS, read_sensor_values()))`` (the vector form
+    skips building a dict per DAQ tick; ``tests/drivers/test_simbus_fast.py`` checks the identity),
+    else ``(None, ())``."""
+    try:
+        from hisrig.sim import SENSOR_SIGNALS, RigSimulator
+    except ImportError:  # pragma: no cover - the simulator is optional for a toy source
+        return None, ()
+    method = getattr(sim, "read_sensor_values", None)
+    if type(sim).read_sensors is not RigSimulator.read_sensors or not callable(method):
+        return None, ()
+    return cast(Callable[[], list[float]], method), tuple(SENSOR_SIGNALS)
 
 
 def _match(filters: Sequence[Any], can_id: int, extended: bool) -> bool:
