@@ -202,3 +202,55 @@ def test_exact_stuffing_matches_the_reference_bit_sequence() -> None:
 
 def _bits(value: int, n: int) -> list[int]:
     return [(value >> i) & 1 for i in range(n - 1, -1, -1)]
+
+
+def test_read_sensor_values_is_the_vector_form_of_read_sensors() -> None:
+    """The bus samples RigSimulator through read_sensor_values(): it must equal read_sensors()."""
+    sim_mod = pytest.importorskip("hisrig.sim")
+    from hisrig.model.params import load_rig
+
+    rig = load_rig("uts-half-car")
+    a, b = sim_mod.RigSimulator(rig, seed=4), sim_mod.RigSimulator(rig, seed=4)
+    for t in (1e-3, 2e-3, 0.0105):
+        a.advance(t)
+        b.advance(t)
+        assert a.read_sensors() == dict(zip(sim_mod.SENSOR_SIGNALS, b.read_sensor_values(), strict=True))
+
+
+def test_kernel_encoding_equals_the_python_encoders() -> None:
+    """The numba DAQ kernel gives the payloads and bit counts of the Python codecs, rounding ties,
+    NaN, saturation and negative values included."""
+    rng = np.random.default_rng(11)
+    for stuffing in ("exact", "worst", "none"):
+        bus = SimulatedRigBus("rig0", simulator=_Toy(0), stuffing=stuffing)
+        try:
+            assert bus._kernel is not None
+            kernel, names, tables = bus._kernel
+            for trial in range(400):
+                values = {}
+                for p in bus._periodic:
+                    for name, scale, offset, lo, hi, *_ in p.codec._layout:
+                        kind = trial % 5
+                        if kind == 0:  # exact rounding ties
+                            v = (int(rng.integers(lo, hi + 1)) + 0.5) * scale + offset
+                        elif kind == 1:
+                            v = float(rng.normal(0.0, 1.0)) * (hi - lo) * scale  # saturates
+                        elif kind == 2:
+                            v = float("nan") if rng.random() < 0.5 else -0.0
+                        else:
+                            v = float(rng.uniform(lo, hi)) * scale + offset
+                        values[name] = v
+                alive_before = tables[3].copy()
+                vals = np.array([values.get(k, 0.0) for k in names], dtype=np.float64)
+                n = kernel(vals, trial, *tables)
+                rows = tables[-1][:n].tolist()
+                assert [r[0] for r in rows] == [i for i, p in enumerate(bus._periodic) if trial % p.every == 0]
+                for f, word, bits in rows:
+                    codec = bus._periodic[f].codec
+                    data = codec.encode(values, (int(alive_before[f]) + 1) & 0xFF)
+                    assert word.to_bytes(codec.dlc, "little") == data
+                    assert bits == classic_frame_bits(codec.frame_id, data, codec.is_extended, stuffing)
+            vals[0] = float("inf")
+            assert kernel(vals, 0, *tables) == -1
+        finally:
+            bus.shutdown()
