@@ -708,6 +708,36 @@ def _fit_group(ref: RigParams, tests: Sequence[Any], per_test: bool) -> tuple[An
     return _collect(lambda: fit_valve_coefficients(ref, tests, band_hz=FIT_BAND_HZ, per_test=per_test))
 
 
+SENSITIVITY_BANDS_HZ = ((0.5, 3.0), FIT_BAND_HZ, (0.5, 15.0))
+"""Fit bands of the band-sensitivity diagnostic [Hz]: body modes only, the default, up to 15 Hz."""
+
+
+def _band_sensitivity(tests: Sequence[Any], members: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Per-test fits over several bands: effective coefficients of a nonlinear rig depend on the band."""
+    out: dict[str, Any] = {}
+    for test, d in zip(tests, members, strict=True):
+        rows: list[dict[str, Any]] = []
+        for band in SENSITIVITY_BANDS_HZ:
+            try:
+                fit = _fit_band(test, band)
+            except Exception as err:  # noqa: BLE001 - a diagnostic; reported
+                rows.append({"band_hz": list(band), "error": f"{type(err).__name__}: {err}"})
+                continue
+            rows.append({"band_hz": list(band), "reduced_chi2": fit.reduced_chi2,
+                         "parameters": {p.key: {"value": p.value, "std": p.std, "ci95": list(p.ci95)}
+                                        for p in fit.parameters}})
+        out[d["test"]] = rows
+    return out
+
+
+def _fit_band(test: Any, band: tuple[float, float]) -> Any:
+    from hisrig.identification.valves import fit_valve_coefficients
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the warnings of the main fit are reported; these are diagnostics
+        return fit_valve_coefficients(test.rig, [test], band_hz=band)
+
+
 def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, RigParams],
                      frfs: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The valve fit per group (arrangement, line, mass) jointly over pressures, and per test.
@@ -762,6 +792,7 @@ def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, Rig
                             max(vals) >= p.ci95[0] and min(vals) <= p.ci95[1])
             fdoc["parameters"] = params
             gdoc[mode] = fdoc
+        gdoc["band_sensitivity"] = _band_sensitivity(tests, members)
         docs[g] = gdoc
         fits[g] = gfit
     return {"groups": docs}, fits

@@ -371,8 +371,8 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
                 continue
             rows = []
             for name, p in fd_.get("parameters", {}).items():
-                truth = p.get("truth")
-                trs = _f(truth) if truth is not None else (_ci(p.get("truth_range")) if p.get("truth_range") else "–")
+                p_truth = p.get("truth")
+                trs = _f(p_truth) if p_truth is not None else (_ci(p.get("truth_range")) if p.get("truth_range") else "–")
                 inside = p.get("truth_in_ci95", p.get("truth_range_overlaps_ci95"))
                 rows.append([html.escape(name), _f(p["value"]), _f(p["std"]), _ci(p["ci95"]), _f(p["at_bound"]),
                              _f(p["equivalent_damping"]), trs,
@@ -386,6 +386,30 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
                          f"condition number {_f(fd_.get('condition_number'), '.3g')}, covariance "
                          f"{html.escape(str(fd_.get('covariance_basis')))}, runs z "
                          f"{_f((fd_.get('runs_total') or {}).get('z'), '.3g')}</p>")
+    sens_rows = []
+    for g, gd in doc["valve_fit"]["groups"].items():
+        for test, rows in gd.get("band_sensitivity", {}).items():
+            truth: dict[str, Any] = next(
+                (dict(d.get("truth", {})) for d in doc["transmissibility"] if d["test"] == test), {})
+            for r in rows:
+                if "error" in r:
+                    sens_rows.append([html.escape(test), _ci(r["band_hz"], ".3g"), html.escape(r["error"]), "", "", ""])
+                    continue
+                pc = r["parameters"].get("hydraulics.valves.cylinder", {})
+                pa = r["parameters"].get("hydraulics.valves.accumulator", {})
+                sens_rows.append([
+                    html.escape(f"{test} ({g})"), _ci(r["band_hz"], ".3g"),
+                    f"{_f(pc.get('value'))} {_ci(pc.get('ci95'))}", f"{_f(pa.get('value'))} {_ci(pa.get('ci95'))}",
+                    _f(r["reduced_chi2"], ".3g"),
+                    f"{_f(truth.get('hydraulics.valves.cylinder'))} / {_f(truth.get('hydraulics.valves.accumulator'))}"
+                    if truth else "–"])
+    if sens_rows:
+        parts.append("<h3>Band sensitivity of the effective coefficients</h3><p>Each forced test fitted alone over "
+                     "three bands. With nonlinear valves the effective coefficients depend on which part of the "
+                     "spectrum the fit sees (body modes against wheel hop): a spread beyond the intervals is a "
+                     "model-structure (linearisation) effect, not noise.</p>")
+        parts.append(_table(["test", "band [Hz]", "R_cylinder (95 % CI)", "R_accumulator (95 % CI)", "reduced χ²",
+                             "truth R_c / R_a (energy-weighted)"], sens_rows, left=2))
     if fig_names.get("valves"):
         parts.append(figs.img(fig_names["valves"], "valve coefficients"))
     parts.append("<h2>Measured against fitted model responses (Figs 7.15-7.20)</h2>")
