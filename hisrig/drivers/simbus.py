@@ -606,13 +606,18 @@ class SimulatedRigBus(can.BusABC):
         self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
         self._alive: dict[int, int] = {}
         self._daq_alive = np.full(len(self._periodic), -1, dtype=np.int64)  # per periodic frame
-        self._daq_meta = tuple((p.codec.frame_id, p.codec.dlc, p.codec.is_extended, p.key) for p in self._periodic)
 
         # nodes, queues, wire
         self._daq = _Node("daq", tx_queue_size)
         self._servo_node = _Node("servo", tx_queue_size)
         self._host = _Node("host", tx_queue_size)
         self._nodes = (self._daq, self._servo_node, self._host)
+        self._daq_slots = tuple(
+            _Frame(p.codec.frame_id, b"", p.codec.is_extended, self._daq, 0, key=p.key) for p in self._periodic
+        )
+        self._daq_dlcs = tuple(p.codec.dlc for p in self._periodic)
+        keys = [p.key for p in self._periodic]
+        self._daq_keys_sorted = keys == sorted(keys)
         self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
         self._classic_bits = classic_frame_bits
         self._rx: deque[can.Message] = deque()
@@ -1366,17 +1371,24 @@ class SimulatedRigBus(can.BusABC):
                     and not (q or self._plan or self._servo_node.queue or self._host.queue)
                     and n <= daq.capacity
                 ):  # idle wire and empty queues: the frames go straight into the plan, in key order
-                    meta = self._daq_meta
+                    # Each sensor frame's _Frame object is reused: with empty queues, an idle wire
+                    # and no retransmission, nothing refers to the previous tick's frames any more.
+                    slots = self._daq_slots
+                    dlcs = self._daq_dlcs
                     seq = daq.seq
                     plan = []
                     for f, word, bits in rows:
-                        fid, dlc, ext, key = meta[f]
+                        frame = slots[f]
+                        frame.data = word.to_bytes(dlcs[f], "little")
+                        frame.dur = bits * npb
+                        frame.queued_ns = t
                         seq += 1
-                        plan.append(
-                            (key, seq, _Frame(fid, word.to_bytes(dlc, "little"), ext, daq, t, False, False, False, key, bits * npb))
-                        )  # fmt: skip
+                        plan.append((frame.key, seq, frame))
                     daq.seq = seq
-                    plan.sort(reverse=True)
+                    if self._daq_keys_sorted:
+                        plan.reverse()
+                    else:  # pragma: no cover - DBCs whose id order is not the arbitration order
+                        plan.sort(reverse=True)
                     self._plan = plan
                     return
                 periodic = self._periodic
