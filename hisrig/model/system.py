@@ -13,7 +13,8 @@ right top, right bottom).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +65,35 @@ def mechanics(rig: RigParams) -> Mechanics:
     return Mechanics(M, C, K, L, E, kt, ct, G, kb, cb)
 
 
+VALVE_NAMES = (*PORT_NAMES, "accumulator_a", "accumulator_b")
+"""Names of the individual valves for :class:`HalfCarModel`'s ``valve_coefficients``."""
+
+
+def _with_valve_coefficients(
+    circuits: Sequence[CircuitLayout], values: Mapping[str, float]
+) -> tuple[CircuitLayout, ...]:
+    unknown = sorted(set(values) - set(VALVE_NAMES))
+    if unknown:
+        raise ValueError(f"unknown valve names {unknown}; valid: {', '.join(VALVE_NAMES)}")
+    for name, v in values.items():
+        if not (v >= 0 and np.isfinite(v)):
+            raise ValueError(f"valve_coefficients[{name!r}] must be finite and >= 0, got {v!r}")
+    out = []
+    for lay in circuits:
+        elements = []
+        for el in lay.elements:
+            name: str | None = None
+            if el.kind == "valve":
+                name = PORT_NAMES[lay.ports[0] if el.tag == "a" else lay.ports[1]]
+            elif el.kind == "accumulator":
+                name = f"accumulator_{lay.name.lower()}"
+            if name is not None and name in values:
+                el = dataclasses.replace(el, value=float(values[name]))
+            elements.append(el)
+        out.append(dataclasses.replace(lay, elements=tuple(elements)))
+    return tuple(out)
+
+
 class HalfCarModel:
     """The impedance model of one rig, ready to evaluate at any vector of ``s``.
 
@@ -71,6 +101,11 @@ class HalfCarModel:
     ----------
     rig : RigParams
         The rig description.
+    valve_coefficients : mapping of str to float, optional
+        Loss coefficient of individual valves [Pa s/m^3], overriding the rig's group values:
+        ``left_top``, ``left_bottom``, ``right_top``, ``right_bottom`` (the cylinder-port valve of
+        that chamber) and ``accumulator_a``, ``accumulator_b`` (circuit A/B).  Used for
+        amplitude-dependent effective coefficients, where each valve sees its own flow.
 
     Examples
     --------
@@ -80,10 +115,12 @@ class HalfCarModel:
     (1, 4, 4)
     """
 
-    def __init__(self, rig: RigParams) -> None:
+    def __init__(self, rig: RigParams, valve_coefficients: Mapping[str, float] | None = None) -> None:
         self.rig = rig
         self.mech = mechanics(rig)
         self.circuits: Sequence[CircuitLayout] = circuits_for(rig.hydraulics)
+        if valve_coefficients:
+            self.circuits = _with_valve_coefficients(self.circuits, valve_coefficients)
 
     # ------------------------------------------------------------------ fluid
     def circuit_models(self, s: ComplexArray) -> list[CircuitModel]:

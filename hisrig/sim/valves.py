@@ -29,7 +29,6 @@ effective coefficients → repeat until the coefficients settle.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -245,7 +244,6 @@ def _pad_vector(pads: str) -> tuple[float, float]:
     return table[pads]
 
 
-_PORT_NAMES = CYLINDER_VALVES  # port order [1t, 1b, 2t, 2b]
 
 
 def per_valve_model(rig: RigParams, r: Mapping[str, float]) -> Any:
@@ -260,22 +258,7 @@ def per_valve_model(rig: RigParams, r: Mapping[str, float]) -> Any:
     """
     from hisrig.model import HalfCarModel
 
-    model = HalfCarModel(rig)
-    layouts = []
-    for lay in model.circuits:
-        elements = []
-        for el in lay.elements:
-            name = None
-            if el.kind == "valve":
-                name = _PORT_NAMES[lay.ports[0] if el.tag == "a" else lay.ports[1]]
-            elif el.kind == "accumulator":
-                name = f"accumulator_{lay.name.lower()}"
-            if name is not None and name in r:
-                el = dataclasses.replace(el, value=float(r[name]))
-            elements.append(el)
-        layouts.append(dataclasses.replace(lay, elements=tuple(elements)))
-    model.circuits = layouts
-    return model
+    return HalfCarModel(rig, valve_coefficients={k: float(v) for k, v in r.items()})
 
 
 def equivalent_linear_rig(

@@ -170,3 +170,19 @@ def test_bottomed_accumulator_warns():
 
     with pytest.warns(HisrigWarning, match="bottomed out"):
         frequency_response(default_rig().with_values({"hydraulics.mean_pressure": 5e5}), [1.0])
+
+
+def test_per_valve_coefficients():
+    from hisrig.model.system import VALVE_NAMES
+
+    rig = default_rig()
+    f = np.geomspace(0.5, 20, 15)
+    same = HalfCarModel(rig, {n: (5e8 if "accumulator" not in n else 3.2e8) for n in VALVE_NAMES})
+    assert np.allclose(frequency_response(same, f).h, frequency_response(rig, f).h, rtol=1e-12)
+    # raising only the left valves changes a left-pad response; the model stays passive and mirrors
+    left = HalfCarModel(rig, {"left_top": 1e9, "left_bottom": 1e9})
+    assert not np.allclose(frequency_response(left, f).get("bounce"), frequency_response(rig, f).get("bounce"))
+    with pytest.raises(ValueError, match="unknown valve names"):
+        HalfCarModel(rig, {"middle": 1.0})
+    with pytest.raises(ValueError, match="must be finite and >= 0"):
+        HalfCarModel(rig, {"left_top": -1.0})
