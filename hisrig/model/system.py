@@ -75,9 +75,9 @@ def _with_valve_coefficients(
     unknown = sorted(set(values) - set(VALVE_NAMES))
     if unknown:
         raise ValueError(f"unknown valve names {unknown}; valid: {', '.join(VALVE_NAMES)}")
-    for name, v in values.items():
+    for key, v in values.items():
         if not (v >= 0 and np.isfinite(v)):
-            raise ValueError(f"valve_coefficients[{name!r}] must be finite and >= 0, got {v!r}")
+            raise ValueError(f"valve_coefficients[{key!r}] must be finite and >= 0, got {v!r}")
     out = []
     for lay in circuits:
         elements = []
