@@ -664,6 +664,8 @@ class SimulatedRigBus(can.BusABC):
         self._readings_ns = -1
         self._values: list[float] = []
         self._sim_values, self._sim_signals = _sample_vector_api(simulator)
+        self._bits_kernel: Callable[..., int] | None = None
+        self._bits_table = np.zeros((0, 0), dtype=np.int64)
         self._kernel = self._build_kernel()
         self.servo = ServoController(
             simulator,
@@ -988,7 +990,10 @@ class SimulatedRigBus(can.BusABC):
             )
             self._frame_ns(frame)
             self._unplan()
-            if not self._host.push(frame, evict=False):
+            pushed = self._host.push(frame, evict=False)
+            if self._plan_ok and self._cur is None:
+                self._make_plan()  # the wire is idle: the frames (hisrig's included) in wire order
+            if not pushed:
                 self._c_tx_rejected += 1
                 raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
 
@@ -1180,7 +1185,17 @@ class SimulatedRigBus(can.BusABC):
             )
             duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
         else:
-            n = self._classic_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
+            data = frame.data
+            if self._bits_kernel is not None and len(data) <= 8:  # classic_frame_bits, compiled
+                dlc = len(data)
+                _, _, crc, packed = _classic_header(frame.frame_id, frame.ext, False, dlc)
+                fixed = (54 if frame.ext else 34) + 8 * dlc + TRAILER_BITS
+                n = self._bits_kernel(
+                    np.uint64(int.from_bytes(data, "little")), dlc, crc, packed >> 8, packed & 0xFF, fixed,
+                    self._bits_table,
+                )  # fmt: skip
+            else:
+                n = self._classic_bits(frame.frame_id, data, frame.ext, self._stuffing)
             duration = n * self._ns_per_bit if self._ns_per_bit else bits_to_ns(n, self._bitrate)
         frame.dur = duration
         return duration
@@ -1340,6 +1355,9 @@ class SimulatedRigBus(can.BusABC):
             tab,
             np.zeros((n, 3), dtype=np.uint64),
         )
+        if self._stuffing == "exact":
+            self._bits_kernel = wk.classic_bits
+            self._bits_table = tab
         return (wk.daq_tick, tuple(names), tables)
 
     def _daq_tick(self, t: int) -> None:

@@ -254,3 +254,22 @@ def test_kernel_encoding_equals_the_python_encoders() -> None:
             assert kernel(vals, 0, *tables) == -1
         finally:
             bus.shutdown()
+
+
+def test_compiled_frame_time_equals_classic_frame_bits() -> None:
+    from hisrig.drivers.simbus import _Frame
+
+    rng = np.random.default_rng(5)
+    bus = SimulatedRigBus("rig0", simulator=_Toy(0), bitrate=500_000)
+    try:
+        assert bus._bits_kernel is not None
+        for _ in range(2000):
+            ext = bool(rng.integers(2))
+            fid = int(rng.integers(1 << 29)) if ext else int(rng.integers(1 << 11))
+            data = bytes(rng.integers(0, 256, int(rng.integers(9)), dtype=np.uint8))
+            if rng.random() < 0.3:
+                data = bytes([0xFF * int(rng.integers(2))] * len(data))
+            frame = _Frame(fid, data, ext, bus._host, 0)
+            assert bus._frame_ns(frame) == frame.dur == classic_frame_bits(fid, data, ext) * 2000
+    finally:
+        bus.shutdown()
