@@ -243,7 +243,7 @@ def free_decay_truth(
     f_hz: float,
     *,
     tol: float = 0.02,
-    max_iter: int = 6,
+    max_iter: int = 10,
 ) -> list[dict[str, float]]:
     """True bounce or roll f_n and zeta of the simulated rig at decay amplitudes.
 
