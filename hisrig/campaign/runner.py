@@ -343,18 +343,27 @@ def record_test(job: Mapping[str, Any], *, bus: Any = None, progress: ProgressCa
             interface="hisrig_sim", channel="rig0", rig=rig, seed=int(job["seed"]),
             start_time=float(job["start_time"]),
         )
+    session = RecordingSession(
+        bus,
+        partial,
+        rig=rig,
+        clock="bus" if job["simulated"] else "wall",
+        test=program.kind,
+        parameters=dict(program.parameters),
+        metadata=metadata,
+        limits=limits,
+    )
     try:
-        with RecordingSession(
-            bus,
-            partial,
-            rig=rig,
-            clock="bus" if job["simulated"] else "wall",
-            test=program.kind,
-            parameters=dict(program.parameters),
-            metadata=metadata,
-            limits=limits,
-        ) as session:
+        with session:
             session.run_program(program, progress=_progress, tail_s=float(spec["options"].get("tail", 0.0)))
+    except BaseException:
+        # an abort may interrupt the session's own unwinding (a signal while it waits for the
+        # writer thread): finish the partial file so that what was recorded stays readable
+        writer = session.writer
+        if writer is not None:
+            with contextlib.suppress(Exception):
+                writer.stop()
+        raise
     finally:
         if own_bus:
             bus.shutdown()
