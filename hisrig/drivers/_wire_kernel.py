@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "classic_bits", "daq_tick"]
+__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "daq_tick"]
 
 # columns of the per-signal integer table ``sig_i``
 S_SRC, S_START, S_LENGTH, S_FRAME = 0, 1, 2, 3
@@ -100,23 +100,3 @@ def daq_tick(  # pragma: no cover - compiled
         alive[f] = (alive[f] + 1) & 0xFF
     return n
 
-
-@njit(cache=True, nogil=True)
-def classic_bits(  # pragma: no cover - compiled
-    word: np.uint64, dlc: int, crc: int, state: int, stuff: int, fixed: int, tab: npt.NDArray[np.int64]
-) -> int:
-    """Bits on the wire of a classic data frame with exact stuffing (``bus_timing.classic_frame_bits``).
-
-    ``word`` is the payload as a little-endian integer of ``dlc`` bytes; ``crc``, ``state`` and
-    ``stuff`` are the CRC, stuffing state and stuff bits after the header (``_classic_header``);
-    ``fixed`` the frame's bits without stuff bits; ``tab`` as in :func:`daq_tick`.
-    """
-    for b in range(dlc):
-        byte = np.int64((word >> np.uint64(8 * b)) & np.uint64(0xFF))
-        crc = ((crc << 8) & 0x7FFF) ^ tab[22, ((crc >> 7) ^ byte) & 0xFF]
-        r8 = tab[state, byte]
-        state = r8 >> 4
-        stuff += r8 & 15
-    r7 = tab[11 + state, crc >> 8]
-    state = r7 >> 4
-    return fixed + stuff + (r7 & 15) + (tab[state, crc & 0xFF] & 15)

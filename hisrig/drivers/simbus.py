@@ -38,11 +38,20 @@ timestamps.
 
 Fault injection (``faults=``, a string or a mapping, see :func:`parse_faults`).
 
-Performance (``benchmarks/bench_simbus.py``): the bus is event driven in pure Python, about
-20 us of CPU per frame on the reference machine (a third of it the exact stuff-bit count and the
-``recv`` path), so with every sensor frame at 1 kHz (about 5,600 frames per simulated second) the
-simulated rig runs about 5-6x faster than real time per CPU second; the physics alone runs about
-40x.  ``stuffing="worst"`` saves the stuff-bit count.
+Performance (``benchmarks/bench_simbus.py``, ``tests/drivers/test_simbus_fast.py``).  The engine
+is event driven (one heap of timed events, one priority queue per node), with two fast paths that
+give bit-identical frames, timestamps and counters:
+
+* the **DAQ tick kernel** (:mod:`hisrig.drivers._wire_kernel`, numba): one call per tick encodes
+  every due sensor frame from the simulator's sample vector and counts its exact stuff bits;
+* the **plan**: while the wire is idle and no frame can be retransmitted (no ``error`` fault),
+  the queued frames are taken out of the node queues in the order they would win arbitration and
+  sent back to back; each one goes out only if no timed event (DAQ tick, ACT_STATUS, servo
+  deadline, fault window) comes before its end, else the plan is handed back to the general
+  engine.  Queueing a frame (``send``) re-plans.  ``recv`` delivers a planned sensor frame inline.
+
+About 14 us of CPU per frame on the (loaded) reference machine instead of 25, so about 9x real
+time per CPU second in the benchmark (5.5-6x before); the physics alone runs about 40-45x.
 
 Entry point ``hisrig_sim`` (pyproject ``can.interface``).
 """
@@ -664,8 +673,6 @@ class SimulatedRigBus(can.BusABC):
         self._readings_ns = -1
         self._values: list[float] = []
         self._sim_values, self._sim_signals = _sample_vector_api(simulator)
-        self._bits_kernel: Callable[..., int] | None = None
-        self._bits_table = np.zeros((0, 0), dtype=np.int64)
         self._kernel = self._build_kernel()
         self.servo = ServoController(
             simulator,
@@ -989,8 +996,19 @@ class SimulatedRigBus(can.BusABC):
                 remote=msg.is_remote_frame,
             )
             self._frame_ns(frame)
-            self._unplan()
-            pushed = self._host.push(frame, evict=False)
+            plan = self._plan
+            host = self._host
+            if plan:  # all node queues are empty: queue the frame in the plan, in wire order
+                if sum(1 for entry in plan if entry[2].node is host) < host.capacity:
+                    host.seq += 1
+                    key = frame.key
+                    i = 0
+                    while i < len(plan) and plan[i][0] > key:  # the plan is in descending order
+                        i += 1
+                    plan.insert(i, (key, host.seq, frame))  # after equal keys (DAQ, servo, older)
+                    return
+                self._unplan()
+            pushed = host.push(frame, evict=False)
             if self._plan_ok and self._cur is None:
                 self._make_plan()  # the wire is idle: the frames (hisrig's included) in wire order
             if not pushed:
@@ -1185,17 +1203,7 @@ class SimulatedRigBus(can.BusABC):
             )
             duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
         else:
-            data = frame.data
-            if self._bits_kernel is not None and len(data) <= 8:  # classic_frame_bits, compiled
-                dlc = len(data)
-                _, _, crc, packed = _classic_header(frame.frame_id, frame.ext, False, dlc)
-                fixed = (54 if frame.ext else 34) + 8 * dlc + TRAILER_BITS
-                n = self._bits_kernel(
-                    np.uint64(int.from_bytes(data, "little")), dlc, crc, packed >> 8, packed & 0xFF, fixed,
-                    self._bits_table,
-                )  # fmt: skip
-            else:
-                n = self._classic_bits(frame.frame_id, data, frame.ext, self._stuffing)
+            n = self._classic_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
             duration = n * self._ns_per_bit if self._ns_per_bit else bits_to_ns(n, self._bitrate)
         frame.dur = duration
         return duration
@@ -1355,9 +1363,6 @@ class SimulatedRigBus(can.BusABC):
             tab,
             np.zeros((n, 3), dtype=np.uint64),
         )
-        if self._stuffing == "exact":
-            self._bits_kernel = wk.classic_bits
-            self._bits_table = tab
         return (wk.daq_tick, tuple(names), tables)
 
     def _daq_tick(self, t: int) -> None:

@@ -256,13 +256,12 @@ def test_kernel_encoding_equals_the_python_encoders() -> None:
             bus.shutdown()
 
 
-def test_compiled_frame_time_equals_classic_frame_bits() -> None:
+def test_frame_time_equals_classic_frame_bits() -> None:
     from hisrig.drivers.simbus import _Frame
 
     rng = np.random.default_rng(5)
     bus = SimulatedRigBus("rig0", simulator=_Toy(0), bitrate=500_000)
     try:
-        assert bus._bits_kernel is not None
         for _ in range(2000):
             ext = bool(rng.integers(2))
             fid = int(rng.integers(1 << 29)) if ext else int(rng.integers(1 << 11))
