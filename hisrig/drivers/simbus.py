@@ -1368,16 +1368,24 @@ class SimulatedRigBus(can.BusABC):
     def _daq_tick(self, t: int) -> None:
         tick = self._tick
         self._tick = tick + 1
-        self._push_event(t + self._tick_ns, _EV_DAQ, 0)
+        self._event_seq += 1  # _push_event, inlined
+        heapq.heappush(self._events, (t + self._tick_ns, _EV_DAQ, self._event_seq, 0))
         daq = self._daq
         if daq.silent:
             return
         silent = self._silent_ids
         if self._kernel is not None and not silent:
             kernel, names, tables = self._kernel
-            if self._sim_values is not None:
-                if t != self._readings_ns:
-                    self._sample(t)
+            sim_values = self._sim_values
+            if sim_values is not None:
+                if t != self._readings_ns:  # _sample, inlined
+                    sim = self._sim
+                    ts = _seconds(t)
+                    if sim.t < ts:
+                        sim.advance(ts)
+                    self._values = sim_values()
+                    self._readings = None
+                    self._readings_ns = t
                 vals = np.array(self._values, dtype=np.float64)
             else:
                 get = self._readings_at(t).get
