@@ -132,6 +132,55 @@ def _run(bus: SimulatedRigBus, seconds: float = 0.3) -> str:
     return h.hexdigest()
 
 
+def _run_mixed(bus: SimulatedRigBus, seconds: float = 0.2) -> str:
+    """A consumer that pokes at the bus between frames: odd timeouts, advance() by odd spans,
+    flush_tx_buffer(), filters switched on and off, stats and sim_time reads, remote frames."""
+    h = hashlib.sha256()
+    n = 0
+    timeouts = (None, 0.0, 1.3e-4, 0.05, 7e-4)
+    while bus.sim_time < seconds:
+        n += 1
+        msg = bus.recv(timeout=timeouts[n % len(timeouts)])
+        if msg is not None:
+            h.update(
+                repr(
+                    (
+                        msg.timestamp,
+                        msg.arbitration_id,
+                        msg.is_error_frame,
+                        msg.is_remote_frame,
+                        msg.dlc,
+                        bytes(msg.data),
+                    )
+                ).encode()
+            )
+        else:
+            h.update(b"none")
+        try:
+            if n % 7 == 0:
+                bus.send(can.Message(arbitration_id=0x050 + (n % 3) * 0x100, data=bytes([n & 0xFF] * (n % 9))))
+            if n % 41 == 0:
+                bus.send(can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=3))
+        except can.CanOperationError:
+            h.update(b"tx-error")
+        if n % 53 == 0:
+            bus.flush_tx_buffer()
+        if n % 97 == 0:
+            bus.advance(1.37e-4 * (n % 5))
+        if n % 300 == 0:
+            bus.set_filters([{"can_id": 0x101, "can_mask": 0x7FF}] if (n // 300) % 2 else None)
+        if n % 111 == 0:
+            h.update(json.dumps(bus.stats, sort_keys=True, default=str).encode())
+            h.update(repr(bus.sim_time).encode())
+    h.update(json.dumps(bus.stats, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def digest_mixed(scenario: str, seed: int) -> str:
+    with SimulatedRigBus("rig0", simulator=_Toy(seed), seed=seed, **SCENARIOS[scenario]) as bus:
+        return _run_mixed(bus)
+
+
 def digest(scenario: str, seed: int, **extra: Any) -> str:
     kwargs = {**SCENARIOS[scenario], **extra}
     with SimulatedRigBus("rig0", simulator=_Toy(seed), seed=seed, **kwargs) as bus:
@@ -155,6 +204,48 @@ GOLDEN: dict[tuple[str, int], str] = {  # recorded at commit 351b957 (event-per-
 @pytest.mark.parametrize(("scenario", "seed"), sorted(GOLDEN))
 def test_golden_digest(scenario: str, seed: int) -> None:
     assert digest(scenario, seed) == GOLDEN[scenario, seed]
+
+
+GOLDEN_MIXED: dict[tuple[str, int], str] = {  # recorded at commit 351b957 with _run_mixed
+    ("plain", 0): "592b8240a3ee103ce0f19c8bea99b07c2356f405eb619bf8c15f67d83f185119",
+    ("faults", 0): "06a6db9cb7f18680f235d684fe71add42aa1709350ff2a71d613d6df66091a45",
+    ("tiny_queues", 0): "f45daf0aafc0a91fc1d2fd169005b0bff09add9c02cbb04e9ff7f9d8a08985b9",
+    ("own_filters", 0): "c2a8c39785f8b5b01a74df745616711f55ba4ad8db16178667774e920a19a625",
+    ("worst_rate", 0): "490c1e72b977669c51120e098342660aba4e650fc0fcfc2de4736dd151e9bb0a",
+}
+
+
+@pytest.mark.parametrize(("scenario", "seed"), sorted(GOLDEN_MIXED))
+def test_golden_digest_mixed_calls(scenario: str, seed: int) -> None:
+    assert digest_mixed(scenario, seed) == GOLDEN_MIXED[scenario, seed]
+
+
+def _general_only(bus: SimulatedRigBus) -> SimulatedRigBus:
+    """Switch the fast paths off: no plan, Python encoders (the event-per-frame engine)."""
+    bus._plan_ok = False
+    bus._kernel = None
+    return bus
+
+
+@pytest.mark.parametrize("scenario", ["plain", "faults", "own_filters"])
+def test_fast_equals_general_path_real_simulator(scenario: str) -> None:
+    """Same frames, timestamps and counters with and without the fast paths, on the real physics."""
+    pytest.importorskip("hisrig.sim")
+    digests = []
+    for general in (False, True):
+        with SimulatedRigBus("rig0", seed=1, **SCENARIOS[scenario]) as bus:
+            assert bus._kernel is not None
+            digests.append(_run(_general_only(bus) if general else bus, 0.15))
+    assert digests[0] == digests[1]
+
+
+@pytest.mark.parametrize("scenario", ["plain", "tiny_queues", "worst_rate"])
+def test_fast_equals_general_path_toy(scenario: str) -> None:
+    digests = []
+    for general in (False, True):
+        with SimulatedRigBus("rig0", simulator=_Toy(2), seed=2, **SCENARIOS[scenario]) as bus:
+            digests.append(_run(_general_only(bus) if general else bus, 0.1))
+    assert digests[0] == digests[1]
 
 
 def test_exact_stuffing_matches_the_reference_bit_sequence() -> None:
