@@ -361,6 +361,7 @@ class RecordingSession:
         """Safe state (if a commander runs), stop reading, finish the file; idempotent."""
         if self._summary is not None:
             return self._summary
+        self._disarm_sigterm()
         try:
             if self._commander is not None:
                 self._commander.close()
@@ -377,6 +378,21 @@ class RecordingSession:
                 self._restore_signals()
         self._summary = self._make_summary()
         return self._summary
+
+    def _disarm_sigterm(self) -> None:
+        """While stopping, a SIGTERM must not interrupt the safe sequence or the file's finish.
+
+        Without this, a SIGTERM arriving during a normal stop raised inside
+        ``McapCanWriter.stop()`` and left the file without its footer and without the
+        commander's last (enable=0) frames.
+        """
+        if self._sigterm is None or threading.current_thread() is not threading.main_thread():
+            return
+
+        def _ignore(signum: int, frame: FrameType | None) -> None:
+            log.warning("SIGTERM: ignored while the session finishes (safe state, file footer)")
+
+        signal.signal(signal.SIGTERM, _ignore)
 
     def _restore_signals(self) -> None:
         if self._sigterm is not None:
