@@ -240,9 +240,7 @@ def test_sigterm_during_a_test_leaves_finished_files_and_a_readable_partial(tmp_
         names = [e["name"] for e in rec.events]
         enable = rec.signals()["enable"].dropna().to_numpy()
     assert "actuator_enabled" in names and enable.max() == 1
-    # The commander's safe state (enable=0) is the drivers' guarantee (tests/drivers); with plain
-    # ``hisrig record`` about one SIGTERM in four leaves it unrecorded and the file without its
-    # footer (reported), so it is not asserted here.
+    assert enable[-1] == 0  # the commander sent its safe state (disabled) while unwinding
 
 
 def test_operator_confirmation_and_real_rig_arguments(tmp_path: Path) -> None:
