@@ -353,7 +353,8 @@ def equivalent_linear_rig(
             if r[n] > 0 and r_new[n] > 0:
                 change = max(change, abs(math.log(r_new[n] / r[n])))
         seal = [0.0, 0.0]
-        if cfg.seal_friction > 0:
+        # the simulator has cylinders (and their seal friction) only with the hydraulic system
+        if cfg.seal_friction > 0 and rig.hydraulics.arrangement != "none":
             for i, side in enumerate(("left", "right")):
                 if sine:
                     v = 2 * math.pi * float(f[0]) * amplitude(f"susp_defl_{side}")

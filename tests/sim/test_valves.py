@@ -95,3 +95,13 @@ def test_equivalent_coefficients_grow_with_amplitude(rig):
         rig.with_values({"simulator.valve_law": "linear", "simulator.seal_friction": 0.0}), SineExcitation(0.02, 1.0)
     )
     assert lin.cylinder == pytest.approx(rig.hydraulics.valves.cylinder)
+
+
+def test_equivalent_rig_without_hydraulics_has_no_seal_damping():
+    # the simulator has cylinders (and seal friction) only with the hydraulic system
+    from hisrig.model.params import default_rig
+    from hisrig.sim.valves import SineExcitation, equivalent_linear_rig
+
+    rig = default_rig().with_values({"hydraulics.arrangement": "none", "simulator.seal_friction": 20.0})
+    eq = equivalent_linear_rig(rig, SineExcitation(amplitude=0.002, f_hz=1.0))
+    assert eq.rig.vehicle.spring_damping == rig.vehicle.spring_damping
