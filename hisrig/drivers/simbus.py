@@ -50,8 +50,10 @@ give bit-identical frames, timestamps and counters:
   deadline, fault window) comes before its end, else the plan is handed back to the general
   engine.  Queueing a frame (``send``) re-plans.  ``recv`` delivers a planned sensor frame inline.
 
-About 14 us of CPU per frame on the (loaded) reference machine instead of 25, so about 9x real
-time per CPU second in the benchmark (5.5-6x before); the physics alone runs about 40-45x.
+On the reference machine the benchmark (every sensor frame at 1 kHz, a consumer sending ACT_CMD
+at 500 Hz) runs about 9x faster than real time per CPU second (6x before the fast paths): about
+110 ms of CPU per simulated second, of which the physics ~22 ms, the bus's own work ~9 us per
+frame, and the consumer's cantools encoding ~8 ms; the physics alone runs about 45x.
 
 Entry point ``hisrig_sim`` (pyproject ``can.interface``).
 """
