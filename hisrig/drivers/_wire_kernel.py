@@ -99,4 +99,3 @@ def daq_tick(  # pragma: no cover - compiled
         f = out[k, 0]
         alive[f] = (alive[f] + 1) & 0xFF
     return n
-
