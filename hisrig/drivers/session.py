@@ -283,6 +283,7 @@ class RecordingSession:
         self._started_wall = datetime.now(UTC)
         self._summary: SessionSummary | None = None
         self._running = False
+        self._sigterm_pending = False
         self._pumped = 0
         self._programs = 0
 
@@ -377,6 +378,9 @@ class RecordingSession:
                 self._running = False
                 self._restore_signals()
         self._summary = self._make_summary()
+        if self._sigterm_pending:
+            self._sigterm_pending = False
+            raise SystemExit(SIGTERM_EXIT_CODE)
         return self._summary
 
     def _disarm_sigterm(self) -> None:
@@ -384,15 +388,17 @@ class RecordingSession:
 
         Without this, a SIGTERM arriving during a normal stop raised inside
         ``McapCanWriter.stop()`` and left the file without its footer and without the
-        commander's last (enable=0) frames.
+        commander's last (enable=0) frames.  The signal is deferred, not dropped: ``stop()``
+        raises ``SystemExit(143)`` once the session has finished.
         """
         if self._sigterm is None or threading.current_thread() is not threading.main_thread():
             return
 
-        def _ignore(signum: int, frame: FrameType | None) -> None:
-            log.warning("SIGTERM: ignored while the session finishes (safe state, file footer)")
+        def _defer(signum: int, frame: FrameType | None) -> None:
+            log.warning("SIGTERM: deferred until the session has finished (safe state, file footer)")
+            self._sigterm_pending = True
 
-        signal.signal(signal.SIGTERM, _ignore)
+        signal.signal(signal.SIGTERM, _defer)
 
     def _restore_signals(self) -> None:
         if self._sigterm is not None:

@@ -335,3 +335,28 @@ def test_pump_survives_a_failing_listener(make_toy_bus: Callable[..., Any], tmp_
         assert session.pump(10) == 10
     assert Broken.calls == 10
     assert len(WriterDouble.instances[-1].rx) == 10
+
+
+def test_sigterm_during_stop_is_deferred_until_the_file_is_finished(
+    make_toy_bus: Callable[..., Any], tmp_path: Path
+) -> None:
+    # Regression: a SIGTERM landing inside stop() raised in McapCanWriter.stop() and left the file
+    # without its footer; it must wait for the writer to finish, then still stop the process.
+    order: list[str] = []
+
+    class SignallingWriter(WriterDouble):
+        def stop(self) -> None:
+            signal.raise_signal(signal.SIGTERM)  # arrives while the session is finishing
+            order.append("writer stopped")
+            super().stop()
+
+    before = signal.getsignal(signal.SIGTERM)
+    bus = make_toy_bus()
+    session = RecordingSession(bus, tmp_path / "run.mcap", rig=RIG, writer_factory=SignallingWriter, clock="bus")
+    session.start()
+    with pytest.raises(SystemExit) as exc:
+        session.stop()
+    assert exc.value.code == 143
+    assert order == ["writer stopped"]
+    assert SignallingWriter.instances[-1].stopped
+    assert signal.getsignal(signal.SIGTERM) is before
