@@ -508,7 +508,10 @@ def test_sim_watchdog_fault_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
 
 
 def test_sim_status_silence_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
-    bus = make_toy_bus(faults="silent=servo@0.3")
+    # In virtual time the heartbeat thread advances simulated time while the main thread waits
+    # for the enabled state, so the silence starts late enough (3 s of simulated time) that a
+    # loaded machine cannot make it fall inside the start-up (it did at 0.3 s in a CI run).
+    bus = make_toy_bus(faults="silent=servo@3.0")
     sent: list[can.Message] = []
     with pytest.raises(ActuatorFault, match="stopped arriving"), _sim_commander(bus, sent) as cmd:
         cmd.set_setpoint(0.002)
