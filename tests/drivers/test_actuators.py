@@ -511,7 +511,8 @@ def test_sim_status_silence_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
     # In virtual time the heartbeat thread advances simulated time while the main thread waits
     # for the enabled state, so the silence starts late enough (3 s of simulated time) that a
     # loaded machine cannot make it fall inside the start-up (it did at 0.3 s in a CI run).
-    bus = make_toy_bus(faults="silent=servo@3.0")
+    silent_from = 3.0
+    bus = make_toy_bus(faults=f"silent=servo@{silent_from}")
     sent: list[can.Message] = []
     with pytest.raises(ActuatorFault, match="stopped arriving"), _sim_commander(bus, sent) as cmd:
         cmd.set_setpoint(0.002)
@@ -519,7 +520,7 @@ def test_sim_status_silence_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
 
     cmds = _decode_all(sent)
     assert_safe_ending(cmds)
-    assert max(c.timestamp for c in cmds) < 0.3 + FAST.status_timeout_s + 0.2
+    assert max(c.timestamp for c in cmds) < silent_from + FAST.status_timeout_s + 0.2
 
 
 def test_sim_run_is_deterministic(make_toy_bus: Callable[..., Any]) -> None:
