@@ -143,7 +143,9 @@ def _free_decay(args: argparse.Namespace) -> int:
              f"{m.amplitude_range[0]:.3g}..{m.amplitude_range[1]:.3g} ({m.amplitude_channel})"]
             for m in fit.modes]
     print(format_table(["mode", "f_n [Hz]", "95% CI", "zeta", "95% CI", "amplitude range"], rows))
-    print(f"fit window {fit.t_start:.4g}-{fit.t_end:.4g} s, residual/noise {fit.residual_to_noise:.3g}, "
+    t0 = float(src.t[0])  # recordings carry epoch timestamps: show the window from the record start
+    print(f"fit window {fit.t_start - t0:.4g}-{fit.t_end - t0:.4g} s after the first sample, "
+          f"residual/noise {fit.residual_to_noise:.3g}, "
           f"{fit.cycles_above_10_sigma:g} cycles above 10 sigma; {fit.method}")
     stab = "; ".join(f"{r.order}: " + "/".join(f"{f:.3g}{'*' if st else ''}" for f, st in
                                                  zip(r.f_n_hz, r.stable, strict=True) if f < 20)
