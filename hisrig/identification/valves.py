@@ -29,7 +29,7 @@ import numpy as np
 from scipy import optimize, stats
 
 from hisrig._typing import ComplexArray, FloatArray
-from hisrig.errors import FitDidNotConvergeError, IdentificationError, ModelError
+from hisrig.errors import FitDidNotConvergeError, IdentificationError, InsufficientDataError, ModelError
 from hisrig.identification import caveats
 from hisrig.identification.caveats import emit
 from hisrig.identification.frf import FrfEstimate
@@ -493,6 +493,14 @@ def fit_valve_coefficients(
     if len(set(labels)) != len(labels):
         raise ValueError(f"test labels must be unique, got {labels}")
     prepared = [_prepare(t, lab, band_hz, coherence_min) for t, lab in zip(tests, labels, strict=True)]
+    for parts in [[p] for p in prepared] if per_test else [prepared]:
+        n_res = 2 * sum(int(np.count_nonzero(p.mask)) for p in parts)
+        if n_res < 4 * len(keys):
+            names = ", ".join(p.label for p in parts)
+            raise InsufficientDataError(
+                f"{names}: only {n_res // 2} usable frequency lines in {band_hz} Hz for {len(keys)} "
+                f"parameter(s); a longer record (finer Welch resolution) or a wider band is needed"
+            )
     if per_test:
         fits = [_solve([p], keys, start, bnd, progress, reweight) for p in prepared]
         return _combine(fits, rig, keys, band_hz, coherence_min)
@@ -575,6 +583,11 @@ def _finish(prob: _Problem, res: optimize.OptimizeResult, lo: FloatArray, hi: Fl
     return _Solved(prob, x, jac, fun(x), dict(start), dict(bnd), str(res.message))
 
 
+def _safe_exp(v: float) -> float:
+    """``exp`` of a log-parameter bound; an unidentifiable parameter's interval ends at inf."""
+    return math.exp(v) if v < 700.0 else math.inf
+
+
 def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float, float] | None,
             coherence_min: float | None, test_label: str | None = None) -> ValveFit:
     warn: list[str] = []
@@ -608,7 +621,7 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
                  f"{k} = {values[i]:.4g} sits at a bound ({lo:.3g}, {hi:.3g}); widen the bounds or fix it")
         params.append(ParameterEstimate(
             key=k, value=float(values[i]), std=float(math.sqrt(max(cov_shown[i, i], 0.0))),
-            ci95=(float(math.exp(x[i] - z * sd_x[i])), float(math.exp(x[i] + z * sd_x[i]))),
+            ci95=(_safe_exp(x[i] - z * sd_x[i]), _safe_exp(x[i] + z * sd_x[i])),
             at_bound=at_b, bounds=(lo, hi), initial=sol.start[k],
             std_unscaled=float(math.sqrt(max(cov_u[i, i], 0.0))),
             std_scaled=float(math.sqrt(max(cov_s[i, i], 0.0))),

@@ -201,3 +201,22 @@ def test_validation_on_held_out_test() -> None:
     per = fit_valve_coefficients(RIG, tests[:1], per_test=True)
     with pytest.raises(ValueError, match="joint fit"):
         validate_valve_fit(per, tests[2])
+
+
+def test_too_few_lines_is_a_clear_error_not_a_garbage_fit():
+    # regression: a 4 s record gave 1 usable line and an OverflowError in the interval
+    import numpy as np
+    import pytest
+
+    from hisrig.errors import InsufficientDataError
+    from hisrig.identification import estimate_frf
+    from hisrig.identification.valves import ValveTest, fit_valve_coefficients
+    from hisrig.model.params import default_rig
+
+    rng = np.random.default_rng(1)
+    fs = 200.0
+    x = rng.standard_normal(800)
+    y = np.convolve(x, [0.5, 0.3, 0.2], mode="same") + 0.01 * rng.standard_normal(800)
+    frf = estimate_frf(x, y, fs, nperseg=256, input_name="road_left", output_names=("body_disp_left",))
+    with pytest.raises(InsufficientDataError, match="usable frequency lines"):
+        fit_valve_coefficients(default_rig(), [ValveTest(default_rig(), frf)], band_hz=(0.3, 2.0))
