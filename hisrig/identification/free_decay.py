@@ -1082,7 +1082,7 @@ def fit_free_decay(
         i_r = int(np.argmin(cosines))
         if cosines[i_b] > 0.5:
             labels[i_b] = "bounce"
-        if cosines[i_r] < -0.5 and i_r != i_b:
+        if cosines[i_r] < -0.5 and labels[i_r] == f"mode{i_r + 1}":  # a lone anti-phase mode is roll too
             labels[i_r] = "roll"
     modes: list[ModeEstimate] = []
     for d, lab in zip(modes_tmp, labels, strict=True):

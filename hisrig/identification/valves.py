@@ -270,7 +270,8 @@ def equivalent_strut_damping(rig: RigParams, key: str, value: float) -> float | 
     rig : RigParams
         The rig (for the cylinder areas).
     key : str
-        ``hydraulics.valves.cylinder`` (A = full piston area pi D^2/4) or
+        ``hydraulics.valves.cylinder`` (each strut has one such valve per chamber, passing
+        A_top Delta' and A_bot Delta': c = (A_top^2 + A_bot^2) R by the power they dissipate) or
         ``hydraulics.valves.accumulator`` (A = A_top + A_bot, the net area that pumps oil into or
         out of a circuit's accumulator in roll for the anti-oppositional arrangement); other keys
         give None.
@@ -284,7 +285,7 @@ def equivalent_strut_damping(rig: RigParams, key: str, value: float) -> float | 
     """
     cyl = rig.hydraulics.cylinder
     if key == CYLINDER_KEY:
-        return cyl.area_piston**2 * value
+        return (cyl.area_top**2 + cyl.area_bottom**2) * value
     if key == ACCUMULATOR_KEY:
         return (cyl.area_top + cyl.area_bottom) ** 2 * value
     return None

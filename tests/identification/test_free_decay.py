@@ -237,3 +237,26 @@ def test_bad_input_messages() -> None:
         fit_free_decay(T, S2, n_modes=0)
     with pytest.raises(ValueError, match="channel names"):
         fit_free_decay(T, np.vstack([S2, S2]), channel_names=["a"])
+
+
+def test_a_lone_anti_phase_mode_is_named_roll():
+    # regression: with n_modes=1 the single mode could be named bounce but never roll
+    import warnings
+
+    from hisrig.identification import fit_free_decay
+
+    fs, f, z = 200.0, 1.6, 0.3
+    t = np.arange(0, 6, 1 / fs)
+    wd = 2 * np.pi * f * np.sqrt(1 - z**2)
+    x = np.exp(-z * 2 * np.pi * f * t) * np.cos(wd * t)
+    rng = np.random.default_rng(3)
+    y = np.vstack([x, -x]) * 1e-3 + 1e-6 * rng.standard_normal((2, t.size))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fit_free_decay(t, y, n_modes=1, channel_names=["body_disp_left", "body_disp_right"], t_start=0.0)
+    assert [m.name for m in fit.modes] == ["roll"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit_b = fit_free_decay(t, np.vstack([x, x]) * 1e-3 + 1e-6 * rng.standard_normal((2, t.size)), n_modes=1,
+                               channel_names=["body_disp_left", "body_disp_right"], t_start=0.0)
+    assert [m.name for m in fit_b.modes] == ["bounce"]

@@ -70,7 +70,8 @@ def test_recovery_and_interval_coverage_over_draws() -> None:
     assert fit.correlation.shape == (2, 2) and fit.condition_number > 1
     assert fit.covariance_basis in ("scaled by reduced chi2", "unscaled (absolute B&P weights)")
     cyl = fit.parameter(CYLINDER_KEY)
-    assert cyl.equivalent_damping == pytest.approx(RIG.hydraulics.cylinder.area_piston**2 * cyl.value)
+    c_area = RIG.hydraulics.cylinder.area_top**2 + RIG.hydraulics.cylinder.area_bottom**2
+    assert cyl.equivalent_damping == pytest.approx(c_area * cyl.value)
     assert abs(fit.runs_total.z) < 4
     assert set(fit.flow_levels[0]) >= {"cylinder_rms", "cylinder_k_quadratic"}
     assert fit.tests == ("15bar", "20bar", "25bar")
@@ -220,3 +221,19 @@ def test_too_few_lines_is_a_clear_error_not_a_garbage_fit():
     frf = estimate_frf(x, y, fs, nperseg=256, input_name="road_left", output_names=("body_disp_left",))
     with pytest.raises(InsufficientDataError, match="usable frequency lines"):
         fit_valve_coefficients(default_rig(), [ValveTest(default_rig(), frf)], band_hz=(0.3, 2.0))
+
+
+def test_equivalent_strut_damping_matches_the_power_the_valves_dissipate():
+    # independent check from the model's own valve flows: c = sum R |Q_valve|^2 / |Delta'|^2
+    from hisrig.model import frequency_response
+
+    rig = RIG
+    f = np.array([0.3])
+    out = ["flow_valve_left_top", "flow_valve_left_bottom", "flow_valve_accumulator_a", "flow_valve_accumulator_b",
+           "susp_defl_left"]
+    fr = frequency_response(rig, f, outputs=out)
+    both = {o: fr.get(o, "road_left") + fr.get(o, "road_right") for o in out}  # bounce input
+    rate = np.abs(2j * np.pi * f * both["susp_defl_left"])
+    r_c = rig.hydraulics.valves.cylinder
+    c_flows = r_c * (np.abs(both["flow_valve_left_top"]) ** 2 + np.abs(both["flow_valve_left_bottom"]) ** 2) / rate**2
+    assert equivalent_strut_damping(rig, CYLINDER_KEY, r_c) == pytest.approx(float(c_flows[0]), rel=0.02)
