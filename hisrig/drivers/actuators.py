@@ -115,11 +115,18 @@ class ActuatorLimits:
     def from_rig(cls, rig: RigParams, **overrides: float) -> ActuatorLimits:
         """Limits with the stroke of the rig's servo (``[simulator]`` servo settings) and overrides.
 
-        Other fields take their defaults unless given as keyword arguments.
+        Other fields take their defaults unless given as keyword arguments.  A ``stroke_m``
+        override may narrow the servo's stroke, never widen it (``ValueError``).
         """
         from hisrig.drivers.servo import ServoConfig
 
-        values: dict[str, float] = {"stroke_m": ServoConfig.from_mapping(rig.simulator).stroke_m}
+        rig_stroke = ServoConfig.from_mapping(rig.simulator).stroke_m
+        values: dict[str, float] = {"stroke_m": rig_stroke}
+        if overrides.get("stroke_m", rig_stroke) > rig_stroke:
+            raise ValueError(
+                f"stroke_m={overrides['stroke_m']!r} is beyond the servo's stroke {rig_stroke!r} m: "
+                "an override may only narrow it"
+            )
         values.update(overrides)
         return cls(**values)
 
@@ -537,8 +544,9 @@ class ActuatorCommander(can.Listener):
         """Go to the safe state (ramp to hold, then disable) and stop; idempotent.
 
         Waits for the safe sequence to finish (at most ``timeout`` [s] of wall time; default
-        twice the ramp time plus 2 s, or ten times plus 10 s with a ``pump``).  Further ``KeyboardInterrupt`` s during the wait are ignored (and
-        logged) so that the sequence completes.  If the heartbeat cannot finish it (the bus
+        twice the ramp time plus 2 s, or ten times plus 10 s with a ``pump``).  A
+        ``KeyboardInterrupt`` or ``SystemExit`` (SIGTERM) during the wait is deferred so that the
+        sequence completes, then re-raised.  If the heartbeat cannot finish it (the bus
         went silent in ``clock="bus"`` mode, a dead thread), ``enable=0`` is sent directly.
         """
         with self._lock:
@@ -556,13 +564,13 @@ class ActuatorCommander(can.Listener):
             # a pumped virtual-time bus may run slower than real time: allow more wall time
             timeout = 2.0 + 2.0 * ramp if self._pump is None else 10.0 + 10.0 * ramp
         deadline = time.perf_counter() + timeout
-        interrupted = False
+        interrupted: BaseException | None = None
         while not self._stopped.is_set() and time.perf_counter() < deadline:
             try:
                 self._idle(self._stopped, 0.01)
-            except (KeyboardInterrupt, SystemExit):
-                interrupted = True
-                log.warning("interrupt ignored while the actuator goes to its safe state")
+            except (KeyboardInterrupt, SystemExit) as exc:
+                interrupted = interrupted or exc  # re-raised once the safe state is reached
+                log.warning("interrupt deferred while the actuator goes to its safe state")
             except Exception:
                 log.exception("reading the bus failed while going to the safe state")
                 break
@@ -582,8 +590,9 @@ class ActuatorCommander(can.Listener):
         if self._saved_switch_interval is not None:
             sys.setswitchinterval(self._saved_switch_interval)
             self._saved_switch_interval = None
-        if interrupted:
+        if interrupted is not None:
             log.warning("the actuator is in its safe state after an interrupt")
+            raise interrupted
 
     def _force_disable(self) -> None:
         with self._lock:

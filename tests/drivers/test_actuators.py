@@ -288,6 +288,32 @@ def test_keyboard_interrupt_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) ->
     assert_safe_ending(servo.received())
 
 
+def test_ctrl_c_during_the_safe_ramp_is_deferred_then_raised(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
+    # regression (review): an interrupt arriving while close() ramped to hold was swallowed, so
+    # the program went on and the process exited 0 after a SIGTERM
+    bus, servo = rig_pair
+    cmd = ActuatorCommander(bus, CODEC, limits=FAST)
+    cmd.start()
+    cmd.set_setpoint(0.004)
+    assert wait_for(lambda: abs(servo.position - 0.004) < 1e-6)
+    timer = threading.Timer(0.05, signal.raise_signal, args=(signal.SIGINT,))
+    timer.start()  # lands while close() waits for the safe ramp (0.004 m at the safe velocity)
+    with pytest.raises(KeyboardInterrupt):
+        cmd.close()
+    timer.join()
+    assert cmd.stopped
+    assert_safe_ending(servo.received())
+
+
+def test_a_stroke_override_may_only_narrow_the_servo_stroke() -> None:
+    from hisrig.model.params import load_rig
+
+    rig = load_rig()
+    assert ActuatorLimits.from_rig(rig, stroke_m=0.01).stroke_m == 0.01
+    with pytest.raises(ValueError, match="beyond the servo's stroke"):
+        ActuatorLimits.from_rig(rig, stroke_m=1.0)
+
+
 def test_fault_status_goes_safe_and_raises(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
     bus, servo = rig_pair
     with (
