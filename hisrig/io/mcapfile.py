@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import IO, Any, Final
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -513,7 +514,7 @@ class McapScan:
             body = memoryview(buf)[pos + 9 : end]
             try:
                 done = self._record(op, body, pos, end)
-            except (EOFError, struct.error, UnicodeDecodeError, ValueError, IndexError) as err:
+            except (EOFError, McapError, struct.error, UnicodeDecodeError, ValueError, IndexError) as err:
                 nxt = self._resync(pos + 1)
                 self._damage(pos, nxt, f"undecodable record opcode 0x{op:02x}: {type(err).__name__} {err}")
                 if nxt is None:
@@ -596,11 +597,13 @@ class McapScan:
             h = Header.read(_stream(body))
             self.profile, self.library = h.profile, h.library
         elif op == Opcode.SCHEMA:
+            # the first copy wins: the data section's records come before the summary's copies,
+            # which an unverified summary (no summary CRC check here) must not overwrite
             s = Schema.read(_stream(body))
-            self.schemas[s.id] = SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
+            self.schemas.setdefault(s.id, SchemaInfo(s.id, s.name, s.encoding, bytes(s.data)))
         elif op == Opcode.CHANNEL:
             c = Channel.read(_stream(body))
-            self.channels[c.id] = ChannelInfo(c.id, c.topic, c.message_encoding, c.schema_id, c.metadata)
+            self.channels.setdefault(c.id, ChannelInfo(c.id, c.topic, c.message_encoding, c.schema_id, c.metadata))
         elif op == Opcode.METADATA:
             m = Metadata.read(_stream(body))
             self.metadata.append((m.name, dict(m.metadata)))
@@ -707,7 +710,7 @@ class McapScan:
                         c.id,
                         ChannelInfo(c.id, c.topic, c.message_encoding, c.schema_id, c.metadata),
                     )
-            except (EOFError, struct.error, UnicodeDecodeError, ValueError) as err:
+            except (EOFError, McapError, struct.error, UnicodeDecodeError, ValueError) as err:
                 self.problems.append(f"chunk at byte {chunk.offset}: bad record at {pos}: {err}")
                 return
             pos = end

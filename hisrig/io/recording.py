@@ -53,6 +53,7 @@ from hisrig.io.frames import (
     FrameArray,
     dtype_from_schema,
     frame_bits,
+    timestamps_to_ns,
 )
 from hisrig.io.mcapfile import McapScan
 from hisrig.model.params import RigParams
@@ -409,7 +410,7 @@ def _to_ns(t_s: float | None) -> int | None:
         return None
     if not np.isfinite(t_s):
         raise ValueError(f"time {t_s!r}: not finite")
-    return round(float(t_s) * 1e9)
+    return int(timestamps_to_ns(np.array([float(t_s)]))[0])  # the writer's exact conversion
 
 
 def _column_names(decoded: dict[str, DecodedMessage], include_counters: bool) -> dict[tuple[str, str], str]:

@@ -198,3 +198,59 @@ def test_recover_a_truncated_file_of_the_reference_python_writer(tmp_path):
     with open(tmp_path / "fixed.mcap", "rb") as f:
         got = [json.loads(m.data)["a"] for _, _, m in make_reader(f).iter_messages()]
     assert got == list(range(rep.messages))
+
+
+def test_damage_in_the_summary_section_loses_no_data(recording, tmp_path):
+    # Regression (review): the summary's copy of a schema overwrote the intact data-section one,
+    # so one corrupt byte there made every frame unreadable and recover copied the damage; and a
+    # corrupt length inside a summary record raised mcap's EndOfFile out of the reader.
+    import random
+    import struct
+
+    path, n = recording
+    data = path.read_bytes()
+    size = len(data)
+    summary_start = struct.unpack_from("<Q", data, size - 8 - 20)[0]  # footer: summary_start
+    assert 0 < summary_start < size - 37
+    rng = random.Random(7)
+    for _ in range(40):
+        damaged = bytearray(data)
+        pos = rng.randrange(summary_start, size - 37)
+        for j in range(pos, min(size - 37, pos + rng.choice([1, 4, 16]))):
+            damaged[j] = rng.randrange(256)
+        bad = tmp_path / "summary-damaged.mcap"
+        bad.write_bytes(bytes(damaged))
+        frames, losses, _ = _read(bad)
+        assert len(frames) == n, f"corruption at byte {pos} lost frames: {losses['file_damage']}"
+        out = tmp_path / "recovered.mcap"
+        recover_mcap(bad, out)
+        again, _, _ = _read(out)
+        assert len(again) == n, f"recover after a corruption at byte {pos} lost frames"
+
+
+def test_time_window_boundaries_at_epoch_timestamps(tmp_path):
+    # Regression (review): window bounds were converted with round(t * 1e9), off by up to
+    # +-128 ns at 1.7e9 s, so a frame stamped exactly at start_s was dropped about half the time.
+    import can
+
+    from hisrig.drivers.codec import FrameCodec
+    from hisrig.frames import ActuatorState, ActuatorStatus
+    from hisrig.io.recording import McapRecording
+
+    codec = FrameCodec()
+    stamps = [1.7e9 + k * 0.01 for k in range(60)]
+    path = tmp_path / "ns.mcap"
+    with McapCanWriter(path) as w:
+        for t in stamps:
+            m = codec.encode(ActuatorStatus(0.0, ActuatorState.ENABLED, 0, 0.0, 0.0, 0))
+            m.timestamp = t
+            w.on_message_received(m)
+    assert isinstance(m, can.Message)
+    from hisrig.model.params import load_rig, resolve_dbc_path
+
+    rec = McapRecording(path, dbc=resolve_dbc_path(load_rig()))
+    counts = [
+        sum(len(v.timestamp_ns) for v in rec.decode(start_s=stamps[k], end_s=stamps[k + 1]).values())
+        for k in range(len(stamps) - 1)
+    ]
+    assert counts == [1] * (len(stamps) - 1)
