@@ -106,3 +106,22 @@ def test_lumped_state_space_interop():
     assert np.allclose(resp, lm.frequency_response(f))
     poles = np.sort_complex(control.poles(ss))
     assert np.allclose(np.sort_complex(lm.eigenvalues()), poles)
+
+
+def test_lumped_network_with_valves_and_accumulator_moved_along_the_line():
+    # elements at arbitrary positions: the line is split there in both implementations
+    rig = default_rig().with_values(
+        {
+            "hydraulics.fluid.line_model": "linear-friction",
+            "hydraulics.valves.cylinder_position": 0.3,
+            "hydraulics.accumulator.position": 1.45,
+        }
+    )
+    lm = lumped_model(rig, segments_per_metre=20)
+    f = np.geomspace(0.2, 40, 30)
+    h = lm.frequency_response(f)
+    fr = frequency_response(rig, f)
+    for name in ("bounce", "roll", "wheel_disp_right", "pressure_left_top", "pressure_right_top"):
+        assert_rel_close(h[lm.output_names.index(name), 0], fr.get(name, "road_left"), 3e-3, f"moved elements: {name}")
+    base = frequency_response(default_rig().with_values({"hydraulics.fluid.line_model": "linear-friction"}), f)
+    assert not np.allclose(fr.get("pressure_left_top"), base.get("pressure_left_top"), rtol=1e-3)
