@@ -164,9 +164,15 @@ class RateLimiter:
         Cycle time [s].
     y0 : float
         Initial output [m] (at rest).
+    stroke : float, optional
+        Travel limit ``|y| <= stroke`` [m]: the output brakes in time (at ``a_max``) so that it
+        never has to be clamped at the end stop, whatever the reference does.
     """
 
-    def __init__(self, v_max: float, a_max: float, dt: float, y0: float = 0.0) -> None:
+    def __init__(self, v_max: float, a_max: float, dt: float, y0: float = 0.0, *, stroke: float | None = None) -> None:
+        if stroke is not None and not stroke > 0:
+            raise ValueError(f"{stroke=} must be > 0 [m]")
+        self.stroke = None if stroke is None else float(stroke)
         if not (v_max > 0 and a_max > 0 and dt > 0):
             raise ValueError(f"{v_max=}, {a_max=} and {dt=} must be > 0")
         self.v_max = float(v_max)
@@ -213,6 +219,15 @@ class RateLimiter:
         if abs(v_des) > self.v_max + tol:
             self.velocity_limited += 1
             v_des = math.copysign(self.v_max, v_des)
+        if self.stroke is not None and v_des != 0.0:
+            # the speed from which the output can still stop at the end stop (discrete braking)
+            # (one cycle's velocity step of slack: the acceleration limit may not let the output
+            # reach the curve in the very cycle it is crossed)
+            room = max(0.0, self.stroke - math.copysign(1.0, v_des) * self.y - abs(self.v) * dt)
+            a_dt = self.a_max * dt
+            v_room = a_dt * (math.sqrt(0.25 + 2.0 * room / (a_dt * dt)) - 0.5)
+            if abs(v_des) > v_room:
+                v_des = math.copysign(v_room, v_des)
         dv_max = self.a_max * dt
         dv = v_des - self.v
         if self.a_brake is not None and abs(self.v) > self.v_max and dv * self.v < 0:
@@ -410,7 +425,9 @@ class ActuatorCommander(can.Listener):
         self.clock = bus_clock if bus_clock is not None else BusClock()
         self._lock = threading.RLock()
         self._state = _IDLE
-        self._limiter = RateLimiter(limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s)
+        self._limiter = RateLimiter(
+            limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s, stroke=limits.stroke_m
+        )
         self._target = self.hold_position
         self._traj_t: npt.NDArray[np.float64] | None = None
         self._traj_x: npt.NDArray[np.float64] | None = None

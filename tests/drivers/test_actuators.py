@@ -682,3 +682,21 @@ def test_limits_from_rig_use_the_servo_stroke() -> None:
     lim = ActuatorLimits.from_rig(rig, max_velocity_m_s=0.2)
     assert lim.max_velocity_m_s == 0.2 and lim.stroke_m == 0.05
     assert ActuatorLimits.from_rig(rig, stroke_m=0.02).stroke_m == 0.02
+
+
+def test_rate_limiter_brakes_before_the_end_stop() -> None:
+    # Regression (review): with a jumpy reference inside the stroke, the limited output overshot
+    # the stroke by up to 7 mm and the end-stop clamp then stopped it in one cycle (250 m/s^2).
+    rng = np.random.default_rng(1)
+    dt, stroke, v_max, a_max = 0.002, 0.05, 0.5, 100.0
+    worst_y, worst_a = 0.0, 0.0
+    for _ in range(300):
+        sig = rng.choice([0.005, 0.01, 0.02])
+        ref = np.clip(stroke * 0.9 + np.cumsum(rng.normal(0, sig, 200)), -stroke, stroke)
+        lim = RateLimiter(v_max, a_max, dt, float(ref[0]), stroke=stroke)
+        y = np.array([lim.step(float(r)) for r in ref])
+        worst_y = max(worst_y, float(np.abs(y).max()))
+        sent = np.clip(y, -stroke, stroke)
+        worst_a = max(worst_a, float(np.abs(np.diff(sent, 2)).max() / dt**2))
+    assert worst_y < stroke + 1e-4  # was 7.4 mm beyond
+    assert worst_a < 1.2 * a_max  # was 2.5 x
