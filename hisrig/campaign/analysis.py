@@ -334,13 +334,278 @@ def free_decay_truth(
     return out
 
 
+_TH = np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False)
+_C1 = np.cos(_TH)[:, None]
+_C2 = np.cos(_TH)[None, :]
+
+
+def _dual_input_gain(fn: Callable[[FloatArray], FloatArray], a1: float, a2: float) -> tuple[float, float]:
+    """Dual-input describing function of a static law for ``a1 cos t1 + a2 cos t2`` (t1, t2 independent).
+
+    Returns ``(E[f(x) a1 cos t1] / E[(a1 cos t1)^2], E[f(x) a2 cos t2] / E[(a2 cos t2)^2])``: the
+    equivalent linear gain each component sees in the presence of the other (two modes of
+    incommensurate frequency).
+    """
+    x = a1 * _C1 + a2 * _C2
+    fx = fn(x)
+    g1 = float(np.mean(fx * _C1) / (0.5 * a1)) if a1 > 0 else math.nan
+    g2 = float(np.mean(fx * _C2) / (0.5 * a2)) if a2 > 0 else math.nan
+    return g1, g2
+
+
+def free_decay_truth_pair(
+    rig: RigParams,
+    amplitudes_m: Mapping[str, float],
+    f_hz: Mapping[str, float],
+    *,
+    iterations: int = 6,
+) -> dict[str, dict[str, float]]:
+    """True bounce and roll f_n, zeta of the simulated rig while both modes ring at given amplitudes.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The test's rig (the simulator's nominal valves and its ``[simulator]`` table).
+    amplitudes_m : Mapping
+        ``{"bounce": A_b, "roll": A_r}``: body displacement amplitude of each mode at the strut
+        [m], at the same instant of the decay.
+    f_hz : Mapping
+        Frequency of each mode [Hz] (the identified f_n).
+    iterations : int
+        Fixed-point iterations of flows and coefficients.
+
+    Returns
+    -------
+    dict
+        Per mode: ``f_n_hz``, ``zeta``, ``cylinder`` and ``accumulator`` (mean of the per-valve
+        coefficients this mode sees), ``amplitude_m``.
+
+    Notes
+    -----
+    A pulse with a lateral arm starts both modes, and every valve and seal then carries the sum
+    of two oscillations.  Each mode's effective coefficient of a valve is its dual-input
+    describing function (the first-harmonic gain one component sees in the presence of the
+    other, :func:`_dual_input_gain`), which differs from the single-mode describing function of
+    :func:`free_decay_truth` in both directions: a quadratic valve damps a mode harder when the
+    other adds flow, a Coulomb seal softer.  The flows per mode come from the per-valve linear
+    model driven in the mode's pad pattern at its frequency (the fluid network sees only strut
+    motion), scaled to the mode's strut deflection; modes of the per-valve model with each mode's
+    coefficients are the truth.
+    """
+    from hisrig.model import frequency_response
+    from hisrig.model.modes import find_modes
+    from hisrig.sim.config import simulator_config
+    from hisrig.sim.valves import per_valve_model, valve_laws
+
+    cfg = simulator_config(rig)
+    law_c, law_a = valve_laws(rig, cfg)
+    hyd = rig.hydraulics.arrangement != "none"
+    valves = [v for v in CYLINDER_VALVES + ACCUMULATOR_VALVES
+              if hyd and (rig.hydraulics.accumulator_active or not v.startswith("accumulator"))]
+    nominal = {v: (rig.hydraulics.valves.accumulator if v.startswith("accumulator") else rig.hydraulics.valves.cylinder)
+               for v in valves}
+    valves = [v for v in valves if nominal[v] > 0]
+    names = ("bounce", "roll")
+    r = {k: {v: nominal[v] for v in valves} for k in names}
+    seal = dict.fromkeys(names, (0.0, 0.0))
+    base = rig.vehicle.spring_damping
+    b1 = rig.vehicle.half_track[0]
+
+    def model_of(k: str) -> Any:
+        c = seal[k]
+        rr = rig.with_values({"vehicle.spring_damping": [base[0] + c[0], base[1] + c[1]]}) if any(c) else rig
+        return per_valve_model(rr, r[k]) if valves else rr
+
+    def mode_of(k: str) -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return _mode(find_modes(model_of(k), f_max_hz=30.0), k)
+
+    modes = {k: mode_of(k) for k in names}
+    if any(m is None for m in modes.values()):
+        raise ValueError(f"the model of {rig.name!r} has no bounce and roll modes below 30 Hz")
+    outputs = [f"flow_valve_{v}" for v in valves] + ["susp_defl_left", "susp_defl_right"]
+    for _ in range(iterations if (valves or cfg.seal_friction > 0) and hyd else 0):
+        flow: dict[str, dict[str, float]] = {}
+        vel: dict[str, tuple[float, float]] = {}
+        for k, sign in (("bounce", 1.0), ("roll", -1.0)):
+            m = modes[k]
+            y_s, theta, y_1, _y_2 = m.shape
+            body = y_s + b1 * theta
+            defl = abs(body - y_1) / max(abs(body), 1e-12)
+            fr = frequency_response(model_of(k), [f_hz[k]], outputs=outputs)
+
+            def amp(name: str, fr: Any = fr, sign: float = sign) -> float:
+                return float(abs(fr.get(name, "road_left")[0] + sign * fr.get(name, "road_right")[0]))
+
+            pad = amplitudes_m[k] * defl / max(amp("susp_defl_left"), 1e-12)
+            flow[k] = {v: amp(f"flow_valve_{v}") * pad for v in valves}
+            w = 2.0 * math.pi * f_hz[k]
+            vel[k] = (w * amp("susp_defl_left") * pad, w * amp("susp_defl_right") * pad)
+        for v in valves:
+            law = law_a if v.startswith("accumulator") else law_c
+            gb, gr = _dual_input_gain(law.pressure_drop, flow["bounce"][v], flow["roll"][v])
+            for k, g in (("bounce", gb), ("roll", gr)):
+                if math.isfinite(g) and g > 0:
+                    r[k][v] = math.sqrt(r[k][v] * g)
+        if cfg.seal_friction > 0:
+            def f_seal(x: FloatArray) -> FloatArray:
+                return cfg.seal_friction * np.tanh(x / cfg.seal_friction_velocity)
+
+            cb, cr = [0.0, 0.0], [0.0, 0.0]
+            for i in range(2):
+                gb, gr = _dual_input_gain(f_seal, vel["bounce"][i], vel["roll"][i])
+                cb[i] = gb if math.isfinite(gb) else 0.0
+                cr[i] = gr if math.isfinite(gr) else 0.0
+            seal = {"bounce": (cb[0], cb[1]), "roll": (cr[0], cr[1])}
+        modes = {k: mode_of(k) or modes[k] for k in names}
+    out = {}
+    for k in names:
+        cyl = [r[k][v] for v in valves if not v.startswith("accumulator")]
+        acc = [r[k][v] for v in valves if v.startswith("accumulator")]
+        out[k] = {"f_n_hz": float(modes[k].f_n_hz), "zeta": float(modes[k].zeta),
+                  "cylinder": float(np.mean(cyl)) if cyl else math.nan,
+                  "accumulator": float(np.mean(acc)) if acc else math.nan,
+                  "amplitude_m": float(amplitudes_m[k]), "iterations": iterations}
+    return out
+
+
+def _program_of(kind: str, parameters: Mapping[str, Any]) -> Any:
+    """The test's program rebuilt from its recorded parameters (the same seed: the same setpoints)."""
+    import inspect
+
+    from hisrig.drivers import programs
+
+    makers: dict[str, Callable[..., Any]] = {
+        "random": programs.random_program, "sine": programs.sine_program, "sweep": programs.sweep_program,
+        "stepped-sine": programs.stepped_sine_program}
+    maker = makers[kind]
+    accepted = set(inspect.signature(maker).parameters)
+    return maker(**{k: v for k, v in parameters.items() if k in accepted})
+
+
+def _program_windows(program: Any, kind: str) -> list[tuple[float, float, float | None]]:
+    """Steady windows ``(t_a, t_b, f_hz or None)`` of a program, in program time [s]."""
+    steps = {s.name: s.t_s for s in program.steps}
+    ramp = float(program.parameters.get("ramp_s", 0.0) or 0.0)
+    if kind == "stepped-sine":
+        dwells = [s for s in program.steps if s.name == "dwell"]
+        end = steps.get("excitation_end", program.duration_s)
+        dwell = float(program.parameters.get("dwell_s", 2.0))
+        settle = max(min(1.0, dwell / 3), ramp)
+        out: list[tuple[float, float, float | None]] = []
+        for i, d in enumerate(dwells):
+            t1 = dwells[i + 1].t_s if i + 1 < len(dwells) else end
+            out.append((d.t_s + settle, t1 - ramp, float(d.data["frequency_hz"])))
+        return out
+    t_a = steps["excitation_start"] + ramp
+    t_b = steps.get("ramp_out", steps.get("excitation_end", program.duration_s))
+    return [(t_a, t_b, float(program.parameters["frequency_hz"]) if kind == "sine" else None)]
+
+
+def simulated_valve_truth(rig: RigParams, *, kind: str, parameters: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The simulator's equivalent linear valves under a forced test, from a noise-free re-run.
+
+    The test's program is rebuilt from its recorded parameters and run through the simulator
+    (:func:`hisrig.sim.experiments.simulate_setpoints`, no bus, no noise); over each steady window
+    (the whole excitation, or each dwell of a stepped sine) every valve's coefficient is the
+    linearisation of its quadratic law with its actual flow record, ``E[Q dp(Q)] / E[Q^2]``
+    (:func:`hisrig.sim.valves.linearise_record`, exact for any flow distribution), and the seal
+    friction's likewise.
+
+    Returns
+    -------
+    list of dict
+        Per window: ``window_s``, ``f_hz`` (None for broadband), ``r_eq`` and ``flow_rms`` per
+        valve, ``seal_damping`` [N s/m] per strut, and the energy-weighted group coefficients.
+    """
+    from hisrig.sim.experiments import simulate_setpoints
+    from hisrig.sim.valves import linearise_record
+
+    program = _program_of(kind, parameters)
+    windows = _program_windows(program, kind)
+    valves = list(CYLINDER_VALVES + ACCUMULATOR_VALVES)
+    if not rig.hydraulics.accumulator_active:
+        valves = list(CYLINDER_VALVES)
+    names = [f"valve_flow_{v}" for v in valves] + ["strut_vel_left", "strut_vel_right"]
+    rec = simulate_setpoints(rig, program.setpoints, program.dt, signals=names,
+                             window_s=(windows[0][0], windows[-1][1]))
+    out = []
+    for t_a, t_b, f in windows:
+        sel = (rec["t"] >= t_a) & (rec["t"] < t_b)
+        eq = linearise_record(rig, {v: rec[f"valve_flow_{v}"][sel] for v in valves},
+                              (rec["strut_vel_left"][sel], rec["strut_vel_right"][sel]))
+        out.append({"window_s": [t_a, t_b], "f_hz": f, "r_eq": dict(eq.r_eq), "flow_rms": dict(eq.q_amplitude),
+                    "seal_damping": list(eq.seal_damping), "cylinder": eq.cylinder, "accumulator": eq.accumulator})
+    return out
+
+
+def truth_model(rig: RigParams, window: Mapping[str, Any]) -> Any:
+    """The per-valve impedance model of one truth window (seal damping added to the struts)."""
+    from hisrig.sim.valves import per_valve_model
+
+    base = rig.vehicle.spring_damping
+    c = window["seal_damping"]
+    r = rig.with_values({"vehicle.spring_damping": [base[0] + c[0], base[1] + c[1]]}) if any(c) else rig
+    return per_valve_model(r, window["r_eq"])
+
+
+def truth_model_response(rig: RigParams, windows: Sequence[Mapping[str, Any]], f_hz: FloatArray,
+                         outputs: Sequence[str]) -> Any:
+    """The truth's transmissibilities on the estimate's lines (n_out, n_f), input ``road_left``.
+
+    One per-valve linear model for a broadband window; for stepped-sine windows, each line takes
+    the model of the dwell nearest in frequency.
+    """
+    from hisrig.model import frequency_response
+
+    def model(w: Mapping[str, Any]) -> Any:
+        return truth_model(rig, w)
+
+    f = np.asarray(f_hz, dtype=float)
+    h = np.zeros((len(outputs), f.size), dtype=complex)
+    if len(windows) == 1 or any(w["f_hz"] is None for w in windows):
+        fr = frequency_response(model(windows[0]), f, outputs=list(outputs))
+        return np.vstack([fr.get(o, "road_left") for o in outputs])
+    wf = np.array([w["f_hz"] for w in windows])
+    nearest = np.argmin(np.abs(np.log(f[:, None] / wf[None, :])), axis=1)
+    for j in np.unique(nearest):
+        sel = nearest == j
+        fr = frequency_response(model(windows[int(j)]), f[sel], outputs=list(outputs))
+        h[:, sel] = np.vstack([fr.get(o, "road_left") for o in outputs])
+    return h
+
+
+def project_truth(tests: Sequence[Any], truth_h: Sequence[Any], *, per_test: bool) -> Any:
+    """Fit the rig-file coefficients to the truth's transmissibilities (noise-free).
+
+    The fitted model has one coefficient per valve group and no seal damping, the truth one R_eq
+    per valve and the seal's: the fit of the identical procedure (same lines, weights, band) to
+    the truth is what the identification of this test should find, i.e. the equivalent
+    linearisation expressed in the rig file's parameters.
+    """
+    import dataclasses
+
+    from hisrig.identification.valves import ValveTest, fit_valve_coefficients
+
+    synth = [ValveTest(t.rig, dataclasses.replace(t.frf, h=np.asarray(h)), t.label) for t, h in
+             zip(tests, truth_h, strict=True)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fit_valve_coefficients(tests[0].rig, synth, band_hz=FIT_BAND_HZ, per_test=per_test)
+
+
 def forced_truth(rig: RigParams, *, kind: str, parameters: Mapping[str, Any], pad_rms_m: float,
                  pad_amplitude_m: float) -> dict[str, Any]:
     """Effective valve coefficients of the simulated rig under a forced test.
 
-    Random (and sweep) tests use the Gaussian statistical linearisation over the band with the
-    measured pad RMS; sine and stepped-sine tests the first-harmonic describing function at the
-    (geometric mid-band) frequency with the measured amplitude.
+    ``windows`` holds the simulator's own linearisation (:func:`simulated_valve_truth`); the
+    group coefficients ``hydraulics.valves.*`` are its energy-weighted means (the power the group
+    dissipates).  For comparison, ``gaussian`` holds the harmonic balance of the linear model
+    (:func:`~hisrig.sim.valves.equivalent_linear_rig`): Gaussian statistical linearisation with the
+    measured pad RMS (random, sweep) or the describing function at the measured amplitude (sine,
+    stepped sine at the mid-band frequency).  The projection onto the fitted parameters is added by
+    :func:`analyse_forced` (``projected``).
     """
     from hisrig.sim.valves import RandomExcitation, SineExcitation, equivalent_linear_rig
 
@@ -353,26 +618,26 @@ def forced_truth(rig: RigParams, *, kind: str, parameters: Mapping[str, Any], pa
         f = math.sqrt(float(parameters["f_start_hz"]) * float(parameters["f_end_hz"]))
         exc = SineExcitation(float(pad_amplitude_m), f, "left")
     eq = equivalent_linear_rig(rig, exc)
-    ranges = {}
-    for key, group in (("hydraulics.valves.cylinder", CYLINDER_VALVES), ("hydraulics.valves.accumulator",
-                                                                        ACCUMULATOR_VALVES)):
-        r = np.array([eq.r_eq[v] for v in group if v in eq.r_eq])
-        q = np.array([eq.q_amplitude[v] for v in group if v in eq.q_amplitude])
-        if r.size and float(np.sum(q)) > 0:
-            defs = [float(np.mean(r)), float(np.sum(r * q) / np.sum(q)), float(np.sum(r * q * q) / np.sum(q * q))]
-            ranges[key] = [min(defs), max(defs)]
+    windows = simulated_valve_truth(rig, kind=kind, parameters=parameters)
+    w = windows[len(windows) // 2]
     return {
-        "hydraulics.valves.cylinder": float(eq.cylinder),
-        "hydraulics.valves.accumulator": float(eq.accumulator),
-        "group_range": ranges,
-        "per_valve": {"r_eq": dict(eq.r_eq), "flow": dict(eq.q_amplitude)},
-        "seal_damping": [float(x) for x in eq.seal_damping],
-        "excitation": {"kind": kind, "pad_rms_m": float(pad_rms_m), "pad_amplitude_m": float(pad_amplitude_m)},
-        "converged": bool(eq.converged),
-        "rig_values": {
+        "hydraulics.valves.cylinder": float(w["cylinder"]),
+        "hydraulics.valves.accumulator": float(w["accumulator"]),
+        "windows": windows,
+        "gaussian": {
             "hydraulics.valves.cylinder": float(eq.cylinder),
             "hydraulics.valves.accumulator": float(eq.accumulator),
-            "vehicle.spring_damping": list(eq.rig.vehicle.spring_damping),
+            "r_eq": dict(eq.r_eq), "flow": dict(eq.q_amplitude), "seal_damping": [float(x) for x in eq.seal_damping],
+            "converged": bool(eq.converged),
+        },
+        "excitation": {"kind": kind, "pad_rms_m": float(pad_rms_m), "pad_amplitude_m": float(pad_amplitude_m)},
+        "method": "noise-free re-run of the simulator with the test's program; per valve E[Q dp(Q)]/E[Q^2] "
+                  "over the steady window; group value = energy-weighted mean",
+        "rig_values": {
+            "hydraulics.valves.cylinder": float(w["cylinder"]),
+            "hydraulics.valves.accumulator": float(w["accumulator"]),
+            "vehicle.spring_damping": [a + b for a, b in zip(rig.vehicle.spring_damping, w["seal_damping"],
+                                                            strict=True)],
         },
     }
 
@@ -416,7 +681,10 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
             "f_n_std": m.f_n_std, "zeta_std": m.zeta_std,
             "f_n_ci95": _ci(m.f_n_ci95), "zeta_ci95": _ci(m.zeta_ci95),
             "amplitude_range_m": [float(m.amplitude_range[0]), float(m.amplitude_range[1])],
+            "amplitude_ref_m": float(getattr(m, "amplitude_ref", math.nan)),
             "amplitude_channel": m.amplitude_channel,
+            "zeta_at_bound": bool(getattr(m, "at_bound", False)),
+            "zeta_interval": str(getattr(m, "zeta_interval", "student_t")),
         })
     backbones = {}
     for name, bb in fit.zeta_vs_amplitude.items():
@@ -485,6 +753,28 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
     return {"doc": doc, "plot": plot}
 
 
+def _companion_amplitudes(modes: Sequence[Mapping[str, Any]], name: str) -> dict[str, float] | None:
+    """Bounce and roll amplitudes at the instant mode ``name`` has decayed to its reference amplitude.
+
+    From the fitted exponential envelopes: ``A_k(t) = A_k0 exp(-zeta_k w_k t)`` from the start
+    amplitudes (``amplitude_range_m[1]``), each on its own amplitude channel.
+    """
+    by = {m["name"]: m for m in modes}
+    if not {"bounce", "roll"} <= set(by):
+        return None
+    me = by[name]
+    a0, a_ref = me["amplitude_range_m"][1], me.get("amplitude_ref_m", math.nan)
+    sig = me["zeta"] * 2.0 * math.pi * me["f_n_hz"]
+    if not (math.isfinite(a_ref) and a_ref > 0 and math.isfinite(a0) and a0 > 0):
+        return None
+    dt = math.log(a0 / a_ref) / sig if sig > 0 and a0 > a_ref else 0.0
+    out = {name: float(a_ref)}
+    other = by["roll" if name == "bounce" else "bounce"]
+    out[other["name"]] = float(other["amplitude_range_m"][1]
+                               * math.exp(-other["zeta"] * 2.0 * math.pi * other["f_n_hz"] * dt))
+    return out
+
+
 def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for m in modes:
@@ -497,13 +787,22 @@ def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]]) ->
         # is dominated by noise and, on the simulated rig, by the smoothed seal friction
         lo = max(lo, hi / 20.0)
         amps = [hi, math.sqrt(hi * math.sqrt(lo * hi)), math.sqrt(lo * hi)]
-        rows = free_decay_truth(rig, m["name"], amps, m["f_n_hz"])
+        a_ref = float(m.get("amplitude_ref_m", math.nan))
+        has_ref = math.isfinite(a_ref) and a_ref > 0
+        rows = free_decay_truth(rig, m["name"], [*amps, a_ref] if has_ref else amps, m["f_n_hz"])
+        ref: dict[str, Any] | None = dict(rows.pop()) if has_ref else None
+        pair = _companion_amplitudes(modes, m["name"]) if has_ref else None
+        if pair is not None and rig.hydraulics.arrangement != "none":
+            both = free_decay_truth_pair(rig, pair, {x["name"]: x["f_n_hz"] for x in modes
+                                                     if x["name"] in ("bounce", "roll")})
+            ref = {**both[m["name"]], "companion_amplitude_m": pair, "method": "dual-input describing functions"}
         z = [r["zeta"] for r in rows if math.isfinite(r["zeta"])]
         f = [r["f_n_hz"] for r in rows if math.isfinite(r["f_n_hz"])]
         out[m["name"]] = {
             "points": rows,
             "zeta_range": [min(z), max(z)] if z else [math.nan, math.nan],
             "f_n_range_hz": [min(f), max(f)] if f else [math.nan, math.nan],
+            "at_reference": ref,
         }
     return out
 
@@ -665,7 +964,7 @@ class CampaignAnalysis:
     plots: Mapping[str, Any]
 
 
-def _param_doc(p: Any, truth: float | None = None, truth_range: Sequence[float] | None = None) -> dict[str, Any]:
+def _param_doc(p: Any, truth: float | None = None, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     d = {"value": p.value, "std": p.std, "ci95": [float(p.ci95[0]), float(p.ci95[1])], "at_bound": bool(p.at_bound),
          "bounds": list(p.bounds), "equivalent_damping": p.equivalent_damping, "std_unscaled": p.std_unscaled,
          "std_scaled": p.std_scaled}
@@ -673,9 +972,9 @@ def _param_doc(p: Any, truth: float | None = None, truth_range: Sequence[float] 
         d["truth"] = truth
         d["truth_in_ci95"] = bool(p.ci95[0] <= truth <= p.ci95[1])
         d["error_percent"] = 100.0 * (p.value / truth - 1.0) if truth else math.nan
-    if truth_range is not None:
-        d["truth_group_range"] = list(truth_range)
-        d["truth_group_range_overlaps_ci95"] = bool(truth_range[1] >= p.ci95[0] and truth_range[0] <= p.ci95[1])
+        d["error_sigma"] = (p.value - truth) / p.std if p.std > 0 else math.nan
+    if extra:
+        d.update(extra)
     return d
 
 
@@ -738,6 +1037,26 @@ def _fit_band(test: Any, band: tuple[float, float]) -> Any:
         return fit_valve_coefficients(test.rig, [test], band_hz=band)
 
 
+TRUTH_KIND_VALVES = (
+    "the simulator's equivalent linearisation at the test amplitude: per valve E[Q dp(Q)]/E[Q^2] over the "
+    "test's steady window (noise-free re-run of its program), seal friction likewise; projected onto the rig "
+    "file's group coefficients by the same fit to that per-valve model's noise-free transmissibilities")
+
+
+def _projections(members: Sequence[Mapping[str, Any]], tests: Sequence[Any],
+                 rigs: Mapping[str, RigParams]) -> dict[str, Any]:
+    """The truth of the valve fits of one group: ``{"joint": ValveFit, "per_test": ValveFit}``."""
+    if not all("windows" in d.get("truth", {}) for d in members):
+        return {}
+    try:
+        truth_h = [truth_model_response(rigs[d["test"]], d["truth"]["windows"], t.frf.f_hz, t.frf.outputs)
+                   for d, t in zip(members, tests, strict=True)]
+        return {"joint": project_truth(tests, truth_h, per_test=False),
+                "per_test": project_truth(tests, truth_h, per_test=True)}
+    except Exception as err:  # noqa: BLE001 - the truth is optional in the report
+        return {"error": f"{type(err).__name__}: {err}"}
+
+
 def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, RigParams],
                      frfs: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The valve fit per group (arrangement, line, mass) jointly over pressures, and per test.
@@ -765,6 +1084,9 @@ def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, Rig
         gdoc: dict[str, Any] = {"tests": [d["test"] for d in members],
                                 "mean_pressure_pa": [d["config"]["mean_pressure_pa"] for d in members]}
         gfit: dict[str, Any] = {}
+        projections = _projections(members, tests, rigs)
+        if "error" in projections:
+            gdoc["truth_error"] = projections.pop("error")
         for mode, per_test in (("joint", False), ("per_test", True)):
             try:
                 fit, warns = _fit_group(ref, tests, per_test)
@@ -775,21 +1097,22 @@ def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, Rig
             fdoc = _fit_doc(fit)
             fdoc["warnings"] = sorted(set(fdoc["warnings"]) | set(warns))
             params: dict[str, Any] = {}
+            proj = projections.get(mode)
             for p in fit.parameters:
-                truth, truth_range = None, None
-                if p.test is not None:
-                    t = next(d for d in members if d["test"] == p.test).get("truth", {})
-                    truth = t.get(p.key)
-                    truth_range = t.get("group_range", {}).get(p.key)
-                params[p.name] = _param_doc(p, truth, truth_range)
-            if not per_test:
-                truths = [d.get("truth", {}) for d in members]
-                for p in fit.parameters:
-                    vals = [t.get(p.key) for t in truths if t.get(p.key) is not None]
-                    if vals:
-                        params[p.name]["truth_range"] = [min(vals), max(vals)]
-                        params[p.name]["truth_range_overlaps_ci95"] = bool(
-                            max(vals) >= p.ci95[0] and min(vals) <= p.ci95[1])
+                truth = None
+                extra: dict[str, Any] = {}
+                if proj is not None:
+                    truth = proj.value(p.key, p.test)
+                    extra["truth_kind"] = TRUTH_KIND_VALVES
+                    tests_of = [p.test] if p.test is not None else [d["test"] for d in members]
+                    ts = [next(d for d in members if d["test"] == t).get("truth", {}) for t in tests_of]
+                    ew = [t.get(p.key) for t in ts if t.get(p.key) is not None]
+                    gs = [t.get("gaussian", {}).get(p.key) for t in ts if t.get("gaussian", {}).get(p.key) is not None]
+                    if ew:
+                        extra["truth_energy_weighted"] = ew[0] if len(ew) == 1 else [min(ew), max(ew)]
+                    if gs:
+                        extra["truth_gaussian_balance"] = gs[0] if len(gs) == 1 else [min(gs), max(gs)]
+                params[p.name] = _param_doc(p, truth, extra)
             fdoc["parameters"] = params
             gdoc[mode] = fdoc
         gdoc["band_sensitivity"] = _band_sensitivity(tests, members)
@@ -816,36 +1139,31 @@ def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
         truth = fd.get("truth") or {}
         for m in fd.get("modes", []):
             t = truth.get(m["name"])
-            if t is None:
+            if t is None or not t.get("at_reference"):
                 continue
-            lo, hi = t["zeta_range"]
-            ci = m["zeta_ci95"]
-            checks.append({
-                "what": f"{fd['test']}: {m['name']} zeta", "identified": m["zeta"], "ci95": ci,
-                "truth": [lo, hi], "truth_kind": "zeta of the equivalent linear rig over the decay's amplitude range",
-                "pass": bool(ci[1] >= lo and ci[0] <= hi),
-            })
-            flo, fhi = t["f_n_range_hz"]
-            fci = m["f_n_ci95"]
-            checks.append({
-                "what": f"{fd['test']}: {m['name']} f_n [Hz]", "identified": m["f_n_hz"], "ci95": fci,
-                "truth": [flo, fhi], "truth_kind": "f_n of the equivalent linear rig over the decay's amplitude range",
-                "pass": bool(fci[1] >= flo and fci[0] <= fhi),
-            })
+            ref = t["at_reference"]
+            kind = (f"of the equivalent linear rig (describing functions of the valves and seals) at the fit's "
+                    f"reference amplitude {ref['amplitude_m'] * 1e3:.3g} mm on {m['amplitude_channel']}; the decay "
+                    f"spans {m['amplitude_range_m'][0] * 1e3:.3g}-{m['amplitude_range_m'][1] * 1e3:.3g} mm")
+            for q, val, ci, tr in (("zeta", m["zeta"], m["zeta_ci95"], ref["zeta"]),
+                                   ("f_n [Hz]", m["f_n_hz"], m["f_n_ci95"], ref["f_n_hz"])):
+                checks.append({
+                    "what": f"{fd['test']}: {m['name']} {q}", "identified": val, "ci95": ci, "truth": tr,
+                    "truth_range": t["zeta_range"] if q == "zeta" else t["f_n_range_hz"],
+                    "truth_kind": f"{q.split()[0]} {kind}",
+                    "pass": bool(math.isfinite(tr) and ci[0] <= tr <= ci[1]),
+                })
     for g, gd in doc["valve_fit"]["groups"].items():
-        pt = gd.get("per_test", {})
-        for name, p in pt.get("parameters", {}).items():
-            if "truth" not in p or p["truth"] is None:
-                continue
-            rng = p.get("truth_group_range")
-            checks.append({
-                "what": f"{g}: {name}", "identified": p["value"], "ci95": p["ci95"],
-                "truth": rng if rng is not None else p["truth"],
-                "truth_energy_weighted": p["truth"],
-                "truth_kind": "harmonic-balance R_eq at the test amplitude, one coefficient per valve group: from the "
-                              "plain to the energy-weighted mean of the per-valve R_eq",
-                "pass": bool(p["truth_group_range_overlaps_ci95"] if rng is not None else p["truth_in_ci95"]),
-            })
+        for mode in ("per_test", "joint"):
+            for name, p in gd.get(mode, {}).get("parameters", {}).items():
+                if p.get("truth") is None:
+                    continue
+                label = name if mode == "per_test" else f"{name} (joint)"
+                checks.append({
+                    "what": f"{g}: {label}", "identified": p["value"], "ci95": p["ci95"], "truth": p["truth"],
+                    "truth_energy_weighted": p.get("truth_energy_weighted"),
+                    "truth_kind": p.get("truth_kind", TRUTH_KIND_VALVES), "pass": bool(p["truth_in_ci95"]),
+                })
     return checks
 
 
@@ -929,9 +1247,9 @@ def analyse_campaign(
     if simulated:
         for d in forced:
             t = d.get("truth", {})
-            if "rig_values" in t:
+            if t.get("windows"):
                 with contextlib.suppress(Exception):
-                    plots["rigs"][d["test"] + "#truth"] = rigs[d["test"]].with_values(t["rig_values"])
+                    plots["rigs"][d["test"] + "#truth"] = truth_model(rigs[d["test"]], t["windows"][len(t["windows"]) // 2])
     warnings_all = []
     for d in free_decay + forced:
         warnings_all += [{"test": d["test"], "warning": w} for w in d.get("warnings", [])]

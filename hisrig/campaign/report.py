@@ -217,7 +217,7 @@ def _fig_fit_overlays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str
                 axes[0, j].fill_between(f, np.maximum(np.abs(h) - 2 * e, 1e-6), np.abs(h) + 2 * e, color="k", alpha=0.12)
                 axes[1, j].semilogx(f, np.degrees(np.angle(h)), ".", ms=3, color="k")
                 for resp, name, style in ((nominal, "model, nominal R", ":"), (fitted, "model, fitted R", "-"),
-                                          (truth, "model, true R_eq", "--")):
+                                          (truth, "model, true per-valve R_eq", "--")):
                     if resp is None:
                         continue
                     hm = resp.get(out, "road_left")
@@ -255,16 +255,17 @@ def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
                 lo.append(p["value"] - p["ci95"][0])
                 hi.append(p["ci95"][1] - p["value"])
                 tr.append(p.get("truth"))
-                rng = p.get("truth_group_range") or [p.get("truth"), p.get("truth")]
-                tr_lo.append(rng[0])
-                tr_hi.append(rng[1])
+                ew = p.get("truth_energy_weighted")
+                tr_lo.append(ew if ew is not None else p.get("truth"))
+                tr_hi.append(ew if ew is not None else p.get("truth"))
             if not xs:
                 continue
             eb = ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", capsize=3, label=f"{g} fitted (95 % CI)")
             if all(t is not None for t in tr):
-                ax.plot(xs, tr, "x--", color=eb[0].get_color(), label=f"{g} truth R_eq (energy-weighted)")
-                ax.vlines([x + 0.25 for x in xs], tr_lo, tr_hi, color=eb[0].get_color(), lw=4, alpha=0.35,
-                          label=f"{g} truth range over the valve group")
+                ax.plot(xs, tr, "x--", color=eb[0].get_color(), label=f"{g} truth (equivalent linearisation, projected)")
+                if all(t is not None for t in tr_lo):
+                    ax.plot([x + 0.25 for x in xs], tr_lo, "^", color=eb[0].get_color(), alpha=0.5,
+                            label=f"{g} energy-weighted mean of the per-valve R_eq")
             ax.set_title(key, fontsize=9)
             ax.set_xlabel("mean pressure [bar]")
             ax.set_ylabel("R [Pa s/m³]")

@@ -243,16 +243,12 @@ def summary_text(doc: dict[str, Any]) -> str:
             rows.append([fd["test"], f"{m['name']} f_n [Hz]", m["f_n_hz"],
                          f"[{m['f_n_ci95'][0]:.4g}, {m['f_n_ci95'][1]:.4g}]", f"[{fr[0]:.4g}, {fr[1]:.4g}]" if fr else "-"])
     for g, gd in doc["valve_fit"]["groups"].items():
-        for name, p in gd.get("per_test", {}).get("parameters", {}).items():
-            key, _, test = name.partition("@")
-            rng = p.get("truth_group_range")
-            truth = f"{p['truth']:.4g} [{rng[0]:.3g}, {rng[1]:.3g}]" if p.get("truth") is not None and rng else "-"
-            rows.append([test, key.replace("hydraulics.valves.", "R_"), p["value"],
-                         f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", truth])
-        for name, p in gd.get("joint", {}).get("parameters", {}).items():
-            rng = p.get("truth_range")
-            rows.append([f"{g} (joint)", name.replace("hydraulics.valves.", "R_"), p["value"],
-                         f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", f"[{rng[0]:.3g}, {rng[1]:.3g}]" if rng else "-"])
+        for mode in ("per_test", "joint"):
+            for name, p in gd.get(mode, {}).get("parameters", {}).items():
+                key, _, test = name.partition("@")
+                truth = f"{p['truth']:.4g}" if p.get("truth") is not None else "-"
+                rows.append([test if mode == "per_test" else f"{g} (joint)", key.replace("hydraulics.valves.", "R_"),
+                             p["value"], f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", truth])
     text = format_table(["test", "quantity", "identified", "95 % CI", "truth"], rows)
     checks = doc.get("checks") or []
     if checks:

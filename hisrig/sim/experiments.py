@@ -144,3 +144,77 @@ def sine_dwell(
         if callback is not None:
             callback(i + 1, f_arr.size)
     return SineDwellResult(f_arr, tuple(outputs), h, road, thd)
+
+
+def simulate_setpoints(
+    rig: RigParams,
+    setpoints: FloatArray,
+    dt: float,
+    *,
+    signals: Sequence[str],
+    window_s: tuple[float, float] | None = None,
+    seed: int = 0,
+    right_setpoints: FloatArray | None = None,
+) -> dict[str, FloatArray]:
+    """Run the simulator through a pad-setpoint sequence and return noise-free truth records.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The rig as tested (conditions applied).
+    setpoints : ndarray, shape (n,)
+        Left-pad targets [m] at ``k * dt`` (e.g. :attr:`hisrig.drivers.programs.Program.setpoints`).
+    dt : float
+        Setpoint interval and sampling interval of the returned records [s].
+    signals : sequence of str
+        Names from :meth:`RigSimulator.truth`, plus ``strut_vel_left`` / ``strut_vel_right``
+        (body velocity at the strut minus the wheel velocity [m/s]).
+    window_s : (float, float), optional
+        Keep only samples with ``t_a <= t < t_b`` [s] (program time); default all.
+    seed : int
+        Simulator seed (truth records are noise-free; the seed only matters for sensors).
+    right_setpoints : ndarray, optional
+        Right-pad targets (needs ``simulator.right_pad_driven``).
+
+    Returns
+    -------
+    dict
+        ``t`` [s] and one array per requested signal, sampled after each step.
+    """
+    x = np.asarray(setpoints, dtype=float)
+    if x.ndim != 1 or x.size < 2 or not np.all(np.isfinite(x)):
+        raise ValueError(f"setpoints of shape {x.shape} must be 1-D, finite, with at least 2 samples")
+    if not dt > 0:
+        raise ValueError(f"{dt=} must be > 0")
+    sim = RigSimulator(rig, seed=seed)
+    sim.set_actuator_enabled(True)
+    b1, b2 = rig.vehicle.half_track
+    derived = {"strut_vel_left", "strut_vel_right"}
+    names = list(signals)
+    t_a, t_b = window_s if window_s is not None else (-math.inf, math.inf)
+    keep = [k for k in range(x.size) if t_a <= (k + 1) * dt < t_b]
+    out = np.zeros((len(keep), len(names)))
+    tt = np.zeros(len(keep))
+    j = 0
+    first = keep[0] if keep else x.size
+    last = keep[-1] if keep else -1
+    for k in range(min(x.size, last + 1)):
+        if right_setpoints is not None:
+            sim.set_pad_target(left=float(x[k]), right=float(right_setpoints[k]))
+        else:
+            sim.set_pad_target(left=float(x[k]))
+        sim.advance((k + 1) * dt)
+        if k < first:
+            continue
+        tr = sim.truth()
+        tt[j] = sim.t
+        for m, name in enumerate(names):
+            if name in derived:
+                bi, w = (b1, "left") if name.endswith("left") else (-b2, "right")
+                out[j, m] = tr["bounce_vel"] + bi * tr["roll_vel"] - tr[f"wheel_vel_{w}"]
+            else:
+                out[j, m] = tr[name]
+        j += 1
+    res: dict[str, FloatArray] = {"t": tt}
+    res.update({name: out[:, m] for m, name in enumerate(names)})
+    return res

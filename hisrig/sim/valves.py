@@ -395,6 +395,97 @@ def equivalent_linear_rig(
     return EquivalentLinearRig(group_rig, model, r_c, r_a, dict(r), dict(q_amp), (c_seal[0], c_seal[1]), it, converged)
 
 
+def record_equivalent_resistance(law: ValveLaw, q: FloatArray) -> float:
+    """Statistical linearisation with the flow record itself: ``E[Q Δp(Q)] / E[Q²]`` [Pa s/m³].
+
+    The least-squares linear fit ``Δp ≈ R Q`` of the valve law over the actual flow samples (the
+    mean flow removed), so it holds for any flow distribution, not only a Gaussian or a sine.
+    Quadratic damping compresses the flow peaks: under random pad motion the valve flows of the
+    simulated rig are platykurtic (excess kurtosis about -0.8), and the Gaussian linearisation
+    :meth:`ValveLaw.random_equivalent_resistance` overstates R_eq by about 9 %.
+
+    Parameters
+    ----------
+    law : ValveLaw
+    q : ndarray
+        Flow samples [m³/s] at a uniform rate, at least 2.
+
+    Returns
+    -------
+    float
+        R [Pa s/m³]; ``K·Q_t`` (the laminar limit) for a record without flow.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 1 or q.size < 2 or not np.all(np.isfinite(q)):
+        raise ValueError(f"flow record of shape {q.shape} must be 1-D, finite, with at least 2 samples")
+    q = q - float(np.mean(q))
+    q2 = float(np.mean(q * q))
+    if law.linear:
+        return float(law.k)
+    if q2 <= 0:
+        return float(law.k * law.q_t)
+    return float(np.mean(q * law.pressure_drop(q)) / q2)
+
+
+def linearise_record(
+    rig: RigParams,
+    flows: Mapping[str, FloatArray],
+    strut_velocity: tuple[FloatArray, FloatArray] | None = None,
+) -> EquivalentLinearRig:
+    """The equivalent linear rig of a recorded (or simulated) excitation from its valve flows.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The rig (nominal coefficients = the simulator's R at ``valve_reference_flow``).
+    flows : Mapping[str, ndarray]
+        Flow record per valve [m³/s] (``left_top`` ... ``right_bottom``, ``accumulator_a/b``).
+    strut_velocity : (ndarray, ndarray), optional
+        Left and right strut velocity records [m/s] (the velocity across the seal); with the
+        simulator's seal friction ``F_c tanh(v / v_ε)`` it is linearised the same way,
+        ``E[v F(v)] / E[v²]``, and added to ``vehicle.spring_damping``.
+
+    Returns
+    -------
+    EquivalentLinearRig
+        ``r_eq`` from :func:`record_equivalent_resistance` per valve, ``q_amplitude`` the flow
+        RMS, ``model`` the per-valve impedance model with the seal damping, ``rig`` the energy-
+        weighted group coefficients (``iterations`` 0: no iteration is needed, the record is the
+        solution).
+    """
+    cfg = simulator_config(rig)
+    law_c, law_a = valve_laws(rig, cfg)
+    r: dict[str, float] = {}
+    q_rms: dict[str, float] = {}
+    for name, q in flows.items():
+        if name not in CYLINDER_VALVES + ACCUMULATOR_VALVES:
+            raise ValueError(f"flow record {name!r} is not a valve (one of {CYLINDER_VALVES + ACCUMULATOR_VALVES})")
+        law = law_a if name.startswith("accumulator") else law_c
+        r[name] = record_equivalent_resistance(law, q)
+        qq = np.asarray(q, dtype=float)
+        q_rms[name] = float(np.std(qq))
+    seal = (0.0, 0.0)
+    if strut_velocity is not None and cfg.seal_friction > 0 and rig.hydraulics.arrangement != "none":
+        c = []
+        for v in strut_velocity:
+            v = np.asarray(v, dtype=float)
+            v2 = float(np.mean(v * v))
+            f = cfg.seal_friction * np.tanh(v / cfg.seal_friction_velocity)
+            c.append(float(np.mean(v * f)) / v2 if v2 > 0 else cfg.seal_friction / cfg.seal_friction_velocity)
+        seal = (c[0], c[1])
+    base = rig.vehicle.spring_damping
+    current = rig.with_values({"vehicle.spring_damping": [base[0] + seal[0], base[1] + seal[1]]}) if any(seal) else rig
+    model = per_valve_model(current, r)
+    cyl = [n for n in CYLINDER_VALVES if n in r]
+    acc = [n for n in ACCUMULATOR_VALVES if n in r]
+    r_c = (_energy_mean([r[n] for n in cyl], [q_rms[n] for n in cyl], rig.hydraulics.valves.cylinder, law_c)
+           if cyl else rig.hydraulics.valves.cylinder)
+    r_a = (_energy_mean([r[n] for n in acc], [q_rms[n] for n in acc], rig.hydraulics.valves.accumulator, law_a)
+           if acc else rig.hydraulics.valves.accumulator)
+    group_rig = current.with_values({"hydraulics.valves.cylinder": r_c, "hydraulics.valves.accumulator": r_a})
+    return EquivalentLinearRig(group_rig, model, r_c, r_a, r, q_rms, seal, 0, True)
+
+
 def _energy_mean(r: list[float], q: list[float], nominal: float, law: ValveLaw) -> float:
     w = np.square(q)
     if nominal == 0:

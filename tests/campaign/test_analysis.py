@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
-from hisrig.campaign.analysis import forced_truth, free_decay_truth, uniform_time
+from hisrig.campaign.analysis import forced_truth, free_decay_truth, free_decay_truth_pair, uniform_time
 from hisrig.model.modes import find_modes
 from hisrig.model.params import load_rig
 
@@ -47,14 +45,51 @@ def test_free_decay_truth_follows_the_valve_amplitude_dependence() -> None:
     assert 0.05 < small["zeta"] < 0.6 and 0.05 < big["zeta"] < 0.6 and big["zeta"] != small["zeta"]
 
 
-def test_forced_truth_group_range_brackets_the_energy_weighted_coefficient() -> None:
+def test_forced_truth_linearises_the_simulated_valve_flows() -> None:
     rig = load_rig("uts-half-car")
-    t = forced_truth(rig, kind="random", parameters={"f_start_hz": 0.5, "f_end_hz": 20.0}, pad_rms_m=0.0013,
-                     pad_amplitude_m=0.005)
-    for key in ("hydraulics.valves.cylinder", "hydraulics.valves.accumulator"):
-        lo, hi = t["group_range"][key]
-        assert lo <= t[key] * (1 + 1e-9) and t[key] <= hi * (1 + 1e-9)
-        assert math.isfinite(lo) and lo > 0
-    assert set(t["per_valve"]["r_eq"]) >= {"left_top", "left_bottom", "right_top", "right_bottom"}
-    sine = forced_truth(rig, kind="sine", parameters={"frequency_hz": 2.0}, pad_rms_m=0.0, pad_amplitude_m=0.004)
-    assert sine["hydraulics.valves.cylinder"] > 0
+    params = {"amplitude_m": 0.005, "f_start_hz": 0.5, "f_end_hz": 20.0, "duration_s": 6.0, "seed": 3,
+              "ramp_s": 0.5, "settle_s": 0.5}
+    t = forced_truth(rig, kind="random", parameters=params, pad_rms_m=0.0013, pad_amplitude_m=0.005)
+    (w,) = t["windows"]
+    assert set(w["r_eq"]) == {"left_top", "left_bottom", "right_top", "right_bottom", "accumulator_a",
+                              "accumulator_b"}
+    # left pad driven: the left valves carry more flow, so (quadratic law) their coefficients are higher
+    assert w["flow_rms"]["left_bottom"] > 2 * w["flow_rms"]["right_bottom"]
+    assert w["r_eq"]["left_bottom"] > 1.5 * w["r_eq"]["right_bottom"]
+    # the energy-weighted group value lies among its valves
+    cyl = [w["r_eq"][v] for v in ("left_top", "left_bottom", "right_top", "right_bottom")]
+    assert min(cyl) < t["hydraulics.valves.cylinder"] < max(cyl)
+    # quadratic damping compresses the flow peaks (platykurtic flows): a Gaussian flow of the same
+    # RMS would give a higher R_eq
+    from hisrig.sim.valves import valve_laws
+
+    law_c, _ = valve_laws(rig)
+    for v in ("left_top", "left_bottom"):
+        assert w["r_eq"][v] < 0.97 * float(law_c.random_equivalent_resistance(w["flow_rms"][v]))
+    assert all(c > 0 for c in w["seal_damping"])
+
+
+def test_record_linearisation_matches_the_describing_functions() -> None:
+    from hisrig.sim.valves import ValveLaw, record_equivalent_resistance
+
+    law = ValveLaw.from_linear(5e8, q_ref=1e-4, q_t=2e-5)
+    ph = np.linspace(0, 2 * np.pi, 20000, endpoint=False)
+    # a sine record: the first-harmonic describing function
+    assert record_equivalent_resistance(law, 7e-5 * np.sin(ph)) == pytest.approx(
+        float(law.equivalent_resistance(7e-5)), rel=1e-6)
+    # a Gaussian record: the statistical linearisation
+    q = np.random.default_rng(1).normal(scale=5e-5, size=400_000)
+    assert record_equivalent_resistance(law, q) == pytest.approx(float(law.random_equivalent_resistance(5e-5)),
+                                                                 rel=5e-3)
+    with pytest.raises(ValueError, match="finite"):
+        record_equivalent_resistance(law, np.array([1e-5, np.nan, 2e-5]))
+
+
+def test_dual_input_truth_reduces_to_the_single_mode_truth() -> None:
+    rig = load_rig("uts-half-car", {"hydraulics.mean_pressure": 10e5})
+    single = free_decay_truth(rig, "bounce", [0.003], 1.0)[0]
+    pair = free_decay_truth_pair(rig, {"bounce": 0.003, "roll": 1e-9}, {"bounce": 1.0, "roll": 1.6})
+    assert pair["bounce"]["zeta"] == pytest.approx(single["zeta"], rel=0.03)
+    # a ringing roll mode adds valve flow: the quadratic valves damp bounce harder
+    both = free_decay_truth_pair(rig, {"bounce": 0.003, "roll": 0.002}, {"bounce": 1.0, "roll": 1.6})
+    assert both["bounce"]["zeta"] > pair["bounce"]["zeta"]
