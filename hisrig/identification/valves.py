@@ -101,7 +101,8 @@ class ParameterEstimate:
     initial : float
         Start value.
     std_unscaled, std_scaled : float
-        Standard deviation from (J^T J)^-1 with absolute B&P weights, and scaled by reduced chi2.
+        Standard deviation from (J^T J)^-1 with absolute B&P weights, and scaled by reduced chi2
+        (``std`` may be wider still: see ValveFit.covariance_basis).
     equivalent_damping : float or None
         Equivalent strut damping c ~ A^2 R [N s/m] for valve keys (see
         :func:`equivalent_strut_damping`), else None.
@@ -179,8 +180,13 @@ class ValveFit:
     covariance_unscaled, covariance_scaled : FloatArray
         (J^T J)^-1 with absolute weights, and times reduced chi2 (delta method to values).
     covariance_basis : str
-        Which covariance ``std``/``ci95`` use: ``"scaled by reduced chi2"`` when reduced chi2 > 1
-        (conservative), else ``"unscaled (absolute B&P weights)"``.
+        Which covariance ``std``/``ci95`` use: ``"unscaled (absolute B&P weights)"`` while reduced
+        chi2 <= 1, ``"scaled by reduced chi2"`` above; replaced by the sandwich ``(J^T J)^-1 M
+        (J^T J)^-1`` with a Newey-West (Bartlett) meat M over frequency-ordered residuals
+        (``"sandwich, Newey-West ..."``) when that is wider for every parameter: residuals that are
+        correlated along frequency (smooth model error, overlapping Welch lines; a runs-test z well
+        below 0) carry fewer independent lines than their count, and independent-line intervals
+        would be too narrow.
     runs : Mapping[str, RunsTest]
         Per ``test/signal``.
     runs_total : RunsTest
@@ -385,6 +391,62 @@ class _Problem:
             d = (self.model(x, i) - t.h)[t.mask] / t.sigma[t.mask]
             parts.append(np.concatenate([d.real, d.imag]))
         return np.concatenate(parts)
+
+
+def _sequences(tests: Sequence[_Prepared]) -> list[int]:
+    """Lengths of the frequency-ordered runs of the stacked residual (test, re/im, output)."""
+    out: list[int] = []
+    for t in tests:
+        per_out = [int(np.count_nonzero(t.mask[j])) for j in range(t.mask.shape[0])]
+        out += per_out + per_out   # real parts of every output, then the imaginary parts
+    return [n for n in out if n > 0]
+
+
+def hac_lags(r: FloatArray, lengths: Sequence[int]) -> tuple[int, float]:
+    """Lag truncation of the Bartlett meat by Andrews' (1991) AR(1) plug-in rule.
+
+    ``rho`` is the pooled lag-1 autocorrelation of the residuals within the frequency-ordered
+    runs (clipped to 0..0.97), ``alpha = 4 rho^2 / ((1 - rho)^2 (1 + rho)^2)`` and the truncation
+    ``ceil(1.1447 (alpha n)^(1/3))`` for the median run length n, at least 1 and at most n/2.
+
+    Returns
+    -------
+    lags : int
+    rho : float
+    """
+    num = den = 0.0
+    start = 0
+    for n in lengths:
+        seg = r[start:start + n]
+        if n > 1:
+            num += float(np.dot(seg[1:], seg[:-1]))
+            den += float(np.dot(seg, seg))
+        start += n
+    rho = min(max(num / den if den > 0 else 0.0, 0.0), 0.97)
+    n_med = int(np.median(lengths)) if lengths else 1
+    alpha = 4.0 * rho**2 / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+    lags = math.ceil(1.1447 * (alpha * n_med) ** (1.0 / 3.0)) if alpha > 0 else 1
+    return max(1, min(lags, max(1, n_med // 2))), rho
+
+
+def _hac_meat(jac: FloatArray, r: FloatArray, lengths: Sequence[int], lags: int) -> FloatArray:
+    """Bartlett-kernel (Newey-West) estimate of Var(J^T r) with residuals correlated along frequency.
+
+    The scores ``s_k = J_k r_k`` are summed within each frequency-ordered run, never across runs
+    (the real and imaginary parts and the outputs are treated as independent).  With lag 0 it is
+    ``sum r_k^2 J_k J_k^T``, the heteroscedasticity-consistent (White) meat; for white residuals of
+    unit variance it tends to ``J^T J``.
+    """
+    s = jac * r[:, None]
+    meat = s.T @ s
+    start = 0
+    for n in lengths:
+        seg = s[start:start + n]
+        for lag in range(1, min(lags, n - 1) + 1):
+            g = seg[lag:].T @ seg[:-lag]
+            meat += (1.0 - lag / (lags + 1.0)) * (g + g.T)
+        start += n
+    return meat
 
 
 def _central_jacobian(fun: Callable[[FloatArray], FloatArray], x: FloatArray, h: float = 1e-4) -> FloatArray:
@@ -606,10 +668,25 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
     jac_v = np.diag(values)
     cov_u = jac_v @ cov_x @ jac_v
     cov_s = cov_u * red
+    lengths = _sequences(prob.tests)
+    lags, rho = hac_lags(r, lengths) if sum(lengths) == r.size else (1, 0.0)
+    cov_hac_x = cov_x
+    if sum(lengths) == r.size:
+        meat = _hac_meat(sol.jac, r, lengths, lags)
+        cov_hac_x = cov_x @ meat @ cov_x
+    # the shown covariance: absolute B&P weights while the model explains the data (reduced
+    # chi2 <= 1), scaled by reduced chi2 when it does not; and when the residuals are correlated
+    # along frequency (model error is smooth in f, Welch lines overlap: see the runs test), the
+    # sandwich with a Newey-West meat, whenever it is the wider of the two - never narrower
     scaled = red > 1.0
+    cov_x_shown = cov_x * red if scaled else cov_x
     basis = "scaled by reduced chi2" if scaled else "unscaled (absolute B&P weights)"
-    cov_shown = cov_s if scaled else cov_u
-    sd_x = np.sqrt(np.maximum(np.diag(cov_x) * (red if scaled else 1.0), 0.0))
+    if bool(np.all(np.diag(cov_hac_x) > np.diag(cov_x_shown))):
+        cov_x_shown = cov_hac_x
+        basis = (f"sandwich, Newey-West meat over frequency ({lags} lags, lag-1 correlation {rho:.2f}): "
+                 "residuals correlated along frequency")
+    cov_shown = jac_v @ cov_x_shown @ jac_v
+    sd_x = np.sqrt(np.maximum(np.diag(cov_x_shown), 0.0))
     d = np.sqrt(np.maximum(np.diag(cov_shown), 1e-300))
     corr = cov_shown / np.outer(d, d)
     z = float(stats.norm.ppf(0.975))

@@ -68,7 +68,7 @@ def test_recovery_and_interval_coverage_over_draws() -> None:
     # report contents
     assert set(fit.fit_percent) == set(OUTS) and all(v > 80 for v in fit.fit_percent.values())
     assert fit.correlation.shape == (2, 2) and fit.condition_number > 1
-    assert fit.covariance_basis in ("scaled by reduced chi2", "unscaled (absolute B&P weights)")
+    assert fit.covariance_basis.startswith(("scaled by reduced chi2", "unscaled (absolute B&P weights)", "sandwich"))
     cyl = fit.parameter(CYLINDER_KEY)
     c_area = RIG.hydraulics.cylinder.area_top**2 + RIG.hydraulics.cylinder.area_bottom**2
     assert cyl.equivalent_damping == pytest.approx(c_area * cyl.value)
@@ -108,7 +108,7 @@ def test_end_to_end_pipeline_bias_and_noise() -> None:
     noisy = fit_valve_coefficients(RIG, _pipeline_tests(rng, 0.1))
     for p in noisy.parameters:
         assert abs(p.value - TRUE[p.key]) < 3.5 * p.std
-        assert p.std == pytest.approx(max(p.std_scaled, p.std_unscaled))
+        assert p.std >= max(p.std_scaled, p.std_unscaled) * (1 - 1e-9)
     assert 0.8 < noisy.reduced_chi2 < 1.6
     assert noisy.runs_total.z < 0      # correlated Hann bins: fewer runs than white residuals
     assert noisy.n_evaluations < 200
@@ -123,7 +123,11 @@ def test_model_error_is_flagged() -> None:
         with pytest.warns(caveats.ModelErrorWarning, match="reduced chi2"):
             fit = fit_valve_coefficients(RIG, tests)
     assert fit.reduced_chi2 > 5
-    assert fit.covariance_basis == "scaled by reduced chi2"
+    # smooth model error: clustered residuals, and intervals at least as wide as the chi2 scaling
+    assert fit.runs_total.z < -3
+    assert fit.covariance_basis.startswith("sandwich")
+    for p in fit.parameters:
+        assert p.std > p.std_scaled > p.std_unscaled
     assert any(w.startswith("model_error:") for w in fit.warnings)
 
 
@@ -237,3 +241,63 @@ def test_equivalent_strut_damping_matches_the_power_the_valves_dissipate():
     r_c = rig.hydraulics.valves.cylinder
     c_flows = r_c * (np.abs(both["flow_valve_left_top"]) ** 2 + np.abs(both["flow_valve_left_bottom"]) ** 2) / rate**2
     assert equivalent_strut_damping(rig, CYLINDER_KEY, r_c) == pytest.approx(float(c_flows[0]), rel=0.02)
+
+
+def _correlated_noise_tests(rng: np.random.Generator, width: int = 6) -> list[ValveTest]:
+    """Model FRFs with complex noise correlated along frequency (moving average over ``width`` lines).
+
+    Each line's noise keeps the stated B&P size, but neighbouring lines share it: fewer independent
+    lines than the estimate has, as smooth model error or overlapping Welch segments give.
+    """
+    out = []
+    for p in PRESSURES:
+        est = bp_noisy_estimate(p, rng)
+        h0 = frequency_response(RIG.with_values({"hydraulics.mean_pressure": p, **TRUE}), est.f_hz,
+                                outputs=OUTS).h[:, 0, :]
+        k = np.ones(width) / np.sqrt(width)
+        z = rng.normal(size=h0.shape) + 1j * rng.normal(size=h0.shape)
+        zc = np.vstack([np.convolve(row, k, mode="same") for row in z])
+        hm = h0 + np.abs(h0) * est.rel_err * zc
+        out.append(ValveTest(RIG.with_values({"hydraulics.mean_pressure": p}),
+                             FrfEstimate(**{**{f: getattr(est, f) for f in est.__dataclass_fields__}, "h": hm}),
+                             f"{p / 1e5:.0f}bar"))
+    return out
+
+
+def test_intervals_stay_honest_when_residuals_are_correlated_along_frequency() -> None:
+    rng = np.random.default_rng(7)
+    inside, inside_iid, bases = [], [], set()
+    for _ in range(10):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fit = fit_valve_coefficients(RIG, _correlated_noise_tests(rng))
+        bases.add(fit.covariance_basis.split(",")[0])
+        for p in fit.parameters:
+            inside.append(p.ci95[0] <= TRUE[p.key] <= p.ci95[1])
+            half = 1.96 * max(p.std_unscaled, p.std_scaled)
+            inside_iid.append(abs(p.value - TRUE[p.key]) <= half)
+    print(f"\ncorrelated residuals: coverage {np.mean(inside):.2f} (sandwich), "
+          f"{np.mean(inside_iid):.2f} (independent lines)")
+    assert "sandwich" in bases
+    assert np.mean(inside) >= 0.8
+    assert np.mean(inside_iid) < np.mean(inside)
+
+
+def test_reported_std_matches_the_monte_carlo_spread_of_the_welch_pipeline() -> None:
+    """Hann-windowed Welch lines are correlated: the sandwich std follows the spread of the fits."""
+    rng = np.random.default_rng(11)
+    vals: dict[str, list[float]] = {}
+    sds: dict[str, list[float]] = {}
+    iid: dict[str, list[float]] = {}
+    for _ in range(14):
+        fit = fit_valve_coefficients(RIG, _pipeline_tests(rng, 0.1))
+        for p in fit.parameters:
+            vals.setdefault(p.key, []).append(p.value)
+            sds.setdefault(p.key, []).append(p.std)
+            iid.setdefault(p.key, []).append(max(p.std_scaled, p.std_unscaled))
+    for k, v in vals.items():
+        emp = float(np.std(v, ddof=1))
+        ratio, ratio_iid = np.mean(sds[k]) / emp, np.mean(iid[k]) / emp
+        print(f"\n{k}: reported/empirical std {ratio:.2f} (independent lines {ratio_iid:.2f})")
+        assert 0.7 < ratio < 1.45
+        assert ratio > ratio_iid
