@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "daq_tick"]
+__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "classic_stuff_bits", "daq_tick"]
 
 # columns of the per-signal integer table ``sig_i``
 S_SRC, S_START, S_LENGTH, S_FRAME = 0, 1, 2, 3
@@ -99,3 +99,29 @@ def daq_tick(  # pragma: no cover - compiled
         f = out[k, 0]
         alive[f] = (alive[f] + 1) & 0xFF
     return n
+
+
+@njit(cache=True, nogil=True)
+def classic_stuff_bits(  # pragma: no cover - compiled
+    lo: int, hi: int, dlc: int, crc: int, packed: int, tab: npt.NDArray[np.int64]
+) -> int:
+    """Exact stuff bits of one classic frame whose header state is ``crc``/``packed``.
+
+    ``packed`` is ``state << 8 | stuff bits so far`` after the header (``bus_timing._classic_header``);
+    the payload is the little-endian word ``hi << 32 | lo`` of ``dlc`` (<= 8) bytes (two halves so
+    that both fit numba's int64).  The same automaton as ``bus_timing._classic_exact_stuff``.
+    """
+    state = packed >> 8
+    stuff = packed & 0xFF
+    for b in range(dlc):
+        if b < 4:
+            byte = (lo >> (8 * b)) & 0xFF
+        else:
+            byte = (hi >> (8 * (b - 4))) & 0xFF
+        crc = ((crc << 8) & 0x7FFF) ^ tab[22, ((crc >> 7) ^ byte) & 0xFF]
+        r8 = tab[state, byte]
+        state = r8 >> 4
+        stuff += r8 & 15
+    r7 = tab[11 + state, crc >> 8]
+    state = r7 >> 4
+    return stuff + (r7 & 15) + (tab[state, crc & 0xFF] & 15)

@@ -60,6 +60,7 @@ Entry point ``hisrig_sim`` (pyproject ``can.interface``).
 
 from __future__ import annotations
 
+import functools
 import heapq
 import logging
 import math
@@ -285,6 +286,7 @@ class _MessageCodec:
 
     __slots__ = (
         "_compiled",
+        "_decoder",
         "_fast",
         "_layout",
         "dlc",
@@ -319,6 +321,7 @@ class _MessageCodec:
         self._fast = fast
         self._layout = tuple(layout)
         self._compiled = self._compile() if fast else None
+        self._decoder = self._compile_decoder() if fast else None
 
     def _compile(self) -> Callable[[Mapping[str, float], int | None], bytes]:
         """Generate a straight-line encoder for this message (no per-signal loop)."""
@@ -343,6 +346,19 @@ class _MessageCodec:
         namespace: dict[str, Any] = {}
         exec(compile("\n".join(lines), f"<encoder {self.name}>", "exec"), namespace)  # noqa: S102
         return cast(Callable[[Mapping[str, float], int | None], bytes], namespace["encode"])
+
+    def _compile_decoder(self) -> Callable[[bytes], dict[str, float]]:
+        """Generate a straight-line decoder (the arithmetic of the loop in :meth:`decode`)."""
+        lines = ["def decode(data):", f"    word = int.from_bytes(data[:{self.dlc}], 'little')", "    out = {}"]
+        for name, scale, offset, _lo, _hi, start, length, signed in self._layout:
+            lines.append(f"    raw = (word >> {start}) & {(1 << length) - 1}")
+            if signed:
+                lines.append(f"    if raw >> {length - 1}: raw -= {1 << length}")
+            lines.append(f"    out[{name!r}] = raw * {scale!r} + {offset!r}")
+        lines.append("    return out")
+        namespace: dict[str, Any] = {}
+        exec(compile("\n".join(lines), f"<decoder {self.name}>", "exec"), namespace)  # noqa: S102
+        return cast(Callable[[bytes], dict[str, float]], namespace["decode"])
 
     def encode(self, values: Mapping[str, float], alive: int | None = None) -> bytes:
         """Payload of the message; missing signals encode as 0, out-of-range values saturate.
@@ -370,6 +386,8 @@ class _MessageCodec:
         if not self._fast or len(data) < self.dlc:
             decoded = self.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
             return {k: float(v) for k, v in cast(Mapping[str, float], decoded).items()}
+        if self._decoder is not None:
+            return self._decoder(bytes(data))
         word = int.from_bytes(bytes(data[: self.dlc]), "little")
         out = {}
         for name, scale, offset, _lo, _hi, start, length, signed in self._layout:
@@ -398,7 +416,7 @@ def _priority(frame_id: int, ext: bool, remote: bool = False) -> int:
 
 
 class _Frame:
-    __slots__ = ("brs", "data", "dur", "ext", "fd", "frame_id", "key", "node", "queued_ns", "remote")
+    __slots__ = ("brs", "data", "dur", "ext", "fd", "frame_id", "key", "msg", "node", "queued_ns", "remote")
 
     def __init__(
         self,
@@ -423,6 +441,7 @@ class _Frame:
         self.node = node
         self.queued_ns = queued_ns
         self.key = _priority(frame_id, ext, remote) if key is None else key
+        self.msg: can.Message | None = None  # the received message, once built (see _materialize)
 
 
 class _Node:
@@ -631,6 +650,8 @@ class SimulatedRigBus(can.BusABC):
         self._daq_keys_sorted = keys == sorted(keys)
         self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
         self._classic_bits = classic_frame_bits
+        self._stuff_kernel = _stuff_kernel() if stuffing == "exact" else None
+        self._headers: dict[tuple[int, bool, int], tuple[int, int]] = {}  # (id, ext, dlc) -> CRC, stuff state
         self._rx: deque[can.Message] = deque()
         self._rx_capacity = rx_queue_size
         self._events: list[tuple[int, int, int, int]] = []
@@ -658,6 +679,10 @@ class SimulatedRigBus(can.BusABC):
         self._plan_ok = self._p_error == 0.0 and self._speed is None
         self._span_timeout: float | None = None
         self._span_ns = 0
+        # recv's fast lane (see _materialize): the messages of the next planned sensor frames
+        self._ready: list[can.Message] = []  # last first
+        self._ready_info: list[tuple[int, int, int]] = []  # (end [ns], wire time so far [ns], id), in wire order
+        self._ready_gap = 0  # longest simulated wait for one of them [ns]
         self._update_plain()
         self._host_log: deque[tuple[int, bytes]] = deque(maxlen=1024)
         self._lock = threading.RLock()
@@ -673,8 +698,8 @@ class SimulatedRigBus(can.BusABC):
         self._sim = simulator
         self._readings: dict[str, float] | None = {}
         self._readings_ns = -1
-        self._values: list[float] = []
         self._sim_values, self._sim_signals = _sample_vector_api(simulator)
+        self._values = np.zeros(len(self._sim_signals))  # the sample vector (when _sim_values)
         self._kernel = self._build_kernel()
         self.servo = ServoController(
             simulator,
@@ -714,6 +739,7 @@ class SimulatedRigBus(can.BusABC):
     def sim_time(self) -> float:
         """Current simulated time [s] (without ``start_time``)."""
         with self._lock:
+            self._settle()
             if self._speed is not None:
                 self._catch_up()
             return _seconds(self._now)
@@ -753,6 +779,7 @@ class SimulatedRigBus(can.BusABC):
     def stats(self) -> dict[str, Any]:
         """Counters: frames on the wire and received, drops of every kind, bus load, per id."""
         with self._lock:
+            self._settle()
             out: dict[str, Any] = {
                 "frames_on_wire": self._c_wire,
                 "frames_received": self._c_rx,
@@ -785,12 +812,14 @@ class SimulatedRigBus(can.BusABC):
     def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None:
         """A force pulse on the sprung mass from now (forwarded to the simulator)."""
         with self._lock:
+            self._settle()
             self._sync_sim()
             self._sim.apply_body_force(force_n, duration_s, roll_arm_m=roll_arm_m)
 
     def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None:
         """Hold the body at an offset and release it now (forwarded to the simulator)."""
         with self._lock:
+            self._settle()
             self._sync_sim()
             self._sim.release_from(offset_bounce_m, offset_roll_rad)
 
@@ -800,6 +829,7 @@ class SimulatedRigBus(can.BusABC):
             raise can.CanOperationError("advance() is for virtual time; a paced bus follows the clock")
         self._check_open()
         with self._lock:
+            self._settle()
             limit = self._now + round(duration_s * _NS)
             self._run(limit, stop_on_rx=False)
             self._now = max(self._now, limit)
@@ -813,59 +843,120 @@ class SimulatedRigBus(can.BusABC):
         applied when a frame enters the receive queue, so nothing is left to filter here).  A paced
         bus uses :meth:`can.BusABC.recv` unchanged.
         """
+        ready = self._ready
+        if ready:  # recv's fast lane: prepared sensor frames (virtual time only, see _materialize)
+            if timeout is None:
+                span = self._max_block_ns
+            elif timeout == self._span_timeout:
+                span = self._span_ns
+            else:
+                span = self._span_ns = max(0, round(timeout * _NS))
+                self._span_timeout = timeout
+            if span >= self._ready_gap:
+                with self._lock:
+                    if ready is self._ready and ready:
+                        self._plan.pop()
+                        return ready.pop()
         if self._speed is not None:
             return super().recv(timeout)
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         with self._lock:
+            self._settle()
             rx = self._rx
             if rx:
                 return rx.popleft()
-            plan = self._plan
-            if plan and self._plain and plan[-1][2].node is self._daq:
-                # fast path: the next planned frame is a sensor frame that nothing can stop
-                # (_recv_planned -> _deliver_planned -> _finish -> _message, inlined)
-                frame = plan[-1][2]
-                now = self._now
-                if timeout is None:
-                    span = self._max_block_ns
-                elif timeout == self._span_timeout:
-                    span = self._span_ns
-                else:
-                    span = self._span_ns = max(0, round(timeout * _NS))
-                    self._span_timeout = timeout
-                wire_free = self._wire_free
-                start = wire_free if wire_free > now else now  # noqa: FURB136 (hot path: no call)
-                dur = frame.dur
-                end = start + dur - self._ifs_ns
-                if dur >= 0 and end - now <= span and end < self._events[0][0]:
-                    plan.pop()
-                    self._wire_free = start + dur
-                    self._busy_ns += dur
-                    self._cur_end = end
-                    self._now = end
-                    self._c_wire += 1
-                    self._c_rx += 1
-                    self._daq.sent += 1
-                    fid = frame.frame_id
-                    per_id = self._per_id
-                    per_id[fid] = per_id.get(fid, 0) + 1
-                    m = _new_message(can.Message)
-                    m.timestamp = self._start_time + _seconds(end)
-                    m.arbitration_id = fid
-                    m.is_extended_id = frame.ext
-                    m.is_remote_frame = False
-                    m.is_error_frame = False
-                    m.channel = self._channel
-                    m.is_fd = frame.fd
-                    m.is_rx = True
-                    m.bitrate_switch = frame.brs
-                    m.error_state_indicator = False
-                    data = frame.data
-                    m.data = bytearray(data)
-                    m.dlc = len(data)
-                    return m
             return self._recv_planned(timeout)
+
+    def _settle(self) -> None:
+        """Account for the frames recv's fast lane handed out, and close the lane (lock held).
+
+        Every entry point other than the fast lane calls this first, so the wire time, the
+        simulated time and the counters are those of the event-per-frame engine.
+        """
+        info = self._ready_info
+        if not info:
+            return
+        k = len(info) - len(self._ready)
+        if k:
+            end, busy, _fid = info[k - 1]
+            self._now = self._cur_end = end
+            self._wire_free = end + self._ifs_ns
+            self._busy_ns += busy
+            self._c_wire += k
+            self._c_rx += k
+            self._daq.sent += k
+            per_id = self._per_id
+            for j in range(k):
+                fid = info[j][2]
+                per_id[fid] = per_id.get(fid, 0) + 1
+        self._ready = []
+        self._ready_info = []
+
+    def _materialize(self, limit: int) -> bool:
+        """Open recv's fast lane (lock held, lane closed): build the received message of every sensor
+        frame at the head of the plan that completes before the next timed event.
+
+        These frames go out back to back from ``max(wire free, now)`` with nothing that could stop
+        them (``_plain``); their end times, hence the timestamps, are known now.  recv then hands
+        them out one by one (while its timeout covers the wait, ``_ready_gap``) and
+        :meth:`_settle` accounts for them.  False when the first one does not qualify or would
+        not arrive by ``limit`` [ns] (the end of this ``recv`` call's timeout).
+        """
+        plan = self._plan
+        daq = self._daq
+        events = self._events
+        t_event = events[0][0] if events else _INF
+        now = self._now
+        wire_free = self._wire_free
+        start = wire_free if wire_free > now else now  # noqa: FURB136 (hot path: no call)
+        ifs = self._ifs_ns
+        t0 = self._start_time
+        channel = self._channel
+        new = _new_message
+        message_cls = can.Message
+        msgs: list[can.Message] = []
+        info: list[tuple[int, int, int]] = []
+        busy = gap = 0
+        prev = now
+        for i in range(len(plan) - 1, -1, -1):
+            frame = plan[i][2]
+            dur = frame.dur
+            if frame.node is not daq or dur < 0:
+                break
+            end = start + dur - ifs
+            if end >= t_event:
+                break
+            m = frame.msg
+            if m is None:
+                m = frame.msg = new(message_cls)
+                m.arbitration_id = frame.frame_id
+                m.is_extended_id = frame.ext
+                m.is_remote_frame = False
+                m.is_error_frame = False
+                m.channel = channel
+                m.is_fd = frame.fd
+                m.is_rx = True
+                m.bitrate_switch = frame.brs
+                m.error_state_indicator = False
+                data = frame.data
+                m.data = bytearray(data)
+                m.dlc = len(data)
+            m.timestamp = t0 + end * 1e-9  # _seconds(end), inlined
+            busy += dur
+            info.append((end, busy, frame.frame_id))
+            if end - prev > gap:  # noqa: PLR1730 (hot path: no call)
+                gap = end - prev
+            prev = end
+            msgs.append(m)
+            start += dur
+        if not msgs or info[0][0] > limit:
+            return False
+        msgs.reverse()
+        self._ready = msgs
+        self._ready_info = info
+        self._ready_gap = gap
+        return True
 
     def _recv_planned(self, timeout: float | None) -> can.Message | None:
         """Virtual-time ``recv`` with an empty receive queue (lock held): planned frames first."""
@@ -877,6 +968,9 @@ class SimulatedRigBus(can.BusABC):
             plan = self._plan
             if plan:
                 frame = plan[-1][2]
+                if self._plain and frame.node is daq and self._materialize(limit):
+                    plan.pop()  # the first of the prepared frames; recv's fast lane hands out the rest
+                    return self._ready.pop()
                 if (
                     frame.node is daq
                     and frame.frame_id != self._cmd_id
@@ -940,6 +1034,7 @@ class SimulatedRigBus(can.BusABC):
         self._check_open()
         if self._speed is None:
             with self._lock:
+                self._settle()
                 if self._rx:
                     return self._rx.popleft(), True
                 return self._recv_virtual(timeout), True
@@ -978,6 +1073,7 @@ class SimulatedRigBus(can.BusABC):
         if not 0 <= msg.arbitration_id <= max_id:
             raise can.CanOperationError(f"arbitration_id={msg.arbitration_id:#x} out of range")
         with self._lock:
+            self._settle()
             if self._speed is not None:
                 self._catch_up()
             if self._bus_off:
@@ -987,21 +1083,19 @@ class SimulatedRigBus(can.BusABC):
                 data = bytes(min(msg.dlc, 8))
             else:
                 data = bytes(msg.data[: msg.dlc if not msg.is_fd else len(msg.data)])
+            host = self._host
             frame = _Frame(
-                msg.arbitration_id,
-                data,
-                msg.is_extended_id,
-                self._host,
-                self._now,
-                fd=msg.is_fd,
-                brs=msg.bitrate_switch,
-                remote=msg.is_remote_frame,
-            )
+                msg.arbitration_id, data, msg.is_extended_id, host, self._now, msg.is_fd, msg.bitrate_switch,
+                msg.is_remote_frame,
+            )  # fmt: skip
             self._frame_ns(frame)
             plan = self._plan
-            host = self._host
             if plan:  # all node queues are empty: queue the frame in the plan, in wire order
-                if sum(1 for entry in plan if entry[2].node is host) < host.capacity:
+                n_host = 0
+                for entry in plan:
+                    if entry[2].node is host:
+                        n_host += 1
+                if n_host < host.capacity:
                     host.seq += 1
                     key = frame.key
                     i = 0
@@ -1018,8 +1112,10 @@ class SimulatedRigBus(can.BusABC):
                 raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
-        self._hw_filters = filters
-        self._update_plain()
+        with self._lock:
+            self._settle()
+            self._hw_filters = filters
+            self._update_plain()
 
     def _update_plain(self) -> None:
         """``_plain``: a planned sensor frame reaches hisrig unconditionally (recv's fast path)."""
@@ -1034,6 +1130,7 @@ class SimulatedRigBus(can.BusABC):
     def flush_tx_buffer(self) -> None:
         """Discard the frames hisrig queued that have not reached the wire."""
         with self._lock:
+            self._settle()
             self._unplan()
             self._host.queue.clear()
 
@@ -1041,7 +1138,9 @@ class SimulatedRigBus(can.BusABC):
         """Stop the bus (idempotent); later ``send``/``recv`` raise ``can.CanOperationError``."""
         if not self._is_shutdown:
             super().shutdown()
-        self._open = False
+        with self._lock:
+            self._settle()  # closes recv's fast lane
+            self._open = False
         self._closed.set()
 
     def _check_open(self) -> None:
@@ -1089,6 +1188,7 @@ class SimulatedRigBus(can.BusABC):
 
     def _unplan(self) -> None:
         """Put the planned frames back into their node queues (the general engine's state)."""
+        self._settle()
         plan = self._plan
         if plan:
             for entry in plan:
@@ -1121,6 +1221,7 @@ class SimulatedRigBus(can.BusABC):
 
         ``stop_on_plan``: also return as soon as a plan (:meth:`_make_plan`) exists.
         """
+        self._settle()
         events = self._events
         rx = self._rx
         q0, q1, q2 = self._queues
@@ -1205,7 +1306,23 @@ class SimulatedRigBus(can.BusABC):
             )
             duration = frame_duration_ns(bits, self._bitrate, self._data_bitrate)
         else:
-            n = self._classic_bits(frame.frame_id, frame.data, frame.ext, self._stuffing)
+            data = frame.data
+            n_data = len(data)
+            kernel = self._stuff_kernel
+            if kernel is not None and n_data <= 8:  # exact stuffing, compiled (same automaton)
+                fid, ext = frame.frame_id, frame.ext
+                headers = self._headers
+                header = headers.get((fid, ext, n_data))
+                if header is None:
+                    if len(headers) >= 4096:
+                        headers.clear()
+                    _, _, crc, packed = _classic_header(fid, ext, False, n_data)
+                    header = headers[fid, ext, n_data] = (crc, packed)
+                word = int.from_bytes(data, "little")
+                n = (54 if ext else 34) + 8 * n_data + TRAILER_BITS
+                n += kernel(word & 0xFFFFFFFF, word >> 32, n_data, header[0], header[1], _wire_table())
+            else:
+                n = self._classic_bits(frame.frame_id, data, frame.ext, self._stuffing)
             duration = n * self._ns_per_bit if self._ns_per_bit else bits_to_ns(n, self._bitrate)
         frame.dur = duration
         return duration
@@ -1283,13 +1400,13 @@ class SimulatedRigBus(can.BusABC):
             self._sample(t)
         readings = self._readings
         if readings is None:  # sampled as a vector: the dict read_sensors() would have returned
-            readings = self._readings = dict(zip(self._sim_signals, self._values, strict=True))
+            readings = self._readings = dict(zip(self._sim_signals, self._values.tolist(), strict=True))
         return readings
 
     def _sample(self, t: int) -> None:
         self._advance_sim(t)
         if self._sim_values is not None:
-            self._values = self._sim_values()
+            self._sim_values(self._values)
             self._readings = None
         else:
             self._readings = self._sim.read_sensors()
@@ -1353,10 +1470,7 @@ class SimulatedRigBus(can.BusABC):
             exact = self._stuffing == "exact"
             frame_i.append([p.every, first, len(sig_i), dlc, crc, packed >> 8, packed & 0xFF, fixed, int(exact)])
         n = len(self._periodic)
-        tab = np.zeros((23, 256), dtype=np.int64)
-        tab[0:11] = np.array(_STUFF_TABLES[8], dtype=np.int64)
-        tab[11:22, :128] = np.array(_STUFF_TABLES[7], dtype=np.int64)
-        tab[22] = np.array(_CRC15_TABLE, dtype=np.int64)
+        tab = _wire_table()
         tables = (
             np.array(sig_i, dtype=np.int64).reshape(-1, wk.I_COLUMNS),
             np.array(sig_f, dtype=np.float64).reshape(-1, 4),
@@ -1385,10 +1499,10 @@ class SimulatedRigBus(can.BusABC):
                     ts = _seconds(t)
                     if sim.t < ts:
                         sim.advance(ts)
-                    self._values = sim_values()
+                    sim_values(self._values)
                     self._readings = None
                     self._readings_ns = t
-                vals = np.array(self._values, dtype=np.float64)
+                vals = self._values
             else:
                 get = self._readings_at(t).get
                 vals = np.array([get(k, 0.0) for k in names], dtype=np.float64)
@@ -1415,6 +1529,7 @@ class SimulatedRigBus(can.BusABC):
                         frame.data = word.to_bytes(dlcs[f], "little")
                         frame.dur = bits * npb
                         frame.queued_ns = t
+                        frame.msg = None
                         seq += 1
                         plan.append((frame.key, seq, frame))
                     daq.seq = seq
@@ -1589,19 +1704,45 @@ def _message(
 _seconds = cast(Callable[[int], float], ns_to_s)  # int ns -> float s (hisrig.units)
 
 
-def _sample_vector_api(sim: Any) -> tuple[Callable[[], list[float]] | None, tuple[str, ...]]:
-    """``(sim.read_sensor_values, SENSOR_SIGNALS)`` when ``sim`` is a :class:`hisrig.sim.RigSimulator`
-    whose ``read_sensors()`` is ``dict(zip(SENSOR_SIGNALS, read_sensor_values()))`` (the vector form
-    skips building a dict per DAQ tick; ``tests/drivers/test_simbus_fast.py`` checks the identity),
+@functools.cache
+def _wire_table() -> np.ndarray:
+    """The stuffing and CRC tables of :mod:`hisrig.drivers.bus_timing` as one int64 array for the
+    kernels: rows 0..10 the 8-bit stuffing table, 11..21 the 7-bit one, 22 the CRC-15 table."""
+    tab = np.zeros((23, 256), dtype=np.int64)
+    tab[0:11] = np.array(_STUFF_TABLES[8], dtype=np.int64)
+    tab[11:22, :128] = np.array(_STUFF_TABLES[7], dtype=np.int64)
+    tab[22] = np.array(_CRC15_TABLE, dtype=np.int64)
+    return tab
+
+
+def _stuff_kernel() -> Callable[..., int] | None:
+    """:func:`hisrig.drivers._wire_kernel.classic_stuff_bits`, or None without numba."""
+    try:
+        from hisrig.drivers import _wire_kernel as wk
+    except ImportError:  # pragma: no cover - numba is part of the [rig] extra
+        return None
+    return cast(Callable[..., int], wk.classic_stuff_bits)
+
+
+def _sample_vector_api(sim: Any) -> tuple[Callable[[np.ndarray], None] | None, tuple[str, ...]]:
+    """``(sim.read_sensor_array, SENSOR_SIGNALS)`` when ``sim`` is a :class:`hisrig.sim.RigSimulator`
+    whose ``read_sensors()`` is ``dict(zip(SENSOR_SIGNALS, read_sensor_values()))`` and whose
+    ``read_sensor_array(out)`` writes those values into ``out`` (the vector form skips building a
+    dict and a list per DAQ tick; ``tests/drivers/test_simbus_fast.py`` checks the identities),
     else ``(None, ())``."""
     try:
         from hisrig.sim import SENSOR_SIGNALS, RigSimulator
     except ImportError:  # pragma: no cover - the simulator is optional for a toy source
         return None, ()
-    method = getattr(sim, "read_sensor_values", None)
-    if type(sim).read_sensors is not RigSimulator.read_sensors or not callable(method):
+    kind = type(sim)
+    if not (
+        isinstance(sim, RigSimulator)
+        and kind.read_sensors is RigSimulator.read_sensors
+        and kind.read_sensor_values is RigSimulator.read_sensor_values
+        and kind.read_sensor_array is RigSimulator.read_sensor_array
+    ):
         return None, ()
-    return cast(Callable[[], list[float]], method), tuple(SENSOR_SIGNALS)
+    return cast(Callable[[np.ndarray], None], sim.read_sensor_array), tuple(SENSOR_SIGNALS)
 
 
 def _match(filters: Sequence[Any], can_id: int, extended: bool) -> bool:

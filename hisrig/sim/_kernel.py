@@ -463,8 +463,11 @@ L_NN, L_NG, L_NL, L_NT, L_NV, L_NGR = 0, 1, 2, 3, 4, 5
 
 
 @njit(cache=True)
-def run(n_steps: int, step0: int, st: np.ndarray, netf: np.ndarray, neti: np.ndarray, lay: np.ndarray) -> None:
-    """Advance the packed state ``st`` by ``n_steps`` steps.
+def run(n_steps: int, step0: int, st: np.ndarray, netf: np.ndarray, neti: np.ndarray, lay: np.ndarray) -> int:
+    """Advance the packed state ``st`` by ``n_steps`` steps; returns 1 when a fault flag was raised.
+
+    The fault counters ``sm[S_FSAT..S_FEND]`` are cleared first (they count the steps of this call
+    with each condition), so the return value is 0 exactly when they all stay 0.
 
     ``st`` holds ``[par (N_PAR) | sm | p | vg | ql | w | qv | filt | out | scratch]``; ``netf`` and
     ``neti`` the network constants (see :class:`hisrig.sim.RigSimulator`); ``lay`` the sizes
@@ -540,6 +543,8 @@ def run(n_steps: int, step0: int, st: np.ndarray, netf: np.ndarray, neti: np.nda
     valve_b = neti[o : o + nv]
     o += nv
     group_start = neti[o : o + ngr + 1]
+    for k in range(S_FSAT, S_FEND + 1):
+        sm[k] = 0.0
     _run(
         n_steps,
         dt,
@@ -577,3 +582,7 @@ def run(n_steps: int, step0: int, st: np.ndarray, netf: np.ndarray, neti: np.nda
         group_start,
         scr,
     )
+    for k in range(S_FSAT, S_FEND + 1):
+        if sm[k] > 0.0:
+            return 1
+    return 0

@@ -323,27 +323,30 @@ class RigSimulator:
         """
         target = math.floor(t_end / self._dt + 1e-6)
         n = target - self._step
-        if n < -1:
-            raise ValueError(f"{t_end=} lies before the simulated time {self.t!r} s")
         if n <= 0:
+            if n < -1:
+                raise ValueError(f"{t_end=} lies before the simulated time {self.t!r} s")
             return
-        sm = self._sm
-        sm[K.S_FSAT : K.S_FEND + 1] = 0.0
-        K.run(n, self._step, self._st, self._netf, self._neti, self._lay)
-        t0 = self.t
+        raised = K.run(n, self._step, self._st, self._netf, self._neti, self._lay)  # clears the flags first
+        t0 = self._step * self._dt
         self._step = target
+        if raised or self._stroke_fault or self._active:
+            self._update_faults(t0)
+
+    def _update_faults(self, t0: float) -> None:
+        """Fault bookkeeping after an :meth:`advance` that started at ``t0`` [s]."""
+        sm = self._sm
         active: set[str] = set()
         if self._stroke_fault:
             active.add(self._stroke_fault)
-        if sm[K.S_FSAT] or sm[K.S_FLIFT] or sm[K.S_FCAV] or sm[K.S_FEND]:
-            for name, idx in (
-                ("flow_saturation", K.S_FSAT),
-                ("tyre_lift_off", K.S_FLIFT),
-                ("cavitation", K.S_FCAV),
-                ("end_stop", K.S_FEND),
-            ):
-                if sm[idx] > 0:
-                    active.add(name)
+        for name, idx in (
+            ("flow_saturation", K.S_FSAT),
+            ("tyre_lift_off", K.S_FLIFT),
+            ("cavitation", K.S_FCAV),
+            ("end_stop", K.S_FEND),
+        ):
+            if sm[idx] > 0:
+                active.add(name)
         for name in FAULTS:
             if name in active and name not in self._active:
                 self.fault_log.append(FaultEvent(t0, name))
@@ -447,6 +450,17 @@ class RigSimulator:
         self._noise_pos += 1
         vals[14] = self._setpoint_reading
         return vals
+
+    def read_sensor_array(self, out: np.ndarray) -> None:
+        """Write the values of :meth:`read_sensor_values` into ``out`` (float64, ``len(SENSOR_SIGNALS)``).
+
+        The same numbers, without a Python list (the simulated bus samples this way).
+        """
+        if self._noise_pos >= _NOISE_BLOCK:
+            self._refill_noise()
+        np.add(self._raw, self._noise[self._noise_pos], out=out)
+        self._noise_pos += 1
+        out[14] = self._setpoint_reading
 
     def truth(self) -> dict[str, float]:
         """Noise-free physical state (same names as :meth:`read_sensors`, unfiltered, plus extras).

@@ -1,0 +1,190 @@
+"""recv's fast lane and the other compiled shortcuts of the simulated bus are exact.
+
+* lane messages (built with ``object.__new__``) equal constructor-built ones and python-can's
+  writers and hisrig's MCAP writer take them;
+* the lane closes properly (shutdown, filters, send in the middle of a tick);
+* the generated decoder equals the per-signal loop and cantools;
+* the compiled stuff-bit count equals :func:`hisrig.drivers.bus_timing.classic_frame_bits`;
+* ``RigSimulator.read_sensor_array`` writes exactly ``read_sensor_values``.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+from hisrig.drivers.bus_timing import _classic_exact_stuff, _classic_header
+from hisrig.drivers.simbus import SimulatedRigBus, _MessageCodec
+
+
+def _open_lane(bus: Any) -> list[can.Message]:
+    """Read until recv's fast lane is open (the rest of a DAQ tick prepared); the frames read."""
+    out = []
+    for _ in range(50):
+        msg = bus.recv(timeout=0.05)
+        assert msg is not None
+        out.append(msg)
+        if bus._ready:
+            return out
+    raise AssertionError("the fast lane never opened")
+
+
+def _lane_messages(bus: Any, n: int) -> list[can.Message]:
+    out = []
+    while len(out) < n:
+        msg = bus.recv(timeout=0.05)
+        assert msg is not None
+        out.append(msg)
+    return out
+
+
+def test_lane_messages_equal_constructed_ones(make_toy_bus: Any) -> None:
+    bus = make_toy_bus()
+    msgs = [*_open_lane(bus), *_lane_messages(bus, 40)]
+    for m in msgs:
+        assert type(m) is can.Message
+        ref = can.Message(
+            timestamp=m.timestamp, arbitration_id=m.arbitration_id, is_extended_id=False, data=bytes(m.data),
+            channel="rig0", is_rx=True, check=True,
+        )  # fmt: skip
+        assert m.equals(ref, timestamp_delta=0.0)
+        assert repr(m) == repr(ref) and str(m) == str(ref)
+        assert isinstance(m.data, bytearray) and m.dlc == len(m.data)
+
+
+def test_python_can_writers_take_lane_messages(make_toy_bus: Any, tmp_path: Path) -> None:
+    bus = make_toy_bus()
+    msgs = [*_open_lane(bus), *_lane_messages(bus, 30)]
+    out = io.StringIO()
+    printer = can.Printer(file=out)
+    for m in msgs:
+        printer.on_message_received(m)
+    assert out.getvalue().count("\n") == len(msgs)
+    printer.stop()
+    for suffix in (".blf", ".asc", ".csv", ".log"):
+        path = tmp_path / f"lane{suffix}"
+        with can.Logger(str(path)) as writer:
+            for m in msgs:
+                writer.on_message_received(m)
+        back = list(can.LogReader(str(path)))
+        assert [(b.arbitration_id, bytes(b.data)) for b in back] == [(m.arbitration_id, bytes(m.data)) for m in msgs]
+    mcap_can = pytest.importorskip("hisrig.io.mcap_can")
+    path = tmp_path / "lane.mcap"
+    with mcap_can.McapCanWriter(path) as writer:
+        for m in msgs:
+            writer.on_message_received(m)
+    reader = mcap_can.McapCanReader(path)
+    back = list(reader)
+    reader.stop()
+    assert [(round(b.timestamp * 1e9), b.arbitration_id, bytes(b.data)) for b in back] == [
+        (round(m.timestamp * 1e9), m.arbitration_id, bytes(m.data)) for m in msgs
+    ]  # MCAP stores integer ns
+
+
+def test_lane_is_closed_by_shutdown_and_send(make_toy_bus: Any) -> None:
+    bus = make_toy_bus()
+    _open_lane(bus)
+    before = bus.stats["frames_received"]
+    assert before >= 1 and not bus._ready  # stats settles and closes the lane
+    _open_lane(bus)
+    bus.send(can.Message(arbitration_id=0x50, data=bytes(8), is_extended_id=False))
+    assert not bus._ready
+    nxt = bus.recv(timeout=0.01)
+    assert nxt is not None
+    _open_lane(bus)
+    bus.shutdown()
+    with pytest.raises(can.CanOperationError):
+        bus.recv(timeout=0.01)
+
+
+def test_lane_respects_short_timeouts(make_toy_bus: Any) -> None:
+    """A timeout shorter than the wait for the next prepared frame returns None, as the engine does."""
+    bus = make_toy_bus()
+    _open_lane(bus)
+    assert bus.recv(timeout=0.0) is None
+    t = bus.sim_time
+    nxt = bus.recv(timeout=0.01)
+    assert nxt is not None and nxt.timestamp > t
+
+
+def test_generated_decoder_equals_loop_and_cantools() -> None:
+    bus = SimulatedRigBus("rig0", simulator=_ToySource(), seed=0)
+    try:
+        rng = np.random.default_rng(7)
+        for message in bus._db.messages:
+            codec = _MessageCodec(message)
+            if codec._decoder is None:
+                continue
+            for _ in range(300):
+                data = bytes(rng.integers(0, 256, codec.dlc, dtype=np.uint8))
+                fast = codec._decoder(data)
+                codec_loop = _MessageCodec(message)
+                codec_loop._decoder = None
+                assert fast == codec_loop.decode(data)
+                ref = message.decode(data, decode_choices=False)
+                assert fast == pytest.approx(ref, rel=1e-12, abs=1e-12)
+    finally:
+        bus.shutdown()
+
+
+def test_compiled_stuff_count_equals_python(make_toy_bus: Any) -> None:
+    from hisrig.drivers.simbus import _stuff_kernel, _wire_table
+
+    kernel = _stuff_kernel()
+    if kernel is None:
+        pytest.skip("numba missing")
+    rng = np.random.default_rng(9)
+    for _ in range(3000):
+        ext = bool(rng.integers(2))
+        fid = int(rng.integers(1 << 29)) if ext else int(rng.integers(1 << 11))
+        n = int(rng.integers(9))
+        data = bytes(rng.integers(0, 256, n, dtype=np.uint8)) if rng.random() < 0.7 else bytes([255] * n)
+        _, _, crc, packed = _classic_header(fid, ext, False, n)
+        word = int.from_bytes(data, "little")
+        got = kernel(word & 0xFFFFFFFF, word >> 32, n, crc, packed, _wire_table())
+        assert got == _classic_exact_stuff(fid, data, ext, False, n)
+
+
+def test_read_sensor_array_equals_read_sensor_values() -> None:
+    sim_mod = pytest.importorskip("hisrig.sim")
+    from hisrig.model.params import load_rig
+
+    rig = load_rig("uts-half-car")
+    a, b = sim_mod.RigSimulator(rig, seed=5), sim_mod.RigSimulator(rig, seed=5)
+    out = np.zeros(len(sim_mod.SENSOR_SIGNALS))
+    a.set_pad_target(left=0.002)
+    b.set_pad_target(left=0.002)
+    for k in range(1, 5000, 7):  # across a noise block refill
+        a.advance(k * 1e-4)
+        b.advance(k * 1e-4)
+        a.read_sensor_array(out)
+        assert out.tolist() == b.read_sensor_values()
+    assert a.truth() == b.truth()
+
+
+class _ToySource:
+    t = 0.0
+
+    def advance(self, t_end: float) -> None:
+        self.t = t_end
+
+    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
+        pass
+
+    def set_actuator_enabled(self, enabled: bool) -> None:
+        pass
+
+    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None:
+        pass
+
+    def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None:
+        pass
+
+    def read_sensors(self) -> dict[str, float]:
+        return {"road_left": 1e-3 * math.sin(self.t)}
