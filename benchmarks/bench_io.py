@@ -8,8 +8,20 @@ synthetic rig frames (the DBC's sensor messages, encoded with cantools):
 2. file size, bytes/frame vs BLF (target <= 1x);
 3. recording -> DataFrame of physical signals: ``open_recording(mcap).signals()`` vs
    ``BLFReader`` + cantools ``decode_message`` per frame (target >= 20x);
-4. receive-path stall: per-call latency of ``on_message_received`` (max and p99.99) while
-   recording, hisrig vs BLFWriter (target < 1 ms).
+4. receive-path stall: per-call latency of ``on_message_received`` while recording, hisrig vs
+   BLFWriter (target < 1 ms), p50/p99/p99.99/max, on a quiet machine and under a defined CPU
+   load (``--load-procs`` busy competing processes, default 1 on this 2-core machine).
+
+What the stall benchmark measures: the caller (standing in for the Notifier's receive thread)
+calls ``on_message_received`` for every frame back to back, as fast as it can, while the writer
+records.  A call's latency is its own work plus any wait for the GIL while the writer thread
+holds it, plus any time the OS does not run the calling thread at all.  Back-to-back calls are
+the worst case for GIL contention (a real receive thread mostly waits in ``recv`` with the GIL
+released).  For hisrig the writer's GIL holds are bounded by its switch interval
+(``McapCanWriter(gil_switch_interval_s=...)``) and its work slices; a full ``gc`` pass is avoided
+as in a recording session (``gc.freeze()`` after set-up, see ``RecordingSession``).  Under load,
+what remains above that is the OS scheduler: a runnable thread waits for a core.  The load
+average is printed at the start and the end of the run.
 
 Ratios are against anchors measured in the same run (acquisition.md §4); absolute numbers depend
 on the machine.
@@ -18,10 +30,16 @@ on the machine.
 from __future__ import annotations
 
 import argparse
+import collections
+import contextlib
 import gc
+import multiprocessing
+import multiprocessing.process
+import os
 import statistics
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
@@ -90,16 +108,83 @@ def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple
     return time.perf_counter() - t0, lat, time.process_time() - c0
 
 
+class NullListener:
+    """No writer thread, no work: a deque append.  Its stalls are the OS's and the gc's alone."""
+
+    def __init__(self) -> None:
+        self.q: collections.deque[can.Message] = collections.deque()
+        self.on_message_received = self.q.append
+
+    def stop(self) -> None:
+        self.q.clear()
+
+
+def _spin() -> None:  # pragma: no cover - runs in the load processes
+    x = 0
+    while True:
+        x += 1
+
+
+def start_load(n: int) -> list[multiprocessing.process.BaseProcess]:
+    """``n`` busy processes (pure-Python spin loops) competing for the CPU."""
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_spin, daemon=True) for _ in range(n)]
+    for p in procs:
+        p.start()
+    time.sleep(0.5)  # let them start spinning
+    return procs
+
+
+def stop_load(procs: list[multiprocessing.process.BaseProcess]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.join()
+
+
+@contextlib.contextmanager
+def gc_pause_log() -> Iterator[list[float]]:
+    """Durations [s] of the generation-2 gc passes while the block runs (all threads)."""
+    pauses: list[float] = []
+    t0 = [0.0]
+
+    def cb(phase: str, info: dict[str, int]) -> None:
+        if info.get("generation") != 2:
+            return
+        if phase == "start":
+            t0[0] = time.perf_counter()
+        else:
+            pauses.append(time.perf_counter() - t0[0])
+
+    gc.callbacks.append(cb)
+    try:
+        yield pauses
+    finally:
+        gc.callbacks.remove(cb)
+
+
+def min_max_of(k: int, run: Callable[[], np.ndarray]) -> np.ndarray:
+    """The latencies of the run whose max is the median of ``k`` runs."""
+    runs = sorted((run() for _ in range(k)), key=lambda lat: int(lat.max()))
+    return runs[len(runs) // 2]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=150_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--stall-repeat", type=int, default=3, help="stall runs per condition (median by max)")
+    ap.add_argument("--load-procs", type=int, default=1, help="busy competing processes for the loaded stall run")
+    ap.add_argument("--no-gc-freeze", action="store_true", help="leave the prebuilt frames to the gc")
     args = ap.parse_args()
+    la0 = os.getloadavg()
     rig = load_rig()
     dbc = resolve_dbc_path(rig)
     db = cantools.database.load_file(str(dbc))
     print(f"building {args.frames} frames ...", flush=True)
     msgs = make_frames(db, args.frames)
+    if not args.no_gc_freeze:
+        gc.freeze()  # as a RecordingSession does after set-up; the prebuilt frames are not garbage
     n = len(msgs)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -158,9 +243,20 @@ def main() -> None:
         assert len(b) == n // len(NAMES) and len(a) >= len(b)
         dec_anchor, dec_ours = statistics.median(t_anchor), statistics.median(t_ours)
 
-        # receive-path stalls while recording
-        _, lat_blf, _ = time_writer(blf_writer, msgs, latencies=True)
-        _, lat_mc, _ = time_writer(mcap_writer, msgs, latencies=True)
+        # receive-path stalls while recording: quiet, then under a defined CPU load
+        stalls: dict[str, dict[str, np.ndarray]] = {}
+        gc_pauses: dict[str, list[float]] = {}
+        for cond in ("quiet", "loaded"):
+            procs = start_load(args.load_procs) if cond == "loaded" else []
+            try:
+                with gc_pause_log() as pauses:
+                    lat_blf = min_max_of(args.stall_repeat, lambda: time_writer(blf_writer, msgs, latencies=True)[1])
+                    lat_mc = min_max_of(args.stall_repeat, lambda: time_writer(mcap_writer, msgs, latencies=True)[1])
+                    lat_null = min_max_of(args.stall_repeat, lambda: time_writer(NullListener, msgs, latencies=True)[1])
+            finally:
+                stop_load(procs)
+            stalls[cond] = {"hisrig": lat_mc, "BLF": lat_blf, "no writer": lat_null}
+            gc_pauses[cond] = pauses
 
     def q(lat: np.ndarray, p: float) -> float:
         return float(np.percentile(lat, p)) / 1e6
@@ -193,22 +289,25 @@ def main() -> None:
         f"{dec_anchor / dec_ours:.1f}x",
         ">= 20x",
     )
-    row(
-        "receive call max [ms] (vs BLFWriter)",
-        f"{lat_mc.max() / 1e6:.3f}",
-        f"{lat_blf.max() / 1e6:.3f}",
-        f"{lat_blf.max() / max(lat_mc.max(), 1):.1f}x",
-        "< 1 ms",
+    print(
+        f"\nreceive-path stall, per on_message_received call [ms] while recording {n} frames back to back"
+        f" (median run of {args.stall_repeat} by max); loaded = {args.load_procs} busy competing process(es)"
     )
-    row(
-        "receive call p99.99 [ms] (vs BLFWriter)",
-        f"{q(lat_mc, 99.99):.4f}",
-        f"{q(lat_blf, 99.99):.4f}",
-        f"{q(lat_blf, 99.99) / max(q(lat_mc, 99.99), 1e-9):.1f}x",
-        "< 1 ms",
+    print(f"{'':22s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'p99.99':>8s} {'max':>8s} {'> 1 ms':>7s}  target")
+    for cond, per in stalls.items():
+        for who, lat in per.items():
+            print(
+                f"{cond + ' ' + who:22s} {q(lat, 50):8.4f} {q(lat, 99):8.4f} {q(lat, 99.9):8.4f} {q(lat, 99.99):8.4f}"
+                f" {lat.max() / 1e6:8.3f} {int(np.sum(lat > 1e6)):7d}  {'< 1 ms' if who == 'hisrig' else ''}"
+            )
+        p = gc_pauses[cond]
+        print(
+            f"{'':22s} gc passes of generation 2 during these runs: {len(p)}, longest {max(p, default=0) * 1e3:.2f} ms"
+        )
+    la1 = os.getloadavg()
+    print(
+        f"load average at start {la0[0]:.2f} {la0[1]:.2f} {la0[2]:.2f}, at end {la1[0]:.2f} {la1[1]:.2f} {la1[2]:.2f}"
     )
-    row("receive calls > 1 ms", f"{int(np.sum(lat_mc > 1e6))}", f"{int(np.sum(lat_blf > 1e6))}")
-    row("receive call p50 [us]", f"{q(lat_mc, 50) * 1e3:.3f}", f"{q(lat_blf, 50) * 1e3:.3f}")
     bus_limit = 7407.0
     print(
         f"\nMCAP write throughput / 1 Mbit/s worst-case bus limit ({bus_limit:.0f} frames/s): {fps_mc / bus_limit:.0f}x"

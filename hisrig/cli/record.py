@@ -5,6 +5,12 @@ Bus flags are python-can's (``-i IFACE -c CHANNEL -b BITRATE``, ``--bus-kwargs``
 default (as fast as the recording loop reads, deterministic per ``--seed``), ``--realtime`` to
 pace it to the wall clock.  ``kill -USR1 PID`` adds a ``marker`` event; SIGTERM and Ctrl-C stop
 the run with the actuator in its safe state and the file finished.
+
+Triggered recording (:mod:`hisrig.drivers.trigger`): ``--trigger-start "body_disp_left > 5 mm"``
+and/or ``--trigger-stop COND`` keep only the windows around the conditions, with
+``--pre-trigger S`` of history before a start and ``--post-trigger S`` after a stop;
+``--trigger-manual`` arms manual triggers only (``kill -USR2 PID``; USR2 also triggers when a
+condition is set).  The run itself lasts ``--duration`` (or the test program).
 """
 
 from __future__ import annotations
@@ -76,6 +82,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("--max-bytes", type=int, metavar="N", help="rotate files at this size")
     rec.add_argument("--max-file-duration", type=float, metavar="S", help="rotate files by time")
     rec.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    trg = p.add_argument_group("triggered recording (only the windows around triggers are written)")
+    trg.add_argument("--trigger-start", metavar="COND", help="open a window, e.g. 'body_disp_left > 5 mm'")
+    trg.add_argument("--trigger-stop", metavar="COND", help="close the window (after --post-trigger)")
+    trg.add_argument("--trigger-manual", action="store_true", help="windows on kill -USR2 PID only")
+    trg.add_argument("--pre-trigger", type=float, metavar="S", help="history kept before a start [s] (1)")
+    trg.add_argument("--post-trigger", type=float, metavar="S", help="kept after a stop / start [s] (1)")
+    trg.add_argument("--trigger-count", type=int, metavar="N", help="stop triggering after N windows")
     add_json_argument(p)
     p.set_defaults(func=_record)
 
@@ -188,6 +201,52 @@ def _markers_on_sigusr1(session: Any) -> Iterator[None]:
         signal.signal(signal.SIGUSR1, previous)
 
 
+def _trigger_config(args: argparse.Namespace) -> Any:
+    """The TriggerConfig of the --trigger-* options (None when none is given)."""
+    from hisrig.drivers.codec import FrameCodec
+    from hisrig.drivers.trigger import TriggerConfig
+
+    on = args.trigger_start is not None or args.trigger_stop is not None or args.trigger_manual
+    tuning = [
+        name
+        for name, v in (
+            ("--pre-trigger", args.pre_trigger),
+            ("--post-trigger", args.post_trigger),
+            ("--trigger-count", args.trigger_count),
+        )
+        if v is not None
+    ]
+    if not on:
+        if tuning:
+            raise ValueError(f"{', '.join(tuning)}: needs --trigger-start, --trigger-stop or --trigger-manual")
+        return None
+    config = TriggerConfig(
+        start=args.trigger_start,
+        stop=args.trigger_stop,
+        pre_s=1.0 if args.pre_trigger is None else args.pre_trigger,
+        post_s=1.0 if args.post_trigger is None else args.post_trigger,
+        max_windows=args.trigger_count,
+    )
+    return config, FrameCodec
+
+
+@contextlib.contextmanager
+def _trigger_on_sigusr2(session: Any, enabled: bool) -> Iterator[None]:
+    """``kill -USR2 PID`` fires a manual trigger while recording (triggered recordings)."""
+    if not enabled or not hasattr(signal, "SIGUSR2") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _fire(_signum: int, _frame: Any) -> None:
+        session.trigger(reason="manual", source="SIGUSR2")
+
+    previous = signal.signal(signal.SIGUSR2, _fire)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGUSR2, previous)
+
+
 def _virtual_time(args: argparse.Namespace) -> bool:
     """True when the bus is the simulated rig on virtual time (heartbeat on the bus clock)."""
     if args.simulated:
@@ -243,6 +302,11 @@ def _record(args: argparse.Namespace) -> int:
     if args.test:
         program = _program(args, limits, simulated=args.simulated)
         check_program(program, limits)  # before any bus is opened
+    trigger = None
+    trig = _trigger_config(args)
+    if trig is not None:
+        config, codec_cls = trig
+        trigger = config.resolved(codec_cls.from_rig(rig))  # a bad condition fails before the bus opens
     writer_options: dict[str, Any] = {}
     if args.max_bytes is not None:
         writer_options["max_bytes"] = args.max_bytes
@@ -269,8 +333,10 @@ def _record(args: argparse.Namespace) -> int:
                 limits=limits,
                 flush_period_s=args.flush_period,
                 writer_options=writer_options,
+                trigger=trigger,
             ) as session,
             _markers_on_sigusr1(session),
+            _trigger_on_sigusr2(session, trigger is not None),
         ):
             if program is not None:
                 session.run_program(program, progress=bar, tail_s=args.tail)
@@ -298,6 +364,12 @@ def _record(args: argparse.Namespace) -> int:
         f"recorded {doc['out']}: {doc['frames']} frames ({doc['frames_tx']} sent), "
         f"{doc['duration_s']:.3f} s, {doc['events']} events, {doc['dropped']} dropped"
     )
+    trig_doc = doc.get("trigger")
+    if trig_doc:
+        print(
+            f"trigger: {len(trig_doc['windows'])} windows, {trig_doc['frames_written']} frames written, "
+            f"{trig_doc['frames_discarded']} outside the windows, state {trig_doc['state']}"
+        )
     act = doc.get("actuator")
     if act:
         print(

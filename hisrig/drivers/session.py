@@ -27,6 +27,7 @@ the bus is shut down; the previous handler is restored afterwards.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -48,6 +49,7 @@ from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
 from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.programs import Program, ProgramStep, run_program
 from hisrig.drivers.sensors import SensorStream
+from hisrig.drivers.trigger import TriggerConfig, TriggeredRecorder
 from hisrig.errors import DriverError, DriverTimeoutError
 from hisrig.model.params import RigParams, resolve_dbc_path
 
@@ -112,6 +114,8 @@ class SessionSummary:
         Actuator statistics (:meth:`CommanderStats.to_dict`), None without a test program.
     writer : Mapping[str, Any]
         The writer's counters (frames, dropped_queue, ...).
+    trigger : Mapping[str, Any] or None
+        Triggered recording: counters and windows (:attr:`TriggeredRecorder.stats`).
     """
 
     path: Path
@@ -125,6 +129,7 @@ class SessionSummary:
     stream: Mapping[str, Any]
     commander: Mapping[str, Any] | None
     writer: Mapping[str, Any]
+    trigger: Mapping[str, Any] | None = None
 
     @property
     def duration_s(self) -> float:
@@ -147,6 +152,7 @@ class SessionSummary:
             "stream": dict(self.stream),
             "actuator": None if self.commander is None else dict(self.commander),
             "writer": {k: v for k, v in self.writer.items() if _plain(v)},
+            **({} if self.trigger is None else {"trigger": dict(self.trigger)}),
         }
 
 
@@ -232,6 +238,16 @@ class RecordingSession:
     first_frame_timeout_s : float
         How long to wait for the bus's first frame before a program or a timed recording [s]
         (wall clock; a simulated rig may compile its model first).
+    freeze_gc : bool
+        ``gc.freeze()`` once the session is set up (``gc.unfreeze()`` at stop): every object
+        alive then (modules, the DBC, the rig, numpy/pandas internals) leaves the collector's
+        generations, so a full collection during the recording traverses only the objects
+        created since (frames in flight) instead of the whole heap: tens of ms of GIL-holding
+        pause on the receive path otherwise.  Garbage alive at that moment waits for the
+        unfreeze (a one-off, bounded amount).
+    trigger : TriggerConfig, optional
+        Triggered recording (:mod:`hisrig.drivers.trigger`): only the windows around start
+        and stop conditions, with pre/post-trigger buffers, go into the file.
     """
 
     def __init__(
@@ -252,6 +268,8 @@ class RecordingSession:
         writer_factory: Callable[..., Any] | None = None,
         handle_sigterm: bool = True,
         first_frame_timeout_s: float = 10.0,
+        freeze_gc: bool = True,
+        trigger: TriggerConfig | None = None,
     ) -> None:
         if clock not in _CLOCKS:
             raise ValueError(f"{clock=} must be one of {_CLOCKS}")
@@ -272,6 +290,10 @@ class RecordingSession:
         self._writer_factory = writer_factory or _default_writer
         self._handle_sigterm = handle_sigterm
         self.first_frame_timeout_s = float(first_frame_timeout_s)
+        self.freeze_gc = bool(freeze_gc)
+        self._gc_frozen = False
+        self.trigger_config = trigger
+        self._trigger: TriggeredRecorder | None = None
         self.writer: Any = None
         self.stream = SensorStream(None, self.codec, errors="count")
         self._gate: _Gate | None = None
@@ -351,8 +373,20 @@ class RecordingSession:
         except BaseException:
             self._restore_signals()
             raise
-        self._gate = _Gate(self.writer)
+        sink: Any = self.writer
+        if self.trigger_config is not None:
+            try:
+                self._trigger = TriggeredRecorder(self.writer, self.trigger_config, self.codec)
+            except BaseException:
+                self.writer.stop()
+                self._restore_signals()
+                raise
+            sink = self._trigger
+        self._gate = _Gate(sink)
         self._listeners = [self._gate, self.stream]
+        if self.freeze_gc:  # O(1); no gc.collect() first: frames queue in the bus meanwhile
+            gc.freeze()
+            self._gc_frozen = True
         if self.clock == "wall":
             self._notifier = can.Notifier(self.bus, list(self._listeners))
         self._running = True
@@ -372,11 +406,16 @@ class RecordingSession:
                     self._gate.open = False
                 if self._notifier is not None:
                     self._notifier.stop()
+                if self._trigger is not None:
+                    self._trigger.close()
                 if self.writer is not None:
                     self.writer.stop()
             finally:
                 self._running = False
                 self._restore_signals()
+                if self._gc_frozen:
+                    gc.unfreeze()
+                    self._gc_frozen = False
         self._summary = self._make_summary()
         if self._sigterm_pending:
             self._sigterm_pending = False
@@ -421,6 +460,7 @@ class RecordingSession:
             stream=self.stream.stats.to_dict(),
             commander=None if self._commander is None else self._commander.stats.to_dict(),
             writer=writer_stats,
+            trigger=None if self._trigger is None else self._trigger.stats,
         )
 
     @property
@@ -523,6 +563,24 @@ class RecordingSession:
         self.writer.add_event(name, t, **data)
         self._events += 1
         return t
+
+    def trigger(self, *, timestamp_s: float | None = None, reason: str = "manual", **data: Any) -> bool:
+        """A manual trigger (start of a window) at ``timestamp_s`` [s] (default: now, bus clock).
+
+        Returns True when it opened or extended a window.  Without a trigger configuration the
+        whole bus is recorded anyway: this writes a ``marker`` event and returns False.
+        """
+        self._check_running()
+        t = self.now() if timestamp_s is None else float(timestamp_s)
+        if self._trigger is None:
+            self.add_event("marker", timestamp_s=t, reason=reason, **data)
+            return False
+        return self._trigger.trigger(t, reason=reason, **data)
+
+    @property
+    def trigger_stats(self) -> dict[str, Any] | None:
+        """The triggered recording's counters and windows (None without a trigger)."""
+        return None if self._trigger is None else self._trigger.stats
 
     def commander(self, **kwargs: Any) -> ActuatorCommander:
         """An :class:`ActuatorCommander` wired to this session (not started).

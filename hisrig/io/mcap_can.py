@@ -36,13 +36,14 @@ import operator
 import os
 import platform
 import socket
+import sys
 import threading
 import time
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, ClassVar, Final
 
 import can
 import numpy as np
@@ -107,30 +108,24 @@ _LOSSES_SCHEMA = {"title": "hisrig.losses", "type": "object"}
 # ============================================================================ frames <-> messages
 
 
-_GET = {
-    name: operator.attrgetter(name)
-    for name in (
-        "timestamp",
-        "arbitration_id",
-        "is_extended_id",
-        "is_remote_frame",
-        "is_error_frame",
-        "is_fd",
-        "bitrate_switch",
-        "error_state_indicator",
-        "dlc",
-        "channel",
-        "data",
-        "is_rx",
-    )
-}
-_FLAG_ATTRS = (
-    ("is_remote_frame", FLAG_REMOTE),
-    ("is_error_frame", FLAG_ERROR),
-    ("is_fd", FLAG_FD),
-    ("bitrate_switch", FLAG_BRS),
-    ("error_state_indicator", FLAG_ESI),
+_G_TS = operator.attrgetter("timestamp")
+_G_ID = operator.attrgetter("arbitration_id")
+_G_DLC = operator.attrgetter("dlc")
+_G_DATA = operator.attrgetter("data")
+_G_CHAN = operator.attrgetter("channel")
+_G_KIND = operator.attrgetter(
+    "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch", "error_state_indicator", "is_rx"
 )
+_KIND_BITS: Final = (FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_FD, FLAG_BRS, FLAG_ESI)
+
+
+def _kind_code(kind: tuple[Any, ...]) -> tuple[int, int]:
+    """Flag bits and direction of one ``_G_KIND`` tuple."""
+    f = 0
+    for v, bit in zip(kind[:6], _KIND_BITS, strict=True):
+        if v:
+            f |= bit
+    return f, DIRECTION_RX if kind[6] else DIRECTION_TX
 
 
 def messages_to_frames(
@@ -141,57 +136,71 @@ def messages_to_frames(
     """Records of python-can messages (direction from ``msg.is_rx`` unless ``direction`` is
     given).  Raises ValueError naming a bad field.
 
-    One C-level pass per field (``list(map(attrgetter))``): no per-frame Python code.
+    One C-level pass per attribute (``list(map(attrgetter))``), no per-frame Python code; the
+    flags and the direction come from one tuple per frame, and a batch whose frames all share
+    them (the usual case) is filled with scalars.  The DLC is stored as given; it is only
+    converted separately when it differs from the payload length somewhere in the batch.
     """
     n = len(items)
     out = np.zeros(n, dtype=FRAME_DTYPE)
     if n == 0:
         return out
-    g = _GET
     try:
-        ts = np.array(list(map(g["timestamp"], items)), dtype=np.float64)
-        out["timestamp_ns"] = timestamps_to_ns(ts)
-        ids = np.array(list(map(g["arbitration_id"], items)), dtype=np.int64)
-        dlc = np.array(list(map(g["dlc"], items)), dtype=np.int64)
+        out["timestamp_ns"] = timestamps_to_ns(np.array(list(map(_G_TS, items)), dtype=np.float64))
+        ids = np.array(list(map(_G_ID, items)), dtype=np.int64)
+        dlcs = list(map(_G_DLC, items))
     except (TypeError, ValueError, OverflowError) as err:
         raise ValueError(f"bad timestamp, arbitration_id or dlc in a frame: {err}") from err
     if ids.min() < 0 or ids.max() > 0x1FFFFFFF:
         bad = int(np.flatnonzero((ids < 0) | (ids > 0x1FFFFFFF))[0])
         raise ValueError(f"arbitration_id={int(ids[bad])}: outside 0..0x1FFFFFFF")
     out["arbitration_id"] = ids
-    flags = np.array(list(map(g["is_extended_id"], items)), dtype=bool).astype(np.uint16) * np.uint16(FLAG_EXTENDED)
-    for name, bit in _FLAG_ATTRS:
-        if any(map(g[name], items)):
-            flags |= np.array(list(map(g[name], items)), dtype=bool).astype(np.uint16) * np.uint16(bit)
-    out["flags"] = flags
-    if dlc.min() < 0 or dlc.max() > 255:  # stored as given (logs carry odd DLCs on error frames)
-        bad = int(np.flatnonzero((dlc < 0) | (dlc > 255))[0])
-        raise ValueError(f"dlc={int(dlc[bad])}: outside 0..255")
-    out["dlc"] = dlc
-    chans = list(map(g["channel"], items))
-    first = chans[0]
-    if chans.count(first) == n:
-        out["channel"] = channels.index(first)
-    else:
-        out["channel"] = [channels.index(c) for c in chans]
-    if direction is None:
-        out["direction"] = ~np.array(list(map(g["is_rx"], items)), dtype=bool)
-    else:
-        out["direction"] = direction
-    datas = list(map(g["data"], items))
-    lengths = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    datas = list(map(_G_DATA, items))
+    lens = list(map(len, datas))
+    lengths = np.array(lens, dtype=np.int64)
     if lengths.max() > 64:
         bad = int(np.flatnonzero(lengths > 64)[0])
         raise ValueError(f"frame {bad}: data of {int(lengths[bad])} bytes (more than 64)")
+    if dlcs == lens:
+        dlc = lengths
+    else:
+        try:
+            dlc = np.array(dlcs, dtype=np.int64)
+        except (TypeError, ValueError, OverflowError) as err:
+            raise ValueError(f"bad dlc in a frame: {err}") from err
+        if dlc.min() < 0 or dlc.max() > 255:
+            bad = int(np.flatnonzero((dlc < 0) | (dlc > 255))[0])
+            raise ValueError(f"dlc={int(dlc[bad])}: outside 0..255")
+    out["dlc"] = dlc
     out["length"] = lengths
+    kinds = list(map(_G_KIND, items))
+    first = kinds[0]
+    if kinds.count(first) == n:
+        f, d = _kind_code(first)
+        out["flags"] = f
+        out["direction"] = d if direction is None else direction
+    else:
+        lut: dict[tuple[Any, ...], int] = {}
+        for k in set(kinds):
+            lut[k] = len(lut)
+        codes = np.array(list(map(lut.__getitem__, kinds)), dtype=np.intp)
+        table = [_kind_code(k) for k in lut]
+        out["flags"] = np.array([t[0] for t in table], dtype=np.uint16)[codes]
+        out["direction"] = np.array([t[1] for t in table], dtype=np.uint8)[codes] if direction is None else direction
+    chans = list(map(_G_CHAN, items))
+    c0 = chans[0]
+    if chans.count(c0) == n:
+        out["channel"] = channels.index(c0)
+    else:
+        out["channel"] = [channels.index(c) for c in chans]
     try:
         joined = np.frombuffer(b"".join(datas), dtype=np.uint8)
-    except TypeError:  # data given as lists of ints
+    except TypeError:
         joined = np.frombuffer(b"".join(bytes(d) for d in datas), dtype=np.uint8)
-    if lengths.min() == lengths.max():
-        w = int(lengths[0])
-        if w:
-            out["data"][:, :w] = joined.reshape(n, w)
+    lo = int(lengths.min())
+    if lo == int(lengths.max()):
+        if lo:
+            out["data"][:, :lo] = joined.reshape(n, lo)
     else:
         rows_idx = np.repeat(np.arange(n), lengths)
         starts = np.cumsum(lengths) - lengths
@@ -292,6 +301,13 @@ class McapCanWriter(MessageWriter):
         Nominal bit rate [bit/s] stored in the metadata (bus-load statistics); default: the rig's.
     chunk_size : int
         A chunk is also closed when its uncompressed size exceeds this [bytes].
+    gil_switch_interval_s : float or None
+        While the writer runs, the interpreter's thread switch interval
+        (:func:`sys.setswitchinterval`) is lowered to this [s] (default 0.2 ms) and restored by
+        :meth:`stop` when the last such writer stops.  This bounds how long the receive thread
+        waits for the GIL while the writer thread converts and accounts frames (CPython's
+        default of 5 ms lets one writer slice stall the receive path for up to 5 ms).  None
+        leaves the interval alone.
     """
 
     def __init__(
@@ -315,6 +331,7 @@ class McapCanWriter(MessageWriter):
         signals_rate_hz: float | None = 10.0,
         bitrate: int | None = None,
         chunk_size: int = 4 << 20,
+        gil_switch_interval_s: float | None = 2e-4,
         **kwargs: Any,
     ) -> None:
         if append:
@@ -331,6 +348,8 @@ class McapCanWriter(MessageWriter):
             raise ValueError(f"{max_duration_s=}: must be > 0")
         if compression not in ("zstd", "lz4", ""):
             raise ValueError(f"{compression=}: expected 'zstd', 'lz4' or ''")
+        if gil_switch_interval_s is not None and not 1e-6 <= gil_switch_interval_s <= 0.1:
+            raise ValueError(f"{gil_switch_interval_s=}: must lie in [1e-6, 0.1] s or be None")
         for k, v in kwargs.items():
             log.debug("McapCanWriter: ignoring option %s=%r", k, v)
         self._rotating = max_bytes is not None or max_duration_s is not None
@@ -386,7 +405,8 @@ class McapCanWriter(MessageWriter):
         self._wrong_dlc: dict[str, int] = {}
         self._alive_missed: dict[str, int] = {}
         self._alive_repeats: dict[str, int] = {}
-        self._alive_last: dict[tuple[int, int, bool, int], int] = {}
+        self._alive_last: dict[tuple[int, int, bool, int], tuple[int, int]] = {}
+        self._segments: list[int] = []  # begin_segment() times [ns], appended by the receive thread
         self._sig_bucket: dict[tuple[int, bool], int] = {}
         self._bus_states = 0
         self._invalid = 0
@@ -401,6 +421,7 @@ class McapCanWriter(MessageWriter):
         self._f: IO[bytes] | None = None
         self._w: McapFileWriter | None = None
         self._open_file()
+        self._switch = _SwitchInterval(gil_switch_interval_s) if gil_switch_interval_s is not None else None
         self._thread = threading.Thread(target=self._run, name="McapCanWriter", daemon=True)
         self._thread.start()
 
@@ -424,6 +445,37 @@ class McapCanWriter(MessageWriter):
             self._after_stop += 1
         else:
             self._dropped_queue += 1
+
+    def extend_received(self, msgs: Sequence[can.Message]) -> None:
+        """Queue many received frames at once (a trigger's pre-trigger buffer); never blocks.
+
+        As many as fit are queued, in order; the rest are counted in ``dropped_queue``.
+        """
+        self._extend(self._q, msgs)
+
+    def extend_sent(self, msgs: Sequence[can.Message]) -> None:
+        """Queue many sent frames (direction tx) at once; never blocks (overflow counted)."""
+        self._extend(self._qtx, msgs)
+
+    def _extend(self, q: collections.deque[can.Message], msgs: Sequence[can.Message]) -> None:
+        if self._stopping:
+            self._after_stop += len(msgs)
+            return
+        room = max(0, self._qmax - len(q))
+        if len(msgs) <= room:
+            q.extend(msgs)
+        else:
+            q.extend(msgs[:room])
+            self._dropped_queue += len(msgs) - room
+
+    def begin_segment(self, timestamp_s: float) -> None:
+        """Frames from ``timestamp_s`` [s] on follow a gap on purpose (a trigger window opens).
+
+        Alive-counter accounting does not count the frames left out before it as lost.
+        """
+        ns = int(timestamps_to_ns([timestamp_s])[0])
+        self._segments.append(ns)
+        self.add_event("segment_start", timestamp_s, timestamp_ns=ns)
 
     def write(self, msg: can.Message, *, direction: int | None = None) -> None:
         """Queue a frame for offline conversion: waits for room instead of dropping.
@@ -501,6 +553,8 @@ class McapCanWriter(MessageWriter):
         self._stopping = True
         self._thread.join()
         self._stopped = True
+        if self._switch is not None:
+            self._switch.release()
         err = self._error
         if err is None:
             try:
@@ -797,6 +851,7 @@ class McapCanWriter(MessageWriter):
         starts = np.concatenate(([0], bounds)).tolist()
         ends = np.concatenate((bounds, [len(keys_sorted)])).tolist()
         length = frames["length"]
+        segments = np.array(self._segments, dtype=np.int64)
         for lo, hi in zip(starts, ends, strict=True):
             if hi <= lo:
                 continue
@@ -827,14 +882,18 @@ class McapCanWriter(MessageWriter):
                     if not sel.any():
                         continue
                     c = extract_raw(data[sel], sig).astype(np.int64)
+                    seg = np.searchsorted(segments, frames["timestamp_ns"][rows][sel], side="right")
                     akey = (fid, d, is_ext, ch)
                     prev = self._alive_last.get(akey)
                     if prev is not None:
-                        c = np.concatenate(([prev], c))
+                        c = np.concatenate(([prev[0]], c))
+                        seg = np.concatenate(([prev[1]], seg))
                     dd = np.diff(c) % 256
+                    if len(segments):  # no gap is counted across a trigger window's start
+                        dd = dd[seg[1:] == seg[:-1]]
                     missed = int(np.sum((dd[dd != 0] - 1) % 256))
                     rep = int(np.count_nonzero(dd == 0))
-                    self._alive_last[akey] = int(c[-1])
+                    self._alive_last[akey] = (int(c[-1]), int(seg[-1]))
                     if missed:
                         self._alive_missed[label] = self._alive_missed.get(label, 0) + missed
                     if rep:
@@ -880,6 +939,38 @@ class McapCanWriter(MessageWriter):
         add = self._w.add_message
         for t, head, *vals in zip(ts, heads, *strcols, strict=True):
             add(ch, max(0, t), (head + "".join(vals) + "}").encode())
+
+
+class _SwitchInterval:
+    """A lowered :func:`sys.setswitchinterval` shared by the running writers (refcounted)."""
+
+    _lock: ClassVar[threading.Lock] = threading.Lock()
+    _active: ClassVar[list[float]] = []
+    _saved: ClassVar[float | None] = None
+
+    def __init__(self, interval_s: float) -> None:
+        self._interval = float(interval_s)
+        self._released = False
+        cls = type(self)
+        with cls._lock:
+            if not cls._active:
+                cls._saved = sys.getswitchinterval()
+            cls._active.append(self._interval)
+            sys.setswitchinterval(min(min(cls._active), cls._saved or self._interval))
+
+    def release(self) -> None:
+        """Undo this writer's share; the original interval returns with the last writer."""
+        if self._released:
+            return
+        self._released = True
+        cls = type(self)
+        with cls._lock:
+            cls._active.remove(self._interval)
+            if cls._active:
+                sys.setswitchinterval(min(min(cls._active), cls._saved or 0.005))
+            elif cls._saved is not None:
+                sys.setswitchinterval(cls._saved)
+                cls._saved = None
 
 
 MAX_BATCH_SPAN_NS = 1_000_000_000

@@ -64,7 +64,8 @@ MAX_UNCOMPRESSED_CHUNK: Final = 1 << 31
 _KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 
 
-def _compress(data: bytes, compression: str, level: int) -> bytes:
+def _compress(data: bytes | bytearray, compression: str, level: int) -> bytes | bytearray:
+    """Compress a chunk; zstd and lz4 release the GIL while they work (no copy of ``data``)."""
     if compression == "zstd":
         import zstandard
 
@@ -234,7 +235,7 @@ class McapFileWriter:
         """Compress and write the open chunk and its message indexes (no-op when empty)."""
         if not self._chunk_index:
             return
-        raw = bytes(self._chunk)
+        raw = self._chunk  # no copy: a multi-MiB memcpy would hold the GIL (crc32, zstd, lz4 release it)
         comp = _compress(raw, self._compression, self._level)
         cbytes = self._compression.encode()
         body = (

@@ -119,11 +119,23 @@ class Recording:
     def stats(self) -> FrameStats:
         """Frame statistics of the whole recording (computed once, in constant memory for MCAP)."""
         if self._stats is None:
-            st = FrameStats(self.dbc)
+            st = FrameStats(self.dbc, segments=self.segment_starts())
             for part in self._frame_parts():
                 st.update(part)
             self._stats = st
         return self._stats
+
+    def segment_starts(self) -> list[int]:
+        """Times [ns] where the recording resumes after a gap on purpose (trigger windows):
+        the ``segment_start`` events.  Alive-counter gaps across them are not losses."""
+        out = []
+        for e in self.events:
+            if e.get("name") == "segment_start":
+                try:
+                    out.append(int((e.get("data") or {})["timestamp_ns"]))
+                except (KeyError, TypeError, ValueError):
+                    continue
+        return sorted(out)
 
     def _frame_parts(self) -> Iterator[FrameArray]:
         yield self.frames
@@ -437,8 +449,9 @@ class FrameStats:
     :meth:`update` calls.
     """
 
-    def __init__(self, dbc: DbcLayout | None) -> None:
+    def __init__(self, dbc: DbcLayout | None, *, segments: list[int] | None = None) -> None:
         self.dbc = dbc
+        self._segments = np.array(sorted(segments or ()), dtype=np.int64)
         self.frames = 0
         self.t_min: int | None = None
         self.t_max: int | None = None
@@ -450,7 +463,7 @@ class FrameStats:
         self.repeats: dict[str, int] = {}
         self.unknown: dict[str, int] = {}
         self.wrong_dlc: dict[str, int] = {}
-        self._last: dict[tuple[int, int], int] = {}
+        self._last: dict[tuple[int, int], tuple[int, int]] = {}
 
     def bits(self, data_bitrate_ratio: float = 1.0) -> float:
         """Bus bits of all frames (data phase of bit-rate-switched FD frames at the data rate)."""
@@ -509,13 +522,19 @@ class FrameStats:
                 continue
             code = frames["channel"][rows].astype(np.int64) * 2 + frames["direction"][rows]
             cnt_all = extract_raw(frames["data"][rows, : max(8, sig.bytes_needed)], sig).astype(np.int64)
+            seg_all = np.searchsorted(self._segments, t[rows], side="right")
             for c in np.unique(code).tolist():
-                counter = cnt_all[code == c]
+                sel = code == c
+                counter = cnt_all[sel]
+                seg = seg_all[sel]
                 prev = self._last.get((k, c))
                 if prev is not None:
-                    counter = np.concatenate(([prev], counter))
-                self._last[(k, c)] = int(counter[-1])
+                    counter = np.concatenate(([prev[0]], counter))
+                    seg = np.concatenate(([prev[1]], seg))
+                self._last[(k, c)] = (int(counter[-1]), int(seg[-1]))
                 d = np.diff(counter) % 256
+                if len(self._segments):  # a gap on purpose (trigger windows) is not a loss
+                    d = d[seg[1:] == seg[:-1]]
                 n_missed = int(np.sum((d[d != 0] - 1) % 256))
                 n_rep = int(np.count_nonzero(d == 0))
                 if n_missed:
@@ -687,6 +706,18 @@ class McapRecording(Recording):
         if not self._full_pass:
             for _ in self._frame_parts():
                 pass
+
+    def segment_starts(self) -> list[int]:
+        """Times [ns] where the recording resumes after a gap on purpose (trigger windows):
+        the ``segment_start`` events.  Alive-counter gaps across them are not losses."""
+        out = []
+        for e in self.events:
+            if e.get("name") == "segment_start":
+                try:
+                    out.append(int((e.get("data") or {})["timestamp_ns"]))
+                except (KeyError, TypeError, ValueError):
+                    continue
+        return sorted(out)
 
     def _frame_parts(self) -> Iterator[FrameArray]:
         """The frames in parts of about 16k (the first whole pass also gathers events etc.)."""

@@ -360,3 +360,16 @@ def test_sigterm_during_stop_is_deferred_until_the_file_is_finished(
     assert order == ["writer stopped"]
     assert SignallingWriter.instances[-1].stopped
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_gc_is_frozen_while_recording_and_unfrozen_after(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    import gc
+
+    assert gc.get_freeze_count() == 0
+    with _session(make_toy_bus(), tmp_path) as session:
+        assert gc.get_freeze_count() > 0  # the set-up heap is out of the collector's generations
+        session.record_for(0.05)
+    assert gc.get_freeze_count() == 0
+    with _session(make_toy_bus(), tmp_path, freeze_gc=False) as session:
+        assert gc.get_freeze_count() == 0
+        session.record_for(0.05)

@@ -229,3 +229,58 @@ def test_adding_to_a_stopped_recording_is_an_error(tmp_path):
     assert w.stats["dropped_after_stop"] == 1
     with open_recording(tmp_path / "s.mcap") as rec:
         assert [e["name"] for e in rec.events] == ["notifier_error"]
+
+
+def test_switch_interval_is_lowered_while_writers_run_and_restored(tmp_path):
+    import sys
+
+    before = sys.getswitchinterval()
+    a = McapCanWriter(tmp_path / "a.mcap", gil_switch_interval_s=3e-4)
+    assert sys.getswitchinterval() == pytest.approx(min(before, 3e-4))
+    b = McapCanWriter(tmp_path / "b.mcap", gil_switch_interval_s=1e-4)
+    assert sys.getswitchinterval() == pytest.approx(min(before, 1e-4))
+    b.stop()
+    assert sys.getswitchinterval() == pytest.approx(min(before, 3e-4))
+    a.stop()
+    a.stop()  # idempotent: the share is released once
+    assert sys.getswitchinterval() == pytest.approx(before)
+    with McapCanWriter(tmp_path / "c.mcap", gil_switch_interval_s=None):
+        assert sys.getswitchinterval() == pytest.approx(before)
+    with pytest.raises(ValueError, match="gil_switch_interval_s"):
+        McapCanWriter(tmp_path / "d.mcap", gil_switch_interval_s=1.0)
+
+
+def test_batches_mixing_flags_directions_and_channels_keep_every_field(tmp_path):
+    from hisrig.io.mcap_can import ChannelTable, messages_to_frames
+
+    msgs = [
+        can.Message(timestamp=1.0, arbitration_id=0x10, is_extended_id=False, data=b"\x01\x02", channel="can0"),
+        can.Message(timestamp=1.1, arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\x03", channel=1, is_rx=False),
+        can.Message(
+            timestamp=1.2,
+            arbitration_id=0x11,
+            is_extended_id=False,
+            is_remote_frame=True,
+            dlc=4,
+            channel="can0",
+            check=False,
+        ),
+        can.Message(
+            timestamp=1.3,
+            arbitration_id=0x12,
+            is_extended_id=False,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(12)),
+        ),
+        can.Message(timestamp=1.4, arbitration_id=0x13, is_extended_id=False, is_error_frame=True, dlc=15, check=False),
+    ]
+    table = ChannelTable()
+    fr = messages_to_frames(msgs, table)
+    assert fr["flags"].tolist() == [0, 1, 2, 8 | 16, 4]
+    assert fr["direction"].tolist() == [0, 1, 0, 0, 0]
+    assert fr["dlc"].tolist() == [2, 1, 4, 12, 15]
+    assert fr["length"].tolist() == [2, 1, 0, 12, 0]
+    assert [table.value(c) for c in fr["channel"].tolist()] == ["can0", 1, "can0", None, None]
+    assert bytes(fr["data"][3, :12]) == bytes(range(12))
+    assert messages_to_frames(msgs, ChannelTable(), direction=1)["direction"].tolist() == [1] * 5
