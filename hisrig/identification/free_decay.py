@@ -46,7 +46,8 @@ __all__ = [
 ]
 
 _MAX_ZETA = 0.99
-_MIN_ZETA = 1e-4
+_MIN_ZETA = 0.0          # an undamped mode (zeta = 0) is a valid truth (rig without hydraulics)
+_ERA_MIN_ZETA = -0.01    # ERA seeds may scatter slightly unstable around an undamped mode
 
 
 # ============================================================================ result types
@@ -76,6 +77,16 @@ class AmplitudeDamping:
         Noise standard deviation used for validity [signal units].
     min_snr : float
         Validity threshold in noise standard deviations.
+    zeta_std : FloatArray
+        Standard error of each zeta [-], shape (n): first-order propagation of the two extrema's
+        amplitude errors (noise sigma times the leverage of the parabolic peak fit; the lobes are
+        disjoint, so the two are independent).  Neighbouring points share an extremum and are
+        correlated (about -0.5).  Meaningful where ``valid`` (peak-picking bias below ~10 sigma).
+    zeta_ci95 : FloatArray
+        95 % interval of each zeta (normal, zeta +- 1.96 zeta_std), shape (n, 2); not clipped at 0
+        (a point of an undamped decay may be negative).
+    amplitude_std : FloatArray
+        Standard error of each ``amplitude`` [signal units], shape (n,).
     """
 
     channel: str
@@ -87,6 +98,9 @@ class AmplitudeDamping:
     valid_range: tuple[float, float]
     noise_std: float
     min_snr: float
+    zeta_std: FloatArray = field(default_factory=lambda: np.zeros(0))
+    zeta_ci95: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    amplitude_std: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +157,25 @@ class ModeEstimate:
         The channel of ``amplitude_range`` (where this mode is largest).
     phase_lr_deg : float or None
         Phase of the right channel relative to the left [deg] when a left/right pair was given.
+    at_bound : bool
+        zeta sits on its lower bound 0: the unconstrained optimum is <= 0, i.e. the data are
+        consistent with an undamped mode (an ``at_bound`` warning is issued too).
+    zeta_unconstrained : float
+        The optimum of zeta without the bound zeta >= 0 (equal to ``zeta`` unless ``at_bound``;
+        negative values mean a slightly growing fit) [-].
+    zeta_interval : str
+        How ``zeta_ci95`` was formed: ``"student_t"`` (zeta +- t sd, the interval is clear of 0) or
+        ``"profile_bounded"`` (likelihood-ratio interval restricted to zeta >= 0, from the quadratic
+        profile around ``zeta_unconstrained``: [max(0, z - q sd), z + q sd] for z >= 0, and
+        [0, z + sqrt(q^2 sd^2 + z^2)] for z < 0; covers the truth >= 95 %, 97.5 % at zeta = 0).
+    amplitude_ref : float
+        The amplitude the single ``zeta`` is most representative of [signal units, on
+        ``amplitude_channel``]: the fitted envelope A(tau) averaged with the kernel by which a
+        linear fit averages the local decay rate, K(tau) = int_tau^T A(s)^2 (s - s_bar) ds
+        (s_bar the A^2-weighted mean time): 4/9 of the start amplitude for a fully decayed
+        record, the start amplitude for an undamped one.  For zeta(A) linear in A (a quadratic
+        valve), zeta = zeta(A_ref); compare zeta with a zeta(A) truth at this amplitude
+        (``amplitude_range`` is the spread it averages over).
     """
 
     name: str
@@ -157,6 +190,10 @@ class ModeEstimate:
     amplitude_range: tuple[float, float]
     amplitude_channel: str
     phase_lr_deg: float | None = None
+    at_bound: bool = False
+    zeta_unconstrained: float = math.nan
+    zeta_interval: str = "student_t"
+    amplitude_ref: float = math.nan
 
     @property
     def pole(self) -> complex:
@@ -177,7 +214,7 @@ class StabilisationRow:
         Natural frequencies [Hz] and damping ratios [-] of the oscillatory poles in the band,
         ascending in frequency.
     stable : tuple of bool
-        True where the previous order has a pole within 1 % in f_n and 5 % in zeta.
+        True where the previous order has a pole within 1 % in f_n and 5 % (at least 0.001) in zeta.
     """
 
     order: int
@@ -369,8 +406,21 @@ def _lobes(y0: FloatArray, hysteresis: float) -> list[tuple[int, int]]:
 
 def _extrema(t: FloatArray, y0: FloatArray, hysteresis: float) -> tuple[FloatArray, FloatArray]:
     """Times and absolute amplitudes of the lobe extrema (parabolic refinement)."""
+    tx, ax, _ = _extrema_with_leverage(t, y0, hysteresis)
+    return tx, ax
+
+
+def _extrema_with_leverage(t: FloatArray, y0: FloatArray,
+                           hysteresis: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Lobe extrema: times, absolute amplitudes and the amplitude variance per unit noise variance.
+
+    The amplitude is the vertex of a parabola fitted to the samples around the largest one; its
+    variance, to first order, is sigma^2 g^T (X^T X)^-1 g with g the gradient of the vertex value
+    c0 - c1^2/(4 c2) (1 for an unrefined sample).
+    """
     tx: list[float] = []
     ax: list[float] = []
+    lev: list[float] = []
     for i0, i1 in _lobes(y0, hysteresis):
         seg = np.abs(y0[i0:i1])
         j = i0 + int(np.argmax(seg))
@@ -382,12 +432,16 @@ def _extrema(t: FloatArray, y0: FloatArray, hysteresis: float) -> tuple[FloatArr
             if c2 < 0:
                 tv = -c1 / (2 * c2)
                 if tt[0] <= tv <= tt[-1]:
+                    x = np.vander(tt, 3)
+                    g = np.array([c1**2 / (4 * c2**2), -c1 / (2 * c2), 1.0])
                     tx.append(float(t[j] + tv))
                     ax.append(float(c0 - c1**2 / (4 * c2)))
+                    lev.append(float(g @ np.linalg.solve(x.T @ x, g)))
                     continue
         tx.append(float(t[j]))
         ax.append(float(abs(y0[j])))
-    return np.asarray(tx), np.asarray(ax)
+        lev.append(1.0)
+    return np.asarray(tx), np.asarray(ax), np.asarray(lev)
 
 
 def half_cycle_damping(
@@ -431,22 +485,29 @@ def half_cycle_damping(
     tt, _ = _check_time(t, yy.size)
     sigma = estimate_noise_std(yy) if noise_std is None else float(noise_std)
     y0 = yy - offset
-    tx, ax = _extrema(tt, y0, 3.0 * sigma)
+    tx, ax, lev = _extrema_with_leverage(tt, y0, 3.0 * sigma)
     if ax.size >= 2:
         a1, a2 = ax[:-1], ax[1:]
         with np.errstate(divide="ignore", invalid="ignore"):
             d = np.log(a1 / a2)
+            # extrema come from disjoint lobes: independent errors sigma sqrt(leverage)
+            rel2 = sigma**2 * (lev[:-1] / a1**2 + lev[1:] / a2**2)
         zeta = d / np.sqrt(math.pi**2 + d**2)
+        zeta_std = math.pi**2 / (math.pi**2 + d**2) ** 1.5 * np.sqrt(rel2)
         amp = np.sqrt(a1 * a2)
+        amp_std = 0.5 * amp * np.sqrt(rel2)
         tm = 0.5 * (tx[:-1] + tx[1:])
         fd = 1.0 / (2.0 * np.diff(tx))
         valid = (np.minimum(a1, a2) > min_snr * sigma) & np.isfinite(zeta)
     else:
-        zeta = amp = tm = fd = np.zeros(0)
+        zeta = amp = tm = fd = zeta_std = amp_std = np.zeros(0)
         valid = np.zeros(0, dtype=bool)
+    q = float(stats.norm.ppf(0.975))
+    ci = np.column_stack([zeta - q * zeta_std, zeta + q * zeta_std]) if zeta.size else np.zeros((0, 2))
     rng = (float(amp[valid].min()), float(amp[valid].max())) if valid.any() else (math.nan, math.nan)
     return AmplitudeDamping(channel=channel, t_s=tm, amplitude=amp, zeta=zeta, f_d_hz=fd,
-                            valid=valid, valid_range=rng, noise_std=sigma, min_snr=min_snr)
+                            valid=valid, valid_range=rng, noise_std=sigma, min_snr=min_snr,
+                            zeta_std=zeta_std, zeta_ci95=ci, amplitude_std=amp_std)
 
 
 def log_decrement(
@@ -606,6 +667,7 @@ class _Era:
     def __init__(self, y: FloatArray, fs: float, m: int, q: int, rank: int) -> None:
         self.fs = fs
         self.n_ch = y.shape[0]
+        self.duration = y.shape[1] / fs
         h0 = _block_hankel(y, m, q, 0)
         self.h1 = _block_hankel(y, m, q, 1)
         self.u, self.sv, self.vt = _truncated_svd(h0, rank)
@@ -632,11 +694,13 @@ class _Era:
         wn = np.abs(s)
         zeta = -s.real / np.where(wn > 0, wn, np.inf)
         fn = wn / (2 * math.pi)
-        keep = (s.imag > 1e-9) & (zeta > 0) & (zeta < _MAX_ZETA) & (fn < f_max) & np.isfinite(s)
+        keep = (s.imag > 1e-9) & (zeta > _ERA_MIN_ZETA) & (zeta < _MAX_ZETA) & (fn < f_max) & np.isfinite(s)
         s_k = s[keep]
         amp_k = 2.0 * amp[:, keep]
-        sig = np.maximum(-s_k.real, 1e-12)
-        energy = np.sum(np.abs(amp_k) ** 2, axis=0) / (2.0 * sig)
+        # energy of the pole's term over the record, int_0^T e^{-2 sigma t} dt (finite for sigma <= 0)
+        x = 2.0 * (-s_k.real) * self.duration
+        window = self.duration * np.where(np.abs(x) > 1e-8, -np.expm1(-x) / np.where(x == 0, 1.0, x), 1.0)
+        energy = np.sum(np.abs(amp_k) ** 2, axis=0) * window
         order_f = np.argsort(np.abs(s_k))
         return _EraPoles(s_k[order_f], amp_k[:, order_f], energy[order_f])
 
@@ -674,7 +738,7 @@ def _stabilisation(era: _Era, orders: Sequence[int], f_max: float) -> tuple[Stab
         fn, z = _zeta_fn(p.s)
         stable = []
         for fi, zi in zip(fn, z, strict=True):
-            ok = bool(np.any((np.abs(prev_f - fi) <= 0.01 * fi) & (np.abs(prev_z - zi) <= 0.05 * zi)))
+            ok = bool(np.any((np.abs(prev_f - fi) <= 0.01 * fi) & (np.abs(prev_z - zi) <= max(0.05 * abs(zi), 1e-3))))
             stable.append(ok)
         rows.append(StabilisationRow(order, tuple(float(v) for v in fn), tuple(float(v) for v in z),
                                      tuple(stable)))
@@ -765,16 +829,22 @@ def _nls(model: _DecayModel, p0: FloatArray, f_max: float) -> optimize.OptimizeR
     lo[n:2 * n], hi[n:2 * n] = _MIN_ZETA, _MAX_ZETA
     p0 = p0.copy()
     p0[:n] = np.clip(p0[:n], 2e-6, f_max * (1 - 1e-9))
-    p0[n:2 * n] = np.clip(p0[n:2 * n], 2 * _MIN_ZETA, 0.98)
+    p0[n:2 * n] = np.clip(p0[n:2 * n], 1e-6, 0.98)
     # Levenberg-Marquardt (MINPACK) first: fast and robust from ERA seeds; the bounded trf solver
-    # only when LM leaves the physical region (zeta outside (0, 1) or f_n outside the band).
+    # only when LM leaves the physical region (zeta outside [0, 1) or f_n outside the band).  An
+    # undamped truth puts the unconstrained optimum at zeta < 0 half of the time: trf then starts
+    # from the LM solution with zeta on its bound 0.
     res = optimize.least_squares(model.residual, p0, jac=model.jacobian, method="lm",
                                  x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=400)
-    ok = (np.all((res.x[:n] > lo[:n]) & (res.x[:n] < hi[:n]))
-          and np.all((res.x[n:2 * n] > lo[n:2 * n]) & (res.x[n:2 * n] < hi[n:2 * n])))
+    f_ok = bool(np.all((res.x[:n] > lo[:n]) & (res.x[:n] < hi[:n])))
+    ok = f_ok and np.all((res.x[n:2 * n] >= lo[n:2 * n]) & (res.x[n:2 * n] < hi[n:2 * n]))
     if ok and res.status > 0:
         return res
-    return optimize.least_squares(model.residual, p0, jac=model.jacobian, bounds=(lo, hi),
+    start = p0
+    if f_ok and res.status > 0 and np.all(np.isfinite(res.x)) and np.all(res.x[n:2 * n] > -0.05):
+        start = res.x.copy()
+        start[n:2 * n] = np.clip(start[n:2 * n], 0.0, 0.98)
+    return optimize.least_squares(model.residual, start, jac=model.jacobian, bounds=(lo, hi),
                                   method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12,
                                   gtol=1e-10, max_nfev=400)
 
@@ -932,10 +1002,19 @@ def fit_free_decay(
         filtered = True
 
     # ---------------------------------------------------------------- fit window
-    ref = np.median(yy[:, -max(8, n_t // 10):], axis=1)
+    tail = yy[:, -max(8, n_t // 10):]
+    ref = np.median(tail, axis=1)
+    # an undamped decay still oscillates in the tail: its median is biased by the partial cycle
+    swinging = np.ptp(tail, axis=1) > 20.0 * sigma0
+    ref = np.where(swinging, 0.5 * (tail.max(axis=1) + tail.min(axis=1)), ref)
     z = np.sqrt(np.sum(((yy - ref[:, None]) / sigma0[:, None]) ** 2, axis=0))
     if t_start is None:
-        i_max = int(np.argmax(z))
+        # the first lobe within noise of the largest excursion: a lightly damped or undamped decay
+        # has many peaks of (almost) equal height, and the noisy argmax may be any of them
+        top = z >= float(np.max(z)) - 6.0 * math.sqrt(n_ch)
+        i_first = int(np.argmax(top))
+        i_stop = i_first + int(np.argmin(top[i_first:])) if not top[i_first:].all() else n_t
+        i_max = i_first + int(np.argmax(z[i_first:i_stop]))
         below = z < z[i_max] - 6.0 * math.sqrt(n_ch)
         k = 5
         run = np.convolve(below[i_max:].astype(int), np.ones(k, dtype=int), "valid")
@@ -943,7 +1022,18 @@ def fit_free_decay(
         plateau = int(hit[0]) if hit.size else 0
         # a short "plateau" is the rounded top of a peak (release from rest, first peak after a
         # pulse): the free decay starts at the peak.  A long one is a hold: start at its end.
-        i0 = i_max if plateau <= max(10, round(0.05 * fs)) else i_max + plateau - 1
+        # the rounded top of a peak stays within 6 sigma of its maximum for about
+        # acos(1 - 6 sqrt(n_ch)/z_max)/w each side: wide for a slow, clean, lightly damped decay
+        c_dom = int(np.argmax(np.ptp(yy, axis=1) / sigma0))
+        f_dom = max(_dominant_frequency(yy[c_dom], fs), 1.0 / (tt[-1] - tt[0]))
+        half_top = fs * math.acos(max(-1.0, 1.0 - 6.0 * math.sqrt(n_ch) / max(float(z[i_max]), 1e-300)))
+        half_top /= 2 * math.pi * f_dom
+        i0 = i_max if plateau <= max(10, round(0.05 * fs), 2 * half_top) else i_max + plateau - 1
+        # a record that begins on the top of the largest lobe (release from rest at the first
+        # sample): the noisy argmax lands a few samples late, and every sample dropped at the start
+        # costs ~3 % in the f2 variance of the S2 scenario (Cramér-Rao bound, bounds.py); fit from t[0]
+        if i0 == i_max and i_first == 0:
+            i0 = 0
     else:
         if not tt[0] <= t_start < tt[-1]:
             raise ValueError(f"{t_start=} lies outside the record [{tt[0]:g}, {tt[-1]:g}] s")
@@ -1032,6 +1122,10 @@ def fit_free_decay(
     fn, zeta, a, b, off = model.unpack(p)
     inflation = _colour_factor(resid, fs, fn, zeta)
     cov = cov * inflation
+    # where zeta sits on its bound 0, the unconstrained optimum (one Gauss-Newton step from the
+    # solution, < 0 when the data favour a slightly growing mode) anchors the bounded interval
+    step = np.linalg.lstsq(jac, -res.fun, rcond=None)[0]
+    zeta_free = np.where(zeta <= 1e-9, zeta + step[n_modes:2 * n_modes], zeta)
     order_idx = np.argsort(fn)
     tq = float(stats.t.ppf(0.5 + confidence / 2, max(dof, 1)))
 
@@ -1074,7 +1168,9 @@ def fit_free_decay(
         if pair is not None:
             phase_lr = float(np.degrees(np.angle(amps[pair[1]] * np.conj(amps[pair[0]]))))
         modes_tmp.append({"rank": rank, "f": float(fn[k]), "z": float(zeta[k]), "sd_f": sd_f, "sd_z": sd_z,
-                              "amps": amps, "rng": (lo, a0), "ch": names[ch_best], "phase": phase_lr})
+                          "amps": amps, "rng": (lo, a0), "ch": names[ch_best], "phase": phase_lr,
+                          "z_free": float(zeta_free[k]),
+                          "a_ref": _reference_amplitude(tau, a0, decay)})
     labels = [f"mode{i + 1}" for i in range(n_modes)]
     if pair is not None:
         cosines = [math.cos(math.radians(float(d["phase"]))) for d in modes_tmp]  # type: ignore[arg-type]
@@ -1088,11 +1184,23 @@ def fit_free_decay(
     for d, lab in zip(modes_tmp, labels, strict=True):
         f, zz, sd_f, sd_z = float(d["f"]), float(d["z"]), float(d["sd_f"]), float(d["sd_z"])  # type: ignore[arg-type]
         fd = f * math.sqrt(max(0.0, 1 - zz**2))
+        z_free = float(d["z_free"])  # type: ignore[arg-type]
+        at_bound = z_free <= 0.0
+        if at_bound:
+            zz = 0.0          # trf keeps iterates strictly feasible (~1e-25): report the bound itself
+        z_ci, z_method = _zeta_interval(zz, z_free, sd_z, tq)
+        if at_bound:
+            emit(warn, caveats.AtBoundWarning,
+                 f"{lab} ({f:.4g} Hz): zeta is at its lower bound 0 (unconstrained optimum {z_free:.3g}, "
+                 f"std {sd_z:.2g}): the data are consistent with an undamped mode; the interval is the "
+                 f"bounded profile-likelihood one, [0, {z_ci[1]:.3g}]")
         modes.append(ModeEstimate(
             name=lab, f_n_hz=f, f_d_hz=fd, zeta=zz, f_n_std=sd_f, zeta_std=sd_z,
-            f_n_ci95=(f - tq * sd_f, f + tq * sd_f), zeta_ci95=(zz - tq * sd_z, zz + tq * sd_z),
+            f_n_ci95=(f - tq * sd_f, f + tq * sd_f), zeta_ci95=z_ci,
             amplitudes=np.asarray(d["amps"], dtype=complex), amplitude_range=d["rng"],  # type: ignore[arg-type]
-            amplitude_channel=str(d["ch"]), phase_lr_deg=d["phase"]))  # type: ignore[arg-type]
+            amplitude_channel=str(d["ch"]), phase_lr_deg=d["phase"],  # type: ignore[arg-type]
+            at_bound=at_bound, zeta_unconstrained=z_free, zeta_interval=z_method,
+            amplitude_ref=float(d["a_ref"])))  # type: ignore[arg-type]
 
     # merged modes
     for i in range(n_modes):
@@ -1209,6 +1317,37 @@ def fit_free_decay(
         stabilisation=stab, zeta_vs_amplitude=backbones, warnings=tuple(warn), method=method,
         era_order=seed_order, hankel_shape=era.shape, cycles_above_10_sigma=cycles,
         filtered=filtered, _cos=cos_sorted, _sin=sin_sorted)
+
+
+def _zeta_interval(zeta: float, zeta_free: float, sd: float, q: float) -> tuple[tuple[float, float], str]:
+    """zeta interval honest at the bound zeta >= 0 (see ModeEstimate.zeta_interval)."""
+    if zeta - q * sd >= 0.0:
+        return (zeta - q * sd, zeta + q * sd), "student_t"
+    z = zeta_free
+    if z >= 0.0:
+        return (max(0.0, z - q * sd), z + q * sd), "profile_bounded"
+    return (0.0, z + math.sqrt((q * sd) ** 2 + z * z)), "profile_bounded"
+
+
+def _reference_amplitude(tau: FloatArray, a0: float, decay: float) -> float:
+    """The envelope amplitude that a linear fit's single zeta represents on an amplitude-dependent decay.
+
+    With the amplitude free, the decay-rate estimate is a weighted regression of ln A(tau) on tau
+    with weights W = A(tau)^2 (the information per sample), whose slope is the average of the
+    local decay rate with the kernel K(tau) = int_tau^T W(s) (s - s_bar) ds >= 0 (s_bar the
+    W-weighted mean time).  A_ref = int K A / int K: (4/9) A(0) for a fully decayed record, A(0)
+    for an undamped one.  For zeta(A) linear in A, zeta_fit = zeta(A_ref).
+    """
+    env = a0 * np.exp(-decay * tau)
+    w = env**2
+    if not np.sum(w) > 0 or tau.size < 3:
+        return float(a0)
+    s_bar = float(np.sum(w * tau) / np.sum(w))
+    kern = np.cumsum((w * (tau - s_bar))[::-1])[::-1]
+    kern = np.maximum(kern, 0.0)
+    if not np.sum(kern) > 0:
+        return float(a0)
+    return float(np.sum(kern * env) / np.sum(kern))
 
 
 def _partial(tau: FloatArray, a: FloatArray, b: FloatArray, fn: FloatArray, zeta: FloatArray,

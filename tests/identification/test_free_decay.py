@@ -192,6 +192,7 @@ def test_filter_transient_and_short_record_warnings() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", caveats.FewCyclesWarning)
         warnings.simplefilter("ignore", caveats.ModesMergedWarning)
+        warnings.simplefilter("ignore", caveats.AtBoundWarning)   # a spurious second mode
         with pytest.warns(caveats.ShortRecordWarning):
             fit_free_decay(T[:90], y[:90], n_modes=2)
     with pytest.raises(InsufficientDataError, match="fit window has"):
@@ -260,3 +261,109 @@ def test_a_lone_anti_phase_mode_is_named_roll():
         fit_b = fit_free_decay(t, np.vstack([x, x]) * 1e-3 + 1e-6 * rng.standard_normal((2, t.size)), n_modes=1,
                                channel_names=["body_disp_left", "body_disp_right"], t_start=0.0)
     assert [m.name for m in fit_b.modes] == ["bounce"]
+
+
+# ------------------------------------------------------------------ zero damping is a valid truth
+
+
+@pytest.mark.parametrize("zeta0", [0.0, 2e-4])
+def test_undamped_and_lightly_damped_intervals_cover(zeta0: float) -> None:
+    """An undamped rig (no hydraulics) has zeta = 0: the fit reaches it and its interval covers."""
+    rng = np.random.default_rng(31 if zeta0 == 0 else 32)
+    clean = released_mode(T, 1.2, zeta0, 1.0)
+    sig = noise_sigma(clean)
+    n_draws = 50
+    cover, at_bound = [], []
+    for _ in range(n_draws):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", caveats.AtBoundWarning)
+            fit = fit_free_decay(T, clean + rng.normal(0.0, sig, T.size), n_modes=1)
+        m = fit.modes[0]
+        assert m.zeta >= 0.0 and m.zeta_ci95[0] >= 0.0 and m.zeta_ci95[1] > m.zeta_ci95[0]
+        assert fit.t_start < 0.05          # the whole record, not a later peak of equal height
+        if m.at_bound:
+            assert m.zeta == 0.0 and m.zeta_unconstrained <= 0.0 and m.zeta_interval == "profile_bounded"
+            assert m.zeta_ci95[0] == 0.0
+        cover.append(m.zeta_ci95[0] <= zeta0 <= m.zeta_ci95[1])
+        at_bound.append(m.at_bound)
+    coverage = float(np.mean(cover))
+    print(f"\nzeta0={zeta0}: coverage {coverage:.2f}, at bound {np.mean(at_bound):.2f}")
+    assert 0.88 <= coverage <= 1.0
+    if zeta0 == 0.0:
+        assert 0.3 < np.mean(at_bound) < 0.7      # the unconstrained optimum is < 0 half the time
+    else:
+        assert not any(at_bound)                   # 2e-4 is ~6 standard errors from the bound
+
+
+def test_at_bound_flag_and_warning() -> None:
+    clean = released_mode(T, 1.2, 0.0, 1.0)
+    sig = noise_sigma(clean)
+    for seed in range(20):
+        y = clean + np.random.default_rng(seed).normal(0.0, sig, T.size)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fit = fit_free_decay(T, y, n_modes=1)
+        m = fit.modes[0]
+        if m.at_bound:
+            break
+    else:
+        pytest.fail("no draw put zeta on its bound")
+    assert any(issubclass(w.category, caveats.AtBoundWarning) for w in caught)
+    assert any(w.startswith("at_bound:") for w in fit.warnings)
+    assert m.zeta == 0.0 and m.zeta_unconstrained < 0.0
+    lo, hi = m.zeta_ci95
+    assert lo == 0.0 and hi == pytest.approx(
+        m.zeta_unconstrained + math.sqrt((1.96 * m.zeta_std) ** 2 + m.zeta_unconstrained**2), rel=0.01)
+    assert m.amplitude_ref == pytest.approx(m.amplitude_range[1], rel=0.01)   # undamped: no decay
+    # an ordinary damped fit keeps the Student-t interval
+    fit2 = _fit_quiet(T, S2 + np.random.default_rng(0).normal(0, noise_sigma(S2), T.size), n_modes=2)
+    for m2 in fit2.modes:
+        assert not m2.at_bound and m2.zeta_interval == "student_t" and m2.zeta_unconstrained == m2.zeta
+
+
+# ------------------------------------------------------------------ never a single zeta without its amplitude
+
+
+@pytest.mark.parametrize("x0", [0.010, 0.030])
+def test_amplitude_ref_is_where_the_single_zeta_applies(x0: float) -> None:
+    """S4 (quadratic damping): the linear fit's zeta equals zeta_eq(A) at amplitude_ref."""
+    clean, _ = _quadratic_decay(x0)
+    y = clean + np.random.default_rng(8).normal(0.0, noise_sigma(clean), T.size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", caveats.ModelErrorWarning)
+        fit = _fit_quiet(T, y, n_modes=1)
+    m = fit.modes[0]
+    zeta_eq = 0.10 + 4 / (3 * math.pi) * 20 * m.amplitude_ref
+    assert zeta_eq == pytest.approx(m.zeta, rel=0.03)
+    # the start amplitude alone would be far off: zeta_eq(x0) is 25-70 % larger
+    assert 0.10 + 4 / (3 * math.pi) * 20 * m.amplitude_range[1] > 1.2 * m.zeta
+    assert m.amplitude_range[0] < m.amplitude_ref < m.amplitude_range[1]
+
+
+def test_amplitude_ref_of_a_linear_decay() -> None:
+    y = released_mode(T, 1.2, 0.25, 1.0) + np.random.default_rng(4).normal(0, 0.005, T.size)
+    m = _fit_quiet(T, y, n_modes=1).modes[0]
+    assert m.amplitude_ref / m.amplitude_range[1] == pytest.approx(4 / 9, abs=0.01)
+
+
+def test_backbone_points_carry_calibrated_standard_errors() -> None:
+    """zeta(A) points: the 95 % intervals cover a linear truth ~95 % of the time."""
+    rng = np.random.default_rng(41)
+    clean = released_mode(T, 1.2, 0.05, 1.0)
+    sig = noise_sigma(clean)
+    cover, z5, sd5 = [], [], []
+    for _ in range(60):
+        bb = half_cycle_damping(T, clean + rng.normal(0.0, sig, T.size), noise_std=sig)
+        v = bb.valid
+        assert bb.zeta_std.shape == bb.zeta.shape == bb.amplitude_std.shape
+        assert bb.zeta_ci95.shape == (bb.zeta.size, 2)
+        assert np.all(bb.zeta_ci95[:, 0] < bb.zeta) and np.all(bb.zeta < bb.zeta_ci95[:, 1])
+        cover.extend((bb.zeta_ci95[v, 0] <= 0.05) & (0.05 <= bb.zeta_ci95[v, 1]))
+        z5.append(bb.zeta[4])
+        sd5.append(bb.zeta_std[4])
+    assert 0.90 <= np.mean(cover) <= 0.99
+    assert np.std(z5) / np.mean(sd5) == pytest.approx(1.0, abs=0.3)
+    # the fit's backbones carry them too
+    fit = _fit_quiet(T, clean + rng.normal(0.0, sig, T.size), n_modes=1)
+    bb = fit.zeta_vs_amplitude["mode1"]
+    assert bb.zeta_ci95.shape == (bb.zeta.size, 2) and np.all(bb.zeta_std[bb.valid] > 0)
