@@ -419,7 +419,7 @@ def free_decay_truth_pair(
     def mode_of(k: str) -> Any:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return _mode(find_modes(model_of(k), f_max_hz=30.0), k)
+            return _mode(find_modes(model_of(k), f_max_hz=4.0, verify=False), k)
 
     modes = {k: mode_of(k) for k in names}
     if any(m is None for m in modes.values()):
@@ -744,7 +744,7 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
             doc["valve_match"] = {"error": f"{type(err).__name__}: {err}"}
             doc["warnings"].append(f"valve_match: {err}")
     if rec.simulated:
-        doc["truth"] = _free_decay_truth_doc(rig, modes)
+        doc["truth"] = _free_decay_truth_doc(rig, modes, float(fit.t_end - fit.t_start))
     # plot arrays (decimated to 200 Hz)
     step = max(1, round(fit.fs_hz / 200.0))
     tp = tt[::step]
@@ -753,30 +753,68 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
     return {"doc": doc, "plot": plot}
 
 
-def _companion_amplitudes(modes: Sequence[Mapping[str, Any]], name: str) -> dict[str, float] | None:
-    """Bounce and roll amplitudes at the instant mode ``name`` has decayed to its reference amplitude.
+DECAY_TRUTH_SAMPLES = 8
+"""Instants of a decay at which the two-mode truth is evaluated (each ~0.5 s of CPU)."""
 
-    From the fitted exponential envelopes: ``A_k(t) = A_k0 exp(-zeta_k w_k t)`` from the start
-    amplitudes (``amplitude_range_m[1]``), each on its own amplitude channel.
+
+def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_s: float,
+                     n: int = DECAY_TRUTH_SAMPLES) -> dict[str, dict[str, Any]] | None:
+    """The f_n and zeta a linear fit of a two-mode decay of the simulated rig should find.
+
+    Both modes ring at once, each with the fitted exponential envelope from its start amplitude;
+    at ``n`` instants along the fit window the dual-input describing functions
+    (:func:`free_decay_truth_pair`) give each mode's true f_n(t) and zeta(t).  A linear fit
+    averages a varying decay rate (and frequency) with the kernel K(t) = int_t^T A(s)^2 (s - s_bar)
+    ds of its own envelope (the weighted regression of ln A and of the phase on t; see
+    :func:`hisrig.identification.free_decay.fit_free_decay`, ``amplitude_ref``); the truth is that
+    kernel average of zeta(t) and f_n(t), valid for any damping law (the quadratic valves' zeta
+    grows with amplitude, the Coulomb seals' falls), where the truth at one reference amplitude
+    holds only for a damping linear in amplitude.
+
+    Returns
+    -------
+    dict or None
+        Per mode: ``zeta``, ``f_n_hz`` (kernel averages), ``path`` (the samples: ``t_s``,
+        ``amplitude_m`` of both modes, ``zeta``, ``f_n_hz``), ``method``; None without both a
+        bounce and a roll mode.
     """
-    by = {m["name"]: m for m in modes}
-    if not {"bounce", "roll"} <= set(by):
+    by = {m["name"]: m for m in modes if m["name"] in ("bounce", "roll")}
+    if set(by) != {"bounce", "roll"} or not window_s > 0:
         return None
-    me = by[name]
-    a0, a_ref = me["amplitude_range_m"][1], me.get("amplitude_ref_m", math.nan)
-    sig = me["zeta"] * 2.0 * math.pi * me["f_n_hz"]
-    if not (math.isfinite(a_ref) and a_ref > 0 and math.isfinite(a0) and a0 > 0):
+    a0 = {k: float(m["amplitude_range_m"][1]) for k, m in by.items()}
+    sig = {k: max(float(m["zeta"]), 0.0) * 2.0 * math.pi * float(m["f_n_hz"]) for k, m in by.items()}
+    if not all(math.isfinite(a) and a > 0 for a in a0.values()):
         return None
-    dt = math.log(a0 / a_ref) / sig if sig > 0 and a0 > a_ref else 0.0
-    out = {name: float(a_ref)}
-    other = by["roll" if name == "bounce" else "bounce"]
-    out[other["name"]] = float(other["amplitude_range_m"][1]
-                               * math.exp(-other["zeta"] * 2.0 * math.pi * other["f_n_hz"] * dt))
+    # sample where the kernels carry their weight: up to the time both envelopes are down to 2 %
+    t_hi = min(window_s, max((math.log(50.0) / v if v > 0 else window_s) for v in sig.values()))
+    ts = t_hi * np.linspace(0.0, 1.0, n) ** 1.5
+    f_id = {k: float(m["f_n_hz"]) for k, m in by.items()}
+    samples = []
+    for t in ts:
+        amps = {k: a0[k] * math.exp(-sig[k] * t) for k in by}
+        samples.append((float(t), amps, free_decay_truth_pair(rig, amps, f_id)))
+    fine = np.linspace(0.0, window_s, 2000)
+    out: dict[str, dict[str, Any]] = {}
+    for k in by:
+        w = np.exp(-2.0 * sig[k] * fine)
+        s_bar = float(np.sum(w * fine) / np.sum(w))
+        kern = np.maximum(np.cumsum((w * (fine - s_bar))[::-1])[::-1], 0.0)
+        z = np.interp(fine, ts, [smp[2][k]["zeta"] for smp in samples])
+        f = np.interp(fine, ts, [smp[2][k]["f_n_hz"] for smp in samples])
+        out[k] = {
+            "zeta": float(np.sum(kern * z) / np.sum(kern)), "f_n_hz": float(np.sum(kern * f) / np.sum(kern)),
+            "path": [{"t_s": t, "amplitude_m": amps, "zeta": res[k]["zeta"], "f_n_hz": res[k]["f_n_hz"]}
+                     for t, amps, res in samples],
+            "method": "kernel average along the decay of dual-input describing-function truths (both modes ringing)",
+        }
     return out
 
 
-def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]],
+                          window_s: float = math.nan) -> dict[str, Any]:
     out: dict[str, Any] = {}
+    path = (decay_path_truth(rig, modes, window_s)
+            if rig.hydraulics.arrangement != "none" and math.isfinite(window_s) else None)
     for m in modes:
         if m["name"] not in ("bounce", "roll"):
             continue
@@ -791,11 +829,8 @@ def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]]) ->
         has_ref = math.isfinite(a_ref) and a_ref > 0
         rows = free_decay_truth(rig, m["name"], [*amps, a_ref] if has_ref else amps, m["f_n_hz"])
         ref: dict[str, Any] | None = dict(rows.pop()) if has_ref else None
-        pair = _companion_amplitudes(modes, m["name"]) if has_ref else None
-        if pair is not None and rig.hydraulics.arrangement != "none":
-            both = free_decay_truth_pair(rig, pair, {x["name"]: x["f_n_hz"] for x in modes
-                                                     if x["name"] in ("bounce", "roll")})
-            ref = {**both[m["name"]], "companion_amplitude_m": pair, "method": "dual-input describing functions"}
+        if path is not None and ref is not None:
+            ref = {**ref, **path[m["name"]]}
         z = [r["zeta"] for r in rows if math.isfinite(r["zeta"])]
         f = [r["f_n_hz"] for r in rows if math.isfinite(r["f_n_hz"])]
         out[m["name"]] = {
@@ -1142,9 +1177,11 @@ def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
             if t is None or not t.get("at_reference"):
                 continue
             ref = t["at_reference"]
-            kind = (f"of the equivalent linear rig (describing functions of the valves and seals) at the fit's "
-                    f"reference amplitude {ref['amplitude_m'] * 1e3:.3g} mm on {m['amplitude_channel']}; the decay "
-                    f"spans {m['amplitude_range_m'][0] * 1e3:.3g}-{m['amplitude_range_m'][1] * 1e3:.3g} mm")
+            how = ("averaged along the decay with the fit's kernel, both modes ringing (dual-input describing "
+                   "functions of the valves and seals)" if "path" in ref else
+                   f"at the fit's reference amplitude {ref['amplitude_m'] * 1e3:.3g} mm on {m['amplitude_channel']}")
+            kind = (f"of the equivalent linear rig {how}; the decay spans "
+                    f"{m['amplitude_range_m'][0] * 1e3:.3g}-{m['amplitude_range_m'][1] * 1e3:.3g} mm")
             for q, val, ci, tr in (("zeta", m["zeta"], m["zeta_ci95"], ref["zeta"]),
                                    ("f_n [Hz]", m["f_n_hz"], m["f_n_ci95"], ref["f_n_hz"])):
                 checks.append({

@@ -302,18 +302,19 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
                          f"<span class='{cls}'>{'pass' if x['pass'] else 'FAIL'}</span>", html.escape(x["truth_kind"])])
         parts.append(_table(["quantity", "identified", "95 % CI", "truth", "", "truth definition"], rows))
         parts.append(
-            "<p class='small'>The truth is the impedance model of the simulator's equivalent linear rig "
-            "(<code>hisrig.sim.valves.equivalent_linear_rig</code>) at the test amplitude. It is approximate where "
-            "the simulator is nonlinear or differs from the model: the rig file has one coefficient per valve group "
-            "while the four cylinder valves see flows (and so effective coefficients) differing by a factor of up to "
-            "four under a left-pad input, so the group truth is the range from the plain to the energy-weighted mean; "
-            "the Gaussian statistical linearisation of the accumulator valves has measured 10-25 % below the fitted "
-            "value with quadratic valves, while with linear valves (<code>simulator.valve_law = \"linear\"</code>) "
-            "the fit recovers the truth within 1.5 %; a decay spans amplitudes, so its truth is a range; without "
-            "valves the damping is line friction, modelled differently in the simulator (lumped segments) and the "
-            "impedance model; without the hydraulic system the model has no damping at all (ζ = 0). "
-            "<code>hisrig demo --check</code> therefore widens every interval by <code>--check-tolerance</code> "
-            "(default 20 % of the value, ζ at least 0.005).</p>")
+            "<p class='small'>Valve coefficients: the simulator's own equivalent linearisation at the test "
+            "amplitude. The test's program is re-run through the simulator without noise; over the steady window "
+            "each valve's coefficient is the least-squares linearisation of its quadratic law with its actual flow "
+            "record, E[Q Δp(Q)]/E[Q²] (exact for any flow distribution; the Gaussian harmonic balance overstates it by "
+            "about 9 % because quadratic damping makes the flows platykurtic), the seals' likewise. The rig file has "
+            "one coefficient per valve group while a left-pad input loads the left valves up to four times harder, so "
+            "the truth is that per-valve model projected onto the group coefficients: the same fit applied to its "
+            "noise-free transmissibilities. Free decays: f_n and ζ of the equivalent linear rig while both modes "
+            "ring (dual-input describing functions of valves and seals), averaged along the decay with the kernel by "
+            "which a linear fit averages a varying decay rate. Describing functions assume a slowly varying "
+            "amplitude: with the valves fitted (ζ 0.2-0.3, the amplitude halves every half cycle) this truth is "
+            "approximate to a few per cent. <code>hisrig demo --check</code> widens every interval by "
+            "<code>--check-tolerance</code> (default 20 % of the value, ζ at least 0.005) for that reason.</p>")
     # free decays
     parts.append("<h2>Free vibration: natural frequencies and damping per condition (Tables 7.4-7.6)</h2>")
     rows = []
