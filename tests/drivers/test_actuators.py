@@ -698,5 +698,6 @@ def test_rate_limiter_brakes_before_the_end_stop() -> None:
         worst_y = max(worst_y, float(np.abs(y).max()))
         sent = np.clip(y, -stroke, stroke)
         worst_a = max(worst_a, float(np.abs(np.diff(sent, 2)).max() / dt**2))
-    assert worst_y < stroke + 1e-4  # was 7.4 mm beyond
-    assert worst_a < 1.2 * a_max  # was 2.5 x
+    # was 7.4 mm beyond and 2.5 x a_max, then 50 um and 1.12 x: now exact up to rounding
+    assert worst_y <= stroke
+    assert worst_a <= a_max * (1 + 1e-9)
