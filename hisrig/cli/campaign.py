@@ -230,26 +230,31 @@ def _analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _inside(ci: list[float], truth: float | None) -> str:
+    return "" if truth is None else ("yes" if ci[0] <= truth <= ci[1] else "NO")
+
+
 def summary_text(doc: dict[str, Any]) -> str:
     """A short table of the identified values (against the truth on the simulated rig)."""
     rows: list[list[Any]] = []
     for fd in doc["free_decay"]:
         for m in fd["modes"]:
-            tr = (fd.get("truth") or {}).get(m["name"], {})
-            zr = tr.get("zeta_range")
+            ref = ((fd.get("truth") or {}).get(m["name"]) or {}).get("at_reference") or {}
+            zt, ft = ref.get("zeta"), ref.get("f_n_hz")
             rows.append([fd["test"], f"{m['name']} zeta", m["zeta"], f"[{m['zeta_ci95'][0]:.4g}, {m['zeta_ci95'][1]:.4g}]",
-                         f"[{zr[0]:.4g}, {zr[1]:.4g}]" if zr else "-"])
-            fr = tr.get("f_n_range_hz")
+                         f"{zt:.4g}" if zt is not None else "-", _inside(m["zeta_ci95"], zt)])
             rows.append([fd["test"], f"{m['name']} f_n [Hz]", m["f_n_hz"],
-                         f"[{m['f_n_ci95'][0]:.4g}, {m['f_n_ci95'][1]:.4g}]", f"[{fr[0]:.4g}, {fr[1]:.4g}]" if fr else "-"])
+                         f"[{m['f_n_ci95'][0]:.4g}, {m['f_n_ci95'][1]:.4g}]", f"{ft:.4g}" if ft is not None else "-",
+                         _inside(m["f_n_ci95"], ft)])
     for g, gd in doc["valve_fit"]["groups"].items():
         for mode in ("per_test", "joint"):
             for name, p in gd.get(mode, {}).get("parameters", {}).items():
                 key, _, test = name.partition("@")
                 truth = f"{p['truth']:.4g}" if p.get("truth") is not None else "-"
                 rows.append([test if mode == "per_test" else f"{g} (joint)", key.replace("hydraulics.valves.", "R_"),
-                             p["value"], f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", truth])
-    text = format_table(["test", "quantity", "identified", "95 % CI", "truth"], rows)
+                             p["value"], f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", truth,
+                             _inside(p["ci95"], p.get("truth"))])
+    text = format_table(["test", "quantity", "identified", "95 % CI", "truth", "in CI"], rows)
     checks = doc.get("checks") or []
     if checks:
         ok = sum(1 for c in checks if c["pass"])
