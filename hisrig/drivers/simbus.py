@@ -652,6 +652,7 @@ class SimulatedRigBus(can.BusABC):
         self._classic_bits = classic_frame_bits
         self._stuff_kernel = _stuff_kernel() if stuffing == "exact" else None
         self._headers: dict[tuple[int, bool, int], tuple[int, int]] = {}  # (id, ext, dlc) -> CRC, stuff state
+        self._host_durations: dict[tuple[int, bool, bytes], int] = {}  # (id, ext, data) -> wire time [ns]
         self._rx: deque[can.Message] = deque()
         self._rx_capacity = rx_queue_size
         self._events: list[tuple[int, int, int, int]] = []
@@ -700,9 +701,14 @@ class SimulatedRigBus(can.BusABC):
         self._readings_ns = -1
         self._sim_values, self._sim_signals = _sample_vector_api(simulator)
         self._values = np.zeros(len(self._sim_signals))  # the sample vector (when _sim_values)
+        signals = self._sim_signals
+        self._position_index = signals.index("actuator_position") if "actuator_position" in signals else -1
         self._kernel = self._build_kernel()
+        # A RigSimulator integrates the same steps however its advance() calls are split, so the
+        # servo node advances it to a command's arrival only when the command changes it.
+        self._lazy_servo = self._sim_values is not None
         self.servo = ServoController(
-            simulator,
+            _SimAtBusTime(self) if self._lazy_servo else simulator,
             ServoConfig.from_mapping(self._rig.simulator, **dict(servo or {})),
             self._actuator_position,
         )
@@ -964,6 +970,24 @@ class SimulatedRigBus(can.BusABC):
         span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
         limit = self._now + span
         daq = self._daq
+        if self._plan_ok and not self._plan and self._cur is None:
+            # the steady state: a DAQ tick on an idle bus (the first turn of _run, inlined)
+            q0, q1, q2 = self._queues
+            events = self._events
+            head = events[0]
+            if head[1] == _EV_DAQ and head[0] <= limit and not (q0 or q1 or q2):
+                heapq.heappop(events)
+                t = head[0]
+                self._now = t
+                if self._daq_tick(t, limit):
+                    self._plan.pop()  # the first of the prepared frames; recv's fast lane hands out the rest
+                    return self._ready.pop()
+                if q0 or q1 or q2:
+                    self._make_plan()
+                plan = self._plan
+                if plan and self._plain and plan[-1][2].node is daq and self._materialize(limit):
+                    plan.pop()
+                    return self._ready.pop()
         while True:
             plan = self._plan
             if plan:
@@ -1064,31 +1088,44 @@ class SimulatedRigBus(can.BusABC):
             When the bus is shut down or bus-off, the transmit queue is full, or the frame is
             CAN FD on a classic bus.
         """
-        self._check_open()
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
         if msg.is_error_frame:
             raise can.CanOperationError("cannot send an error frame")
-        if msg.is_fd and not self._fd:
+        fd = msg.is_fd
+        if fd and not self._fd:
             raise can.CanOperationError("CAN FD frame on a classic bus (open it with fd=True)")
-        max_id = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
-        if not 0 <= msg.arbitration_id <= max_id:
-            raise can.CanOperationError(f"arbitration_id={msg.arbitration_id:#x} out of range")
+        fid = msg.arbitration_id
+        ext = msg.is_extended_id
+        if not 0 <= fid <= (0x1FFFFFFF if ext else 0x7FF):
+            raise can.CanOperationError(f"arbitration_id={fid:#x} out of range")
+        remote = msg.is_remote_frame
         with self._lock:
-            self._settle()
+            if self._ready_info:
+                self._settle()
             if self._speed is not None:
                 self._catch_up()
             if self._bus_off:
                 self._c_bus_off += 1
                 raise can.CanOperationError("bus-off: the controller cannot transmit")
-            if msg.is_remote_frame:  # no payload: keep the requested length as zero bytes
+            if remote:  # no payload: keep the requested length as zero bytes
                 data = bytes(min(msg.dlc, 8))
             else:
-                data = bytes(msg.data[: msg.dlc if not msg.is_fd else len(msg.data)])
+                data = bytes(msg.data[: msg.dlc if not fd else len(msg.data)])
             host = self._host
-            frame = _Frame(
-                msg.arbitration_id, data, msg.is_extended_id, host, self._now, msg.is_fd, msg.bitrate_switch,
-                msg.is_remote_frame,
-            )  # fmt: skip
-            self._frame_ns(frame)
+            frame = _Frame(fid, data, ext, host, self._now, fd, msg.bitrate_switch, remote)
+            if fd or remote:
+                self._frame_ns(frame)
+            else:  # hosts repeat their frames (a held setpoint): wire times memoised per payload
+                durations = self._host_durations
+                memo = (fid, ext, data)
+                dur = durations.get(memo)
+                if dur is None:
+                    if len(durations) >= 4096:
+                        durations.clear()
+                    dur = durations[memo] = self._frame_ns(frame)
+                else:
+                    frame.dur = dur
             plan = self._plan
             if plan:  # all node queues are empty: queue the frame in the plan, in wire order
                 n_host = 0
@@ -1418,7 +1455,15 @@ class SimulatedRigBus(can.BusABC):
             self._sim.advance(ts)
 
     def _actuator_position(self) -> float:
-        return float(self._readings_at(self._now).get("actuator_position", 0.0))
+        return self._position_at(self._now)
+
+    def _position_at(self, t: int) -> float:
+        """The ``actuator_position`` reading at ``t`` [ns] (0 when the source has none)."""
+        if self._sim_values is not None and self._position_index >= 0:
+            if t != self._readings_ns:
+                self._sample(t)
+            return float(self._values[self._position_index])
+        return float(self._readings_at(t).get("actuator_position", 0.0))
 
     def _sync_sim(self) -> None:
         if self._speed is not None:
@@ -1481,14 +1526,20 @@ class SimulatedRigBus(can.BusABC):
         )
         return (wk.daq_tick, tuple(names), tables)
 
-    def _daq_tick(self, t: int) -> None:
+    def _daq_tick(self, t: int, lane_limit: int = -1) -> bool:
+        """The DAQ node's tick at ``t`` [ns]: sample, encode and queue the due sensor frames.
+
+        ``lane_limit`` >= 0 (recv's inlined tick on an idle bus, nothing else to do before the
+        frames go out): also open recv's fast lane for the frames that arrive by then, as
+        :meth:`_materialize` would; returns True when it did.
+        """
         tick = self._tick
         self._tick = tick + 1
         self._event_seq += 1  # _push_event, inlined
         heapq.heappush(self._events, (t + self._tick_ns, _EV_DAQ, self._event_seq, 0))
         daq = self._daq
         if daq.silent:
-            return
+            return False
         silent = self._silent_ids
         if self._kernel is not None and not silent:
             kernel, names, tables = self._kernel
@@ -1524,11 +1575,69 @@ class SimulatedRigBus(can.BusABC):
                     dlcs = self._daq_dlcs
                     seq = daq.seq
                     plan = []
+                    if lane_limit >= 0 and self._plain and self._daq_keys_sorted:
+                        # _materialize, fused: the rows are in wire order, back to back from here
+                        t_event = self._events[0][0]
+                        wire_free = self._wire_free
+                        start = wire_free if wire_free > t else t  # noqa: FURB136 (hot path: no call)
+                        ifs = self._ifs_ns
+                        t0 = self._start_time
+                        channel = self._channel
+                        new = _new_message
+                        message_cls = can.Message
+                        msgs: list[can.Message] = []
+                        info: list[tuple[int, int, int]] = []
+                        busy = gap = 0
+                        prev = t
+                        lane = True
+                        for f, word, bits in rows:
+                            frame = slots[f]
+                            data = word.to_bytes(dlcs[f], "little")
+                            dur = bits * npb
+                            frame.data = data
+                            frame.dur = dur
+                            seq += 1
+                            plan.append((frame.key, seq, frame))
+                            if lane:
+                                end = start + dur - ifs
+                                if end < t_event:
+                                    m = frame.msg = new(message_cls)
+                                    m.timestamp = t0 + end * 1e-9  # _seconds(end), inlined
+                                    m.arbitration_id = frame.frame_id
+                                    m.is_extended_id = frame.ext
+                                    m.is_remote_frame = False
+                                    m.is_error_frame = False
+                                    m.channel = channel
+                                    m.is_fd = False
+                                    m.is_rx = True
+                                    m.bitrate_switch = False
+                                    m.error_state_indicator = False
+                                    m.data = bytearray(data)
+                                    m.dlc = len(data)
+                                    busy += dur
+                                    info.append((end, busy, frame.frame_id))
+                                    if end - prev > gap:  # noqa: PLR1730 (hot path: no call)
+                                        gap = end - prev
+                                    prev = end
+                                    msgs.append(m)
+                                    start += dur
+                                    continue
+                                lane = False
+                            frame.msg = None
+                        daq.seq = seq
+                        plan.reverse()
+                        self._plan = plan
+                        if msgs and info[0][0] <= lane_limit:
+                            msgs.reverse()
+                            self._ready = msgs
+                            self._ready_info = info
+                            self._ready_gap = gap
+                            return True
+                        return False
                     for f, word, bits in rows:
                         frame = slots[f]
                         frame.data = word.to_bytes(dlcs[f], "little")
                         frame.dur = bits * npb
-                        frame.queued_ns = t
                         frame.msg = None
                         seq += 1
                         plan.append((frame.key, seq, frame))
@@ -1538,7 +1647,7 @@ class SimulatedRigBus(can.BusABC):
                     else:  # pragma: no cover - DBCs whose id order is not the arbitration order
                         plan.sort(reverse=True)
                     self._plan = plan
-                    return
+                    return False
                 periodic = self._periodic
                 for f, word, bits in rows:
                     p = periodic[f]
@@ -1552,7 +1661,7 @@ class SimulatedRigBus(can.BusABC):
                         heapq.heappush(q, (frame.key, daq.seq, frame))
                     else:
                         daq.push(frame)
-                return
+                return False
             # an infinite value: the Python encoders raise the error
         values = None
         alive_of = self._daq_alive
@@ -1575,6 +1684,7 @@ class SimulatedRigBus(can.BusABC):
                 heapq.heappush(q, (frame.key, daq.seq, frame))
             else:
                 daq.push(frame)
+        return False
 
     def _status_tick(self, t: int) -> None:
         self._push_event(t + self._status_period_ns, _EV_STATUS, 0)
@@ -1588,7 +1698,7 @@ class SimulatedRigBus(can.BusABC):
         if fid in self._silent_ids:
             return
         age = servo.command_age_s(t)
-        position = float(self._readings_at(t).get("actuator_position", 0.0))
+        position = self._position_at(t)
         servo.check_following(t, position)
         values = {
             "actuator_state": float(int(servo.state)),
@@ -1603,15 +1713,15 @@ class SimulatedRigBus(can.BusABC):
         if self._servo_node.silent:
             return
         values = self._cmd_codec.decode(frame.data)
-        self._advance_sim(t)  # the command acts at its arrival
+        if not self._lazy_servo:
+            self._advance_sim(t)  # the command acts at its arrival (else _SimAtBusTime does it)
         servo = self.servo
-        servo.on_command(
-            t,
-            float(values.get("actuator_setpoint", 0.0)),
-            bool(round(values.get("enable", 0.0))),
-            int(values.get(ALIVE, 0)),
-        )
-        self._arm_servo_deadline()
+        get = values.get
+        servo.on_command(t, float(get("actuator_setpoint", 0.0)), bool(round(get("enable", 0.0))), int(get(ALIVE, 0)))
+        deadline = servo.next_deadline_ns()  # _arm_servo_deadline, inlined
+        if deadline is not None and deadline != self._servo_deadline:
+            self._servo_deadline = deadline
+            self._push_event(deadline, _EV_SERVO, 0)
 
     def _arm_servo_deadline(self) -> None:
         deadline = self.servo.next_deadline_ns()
@@ -1663,6 +1773,30 @@ class SimulatedRigBus(can.BusABC):
             self._now = max(self._now, target)
 
     _hw_filters: can.typechecking.CanFilters | None = None
+
+
+class _SimAtBusTime:
+    """The simulator as the servo node drives it: advanced to the bus's current time before a change.
+
+    With :class:`hisrig.sim.RigSimulator` (whose trajectory does not depend on how ``advance`` is
+    split) a command that changes nothing (a repeated disable, a rejected setpoint) then costs no
+    integrator call; a command that changes the pad target or the loop still acts at its arrival.
+    """
+
+    __slots__ = ("_bus",)
+
+    def __init__(self, bus: SimulatedRigBus) -> None:
+        self._bus = bus
+
+    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
+        bus = self._bus
+        bus._advance_sim(bus._now)
+        bus._sim.set_pad_target(left=left, right=right)
+
+    def set_actuator_enabled(self, enabled: bool) -> None:
+        bus = self._bus
+        bus._advance_sim(bus._now)
+        bus._sim.set_actuator_enabled(enabled)
 
 
 _MESSAGE_SLOTS = frozenset(
