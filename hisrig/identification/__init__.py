@@ -6,6 +6,7 @@
   Piersol error bounds; stepped-sine processing; bounce/roll signals.
 * :mod:`~hisrig.identification.valves`: effective valve loss coefficients fitted against the
   impedance model (grey box, frequency domain), and the damping-matching inverse problem.
+* :mod:`~hisrig.identification.bounds`: Cramér-Rao lower bounds of free-decay modal parameters.
 * :mod:`~hisrig.identification.caveats`: the named warnings.
 
 Method choices and the measured pitfalls behind them: ``identification.md``.
@@ -13,6 +14,7 @@ Method choices and the measured pitfalls behind them: ``identification.md``.
 
 from __future__ import annotations
 
+from hisrig.identification.bounds import ModalCrlb, free_decay_crlb
 from hisrig.identification.free_decay import (
     AmplitudeDamping,
     DecayEstimate,
@@ -52,6 +54,7 @@ __all__ = [
     "DecayEstimate",
     "FreeDecayFit",
     "FrfEstimate",
+    "ModalCrlb",
     "ModeEstimate",
     "ParameterEstimate",
     "SineDwellLine",
@@ -68,6 +71,7 @@ __all__ = [
     "fit_sine_dwell",
     "fit_valve_coefficients",
     "fit_valves_to_damping",
+    "free_decay_crlb",
     "half_cycle_damping",
     "hilbert_damping",
     "log_decrement",

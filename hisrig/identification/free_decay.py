@@ -8,12 +8,31 @@ The main entry point, :func:`fit_free_decay`, follows identification.md §0–§
 2. a nonlinear least-squares fit (``scipy.optimize.least_squares``) of a sum of damped modes with
    poles common to all channels, per-channel cosine/sine amplitudes and a per-channel offset
    refines them and gives a covariance, hence standard errors and 95 % intervals (Student t);
+   zeta >= 0 is the only damping bound, so an undamped mode (a rig without its hydraulic system)
+   is reachable: at the bound the interval is the bounded profile-likelihood one and
+   ``ModeEstimate.at_bound`` is set;
 3. the per-half-cycle decrement on a modally filtered channel gives the amplitude-dependent
-   damping zeta(A) with its valid amplitude range (above 10 noise sigma);
+   damping zeta(A) with its valid amplitude range (above 10 noise sigma) and a standard error
+   and 95 % interval per point; each mode's single zeta comes with ``amplitude_range`` and
+   ``amplitude_ref``, the amplitude it represents;
 4. named warnings (:mod:`hisrig.identification.caveats`) flag the known failure modes.
 
 Log decrement (:func:`log_decrement`) and the Hilbert envelope (:func:`hilbert_damping`) are
 provided as anchors: they see one blended "mode" when bounce and roll share a channel.
+
+Accuracy against the Cramér-Rao bound (:mod:`hisrig.identification.bounds`,
+``benchmarks/bench_identification.py``).  On S2 of identification.md §1.2 (1.2 Hz/0.25 and
+1.6 Hz/0.35, amplitudes 1.0/0.6 in one channel, 200 Hz, 10 s, noise sigma = rms/31.6) the bound
+of the relative std is f1 0.341 %, zeta1 1.03 %, f2 0.840 %, zeta2 3.06 %; the fit reaches it
+(RMS/CRLB 0.98-1.03 over 1000 draws, each +-2.2 % sampling), so there is no headroom left.
+Issue 5's target of 0.5 % RMS in f2 is therefore infeasible for any unbiased estimator under
+that noise definition: even knowing the released-from-rest phases and the zero offset the bound
+is 0.64 %.  What meets it
+(bound of f2): SNR 34.5 dB, i.e. a 1.68x larger release at the same sensor noise (0.50 %); the
+raw record at 1 kHz with the same per-sample noise (0.38 %); a second body channel
+(L = bounce + roll, R = bounce - roll, same sigma: 0.34 %).  A longer record at the same noise
+gains nothing (the decay is gone after ~3 s); only the §1.2 rule, which lowers sigma with the
+record's rms, makes 28 s reach 0.50 %.
 """
 
 from __future__ import annotations

@@ -118,6 +118,6 @@ def test_estimator_is_efficient_one_mode() -> None:
 
 
 def test_estimator_is_efficient_two_modes_one_channel() -> None:
-    """S2: RMS/CRLB of (f1, zeta1, f2, zeta2) near 1; 1000 draws in the benchmark give 0.99-1.06."""
+    """S2: RMS/CRLB of (f1, zeta1, f2, zeta2) near 1; 1000 draws in the benchmark give 0.98-1.03."""
     rms, bound = _mc_rms(((1.2, 0.25, 1.0), (1.6, 0.35, 0.6)), 60, seed=202)
     assert np.all(rms / bound > 0.75) and np.all(rms / bound < 1.3), rms / bound
