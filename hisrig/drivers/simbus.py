@@ -646,6 +646,10 @@ class SimulatedRigBus(can.BusABC):
             _Frame(p.codec.frame_id, b"", p.codec.is_extended, self._daq, 0, key=p.key) for p in self._periodic
         )
         self._daq_dlcs = tuple(p.codec.dlc for p in self._periodic)
+        self._daq_lane_slots = tuple(
+            (frame, p.codec.dlc, p.codec.frame_id, p.key, p.codec.is_extended)
+            for frame, p in zip(self._daq_slots, self._periodic, strict=True)
+        )
         keys = [p.key for p in self._periodic]
         self._daq_keys_sorted = keys == sorted(keys)
         self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
@@ -681,8 +685,11 @@ class SimulatedRigBus(can.BusABC):
         self._span_timeout: float | None = None
         self._span_ns = 0
         # recv's fast lane (see _materialize): the messages of the next planned sensor frames
+        # (their frames stay at the head of the plan until _settle removes the ones handed out)
         self._ready: list[can.Message] = []  # last first
-        self._ready_info: list[tuple[int, int, int]] = []  # (end [ns], wire time so far [ns], id), in wire order
+        self._ready_ends: list[int] = []  # end of each [ns], in wire order
+        self._ready_ids: list[int] = []  # identifier of each, in wire order
+        self._ready_start = 0  # start of the first on the wire [ns]
         self._ready_gap = 0  # longest simulated wait for one of them [ns]
         self._update_plain()
         self._host_log: deque[tuple[int, bytes]] = deque(maxlen=1024)
@@ -859,10 +866,10 @@ class SimulatedRigBus(can.BusABC):
                 span = self._span_ns = max(0, round(timeout * _NS))
                 self._span_timeout = timeout
             if span >= self._ready_gap:
-                with self._lock:
-                    if ready is self._ready and ready:
-                        self._plan.pop()
-                        return ready.pop()
+                try:  # list.pop is atomic: _settle takes what nobody popped (no lock needed here)
+                    return ready.pop()
+                except IndexError:
+                    pass
         if self._speed is not None:
             return super().recv(timeout)
         if not self._open:
@@ -880,24 +887,32 @@ class SimulatedRigBus(can.BusABC):
         Every entry point other than the fast lane calls this first, so the wire time, the
         simulated time and the counters are those of the event-per-frame engine.
         """
-        info = self._ready_info
-        if not info:
+        ends = self._ready_ends
+        if not ends:
             return
-        k = len(info) - len(self._ready)
+        ready = self._ready
+        self._ready = []
+        left = 0
+        while True:  # take the prepared messages nobody popped, from the far end (another thread
+            try:  # may be popping the next one: what it gets is still the next in wire order)
+                ready.pop(0)
+            except IndexError:
+                break
+            left += 1
+        k = len(ends) - left
         if k:
-            end, busy, _fid = info[k - 1]
+            del self._plan[-k:]
+            end = ends[k - 1]
             self._now = self._cur_end = end
             self._wire_free = end + self._ifs_ns
-            self._busy_ns += busy
+            self._busy_ns += end + self._ifs_ns - self._ready_start  # back to back from _ready_start
             self._c_wire += k
             self._c_rx += k
             self._daq.sent += k
             per_id = self._per_id
-            for j in range(k):
-                fid = info[j][2]
+            for fid in self._ready_ids[:k]:
                 per_id[fid] = per_id.get(fid, 0) + 1
-        self._ready = []
-        self._ready_info = []
+        self._ready_ends = []
 
     def _materialize(self, limit: int) -> bool:
         """Open recv's fast lane (lock held, lane closed): build the received message of every sensor
@@ -922,8 +937,10 @@ class SimulatedRigBus(can.BusABC):
         new = _new_message
         message_cls = can.Message
         msgs: list[can.Message] = []
-        info: list[tuple[int, int, int]] = []
-        busy = gap = 0
+        ends: list[int] = []
+        ids: list[int] = []
+        first = start
+        gap = 0
         prev = now
         for i in range(len(plan) - 1, -1, -1):
             frame = plan[i][2]
@@ -949,19 +966,21 @@ class SimulatedRigBus(can.BusABC):
                 m.data = bytearray(data)
                 m.dlc = len(data)
             m.timestamp = t0 + end * 1e-9  # _seconds(end), inlined
-            busy += dur
-            info.append((end, busy, frame.frame_id))
+            ends.append(end)
+            ids.append(frame.frame_id)
             if end - prev > gap:  # noqa: PLR1730 (hot path: no call)
                 gap = end - prev
             prev = end
             msgs.append(m)
             start += dur
-        if not msgs or info[0][0] > limit:
+        if not msgs or ends[0] > limit:
             return False
         msgs.reverse()
-        self._ready = msgs
-        self._ready_info = info
+        self._ready_ends = ends
+        self._ready_ids = ids
+        self._ready_start = first
         self._ready_gap = gap
+        self._ready = msgs  # published last: recv's fast lane reads it without the lock
         return True
 
     def _recv_planned(self, timeout: float | None) -> can.Message | None:
@@ -980,21 +999,18 @@ class SimulatedRigBus(can.BusABC):
                 t = head[0]
                 self._now = t
                 if self._daq_tick(t, limit):
-                    self._plan.pop()  # the first of the prepared frames; recv's fast lane hands out the rest
-                    return self._ready.pop()
+                    return self._ready.pop()  # the first of the prepared frames; the fast lane has the rest
                 if q0 or q1 or q2:
                     self._make_plan()
                 plan = self._plan
                 if plan and self._plain and plan[-1][2].node is daq and self._materialize(limit):
-                    plan.pop()
                     return self._ready.pop()
         while True:
             plan = self._plan
             if plan:
                 frame = plan[-1][2]
                 if self._plain and frame.node is daq and self._materialize(limit):
-                    plan.pop()  # the first of the prepared frames; recv's fast lane hands out the rest
-                    return self._ready.pop()
+                    return self._ready.pop()  # the first of the prepared frames; the fast lane has the rest
                 if (
                     frame.node is daq
                     and frame.frame_id != self._cmd_id
@@ -1101,7 +1117,7 @@ class SimulatedRigBus(can.BusABC):
             raise can.CanOperationError(f"arbitration_id={fid:#x} out of range")
         remote = msg.is_remote_frame
         with self._lock:
-            if self._ready_info:
+            if self._ready_ends:
                 self._settle()
             if self._speed is not None:
                 self._catch_up()
@@ -1579,32 +1595,34 @@ class SimulatedRigBus(can.BusABC):
                         # _materialize, fused: the rows are in wire order, back to back from here
                         t_event = self._events[0][0]
                         wire_free = self._wire_free
-                        start = wire_free if wire_free > t else t  # noqa: FURB136 (hot path: no call)
+                        first = start = wire_free if wire_free > t else t  # noqa: FURB136 (hot path: no call)
                         ifs = self._ifs_ns
                         t0 = self._start_time
                         channel = self._channel
                         new = _new_message
                         message_cls = can.Message
+                        lane_slots = self._daq_lane_slots
                         msgs: list[can.Message] = []
-                        info: list[tuple[int, int, int]] = []
-                        busy = gap = 0
+                        ends: list[int] = []
+                        ids: list[int] = []
+                        gap = 0
                         prev = t
                         lane = True
                         for f, word, bits in rows:
-                            frame = slots[f]
-                            data = word.to_bytes(dlcs[f], "little")
+                            frame, dlc, fid, key, ext = lane_slots[f]
+                            data = word.to_bytes(dlc, "little")
                             dur = bits * npb
                             frame.data = data
                             frame.dur = dur
                             seq += 1
-                            plan.append((frame.key, seq, frame))
+                            plan.append((key, seq, frame))
                             if lane:
                                 end = start + dur - ifs
                                 if end < t_event:
                                     m = frame.msg = new(message_cls)
                                     m.timestamp = t0 + end * 1e-9  # _seconds(end), inlined
-                                    m.arbitration_id = frame.frame_id
-                                    m.is_extended_id = frame.ext
+                                    m.arbitration_id = fid
+                                    m.is_extended_id = ext
                                     m.is_remote_frame = False
                                     m.is_error_frame = False
                                     m.channel = channel
@@ -1613,9 +1631,9 @@ class SimulatedRigBus(can.BusABC):
                                     m.bitrate_switch = False
                                     m.error_state_indicator = False
                                     m.data = bytearray(data)
-                                    m.dlc = len(data)
-                                    busy += dur
-                                    info.append((end, busy, frame.frame_id))
+                                    m.dlc = dlc
+                                    ends.append(end)
+                                    ids.append(fid)
                                     if end - prev > gap:  # noqa: PLR1730 (hot path: no call)
                                         gap = end - prev
                                     prev = end
@@ -1627,11 +1645,13 @@ class SimulatedRigBus(can.BusABC):
                         daq.seq = seq
                         plan.reverse()
                         self._plan = plan
-                        if msgs and info[0][0] <= lane_limit:
+                        if msgs and ends[0] <= lane_limit:
                             msgs.reverse()
-                            self._ready = msgs
-                            self._ready_info = info
+                            self._ready_ends = ends
+                            self._ready_ids = ids
+                            self._ready_start = first
                             self._ready_gap = gap
+                            self._ready = msgs  # published last: recv's fast lane reads it without the lock
                             return True
                         return False
                     for f, word, bits in rows:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ from hisrig.drivers.simbus import SimulatedRigBus, _MessageCodec
 
 def _open_lane(bus: Any) -> list[can.Message]:
     """Read until recv's fast lane is open (the rest of a DAQ tick prepared); the frames read."""
-    out = []
+    out: list[can.Message] = []
     for _ in range(50):
         msg = bus.recv(timeout=0.05)
         assert msg is not None
@@ -36,7 +37,7 @@ def _open_lane(bus: Any) -> list[can.Message]:
 
 
 def _lane_messages(bus: Any, n: int) -> list[can.Message]:
-    out = []
+    out: list[can.Message] = []
     while len(out) < n:
         msg = bus.recv(timeout=0.05)
         assert msg is not None
@@ -188,3 +189,44 @@ class _ToySource:
 
     def read_sensors(self) -> dict[str, float]:
         return {"road_left": 1e-3 * math.sin(self.t)}
+
+
+def test_lane_with_a_reader_thread_and_a_sending_thread(make_toy_bus: Any) -> None:
+    """A reader thread (as can.Notifier) and a thread that sends and reads stats: every frame is
+    received once, in order, and the counters agree with what the reader got."""
+    import threading
+
+    bus = make_toy_bus()
+    got: list[can.Message] = []
+    stop = threading.Event()
+
+    def reader() -> None:
+        while not stop.is_set():
+            msg = bus.recv(timeout=0.002)
+            if msg is not None:
+                got.append(msg)
+            if bus.sim_time > 0.3:
+                return
+
+    th = threading.Thread(target=reader)
+    th.start()
+    alive = 0
+    next_send = 0.0
+    sent = 0
+    try:
+        while th.is_alive():
+            if bus.sim_time >= next_send:  # ACT_CMD every 2 ms of simulated time
+                data = bytes([0, 0, 0, 0, alive, 0, 0, 0])
+                bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+                alive = (alive + 1) & 0xFF
+                next_send += 0.002
+                sent += 1
+            bus.stats  # noqa: B018 - settles the lane from this thread
+            time.sleep(0)
+    finally:
+        stop.set()
+        th.join()
+    stamps = [m.timestamp for m in got]
+    assert len(got) > 500 and stamps == sorted(stamps) and len(set(map(id, got))) == len(got)
+    assert bus.stats["frames_received"] == len(got)
+    assert sent > 10 and bus.stats["tx_sent"]["host"] >= sent - 2
