@@ -20,8 +20,11 @@ the worst case for GIL contention (a real receive thread mostly waits in ``recv`
 released).  For hisrig the writer's GIL holds are bounded by its switch interval
 (``McapCanWriter(gil_switch_interval_s=...)``) and its work slices; a full ``gc`` pass is avoided
 as in a recording session (``gc.freeze()`` after set-up, see ``RecordingSession``).  Under load,
-what remains above that is the OS scheduler: a runnable thread waits for a core.  The load
-average is printed at the start and the end of the run.
+what remains above that is the OS scheduler: at every GIL hand-over the woken thread waits for a
+core, up to a time slice (4 ms ticks here).  Two reference rows separate the causes: "no writer"
+(a deque append, no second thread: the OS and gc alone) and "loaded+RT" (the same load, with the
+receive thread and the writer thread at ``SCHED_FIFO`` priority, when the OS allows it).  The
+load average is printed at the start and the end of the run.
 
 Ratios are against anchors measured in the same run (acquisition.md §4); absolute numbers depend
 on the machine.
@@ -48,7 +51,7 @@ import numpy as np
 import pandas as pd
 
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_can import McapCanWriter, set_realtime_priority
 from hisrig.model.params import load_rig, resolve_dbc_path
 
 NAMES = ("RIG_ROAD", "RIG_BODY_DISP", "RIG_BODY_ACC", "RIG_PRESS_LEFT", "RIG_PRESS_RIGHT")
@@ -106,6 +109,10 @@ def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple
             cb(m)
     w.stop()
     return time.perf_counter() - t0, lat, time.process_time() - c0
+
+
+RT_RECEIVE, RT_WRITER = 20, 10
+"""SCHED_FIFO priorities of the receive (benchmark) thread and the writer thread in the +RT run."""
 
 
 class NullListener:
@@ -176,6 +183,7 @@ def main() -> None:
     ap.add_argument("--stall-repeat", type=int, default=3, help="stall runs per condition (median by max)")
     ap.add_argument("--load-procs", type=int, default=1, help="busy competing processes for the loaded stall run")
     ap.add_argument("--no-gc-freeze", action="store_true", help="leave the prebuilt frames to the gc")
+    ap.add_argument("--no-rt", action="store_true", help="skip the loaded run at SCHED_FIFO priority")
     args = ap.parse_args()
     la0 = os.getloadavg()
     rig = load_rig()
@@ -246,14 +254,29 @@ def main() -> None:
         # receive-path stalls while recording: quiet, then under a defined CPU load
         stalls: dict[str, dict[str, np.ndarray]] = {}
         gc_pauses: dict[str, list[float]] = {}
-        for cond in ("quiet", "loaded"):
-            procs = start_load(args.load_procs) if cond == "loaded" else []
+        conditions = ["quiet", "loaded"]
+        if not args.no_rt and set_realtime_priority(RT_RECEIVE, "benchmark receive thread"):
+            set_realtime_priority(None)
+            conditions.append("loaded+RT")
+        for cond in conditions:
+            procs = start_load(args.load_procs) if cond.startswith("loaded") else []
+            rt = cond.endswith("+RT")
+
+            def mcap_stall_writer(prio: int | None = RT_WRITER if rt else None) -> McapCanWriter:
+                return McapCanWriter(mc, rig=rig, queue_size=n + 1, thread_priority=prio)
+
             try:
+                if rt:
+                    set_realtime_priority(RT_RECEIVE, "benchmark receive thread")
                 with gc_pause_log() as pauses:
                     lat_blf = min_max_of(args.stall_repeat, lambda: time_writer(blf_writer, msgs, latencies=True)[1])
-                    lat_mc = min_max_of(args.stall_repeat, lambda: time_writer(mcap_writer, msgs, latencies=True)[1])
+                    lat_mc = min_max_of(
+                        args.stall_repeat, lambda: time_writer(mcap_stall_writer, msgs, latencies=True)[1]
+                    )
                     lat_null = min_max_of(args.stall_repeat, lambda: time_writer(NullListener, msgs, latencies=True)[1])
             finally:
+                if rt:
+                    set_realtime_priority(None)
                 stop_load(procs)
             stalls[cond] = {"hisrig": lat_mc, "BLF": lat_blf, "no writer": lat_null}
             gc_pauses[cond] = pauses

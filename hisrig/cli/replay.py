@@ -35,6 +35,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--rx-only", action="store_true", help="skip frames the recorder had sent (tx)")
     p.add_argument("--loop", type=int, default=1, help="play the recording this many times")
+    p.add_argument("--start", type=float, default=0.0, metavar="S", help="seek: from S after the first frame [s]")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="until S after the first frame [s]")
     add_json_argument(p)
     p.set_defaults(func=_run)
 
@@ -47,6 +49,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.speed < 0:
         raise ValueError(f"--speed {args.speed}: must be >= 0")
+    if args.start < 0 or (args.end is not None and args.end <= args.start):
+        raise ValueError(f"--start {args.start} --end {args.end}: need 0 <= start < end")
     ns = argparse.Namespace(channel=args.channel, interface=args.interface)
     if args.bitrate is not None:
         ns.bitrate = args.bitrate
@@ -60,11 +64,17 @@ def _run(args: argparse.Namespace) -> int:
     try:
         bus = create_bus_from_namespace(ns)
     except argparse.ArgumentError as err:
-        raise ValueError(
-            f"cannot open -i {args.interface} -c {args.channel}: {err.__cause__}"
-        ) from err
+        raise ValueError(f"cannot open -i {args.interface} -c {args.channel}: {err.__cause__}") from err
     try:
-        rep = replay_to_bus(args.file, bus, speed=args.speed, rx_only=args.rx_only, loops=args.loop)
+        rep = replay_to_bus(
+            args.file,
+            bus,
+            speed=args.speed,
+            rx_only=args.rx_only,
+            loops=args.loop,
+            start_s=args.start,
+            end_s=args.end,
+        )
     except can.CanError as err:
         raise ValueError(f"sending to -i {args.interface} -c {args.channel} failed: {err}") from err
     finally:
@@ -72,8 +82,5 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(rep)
         return 0
-    print(
-        f"sent {rep['sent']} frames in {rep['wall_s']:.3f} s "
-        f"(skipped {rep['skipped']}, failed {rep['failed']})"
-    )
+    print(f"sent {rep['sent']} frames in {rep['wall_s']:.3f} s (skipped {rep['skipped']}, failed {rep['failed']})")
     return 0

@@ -8,6 +8,7 @@ a single frame is the OS scheduler's).  ``speed=0`` replays as fast as possible.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Iterator
@@ -19,15 +20,36 @@ import can
 from hisrig.errors import DriverInitializationError
 
 
-def _recorded_messages(path: Path, *, rx_only: bool, loops: int | None) -> Iterator[can.Message]:
+def _check_window(start_s: float, end_s: float | None) -> None:
+    if not (math.isfinite(start_s) and start_s >= 0):
+        raise ValueError(f"{start_s=}: must be a finite number >= 0 [s]")
+    if end_s is not None and not (math.isfinite(end_s) and end_s > start_s):
+        raise ValueError(f"{end_s=}: must be a finite number > {start_s=} [s]")
+
+
+def _window(path: Path, *, rx_only: bool, start_s: float, end_s: float | None) -> Iterator[can.Message]:
+    """The frames of one pass, ``start_s <= t - t_first <= end_s`` (seconds from the first frame)."""
     from hisrig.io.convert import iter_messages
 
+    first: float | None = None
+    for m in iter_messages(path):
+        if first is None:
+            first = m.timestamp
+        rel = m.timestamp - first
+        if rel < start_s or (end_s is not None and rel > end_s):
+            continue
+        if rx_only and not m.is_rx:
+            continue
+        yield m
+
+
+def _recorded_messages(
+    path: Path, *, rx_only: bool, loops: int | None, start_s: float = 0.0, end_s: float | None = None
+) -> Iterator[can.Message]:
     k = 0
     while loops is None or k < loops:
         n = 0
-        for m in iter_messages(path):
-            if rx_only and not m.is_rx:
-                continue
+        for m in _window(path, rx_only=rx_only, start_s=start_s, end_s=end_s):
             n += 1
             yield m
         if n == 0:
@@ -50,6 +72,9 @@ class RecordedBus(can.BusABC):
         Keep the recorded timestamps (default) or stamp frames with ``time.time()`` on receipt.
     rx_only : bool
         Skip frames the recorder had sent itself (tx).
+    start_s, end_s : float
+        Seek: replay only the frames from ``start_s`` to ``end_s`` [s] after the recording's
+        first frame (every loop replays the same window).
     """
 
     def __init__(
@@ -60,6 +85,8 @@ class RecordedBus(can.BusABC):
         loop: bool = False,
         preserve_timestamps: bool = True,
         rx_only: bool = False,
+        start_s: float = 0.0,
+        end_s: float | None = None,
         can_filters: Any = None,
         **kwargs: Any,
     ) -> None:
@@ -67,16 +94,21 @@ class RecordedBus(can.BusABC):
             raise DriverInitializationError("hisrig_replay: channel must be the recording's path")
         path = Path(os.fspath(channel))
         if not path.exists():
-            raise DriverInitializationError(
-                f"hisrig_replay: recording {str(path)!r} does not exist"
-            )
+            raise DriverInitializationError(f"hisrig_replay: recording {str(path)!r} does not exist")
         if speed < 0:
             raise ValueError(f"{speed=}: must be >= 0")
+        _check_window(float(start_s), None if end_s is None else float(end_s))
         self.path = path
         self.speed = float(speed)
         self.preserve_timestamps = preserve_timestamps
         self.channel_info = f"hisrig replay of {path.name}"
-        self._it = _recorded_messages(path, rx_only=rx_only, loops=None if loop else 1)
+        self._it = _recorded_messages(
+            path,
+            rx_only=rx_only,
+            loops=None if loop else 1,
+            start_s=float(start_s),
+            end_s=None if end_s is None else float(end_s),
+        )
         self._pending: can.Message | None = None
         self._t_wall0: float | None = None
         self._t_rec0: float | None = None
@@ -141,35 +173,51 @@ def replay_to_bus(
     speed: float = 1.0,
     rx_only: bool = False,
     loops: int = 1,
+    start_s: float = 0.0,
+    end_s: float | None = None,
 ) -> dict[str, Any]:
     """Send the frames of a recording onto ``bus`` with their original timing / ``speed``.
 
+    ``start_s`` / ``end_s`` [s after the first frame] seek into the recording; with ``loops``
+    the window repeats on one time line (loop ``k`` is scheduled ``k`` window lengths plus one
+    mean frame interval later, all against one ``perf_counter`` anchor: no drift across loops).
     Error frames are skipped (they cannot be sent); a frame the bus refuses is counted in
-    ``failed``.  Returns ``{"sent", "skipped", "failed", "wall_s", "recorded_s"}``.
+    ``failed``.  Returns ``{"sent", "skipped", "failed", "wall_s", "recorded_s", "late_max_s"}``
+    (``late_max_s``: the latest a frame went out after its due time).
     """
     if speed < 0:
         raise ValueError(f"{speed=}: must be >= 0")
     if loops < 1:
         raise ValueError(f"{loops=}: must be >= 1")
-    from hisrig.io.convert import iter_messages
+    _check_window(float(start_s), None if end_s is None else float(end_s))
 
     sent = skipped = failed = 0
     t_start = time.perf_counter()
     first = last = None
+    t_wall0: float | None = None
+    t_rec0: float | None = None
+    offset = 0.0  # recorded time added per loop
+    late_max = 0.0
     for _ in range(loops):
-        t_wall0: float | None = None
-        t_rec0: float | None = None
-        for m in iter_messages(path):
+        n_loop = 0
+        loop_first = loop_last = None
+        for m in _window(Path(path), rx_only=False, start_s=float(start_s), end_s=end_s):
             if m.is_error_frame or (rx_only and not m.is_rx):
                 skipped += 1
                 continue
+            t_rec = m.timestamp + offset
             if speed > 0:
                 now = time.perf_counter()
                 if t_wall0 is None or t_rec0 is None:
-                    t_wall0, t_rec0 = now, m.timestamp
-                wait = t_wall0 + (m.timestamp - t_rec0) / speed - now
+                    t_wall0, t_rec0 = now, t_rec
+                due = t_wall0 + (t_rec - t_rec0) / speed
+                wait = due - now
                 if wait > 1e-4:
                     time.sleep(wait)
+                late_max = max(late_max, time.perf_counter() - due)
+            loop_first = m.timestamp if loop_first is None else loop_first
+            loop_last = m.timestamp
+            n_loop += 1
             first = m.timestamp if first is None else first
             last = m.timestamp
             try:
@@ -177,10 +225,15 @@ def replay_to_bus(
                 sent += 1
             except can.CanOperationError:
                 failed += 1
+        if n_loop == 0 or loop_first is None or loop_last is None:
+            break
+        span = loop_last - loop_first
+        offset += span + (span / (n_loop - 1) if n_loop > 1 else 1e-3)
     return {
         "sent": sent,
         "skipped": skipped,
         "failed": failed,
         "wall_s": time.perf_counter() - t_start,
         "recorded_s": (last - first) if first is not None and last is not None else 0.0,
+        "late_max_s": late_max,
     }

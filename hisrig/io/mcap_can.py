@@ -136,9 +136,8 @@ def messages_to_frames(
     """Records of python-can messages (direction from ``msg.is_rx`` unless ``direction`` is
     given).  Raises ValueError naming a bad field.
 
-    One C-level pass per attribute (``list(map(attrgetter))``), no per-frame Python code; the
-    flags and the direction come from one tuple per frame, and a batch whose frames all share
-    them (the usual case) is filled with scalars.  The DLC is stored as given; it is only
+    One C-level pass per attribute (``list(map(attrgetter))``), no per-frame Python code and
+    flags and direction from one tuple per frame, filled as scalars when a batch shares them.  The DLC is stored as given; it is only
     converted separately when it differs from the payload length somewhere in the batch.
     """
     n = len(items)
@@ -173,7 +172,11 @@ def messages_to_frames(
             raise ValueError(f"dlc={int(dlc[bad])}: outside 0..255")
     out["dlc"] = dlc
     out["length"] = lengths
-    kinds = list(map(_G_KIND, items))
+    # flags and direction: one tuple per frame, taken in slices (the GIL can change hands
+    # between them); a batch whose frames all share them (the usual case) is filled with scalars
+    kinds: list[tuple[Any, ...]] = []
+    for i in range(0, n, 256):
+        kinds += map(_G_KIND, items[i : i + 256])
     first = kinds[0]
     if kinds.count(first) == n:
         f, d = _kind_code(first)
@@ -308,6 +311,12 @@ class McapCanWriter(MessageWriter):
         waits for the GIL while the writer thread converts and accounts frames (CPython's
         default of 5 ms lets one writer slice stall the receive path for up to 5 ms).  None
         leaves the interval alone.
+    thread_priority : int, optional
+        Run the writer thread with the real-time policy ``SCHED_FIFO`` at this priority
+        (Linux, 1..99, needs CAP_SYS_NICE; keep it below the receive thread's).  On a loaded
+        machine the OS scheduler, not the GIL, makes the long receive-path stalls (a woken
+        thread waits for a core for a time slice); real-time priority for both threads
+        removes that (``benchmarks/bench_io.py``).  A refusal by the OS is logged, not raised.
     """
 
     def __init__(
@@ -332,6 +341,7 @@ class McapCanWriter(MessageWriter):
         bitrate: int | None = None,
         chunk_size: int = 4 << 20,
         gil_switch_interval_s: float | None = 2e-4,
+        thread_priority: int | None = None,
         **kwargs: Any,
     ) -> None:
         if append:
@@ -350,6 +360,9 @@ class McapCanWriter(MessageWriter):
             raise ValueError(f"{compression=}: expected 'zstd', 'lz4' or ''")
         if gil_switch_interval_s is not None and not 1e-6 <= gil_switch_interval_s <= 0.1:
             raise ValueError(f"{gil_switch_interval_s=}: must lie in [1e-6, 0.1] s or be None")
+        if thread_priority is not None and not 1 <= thread_priority <= 99:
+            raise ValueError(f"{thread_priority=}: must lie in 1..99 (SCHED_FIFO) or be None")
+        self._priority = thread_priority
         for k, v in kwargs.items():
             log.debug("McapCanWriter: ignoring option %s=%r", k, v)
         self._rotating = max_bytes is not None or max_duration_s is not None
@@ -373,6 +386,7 @@ class McapCanWriter(MessageWriter):
         self._user_metadata = {str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()}
         self._flush_period = float(flush_period_s)
         self._qmax = int(queue_size)
+        self._room = self._qmax  # what the receive path compares with: 0 once stopping or failed
         self._decode = bool(decode_signals) and self._dbc is not None
         self._batch = int(batch_frames)
         self._batch_period = float(batch_period_s)
@@ -429,22 +443,24 @@ class McapCanWriter(MessageWriter):
     def on_message_received(self, msg: can.Message) -> None:
         """Queue a received frame (``direction`` from ``msg.is_rx``); never blocks."""
         q = self._q
-        if len(q) < self._qmax and not self._stopping:
+        if len(q) < self._room:  # _room: the queue size; 0 once stopping or failed
             q.append(msg)
-        elif self._stopping:
-            self._after_stop += 1
         else:
-            self._dropped_queue += 1
+            self._refuse()
 
     def on_message_sent(self, msg: can.Message) -> None:
         """Queue a frame hisrig sent (direction tx); never blocks."""
         q = self._qtx
-        if len(q) < self._qmax and not self._stopping:
+        if len(q) < self._room:
             q.append(msg)
-        elif self._stopping:
-            self._after_stop += 1
         else:
-            self._dropped_queue += 1
+            self._refuse()
+
+    def _refuse(self, n: int = 1) -> None:
+        if self._stopping:
+            self._after_stop += n
+        else:
+            self._dropped_queue += n
 
     def extend_received(self, msgs: Sequence[can.Message]) -> None:
         """Queue many received frames at once (a trigger's pre-trigger buffer); never blocks.
@@ -458,15 +474,12 @@ class McapCanWriter(MessageWriter):
         self._extend(self._qtx, msgs)
 
     def _extend(self, q: collections.deque[can.Message], msgs: Sequence[can.Message]) -> None:
-        if self._stopping:
-            self._after_stop += len(msgs)
-            return
-        room = max(0, self._qmax - len(q))
+        room = max(0, self._room - len(q))
         if len(msgs) <= room:
             q.extend(msgs)
         else:
             q.extend(msgs[:room])
-            self._dropped_queue += len(msgs) - room
+            self._refuse(len(msgs) - room)
 
     def begin_segment(self, timestamp_s: float) -> None:
         """Frames from ``timestamp_s`` [s] on follow a gap on purpose (a trigger window opens).
@@ -551,6 +564,7 @@ class McapCanWriter(MessageWriter):
         if self._stopped:
             return
         self._stopping = True
+        self._room = 0  # after _stopping: a refused frame counts as after-stop, not as a drop
         self._thread.join()
         self._stopped = True
         if self._switch is not None:
@@ -705,11 +719,14 @@ class McapCanWriter(MessageWriter):
         self._w.add_message(self._ch_losses, max(t_ns, 0), json.dumps(doc).encode())
 
     def _run(self) -> None:
+        if self._priority is not None:
+            set_realtime_priority(self._priority, "McapCanWriter thread")
         try:
             self._loop()
         except BaseException as err:  # reported by stop(); the receive path keeps counting drops
             self._error = err
             self._qmax = 0
+            self._room = 0
             log.exception("McapCanWriter thread failed")
 
     def _loop(self) -> None:
@@ -936,9 +953,24 @@ class McapCanWriter(MessageWriter):
             ]
         else:
             heads = [f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}' for t in ts]
-        add = self._w.add_message
-        for t, head, *vals in zip(ts, heads, *strcols, strict=True):
-            add(ch, max(0, t), (head + "".join(vals) + "}").encode())
+        docs = [(head + "".join(vals) + "}").encode() for head, *vals in zip(heads, *strcols, strict=True)]
+        self._w.add_messages(ch, [max(0, t) for t in ts], docs)
+
+
+def set_realtime_priority(priority: int | None, what: str = "this thread") -> bool:
+    """The calling thread to ``SCHED_FIFO`` at ``priority`` (None: back to ``SCHED_OTHER``).
+
+    Linux only, needs CAP_SYS_NICE; returns False (and logs a warning) when refused.
+    """
+    try:
+        if priority is None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        else:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (AttributeError, OSError) as err:
+        log.warning("%s: real-time priority %s refused (%s); running at normal priority", what, priority, err)
+        return False
+    return True
 
 
 class _SwitchInterval:

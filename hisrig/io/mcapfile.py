@@ -58,13 +58,16 @@ _U16 = struct.Struct("<H")
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # record opcode + length, then the message fields
+_CHUNK_SLACK: Final = 1 << 20
+"""Room beyond ``chunk_size`` in the chunk buffer: the message that crosses the size still fits."""
 MAX_UNCOMPRESSED_CHUNK: Final = 1 << 31
 """Largest uncompressed chunk size accepted when reading [bytes] (a bogus size is damage)."""
 
 _KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 
 
-def _compress(data: bytes | bytearray, compression: str, level: int) -> bytes | bytearray:
+def _compress(data: bytes | bytearray | memoryview, compression: str, level: int) -> bytes | bytearray | memoryview:
     """Compress a chunk; zstd and lz4 release the GIL while they work (no copy of ``data``)."""
     if compression == "zstd":
         import zstandard
@@ -138,7 +141,10 @@ class McapFileWriter:
         self._n_messages = 0
         self._t_start = 0
         self._t_end = 0
-        self._chunk = bytearray()
+        # the open chunk's records: a buffer allocated once and reused (no growth by realloc,
+        # whose multi-MiB copies would hold the GIL), filled up to self._pos
+        self._chunk = bytearray(chunk_size + _CHUNK_SLACK)
+        self._pos = 0
         self._chunk_index: dict[int, list[tuple[int, int]]] = {}
         self._chunk_t0 = 0
         self._chunk_t1 = 0
@@ -157,7 +163,7 @@ class McapFileWriter:
 
     def tell(self) -> int:
         """Bytes written so far, including the open chunk's uncompressed size."""
-        return self._s.tell() + len(self._chunk)
+        return self._s.tell() + self._pos
 
     @property
     def message_count(self) -> int:
@@ -211,16 +217,21 @@ class McapFileWriter:
         if log_time < 0:
             raise ValueError(f"{log_time=}: MCAP times are unsigned ns")
         pt = log_time if publish_time is None else publish_time
-        buf = self._chunk
         if not self._chunk_index:
             self._chunk_t0 = self._chunk_t1 = log_time
         else:
             self._chunk_t0 = min(self._chunk_t0, log_time)
             self._chunk_t1 = max(self._chunk_t1, log_time)
-        self._chunk_index.setdefault(channel_id, []).append((log_time, len(buf)))
-        buf += _REC.pack(Opcode.MESSAGE, 22 + len(data))
-        buf += _MSG.pack(channel_id, sequence & 0xFFFFFFFF, log_time, pt)
-        buf += data
+        pos = self._pos
+        n = len(data)
+        end = pos + _MSG_HEAD.size + n
+        if end > len(self._chunk):
+            self._grow(end)
+        self._chunk_index.setdefault(channel_id, []).append((log_time, pos))
+        buf = self._chunk
+        _MSG_HEAD.pack_into(buf, pos, Opcode.MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF, log_time, pt)
+        buf[pos + _MSG_HEAD.size : end] = data
+        self._pos = end
         if self._n_messages == 0:
             self._t_start = self._t_end = log_time
         else:
@@ -228,49 +239,101 @@ class McapFileWriter:
             self._t_end = max(self._t_end, log_time)
         self._n_messages += 1
         self._counts[channel_id] = self._counts.get(channel_id, 0) + 1
-        if len(buf) > self._chunk_size:
+        if end > self._chunk_size:
             self.close_chunk()
+
+    def add_messages(self, channel_id: int, log_times: list[int], datas: list[bytes]) -> None:
+        """Append many messages of one channel (as :meth:`add_message` each, one call).
+
+        ``log_times`` [ns] must be >= 0; ``publish_time`` is the log time and ``sequence`` 0.
+        """
+        if channel_id not in self._channels:
+            raise ValueError(f"{channel_id=}: no such channel")
+        if not log_times:
+            return
+        if len(log_times) != len(datas):
+            raise ValueError(f"{len(log_times)=} != {len(datas)=}")
+        lo, hi = min(log_times), max(log_times)
+        if lo < 0:
+            raise ValueError(f"log_time={lo}: MCAP times are unsigned ns")
+        if not self._chunk_index:
+            self._chunk_t0, self._chunk_t1 = lo, hi
+        else:
+            self._chunk_t0 = min(self._chunk_t0, lo)
+            self._chunk_t1 = max(self._chunk_t1, hi)
+        if self._n_messages == 0:
+            self._t_start, self._t_end = lo, hi
+        else:
+            self._t_start = min(self._t_start, lo)
+            self._t_end = max(self._t_end, hi)
+        index = self._chunk_index.setdefault(channel_id, [])
+        head = _MSG_HEAD.size
+        total = sum(map(len, datas)) + head * len(datas)
+        pos = self._pos
+        if pos + total > len(self._chunk):
+            self._grow(pos + total)
+        buf, pack, opcode = self._chunk, _MSG_HEAD.pack_into, Opcode.MESSAGE
+        for t, data in zip(log_times, datas, strict=True):
+            index.append((t, pos))
+            n = len(data)
+            pack(buf, pos, opcode, 22 + n, channel_id, 0, t, t)
+            pos += head
+            buf[pos : pos + n] = data
+            pos += n
+        self._pos = pos
+        self._n_messages += len(datas)
+        self._counts[channel_id] = self._counts.get(channel_id, 0) + len(datas)
+        if pos > self._chunk_size:
+            self.close_chunk()
+
+    def _grow(self, size: int) -> None:
+        """Room for ``size`` bytes of chunk records (a message larger than the slack)."""
+        self._chunk.extend(bytes(size + _CHUNK_SLACK - len(self._chunk)))
 
     def close_chunk(self) -> None:
         """Compress and write the open chunk and its message indexes (no-op when empty)."""
         if not self._chunk_index:
             return
-        raw = self._chunk  # no copy: a multi-MiB memcpy would hold the GIL (crc32, zstd, lz4 release it)
-        comp = _compress(raw, self._compression, self._level)
-        cbytes = self._compression.encode()
-        body = (
-            _CHUNK_HEAD.pack(self._chunk_t0, self._chunk_t1, len(raw), zlib.crc32(raw))
-            + struct.pack("<I", len(cbytes))
-            + cbytes
-            + _U64.pack(len(comp))
-        )
-        start = self._s.tell()
-        self._s.write(_REC.pack(Opcode.CHUNK, len(body) + len(comp)))
-        self._s.write(body)
-        self._s.write(comp)
-        chunk_len = self._s.tell() - start
-        mi_start = self._s.tell()
-        offsets: dict[int, int] = {}
-        b = RecordBuilder()
-        for cid, recs in self._chunk_index.items():
-            offsets[cid] = mi_start + b.count
-            MessageIndex(channel_id=cid, records=recs).write(b)
-        mi = b.end()
-        self._s.write(mi)
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=self._chunk_t0,
-                message_end_time=self._chunk_t1,
-                chunk_start_offset=start,
-                chunk_length=chunk_len,
-                message_index_offsets=offsets,
-                message_index_length=len(mi),
-                compression=self._compression,
-                compressed_size=len(comp),
-                uncompressed_size=len(raw),
+        # a view, no copy: a multi-MiB memcpy would hold the GIL (crc32, zstd and lz4 release it)
+        raw = memoryview(self._chunk)[: self._pos]
+        try:
+            comp = _compress(raw, self._compression, self._level)
+            cbytes = self._compression.encode()
+            body = (
+                _CHUNK_HEAD.pack(self._chunk_t0, self._chunk_t1, len(raw), zlib.crc32(raw))
+                + struct.pack("<I", len(cbytes))
+                + cbytes
+                + _U64.pack(len(comp))
             )
-        )
-        self._chunk = bytearray()
+            start = self._s.tell()
+            self._s.write(_REC.pack(Opcode.CHUNK, len(body) + len(comp)))
+            self._s.write(body)
+            self._s.write(comp)
+            chunk_len = self._s.tell() - start
+            mi_start = self._s.tell()
+            offsets: dict[int, int] = {}
+            b = RecordBuilder()
+            for cid, recs in self._chunk_index.items():
+                offsets[cid] = mi_start + b.count
+                MessageIndex(channel_id=cid, records=recs).write(b)
+            mi = b.end()
+            self._s.write(mi)
+            self._chunk_indexes.append(
+                ChunkIndex(
+                    message_start_time=self._chunk_t0,
+                    message_end_time=self._chunk_t1,
+                    chunk_start_offset=start,
+                    chunk_length=chunk_len,
+                    message_index_offsets=offsets,
+                    message_index_length=len(mi),
+                    compression=self._compression,
+                    compressed_size=len(comp),
+                    uncompressed_size=len(raw),
+                )
+            )
+        finally:
+            raw.release()  # the buffer is reused for the next chunk
+        self._pos = 0
         self._chunk_index = {}
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:

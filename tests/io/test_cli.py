@@ -157,3 +157,64 @@ def test_recorded_bus_loops_with_increasing_timestamps(tmp_path):
     assert [m.arbitration_id for m in got] == [0, 1, 2, 3, 4] * 2 + [0, 1]
     ts = [m.timestamp for m in got]
     assert np.all(np.diff(ts) > 0)
+
+
+def test_replay_seek_window_cli_and_recorded_bus(rec_path, capsys):
+    with open_recording(rec_path) as rec:
+        t = (rec.frames["timestamp_ns"] - rec.frames["timestamp_ns"][0]) / 1e9
+    expected = int(np.sum((t >= 0.1) & (t <= 0.2)))
+    with can.Bus("io-replay-seek", interface="virtual") as rx:
+        argv = ["replay", str(rec_path), "-i", "virtual", "-c", "io-replay-seek", "--speed", "0"]
+        assert main([*argv, "--start", "0.1", "--end", "0.2", "--json"]) == 0
+        got = []
+        while (m := rx.recv(timeout=0.2)) is not None:
+            got.append(m)
+    assert json.loads(capsys.readouterr().out)["sent"] == expected == len(got)
+    assert main([*argv, "--start", "0.3", "--end", "0.2"]) == 1
+    assert "need 0 <= start < end" in capsys.readouterr().err
+    with can.Bus(interface="hisrig_replay", channel=str(rec_path), speed=0, start_s=0.1, end_s=0.2, loop=True) as bus:
+        msgs = [bus.recv(timeout=1.0) for _ in range(2 * expected)]
+    ts = np.array([m.timestamp for m in msgs])
+    assert ts[0] == pytest.approx(0.1, abs=1e-3) and np.all(np.diff(ts) >= 0)
+    assert [m.arbitration_id for m in msgs[:expected]] == [m.arbitration_id for m in msgs[expected:]]
+    with pytest.raises(ValueError, match="end_s"):
+        can.Bus(interface="hisrig_replay", channel=str(rec_path), start_s=0.2, end_s=0.1)
+
+
+def test_replay_loops_are_scheduled_on_one_time_line(tmp_path, monkeypatch):
+    """No drift: with a fake clock, every frame of every loop goes out exactly when due."""
+    from hisrig.drivers import recorded
+
+    path = tmp_path / "l.mcap"
+    with McapCanWriter(path) as w:
+        for k in range(5):
+            w.on_message_received(can.Message(timestamp=10.0 + 0.01 * k, arbitration_id=k, is_extended_id=False))
+    clock = [1000.0]
+
+    class FakeTime:
+        @staticmethod
+        def perf_counter() -> float:
+            return clock[0]
+
+        @staticmethod
+        def sleep(s: float) -> None:
+            clock[0] += s + 3e-4  # every sleep oversleeps: lateness must not accumulate
+
+    monkeypatch.setattr(recorded, "time", FakeTime)
+
+    class Sink:
+        def __init__(self) -> None:
+            self.sent: list[tuple[float, int]] = []
+
+        def send(self, m: can.Message) -> None:
+            clock[0] += 1e-5
+            self.sent.append((clock[0], m.arbitration_id))
+
+    sink = Sink()
+    rep = recorded.replay_to_bus(path, sink, speed=2.0, loops=3)  # type: ignore[arg-type]
+    assert rep["sent"] == 15
+    # loop length: span 0.04 s + one mean interval 0.01 s = 0.05 s of recording = 0.025 s at 2x
+    due = [1000.0 + (j * 0.05 + 0.01 * k) / 2 for j in range(3) for k in range(5)]
+    got = [t for t, _ in sink.sent]
+    assert np.max(np.abs(np.array(got) - due)) < 5e-4  # only the last sleep's oversleep, never summed
+    assert rep["late_max_s"] < 5e-4

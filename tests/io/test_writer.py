@@ -284,3 +284,37 @@ def test_batches_mixing_flags_directions_and_channels_keep_every_field(tmp_path)
     assert [table.value(c) for c in fr["channel"].tolist()] == ["can0", 1, "can0", None, None]
     assert bytes(fr["data"][3, :12]) == bytes(range(12))
     assert messages_to_frames(msgs, ChannelTable(), direction=1)["direction"].tolist() == [1] * 5
+
+
+def test_bulk_queueing_counts_what_does_not_fit(tmp_path, make_messages):
+    msgs = make_messages(50)[:50]
+    w = McapCanWriter(tmp_path / "bulk.mcap", queue_size=10_000)
+    w._room = 20  # as if the queue had room for 20 frames only
+    w.extend_received(msgs[:30])
+    w._room = w._qmax
+    w.extend_sent(msgs[30:])
+    w.stop()
+    assert w.stats["dropped_queue"] == 10 and w.stats["frames"] == 40
+    w.extend_received(msgs)  # after stop: counted, not queued
+    assert w.stats["dropped_after_stop"] == 50
+
+
+def test_mcap_file_writer_bulk_messages_and_large_ones_round_trip(tmp_path):
+    from mcap.reader import make_reader
+
+    from hisrig.io.mcapfile import McapFileWriter
+
+    path = tmp_path / "raw.mcap"
+    with open(path, "wb") as f:
+        w = McapFileWriter(f, chunk_size=4096)
+        sid = w.add_schema("s", "jsonschema", b"{}")
+        cid = w.add_channel("/t", "json", sid)
+        w.add_messages(cid, [3, 1, 2], [b'{"a":1}', b'{"a":2}', b'{"a":3}'])
+        big = b'"' + b"x" * (3 << 20) + b'"'  # larger than the chunk buffer's slack
+        w.add_message(cid, 5, big)
+        w.add_messages(cid, [7] * 100, [b"{}"] * 100)
+        w.finish()
+    with open(path, "rb") as f:
+        got = [(m.log_time, m.data) for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert got[:4] == [(3, b'{"a":1}'), (1, b'{"a":2}'), (2, b'{"a":3}'), (5, big)]
+    assert len(got) == 104
