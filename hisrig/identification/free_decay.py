@@ -1028,9 +1028,11 @@ def fit_free_decay(
     ref = np.where(swinging, 0.5 * (tail.max(axis=1) + tail.min(axis=1)), ref)
     z = np.sqrt(np.sum(((yy - ref[:, None]) / sigma0[:, None]) ** 2, axis=0))
     if t_start is None:
-        # the first lobe within noise of the largest excursion: a lightly damped or undamped decay
-        # has many peaks of (almost) equal height, and the noisy argmax may be any of them
-        top = z >= float(np.max(z)) - 6.0 * math.sqrt(n_ch)
+        # the first lobe that reaches half the largest excursion (and 8 noise sigma): a lightly
+        # damped or undamped decay has many peaks of (almost) equal height, and two undamped modes
+        # beat, so the largest excursion may come seconds after the release
+        z_top = float(np.max(z))
+        top = z >= max(0.5 * z_top, min(8.0 * math.sqrt(n_ch), z_top))
         i_first = int(np.argmax(top))
         i_stop = i_first + int(np.argmin(top[i_first:])) if not top[i_first:].all() else n_t
         i_max = i_first + int(np.argmax(z[i_first:i_stop]))

@@ -368,3 +368,24 @@ def test_backbone_points_carry_calibrated_standard_errors() -> None:
     fit = _fit_quiet(T, clean + rng.normal(0.0, sig, T.size), n_modes=1)
     bb = fit.zeta_vs_amplitude["mode1"]
     assert bb.zeta_ci95.shape == (bb.zeta.size, 2) and np.all(bb.zeta_std[bb.valid] > 0)
+
+
+def test_two_undamped_modes_that_beat_are_fitted_from_the_release() -> None:
+    """Rig without hydraulics: undamped bounce and roll beat, so the largest excursion comes late."""
+    t = np.arange(0.0, 12.0, 1.0 / FS)
+    b = 0.010 * np.cos(2 * math.pi * 1.02 * t)
+    r = 0.0075 * np.cos(2 * math.pi * 1.20 * t)
+    rng = np.random.default_rng(12)
+    y = np.vstack([b + r, b - r]) + 2e-6 * rng.standard_normal((2, t.size))
+    # the tail (last 10 %) is mid-beat, so its level is off zero and the largest deviation from it
+    # comes at 8.3 s: a window starting at the largest excursion would drop two thirds of the record
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", caveats.AtBoundWarning)
+        fit = fit_free_decay(t, y, n_modes=2, channel_names=["body_disp_left", "body_disp_right"])
+    assert fit.t_start == t[0]
+    assert [m.name for m in fit.modes] == ["bounce", "roll"]
+    for m, f0 in zip(fit.modes, (1.02, 1.20), strict=True):
+        assert m.f_n_hz == pytest.approx(f0, rel=1e-5)
+        assert m.zeta_ci95[0] == 0.0 <= m.zeta < m.zeta_ci95[1] < 1e-5
+        assert m.amplitude_ref == pytest.approx(m.amplitude_range[1], rel=1e-3)
+    assert 0.8 < fit.residual_to_noise < 1.2
