@@ -16,6 +16,16 @@ Safe state
     repeatedly.  The commander never shuts the bus down: the owner of the bus closes it after
     the commander, so the safe state is always sent first.
 
+Failures on the way
+    A frame the bus refuses (``can.CanError``, or ``OSError`` from a socket-based interface) is
+    counted and not sent: its limiter step is undone, so the limits hold frame by frame on what
+    reaches the servo; ten refusals in a row are a fault.  Disable frames count only when they
+    go out.  If every frame of the safe sequence is refused (50 in a row) the commander gives
+    up with a critical log and an :class:`~hisrig.errors.ActuatorFault` (the servo's watchdog
+    then holds the pad) instead of retrying until the close timeout.  An exception inside a
+    heartbeat cycle is a fault and the ramp to hold follows; three in a row send ``enable=0``
+    directly.  ``close()`` may be called again or from several threads: one safe sequence.
+
 Clocks
     ``clock="wall"`` (real adapters, a simulated rig paced to real time): a heartbeat thread
     with deadline scheduling on ``time.perf_counter``.  ``clock="bus"`` (a virtual-time simulated
@@ -326,8 +336,10 @@ class RateLimiter:
         v_des = v_ref + v_fb
         # rounding slack: a reference at the limits (a limited output fed back in) carries
         # rounding errors of its own rate; clamping those would keep them and let them grow
+        # (a rate from positions of size ~stroke carries a few ulp(stroke) / dt of rounding)
         tol = 1e-12 * max(1.0, v_max)
-        tol_a = 1e-12 * a_dt
+        scale = stroke if stroke is not None else max(abs(y), abs(r), 1e-3)
+        tol_a = 1e-12 * a_dt + 8.0 * math.ulp(scale) / dt
         # 1. velocity limit (soft: braking from above a lowered v_max overrides it)
         if abs(v_des) > v_max:
             if abs(v_des) > v_max + tol:
@@ -372,6 +384,14 @@ class RateLimiter:
     def at_rest(self) -> bool:
         """True when the output has (numerically) stopped."""
         return abs(self.v) < 1e-9
+
+    def snapshot(self) -> tuple[float, float, float | None, int, int, int]:
+        """The state, for :meth:`restore` (undo a step whose output could not be sent)."""
+        return (self.y, self.v, self._r_prev, self.velocity_limited, self.acceleration_limited, self.stroke_limited)
+
+    def restore(self, state: tuple[float, float, float | None, int, int, int]) -> None:
+        """Go back to a :meth:`snapshot`."""
+        (self.y, self.v, self._r_prev, self.velocity_limited, self.acceleration_limited, self.stroke_limited) = state
 
 
 def limit_trajectory(
@@ -477,6 +497,9 @@ class CommanderStats:
 _IDLE, _STARTING, _RUNNING, _STOPPING, _DISABLING, _STOPPED = range(6)
 _STATE_NAMES = ("idle", "starting", "running", "stopping", "disabling", "stopped")
 _REST_TOLERANCE_M = 1e-6
+_SEND_FAULT_AFTER = 10  # consecutive refused ACT_CMD frames: a fault (go safe)
+_SEND_GIVE_UP_AFTER = 50  # consecutive refused frames while going safe: stop trying
+_TICK_FAILURES_FATAL = 3  # consecutive exceptions in the heartbeat: disable directly
 
 
 class ActuatorCommander(can.Listener):
@@ -566,6 +589,8 @@ class ActuatorCommander(can.Listener):
         self.hold_position = 0.0 if hold_position is None else hold_position
         self.clock = bus_clock if bus_clock is not None else BusClock()
         self._lock = threading.RLock()
+        self._teardown_lock = threading.Lock()
+        self._torn_down = False
         self._state = _IDLE
         self._limiter = RateLimiter(
             limits.max_velocity_m_s, limits.max_acceleration_m_s2, self.cycle_s, stroke=limits.stroke_m
@@ -592,6 +617,7 @@ class ActuatorCommander(can.Listener):
         self._frames_sent = 0
         self._send_errors = 0
         self._consecutive_send_errors = 0
+        self._tick_failures = 0
         self._overruns = 0
         self._last_send_perf: float | None = None
         self._intervals: collections.deque[float] = collections.deque(maxlen=20_000)
@@ -738,32 +764,54 @@ class ActuatorCommander(can.Listener):
             self._force_disable()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
-        if self._notifier is not None:
-            if self._own_notifier:
-                self._notifier.stop()
-            else:
-                try:
-                    self._notifier.remove_listener(self)
-                except ValueError:
-                    pass
-        if self._saved_switch_interval is not None:
-            sys.setswitchinterval(self._saved_switch_interval)
-            self._saved_switch_interval = None
+        with self._teardown_lock:  # several threads may close at once: release things once
+            if not self._torn_down:
+                self._torn_down = True
+                if self._notifier is not None:
+                    if self._own_notifier:
+                        self._notifier.stop()
+                    else:
+                        try:
+                            self._notifier.remove_listener(self)
+                        except ValueError:
+                            pass
+                if self._saved_switch_interval is not None:
+                    sys.setswitchinterval(self._saved_switch_interval)
+                    self._saved_switch_interval = None
         if interrupted is not None:
             log.warning("the actuator is in its safe state after an interrupt")
             raise interrupted
 
     def _force_disable(self) -> None:
         with self._lock:
-            for _ in range(self.disable_cycles):
-                self._send(
-                    self._last_setpoint,
-                    False,
-                    self.clock.now(extrapolate=self.clock_mode == "wall"),
-                )
-            self._state = _STOPPED
-            self._stopped.set()
-            self._traj_done.set()
+            try:
+                if self._state != _STOPPED:
+                    for _ in range(self.disable_cycles):
+                        self._send(
+                            self._last_setpoint,
+                            False,
+                            self.clock.now(extrapolate=self.clock_mode == "wall"),
+                        )
+            finally:
+                self._finish()
+
+    def _finish(self) -> None:
+        # caller holds the lock
+        self._state = _STOPPED
+        self._enable = False
+        self._traj_done.set()
+        self._stopped.set()
+
+    def _give_up(self, why: str) -> None:
+        # caller holds the lock: the safe sequence cannot be sent at all
+        log.critical(
+            "%s: giving up the safe sequence; the actuator's own watchdog must hold it (last setpoint sent %.6f m)",
+            why,
+            self._last_setpoint,
+        )
+        if self._fault is None:
+            self._fault = ActuatorFault(why)
+        self._finish()
 
     def _begin_stop(self, why: str) -> None:
         # caller holds the lock
@@ -958,7 +1006,7 @@ class ActuatorCommander(can.Listener):
                         self._overruns += missed
                         deadline += missed * self.cycle_s
                     self._next_deadline = deadline + self.cycle_s
-                    self._tick(deadline)
+                    self._tick_guarded(deadline)
 
     def _on_status(self, msg: can.Message) -> None:
         try:
@@ -1001,12 +1049,26 @@ class ActuatorCommander(can.Listener):
                     next_t += skipped * period
                 next_t += period
                 with self._lock:
-                    self._tick(self.clock.now())
+                    self._tick_guarded(self.clock.now())
         except Exception as err:  # a dead heartbeat must still leave the actuator disabled
             log.exception("actuator heartbeat failed")
             with self._lock:
                 self._set_fault(f"heartbeat failed: {err!r}")
             self._force_disable()
+
+    def _tick_guarded(self, t: float) -> None:
+        """:meth:`_tick`; an exception is a fault (go safe), a repeated one disables directly."""
+        # caller holds the lock
+        try:
+            self._tick(t)
+        except Exception as err:
+            self._tick_failures += 1
+            log.exception("actuator heartbeat cycle failed (%d in a row)", self._tick_failures)
+            self._set_fault(f"heartbeat failed: {err!r}")
+            if self._tick_failures >= _TICK_FAILURES_FATAL:
+                self._force_disable()
+        else:
+            self._tick_failures = 0
 
     def _status_age(self, t: float) -> float | None:
         if self._status is None:
@@ -1033,21 +1095,33 @@ class ActuatorCommander(can.Listener):
             self._send(self._last_setpoint, False, t)
             return
         if state == _DISABLING:
-            self._send(self._last_setpoint, False, t)
-            self._disable_left -= 1
+            if self._send(self._last_setpoint, False, t):
+                self._disable_left -= 1  # only frames that went out count
             if self._disable_left <= 0:
-                self._state = _STOPPED
-                self._traj_done.set()
-                self._stopped.set()
+                self._finish()
                 log.info("actuator disabled")
+            elif self._consecutive_send_errors >= _SEND_GIVE_UP_AFTER:
+                self._give_up(f"ACT_CMD sends failing: {self._consecutive_send_errors} refused in a row")
             return
         if state == _RUNNING:
             r = self._reference(t)
         else:  # stopping: ramp to the hold position, then disable
             r = self.hold_position
-        y = self._limiter.step(r)
-        y = min(max(y, -self.limits.stroke_m), self.limits.stroke_m)
-        self._send(y, True, t)
+        # the limits hold on the frames that go out: a step whose frame is refused (or
+        # interrupted) is undone, so the next frame continues from what the servo last got
+        before = self._limiter.snapshot()
+        sent = False
+        try:
+            y = self._limiter.step(r)
+            y = min(max(y, -self.limits.stroke_m), self.limits.stroke_m)
+            sent = self._send(y, True, t)
+        finally:
+            if not sent:
+                self._limiter.restore(before)
+        if not sent:
+            if self._state == _STOPPING and self._consecutive_send_errors >= _SEND_GIVE_UP_AFTER:
+                self._give_up(f"ACT_CMD sends failing: {self._consecutive_send_errors} refused in a row")
+            return
         if self._state == _STOPPING and abs(y - self.hold_position) < _REST_TOLERANCE_M and self._limiter.at_rest:
             self._state = _DISABLING
             self._disable_left = self.disable_cycles
@@ -1088,17 +1162,18 @@ class ActuatorCommander(can.Listener):
             return float(x[k + 1])
         return float(x[k] + frac * (x[k + 1] - x[k]))
 
-    def _send(self, setpoint: float, enable: bool, t: float) -> None:
+    def _send(self, setpoint: float, enable: bool, t: float) -> bool:
+        """Send one ``ACT_CMD``; True when the bus took it (a refusal is counted, never raised)."""
         msg = self.codec.encode_command(setpoint, enable, timestamp=t)
         try:
             self.bus.send(msg)
-        except can.CanError as err:
+        except Exception as err:  # noqa: BLE001 - CanError, OSError of socket interfaces, any bus bug
             self._send_errors += 1
             self._consecutive_send_errors += 1
-            log.warning("ACT_CMD send failed: %s", err)
-            if self._consecutive_send_errors >= 10 and self._fault is None:
-                self._set_fault(f"ACT_CMD sends failing: {err}")
-            return
+            log.warning("ACT_CMD send failed: %r", err)
+            if self._consecutive_send_errors >= _SEND_FAULT_AFTER and self._fault is None:
+                self._set_fault(f"ACT_CMD sends failing: {err!r}")
+            return False
         self._consecutive_send_errors = 0
         now = time.perf_counter()
         if self._last_send_perf is not None:
@@ -1118,3 +1193,4 @@ class ActuatorCommander(can.Listener):
                 self.on_tx(msg)
             except Exception:
                 log.exception("on_tx callback failed")
+        return True
