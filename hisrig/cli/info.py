@@ -21,8 +21,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--bitrate",
         type=float,
         default=None,
-        help="nominal bit rate for the bus load [bit/s] (default: the recording's, "
-        "else the rig's, else 1e6)",
+        help="nominal bit rate for the bus load [bit/s] (default: the recording's, else the rig's, else 1e6)",
     )
     p.add_argument(
         "--data-bitrate",
@@ -63,12 +62,12 @@ def _print_text(info: dict[str, Any]) -> None:
     print(f"duration    {info['duration_s']:.6g} s")
     print(f"dropped     {info['dropped']}")
     print(f"bus load    {'-' if load is None else f'{load:.3g} %'} at {info['bitrate']:.6g} bit/s")
+    peak = info.get("bus_load_peak_percent")
+    if peak is not None:
+        print(f"bus load    {peak:.3g} % peak (busiest 100 ms)")
     if info["channels"]:
         print(f"channels    {', '.join(info['channels'])}")
-    rows = [
-        [k, v["name"] or "(not in DBC)", v["frames"], v["rate_hz"] or 0.0]
-        for k, v in info["rates_hz"].items()
-    ]
+    rows = [[k, v["name"] or "(not in DBC)", v["frames"], v["rate_hz"] or 0.0] for k, v in info["rates_hz"].items()]
     if rows:
         print()
         print(format_table(["id", "message", "frames", "rate [Hz]"], rows))

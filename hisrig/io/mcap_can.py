@@ -924,7 +924,11 @@ class McapCanWriter(MessageWriter):
         t = frames["timestamp_ns"][rows]
         if self._sig_period_ns is not None:
             bucket = t // self._sig_period_ns
-            _, first = np.unique(bucket, return_index=True)
+            step = np.diff(bucket)
+            if len(step) == 0 or step.min() >= 0:  # in time order (the usual case): no sort
+                first = np.concatenate(([0], np.flatnonzero(step) + 1))
+            else:
+                _, first = np.unique(bucket, return_index=True)
             last_bucket = self._sig_bucket.get(key)
             first = first[bucket[first] != last_bucket] if last_bucket is not None else first
             if len(first) == 0:

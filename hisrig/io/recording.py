@@ -365,8 +365,9 @@ class Recording:
 
     def info(self, *, bitrate: float | None = None, data_bitrate: float | None = None) -> dict[str, Any]:
         """Summary for ``hisrig info`` (contract keys ``frames``, ``duration_s``, ``dropped``,
-        ``topics``, ``metadata``, plus ``rates_hz`` per id, ``bus_load_percent``, ``losses``,
-        ``attachments``)."""
+        ``topics``, ``metadata``, plus ``rates_hz`` per id, ``bus_load_percent`` (mean),
+        ``bus_load_peak_percent`` (busiest 100 ms window, None for shorter recordings),
+        ``losses``, ``attachments``)."""
         st = self.stats()
         duration = (st.t_max - st.t_min) / 1e9 if st.t_min is not None and st.t_max is not None else 0.0
         if bitrate is None:
@@ -385,6 +386,12 @@ class Recording:
                 "rate_hz": c / duration if duration > 0 else None,
             }
         load = 100.0 * st.bits(ratio) / (bitrate * duration) if duration > 0 else None
+        window_s = LOAD_WINDOW_NS / 1e9
+        peak = (
+            100.0 * st.peak_bits_per_window(ratio) / (bitrate * window_s)
+            if st.frames and duration >= window_s
+            else None
+        )
         losses = self.losses
         return {
             "path": str(self.path),
@@ -400,6 +407,7 @@ class Recording:
             "rates_hz": per_id,
             "bitrate": bitrate,
             "bus_load_percent": load,
+            "bus_load_peak_percent": peak,
             "losses": losses,
             "attachments": {k: {"media_type": v[0], "bytes": len(v[1])} for k, v in self.attachments.items()},
             "events": len(self.events),
@@ -441,6 +449,17 @@ def _column_names(decoded: dict[str, DecodedMessage], include_counters: bool) ->
     return out
 
 
+LOAD_WINDOW_NS = 100_000_000
+"""Window of the peak bus load [ns] (100 ms)."""
+
+
+def _add_per_window(acc: dict[int, float], win: npt.NDArray[np.int64], bits: npt.NDArray[np.float64]) -> None:
+    lo = int(win.min())
+    per = np.bincount((win - lo).astype(np.intp), weights=bits)
+    for i in np.flatnonzero(per).tolist():
+        acc[lo + i] = acc.get(lo + i, 0.0) + float(per[i])
+
+
 class FrameStats:
     """Statistics accumulated over frame arrays fed in file order (constant memory).
 
@@ -458,12 +477,22 @@ class FrameStats:
         self.counts: dict[int, int] = {}
         self.bits_nominal = 0.0
         self.bits_brs_data = 0.0
+        # bus bits per LOAD_WINDOW_NS window (absolute window index): peak bus load
+        self.window_bits: dict[int, float] = {}
+        self.window_brs_bits: dict[int, float] = {}
         self.error_frames = 0
         self.missed: dict[str, int] = {}
         self.repeats: dict[str, int] = {}
         self.unknown: dict[str, int] = {}
         self.wrong_dlc: dict[str, int] = {}
         self._last: dict[tuple[int, int], tuple[int, int]] = {}
+
+    def peak_bits_per_window(self, data_bitrate_ratio: float = 1.0) -> float:
+        """Bus bits of the busiest LOAD_WINDOW_NS window (data phase of BRS frames as in :meth:`bits`)."""
+        if not self.window_bits:
+            return 0.0
+        f = 1.0 - 1.0 / data_bitrate_ratio
+        return max(b - self.window_brs_bits.get(w, 0.0) * f for w, b in self.window_bits.items())
 
     def bits(self, data_bitrate_ratio: float = 1.0) -> float:
         """Bus bits of all frames (data phase of bit-rate-switched FD frames at the data rate)."""
@@ -481,10 +510,14 @@ class FrameStats:
         flags = frames["flags"]
         bits = frame_bits(frames)
         self.bits_nominal += float(bits.sum())
+        win = t // LOAD_WINDOW_NS
+        _add_per_window(self.window_bits, win, bits)
         brs = ((flags & FLAG_BRS) != 0) & ((flags & FLAG_FD) != 0) & ((flags & FLAG_ERROR) == 0)
         if brs.any():
             n = frames["length"][brs].astype(np.float64)
-            self.bits_brs_data += float(np.sum(5.0 + 8.0 * n + np.where(n <= 16, 27.0, 32.0)))
+            data_bits = 5.0 + 8.0 * n + np.where(n <= 16, 27.0, 32.0)
+            self.bits_brs_data += float(np.sum(data_bits))
+            _add_per_window(self.window_brs_bits, win[brs], data_bits)
         err = (flags & FLAG_ERROR) != 0
         self.error_frames += int(np.count_nonzero(err))
         keys = frames["arbitration_id"].astype(np.int64) | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)

@@ -218,3 +218,25 @@ def test_replay_loops_are_scheduled_on_one_time_line(tmp_path, monkeypatch):
     got = [t for t, _ in sink.sent]
     assert np.max(np.abs(np.array(got) - due)) < 5e-4  # only the last sleep's oversleep, never summed
     assert rep["late_max_s"] < 5e-4
+
+
+def test_info_peak_bus_load_finds_a_burst(tmp_path, rec_path):
+    with open_recording(rec_path) as rec:
+        steady = rec.info()
+    assert steady["bus_load_peak_percent"] == pytest.approx(steady["bus_load_percent"], rel=0.05)
+    path = tmp_path / "burst.mcap"
+    with McapCanWriter(path) as w:
+        # 1 s at 100 frames/s, plus 1000 frames in 50 ms from t = 0.5 s
+        for k in range(100):
+            w.on_message_received(
+                can.Message(timestamp=0.01 * k, arbitration_id=1, is_extended_id=False, data=bytes(8))
+            )
+        for k in range(1000):
+            w.on_message_received(
+                can.Message(timestamp=0.5 + 5e-5 * k, arbitration_id=2, is_extended_id=False, data=bytes(8))
+            )
+    with open_recording(path) as rec:
+        info = rec.info(bitrate=1e6)
+    bits = 111  # standard 8-byte frame, no stuffing
+    assert info["bus_load_percent"] == pytest.approx(100 * 1100 * bits / 1e6 / 0.99, rel=1e-3)
+    assert info["bus_load_peak_percent"] == pytest.approx(100 * 1010 * bits / 1e6 / 0.1, rel=1e-3)
