@@ -74,16 +74,20 @@ def bench_physics(seconds: float) -> float:
 
 
 def bench_physics_cpu(seconds: float) -> float:
-    """As :func:`bench_physics`, per second of process CPU time."""
-    from hisrig.sim import RigSimulator
+    """As :func:`bench_physics`, per second of process CPU time, sampled as the bus samples
+    (``read_sensor_array``)."""
+    import numpy as np
+
+    from hisrig.sim import SENSOR_SIGNALS, RigSimulator
 
     sim = RigSimulator(load_rig(), seed=0)
     sim.advance(0.01)
     base = sim.t
+    out = np.zeros(len(SENSOR_SIGNALS))
     c0 = time.process_time()
     for i in range(1, round(seconds * 1000) + 1):
         sim.advance(base + i * 1e-3)
-        sim.read_sensors()
+        sim.read_sensor_array(out)
     return seconds / (time.process_time() - c0)
 
 
@@ -122,14 +126,24 @@ class _Toy:
         }  # fmt: skip
 
 
-def bench_simbus(seconds: float, *, stuffing: str = "exact", toy: bool = False) -> tuple[float, float, dict[str, Any]]:
+def bench_simbus(
+    seconds: float, *, stuffing: str = "exact", toy: bool = False, commands: str = "cantools"
+) -> tuple[float, float, dict[str, Any]]:
     """Virtual-time consumer loop: returns (real-time factor, frames/s, bus stats).
 
+    ``commands``: ``"cantools"`` (the benchmark: ACT_CMD encoded with cantools every 2 ms),
+    ``"prebuilt"`` (the same frame sent every 2 ms, built once: the bus's share of the command
+    cycle) or ``"none"`` (a consumer that only reads).
     The bus stats carry ``cpu_rtf``: simulated seconds per second of this process's CPU time
     (insensitive to other load on the machine).
     """
     db = cast(cantools.database.can.Database, cantools.database.load_file(str(resolve_dbc_path(load_rig()))))
     cmd = db.get_message_by_name("ACT_CMD")
+    prebuilt = can.Message(
+        arbitration_id=0x50,
+        data=cmd.encode({"actuator_setpoint": 0.0, "enable": 0, "alive_counter": 0}),
+        is_extended_id=False,
+    )
     kwargs: dict[str, Any] = {"simulator": _Toy()} if toy else {}
     with SimulatedRigBus("rig0", seed=0, stuffing=stuffing, **kwargs) as bus:  # type: ignore[arg-type]
         bus.advance(0.01)  # warm up
@@ -147,9 +161,12 @@ def bench_simbus(seconds: float, *, stuffing: str = "exact", toy: bool = False) 
             frames += 1
             if msg is None or msg.timestamp >= t_end:
                 break
-            if msg.timestamp >= next_cmd:
-                data = cmd.encode({"actuator_setpoint": 0.0, "enable": 0, "alive_counter": alive})
-                bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+            if msg.timestamp >= next_cmd and commands != "none":
+                if commands == "cantools":
+                    data = cmd.encode({"actuator_setpoint": 0.0, "enable": 0, "alive_counter": alive})
+                    bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+                else:
+                    bus.send(prebuilt)
                 alive = (alive + 1) & 0xFF
                 next_cmd += 0.002
         wall = time.perf_counter() - t0
@@ -214,23 +231,36 @@ def main() -> None:
     virtual_fps = med(bench_virtual, 20_000)
     physics_rtf = med(bench_physics, args.seconds)
     physics_cpu_rtf = med(bench_physics_cpu, args.seconds)
-    rtf, fps, stats = med(bench_simbus, args.seconds)
+    runs = [bench_simbus(args.seconds) for _ in range(args.repeat)]
+    rtf = statistics.median(r[0] for r in runs)
+    fps = statistics.median(r[1] for r in runs)
+    stats = runs[-1][2]
+    cpu_rtf = statistics.median(r[2]["cpu_rtf"] for r in runs)
+    total_ms = 1e3 / cpu_rtf
+    read_only_ms = statistics.median(1e3 / bench_simbus(args.seconds, commands="none")[2]["cpu_rtf"] for _ in runs)
+    prebuilt_ms = statistics.median(1e3 / bench_simbus(args.seconds, commands="prebuilt")[2]["cpu_rtf"] for _ in runs)
     rtf_worst, fps_worst, _ = med(bench_simbus, args.seconds, stuffing="worst")
     rtf_toy, fps_toy, _ = med(bench_simbus, args.seconds, toy=True)
     bus_runs = [bench_bus_only_cpu(args.seconds) for _ in range(args.repeat)]
     bus_ms = statistics.median(r[0] for r in bus_runs)
     bus_us_frame = statistics.median(r[1] for r in bus_runs)
     consumer_ms = med(bench_consumer_cpu, args.seconds)
-    cpu_us_frame = 1e6 / (stats["cpu_rtf"] * stats["frames_received"] / stats["sim_time_s"])
+    physics_ms = 1e3 / physics_cpu_rtf
+    frames_rx = stats["frames_received"] / stats["sim_time_s"]
+    cpu_us_frame = 1e3 * total_ms / frames_rx
     offered = stats["frames_on_wire"] / stats["sim_time_s"]
     result = {
         "anchor_virtual_send_recv_fps": virtual_fps,
         "anchor_physics_only_rtf": physics_rtf,
         "anchor_physics_only_cpu_rtf": physics_cpu_rtf,
-        "simbus_cpu_rtf": stats["cpu_rtf"],
+        "simbus_cpu_rtf": cpu_rtf,
         "simbus_cpu_us_per_frame": cpu_us_frame,
-        "cpu_ms_per_sim_s_total": 1e3 / stats["cpu_rtf"],
-        "cpu_ms_per_sim_s_physics_only": 1e3 / physics_cpu_rtf,
+        "cpu_ms_per_sim_s_total": total_ms,
+        "cpu_ms_per_sim_s_physics_only": physics_ms,
+        "cpu_ms_per_sim_s_sensor_stream": read_only_ms - physics_ms,
+        "cpu_ms_per_sim_s_command_cycle_bus": prebuilt_ms - read_only_ms,
+        "cpu_ms_per_sim_s_consumer_encoding": total_ms - prebuilt_ms,
+        "cpu_ms_per_sim_s_read_only_consumer": read_only_ms,
         "cpu_ms_per_sim_s_bus_only": bus_ms,
         "cpu_us_per_frame_bus_only": bus_us_frame,
         "cpu_ms_per_sim_s_consumer": consumer_ms,
@@ -245,7 +275,7 @@ def main() -> None:
         "ratio_simbus_fps_to_virtual_fps": fps / virtual_fps,
         "ratio_simbus_rtf_to_physics_rtf": rtf / physics_rtf,
         "target_rtf": TARGET_RTF,
-        "meets_target": stats["cpu_rtf"] >= TARGET_RTF,
+        "meets_target": cpu_rtf >= TARGET_RTF,
         "load_average_1min": os.getloadavg()[0],
     }
     if args.json:
@@ -255,13 +285,18 @@ def main() -> None:
     print(f"RigSimulator alone at 1 kHz (anchor):     {physics_rtf:10.1f} x real time")
     print(f"hisrig_sim, all sensors @1 kHz, exact:    {rtf:10.1f} x real time, {fps:8.0f} frames/s")
     print(
-        f"  per process CPU second (load-free):     {stats['cpu_rtf']:10.1f} x real time "
-        f"(physics alone {physics_cpu_rtf:.1f} x)"
+        f"  per process CPU second (load-free):     {cpu_rtf:10.1f} x real time "
+        f"(physics alone {physics_cpu_rtf:.1f} x), {frames_rx * cpu_rtf:8.0f} frames per CPU second"
     )
     print(
-        f"  CPU per simulated second: total {1e3 / stats['cpu_rtf']:.1f} ms ({cpu_us_frame:.1f} us/frame) = "
-        f"physics ~{1e3 / physics_cpu_rtf:.1f} + bus ~{bus_ms:.1f} ({bus_us_frame:.1f} us/frame) "
-        f"+ consumer ~{consumer_ms:.1f} + servo commands/rest"
+        f"  CPU per simulated second: total {total_ms:.1f} ms ({cpu_us_frame:.1f} us/frame) = "
+        f"physics {physics_ms:.1f} + sensor stream {read_only_ms - physics_ms:.1f} "
+        f"+ ACT_CMD cycle (bus side) {prebuilt_ms - read_only_ms:.1f} + consumer's cantools encoding "
+        f"{total_ms - prebuilt_ms:.1f}"
+    )
+    print(
+        f"  (bus with a constant source, read only: {bus_ms:.1f} ms, {bus_us_frame:.1f} us/frame; "
+        f"the consumer's encoding alone: {consumer_ms:.1f} ms)"
     )
     print(f"hisrig_sim, worst-case stuffing:          {rtf_worst:10.1f} x real time, {fps_worst:8.0f} frames/s")
     print(f"hisrig_sim, toy source (bus only):        {rtf_toy:10.1f} x real time, {fps_toy:8.0f} frames/s")
@@ -270,7 +305,7 @@ def main() -> None:
     print(f"ratio simbus RTF : physics-only RTF     = {rtf / physics_rtf:.2f}")
     print(
         f"target >= {TARGET_RTF:.0f}x real time per CPU second: "
-        f"{'met' if stats['cpu_rtf'] >= TARGET_RTF else 'NOT met'}"
+        f"{'met' if cpu_rtf >= TARGET_RTF else 'NOT met'}"
         f"  (1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
     )
 

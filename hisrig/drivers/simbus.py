@@ -679,6 +679,7 @@ class SimulatedRigBus(can.BusABC):
         self._p_error = self._faults.error
         self._any_drop = bool(self._faults.drop or self._faults.drop_ids)
         self._per_id: dict[int, int] = {}
+        self._per_id_pending: list[tuple[list[int], int]] = []  # (lane ids, how many were handed out)
         # the plan (tick-batched fast path, see _make_plan): queued frames in wire order, last first
         self._plan: list[tuple[int, int, _Frame]] = []
         self._plan_ok = self._p_error == 0.0 and self._speed is None
@@ -806,6 +807,7 @@ class SimulatedRigBus(can.BusABC):
             }
             out["tx_dropped"] = {n.name: n.dropped for n in self._nodes}
             out["tx_sent"] = {n.name: n.sent for n in self._nodes}
+            self._fold_per_id()
             out["per_id"] = dict(sorted(self._per_id.items()))
             out["sim_time_s"] = _seconds(self._now)
             out["bus_load"] = self._busy_ns / self._now if self._now else 0.0
@@ -893,7 +895,7 @@ class SimulatedRigBus(can.BusABC):
         ready = self._ready
         self._ready = []
         left = 0
-        while True:  # take the prepared messages nobody popped, from the far end (another thread
+        while ready:  # take the prepared messages nobody popped, from the far end (another thread
             try:  # may be popping the next one: what it gets is still the next in wire order)
                 ready.pop(0)
             except IndexError:
@@ -909,10 +911,19 @@ class SimulatedRigBus(can.BusABC):
             self._c_wire += k
             self._c_rx += k
             self._daq.sent += k
-            per_id = self._per_id
-            for fid in self._ready_ids[:k]:
-                per_id[fid] = per_id.get(fid, 0) + 1
+            pending = self._per_id_pending  # folded into _per_id by _fold_per_id (stats)
+            pending.append((self._ready_ids, k))
+            if len(pending) >= 4096:
+                self._fold_per_id()
         self._ready_ends = []
+
+    def _fold_per_id(self) -> None:
+        """Add the frames the fast lane handed out to the per-id counters."""
+        per_id = self._per_id
+        for ids, k in self._per_id_pending:
+            for fid in ids[:k]:
+                per_id[fid] = per_id.get(fid, 0) + 1
+        self._per_id_pending.clear()
 
     def _materialize(self, limit: int) -> bool:
         """Open recv's fast lane (lock held, lane closed): build the received message of every sensor
@@ -986,7 +997,13 @@ class SimulatedRigBus(can.BusABC):
     def _recv_planned(self, timeout: float | None) -> can.Message | None:
         """Virtual-time ``recv`` with an empty receive queue (lock held): planned frames first."""
         rx = self._rx
-        span = self._max_block_ns if timeout is None else max(0, round(timeout * _NS))
+        if timeout is None:
+            span = self._max_block_ns
+        elif timeout == self._span_timeout:
+            span = self._span_ns
+        else:
+            span = self._span_ns = max(0, round(timeout * _NS))
+            self._span_timeout = timeout
         limit = self._now + span
         daq = self._daq
         if self._plan_ok and not self._plan and self._cur is None:
@@ -1563,7 +1580,7 @@ class SimulatedRigBus(can.BusABC):
             if sim_values is not None:
                 if t != self._readings_ns:  # _sample, inlined
                     sim = self._sim
-                    ts = _seconds(t)
+                    ts = t * 1e-9  # _seconds(t), inlined
                     if sim.t < ts:
                         sim.advance(ts)
                     sim_values(self._values)

@@ -230,3 +230,46 @@ def test_lane_with_a_reader_thread_and_a_sending_thread(make_toy_bus: Any) -> No
     assert len(got) > 500 and stamps == sorted(stamps) and len(set(map(id, got))) == len(got)
     assert bus.stats["frames_received"] == len(got)
     assert sent > 10 and bus.stats["tx_sent"]["host"] >= sent - 2
+
+
+def _command_run(bus: Any, seconds: float) -> tuple[list[tuple[Any, ...]], dict[str, Any]]:
+    """Frames seen by a consumer that enables, moves, sends out-of-stroke setpoints, disables."""
+    cmd = bus._db.get_message_by_name("ACT_CMD")
+    seen: list[tuple[Any, ...]] = []
+    next_cmd, alive = 0.0, 0
+    while True:
+        msg = bus.recv(timeout=0.05)
+        if msg is None or msg.timestamp >= seconds:
+            break
+        seen.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+        t = msg.timestamp
+        if t >= next_cmd:
+            phase = int(t / 0.05) % 4  # disabled, enabled and moving, out of stroke, disabled again
+            setpoint = 0.08 if phase == 2 else 0.003 * math.sin(2 * math.pi * 7 * t)
+            enable = int(phase in (1, 2))
+            data = cmd.encode({"actuator_setpoint": setpoint, "enable": enable, "alive_counter": alive})
+            bus.send(can.Message(arbitration_id=cmd.frame_id, data=data, is_extended_id=False))
+            alive = (alive + (0 if int(t * 1000) % 17 == 0 else 1)) & 0xFF  # some repeated counters
+            next_cmd += 0.002
+    return seen, bus.stats
+
+
+def test_lazy_servo_advance_gives_the_same_frames_as_the_eager_one() -> None:
+    """With the real simulator, a command that changes nothing no longer advances it at its
+    arrival: the frames, counters and final physical state stay identical."""
+    pytest.importorskip("hisrig.sim")
+    results = []
+    for lazy in (True, False):
+        with SimulatedRigBus("rig0", seed=2) as bus:
+            assert bus._lazy_servo
+            if not lazy:  # the eager servo node: advance at every command's arrival
+                bus._lazy_servo = False
+                bus.servo._sim = bus._sim
+            seen, stats = _command_run(bus, 0.25)
+            bus.advance(0.0015)  # to the next DAQ tick: both integrators at the same time
+            sim: Any = bus.simulator
+            results.append((seen, stats, sim.truth()))
+    assert results[0][0] == results[1][0]
+    assert results[0][1] == results[1][1]
+    assert results[0][1]["servo_state"] in ("disabled", "holding", "fault")
+    assert results[0][2] == results[1][2]
