@@ -101,6 +101,8 @@ class AmplitudeDamping:
         amplitude errors (noise sigma times the leverage of the parabolic peak fit; the lobes are
         disjoint, so the two are independent).  Neighbouring points share an extremum and are
         correlated (about -0.5).  Meaningful where ``valid`` (peak-picking bias below ~10 sigma).
+        Noise only: the error of subtracting the other fitted modes (model error on a valve-damped
+        rig) is not included.
     zeta_ci95 : FloatArray
         95 % interval of each zeta (normal, zeta +- 1.96 zeta_std), shape (n, 2); not clipped at 0
         (a point of an undamped decay may be negative).
@@ -164,7 +166,8 @@ class ModeEstimate:
         Standard errors (covariance of the NLS fit, scaled by the residual variance and corrected
         for residual autocorrelation) [Hz], [-].
     f_n_ci95, zeta_ci95 : tuple of float
-        95 % confidence intervals (Student t) [Hz], [-].
+        95 % confidence intervals [Hz], [-]: Student t, except that the zeta interval near its
+        bound 0 is the bounded profile-likelihood one (``zeta_interval``); never below 0.
     amplitudes : ComplexArray
         Complex modal amplitude per channel at ``t_start`` (y_r(t) = Re(A e^{s (t - t_start)})),
         shape (n_ch,) [signal units].
@@ -942,8 +945,9 @@ def fit_free_decay(
         Names of the channels.  When a ``*_left``/``*_right`` pair is present, modes are named
         ``bounce`` (left and right in phase) and ``roll`` (anti-phase); otherwise ``mode1``, ...
     t_start : float, optional
-        Start of the fit window [s].  Default: the largest excursion (the peak at a release from
-        rest or the first peak after a pulse), or the end of a hold plateau at that level.
+        Start of the fit window [s].  Default: the peak of the first lobe that reaches half the
+        largest excursion (the peak at a release from rest, the first peak after a pulse; the
+        record start when the record begins on that lobe), or the end of a hold plateau.
     t_end : float, optional
         End of the fit window [s]; default the end of the record.
     lowpass_hz : float, optional
@@ -979,8 +983,8 @@ def fit_free_decay(
     Warns
     -----
     FewCyclesWarning, ModesMergedWarning, ShortRecordWarning, ClippedSignalWarning,
-    FilterTransientWarning, ModelErrorWarning
-        See :mod:`hisrig.identification.caveats`.
+    FilterTransientWarning, ModelErrorWarning, AtBoundWarning
+        See :mod:`hisrig.identification.caveats`; ``AtBoundWarning`` when a mode's zeta sits on 0.
 
     Notes
     -----
@@ -989,7 +993,10 @@ def fit_free_decay(
     then reweighting by the per-channel residual RMS).  The covariance is s^2 (J^T J)^-1 with s^2 the
     reduced residual variance, multiplied by the ratio of the residual PSD in the modal band to its
     mean when that exceeds 1.5 (coloured noise, e.g. an anti-alias filter).  Intervals are
-    Student t.  Calibration against synthetic truth: tests/identification/test_free_decay.py.
+    Student t; zeta is bounded below by 0 only, and an interval that would reach below 0 is the
+    likelihood-ratio interval restricted to zeta >= 0 (``ModeEstimate.zeta_interval``).  The
+    default window starts at the first lobe reaching half the largest excursion (at the record
+    start if the record begins on it, at the end of a hold plateau after a release).  Calibration against synthetic truth: tests/identification/test_free_decay.py.
     """
     yy = np.asarray(y, dtype=float)
     if yy.ndim == 1:
