@@ -5,18 +5,26 @@ Measured in the same run (medians of ``--repeat`` runs):
 * anchor: python-can ``virtual`` send + recv throughput (one sender bus, one receiver bus) [frames/s];
 * anchor: the bare simulator (``RigSimulator.advance`` + ``read_sensors`` at 1 kHz), real-time factor;
 * ``hisrig_sim`` in virtual time with every sensor frame on the bus at 1 kHz (5 frames per ms +
-  ACT_STATUS + oil temperature), read by a consumer that also sends ACT_CMD at 500 Hz:
-  real-time factor (simulated seconds per wall second) and frames per second, with exact and with
-  worst-case stuffing;
+  ACT_STATUS + oil temperature), read by a consumer that receives every frame with ``recv()`` and
+  sends ACT_CMD encoded with cantools at 500 Hz: real-time factor (simulated seconds per wall
+  second and per CPU second) and frames per second, with exact and with worst-case stuffing;
 * the same bus with a toy signal source (the bus machinery alone);
-* CPU time per simulated second split into: the physics alone, the bus with a constant signal
-  source and a consumer that only reads (the bus machinery), and the consumer's own work (encoding
-  ACT_CMD with cantools), plus CPU microseconds per received frame.
+* CPU time per simulated second split by differences of runs: the physics alone (``RigSimulator``
+  at 1 kHz, sampled as the bus samples), the sensor stream (a consumer that only reads, minus the
+  physics), the ACT_CMD cycle on the bus side (the same frame sent every 2 ms, built once, minus
+  the read-only run) and the consumer's cantools encoding (the full run minus that), plus the
+  bus with a constant signal source and the consumer's encoding measured alone.
 
 The machine is shared, so the headline numbers are per second of this process's CPU time
 (``time.process_time``); wall-clock figures are printed too.
 
-Target (issue 3): real-time factor >= 20 per CPU second.  Usage::
+Target (issue 3): real-time factor >= 20 per CPU second -- NOT met.  Measured on the 2-core
+reference machine (``--seconds 2 --repeat 3``, 1-min load average 6.3 from other jobs):
+11.9x real time per CPU second, 84 ms CPU per simulated second = physics 13 + sensor stream 34
++ ACT_CMD cycle (bus side) 16 + the consumer's cantools encoding 21 (8 ms alone); 5608 frames
+per simulated second at 63 % bus load, ~36k frames/s wall clock under that load (python-can
+virtual anchor ~37k frames/s).  Before the fast lane / inline tick / lazy servo work (commit
+28e292f, load 0.2): 9.6x, 104 ms.  Usage::
 
     python benchmarks/bench_simbus.py [--seconds 2.0] [--repeat 3] [--json]
 """

@@ -38,22 +38,41 @@ timestamps.
 
 Fault injection (``faults=``, a string or a mapping, see :func:`parse_faults`).
 
-Performance (``benchmarks/bench_simbus.py``, ``tests/drivers/test_simbus_fast.py``).  The engine
-is event driven (one heap of timed events, one priority queue per node), with two fast paths that
-give bit-identical frames, timestamps and counters:
+Performance (``benchmarks/bench_simbus.py``; ``tests/drivers/test_simbus_fast.py`` and
+``tests/drivers/test_simbus_lane.py`` check that every shortcut gives bit-identical frames,
+timestamps and counters).  The engine is event driven (one heap of timed events, one priority
+queue per node), with these fast paths:
 
 * the **DAQ tick kernel** (:mod:`hisrig.drivers._wire_kernel`, numba): one call per tick encodes
-  every due sensor frame from the simulator's sample vector and counts its exact stuff bits;
+  every due sensor frame from the simulator's sample vector (``RigSimulator.read_sensor_array``)
+  and counts its exact stuff bits; a compiled single-frame count serves ``send`` and ACT_STATUS
+  (and the wire time of a repeated host payload is memoised);
 * the **plan**: while the wire is idle and no frame can be retransmitted (no ``error`` fault),
   the queued frames are taken out of the node queues in the order they would win arbitration and
   sent back to back; each one goes out only if no timed event (DAQ tick, ACT_STATUS, servo
   deadline, fault window) comes before its end, else the plan is handed back to the general
-  engine.  Queueing a frame (``send``) re-plans.  ``recv`` delivers a planned sensor frame inline.
+  engine.  ``send`` queues into the plan;
+* **recv's fast lane**: a DAQ tick on an idle bus runs inline in ``recv``, and the received
+  :class:`can.Message` of every planned sensor frame that completes before the next timed event
+  is built in the same pass (their end times are known); ``recv`` then pops them without the
+  lock, and every other entry point first settles the wire time, simulated time and counters
+  they imply (``_settle``);
+* the servo node advances :class:`hisrig.sim.RigSimulator` (whose trajectory does not depend on
+  how ``advance`` calls are split) to a command's arrival only when the command changes the
+  simulator (so ``RigSimulator.fault_log`` times a fault onset at the chunk of integration it
+  began in, which may now start at the previous DAQ tick rather than at a no-op command).
 
-On the reference machine the benchmark (every sensor frame at 1 kHz, a consumer sending ACT_CMD
-at 500 Hz) runs about 9x faster than real time per CPU second (6x before the fast paths): about
-110 ms of CPU per simulated second, of which the physics ~22 ms, the bus's own work ~9 us per
-frame, and the consumer's cantools encoding ~8 ms; the physics alone runs about 45x.
+Measured with ``python benchmarks/bench_simbus.py`` (every sensor frame at 1 kHz, 5608 frames per
+simulated second at 63 % bus load, a consumer that receives every frame and sends ACT_CMD encoded
+with cantools at 500 Hz), per second of this process's CPU time on the shared 2-core reference
+machine (1-min load average 6.3 from other jobs): 11.9x faster than real time, 84 ms of CPU per
+simulated second (9.6x / 104 ms before these fast paths, at load 0.2; an interleaved A/B run at
+equal load gives 0.68-0.72x the CPU time of that version).  Where it goes: the physics 13 ms
+(``RigSimulator`` at 1 kHz with sampling; its integrator alone ~7 ms), the sensor stream 34 ms
+(1000 ticks: two numba calls plus glue; 5100 messages built and handed out at ~1.5 us each),
+the ACT_CMD cycle on the bus side 16 ms (``send``, the frame on the wire, the servo node), and
+the consumer's cantools encoding 21 ms in situ (8 ms alone: it also evicts the bus's caches).
+The issue's target of 20x per CPU second is not reached.
 
 Entry point ``hisrig_sim`` (pyproject ``can.interface``).
 """
