@@ -82,6 +82,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("--max-bytes", type=int, metavar="N", help="rotate files at this size")
     rec.add_argument("--max-file-duration", type=float, metavar="S", help="rotate files by time")
     rec.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    rec.add_argument(
+        "--rt-priority",
+        type=int,
+        metavar="N",
+        help="receive thread at SCHED_FIFO priority N, writer at N-1 (Linux, needs CAP_SYS_NICE): "
+        "no multi-ms receive stalls on a loaded machine",
+    )
     trg = p.add_argument_group("triggered recording (only the windows around triggers are written)")
     trg.add_argument("--trigger-start", metavar="COND", help="open a window, e.g. 'body_disp_left > 5 mm'")
     trg.add_argument("--trigger-stop", metavar="COND", help="close the window (after --post-trigger)")
@@ -302,6 +309,8 @@ def _record(args: argparse.Namespace) -> int:
     if args.test:
         program = _program(args, limits, simulated=args.simulated)
         check_program(program, limits)  # before any bus is opened
+    if args.rt_priority is not None and not 2 <= args.rt_priority <= 99:
+        raise ValueError(f"--rt-priority {args.rt_priority}: must lie in 2..99")
     trigger = None
     trig = _trigger_config(args)
     if trig is not None:
@@ -334,6 +343,7 @@ def _record(args: argparse.Namespace) -> int:
                 flush_period_s=args.flush_period,
                 writer_options=writer_options,
                 trigger=trigger,
+                realtime_priority=args.rt_priority,
             ) as session,
             _markers_on_sigusr1(session),
             _trigger_on_sigusr2(session, trigger is not None),

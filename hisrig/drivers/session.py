@@ -195,6 +195,26 @@ class _Gate(can.Listener):
             on_error(exc)
 
 
+class _RealtimeOnce(can.Listener):
+    """Raises the thread that delivers the first frame (the Notifier's) to SCHED_FIFO."""
+
+    def __init__(self, priority: int) -> None:
+        self.priority = priority
+        self.done = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not self.done:
+            self.done = True
+            set_realtime_priority(self.priority, "Notifier receive thread")
+
+
+def set_realtime_priority(priority: int | None, what: str = "this thread") -> bool:
+    """:func:`hisrig.io.mcap_can.set_realtime_priority` (imported when needed)."""
+    from hisrig.io.mcap_can import set_realtime_priority as _set
+
+    return _set(priority, what)
+
+
 def _default_writer(path: Path, **kwargs: Any) -> Any:
     from hisrig.io.mcap_can import McapCanWriter
 
@@ -245,6 +265,12 @@ class RecordingSession:
         created since (frames in flight) instead of the whole heap: tens of ms of GIL-holding
         pause on the receive path otherwise.  Garbage alive at that moment waits for the
         unfreeze (a one-off, bounded amount).
+    realtime_priority : int, optional
+        Run the receive thread (the Notifier's, or the calling thread with ``clock="bus"``) at
+        ``SCHED_FIFO`` priority ``realtime_priority`` and the writer thread one below (Linux,
+        2..99, needs CAP_SYS_NICE; a refusal is logged and the session runs at normal
+        priority).  On a loaded machine this is what removes the multi-millisecond receive
+        stalls the OS scheduler causes (see ``benchmarks/bench_io.py``).
     trigger : TriggerConfig, optional
         Triggered recording (:mod:`hisrig.drivers.trigger`): only the windows around start
         and stop conditions, with pre/post-trigger buffers, go into the file.
@@ -269,6 +295,7 @@ class RecordingSession:
         handle_sigterm: bool = True,
         first_frame_timeout_s: float = 10.0,
         freeze_gc: bool = True,
+        realtime_priority: int | None = None,
         trigger: TriggerConfig | None = None,
     ) -> None:
         if clock not in _CLOCKS:
@@ -290,6 +317,10 @@ class RecordingSession:
         self._writer_factory = writer_factory or _default_writer
         self._handle_sigterm = handle_sigterm
         self.first_frame_timeout_s = float(first_frame_timeout_s)
+        if realtime_priority is not None and not 2 <= realtime_priority <= 99:
+            raise ValueError(f"{realtime_priority=} must lie in 2..99 (SCHED_FIFO) or be None")
+        self.realtime_priority = realtime_priority
+        self._rt_main = False
         self.freeze_gc = bool(freeze_gc)
         self._gc_frozen = False
         self.trigger_config = trigger
@@ -361,6 +392,9 @@ class RecordingSession:
         metadata: dict[str, Mapping[str, str]] = {"run": self.run_metadata()}
         if self.user_metadata:
             metadata["user"] = self.user_metadata
+        options = dict(self.writer_options)
+        if self.realtime_priority is not None:
+            options.setdefault("thread_priority", self.realtime_priority - 1)
         try:
             self.writer = self._writer_factory(
                 self.out,
@@ -368,7 +402,7 @@ class RecordingSession:
                 dbc=resolve_dbc_path(self.rig),
                 metadata=metadata,
                 flush_period_s=self.flush_period_s,
-                **self.writer_options,
+                **options,
             )
         except BaseException:
             self._restore_signals()
@@ -384,6 +418,11 @@ class RecordingSession:
             sink = self._trigger
         self._gate = _Gate(sink)
         self._listeners = [self._gate, self.stream]
+        if self.realtime_priority is not None:
+            if self.clock == "wall":  # the Notifier's thread raises itself on its first frame
+                self._listeners.insert(0, _RealtimeOnce(self.realtime_priority))
+            else:
+                self._rt_main = set_realtime_priority(self.realtime_priority, "receive (calling) thread")
         if self.freeze_gc:  # O(1); no gc.collect() first: frames queue in the bus meanwhile
             gc.freeze()
             self._gc_frozen = True
@@ -416,6 +455,9 @@ class RecordingSession:
                 if self._gc_frozen:
                     gc.unfreeze()
                     self._gc_frozen = False
+                if self._rt_main:
+                    set_realtime_priority(None)
+                    self._rt_main = False
         self._summary = self._make_summary()
         if self._sigterm_pending:
             self._sigterm_pending = False

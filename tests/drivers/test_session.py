@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import signal
+import time
 import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -373,3 +374,37 @@ def test_gc_is_frozen_while_recording_and_unfrozen_after(make_toy_bus: Callable[
     with _session(make_toy_bus(), tmp_path, freeze_gc=False) as session:
         assert gc.get_freeze_count() == 0
         session.record_for(0.05)
+
+
+def test_realtime_priority_for_receive_and_writer_threads(
+    make_toy_bus: Callable[..., Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import os
+    import threading
+
+    calls: list[tuple[str, int, int]] = []
+
+    def fake(pid: int, policy: int, param: Any) -> None:
+        calls.append((threading.current_thread().name, policy, param.sched_priority))
+
+    monkeypatch.setattr(os, "sched_setscheduler", fake, raising=False)
+    out = tmp_path / "rt.mcap"
+    with RecordingSession(make_toy_bus(), out, rig=RIG, clock="bus", realtime_priority=30) as session:
+        session.record_for(0.05)
+    fifo = os.SCHED_FIFO
+    assert ("MainThread", fifo, 30) in calls and ("McapCanWriter", fifo, 29) in calls
+    assert calls[-1] == ("MainThread", os.SCHED_OTHER, 0)  # the calling thread is restored
+    calls.clear()
+    channel = f"rt-{uuid.uuid4().hex}"
+    with (
+        can.Bus(channel, interface="virtual") as rx,
+        can.Bus(channel, interface="virtual") as tx,
+        RecordingSession(rx, tmp_path / "w.mcap", rig=RIG, realtime_priority=30, writer_factory=WriterDouble),
+    ):
+        tx.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 30.0, "alive_counter": 0}))
+        deadline = time.monotonic() + 5
+        while not calls and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert calls and calls[0][1:] == (fifo, 30) and calls[0][0] != "MainThread"  # the Notifier's thread
+    with pytest.raises(ValueError, match="realtime_priority"):
+        RecordingSession(make_toy_bus(), out, rig=RIG, realtime_priority=1)

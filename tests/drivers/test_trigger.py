@@ -282,3 +282,5 @@ def test_record_cli_trigger_options(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(bad) == 1
     assert "not a unit of body_disp_left" in capsys.readouterr().err
     assert not (tmp_path / "y.mcap").exists()  # refused before the bus and the file were opened
+    assert main(["record", "--simulated", "--out", str(tmp_path / "z.mcap"), "--rt-priority", "1"]) == 1
+    assert "--rt-priority 1: must lie in 2..99" in capsys.readouterr().err
