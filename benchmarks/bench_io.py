@@ -9,8 +9,10 @@ synthetic rig frames (the DBC's sensor messages, encoded with cantools):
 3. recording -> DataFrame of physical signals: ``open_recording(mcap).signals()`` vs
    ``BLFReader`` + cantools ``decode_message`` per frame (target >= 20x);
 4. receive-path stall: per-call latency of ``on_message_received`` while recording, hisrig vs
-   BLFWriter (target < 1 ms), p50/p99/p99.99/max, on a quiet machine and under a defined CPU
-   load (``--load-procs`` busy competing processes, default 1 on this 2-core machine).
+   BLFWriter (target < 1 ms), p50/p99/p99.99/max, without added load ("as is": whatever else
+   runs on the machine, see the load average printed), under a defined CPU load
+   (``--load-procs`` busy competing processes, default 1 on this 2-core machine), and under that
+   load with real-time priority ("loaded+RT").
 
 What the stall benchmark measures: the caller (standing in for the Notifier's receive thread)
 calls ``on_message_received`` for every frame back to back, as fast as it can, while the writer
@@ -251,10 +253,10 @@ def main() -> None:
         assert len(b) == n // len(NAMES) and len(a) >= len(b)
         dec_anchor, dec_ours = statistics.median(t_anchor), statistics.median(t_ours)
 
-        # receive-path stalls while recording: quiet, then under a defined CPU load
+        # receive-path stalls while recording: as is, then under a defined CPU load
         stalls: dict[str, dict[str, np.ndarray]] = {}
         gc_pauses: dict[str, list[float]] = {}
-        conditions = ["quiet", "loaded"]
+        conditions = ["as is", "loaded"]
         if not args.no_rt and set_realtime_priority(RT_RECEIVE, "benchmark receive thread"):
             set_realtime_priority(None)
             conditions.append("loaded+RT")
