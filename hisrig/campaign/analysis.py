@@ -358,8 +358,10 @@ def free_decay_truth_pair(
     amplitudes_m: Mapping[str, float],
     f_hz: Mapping[str, float],
     *,
-    iterations: int = 6,
-) -> dict[str, dict[str, float]]:
+    iterations: int = 40,
+    tol: float = 2e-3,
+    initial: Mapping[str, Mapping[str, Any]] | None = None,
+) -> dict[str, dict[str, Any]]:
     """True bounce and roll f_n, zeta of the simulated rig while both modes ring at given amplitudes.
 
     Parameters
@@ -372,7 +374,12 @@ def free_decay_truth_pair(
     f_hz : Mapping
         Frequency of each mode [Hz] (the identified f_n).
     iterations : int
-        Fixed-point iterations of flows and coefficients.
+        Largest number of fixed-point iterations of flows and coefficients.
+    tol : float
+        Largest relative change of any coefficient (and seal damping) at which they stop.
+    initial : Mapping, optional
+        A previous result (its ``r_eq`` and ``seal_damping`` per mode) to start from, e.g. the
+        neighbouring instant of the same decay.
 
     Returns
     -------
@@ -406,8 +413,10 @@ def free_decay_truth_pair(
                for v in valves}
     valves = [v for v in valves if nominal[v] > 0]
     names = ("bounce", "roll")
-    r = {k: {v: nominal[v] for v in valves} for k in names}
-    seal = dict.fromkeys(names, (0.0, 0.0))
+    init = initial or {}
+    r = {k: {v: float(init.get(k, {}).get("r_eq", {}).get(v, nominal[v])) for v in valves} for k in names}
+    seal = {k: (float(init.get(k, {}).get("seal_damping", (0.0, 0.0))[0]),
+                float(init.get(k, {}).get("seal_damping", (0.0, 0.0))[1])) for k in names}
     base = rig.vehicle.spring_damping
     b1 = rig.vehicle.half_track[0]
 
@@ -419,13 +428,17 @@ def free_decay_truth_pair(
     def mode_of(k: str) -> Any:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return _mode(find_modes(model_of(k), f_max_hz=4.0, verify=False), k)
+            model = model_of(k)
+            return _mode(find_modes(model, f_max_hz=4.0, verify=False), k) or _mode(find_modes(model, f_max_hz=30.0), k)
 
     modes = {k: mode_of(k) for k in names}
     if any(m is None for m in modes.values()):
         raise ValueError(f"the model of {rig.name!r} has no bounce and roll modes below 30 Hz")
     outputs = [f"flow_valve_{v}" for v in valves] + ["susp_defl_left", "susp_defl_right"]
-    for _ in range(iterations if (valves or cfg.seal_friction > 0) and hyd else 0):
+    done, converged = 0, not ((valves or cfg.seal_friction > 0) and hyd)
+    while not converged and done < iterations:
+        done += 1
+        change = 0.0
         flow: dict[str, dict[str, float]] = {}
         vel: dict[str, tuple[float, float]] = {}
         for k, sign in (("bounce", 1.0), ("roll", -1.0)):
@@ -447,6 +460,7 @@ def free_decay_truth_pair(
             gb, gr = _dual_input_gain(law.pressure_drop, flow["bounce"][v], flow["roll"][v])
             for k, g in (("bounce", gb), ("roll", gr)):
                 if math.isfinite(g) and g > 0:
+                    change = max(change, abs(math.log(g / r[k][v])))
                     r[k][v] = math.sqrt(r[k][v] * g)
         if cfg.seal_friction > 0:
             def f_seal(x: FloatArray) -> FloatArray:
@@ -457,8 +471,14 @@ def free_decay_truth_pair(
                 gb, gr = _dual_input_gain(f_seal, vel["bounce"][i], vel["roll"][i])
                 cb[i] = gb if math.isfinite(gb) else 0.0
                 cr[i] = gr if math.isfinite(gr) else 0.0
-            seal = {"bounce": (cb[0], cb[1]), "roll": (cr[0], cr[1])}
+            new = {"bounce": (cb[0], cb[1]), "roll": (cr[0], cr[1])}
+            change = max(change, *(abs(a - b) / (abs(a) + abs(b) + 1e-9) for k in names
+                                   for a, b in zip(new[k], seal[k], strict=True)))
+            seal = new
         modes = {k: mode_of(k) or modes[k] for k in names}
+        if change < tol:
+            converged = True
+            break
     out = {}
     for k in names:
         cyl = [r[k][v] for v in valves if not v.startswith("accumulator")]
@@ -466,7 +486,9 @@ def free_decay_truth_pair(
         out[k] = {"f_n_hz": float(modes[k].f_n_hz), "zeta": float(modes[k].zeta),
                   "cylinder": float(np.mean(cyl)) if cyl else math.nan,
                   "accumulator": float(np.mean(acc)) if acc else math.nan,
-                  "amplitude_m": float(amplitudes_m[k]), "iterations": iterations}
+                  "amplitude_m": float(amplitudes_m[k]), "iterations": done, "converged": converged,
+                  "r_eq": dict(r[k]),
+                  "seal_damping": list(seal[k])}
     return out
 
 
@@ -778,6 +800,8 @@ def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_
         ``amplitude_m`` of both modes, ``zeta``, ``f_n_hz``), ``method``; None without both a
         bounce and a roll mode.
     """
+    from hisrig.sim.config import simulator_config
+
     by = {m["name"]: m for m in modes if m["name"] in ("bounce", "roll")}
     if set(by) != {"bounce", "roll"} or not window_s > 0:
         return None
@@ -789,10 +813,11 @@ def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_
     t_hi = min(window_s, max((math.log(50.0) / v if v > 0 else window_s) for v in sig.values()))
     ts = t_hi * np.linspace(0.0, 1.0, n) ** 1.5
     f_id = {k: float(m["f_n_hz"]) for k, m in by.items()}
-    samples = []
+    samples: list[tuple[float, dict[str, float], dict[str, dict[str, Any]]]] = []
     for t in ts:
         amps = {k: a0[k] * math.exp(-sig[k] * t) for k in by}
-        samples.append((float(t), amps, free_decay_truth_pair(rig, amps, f_id)))
+        prev = samples[-1][2] if samples else None
+        samples.append((float(t), amps, free_decay_truth_pair(rig, amps, f_id, initial=prev)))
     fine = np.linspace(0.0, window_s, 2000)
     out: dict[str, dict[str, Any]] = {}
     for k in by:
@@ -801,13 +826,83 @@ def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_
         kern = np.maximum(np.cumsum((w * (fine - s_bar))[::-1])[::-1], 0.0)
         z = np.interp(fine, ts, [smp[2][k]["zeta"] for smp in samples])
         f = np.interp(fine, ts, [smp[2][k]["f_n_hz"] for smp in samples])
+        z_avg, f_avg = float(np.sum(kern * z) / np.sum(kern)), float(np.sum(kern * f) / np.sum(kern))
+        bias = describing_function_bias([smp[1][k] for smp in samples], [smp[2][k]["zeta"] for smp in samples],
+                                        f_avg, a0[k], window_s, v_eps=simulator_config(rig).seal_friction_velocity)
         out[k] = {
-            "zeta": float(np.sum(kern * z) / np.sum(kern)), "f_n_hz": float(np.sum(kern * f) / np.sum(kern)),
+            "zeta": z_avg + bias["zeta"], "f_n_hz": f_avg + bias["f_n_hz"],
+            "zeta_describing_function": z_avg, "f_n_describing_function_hz": f_avg, "surrogate_bias": bias,
             "path": [{"t_s": t, "amplitude_m": amps, "zeta": res[k]["zeta"], "f_n_hz": res[k]["f_n_hz"]}
                      for t, amps, res in samples],
-            "method": "kernel average along the decay of dual-input describing-function truths (both modes ringing)",
+            "method": "kernel average along the decay of dual-input describing-function truths (both modes "
+                      "ringing), corrected by a one-DOF surrogate for the describing functions' slow-decay bias",
         }
     return out
+
+
+def _kernel_average(values_at: Callable[[FloatArray], FloatArray], a0: float, sig: float, window_s: float) -> float:
+    """Average of ``values_at(t)`` with a linear fit's kernel for the envelope ``a0 exp(-sig t)``."""
+    fine = np.linspace(0.0, window_s, 2000)
+    w = np.exp(-2.0 * sig * fine)
+    s_bar = float(np.sum(w * fine) / np.sum(w))
+    kern = np.maximum(np.cumsum((w * (fine - s_bar))[::-1])[::-1], 0.0)
+    return float(np.sum(kern * values_at(fine)) / np.sum(kern))
+
+
+def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float], f_hz: float, a0: float,
+                             window_s: float, *, v_eps: float = 1e-3) -> dict[str, float]:
+    """Bias of the describing-function truth on a fast decay, from a one-DOF surrogate.
+
+    Describing functions assume an amplitude that changes little per cycle; at zeta 0.2-0.3 it
+    halves every half cycle, and the kernel average of zeta(A) then differs from what a linear fit
+    of the decay finds by a few per cent.  The surrogate: ``zeta(A)`` along the path fitted as
+    ``a + b A + c / max(A, v_eps / w)`` (non-negative: viscous, quadratic, Coulomb with a smoothed
+    sign), realised as those physical forces on a one-DOF oscillator at ``f_hz`` released from
+    ``a0``, integrated with :func:`scipy.integrate.solve_ivp` (independent of the rig simulator),
+    then fitted by :func:`~hisrig.identification.fit_free_decay` over ``window_s``; the bias is
+    that fit minus the same kernel-averaged describing function of the surrogate.
+
+    Returns
+    -------
+    dict
+        ``zeta`` and ``f_n_hz`` biases (fit minus describing-function truth) and the law
+        coefficients ``a``, ``b`` [1/m], ``c`` [m].
+    """
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import nnls
+
+    from hisrig.identification import fit_free_decay
+
+    w = 2.0 * math.pi * f_hz
+    amp = np.asarray(amplitude_m, dtype=float)
+    floor = v_eps / w
+    design = np.column_stack([np.ones_like(amp), amp, 1.0 / np.maximum(amp, floor)])
+    (a, b, c), _ = nnls(design, np.asarray(zeta, dtype=float))
+    cq = 2.0 * b * 3.0 * math.pi / 8.0          # zeta = cq (8 / 3 pi) A / 2
+    fc = c * math.pi * w * w / 2.0               # zeta = 4 F / (pi w A) / (2 w)
+
+    def rhs(_t: float, y: FloatArray) -> list[float]:
+        x, v = y
+        return [v, -2.0 * a * w * v - cq * abs(v) * v - fc * math.tanh(v / v_eps) - w * w * x]
+
+    fs = 1000.0
+    t = np.arange(0.0, window_s, 1.0 / fs)
+    sol = solve_ivp(rhs, (0.0, float(t[-1])), [a0, 0.0], t_eval=t, method="LSODA", rtol=1e-8,
+                    atol=1e-12 * a0)
+    noise = np.random.default_rng(0).normal(scale=1e-4 * a0, size=t.size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fit_free_decay(t, (sol.y[0] + noise)[None, :], n_modes=1)
+    m = fit.modes[0]
+    sig = max(m.zeta, 0.0) * 2.0 * math.pi * m.f_n_hz
+
+    def zeta_df(tt: FloatArray) -> FloatArray:
+        env = m.amplitude_range[1] * np.exp(-sig * tt)
+        return np.asarray(a + b * env + c / np.maximum(env, floor))
+
+    z_kernel = _kernel_average(zeta_df, float(m.amplitude_range[1]), sig, window_s)
+    return {"zeta": float(m.zeta - z_kernel), "f_n_hz": float(m.f_n_hz - f_hz), "a": float(a), "b": float(b),
+            "c": float(c)}
 
 
 def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]],
