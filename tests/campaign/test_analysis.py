@@ -93,3 +93,38 @@ def test_dual_input_truth_reduces_to_the_single_mode_truth() -> None:
     # a ringing roll mode adds valve flow: the quadratic valves damp bounce harder
     both = free_decay_truth_pair(rig, {"bounce": 0.003, "roll": 0.002}, {"bounce": 1.0, "roll": 1.6})
     assert both["bounce"]["zeta"] > pair["bounce"]["zeta"]
+
+
+def test_valve_fit_on_simulated_rig_recovers_the_equivalent_linearisation() -> None:
+    """The issue's check: a fit to a simulated random test finds the simulator's own linearisation."""
+    import warnings
+
+    from hisrig.campaign.analysis import FIT_BAND_HZ, project_truth, truth_model_response
+    from hisrig.drivers.programs import random_program
+    from hisrig.identification import body_modal_signals, estimate_frf
+    from hisrig.identification.valves import ValveTest, fit_valve_coefficients
+    from hisrig.sim.experiments import simulate_setpoints
+
+    rig = load_rig("uts-half-car", {"hydraulics.mean_pressure": 20e5, "hydraulics.line.diameter": 0.0133})
+    prog = random_program(0.005, 0.5, 20.0, 16.0, seed=5)
+    params = dict(prog.parameters)
+    truth = forced_truth(rig, kind="random", parameters=params, pad_rms_m=0.0013, pad_amplitude_m=0.005)
+    (w,) = truth["windows"]
+    rec = simulate_setpoints(rig, prog.setpoints, prog.dt, signals=["road_left", "body_disp_left", "body_disp_right"],
+                             window_s=tuple(w["window_s"]))
+    rng = np.random.default_rng(2)
+    noisy = {k: v + rng.normal(scale=2e-6, size=v.size) for k, v in rec.items() if k != "t"}
+    b, r = body_modal_signals(noisy["body_disp_left"], noisy["body_disp_right"], rig.vehicle.half_track)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        frf = estimate_frf(noisy["road_left"], np.vstack([b, r]), 1 / prog.dt, nperseg=2048, excitation="random",
+                           f_max_hz=25.0, output_names=["bounce", "roll"])
+        test = ValveTest(rig, frf, "t")
+        fit = fit_valve_coefficients(rig, [test], band_hz=FIT_BAND_HZ)
+    proj = project_truth([test], [truth_model_response(rig, truth["windows"], frf.f_hz, frf.outputs)], per_test=False)
+    for p in fit.parameters:
+        t = proj.value(p.key)
+        assert p.ci95[0] <= t <= p.ci95[1], (p.key, p.value, p.ci95, t)
+        assert abs(p.value / t - 1) < 0.04
+    # and the nominal (reference-flow) coefficients are not what the fit finds: the amplitude matters
+    assert abs(fit.value("hydraulics.valves.cylinder") / rig.hydraulics.valves.cylinder - 1) > 0.08
