@@ -716,6 +716,8 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
             "zeta": np.asarray(bb.zeta, dtype=float).tolist(),
             "valid": np.asarray(bb.valid, dtype=bool).tolist(),
             "valid_range": [float(bb.valid_range[0]), float(bb.valid_range[1])],
+            "zeta_std": np.asarray(bb.zeta_std, dtype=float).tolist(),
+            "zeta_ci95": np.asarray(bb.zeta_ci95, dtype=float).tolist(),
         }
     doc: dict[str, Any] = {
         "test": rec.name,

@@ -109,7 +109,8 @@ def _free_decay(args: argparse.Namespace) -> int:
             "f_n_ci95": list(m.f_n_ci95), "zeta_ci95": list(m.zeta_ci95),
             "f_d_hz": m.f_d_hz, "f_n_std": m.f_n_std, "zeta_std": m.zeta_std,
             "amplitude_range": list(m.amplitude_range), "amplitude_channel": m.amplitude_channel,
-            "phase_lr_deg": m.phase_lr_deg,
+            "amplitude_ref": m.amplitude_ref, "phase_lr_deg": m.phase_lr_deg,
+            "at_bound": m.at_bound, "zeta_unconstrained": m.zeta_unconstrained, "zeta_interval": m.zeta_interval,
         } for m in fit.modes],
         "warnings": warn,
         "source": src.path,
@@ -127,7 +128,8 @@ def _free_decay(args: argparse.Namespace) -> int:
         "zeta_vs_amplitude": {k: {"channel": b.channel, "amplitude": b.amplitude.tolist(),
                                   "zeta": b.zeta.tolist(), "f_d_hz": b.f_d_hz.tolist(),
                                   "valid": b.valid.tolist(), "valid_range": list(b.valid_range),
-                                  "min_snr": b.min_snr}
+                                  "zeta_std": b.zeta_std.tolist(), "zeta_ci95": b.zeta_ci95.tolist(),
+                                  "amplitude_std": b.amplitude_std.tolist(), "min_snr": b.min_snr}
                               for k, b in fit.zeta_vs_amplitude.items()},
         "anchors": anchors,
     }
@@ -139,10 +141,11 @@ def _free_decay(args: argparse.Namespace) -> int:
         print_json(doc)
         return 0
     rows = [[m.name, m.f_n_hz, f"[{m.f_n_ci95[0]:.4g}, {m.f_n_ci95[1]:.4g}]", m.zeta,
-             f"[{m.zeta_ci95[0]:.4g}, {m.zeta_ci95[1]:.4g}]",
+             f"[{m.zeta_ci95[0]:.4g}, {m.zeta_ci95[1]:.4g}]", f"{m.amplitude_ref:.3g}",
              f"{m.amplitude_range[0]:.3g}..{m.amplitude_range[1]:.3g} ({m.amplitude_channel})"]
             for m in fit.modes]
-    print(format_table(["mode", "f_n [Hz]", "95% CI", "zeta", "95% CI", "amplitude range"], rows))
+    print(format_table(["mode", "f_n [Hz]", "95% CI", "zeta", "95% CI", "zeta at amplitude", "amplitude range"],
+                       rows))
     t0 = float(src.t[0])  # recordings carry epoch timestamps: show the window from the record start
     print(f"fit window {fit.t_start - t0:.4g}-{fit.t_end - t0:.4g} s after the first sample, "
           f"residual/noise {fit.residual_to_noise:.3g}, "
