@@ -65,6 +65,7 @@ __all__ = [
     "ActuatorLimits",
     "CommanderStats",
     "RateLimiter",
+    "heartbeat_schedule",
     "limit_trajectory",
     "max_stoppable_velocity",
     "stopping_distance",
@@ -436,6 +437,37 @@ def limit_trajectory(
     lim = RateLimiter(v_max, a_max, dt, start, stroke=stroke)
     y = np.array([lim.step(float(x)) for x in r])
     return y, lim.velocity_limited, lim.acceleration_limited
+
+
+def heartbeat_schedule(deadline: float, now: float, period: float) -> tuple[int, float]:
+    """The wall-clock heartbeat's deadline scheduler, after waking up for ``deadline``.
+
+    The heartbeat sleeps until ``deadline``, then calls this with the time it actually woke up
+    and sends one frame at once.
+
+    Parameters
+    ----------
+    deadline : float
+        When the frame was due [s] (``time.perf_counter`` time base).
+    now : float
+        When the thread woke up [s] (``>= deadline`` unless the sleep returned early).
+    period : float
+        Heartbeat period [s].
+
+    Returns
+    -------
+    skipped : int
+        Cycles missed because the thread woke up late: the frame sent now serves the cycle
+        nearest to ``now`` and the ones before it are counted as overruns, not sent as a
+        burst of stale frames.  So every frame goes out within half a period of its cycle's
+        deadline, and consecutive frames are at least half a period apart.
+    next_deadline : float
+        When the next frame is due [s]: a whole number of periods after the first deadline,
+        so the rate does not drift with the wake-up latency.
+    """
+    late = now - deadline
+    skipped = int((late + 0.5 * period) // period) if late >= 0.5 * period else 0
+    return skipped, deadline + (skipped + 1) * period
 
 
 @dataclass(frozen=True, slots=True)
@@ -1039,15 +1071,12 @@ class ActuatorCommander(can.Listener):
         next_t = time.perf_counter()
         try:
             while not self._stopped.is_set():
-                now = time.perf_counter()
-                delay = next_t - now
+                delay = next_t - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-                elif -delay > period:
-                    skipped = int(-delay // period)
-                    self._overruns += skipped
-                    next_t += skipped * period
-                next_t += period
+                # decide after waking up: a late wake-up serves the newest due cycle
+                skipped, next_t = heartbeat_schedule(next_t, time.perf_counter(), period)
+                self._overruns += skipped
                 with self._lock:
                     self._tick_guarded(self.clock.now())
         except Exception as err:  # a dead heartbeat must still leave the actuator disabled

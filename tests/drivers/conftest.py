@@ -16,6 +16,9 @@ seeded noise, a first-order pad that follows its target) for tests of the bus me
 not depend on the physics.  Fixtures: ``make_toy_bus(**kwargs)`` builds a ``SimulatedRigBus`` on
 it (shut down after the test), ``toy_source`` is the class (test modules cannot import conftest
 under ``--import-mode=importlib``).
+
+Before the first test, :func:`pytest_collection_finish` warms numba's kernels of the simulated
+bus and the simulator, so that no test's wall-clock window pays the one-time JIT compilation.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import math
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -120,6 +124,38 @@ def make_toy_bus() -> Iterator[Callable[..., Any]]:
     yield _make
     for bus in buses:
         bus.shutdown()
+
+
+_PURE_MODULES = frozenset({"test_actuator_limiter.py", "test_codec.py"})
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Compile (or load from numba's cache) the simulated bus's and the simulator's kernels once.
+
+    The first frame of a simulated rig in a process pays numba's JIT: about 24 s on a cold cache
+    and a loaded 2-core machine.  Paid inside a test, it lands in some wall-clock window (a
+    commander's start-up timeout, a paced bus that must keep up) and fails whichever test happens
+    to run first.  Paid here, before the first test and outside every per-test timeout, it
+    changes nothing that a test checks.  Skipped when only pure tests of this directory run.
+    """
+    here = Path(__file__).parent
+    if not any(
+        Path(str(item.path)).parent == here and Path(str(item.path)).name not in _PURE_MODULES for item in session.items
+    ):
+        return
+    warm = toy_bus()
+    try:
+        for _ in range(50):
+            warm.recv(0.01)
+    finally:
+        warm.shutdown()
+    if real_simulator_available():
+        warm = can.Bus("rig0", interface="hisrig_sim", seed=0)
+        try:
+            for _ in range(50):
+                warm.recv(0.01)
+        finally:
+            warm.shutdown()
 
 
 def real_simulator_available() -> bool:

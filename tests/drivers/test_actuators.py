@@ -244,10 +244,12 @@ def test_setpoint_beyond_stroke_rejected_before_sending(
 
 def test_normal_exit_ramps_to_hold_then_disables(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
     bus, servo = rig_pair
+    t_begin = time.perf_counter()
     with ActuatorCommander(bus, CODEC, limits=FAST) as cmd:
         cmd.set_setpoint(0.004)
         assert wait_for(lambda: abs(servo.position - 0.004) < 1e-6)
         assert servo.state == ActuatorState.ENABLED
+    elapsed = time.perf_counter() - t_begin
     assert cmd.stopped and cmd.state == "stopped"
     cmds = servo.received()
     assert_safe_ending(cmds)
@@ -261,7 +263,13 @@ def test_normal_exit_ramps_to_hold_then_disables(rig_pair: tuple[can.BusABC, Fak
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
     st_ = cmd.stats
     assert st_.frames_sent == len(cmds) and st_.fault is None
-    assert st_.interval_mean_s == pytest.approx(DT, rel=0.5)
+    # Timing on the wall clock, load-proof: the deadline scheduler never sends more than one
+    # frame per cycle, however late the thread runs (was: mean interval within 50 % of 2 ms,
+    # which failed on a busy machine where cycles are skipped and counted as overruns).  The
+    # exact cycle accounting is checked in virtual time in test_actuator_heartbeat.py.
+    assert st_.frames_sent <= elapsed / DT + 2
+    assert st_.interval_min_s <= st_.interval_mean_s <= st_.interval_max_s
+    assert st_.interval_mean_s * (st_.frames_sent - 1) <= elapsed
 
 
 def test_exception_inside_with_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
@@ -277,6 +285,19 @@ def test_exception_inside_with_goes_safe(rig_pair: tuple[can.BusABC, FakeServo])
     assert_safe_ending(servo.received())
 
 
+@pytest.fixture
+def default_sigint() -> Iterator[None]:
+    """Ctrl-C raises KeyboardInterrupt here even if the test runner was started with SIGINT ignored.
+
+    A shell starts background jobs (``pytest ... &``, many CI runners) with SIGINT ignored, and
+    Python then keeps it ignored: ``raise_signal(SIGINT)`` did nothing and the tests failed.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.usefixtures("default_sigint")
 def test_keyboard_interrupt_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
     bus, servo = rig_pair
     with pytest.raises(KeyboardInterrupt), ActuatorCommander(bus, CODEC, limits=FAST) as cmd:
@@ -288,19 +309,34 @@ def test_keyboard_interrupt_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) ->
     assert_safe_ending(servo.received())
 
 
+@pytest.mark.usefixtures("default_sigint")
 def test_ctrl_c_during_the_safe_ramp_is_deferred_then_raised(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
     # regression (review): an interrupt arriving while close() ramped to hold was swallowed, so
     # the program went on and the process exited 0 after a SIGTERM
     bus, servo = rig_pair
     cmd = ActuatorCommander(bus, CODEC, limits=FAST)
     cmd.start()
-    cmd.set_setpoint(0.004)
-    assert wait_for(lambda: abs(servo.position - 0.004) < 1e-6)
-    timer = threading.Timer(0.05, signal.raise_signal, args=(signal.SIGINT,))
-    timer.start()  # lands while close() waits for the safe ramp (0.004 m at the safe velocity)
+    cmd.set_setpoint(0.01)  # 0.12 s of ramp back at the safe velocity
+    assert wait_for(lambda: abs(servo.position - 0.01) < 1e-6)
+    # Ctrl-C as soon as close() has started the ramp (a state, not a guessed delay: a fixed
+    # 50 ms timer could fire before close() or after the ramp on a loaded machine)
+    state_at_signal: list[str] = []
+
+    def interrupt() -> None:
+        while cmd.state == "running":
+            time.sleep(0.0005)
+        with cmd._lock:  # the heartbeat cannot end the ramp between the check and the signal
+            state_at_signal.append(cmd.state)
+            signal.raise_signal(signal.SIGINT)
+
+    sender = threading.Thread(target=interrupt, daemon=True)
+    sender.start()
     with pytest.raises(KeyboardInterrupt):
-        cmd.close()
-    timer.join()
+        try:
+            cmd.close()
+        finally:
+            sender.join(30)  # the interrupt is delivered inside pytest.raises in any case
+    assert state_at_signal == ["stopping"]
     assert cmd.stopped
     assert_safe_ending(servo.received())
 
