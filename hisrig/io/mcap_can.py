@@ -814,10 +814,10 @@ class McapCanWriter(MessageWriter):
             return
         assert self._w is not None
         t = frames["timestamp_ns"]
-        t0 = int(t.min())
+        t0, t1 = int(t.min()), int(t.max())
         if self._rotating and self._file_t0 is not None:
             too_big = self._max_bytes is not None and self._w.tell() >= self._max_bytes
-            too_long = self._max_duration_ns is not None and int(t.max()) - self._file_t0 >= self._max_duration_ns
+            too_long = self._max_duration_ns is not None and t1 - self._file_t0 >= self._max_duration_ns
             if too_big or too_long:
                 self._run_accounting()
                 self._close_file()
@@ -826,13 +826,16 @@ class McapCanWriter(MessageWriter):
         if self._file_t0 is None:
             self._file_t0 = t0
         self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
-        self._t_last = int(t.max()) if self._t_last is None else max(self._t_last, int(t.max()))
+        self._t_last = t1 if self._t_last is None else max(self._t_last, t1)
         while self._channels_written < len(self._channels.values):
             self._write_channel(self._channels_written, t0)
             self._channels_written += 1
+        monotonic = t1 - t0 < MAX_BATCH_SPAN_NS and bool(np.all(t[1:] >= t[:-1]))
         for i in range(0, len(frames), self._batch):
-            for part in _split_span(frames[i : i + self._batch]):
-                t_part = int(part["timestamp_ns"].min())
+            batch = frames[i : i + self._batch]
+            parts = [batch] if monotonic else _split_span(batch)  # in time order: no split, first = min
+            for part in parts:
+                t_part = int(part["timestamp_ns"][0]) if monotonic else int(part["timestamp_ns"].min())
                 self._w.add_message(self._ch_frames, max(t_part, 0), encode_batch(part), sequence=self._batches)
                 self._batches += 1
         self._frames += len(frames)
