@@ -284,3 +284,27 @@ def test_record_cli_trigger_options(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert not (tmp_path / "y.mcap").exists()  # refused before the bus and the file were opened
     assert main(["record", "--simulated", "--out", str(tmp_path / "z.mcap"), "--rt-priority", "1"]) == 1
     assert "--rt-priority 1: must lie in 2..99" in capsys.readouterr().err
+
+
+def test_sigusr2_fires_a_manual_trigger() -> None:
+    import os
+    import signal
+
+    from hisrig.cli.record import _trigger_on_sigusr2
+
+    class Fake:
+        def __init__(self) -> None:
+            self.calls: list[dict[str, Any]] = []
+
+        def trigger(self, **kw: Any) -> bool:
+            self.calls.append(kw)
+            return True
+
+    fake = Fake()
+    before = signal.getsignal(signal.SIGUSR2)
+    with _trigger_on_sigusr2(fake, True):
+        os.kill(os.getpid(), signal.SIGUSR2)
+    assert fake.calls == [{"reason": "manual", "source": "SIGUSR2"}]
+    assert signal.getsignal(signal.SIGUSR2) == before
+    with _trigger_on_sigusr2(fake, False):  # not a triggered recording: the handler stays
+        assert signal.getsignal(signal.SIGUSR2) == before
