@@ -198,29 +198,32 @@ def test_lane_with_a_reader_thread_and_a_sending_thread(make_toy_bus: Any) -> No
 
     bus = make_toy_bus()
     got: list[can.Message] = []
+    sent = [0]
     stop = threading.Event()
+    wall_end = time.monotonic() + 30.0
 
     def reader() -> None:
         while not stop.is_set():
             msg = bus.recv(timeout=0.002)
             if msg is not None:
                 got.append(msg)
-            if bus.sim_time > 0.3:
+            if (bus.sim_time > 0.3 and sent[0] >= 20) or time.monotonic() > wall_end:
                 return
+            if bus.sim_time > 0.3:
+                time.sleep(0.001)  # let the sender catch up (a loaded machine schedules unfairly)
 
     th = threading.Thread(target=reader)
     th.start()
     alive = 0
     next_send = 0.0
-    sent = 0
     try:
         while th.is_alive():
             if bus.sim_time >= next_send:  # ACT_CMD every 2 ms of simulated time
                 data = bytes([0, 0, 0, 0, alive, 0, 0, 0])
                 bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
                 alive = (alive + 1) & 0xFF
-                next_send += 0.002
-                sent += 1
+                next_send = bus.sim_time + 0.002  # never a burst: the host queue stays short
+                sent[0] += 1
             bus.stats  # noqa: B018 - settles the lane from this thread
             time.sleep(0)
     finally:
@@ -229,7 +232,7 @@ def test_lane_with_a_reader_thread_and_a_sending_thread(make_toy_bus: Any) -> No
     stamps = [m.timestamp for m in got]
     assert len(got) > 500 and stamps == sorted(stamps) and len(set(map(id, got))) == len(got)
     assert bus.stats["frames_received"] == len(got)
-    assert sent > 10 and bus.stats["tx_sent"]["host"] >= sent - 2
+    assert sent[0] >= 20 and bus.stats["tx_sent"]["host"] >= sent[0] - 2
 
 
 def _command_run(bus: Any, seconds: float) -> tuple[list[tuple[Any, ...]], dict[str, Any]]:
