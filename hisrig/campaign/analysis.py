@@ -361,6 +361,7 @@ def free_decay_truth_pair(
     iterations: int = 40,
     tol: float = 2e-3,
     initial: Mapping[str, Mapping[str, Any]] | None = None,
+    sides: Mapping[str, str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """True bounce and roll f_n, zeta of the simulated rig while both modes ring at given amplitudes.
 
@@ -380,6 +381,9 @@ def free_decay_truth_pair(
     initial : Mapping, optional
         A previous result (its ``r_eq`` and ``seal_damping`` per mode) to start from, e.g. the
         neighbouring instant of the same decay.
+    sides : Mapping, optional
+        Per mode, the strut (``"left"``/``"right"``) whose body displacement ``amplitudes_m``
+        measures (default left).
 
     Returns
     -------
@@ -394,13 +398,13 @@ def free_decay_truth_pair(
     describing function (the first-harmonic gain one component sees in the presence of the
     other, :func:`_dual_input_gain`), which differs from the single-mode describing function of
     :func:`free_decay_truth` in both directions: a quadratic valve damps a mode harder when the
-    other adds flow, a Coulomb seal softer.  The flows per mode come from the per-valve linear
-    model driven in the mode's pad pattern at its frequency (the fluid network sees only strut
-    motion), scaled to the mode's strut deflection; modes of the per-valve model with each mode's
-    coefficients are the truth.
+    other adds flow, a Coulomb seal softer.  The flows per mode are those of the damped mode
+    itself at its complex root (:func:`hisrig.model.modes.mode_valve_flows`; a forced sine at
+    the same frequency splits the flow between the cylinder and accumulator valves differently
+    when zeta is 0.2-0.3); modes of the per-valve model with each mode's coefficients are the
+    truth.
     """
-    from hisrig.model import frequency_response
-    from hisrig.model.modes import find_modes
+    from hisrig.model.modes import find_modes, mode_valve_flows
     from hisrig.sim.config import simulator_config
     from hisrig.sim.valves import per_valve_model, valve_laws
 
@@ -418,7 +422,6 @@ def free_decay_truth_pair(
     seal = {k: (float(init.get(k, {}).get("seal_damping", (0.0, 0.0))[0]),
                 float(init.get(k, {}).get("seal_damping", (0.0, 0.0))[1])) for k in names}
     base = rig.vehicle.spring_damping
-    b1 = rig.vehicle.half_track[0]
 
     def model_of(k: str) -> Any:
         c = seal[k]
@@ -434,27 +437,17 @@ def free_decay_truth_pair(
     modes = {k: mode_of(k) for k in names}
     if any(m is None for m in modes.values()):
         raise ValueError(f"the model of {rig.name!r} has no bounce and roll modes below 30 Hz")
-    outputs = [f"flow_valve_{v}" for v in valves] + ["susp_defl_left", "susp_defl_right"]
     done, converged = 0, not ((valves or cfg.seal_friction > 0) and hyd)
     while not converged and done < iterations:
         done += 1
         change = 0.0
         flow: dict[str, dict[str, float]] = {}
         vel: dict[str, tuple[float, float]] = {}
-        for k, sign in (("bounce", 1.0), ("roll", -1.0)):
-            m = modes[k]
-            y_s, theta, y_1, _y_2 = m.shape
-            body = y_s + b1 * theta
-            defl = abs(body - y_1) / max(abs(body), 1e-12)
-            fr = frequency_response(model_of(k), [f_hz[k]], outputs=outputs)
-
-            def amp(name: str, fr: Any = fr, sign: float = sign) -> float:
-                return float(abs(fr.get(name, "road_left")[0] + sign * fr.get(name, "road_right")[0]))
-
-            pad = amplitudes_m[k] * defl / max(amp("susp_defl_left"), 1e-12)
-            flow[k] = {v: amp(f"flow_valve_{v}") * pad for v in valves}
-            w = 2.0 * math.pi * f_hz[k]
-            vel[k] = (w * amp("susp_defl_left") * pad, w * amp("susp_defl_right") * pad)
+        for k in names:
+            # the damped mode's own valve flows and strut velocities at its complex root
+            per_m = mode_valve_flows(model_of(k), modes[k], (sides or {}).get(k, "left"))
+            flow[k] = {v: abs(per_m[f"flow_valve_{v}"]) * amplitudes_m[k] for v in valves}
+            vel[k] = (abs(per_m["strut_vel_left"]) * amplitudes_m[k], abs(per_m["strut_vel_right"]) * amplitudes_m[k])
         for v in valves:
             law = law_a if v.startswith("accumulator") else law_c
             gb, gr = _dual_input_gain(law.pressure_drop, flow["bounce"][v], flow["roll"][v])
@@ -815,11 +808,12 @@ def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_
     t_hi = min(window_s, max((math.log(50.0) / v if v > 0 else window_s) for v in sig.values()))
     ts = t_hi * np.linspace(0.0, 1.0, n) ** 1.5
     f_id = {k: float(m["f_n_hz"]) for k, m in by.items()}
+    sides = {k: ("right" if str(m.get("amplitude_channel", "")).endswith("right") else "left") for k, m in by.items()}
     samples: list[tuple[float, dict[str, float], dict[str, dict[str, Any]]]] = []
     for t in ts:
         amps = {k: a0[k] * math.exp(-sig[k] * t) for k in by}
         prev = samples[-1][2] if samples else None
-        samples.append((float(t), amps, free_decay_truth_pair(rig, amps, f_id, initial=prev)))
+        samples.append((float(t), amps, free_decay_truth_pair(rig, amps, f_id, initial=prev, sides=sides)))
     fine = np.linspace(0.0, window_s, 2000)
     out: dict[str, dict[str, Any]] = {}
     for k in by:

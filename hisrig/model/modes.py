@@ -29,7 +29,7 @@ from hisrig.errors import HisrigWarning, ModelError
 from hisrig.model.circuit import CircuitModel
 from hisrig.model.lumped import lumped_model
 from hisrig.model.params import RigParams
-from hisrig.model.system import HalfCarModel
+from hisrig.model.system import PORT_NAMES, HalfCarModel
 
 MODE_NAMES = ("bounce", "roll", "wheel_hop_sync", "wheel_hop_opp", "fluid", "other")
 FLUID_ENERGY_THRESHOLD = 0.5
@@ -520,6 +520,50 @@ def fluid_mode_shape(
             p, q = _state_at(cm, model, x, mode.s, p_ports[a], q_ports[a])
             ps[k], qs[k] = p, q
         out[cm.layout.name] = (xs, ps, qs)
+    return out
+
+
+def mode_valve_flows(rig: RigParams | HalfCarModel, mode: Mode, side: str = "left") -> dict[str, complex]:
+    """Valve flows and strut velocities of a (damped) mode, per metre of body motion at one strut.
+
+    Evaluated at the mode's own complex root ``s`` (not at ``j w``): in a heavily damped mode the
+    split of flow between the cylinder and accumulator valves differs from a forced oscillation at
+    the same frequency.
+
+    Returns
+    -------
+    dict
+        ``flow_valve_<port>`` and ``flow_valve_accumulator_<a|b>`` [m^3/s per m], and
+        ``strut_vel_left`` / ``strut_vel_right`` (``s`` x strut extension) [m/s per m]; complex
+        amplitudes of ``e^{s t}``, scaled to a unit body displacement at the ``side`` strut
+        (``"left"`` or ``"right"``).
+    """
+    if side not in ("left", "right"):
+        raise ValueError(f"{side=} must be 'left' or 'right'")
+    model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
+    b1, b2 = model.rig.vehicle.half_track
+    body = complex(mode.shape[0] + (b1 if side == "left" else -b2) * mode.shape[1])
+    if abs(body) < 1e-12:
+        raise ValueError(f"mode {mode.name!r} does not move the body at the {side} strut")
+    sa = np.array([mode.s])
+    defl = model.mech.L @ mode.shape
+    out: dict[str, complex] = {"strut_vel_left": complex(mode.s * defl[0] / body),
+                               "strut_vel_right": complex(mode.s * defl[1] / body)}
+    if not model.circuits:
+        return out
+    cms = model.circuit_models(sa)
+    z = model.fluid_impedance(sa, cms)
+    h = model.hydraulic_matrix(sa, z)
+    strut = model.bushing_transfer(sa, h)[0] @ defl
+    q_ports = mode.s * (model.mech.G @ strut)
+    p_ports = z[0] @ q_ports
+    for cm in cms:
+        a, b = cm.layout.ports
+        fl = cm.element_flows(np.array([p_ports[a]]), np.array([q_ports[a]]))
+        out[f"flow_valve_{PORT_NAMES[a]}"] = complex(fl["valve_a"][0]) / body
+        out[f"flow_valve_{PORT_NAMES[b]}"] = complex(fl["valve_b"][0]) / body
+        if "accumulator" in fl:
+            out[f"flow_valve_accumulator_{cm.layout.name.lower()}"] = complex(fl["accumulator"][0]) / body
     return out
 
 

@@ -8,7 +8,7 @@ import pytest
 from hisrig.model import HalfCarModel
 from hisrig.model.lumped import lumped_model
 from hisrig.model.modes import count_roots, find_modes, fluid_mode_shape
-from hisrig.model.params import default_rig
+from hisrig.model.params import default_rig, load_rig
 
 MULTIBODY = {"bounce", "roll", "wheel_hop_sync", "wheel_hop_opp"}
 
@@ -130,3 +130,27 @@ def test_equivalent_conventional_strut():
     # the HIS adds roll stiffness and damping to the roll mode's equivalent strut
     assert modes["roll"].equivalent_stiffness > 2 * 25000.0
     assert modes["roll"].equivalent_damping > 1000.0
+
+
+def test_mode_valve_flows_follow_the_piston_areas() -> None:
+    """A cylinder valve at its chamber passes the piston's swept flow (chamber compliance aside)."""
+    import warnings
+
+    from hisrig.model.modes import mode_valve_flows
+
+    rig = load_rig("uts-half-car", {"hydraulics.mean_pressure": 10e5})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        modes = {m.name: m for m in find_modes(rig, f_max_hz=30.0)}
+    c = rig.hydraulics.cylinder
+    for name in ("bounce", "roll"):
+        fl = mode_valve_flows(rig, modes[name])
+        for side in ("left", "right"):
+            v = abs(fl[f"strut_vel_{side}"])
+            assert abs(fl[f"flow_valve_{side}_top"]) == pytest.approx(c.area_top * v, rel=2e-3)
+            assert abs(fl[f"flow_valve_{side}_bottom"]) == pytest.approx(c.area_bottom * v, rel=2e-3)
+        # per unit body motion at the strut; the right-strut scaling differs by the mode shape
+        right = mode_valve_flows(rig, modes[name], "right")
+        assert abs(right["strut_vel_right"]) > 0
+    with pytest.raises(ValueError, match="side"):
+        mode_valve_flows(rig, modes["bounce"], "front")
