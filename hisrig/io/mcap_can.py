@@ -310,7 +310,11 @@ class McapCanWriter(MessageWriter):
         :meth:`stop` when the last such writer stops.  This bounds how long the receive thread
         waits for the GIL while the writer thread converts and accounts frames (CPython's
         default of 5 ms lets one writer slice stall the receive path for up to 5 ms).  None
-        leaves the interval alone.
+        leaves the interval alone.  Measured (``benchmarks/bench_io.py``, receive and writer
+        threads at real-time priority so that the OS is out of the picture): 0.2 ms keeps every
+        receive call under 1 ms (max 0.66-0.88 ms); 1 ms and 5 ms give a lower p99.99 but
+        single stalls of about 2 ms.  The price of 0.2 ms is GIL hand-over work: about 10 %
+        more CPU per frame while both threads are busy.
     thread_priority : int, optional
         Run the writer thread with the real-time policy ``SCHED_FIFO`` at this priority
         (Linux, 1..99, needs CAP_SYS_NICE; keep it below the receive thread's).  On a loaded
@@ -738,7 +742,7 @@ class McapCanWriter(MessageWriter):
         while True:
             stopping = self._stopping
             producing = len(q) > left  # frames arrived since the last pass: a live receiver
-            n = min(len(q), 4 * self._batch - len(pending))
+            n = min(len(q), _PASS_FRAMES - len(pending))
             if n:
                 pending.extend(itertools.starmap(q.popleft, itertools.repeat((), n)))
             while qtx:
@@ -875,6 +879,7 @@ class McapCanWriter(MessageWriter):
         for lo, hi in zip(starts, ends, strict=True):
             if hi <= lo:
                 continue
+            time.sleep(0)  # a GIL hand-over point per id: the receive thread never waits for all ids
             k = int(keys_sorted[lo])
             rows = order[lo:hi]
             fid, is_ext = k & 0xFFFFFFFF, bool(k >> 32)
@@ -1011,6 +1016,9 @@ class _SwitchInterval:
                 sys.setswitchinterval(cls._saved)
                 cls._saved = None
 
+
+_PASS_FRAMES = 1024
+"""Frames converted per writer pass (then the GIL is offered to the receive thread)."""
 
 MAX_BATCH_SPAN_NS = 1_000_000_000
 """A ``/can/frames`` message never spans more frame time than this [ns] (its log_time is its
