@@ -9,11 +9,15 @@ Far ends: the simulated rig bus ``hisrig_sim`` on the conftest toy source, pumpe
 thread (virtual time, deterministic, immune to a loaded machine), and python-can's ``virtual``
 interface with the small fake servo of ``test_actuators.py`` for the wall-clock heartbeat.
 Waits are on events and states with generous timeouts, never on sleeps of a guessed length.
+Signals are sent to the process (``os.kill``, as a shell or a service manager does), not with
+``signal.raise_signal`` from a helper thread: that targets the calling thread, and a main thread
+blocked in a long sleep then handles the signal only when the sleep ends.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
 import signal
 import threading
 import time
@@ -410,8 +414,9 @@ def test_sigterm_during_the_ramp_is_deferred(wall_rig: tuple[FlakyBus, Any]) -> 
     state_at_signal: list[str] = []
 
     def terminate() -> None:
-        state_at_signal.append(cmd.state)
-        signal.raise_signal(signal.SIGTERM)
+        with cmd._lock:  # the heartbeat cannot end the ramp between the check and the signal
+            state_at_signal.append(cmd.state)
+            os.kill(os.getpid(), signal.SIGTERM)
 
     with pytest.raises(SystemExit) as exc_info, terminate_on_sigterm():
         sender = None
@@ -436,12 +441,13 @@ def test_sigterm_twice_during_the_ramp(wall_rig: tuple[FlakyBus, Any]) -> None:
     states: list[str] = []
 
     def two_signals() -> None:  # no assert in here: a failure in a thread would go unseen
-        signal.raise_signal(signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGTERM)
         wait_for(lambda: cmd.state == "stopping")
         n = len(servo.received())
         wait_for(lambda: len(servo.received()) > n + 5 or cmd.stopped)
-        states.append(cmd.state)
-        signal.raise_signal(signal.SIGTERM)  # ignored by the handler while shutting down
+        with cmd._lock:
+            states.append(cmd.state)
+            os.kill(os.getpid(), signal.SIGTERM)  # ignored by the handler while shutting down
 
     # the thread exists before it can signal, so the join below always happens (the first
     # SIGTERM may land while the main thread is still starting it)
@@ -472,8 +478,9 @@ def test_ctrl_c_twice_during_the_ramp_is_deferred(wall_rig: tuple[FlakyBus, Any]
 
     def interrupt() -> None:
         for _ in range(2):
-            states.append(cmd.state)
-            signal.raise_signal(signal.SIGINT)
+            with cmd._lock:
+                states.append(cmd.state)
+                os.kill(os.getpid(), signal.SIGINT)
             n = len(servo.received())
             wait_for(lambda n=n: len(servo.received()) > n + 5 or cmd.stopped)  # type: ignore[misc]
 

@@ -327,7 +327,7 @@ def test_ctrl_c_during_the_safe_ramp_is_deferred_then_raised(rig_pair: tuple[can
             time.sleep(0.0005)
         with cmd._lock:  # the heartbeat cannot end the ramp between the check and the signal
             state_at_signal.append(cmd.state)
-            signal.raise_signal(signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)  # to the process, as Ctrl-C (not this thread)
 
     sender = threading.Thread(target=interrupt, daemon=True)
     sender.start()

@@ -170,10 +170,19 @@ def test_stream_over_socketcand_loopback(make_toy_bus: Callable[..., Any]) -> No
             frames = list(stream.iter_frames(timeout=2.0, max_frames=600))
         finally:
             client.shutdown()
+        server_dropped = server.stats["dropped"]
     assert len(frames) == 600
     st = stream.stats
     assert st.decode_errors == 0 and st.unknown == 0
-    assert st.per_id[0x100].frames >= 90 and st.per_id[0x100].missing == 0
+    assert st.per_id[0x100].frames >= 90
+    # No silent loss.  On a loaded machine the paced rig may outrun its reader, and its bounded
+    # queues then drop frames -- counted, as on a real adapter (a run under load lost one
+    # RIG_ROAD frame and the old "missing == 0" failed).  Every frame the stream misses must
+    # be one the bus or the server counted; with nothing counted, nothing may be missing.
+    sim_stats = sim.stats
+    counted = sim_stats["rx_overflow"] + sum(sim_stats["tx_dropped"].values()) + server_dropped
+    assert sim_stats["dropped_fault"] == 0
+    assert st.missing <= counted, f"{st.missing} frames missing, {counted} counted ({sim_stats}, {server_dropped=})"
     assert set(frames[-1].signals) <= set(CODEC.sensor_signals)
 
 
