@@ -19,12 +19,13 @@ The machine is shared, so the headline numbers are per second of this process's 
 (``time.process_time``); wall-clock figures are printed too.
 
 Target (issue 3): real-time factor >= 20 per CPU second -- NOT met.  Measured on the 2-core
-reference machine (``--seconds 2 --repeat 3``, 1-min load average 6.3 from other jobs):
-11.9x real time per CPU second, 84 ms CPU per simulated second = physics 13 + sensor stream 34
-+ ACT_CMD cycle (bus side) 16 + the consumer's cantools encoding 21 (8 ms alone); 5608 frames
-per simulated second at 63 % bus load, ~36k frames/s wall clock under that load (python-can
-virtual anchor ~37k frames/s).  Before the fast lane / inline tick / lazy servo work (commit
-28e292f, load 0.2): 9.6x, 104 ms.  Usage::
+reference machine (``--seconds 2 --repeat 3``, 1-min load average 6 from other jobs): 12.4x real
+time per CPU second, 81 ms CPU per simulated second = physics 14 + sensor stream 34 + ACT_CMD
+cycle (bus side) 15 + the consumer's cantools encoding 18 (8 ms alone), 63k frames per CPU
+second; 5608 frames per simulated second at 63 % bus load, ~33k frames/s wall clock under that
+load (python-can virtual anchor ~20k frames/s in the same run).  Before the fast lane / inline
+tick / lazy servo work (commit 28e292f, load 0.2): 9.6x, 104 ms; interleaved A/B at equal load:
+0.67x the CPU time.  Usage::
 
     python benchmarks/bench_simbus.py [--seconds 2.0] [--repeat 3] [--json]
 """

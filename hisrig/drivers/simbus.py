@@ -65,13 +65,13 @@ queue per node), with these fast paths:
 Measured with ``python benchmarks/bench_simbus.py`` (every sensor frame at 1 kHz, 5608 frames per
 simulated second at 63 % bus load, a consumer that receives every frame and sends ACT_CMD encoded
 with cantools at 500 Hz), per second of this process's CPU time on the shared 2-core reference
-machine (1-min load average 6.3 from other jobs): 11.9x faster than real time, 84 ms of CPU per
-simulated second (9.6x / 104 ms before these fast paths, at load 0.2; an interleaved A/B run at
-equal load gives 0.68-0.72x the CPU time of that version).  Where it goes: the physics 13 ms
-(``RigSimulator`` at 1 kHz with sampling; its integrator alone ~7 ms), the sensor stream 34 ms
-(1000 ticks: two numba calls plus glue; 5100 messages built and handed out at ~1.5 us each),
-the ACT_CMD cycle on the bus side 16 ms (``send``, the frame on the wire, the servo node), and
-the consumer's cantools encoding 21 ms in situ (8 ms alone: it also evicts the bus's caches).
+machine (1-min load average 6 from other jobs): 12.4x faster than real time, 81 ms of CPU per
+simulated second, 63k frames per CPU second (9.6x / 104 ms before these fast paths, at load 0.2;
+an interleaved A/B run at equal load gives 0.67x the CPU time of that version).  Where it goes:
+the physics 14 ms (``RigSimulator`` at 1 kHz with sampling; its integrator alone ~7 ms), the
+sensor stream 34 ms (1000 ticks: two numba calls plus glue; 5100 messages built and handed out),
+the ACT_CMD cycle on the bus side 15 ms (``send``, the frame on the wire, the servo node), and
+the consumer's cantools encoding 18 ms in situ (8 ms alone: it also evicts the bus's caches).
 The issue's target of 20x per CPU second is not reached.
 
 Entry point ``hisrig_sim`` (pyproject ``can.interface``).
