@@ -81,6 +81,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("--flush-period", type=float, default=1.0, metavar="S", help="crash-loss window [s] (<= 1)")
     rec.add_argument("--max-bytes", type=int, metavar="N", help="rotate files at this size")
     rec.add_argument("--max-file-duration", type=float, metavar="S", help="rotate files by time")
+    rec.add_argument("--fsync", action="store_true", help="os.fsync the file at every flush (power-loss safe)")
     rec.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     rec.add_argument(
         "--rt-priority",
@@ -321,6 +322,8 @@ def _record(args: argparse.Namespace) -> int:
         writer_options["max_bytes"] = args.max_bytes
     if args.max_file_duration is not None:
         writer_options["max_duration_s"] = args.max_file_duration
+    if args.fsync:
+        writer_options["fsync"] = True
     virtual = _virtual_time(args)
     total = program.duration_s if program is not None else args.duration
     bar = _Progress(

@@ -215,6 +215,35 @@ def set_realtime_priority(priority: int | None, what: str = "this thread") -> bo
     return _set(priority, what)
 
 
+class _BusStateWatch:
+    """Polls ``bus.state``; a change goes into the recording as a ``bus_state`` event.
+
+    An interface without a readable state (``NotImplementedError``) is not polled again.
+    """
+
+    def __init__(self, bus: can.BusABC, on_change: Callable[[Any, float], None]) -> None:
+        self.bus = bus
+        self.on_change = on_change
+        self.last: Any = None
+        self.readable = True
+        self.initial: Any = None
+        self.poll(None)
+        self.initial = self.last
+
+    def poll(self, t: float | None) -> None:
+        if not self.readable:
+            return
+        try:
+            state = self.bus.state
+        except (NotImplementedError, AttributeError, can.CanError, OSError):
+            self.readable = False
+            return
+        if state != self.last:
+            if self.last is not None and t is not None:
+                self.on_change(state, t)
+            self.last = state
+
+
 def _default_writer(path: Path, **kwargs: Any) -> Any:
     from hisrig.io.mcap_can import McapCanWriter
 
@@ -339,6 +368,10 @@ class RecordingSession:
         self._sigterm_pending = False
         self._pumped = 0
         self._programs = 0
+        self._state_watch: _BusStateWatch | None = None
+        self._watch_stop = threading.Event()
+        self._watch_thread: threading.Thread | None = None
+        self._bus_states = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def __enter__(self) -> Self:
@@ -426,8 +459,16 @@ class RecordingSession:
         if self.freeze_gc:  # O(1); no gc.collect() first: frames queue in the bus meanwhile
             gc.freeze()
             self._gc_frozen = True
+        self._state_watch = _BusStateWatch(self.bus, self._bus_state_changed)
+        self._running = True
+        initial = self._state_watch.initial
+        if initial is not None and initial != can.BusState.ACTIVE:  # e.g. error-passive already
+            self._bus_state_changed(initial, self.now())
         if self.clock == "wall":
             self._notifier = can.Notifier(self.bus, list(self._listeners))
+            self._watch_stop.clear()
+            self._watch_thread = threading.Thread(target=self._watch_bus_state, name="bus-state", daemon=True)
+            self._watch_thread.start()
         self._running = True
         log.info("recording %s to %s (%s clock)", self.bus, self.out, self.clock)
 
@@ -443,6 +484,10 @@ class RecordingSession:
             try:
                 if self._gate is not None:  # first: nothing after this instant is recorded
                     self._gate.open = False
+                self._watch_stop.set()
+                if self._watch_thread is not None:
+                    self._watch_thread.join()
+                    self._watch_thread = None
                 if self._notifier is not None:
                     self._notifier.stop()
                 if self._trigger is not None:
@@ -535,10 +580,25 @@ class RecordingSession:
                     except NotImplementedError:
                         pass
         self._pumped += n
+        if self._state_watch is not None and self._pumped % 256 < n:
+            self._state_watch.poll(self.now())
         if self._pumped >= 20_000:
             self._pumped = 0
             self._backpressure()
         return n
+
+    def _watch_bus_state(self) -> None:
+        while not self._watch_stop.wait(0.1):
+            if self._state_watch is not None:
+                self._state_watch.poll(self.now())
+
+    def _bus_state_changed(self, state: Any, t: float) -> None:
+        name = getattr(state, "name", str(state))
+        log.warning("bus state changed to %s at %.6f s", name, t)
+        self._bus_states += 1
+        add = getattr(self.writer, "add_bus_state", None)
+        if callable(add) and self._running and self._gate is not None and self._gate.open:
+            add(state, t)
 
     def _pump_once(self) -> None:
         self.pump()

@@ -408,3 +408,44 @@ def test_realtime_priority_for_receive_and_writer_threads(
     assert calls and calls[0][1:] == (fifo, 30) and calls[0][0] != "MainThread"  # the Notifier's thread
     with pytest.raises(ValueError, match="realtime_priority"):
         RecordingSession(make_toy_bus(), out, rig=RIG, realtime_priority=1)
+
+
+def test_bus_state_changes_are_recorded(
+    make_toy_bus: Callable[..., Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hisrig.io import open_recording
+
+    bus = make_toy_bus()
+    state = [can.BusState.ACTIVE]
+    monkeypatch.setattr(type(bus), "state", property(lambda self: state[0]))
+    out = tmp_path / "state.mcap"
+    with RecordingSession(bus, out, rig=RIG, clock="bus") as session:
+        session.record_for(0.2)
+        state[0] = can.BusState.PASSIVE
+        t_change = session.now()
+        session.record_for(0.3)
+        state[0] = can.BusState.ACTIVE
+        session.record_for(0.3)
+    rec = open_recording(out)
+    ev = [e for e in rec.events if e["name"] == "bus_state"]
+    assert [e["data"]["state"] for e in ev] == ["PASSIVE", "ACTIVE"]
+    assert t_change <= ev[0]["timestamp_s"] <= t_change + 0.1  # polled every 256 frames
+    assert rec.losses["bus_state_changes"] == 2
+
+
+def test_bus_state_watch_in_wall_clock_mode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hisrig.io import open_recording
+
+    channel = f"state-{uuid.uuid4().hex}"
+    state = [can.BusState.ACTIVE]
+    out = tmp_path / "wall.mcap"
+    with can.Bus(channel, interface="virtual") as rx, can.Bus(channel, interface="virtual") as tx:
+        monkeypatch.setattr(type(rx), "state", property(lambda self: state[0]))
+        with RecordingSession(rx, out, rig=RIG) as session:
+            tx.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 30.0, "alive_counter": 0}))
+            state[0] = can.BusState.ERROR
+            deadline = time.monotonic() + 5
+            while session._bus_states == 0 and time.monotonic() < deadline:
+                time.sleep(0.02)
+    ev = [e for e in open_recording(out).events if e["name"] == "bus_state"]
+    assert [e["data"]["state"] for e in ev] == ["ERROR"]
