@@ -24,8 +24,8 @@ def test_contract_recv_decodes_canonical_signals(bus_pair: Any) -> None:
     bus_pair.emit(50)
     frames = list(stream.iter_frames(timeout=0.5, max_frames=50))
     assert len(frames) == 50
-    assert all(isinstance(f, SensorFrame) for f in frames)
     for f in frames:
+        assert isinstance(f, SensorFrame)
         assert f.arbitration_id in bus_pair.far_ids
         assert set(f.signals) == set(CODEC.layout(f.arbitration_id).signals)
         assert "alive_counter" not in f.signals
@@ -33,7 +33,9 @@ def test_contract_recv_decodes_canonical_signals(bus_pair: Any) -> None:
     assert ts == sorted(ts)
     st = stream.stats
     assert st.frames >= 50 and st.missing == 0 and st.gaps == 0 and st.decode_errors == 0
-    assert stream.clock.last == pytest.approx(ts[-1]) or stream.clock.last >= ts[-1]
+    last = stream.clock.last
+    assert last is not None and (last == pytest.approx(ts[-1]) or last >= ts[-1])
+    assert isinstance(frames[-1], SensorFrame)
     assert set(stream.latest) >= set(frames[-1].signals)
 
 
@@ -47,6 +49,7 @@ def test_virtual_gaps_duplicates_and_unknown_ids() -> None:
         stream = SensorStream(bus, CODEC, errors="count")
         frames = list(stream.iter_frames(timeout=0.2))
         assert len(frames) == 8
+        assert isinstance(frames[0], SensorFrame)
         assert frames[0].signals == {"oil_temperature": 40.0}
         st = stream.stats
         oil = st.per_id[0x180]
@@ -183,6 +186,7 @@ def test_stream_over_socketcand_loopback(make_toy_bus: Callable[..., Any]) -> No
     counted = sim_stats["rx_overflow"] + sum(sim_stats["tx_dropped"].values()) + server_dropped
     assert sim_stats["dropped_fault"] == 0
     assert st.missing <= counted, f"{st.missing} frames missing, {counted} counted ({sim_stats}, {server_dropped=})"
+    assert isinstance(frames[-1], SensorFrame)
     assert set(frames[-1].signals) <= set(CODEC.sensor_signals)
 
 
