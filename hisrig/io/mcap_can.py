@@ -771,8 +771,10 @@ class McapCanWriter(MessageWriter):
             left = len(q)
             if not q:
                 time.sleep(0.002)
-            elif producing:
-                time.sleep(0)  # hand the GIL to the receive thread between batches
+            elif producing and self._switch is None:
+                # with the default 5 ms switch interval, offer the GIL between passes; a lowered
+                # interval hands it over by itself (an extra yield only costs hand-overs)
+                time.sleep(0)
 
     def _command(self, kind: str, args: tuple[Any, ...]) -> None:
         w = self._w
