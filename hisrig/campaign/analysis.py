@@ -334,22 +334,22 @@ def free_decay_truth(
     return out
 
 
-_TH = np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False)
-_C1 = np.cos(_TH)[:, None]
-_C2 = np.cos(_TH)[None, :]
-
-
-def _dual_input_gain(fn: Callable[[FloatArray], FloatArray], a1: float, a2: float) -> tuple[float, float]:
+def _dual_input_gain(fn: Callable[[FloatArray], FloatArray], a1: float, a2: float,
+                     scale: float = 0.0) -> tuple[float, float]:
     """Dual-input describing function of a static law for ``a1 cos t1 + a2 cos t2`` (t1, t2 independent).
 
     Returns ``(E[f(x) a1 cos t1] / E[(a1 cos t1)^2], E[f(x) a2 cos t2] / E[(a2 cos t2)^2])``: the
     equivalent linear gain each component sees in the presence of the other (two modes of
-    incommensurate frequency).
+    incommensurate frequency).  The mean over the torus uses the periodic trapezoidal rule
+    (spectrally accurate for smooth laws) with enough points per angle to resolve a transition
+    of width ``scale`` (a laminar flow, a friction smoothing velocity) at the larger amplitude.
     """
-    x = a1 * _C1 + a2 * _C2
-    fx = fn(x)
-    g1 = float(np.mean(fx * _C1) / (0.5 * a1)) if a1 > 0 else math.nan
-    g2 = float(np.mean(fx * _C2) / (0.5 * a2)) if a2 > 0 else math.nan
+    n = 48 if not scale > 0 else int(min(1024, max(48, math.ceil(16.0 * max(a1, a2) / scale))))
+    th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    c1, c2 = np.cos(th)[:, None], np.cos(th)[None, :]
+    fx = fn(a1 * c1 + a2 * c2)
+    g1 = float(np.mean(fx * c1) / (0.5 * a1)) if a1 > 0 else math.nan
+    g2 = float(np.mean(fx * c2) / (0.5 * a2)) if a2 > 0 else math.nan
     return g1, g2
 
 
@@ -450,7 +450,7 @@ def free_decay_truth_pair(
             vel[k] = (abs(per_m["strut_vel_left"]) * amplitudes_m[k], abs(per_m["strut_vel_right"]) * amplitudes_m[k])
         for v in valves:
             law = law_a if v.startswith("accumulator") else law_c
-            gb, gr = _dual_input_gain(law.pressure_drop, flow["bounce"][v], flow["roll"][v])
+            gb, gr = _dual_input_gain(law.pressure_drop, flow["bounce"][v], flow["roll"][v], law.q_t)
             for k, g in (("bounce", gb), ("roll", gr)):
                 if math.isfinite(g) and g > 0:
                     change = max(change, abs(math.log(g / r[k][v])))
@@ -461,7 +461,7 @@ def free_decay_truth_pair(
 
             cb, cr = [0.0, 0.0], [0.0, 0.0]
             for i in range(2):
-                gb, gr = _dual_input_gain(f_seal, vel["bounce"][i], vel["roll"][i])
+                gb, gr = _dual_input_gain(f_seal, vel["bounce"][i], vel["roll"][i], cfg.seal_friction_velocity)
                 cb[i] = gb if math.isfinite(gb) else 0.0
                 cr[i] = gr if math.isfinite(gr) else 0.0
             new = {"bounce": (cb[0], cb[1]), "roll": (cr[0], cr[1])}
@@ -855,7 +855,8 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
     ``a + b A + c / max(A, v_eps / w)`` (non-negative: viscous, quadratic, Coulomb with a smoothed
     sign), realised as those physical forces on a one-DOF oscillator at ``f_hz`` released from
     ``a0``, integrated with :func:`scipy.integrate.solve_ivp` (independent of the rig simulator),
-    then fitted by :func:`~hisrig.identification.fit_free_decay` over ``window_s``; the bias is
+    then fitted noise-free down to 2 % of ``a0`` by :func:`hisrig.sim.fitting.fit_damped_sinusoids`
+    (a least-squares damped sine independent of the identification code under test); the bias is
     that fit minus the same kernel-averaged describing function of the surrogate.
 
     Returns
@@ -867,7 +868,7 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
     from scipy.integrate import solve_ivp
     from scipy.optimize import nnls
 
-    from hisrig.identification import fit_free_decay
+    from hisrig.sim.fitting import fit_damped_sinusoids
 
     w = 2.0 * math.pi * f_hz
     amp = np.asarray(amplitude_m, dtype=float)
@@ -885,18 +886,22 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
     t = np.arange(0.0, window_s, 1.0 / fs)
     sol = solve_ivp(rhs, (0.0, float(t[-1])), [a0, 0.0], t_eval=t, method="LSODA", rtol=1e-8,
                     atol=1e-12 * a0)
-    noise = np.random.default_rng(0).normal(scale=1e-4 * a0, size=t.size)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        fit = fit_free_decay(t, (sol.y[0] + noise)[None, :], n_modes=1)
+    # the surrogate's noise-free record down to 2 % of its start, fitted by the simulator package's own
+    # damped-sinusoid least squares (hisrig.sim.fitting, not the identification code under test)
+    x = sol.y[0]
+    keep = np.abs(x) <= a0 * 1.0001
+    last = int(np.nonzero(np.abs(x) > 0.02 * a0)[0][-1]) + 1 if np.any(np.abs(x) > 0.02 * a0) else t.size
+    z0 = float(np.clip(a + b * a0 + c / max(a0, floor), 1e-3, 0.9))
+    fit = fit_damped_sinusoids(t[:last][keep[:last]], x[:last][keep[:last]], [(f_hz, z0)])
     m = fit.modes[0]
     sig = max(m.zeta, 0.0) * 2.0 * math.pi * m.f_n_hz
+    env0 = float(m.amplitude)
 
     def zeta_df(tt: FloatArray) -> FloatArray:
-        env = m.amplitude_range[1] * np.exp(-sig * tt)
+        env = env0 * np.exp(-sig * tt)
         return np.asarray(a + b * env + c / np.maximum(env, floor))
 
-    z_kernel = _kernel_average(zeta_df, float(m.amplitude_range[1]), sig, window_s)
+    z_kernel = _kernel_average(zeta_df, env0, sig, t[last - 1])
     return {"zeta": float(m.zeta - z_kernel), "f_n_hz": float(m.f_n_hz - f_hz), "a": float(a), "b": float(b),
             "c": float(c)}
 
