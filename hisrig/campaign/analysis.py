@@ -801,9 +801,11 @@ def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_
     if set(by) != {"bounce", "roll"} or not window_s > 0:
         return None
     a0 = {k: float(m["amplitude_range_m"][1]) for k, m in by.items()}
+    if not all(math.isfinite(float(m["zeta"])) and math.isfinite(float(m["f_n_hz"])) for m in by.values()):
+        raise ValueError("the identified zeta or f_n is not finite: no truth along the decay")
     sig = {k: max(float(m["zeta"]), 0.0) * 2.0 * math.pi * float(m["f_n_hz"]) for k, m in by.items()}
     if not all(math.isfinite(a) and a > 0 for a in a0.values()):
-        return None
+        raise ValueError(f"start amplitudes {a0} must be finite and > 0")
     # sample where the kernels carry their weight: up to the time both envelopes are down to 2 %
     t_hi = min(window_s, max((math.log(50.0) / v if v > 0 else window_s) for v in sig.values()))
     ts = t_hi * np.linspace(0.0, 1.0, n) ** 1.5
@@ -828,8 +830,9 @@ def decay_path_truth(rig: RigParams, modes: Sequence[Mapping[str, Any]], window_
         out[k] = {
             "zeta": z_avg + bias["zeta"], "f_n_hz": f_avg + bias["f_n_hz"],
             "zeta_describing_function": z_avg, "f_n_describing_function_hz": f_avg, "surrogate_bias": bias,
-            "path": [{"t_s": t, "amplitude_m": amps, "zeta": res[k]["zeta"], "f_n_hz": res[k]["f_n_hz"]}
-                     for t, amps, res in samples],
+            "path": [{"t_s": t, "amplitude_m": amps, "zeta": res[k]["zeta"], "f_n_hz": res[k]["f_n_hz"],
+                      "converged": res[k]["converged"]} for t, amps, res in samples],
+            "converged": all(res[k]["converged"] for _t, _a, res in samples),
             "method": "kernel average along the decay of dual-input describing-function truths (both modes "
                       "ringing), corrected by a one-DOF surrogate for the describing functions' slow-decay bias",
         }
@@ -909,8 +912,12 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
 def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]],
                           window_s: float = math.nan) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    path = (decay_path_truth(rig, modes, window_s)
-            if rig.hydraulics.arrangement != "none" and math.isfinite(window_s) else None)
+    path = None
+    if rig.hydraulics.arrangement != "none" and math.isfinite(window_s):
+        try:
+            path = decay_path_truth(rig, modes, window_s)
+        except Exception as err:  # noqa: BLE001 - reported as failed checks, never silently dropped
+            out["error"] = f"{type(err).__name__}: {err}"
     for m in modes:
         if m["name"] not in ("bounce", "roll"):
             continue
@@ -1267,10 +1274,20 @@ def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Identified against true values (simulated campaigns)."""
     checks: list[dict[str, Any]] = []
     for fd in doc["free_decay"]:
+        if "truth" not in fd:       # not a simulated campaign
+            continue
         truth = fd.get("truth") or {}
         for m in fd.get("modes", []):
             t = truth.get(m["name"])
-            if t is None or not t.get("at_reference"):
+            if m["name"] not in ("bounce", "roll"):
+                continue
+            if t is None or not t.get("at_reference") or ("path" not in t["at_reference"]
+                                                          and "error" in truth):
+                why = truth.get("error", "no truth for this mode")
+                for q in ("zeta", "f_n [Hz]"):
+                    checks.append({"what": f"{fd['test']}: {m['name']} {q}", "identified": m.get(
+                        "zeta" if q == "zeta" else "f_n_hz"), "ci95": m.get("zeta_ci95" if q == "zeta" else "f_n_ci95"),
+                        "truth": None, "truth_kind": f"truth unavailable: {why}", "pass": False})
                 continue
             ref = t["at_reference"]
             how = ("averaged along the decay with the fit's kernel, both modes ringing (dual-input describing "
@@ -1287,9 +1304,15 @@ def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
                     "pass": bool(math.isfinite(tr) and ci[0] <= tr <= ci[1]),
                 })
     for g, gd in doc["valve_fit"]["groups"].items():
+        simulated = any("truth" in d for d in doc.get("transmissibility", []) if d.get("test") in gd.get("tests", []))
         for mode in ("per_test", "joint"):
             for name, p in gd.get(mode, {}).get("parameters", {}).items():
                 if p.get("truth") is None:
+                    if simulated:
+                        checks.append({"what": f"{g}: {name}" + ("" if mode == "per_test" else " (joint)"),
+                                       "identified": p["value"], "ci95": p["ci95"], "truth": None,
+                                       "truth_kind": f"truth unavailable: {gd.get('truth_error', 'no truth')}",
+                                       "pass": False})
                     continue
                 label = name if mode == "per_test" else f"{name} (joint)"
                 checks.append({

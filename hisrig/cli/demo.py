@@ -59,6 +59,9 @@ def check_failures(doc: dict[str, Any], tolerance: float) -> list[dict[str, Any]
     for c in doc.get("checks", []):
         if c["pass"]:
             continue
+        if c.get("truth") is None or c.get("ci95") is None:   # a truth that could not be computed fails
+            bad.append(c)
+            continue
         lo, hi = c["ci95"]
         slack = abs(tolerance * float(c["identified"]))
         if tolerance > 0 and c["what"].endswith("zeta"):

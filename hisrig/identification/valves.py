@@ -429,21 +429,35 @@ def hac_lags(r: FloatArray, lengths: Sequence[int]) -> tuple[int, float]:
     return max(1, min(lags, max(1, n_med // 2))), rho
 
 
-def _hac_meat(jac: FloatArray, r: FloatArray, lengths: Sequence[int], lags: int) -> FloatArray:
+def _line_index(tests: Sequence[_Prepared]) -> list[np.ndarray]:
+    """For each test, the frequency-line index (within the test) of each of its stacked residuals."""
+    out = []
+    for t in tests:
+        _rows, cols = np.nonzero(t.mask)      # row-major: output by output, lines ascending
+        out.append(np.concatenate([cols, cols]).astype(np.int64))   # real parts, then imaginary
+    return out
+
+
+def _hac_meat(jac: FloatArray, r: FloatArray, lines: Sequence[np.ndarray], lags: int) -> FloatArray:
     """Bartlett-kernel (Newey-West) estimate of Var(J^T r) with residuals correlated along frequency.
 
-    The scores ``s_k = J_k r_k`` are summed within each frequency-ordered run, never across runs
-    (the real and imaginary parts and the outputs are treated as independent).  With lag 0 it is
-    ``sum r_k^2 J_k J_k^T``, the heteroscedasticity-consistent (White) meat; for white residuals of
-    unit variance it tends to ``J^T J``.
+    Per test, the scores ``s_k = J_k r_k`` of every residual at one frequency line (each output,
+    real and imaginary part) are summed first, which keeps their correlation at that line; the
+    per-line scores are then correlated over neighbouring lines up to ``lags``, never across
+    tests.  With ``lags`` 0 it is the cluster-by-line (White) meat; for white residuals of unit
+    variance it tends to ``J^T J``.
     """
     s = jac * r[:, None]
-    meat = s.T @ s
+    meat = np.zeros((jac.shape[1], jac.shape[1]))
     start = 0
-    for n in lengths:
-        seg = s[start:start + n]
-        for lag in range(1, min(lags, n - 1) + 1):
-            g = seg[lag:].T @ seg[:-lag]
+    for idx in lines:
+        n = idx.size
+        n_lines = int(idx.max()) + 1 if n else 0
+        per_line = np.zeros((n_lines, jac.shape[1]))
+        np.add.at(per_line, idx, s[start:start + n])
+        meat += per_line.T @ per_line
+        for lag in range(1, min(lags, n_lines - 1) + 1):
+            g = per_line[lag:].T @ per_line[:-lag]
             meat += (1.0 - lag / (lags + 1.0)) * (g + g.T)
         start += n
     return meat
@@ -669,10 +683,10 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
     cov_u = jac_v @ cov_x @ jac_v
     cov_s = cov_u * red
     lengths = _sequences(prob.tests)
-    lags, rho = hac_lags(r, lengths) if sum(lengths) == r.size else (1, 0.0)
+    lags, rho = hac_lags(r, lengths)
     cov_hac_x = cov_x
     if sum(lengths) == r.size:
-        meat = _hac_meat(sol.jac, r, lengths, lags)
+        meat = _hac_meat(sol.jac, r, _line_index(prob.tests), lags) * (r.size / dof)  # small-sample n/(n-p)
         cov_hac_x = cov_x @ meat @ cov_x
     # the shown covariance: absolute B&P weights while the model explains the data (reduced
     # chi2 <= 1), scaled by reduced chi2 when it does not; and when the residuals are correlated

@@ -128,3 +128,24 @@ def test_valve_fit_on_simulated_rig_recovers_the_equivalent_linearisation() -> N
         assert abs(p.value / t - 1) < 0.04
     # and the nominal (reference-flow) coefficients are not what the fit finds: the amplitude matters
     assert abs(fit.value("hydraulics.valves.cylinder") / rig.hydraulics.valves.cylinder - 1) > 0.08
+
+
+def test_a_truth_that_cannot_be_computed_is_a_failed_check_not_a_missing_one() -> None:
+    from hisrig.campaign.analysis import _checks
+    from hisrig.cli.demo import check_failures
+
+    mode = {"name": "bounce", "zeta": 0.2, "zeta_ci95": [0.19, 0.21], "f_n_hz": 1.0, "f_n_ci95": [0.99, 1.01],
+            "amplitude_range_m": [0.001, 0.005], "amplitude_channel": "body_disp_left"}
+    doc = {"free_decay": [{"test": "fd", "modes": [mode], "truth": {"error": "ValueError: boom"}}],
+           "transmissibility": [{"test": "ao", "truth": {}}],
+           "valve_fit": {"groups": {"g": {"tests": ["ao"], "truth_error": "ValueError: no flows",
+                                          "per_test": {"parameters": {"hydraulics.valves.cylinder@ao": {
+                                              "value": 5e8, "ci95": [4e8, 6e8]}}}}}}}
+    checks = _checks(doc)
+    assert len(checks) == 3 and not any(c["pass"] for c in checks)
+    assert all(c["truth_kind"].startswith("truth unavailable") for c in checks)
+    assert "boom" in checks[0]["truth_kind"] and "no flows" in checks[2]["truth_kind"]
+    assert len(check_failures({"checks": checks}, 0.2)) == 3
+    # a real (not simulated) campaign has no truth and no checks
+    assert _checks({"free_decay": [{"test": "fd", "modes": [mode]}], "transmissibility": [{"test": "ao"}],
+                    "valve_fit": {"groups": {}}}) == []

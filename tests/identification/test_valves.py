@@ -301,3 +301,40 @@ def test_reported_std_matches_the_monte_carlo_spread_of_the_welch_pipeline() -> 
         print(f"\n{k}: reported/empirical std {ratio:.2f} (independent lines {ratio_iid:.2f})")
         assert 0.7 < ratio < 1.45
         assert ratio > ratio_iid
+
+
+def test_hac_pieces_against_hand_computed_values() -> None:
+    from hisrig.identification.valves import _hac_meat, _line_index, _Prepared, hac_lags
+
+    # lag choice: an AR(1) series of known rho
+    rng = np.random.default_rng(3)
+    rho = 0.6
+    e = rng.normal(size=20000)
+    x = np.zeros_like(e)
+    for k in range(1, e.size):
+        x[k] = rho * x[k - 1] + e[k]
+    lags, rho_hat = hac_lags(x, [400] * 50)
+    assert rho_hat == pytest.approx(rho, abs=0.03)
+    alpha = 4 * rho**2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    assert lags == int(np.ceil(1.1447 * (alpha * 400) ** (1 / 3)))
+    assert hac_lags(rng.normal(size=2000), [100] * 20) == (1, pytest.approx(0.0, abs=0.1))
+
+    # line indices: two outputs with different masks, real parts then imaginary parts
+    mask = np.array([[True, True, False, True], [False, True, True, True]])
+    prep = _Prepared("t", RIG, "road_left", ("a", "b"), np.arange(4.0), mask, np.zeros((2, 4), complex),
+                     np.ones((2, 4)), None, np.ones((2, 4)))  # type: ignore[arg-type]
+    (idx,) = _line_index([prep])
+    assert idx.tolist() == [0, 1, 3, 1, 2, 3] * 2
+
+    # the meat by hand: scores summed per line, then Bartlett weights over neighbouring lines
+    j = rng.normal(size=(12, 2))
+    r = rng.normal(size=12)
+    s = j * r[:, None]
+    per_line = np.zeros((4, 2))
+    for k, li in enumerate(idx):
+        per_line[li] += s[k]
+    want = per_line.T @ per_line
+    g1 = per_line[1:].T @ per_line[:-1]
+    g2 = per_line[2:].T @ per_line[:-2]
+    want = want + (1 - 1 / 3) * (g1 + g1.T) + (1 - 2 / 3) * (g2 + g2.T)
+    np.testing.assert_allclose(_hac_meat(j, r, [idx], 2), want, rtol=1e-12)
