@@ -323,7 +323,7 @@ def test_an_exception_in_the_heartbeat_thread_still_ramps_to_hold(
         monkeypatch.setattr(cmd._limiter, "step", step_once_broken)
         assert wait_for(lambda: cmd.stopped)
     assert cmd._thread is not None and not cmd._thread.is_alive()
-    assert_safe_ending(servo.received(), limits=LIMITS)  # a proper ramp to hold, then disabled
+    assert_safe_ending(servo.received_all(), limits=LIMITS)  # a proper ramp to hold, then disabled
 
 
 def test_a_heartbeat_that_keeps_failing_disables_directly(
@@ -340,7 +340,7 @@ def test_a_heartbeat_that_keeps_failing_disables_directly(
         monkeypatch.setattr(cmd._limiter, "step", broken)
         assert wait_for(lambda: cmd.stopped)
     assert cmd._thread is not None and not cmd._thread.is_alive()
-    cmds = servo.received()
+    cmds = servo.received_all()
     assert not cmds[-1].enable and all(not c.enable for c in cmds[-cmd.disable_cycles :])
 
 
@@ -371,7 +371,7 @@ def test_actuator_fault_while_ramping_still_ends_disabled(wall_rig: tuple[FlakyB
         injector = when(lambda: cmd.state == "stopping", lambda: servo.inject_fault(3))
     assert injector.fired.is_set()  # type: ignore[attr-defined]
     assert cmd.stopped and cmd.fault is not None
-    assert_safe_ending(servo.received(), limits=LIMITS)
+    assert_safe_ending(servo.received_all(), limits=LIMITS)
 
 
 def test_two_threads_closing_at_once_make_one_safe_sequence(wall_rig: tuple[FlakyBus, Any]) -> None:
@@ -395,7 +395,7 @@ def test_two_threads_closing_at_once_make_one_safe_sequence(wall_rig: tuple[Flak
     for th in threads:
         th.join(GENEROUS_S)
     assert errors == [] and cmd.stopped
-    cmds = servo.received()
+    cmds = servo.received_all()
     assert_safe_ending(cmds, limits=LIMITS)
     assert disable_tail(cmds) == cmd.disable_cycles
 
@@ -432,7 +432,7 @@ def test_sigterm_during_the_ramp_is_deferred(wall_rig: tuple[FlakyBus, Any]) -> 
     assert exc_info.value.code == 128 + signal.SIGTERM
     assert state_at_signal == ["stopping"]
     assert cmd.stopped
-    assert_safe_ending(servo.received(), limits=LIMITS)
+    assert_safe_ending(servo.received_all(), limits=LIMITS)
 
 
 def test_sigterm_twice_during_the_ramp(wall_rig: tuple[FlakyBus, Any]) -> None:
@@ -465,7 +465,7 @@ def test_sigterm_twice_during_the_ramp(wall_rig: tuple[FlakyBus, Any]) -> None:
     assert exc_info.value.code == 128 + signal.SIGTERM
     assert states == ["stopping"]  # the second one landed during the ramp too
     assert cmd.stopped
-    assert_safe_ending(servo.received(), limits=LIMITS)
+    assert_safe_ending(servo.received_all(), limits=LIMITS)
 
 
 def test_ctrl_c_twice_during_the_ramp_is_deferred(wall_rig: tuple[FlakyBus, Any], default_sigint: None) -> None:
@@ -492,4 +492,4 @@ def test_ctrl_c_twice_during_the_ramp_is_deferred(wall_rig: tuple[FlakyBus, Any]
             sender.join(GENEROUS_S)  # a late second interrupt lands in here, still caught
     assert states == ["stopping", "stopping"]
     assert cmd.stopped
-    assert_safe_ending(servo.received(), limits=LIMITS)
+    assert_safe_ending(servo.received_all(), limits=LIMITS)

@@ -56,6 +56,7 @@ class FakeServo:
         self.silent = False
         self.commands: list[ActuatorCommand] = []
         self.last_cmd_perf: float | None = None
+        self.idle_polls = 0  # polls that found nothing to read
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -66,6 +67,8 @@ class FakeServo:
         while not self._stop.is_set():
             msg = self.bus.recv(timeout=0.001)
             now = time.perf_counter()
+            if msg is None:
+                self.idle_polls += 1
             if msg is not None and msg.arbitration_id == self.codec.command_id:
                 cmd = self.codec.decode(msg)
                 assert isinstance(cmd, ActuatorCommand)
@@ -97,8 +100,21 @@ class FakeServo:
             self.fault = code
 
     def received(self) -> list[ActuatorCommand]:
+        """The commands read so far (live: frames still on the way are not in yet)."""
         with self._lock:
             return list(self.commands)
+
+    def received_all(self, timeout: float = 30.0) -> list[ActuatorCommand]:
+        """Every command sent before this call: waits until the servo has polled an empty bus.
+
+        The servo thread polls the bus; on a loaded machine it may be behind the commander,
+        whose last frames (the disable frames) are then still queued when close() returns.
+        """
+        start = self.idle_polls
+        deadline = time.monotonic() + timeout
+        while self.idle_polls < start + 2 and self._thread.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        return self.received()
 
     def close(self) -> None:
         self._stop.set()
@@ -147,6 +163,11 @@ def assert_within_rate_limits(setpoints: np.ndarray, v_max: float, a_max: float,
     assert np.max(np.abs(v), initial=0.0) <= v_max + 2 * q / dt
     a = np.diff(v) / dt
     assert np.max(np.abs(a), initial=0.0) <= a_max + 4 * q / dt**2
+
+
+def servo_got_everything(cmd: ActuatorCommander, servo: FakeServo, timeout: float = 30.0) -> bool:
+    """Wait until the fake servo has read every frame the commander sent (it polls the bus)."""
+    return wait_for(lambda: len(servo.received()) >= cmd.stats.frames_sent, timeout)
 
 
 def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -223,7 +244,7 @@ def test_constructor_rejects_hold_beyond_stroke_before_sending(
     with pytest.raises(SetpointError, match=r"hold_position=0\.06.*stroke_m=0\.05"):
         ActuatorCommander(bus, CODEC, limits=FAST, hold_position=0.06)
     time.sleep(0.05)
-    assert servo.received() == []
+    assert servo.received_all() == []
 
 
 def test_setpoint_beyond_stroke_rejected_before_sending(
@@ -237,7 +258,7 @@ def test_setpoint_beyond_stroke_rejected_before_sending(
         with pytest.raises(SetpointError, match=r"setpoints\[1\]=-0\.08.*stroke_m=0\.05"):
             cmd.play([0.0, -0.08, 0.0])
         time.sleep(0.05)
-    cmds = servo.received()
+    cmds = servo.received_all()
     assert max(abs(c.setpoint) for c in cmds) <= 1e-9  # nothing but the hold position went out
     assert_safe_ending(cmds)
 
@@ -251,7 +272,7 @@ def test_normal_exit_ramps_to_hold_then_disables(rig_pair: tuple[can.BusABC, Fak
         assert servo.state == ActuatorState.ENABLED
     elapsed = time.perf_counter() - t_begin
     assert cmd.stopped and cmd.state == "stopped"
-    cmds = servo.received()
+    cmds = servo.received_all()
     assert_safe_ending(cmds)
     on = np.array([c.setpoint for c in cmds if c.enable])
     assert_within_rate_limits(on, FAST.max_velocity_m_s, FAST.max_acceleration_m_s2)
@@ -282,7 +303,7 @@ def test_exception_inside_with_goes_safe(rig_pair: tuple[can.BusABC, FakeServo])
         assert wait_for(lambda: abs(servo.position + 0.003) < 1e-6)
         raise RuntimeError("boom")
 
-    assert_safe_ending(servo.received())
+    assert_safe_ending(servo.received_all())
 
 
 @pytest.fixture
@@ -306,7 +327,7 @@ def test_keyboard_interrupt_goes_safe(rig_pair: tuple[can.BusABC, FakeServo]) ->
         signal.raise_signal(signal.SIGINT)  # Ctrl-C: Python raises KeyboardInterrupt here
         time.sleep(1.0)
 
-    assert_safe_ending(servo.received())
+    assert_safe_ending(servo.received_all())
 
 
 @pytest.mark.usefixtures("default_sigint")
@@ -338,7 +359,7 @@ def test_ctrl_c_during_the_safe_ramp_is_deferred_then_raised(rig_pair: tuple[can
             sender.join(30)  # the interrupt is delivered inside pytest.raises in any case
     assert state_at_signal == ["stopping"]
     assert cmd.stopped
-    assert_safe_ending(servo.received())
+    assert_safe_ending(servo.received_all())
 
 
 def test_a_stroke_override_may_only_narrow_the_servo_stroke() -> None:
@@ -363,7 +384,7 @@ def test_fault_status_goes_safe_and_raises(rig_pair: tuple[can.BusABC, FakeServo
         with pytest.raises(ActuatorFault):
             cmd.set_setpoint(0.0)
 
-    assert_safe_ending(servo.received(), hold=0.0)
+    assert_safe_ending(servo.received_all(), hold=0.0)
 
 
 def test_lost_status_goes_safe_and_raises(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
@@ -377,7 +398,7 @@ def test_lost_status_goes_safe_and_raises(rig_pair: tuple[can.BusABC, FakeServo]
         servo.silent = True
         assert wait_for(lambda: cmd.fault is not None)
         cmd.wait(timeout=5.0)  # raises the fault
-    assert_safe_ending(servo.received())
+    assert_safe_ending(servo.received_all())
 
 
 def test_no_status_at_start_times_out_and_disables() -> None:
@@ -406,11 +427,21 @@ def test_play_trajectory_follows_and_fires_cues(rig_pair: tuple[can.BusABC, Fake
             ],
         )
         assert cmd.wait(timeout=10.0)
+    assert servo_got_everything(cmd, servo)
+    st_ = cmd.stats
     assert [f[0] for f in fired] == ["start", "mid"]
-    assert fired[1][1] - fired[0][1] == pytest.approx(0.5, abs=0.1)
-    on = np.array([c.setpoint for c in servo.received() if c.enable])
-    assert np.max(np.abs(on)) == pytest.approx(np.max(np.abs(traj)), rel=0.01)  # wall-clock sampling
-    assert cmd.stats.velocity_limited == 0
+    # a cue fires at the first heartbeat cycle at or after its time: never early, and late by
+    # no more than the cycles the heartbeat skipped on a loaded machine (counted as overruns)
+    gap = fired[1][1] - fired[0][1]
+    assert 0.5 - 1e-6 <= gap <= 0.5 + (st_.overruns + 2) * DT
+    on = np.array([c.setpoint for c in servo.received_all() if c.enable])
+    if st_.overruns == 0:
+        # played on time, the feasible trajectory is followed as sampled (exactness in virtual
+        # time: test_sim_play_follows_a_feasible_trajectory_exactly); skipped cycles make the
+        # sampled reference jump, and limiting it then is the limiter doing its job
+        assert np.max(np.abs(on)) == pytest.approx(np.max(np.abs(traj)), rel=0.01)
+        assert st_.velocity_limited == 0
+    assert_within_rate_limits(on, FAST.max_velocity_m_s, FAST.max_acceleration_m_s2)
 
 
 def test_rate_limits_shape_sent_frames(rig_pair: tuple[can.BusABC, FakeServo]) -> None:
@@ -429,7 +460,7 @@ def test_rate_limits_shape_sent_frames(rig_pair: tuple[can.BusABC, FakeServo]) -
         time.sleep(0.3)
         stats = cmd.stats
     assert stats.velocity_limited > 0 and stats.acceleration_limited > 0
-    on = np.array([c.setpoint for c in servo.received() if c.enable])
+    on = np.array([c.setpoint for c in servo.received_all() if c.enable])
     assert_within_rate_limits(on, slow.max_velocity_m_s, slow.max_acceleration_m_s2)
 
 
@@ -469,7 +500,7 @@ _CHILD = textwrap.dedent(
         code = exc.code
     finally:
         time.sleep(0.05)
-        cmds = [[c.setpoint, c.enable] for c in servo.received()]
+        cmds = [[c.setpoint, c.enable] for c in servo.received_all()]
         servo.close(); bus.shutdown()
         with open({out!r}, "w") as fh:
             json.dump({{"code": code, "cmds": cmds}}, fh)
@@ -585,6 +616,35 @@ def test_sim_status_silence_goes_safe(make_toy_bus: Callable[..., Any]) -> None:
     assert max(c.timestamp for c in cmds) < silent_from + FAST.status_timeout_s + 0.2
 
 
+def test_sim_play_follows_a_feasible_trajectory_exactly(make_toy_bus: Callable[..., Any]) -> None:
+    """Bus clock, pumped: every cycle on time, so the trajectory goes out sample for sample."""
+    bus = make_toy_bus()
+    sent: list[can.Message] = []
+    fired: list[tuple[str, float]] = []
+
+    def pump() -> None:
+        m = bus.recv(timeout=0.05)
+        if m is not None:
+            cmd.on_message_received(m)
+
+    cmd = ActuatorCommander(bus, CODEC, limits=FAST, clock="bus", pump=pump, on_tx=sent.append)
+    t = np.arange(500) * DT
+    traj = 0.002 * np.sin(2 * np.pi * 2 * t) * np.sin(np.pi * t / t[-1]) ** 2
+    with cmd:
+        cmd.play(
+            traj, cues=[(0.0, lambda tb: fired.append(("start", tb))), (0.5, lambda tb: fired.append(("mid", tb)))]
+        )
+        assert cmd.wait(timeout=60)
+        st_ = cmd.stats
+    assert st_.velocity_limited == 0 and st_.acceleration_limited == 0 and st_.overruns == 0
+    assert [f[0] for f in fired] == ["start", "mid"]
+    assert fired[1][1] - fired[0][1] == pytest.approx(0.5, abs=1e-9)
+    on = np.array([c.setpoint for c in _decode_all(sent) if c.enable])
+    shift = int(np.argmax(on)) - int(np.argmax(traj))  # where playback started in the frames
+    assert shift >= 0 and shift + traj.size <= on.size
+    np.testing.assert_allclose(on[shift : shift + traj.size], traj, rtol=0, atol=1e-7)  # DBC quantisation
+
+
 def test_sim_run_is_deterministic(make_toy_bus: Callable[..., Any]) -> None:
     def run() -> list[tuple[float, float, bool]]:
         bus = make_toy_bus()
@@ -673,7 +733,7 @@ def test_commander_is_thread_safe(rig_pair: tuple[can.BusABC, FakeServo]) -> Non
         for th in threads:
             th.join()
     assert errors == []
-    cmds = servo.received()
+    cmds = servo.received_all()
     counters = [c.alive_counter for c in cmds]
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
     on = np.array([c.setpoint for c in cmds if c.enable])
