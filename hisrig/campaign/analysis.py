@@ -555,6 +555,32 @@ def simulated_valve_truth(rig: RigParams, *, kind: str, parameters: Mapping[str,
     return out
 
 
+def rerun_transmissibility(rig: RigParams, *, kind: str, parameters: Mapping[str, Any], nperseg: int) -> Any:
+    """The transmissibility estimate of a noise-free re-run of a broadband forced test (pseudo-true data).
+
+    The program is rebuilt from its recorded parameters and run through the simulator at 1 kHz
+    without bus or sensor noise; over its steady window the same H1 estimate as for the recording
+    (:func:`analyse_forced`) is formed.  The valve fit of these estimates gives the pseudo-true
+    coefficients that the fit of the recording should cover.  None for stepped sines.
+    """
+    from hisrig.identification import body_modal_signals, estimate_frf
+    from hisrig.sim.experiments import simulate_setpoints
+
+    if kind not in ("random", "sweep", "sine"):
+        return None
+    program = _program_of(kind, parameters)
+    ((t_a, t_b, _f),) = _program_windows(program, kind)
+    sub = max(1, round(program.dt / 1e-3))
+    rec = simulate_setpoints(rig, program.setpoints, program.dt, signals=["road_left", *BODY], window_s=(t_a, t_b),
+                             substeps=sub)
+    bounce, roll = body_modal_signals(rec[BODY[0]], rec[BODY[1]], rig.vehicle.half_track)
+    excitation = {"random": "random", "sweep": "sweep", "sine": "random"}[kind]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return estimate_frf(rec["road_left"], np.vstack([bounce, roll]), sub / program.dt, nperseg=nperseg,
+                            excitation=excitation, f_max_hz=25.0, output_names=list(FORCED_OUTPUTS))  # type: ignore[arg-type]
+
+
 def truth_model(rig: RigParams, window: Mapping[str, Any]) -> Any:
     """The per-valve impedance model of one truth window (seal damping added to the struts)."""
     from hisrig.sim.valves import per_valve_model
@@ -762,6 +788,10 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
             doc["warnings"].append(f"valve_match: {err}")
     if rec.simulated:
         doc["truth"] = _free_decay_truth_doc(rig, modes, float(fit.t_end - fit.t_start))
+        try:
+            doc["pseudo_truth"] = pseudo_true_free_decay(rig, rec.parameters, n_modes=len(fit.modes))
+        except Exception as err:  # noqa: BLE001 - reported as failed checks
+            doc["pseudo_truth"] = {"error": f"{type(err).__name__}: {err}"}
     # plot arrays (decimated to 200 Hz)
     step = max(1, round(fit.fs_hz / 200.0))
     tp = tt[::step]
@@ -909,6 +939,46 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
             "c": float(c)}
 
 
+def pseudo_true_free_decay(rig: RigParams, parameters: Mapping[str, Any], *, n_modes: int = 2) -> dict[str, Any]:
+    """What the identification finds on the simulator's noise-free decay: the pseudo-true values.
+
+    The test's free-decay program is rebuilt from its recorded parameters and re-run through the
+    simulator (:func:`hisrig.sim.experiments.simulate_setpoints` with the pulse or release
+    action, no bus, no sensor noise, 1 kHz), and the same :func:`fit_free_decay` is applied from
+    the ``decay`` step on.  A linear fit of an amplitude-dependent decay estimates a functional of
+    the record, not a parameter of the simulator; its value on the noise-free record is the
+    pseudo-true value that the fit's interval must cover (White 1982).  The physics of that
+    value is checked separately against the equivalent linear rig (:func:`decay_path_truth`).
+
+    Returns
+    -------
+    dict
+        Per mode name: ``f_n_hz``, ``zeta``; plus ``method``.
+    """
+    import inspect
+
+    from hisrig.drivers import programs
+    from hisrig.identification import fit_free_decay
+    from hisrig.sim.experiments import simulate_setpoints
+
+    accepted = set(inspect.signature(programs.free_decay_program).parameters)
+    missing = {"duration_s", "method"} - set(parameters)
+    if missing:
+        raise ValueError(f"the recorded free-decay parameters lack {sorted(missing)}")
+    prog = programs.free_decay_program(**{k: v for k, v in parameters.items() if k in accepted})
+    actions = [(st.t_s, str(st.action), dict(st.action_kwargs)) for st in prog.steps if st.action]
+    t_decay = next((st.t_s for st in prog.steps if st.name in ("decay", "step")), 0.0)
+    rec = simulate_setpoints(rig, prog.setpoints, prog.dt, signals=list(BODY), window_s=(t_decay, math.inf),
+                             actions=actions, substeps=max(1, round(prog.dt / 1e-3)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fit_free_decay(rec["t"], np.vstack([rec[c] for c in BODY]), n_modes=n_modes, channel_names=list(BODY))
+    out: dict[str, Any] = {m.name: {"f_n_hz": float(m.f_n_hz), "zeta": float(m.zeta)} for m in fit.modes}
+    out["method"] = ("the same fit on a noise-free re-run of the test's program through the simulator "
+                     "(pseudo-true value)")
+    return out
+
+
 def _free_decay_truth_doc(rig: RigParams, modes: Sequence[Mapping[str, Any]],
                           window_s: float = math.nan) -> dict[str, Any]:
     out: dict[str, Any] = {}
@@ -1040,6 +1110,12 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
                                         pad_amplitude_m=pad_amp)
         except Exception as err:  # noqa: BLE001 - the truth is optional in the report
             doc["truth"] = {"error": f"{type(err).__name__}: {err}"}
+        try:
+            rerun = rerun_transmissibility(rig, kind=rec.kind, parameters=rec.parameters, nperseg=frf.nperseg)
+        except Exception as err:  # noqa: BLE001 - reported as failed checks
+            doc["pseudo_truth_error"] = f"{type(err).__name__}: {err}"
+            rerun = None
+        return {"doc": doc, "frf": frf, "frf_rerun": rerun}
     return {"doc": doc, "frf": frf}
 
 
@@ -1196,7 +1272,8 @@ def _projections(members: Sequence[Mapping[str, Any]], tests: Sequence[Any],
 
 
 def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, RigParams],
-                     frfs: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+                     frfs: Mapping[str, Any],
+                     reruns: Mapping[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
     """The valve fit per group (arrangement, line, mass) jointly over pressures, and per test.
 
     Returns
@@ -1225,6 +1302,14 @@ def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, Rig
         projections = _projections(members, tests, rigs)
         if "error" in projections:
             gdoc["truth_error"] = projections.pop("error")
+        pseudo: dict[str, Any] = {}
+        if reruns and all(d["test"] in reruns for d in members):
+            rt = [ValveTest(rigs[d["test"]], reruns[d["test"]], d["test"]) for d in members]
+            for mode_, per_test_ in (("joint", False), ("per_test", True)):
+                try:
+                    pseudo[mode_] = _fit_group(ref, rt, per_test_)[0]
+                except Exception as err:  # noqa: BLE001 - reported as failed checks
+                    gdoc["pseudo_truth_error"] = f"{type(err).__name__}: {err}"
         for mode, per_test in (("joint", False), ("per_test", True)):
             try:
                 fit, warns = _fit_group(ref, tests, per_test)
@@ -1250,6 +1335,10 @@ def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, Rig
                         extra["truth_energy_weighted"] = ew[0] if len(ew) == 1 else [min(ew), max(ew)]
                     if gs:
                         extra["truth_gaussian_balance"] = gs[0] if len(gs) == 1 else [min(gs), max(gs)]
+                if mode in pseudo:
+                    pv = pseudo[mode].value(p.key, p.test)
+                    extra["pseudo_truth"] = pv
+                    extra["pseudo_truth_in_ci95"] = bool(p.ci95[0] <= pv <= p.ci95[1])
                 params[p.name] = _param_doc(p, truth, extra)
             fdoc["parameters"] = params
             gdoc[mode] = fdoc
@@ -1290,6 +1379,18 @@ def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
                         "truth": None, "truth_kind": f"truth unavailable: {why}", "pass": False})
                 continue
             ref = t["at_reference"]
+            pt = (fd.get("pseudo_truth") or {}).get(m["name"])
+            for q, val, ci, key in (("zeta", m["zeta"], m["zeta_ci95"], "zeta"),
+                                    ("f_n [Hz]", m["f_n_hz"], m["f_n_ci95"], "f_n_hz")):
+                tv = pt.get(key) if pt else None
+                checks.append({
+                    "what": f"{fd['test']}: {m['name']} {q} (pseudo-true)", "identified": val, "ci95": ci,
+                    "truth": tv, "check": "pseudo-true",
+                    "truth_kind": (f"{q.split()[0]} found by the same fit on a noise-free re-run of the test"
+                                   if tv is not None else "truth unavailable: "
+                                   + str((fd.get("pseudo_truth") or {}).get("error", "no such mode in the re-run"))),
+                    "pass": bool(tv is not None and math.isfinite(tv) and ci[0] <= tv <= ci[1]),
+                })
             how = ("averaged along the decay with the fit's kernel, both modes ringing (dual-input describing "
                    "functions of the valves and seals)" if "path" in ref else
                    f"at the fit's reference amplitude {ref['amplitude_m'] * 1e3:.3g} mm on {m['amplitude_channel']}")
@@ -1315,6 +1416,15 @@ def _checks(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
                                        "pass": False})
                     continue
                 label = name if mode == "per_test" else f"{name} (joint)"
+                if simulated:
+                    pv = p.get("pseudo_truth")
+                    checks.append({
+                        "what": f"{g}: {label} (pseudo-true)", "identified": p["value"], "ci95": p["ci95"],
+                        "truth": pv, "check": "pseudo-true",
+                        "truth_kind": ("the same fit on noise-free re-runs of the tests" if pv is not None else
+                                       "truth unavailable: " + str(gd.get("pseudo_truth_error", "no re-run"))),
+                        "pass": bool(pv is not None and p["ci95"][0] <= pv <= p["ci95"][1]),
+                    })
                 checks.append({
                     "what": f"{g}: {label}", "identified": p["value"], "ci95": p["ci95"], "truth": p["truth"],
                     "truth_energy_weighted": p.get("truth_energy_weighted"),
@@ -1377,6 +1487,7 @@ def analyse_campaign(
     t_ident = time.perf_counter() - t_start
     free_decay, forced, errors = [], [], []
     plots: dict[str, Any] = {"free_decay": {}, "frf": {}, "rigs": {}, "valve_fits": {}}
+    reruns: dict[str, Any] = {}
     for r in results:
         if "error" in r:
             errors.append({"test": r["name"], "error": r["error"]})
@@ -1388,13 +1499,15 @@ def analyse_campaign(
         elif "frf" in r:
             forced.append(d)
             plots["frf"][d["test"]] = r["frf"]
+            if r.get("frf_rerun") is not None:
+                reruns[d["test"]] = r["frf_rerun"]
     overrides = {e["name"]: e["spec"]["overrides"] for e in entries}
     rigs = {d["test"]: _rig_of(index.doc["rig"], overrides[d["test"]]) for d in forced}
     plots["rigs"] = rigs
     if progress is not None:
         progress("valve fit", 0, 1)
     t_fit0 = time.perf_counter()
-    valve_doc, fits = fit_valve_groups(forced, rigs, plots["frf"]) if forced else ({"groups": {}}, {})
+    valve_doc, fits = fit_valve_groups(forced, rigs, plots["frf"], reruns) if forced else ({"groups": {}}, {})
     plots["valve_fits"] = fits
     t_fit = time.perf_counter() - t_fit0
     if progress is not None:

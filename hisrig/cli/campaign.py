@@ -235,30 +235,43 @@ def _inside(ci: list[float], truth: float | None) -> str:
 
 
 def summary_text(doc: dict[str, Any]) -> str:
-    """A short table of the identified values (against the truth on the simulated rig)."""
+    """A short table of the identified values (against the truth on the simulated rig).
+
+    ``truth``: the simulator's equivalent linearisation (valves: per-valve statistical
+    linearisation projected on the fitted parameters; decays: describing functions along the
+    decay); ``re-run``: what the same fit finds on a noise-free re-run of the test (pseudo-true).
+    """
     rows: list[list[Any]] = []
+
+    def fmt(v: float | None) -> str:
+        return f"{v:.4g}" if v is not None else "-"
+
     for fd in doc["free_decay"]:
         for m in fd["modes"]:
             ref = ((fd.get("truth") or {}).get(m["name"]) or {}).get("at_reference") or {}
-            zt, ft = ref.get("zeta"), ref.get("f_n_hz")
-            rows.append([fd["test"], f"{m['name']} zeta", m["zeta"], f"[{m['zeta_ci95'][0]:.4g}, {m['zeta_ci95'][1]:.4g}]",
-                         f"{zt:.4g}" if zt is not None else "-", _inside(m["zeta_ci95"], zt)])
-            rows.append([fd["test"], f"{m['name']} f_n [Hz]", m["f_n_hz"],
-                         f"[{m['f_n_ci95'][0]:.4g}, {m['f_n_ci95'][1]:.4g}]", f"{ft:.4g}" if ft is not None else "-",
-                         _inside(m["f_n_ci95"], ft)])
+            pt = (fd.get("pseudo_truth") or {}).get(m["name"]) or {}
+            for q, val, ci, key in (("zeta", m["zeta"], m["zeta_ci95"], "zeta"),
+                                    ("f_n [Hz]", m["f_n_hz"], m["f_n_ci95"], "f_n_hz")):
+                rows.append([fd["test"], f"{m['name']} {q}", val, f"[{ci[0]:.4g}, {ci[1]:.4g}]", fmt(ref.get(key)),
+                             _inside(ci, ref.get(key)), fmt(pt.get(key)), _inside(ci, pt.get(key))])
     for g, gd in doc["valve_fit"]["groups"].items():
         for mode in ("per_test", "joint"):
             for name, p in gd.get(mode, {}).get("parameters", {}).items():
                 key, _, test = name.partition("@")
-                truth = f"{p['truth']:.4g}" if p.get("truth") is not None else "-"
                 rows.append([test if mode == "per_test" else f"{g} (joint)", key.replace("hydraulics.valves.", "R_"),
-                             p["value"], f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", truth,
-                             _inside(p["ci95"], p.get("truth"))])
-    text = format_table(["test", "quantity", "identified", "95 % CI", "truth", "in CI"], rows)
+                             p["value"], f"[{p['ci95'][0]:.4g}, {p['ci95'][1]:.4g}]", fmt(p.get("truth")),
+                             _inside(p["ci95"], p.get("truth")), fmt(p.get("pseudo_truth")),
+                             _inside(p["ci95"], p.get("pseudo_truth"))])
+    text = format_table(["test", "quantity", "identified", "95 % CI", "truth", "in CI", "re-run", "in CI"], rows)
     checks = doc.get("checks") or []
     if checks:
-        ok = sum(1 for c in checks if c["pass"])
-        text += f"\n{ok}/{len(checks)} identified values agree with the truth within their 95 % intervals"
+        phys = [c for c in checks if c.get("check", "linearisation") == "linearisation"]
+        pseudo = [c for c in checks if c.get("check") == "pseudo-true"]
+        text += (f"\n{sum(c['pass'] for c in phys)}/{len(phys)} identified values agree with the simulator's "
+                 "equivalent linearisation within their 95 % intervals")
+        if pseudo:
+            text += (f"\n{sum(c['pass'] for c in pseudo)}/{len(pseudo)} intervals cover the value the same fit "
+                     "finds on a noise-free re-run of the test")
     return text
 
 

@@ -155,6 +155,8 @@ def simulate_setpoints(
     window_s: tuple[float, float] | None = None,
     seed: int = 0,
     right_setpoints: FloatArray | None = None,
+    actions: Sequence[tuple[float, str, dict[str, float]]] = (),
+    substeps: int = 1,
 ) -> dict[str, FloatArray]:
     """Run the simulator through a pad-setpoint sequence and return noise-free truth records.
 
@@ -175,6 +177,11 @@ def simulate_setpoints(
         Simulator seed (truth records are noise-free; the seed only matters for sensors).
     right_setpoints : ndarray, optional
         Right-pad targets (needs ``simulator.right_pad_driven``).
+    actions : sequence of (t_s, name, kwargs)
+        Simulator calls at program times (``apply_body_force``, ``release_from``), as in a test
+        program's steps (:attr:`hisrig.drivers.programs.ProgramStep.action`).
+    substeps : int
+        Samples per setpoint interval (the records are sampled every ``dt / substeps``).
 
     Returns
     -------
@@ -186,25 +193,39 @@ def simulate_setpoints(
         raise ValueError(f"setpoints of shape {x.shape} must be 1-D, finite, with at least 2 samples")
     if not dt > 0:
         raise ValueError(f"{dt=} must be > 0")
+    if substeps < 1:
+        raise ValueError(f"{substeps=} must be >= 1")
+    allowed = {"apply_body_force", "release_from"}
+    for _t, name, _kw in actions:
+        if name not in allowed:
+            raise ValueError(f"action {name!r} is not a simulator call ({', '.join(sorted(allowed))})")
     sim = RigSimulator(rig, seed=seed)
     sim.set_actuator_enabled(True)
     b1, b2 = rig.vehicle.half_track
     derived = {"strut_vel_left", "strut_vel_right"}
     names = list(signals)
     t_a, t_b = window_s if window_s is not None else (-math.inf, math.inf)
-    keep = [k for k in range(x.size) if t_a <= (k + 1) * dt < t_b]
+    h = dt / substeps
+    n_total = x.size * substeps
+    keep = [i for i in range(n_total) if t_a <= (i + 1) * h < t_b]
     out = np.zeros((len(keep), len(names)))
     tt = np.zeros(len(keep))
+    pending = sorted(actions, key=lambda a: a[0])
     j = 0
-    first = keep[0] if keep else x.size
+    first = keep[0] if keep else n_total
     last = keep[-1] if keep else -1
-    for k in range(min(x.size, last + 1)):
-        if right_setpoints is not None:
-            sim.set_pad_target(left=float(x[k]), right=float(right_setpoints[k]))
-        else:
-            sim.set_pad_target(left=float(x[k]))
-        sim.advance((k + 1) * dt)
-        if k < first:
+    for i in range(min(n_total, last + 1)):
+        k = i // substeps
+        if i % substeps == 0:
+            if right_setpoints is not None:
+                sim.set_pad_target(left=float(x[k]), right=float(right_setpoints[k]))
+            else:
+                sim.set_pad_target(left=float(x[k]))
+        while pending and pending[0][0] <= i * h + 1e-12:
+            _t, name, kw = pending.pop(0)
+            getattr(sim, name)(**kw)
+        sim.advance((i + 1) * h)
+        if i < first:
             continue
         tr = sim.truth()
         tt[j] = sim.t

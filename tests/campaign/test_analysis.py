@@ -149,3 +149,16 @@ def test_a_truth_that_cannot_be_computed_is_a_failed_check_not_a_missing_one() -
     # a real (not simulated) campaign has no truth and no checks
     assert _checks({"free_decay": [{"test": "fd", "modes": [mode]}], "transmissibility": [{"test": "ao"}],
                     "valve_fit": {"groups": {}}}) == []
+
+
+def test_pseudo_true_decay_rerun_reproduces_the_program() -> None:
+    """The noise-free re-run of a recorded free-decay program: the pulse fires, both modes ring."""
+    from hisrig.campaign.analysis import pseudo_true_free_decay
+
+    rig = load_rig("uts-half-car", {"hydraulics.mean_pressure": 10e5})
+    pt = pseudo_true_free_decay(rig, {"duration_s": 4.0, "method": "pulse", "settle_s": 0.5, "offset_m": 0.0,
+                                      "force_n": 1000.0, "pulse_s": 0.05, "roll_arm_m": 0.25})
+    assert {"bounce", "roll"} <= set(pt)
+    assert 0.05 < pt["bounce"]["zeta"] < 0.6 and 0.8 < pt["bounce"]["f_n_hz"] < 1.3
+    with pytest.raises(ValueError, match="lack"):
+        pseudo_true_free_decay(rig, {"force_n": 1000.0})
