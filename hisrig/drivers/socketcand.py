@@ -210,7 +210,11 @@ class SocketcandServer:
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> Self:
-        """Start the accept and pump threads; returns self."""
+        """Start the accept and pump threads; returns self.  Idempotent: ``with server.start():``
+        must not start a second pump (two pumps reading one bus would interleave its frames out of
+        order)."""
+        if self._threads:
+            return self
         for target, name in ((self._accept_loop, "accept"), (self._pump_loop, "pump")):
             t = threading.Thread(target=target, name=f"socketcand-{name}", daemon=True)
             t.start()

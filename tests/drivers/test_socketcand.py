@@ -232,3 +232,21 @@ def test_pump_failure_stops_the_server_with_the_reason() -> None:
             assert isinstance(server.error, RuntimeError)
     finally:
         bus.shutdown()
+
+
+def test_start_is_idempotent_so_one_pump_keeps_the_frame_order() -> None:
+    """``with SocketcandServer(bus).start() as s`` used to start a second pump: frames out of order."""
+    import can
+
+    from hisrig.drivers.socketcand import SocketcandServer
+
+    bus = can.Bus(interface="virtual", channel="idem-socketcand")
+    try:
+        server = SocketcandServer(bus, "127.0.0.1", 0)
+        with server.start() as again:
+            assert again is server
+            pumps = [t for t in server._threads if t.name == "socketcand-pump"]
+            assert len(pumps) == 1
+            assert server.start() is server and len(server._threads) == 2
+    finally:
+        bus.shutdown()
