@@ -495,8 +495,12 @@ def _program_of(kind: str, parameters: Mapping[str, Any]) -> Any:
         "random": programs.random_program, "sine": programs.sine_program, "sweep": programs.sweep_program,
         "stepped-sine": programs.stepped_sine_program}
     maker = makers[kind]
-    accepted = set(inspect.signature(maker).parameters)
-    return maker(**{k: v for k, v in parameters.items() if k in accepted})
+    sig = inspect.signature(maker).parameters
+    needed = {k for k, p in sig.items() if p.default is inspect.Parameter.empty} | ({"seed"} if kind == "random" else set())
+    missing = needed - set(parameters)
+    if missing:
+        raise ValueError(f"the recorded {kind} parameters lack {sorted(missing)}: the program cannot be rebuilt")
+    return maker(**{k: v for k, v in parameters.items() if k in sig})
 
 
 def _program_windows(program: Any, kind: str) -> list[tuple[float, float, float | None]]:

@@ -393,6 +393,11 @@ class _Problem:
         return np.concatenate(parts)
 
 
+HAC_MIN_LINES = 12
+"""Median frequency lines per run below which the Newey-West meat is not used: a stepped sine has about
+8 lines per output, fewer than twice the usual lag; a random test has 30 or more in its band."""
+
+
 def _sequences(tests: Sequence[_Prepared]) -> list[int]:
     """Lengths of the frequency-ordered runs of the stacked residual (test, re/im, output)."""
     out: list[int] = []
@@ -695,7 +700,8 @@ def _report(sol: _Solved, rig: RigParams, keys: Sequence[str], band: tuple[float
     scaled = red > 1.0
     cov_x_shown = cov_x * red if scaled else cov_x
     basis = "scaled by reduced chi2" if scaled else "unscaled (absolute B&P weights)"
-    if bool(np.all(np.diag(cov_hac_x) > np.diag(cov_x_shown))):
+    # too few lines per run (a stepped sine) make the meat itself noise: keep the scaled covariance
+    if lengths and float(np.median(lengths)) >= HAC_MIN_LINES and bool(np.all(np.diag(cov_hac_x) > np.diag(cov_x_shown))):
         cov_x_shown = cov_hac_x
         basis = (f"sandwich, Newey-West meat over frequency ({lags} lags, lag-1 correlation {rho:.2f}): "
                  "residuals correlated along frequency")

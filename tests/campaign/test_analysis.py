@@ -162,3 +162,12 @@ def test_pseudo_true_decay_rerun_reproduces_the_program() -> None:
     assert 0.05 < pt["bounce"]["zeta"] < 0.6 and 0.8 < pt["bounce"]["f_n_hz"] < 1.3
     with pytest.raises(ValueError, match="lack"):
         pseudo_true_free_decay(rig, {"force_n": 1000.0})
+
+
+def test_a_program_missing_its_seed_is_not_silently_rebuilt() -> None:
+    from hisrig.campaign.analysis import _program_of
+
+    params = {"amplitude_m": 0.005, "f_start_hz": 0.5, "f_end_hz": 20.0, "duration_s": 4.0}
+    with pytest.raises(ValueError, match="seed"):
+        _program_of("random", params)
+    assert _program_of("random", {**params, "seed": 3}).parameters["seed"] == 3
