@@ -291,8 +291,11 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
     parts.append("<h2>Tests</h2>" + _table(["test", "kind", "conditions", "file", "status"], rows, left=5))
     # checks
     if doc.get("checks"):
-        ok = sum(1 for x in doc["checks"] if x["pass"])
-        parts.append(f"<h2>Identified against the simulator's truth ({ok}/{len(doc['checks'])} within the intervals)</h2>")
+        phys = [x for x in doc["checks"] if x.get("check", "linearisation") == "linearisation"]
+        pseudo = [x for x in doc["checks"] if x.get("check") == "pseudo-true"]
+        parts.append(f"<h2>Identified against the simulator's truth ({sum(x['pass'] for x in phys)}/{len(phys)} "
+                     f"within the intervals of the equivalent linearisation, {sum(x['pass'] for x in pseudo)}/"
+                     f"{len(pseudo)} of the noise-free re-run)</h2>")
         rows = []
         for x in doc["checks"]:
             tr = x["truth"]
