@@ -671,11 +671,15 @@ class SimulatedRigBus(can.BusABC):
         )
         keys = [p.key for p in self._periodic]
         self._daq_keys_sorted = keys == sorted(keys)
+        self._daq_min_key = min(keys, default=-1)
+        self._ready_servo = 0  # 1 when recv's fast lane begins with the servo's status frame
+        self._lane_host: tuple[int, _Frame, int] | None = None  # see _lane_send
         self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
         self._classic_bits = classic_frame_bits
         self._stuff_kernel = _stuff_kernel() if stuffing == "exact" else None
         self._headers: dict[tuple[int, bool, int], tuple[int, int]] = {}  # (id, ext, dlc) -> CRC, stuff state
         self._host_durations: dict[tuple[int, bool, bytes], int] = {}  # (id, ext, data) -> wire time [ns]
+        self._host_keys: dict[tuple[int, bool, bool], int] = {}  # (id, ext, remote) -> arbitration key
         self._rx: deque[can.Message] = deque()
         self._rx_capacity = rx_queue_size
         self._events: list[tuple[int, int, int, int]] = []
@@ -734,7 +738,7 @@ class SimulatedRigBus(can.BusABC):
         # A RigSimulator integrates the same steps however its advance() calls are split, so the
         # servo node advances it to a command's arrival only when the command changes it.
         self._lazy_servo = self._sim_values is not None
-        self.servo = ServoController(
+        self._servo = ServoController(
             _SimAtBusTime(self) if self._lazy_servo else simulator,
             ServoConfig.from_mapping(self._rig.simulator, **dict(servo or {})),
             self._actuator_position,
@@ -762,6 +766,13 @@ class SimulatedRigBus(can.BusABC):
     def simulator(self) -> SignalSource:
         """The simulated rig (:class:`hisrig.sim.RigSimulator`)."""
         return self._sim
+
+    @property
+    def servo(self) -> ServoController:
+        """The simulated servo controller (its state as of the frames received so far)."""
+        with self._lock:
+            self._settle()
+            return self._servo
 
     @property
     def rig(self) -> RigParams:
@@ -796,6 +807,7 @@ class SimulatedRigBus(can.BusABC):
     def host_frames_on_wire(self) -> tuple[tuple[int, bytes], ...]:
         """The last 1024 frames hisrig sent that completed on the wire, as ``(id, data)``."""
         with self._lock:
+            self._settle()
             return tuple(self._host_log)
 
     @property
@@ -830,8 +842,8 @@ class SimulatedRigBus(can.BusABC):
             out["per_id"] = dict(sorted(self._per_id.items()))
             out["sim_time_s"] = _seconds(self._now)
             out["bus_load"] = self._busy_ns / self._now if self._now else 0.0
-            out["servo_state"] = self.servo.state.name.lower()
-            out["servo_fault"] = self.servo.fault.name.lower()
+            out["servo_state"] = self._servo.state.name.lower()
+            out["servo_fault"] = self._servo.fault.name.lower()
             return out
 
     @property
@@ -921,15 +933,32 @@ class SimulatedRigBus(can.BusABC):
                 break
             left += 1
         k = len(ends) - left
+        lane_host = self._lane_host
+        if lane_host is not None:  # hisrig's frame sent into the lane (_lane_send), after frame `pos`
+            self._lane_host = None
+            pos, frame, end_host = lane_host
+            if k > pos:  # a frame after it was received: it went out on the wire
+                del self._plan[-(k + 1) :]
+                self._complete_lane_host(frame, end_host)
+                k_plan = 0
+            else:
+                k_plan = k  # still queued: it stays at the head of the plan
+        else:
+            k_plan = k
         if k:
-            del self._plan[-k:]
+            if k_plan:
+                del self._plan[-k_plan:]
             end = ends[k - 1]
             self._now = self._cur_end = end
             self._wire_free = end + self._ifs_ns
             self._busy_ns += end + self._ifs_ns - self._ready_start  # back to back from _ready_start
             self._c_wire += k
             self._c_rx += k
-            self._daq.sent += k
+            if self._ready_servo:  # the lane began with the servo's status frame
+                self._servo_node.sent += 1
+                self._daq.sent += k - 1
+            else:
+                self._daq.sent += k
             pending = self._per_id_pending  # folded into _per_id by _fold_per_id (stats)
             pending.append((self._ready_ids, k))
             if len(pending) >= 4096:
@@ -1008,6 +1037,7 @@ class SimulatedRigBus(can.BusABC):
         msgs.reverse()
         self._ready_ends = ends
         self._ready_ids = ids
+        self._ready_servo = 0
         self._ready_start = first
         self._ready_gap = gap
         self._ready = msgs  # published last: recv's fast lane reads it without the lock
@@ -1034,6 +1064,13 @@ class SimulatedRigBus(can.BusABC):
                 heapq.heappop(events)
                 t = head[0]
                 self._now = t
+                if events and events[0][1] == _EV_STATUS and events[0][0] == t:
+                    # the servo's status frame is due at the same instant (every 10 ms): its tick
+                    # first, so that the DAQ frames need no event-per-frame engine after it.  The
+                    # frames are those of the heap order (DAQ tick, then status tick): both read
+                    # the one sample at t, and the status frame wins the arbitration either way.
+                    heapq.heappop(events)
+                    self._status_tick(t)
                 if self._daq_tick(t, limit):
                     return self._ready.pop()  # the first of the prepared frames; the fast lane has the rest
                 if q0 or q1 or q2:
@@ -1045,10 +1082,35 @@ class SimulatedRigBus(can.BusABC):
             plan = self._plan
             if plan:
                 frame = plan[-1][2]
-                if self._plain and frame.node is daq and self._materialize(limit):
+                node = frame.node
+                if self._plain and node is daq and self._materialize(limit):
                     return self._ready.pop()  # the first of the prepared frames; the fast lane has the rest
+                if node is self._host and self._plain and not self._receive_own and frame.dur >= 0:
+                    # hisrig's own frame (the 2 ms ACT_CMD heartbeat) goes out next and reaches no
+                    # receive queue: _deliver_planned + _finish, inlined
+                    now = self._now
+                    wire_free = self._wire_free
+                    start = wire_free if wire_free > now else now  # noqa: FURB136 (hot path: no call)
+                    dur = frame.dur
+                    end = start + dur - self._ifs_ns
+                    events = self._events
+                    if end <= limit and (not events or end < events[0][0]):
+                        plan.pop()
+                        self._wire_free = start + dur
+                        self._busy_ns += dur
+                        self._cur_end = end
+                        self._now = end
+                        self._c_wire += 1
+                        node.sent += 1
+                        fid = frame.frame_id
+                        per_id = self._per_id
+                        per_id[fid] = per_id.get(fid, 0) + 1
+                        if fid == self._cmd_id and not frame.ext:
+                            self._servo_command(frame, end)
+                        self._host_log.append((fid, frame.data))
+                        continue
                 if (
-                    frame.node is daq
+                    node is daq
                     and frame.frame_id != self._cmd_id
                     and self._hw_filters is None
                     and not self._any_drop
@@ -1154,6 +1216,8 @@ class SimulatedRigBus(can.BusABC):
         remote = msg.is_remote_frame
         with self._lock:
             if self._ready_ends:
+                if not (remote or fd or ext) and self._lane_host is None and self._lane_send(msg, fid):
+                    return
                 self._settle()
             if self._speed is not None:
                 self._catch_up()
@@ -1163,9 +1227,16 @@ class SimulatedRigBus(can.BusABC):
             if remote:  # no payload: keep the requested length as zero bytes
                 data = bytes(min(msg.dlc, 8))
             else:
-                data = bytes(msg.data[: msg.dlc if not fd else len(msg.data)])
+                payload = msg.data
+                data = bytes(payload if fd or len(payload) == msg.dlc else payload[: msg.dlc])
             host = self._host
-            frame = _Frame(fid, data, ext, host, self._now, fd, msg.bitrate_switch, remote)
+            keys = self._host_keys  # arbitration keys memoised per (id, extended, remote)
+            key = keys.get((fid, ext, remote))
+            if key is None:
+                if len(keys) >= 4096:
+                    keys.clear()
+                key = keys[fid, ext, remote] = _priority(fid, ext, remote)
+            frame = _Frame(fid, data, ext, host, self._now, fd, msg.bitrate_switch, remote, key)
             if fd or remote:
                 self._frame_ns(frame)
             else:  # hosts repeat their frames (a held setpoint): wire times memoised per payload
@@ -1199,6 +1270,100 @@ class SimulatedRigBus(can.BusABC):
             if not pushed:
                 self._c_tx_rejected += 1
                 raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
+
+    def _lane_send(self, msg: can.Message, fid: int) -> bool:
+        """:meth:`send` while recv's fast lane is open (lock held), for a classic standard frame.
+
+        When the frame wins the next arbitration against every frame of the lane not yet
+        received and the delayed lane still ends before the next timed event, it goes out
+        between the last frame received and the next one: the remaining frames are delayed by
+        its wire time and :meth:`_settle` completes it (the servo command at its end) once a
+        frame after it has been received.  The frames, timestamps and counters are those of the
+        event-per-frame engine (``tests/drivers/test_simbus_fast.py``).  False (nothing changed
+        that :meth:`_settle` would not account for) when the general engine must decide.
+        """
+        host = self._host
+        if self._receive_own or host.capacity < 1:
+            return False
+        ends = self._ready_ends
+        n = len(ends)
+        plan = self._plan
+        left = len(self._ready)
+        if not left or len(plan) != n:  # all received, or frames queued beyond the lane
+            return False
+        keys = self._host_keys
+        key = keys.get((fid, False, False))
+        if key is None:
+            if len(keys) >= 4096:
+                keys.clear()
+            key = keys[fid, False, False] = _priority(fid, False, False)
+        if key >= plan[left - 1][0]:  # the next frame of the lane (keys rise along the lane)
+            return False
+        payload = msg.data
+        data = bytes(payload if len(payload) == msg.dlc else payload[: msg.dlc])
+        frame = _Frame(fid, data, False, host, self._now, False, msg.bitrate_switch, False, key)
+        durations = self._host_durations
+        memo = (fid, False, data)
+        dur = durations.get(memo)
+        if dur is None:
+            if len(durations) >= 4096:
+                durations.clear()
+            dur = durations[memo] = self._frame_ns(frame)
+        else:
+            frame.dur = dur
+        events = self._events
+        if events and ends[-1] + dur >= events[0][0]:
+            return False
+        ready = self._ready
+        self._ready = []  # closed: a concurrent recv now waits for the lock
+        taken = []
+        while ready:  # what nobody popped, from the far end (as _settle takes it)
+            try:
+                taken.append(ready.pop(0))
+            except IndexError:
+                break
+        left = len(taken)
+        if not left:  # a concurrent reader took the rest meanwhile: _settle accounts for the lane
+            return False
+        k = n - left
+        ifs = self._ifs_ns
+        start = ends[k - 1] + ifs if k else self._ready_start
+        t0 = self._start_time
+        j = n - 1
+        for m in taken:  # in reverse wire order
+            e = ends[j] + dur
+            ends[j] = e
+            m.timestamp = t0 + e * 1e-9  # _seconds(e), inlined as in _materialize
+            j -= 1
+        prev = ends[k - 1] if k else self._now
+        gap = 0
+        for j in range(k, n):
+            if ends[j] - prev > gap:  # noqa: PLR1730 (hot path: no call)
+                gap = ends[j] - prev
+            prev = ends[j]
+        host.seq += 1
+        plan.insert(n - k, (key, host.seq, frame))  # after the frames received, before the rest
+        self._lane_host = (k, frame, start + dur - ifs)
+        self._ready_gap = gap
+        self._ready = taken  # published last
+        return True
+
+    def _complete_lane_host(self, frame: _Frame, t: int) -> None:
+        """hisrig's frame sent into recv's fast lane went out, ending at ``t`` [ns] (lock held):
+        :meth:`_finish`'s bookkeeping, with the bus clock at ``t`` for the servo command."""
+        self._c_wire += 1
+        self._host.sent += 1
+        fid = frame.frame_id
+        per_id = self._per_id
+        per_id[fid] = per_id.get(fid, 0) + 1
+        if fid == self._cmd_id:
+            now = self._now
+            self._now = t
+            try:
+                self._servo_command(frame, t)
+            finally:
+                self._now = now
+        self._host_log.append((fid, frame.data))
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         with self._lock:
@@ -1340,7 +1505,7 @@ class SimulatedRigBus(can.BusABC):
                 elif kind == _EV_STATUS:
                     self._status_tick(t)
                 elif kind == _EV_SERVO:
-                    self.servo.on_time(t)
+                    self._servo.on_time(t)
                     self._arm_servo_deadline()
                 else:
                     self._fault_event(arg)
@@ -1614,19 +1779,27 @@ class SimulatedRigBus(can.BusABC):
                 rows = tables[-1][:n].tolist()
                 npb = self._ns_per_bit
                 q = daq.queue
+                servo_q = self._servo_node.queue
                 if (
                     npb
                     and self._plan_ok
                     and self._cur is None
-                    and not (q or self._plan or self._servo_node.queue or self._host.queue)
+                    and not (q or self._plan or self._host.queue)
                     and n <= daq.capacity
+                    and (not servo_q or (len(servo_q) == 1 and servo_q[0][0] < self._daq_min_key))
                 ):  # idle wire and empty queues: the frames go straight into the plan, in key order
                     # Each sensor frame's _Frame object is reused: with empty queues, an idle wire
                     # and no retransmission, nothing refers to the previous tick's frames any more.
+                    # A servo status frame queued at this instant (its tick, just before) goes first.
                     slots = self._daq_slots
                     dlcs = self._daq_dlcs
                     seq = daq.seq
                     plan = []
+                    lead = servo_q.pop() if servo_q else None
+                    if lead is not None:
+                        plan.append(lead)
+                        if lead[2].dur < 0:
+                            self._frame_ns(lead[2])
                     if lane_limit >= 0 and self._plain and self._daq_keys_sorted:
                         # _materialize, fused: the rows are in wire order, back to back from here
                         t_event = self._events[0][0]
@@ -1644,6 +1817,25 @@ class SimulatedRigBus(can.BusABC):
                         gap = 0
                         prev = t
                         lane = True
+                        lane_servo = 0
+                        if lead is not None:  # the status frame, received like the sensor frames
+                            frame = lead[2]
+                            dur = frame.dur
+                            end = start + dur - ifs
+                            if end < t_event:
+                                m = frame.msg = _message(
+                                    t0 + end * 1e-9, frame.frame_id, frame.ext, frame.data, channel, True,
+                                    False, False, False,
+                                )  # fmt: skip
+                                ends.append(end)
+                                ids.append(frame.frame_id)
+                                gap = end - prev
+                                prev = end
+                                msgs.append(m)
+                                start += dur
+                                lane_servo = 1
+                            else:
+                                lane = False
                         for f, word, bits in rows:
                             frame, dlc, fid, key, ext = lane_slots[f]
                             data = word.to_bytes(dlc, "little")
@@ -1685,6 +1877,7 @@ class SimulatedRigBus(can.BusABC):
                             msgs.reverse()
                             self._ready_ends = ends
                             self._ready_ids = ids
+                            self._ready_servo = lane_servo
                             self._ready_start = first
                             self._ready_gap = gap
                             self._ready = msgs  # published last: recv's fast lane reads it without the lock
@@ -1747,7 +1940,7 @@ class SimulatedRigBus(can.BusABC):
         node = self._servo_node
         if node.silent:
             return
-        servo = self.servo
+        servo = self._servo
         servo.on_time(t)
         codec = self._status_codec
         fid = codec.frame_id
@@ -1771,7 +1964,7 @@ class SimulatedRigBus(can.BusABC):
         values = self._cmd_codec.decode(frame.data)
         if not self._lazy_servo:
             self._advance_sim(t)  # the command acts at its arrival (else _SimAtBusTime does it)
-        servo = self.servo
+        servo = self._servo
         get = values.get
         servo.on_command(t, float(get("actuator_setpoint", 0.0)), bool(round(get("enable", 0.0))), int(get(ALIVE, 0)))
         deadline = servo.next_deadline_ns()  # _arm_servo_deadline, inlined
@@ -1780,7 +1973,7 @@ class SimulatedRigBus(can.BusABC):
             self._push_event(deadline, _EV_SERVO, 0)
 
     def _arm_servo_deadline(self) -> None:
-        deadline = self.servo.next_deadline_ns()
+        deadline = self._servo.next_deadline_ns()
         if deadline is not None and deadline != self._servo_deadline:
             self._servo_deadline = deadline
             self._push_event(deadline, _EV_SERVO, 0)

@@ -94,14 +94,57 @@ def test_lane_is_closed_by_shutdown_and_send(make_toy_bus: Any) -> None:
     before = bus.stats["frames_received"]
     assert before >= 1 and not bus._ready  # stats settles and closes the lane
     _open_lane(bus)
-    bus.send(can.Message(arbitration_id=0x50, data=bytes(8), is_extended_id=False))
-    assert not bus._ready
+    bus.send(can.Message(arbitration_id=0x7F0, data=bytes(8), is_extended_id=False))
+    assert not bus._ready  # a frame that loses the arbitration to the lane: the general engine
     nxt = bus.recv(timeout=0.01)
     assert nxt is not None
     _open_lane(bus)
     bus.shutdown()
     with pytest.raises(can.CanOperationError):
         bus.recv(timeout=0.01)
+
+
+def _two_buses(make_toy_bus: Any) -> tuple[Any, Any]:
+    fast = make_toy_bus()
+    general = make_toy_bus()
+    general._plan_ok = False  # the event-per-frame engine
+    general._kernel = None
+    return fast, general
+
+
+def _key(m: can.Message) -> tuple[Any, ...]:
+    return (m.timestamp, m.arbitration_id, bytes(m.data), m.is_rx, m.channel)
+
+
+def test_send_inside_the_lane_is_the_event_engine(make_toy_bus: Any) -> None:
+    """ACT_CMD sent in the middle of a DAQ tick goes out inside recv's fast lane: the frames after
+    it are delayed by its wire time and the servo takes the command once it has passed, exactly
+    as in the event-per-frame engine (counters, host log and servo state read in between)."""
+    fast, general = _two_buses(make_toy_bus)
+    seen = _open_lane(fast)
+    assert [_key(m) for m in seen] == [_key(general.recv(timeout=0.05)) for _ in seen]
+    cmd = can.Message(arbitration_id=0x50, data=bytes([0, 0, 0, 0, 1, 0, 0, 0]), is_extended_id=False)
+    for bus in (fast, general):
+        bus.send(cmd)
+    assert fast._ready and fast._lane_host is not None  # still open, the command inside it
+    assert fast.host_frames_on_wire == general.host_frames_on_wire == ()  # not on the wire yet
+    assert fast.servo.commands_accepted == general.servo.commands_accepted == 0
+    nxt = [bus.recv(timeout=0.05) for bus in (fast, general)]
+    assert _key(nxt[0]) == _key(nxt[1]) and nxt[0].timestamp > seen[-1].timestamp
+    assert fast.host_frames_on_wire == general.host_frames_on_wire == ((0x50, bytes(cmd.data)),)
+    assert fast.servo.commands_accepted == general.servo.commands_accepted == 1
+    # a run of commands, some sent twice in one tick (the second one takes the general engine)
+    for i in range(400):
+        msgs = [bus.recv(timeout=0.05) for bus in (fast, general)]
+        assert _key(msgs[0]) == _key(msgs[1]), i
+        if i % 3 == 0:
+            for _ in range(1 + (i % 9 == 0)):
+                data = bytes([i & 0xFF, 0, 0, 0, 0, 0, 0, (i // 3) & 0xFF])
+                for bus in (fast, general):
+                    bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
+    assert fast.stats == general.stats
+    assert fast.host_frames_on_wire == general.host_frames_on_wire
+    assert fast.servo.transitions == general.servo.transitions
 
 
 def test_lane_respects_short_timeouts(make_toy_bus: Any) -> None:
