@@ -212,6 +212,22 @@ class _CompiledDecoder:
             raw |= (r & mask) << shift
         return raw.to_bytes(self.length, "little")
 
+    def compile_encoder(self, names: tuple[str, ...]) -> Any:
+        """A generated ``encode(*values)`` taking the signals in ``names`` order (every signal once):
+        :meth:`encode`'s arithmetic as straight-line code, without the dict and the loop."""
+        if sorted(names) != sorted(f[0] for f in self.fields):
+            raise ValueError(f"{names=}: need every signal of the message once")
+        index = {name: i for i, name in enumerate(names)}
+        lines = [f"def encode({', '.join(f'v{i}' for i in range(len(names)))}):", "    raw = 0"]
+        for name, shift, mask, _sign, scale, offset, as_int in self.fields:
+            v = f"v{index[name]}"
+            r = f"round({v} - {offset!r})" if as_int and scale == 1 else f"round(({v} - {offset!r}) / {scale!r})"
+            lines.append(f"    raw |= ({r} & {mask}) << {shift}")
+        lines.append(f"    return raw.to_bytes({self.length}, 'little')")
+        namespace: dict[str, Any] = {}
+        exec(compile("\n".join(lines), "<hisrig command encoder>", "exec"), namespace)  # noqa: S102
+        return namespace["encode"]
+
     def decode(self, data: bytes) -> dict[str, float | int]:
         """Every signal (SI), integers where the DBC scaling is integral."""
         raw = int.from_bytes(data, "little")
@@ -502,6 +518,19 @@ class FrameCodec:
         SetpointError
             A setpoint outside the DBC's signal range (the commander's stroke limit is tighter).
         """
+        fast = self._command_fast
+        if fast is None:
+            fast = self._command_fast = self._build_command_fast()
+        if fast:  # the 2 ms hot path: range, alive counter and payload without lookups or dicts
+            lo, hi, encode, cid, ext = fast
+            if not (lo <= setpoint <= hi):
+                raise SetpointError(f"{setpoint=} [m] outside the ACT_CMD range [{lo}, {hi}] [m]")
+            counters = self._tx_counters
+            with self._tx_lock:
+                c = (counters.get(cid, -1) + 1) % _ALIVE_MODULO
+                counters[cid] = c
+            data = encode(setpoint, 1 if enable else 0, c)
+            return can.Message(timestamp=timestamp, arbitration_id=cid, is_extended_id=ext, data=data, dlc=len(data))
         m = self._messages[self.command_id]
         sig = m.get_signal_by_name("actuator_setpoint")
         if not (sig.minimum <= setpoint <= sig.maximum):
@@ -522,6 +551,22 @@ class FrameCodec:
             data=data,
             dlc=len(data),
         )
+
+    _command_fast: tuple[Any, ...] | None = None  # see _build_command_fast; () when not available
+
+    def _build_command_fast(self) -> tuple[Any, ...]:
+        """``(min, max, encode(setpoint, enable, alive), id, extended)`` of ``ACT_CMD``, or ``()``
+        when its signals are not exactly those three or the compiled codec does not apply."""
+        cid = self.command_id
+        m = self._messages[cid]
+        compiled = self._compiled[cid]
+        names = ("actuator_setpoint", "enable", ALIVE_COUNTER)
+        if compiled is None or sorted(s.name for s in m.signals) != sorted(names):
+            return ()
+        sig = m.get_signal_by_name("actuator_setpoint")
+        if sig.minimum is None or sig.maximum is None:
+            return ()
+        return (sig.minimum, sig.maximum, compiled.compile_encoder(names), cid, bool(m.is_extended_frame))
 
     def encode(self, frame: Frame) -> can.Message:
         """The CAN frame of a decoded record (inverse of :meth:`decode`, up to quantisation)."""

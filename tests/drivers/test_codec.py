@@ -254,3 +254,21 @@ def test_precompiled_command_encoder_matches_cantools(setpoint: float, enable: b
     )
     assert bytes(msg.data) == ref
     assert msg.arbitration_id == 0x50 and msg.dlc == 8 and not msg.is_extended_id
+
+
+@settings(max_examples=200, deadline=None)
+@given(setpoint=st.floats(-0.1, 0.1), enable=st.booleans(), alive=st.integers(0, 255))
+def test_generated_command_encoder_equals_the_compiled_loop(setpoint: float, enable: bool, alive: int) -> None:
+    """encode_command's straight-line encoder is the per-signal loop's arithmetic exactly."""
+    compiled = CODEC._compiled[CODEC.command_id]
+    assert compiled is not None
+    encode = compiled.compile_encoder(("actuator_setpoint", "enable", "alive_counter"))
+    values = {"actuator_setpoint": setpoint, "enable": int(enable), "alive_counter": alive}
+    assert encode(setpoint, int(enable), alive) == compiled.encode(values)
+
+
+def test_command_encoder_needs_every_signal_once() -> None:
+    compiled = CODEC._compiled[CODEC.command_id]
+    assert compiled is not None
+    with pytest.raises(ValueError, match="every signal"):
+        compiled.compile_encoder(("actuator_setpoint", "enable"))
