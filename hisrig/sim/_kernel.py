@@ -17,6 +17,10 @@ segments):
 
 The valve step is L-stable, so valve/compliance time constants far below dt relax correctly; the
 explicit parts need ω·dt < 2 for the highest segment mode (≈ 2c/Δℓ).
+
+Entry points: :func:`run` (integrate) and :func:`run_read` (integrate, then one noisy sensor
+sample), both on one packed float64 state array (:func:`packed_sizes`) so that numba's per-call
+dispatch stays small next to the ~1 µs of a step.
 """
 
 from __future__ import annotations
@@ -114,50 +118,132 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
         b[c] = s / a[c, c]
 
 
+# ---- packed state: everything the integrator reads and writes lives in one float64 array ``st``, so
+# a call passes a single array (numba checks and unboxes every array argument on each call, and a
+# call of a compiled function with many array arguments costs far more than the steps of a 1 ms tick)
+H_NN, H_NG, H_NL, H_NT, H_NV, H_NGR = 0, 1, 2, 3, 4, 5
+"""Header slots of ``st``: node, gas-volume, line-segment, friction-term, valve and valve-group counts."""
+H_NOISE_POS, H_SETPOINT = 6, 7
+"""Header slots of ``st``: next unused row of the noise block; the ``actuator_setpoint`` reading [m]."""
+N_HDR = 8
+NOISE_ROWS = 4096
+"""Rows of the noise block at the end of ``st`` (one row per sensor sample)."""
+
+
+def packed_sizes(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> list[tuple[str, int]]:
+    """The regions of the packed state ``st`` in order, as ``(name, length)``.
+
+    ``hdr`` (sizes, noise position, setpoint reading), ``par``, ``sm`` (mechanical state),
+    ``p`` (node pressures), ``vg`` (gas volumes), ``ql`` (line flows), ``w`` (friction states,
+    ``nl x nt``), ``qv`` (valve flows), ``filt`` (anti-alias filter states, ``N_CH x 2``), ``out``
+    (truth outputs), ``scratch``, ``netf`` (float network constants), ``neti`` (int64 network
+    constants, stored bit for bit), ``noise`` (``NOISE_ROWS x N_CH`` scaled noise plus offsets).
+    :func:`run` unpacks the same regions in the same order.
+    """
+    n_netf = nn + 4 + 4 + nl + nl + nl * nt + nl + nt + nt + nv + nv + nv + ng + N_CH
+    n_neti = nn + nn + 4 + nl + nl + nv + nv + ngr + 1
+    return [
+        ("hdr", N_HDR),
+        ("par", N_PAR),
+        ("sm", N_STATE),
+        ("p", nn),
+        ("vg", ng),
+        ("ql", nl),
+        ("w", nl * nt),
+        ("qv", nv),
+        ("filt", 2 * N_CH),
+        ("out", N_CH),
+        ("scratch", 3 * nn + 2 * nv * nv + 3 * nv + N_CH),
+        ("netf", n_netf),
+        ("neti", n_neti),
+        ("noise", NOISE_ROWS * N_CH),
+    ]
+
+
 @njit(cache=True, error_model="numpy")
-def _run(
-    n_steps: int,
-    dt: float,
-    step0: int,
-    par: np.ndarray,
-    sm: np.ndarray,
-    p: np.ndarray,
-    vg: np.ndarray,
-    ql: np.ndarray,
-    w: np.ndarray,
-    qv: np.ndarray,
-    filt: np.ndarray,
-    out: np.ndarray,
-    node_c0: np.ndarray,
-    node_port: np.ndarray,
-    node_gas: np.ndarray,
-    port_node: np.ndarray,
-    port_g: np.ndarray,
-    port_v0: np.ndarray,
-    link_a: np.ndarray,
-    link_b: np.ndarray,
-    link_i: np.ndarray,
-    link_den: np.ndarray,
-    link_ri: np.ndarray,
-    link_r: np.ndarray,
-    fr_alpha: np.ndarray,
-    fr_beta: np.ndarray,
-    valve_a: np.ndarray,
-    valve_b: np.ndarray,
-    valve_k: np.ndarray,
-    valve_qt: np.ndarray,
-    valve_lin: np.ndarray,
-    gas_vbar: np.ndarray,
-    ch_filtered: np.ndarray,
-    group_start: np.ndarray,
-    scr: np.ndarray,
-) -> None:
-    """Advance the state arrays by ``n_steps`` steps of ``dt`` (see the module docstring)."""
-    nn = node_c0.shape[0]
-    nl = link_a.shape[0]
-    nv = valve_a.shape[0]
-    nt = fr_alpha.shape[0]
-    n_groups = group_start.shape[0] - 1
+def run(n_steps: int, step0: int, st: np.ndarray) -> int:
+    """Advance the packed state ``st`` by ``n_steps`` steps; returns 1 when a fault flag was raised.
+
+    The fault counters ``sm[S_FSAT..S_FEND]`` are cleared first (they count the steps of this call
+    with each condition), so the return value is 0 exactly when they all stay 0.  ``st`` is laid out
+    as :func:`packed_sizes` says; the steps are described in the module docstring.
+    """
+    nn = int(st[H_NN])
+    ng = int(st[H_NG])
+    nl = int(st[H_NL])
+    nt = int(st[H_NT])
+    nv = int(st[H_NV])
+    n_groups = int(st[H_NGR])
+    o = N_HDR
+    par = st[o : o + N_PAR]
+    o += N_PAR
+    dt = par[P_DT]
+    sm = st[o : o + N_STATE]
+    o += N_STATE
+    p = st[o : o + nn]
+    o += nn
+    vg = st[o : o + ng]
+    o += ng
+    ql = st[o : o + nl]
+    o += nl
+    w = st[o : o + nl * nt].reshape((nl, nt))
+    o += nl * nt
+    qv = st[o : o + nv]
+    o += nv
+    filt = st[o : o + 2 * N_CH].reshape((N_CH, 2))
+    o += 2 * N_CH
+    out = st[o : o + N_CH]
+    o += N_CH
+    n_scr = 3 * nn + 2 * nv * nv + 3 * nv + N_CH
+    scr = st[o : o + n_scr]
+    o += n_scr
+    node_c0 = st[o : o + nn]
+    o += nn
+    port_g = st[o : o + 4]
+    o += 4
+    port_v0 = st[o : o + 4]
+    o += 4
+    link_i = st[o : o + nl]
+    o += nl
+    link_den = st[o : o + nl]
+    o += nl
+    link_ri = st[o : o + nl * nt].reshape((nl, nt))
+    o += nl * nt
+    link_r = st[o : o + nl]
+    o += nl
+    fr_alpha = st[o : o + nt]
+    o += nt
+    fr_beta = st[o : o + nt]
+    o += nt
+    valve_k = st[o : o + nv]
+    o += nv
+    valve_qt = st[o : o + nv]
+    o += nv
+    valve_lin = st[o : o + nv]
+    o += nv
+    gas_vbar = st[o : o + ng]
+    o += ng
+    ch_filtered = st[o : o + N_CH]
+    o += N_CH
+    neti = st[o : o + nn + nn + 4 + nl + nl + nv + nv + n_groups + 1].view(np.int64)
+    o = 0
+    node_port = neti[o : o + nn]
+    o += nn
+    node_gas = neti[o : o + nn]
+    o += nn
+    port_node = neti[o : o + 4]
+    o += 4
+    link_a = neti[o : o + nl]
+    o += nl
+    link_b = neti[o : o + nl]
+    o += nl
+    valve_a = neti[o : o + nv]
+    o += nv
+    valve_b = neti[o : o + nv]
+    o += nv
+    group_start = neti[o : o + n_groups + 1]
+    for k in range(S_FSAT, S_FEND + 1):
+        sm[k] = 0.0
     o = 0
     cmp_ = scr[o : o + nn]
     o += nn
@@ -456,133 +542,45 @@ def _run(
                     else:
                         filt[c, 0] = ch[c]
                         filt[c, 1] = 0.0
-
-
-# ---- packed entry point: few arguments keep the dispatch overhead of numba small
-L_NN, L_NG, L_NL, L_NT, L_NV, L_NGR = 0, 1, 2, 3, 4, 5
-
-
-@njit(cache=True)
-def run(n_steps: int, step0: int, st: np.ndarray, netf: np.ndarray, neti: np.ndarray, lay: np.ndarray) -> int:
-    """Advance the packed state ``st`` by ``n_steps`` steps; returns 1 when a fault flag was raised.
-
-    The fault counters ``sm[S_FSAT..S_FEND]`` are cleared first (they count the steps of this call
-    with each condition), so the return value is 0 exactly when they all stay 0.
-
-    ``st`` holds ``[par (N_PAR) | sm | p | vg | ql | w | qv | filt | out | scratch]``; ``netf`` and
-    ``neti`` the network constants (see :class:`hisrig.sim.RigSimulator`); ``lay`` the sizes
-    ``[nn, ng, nl, nt, nv, n_groups]``.
-    """
-    nn = lay[L_NN]
-    ng = lay[L_NG]
-    nl = lay[L_NL]
-    nt = lay[L_NT]
-    nv = lay[L_NV]
-    ngr = lay[L_NGR]
-    par = st[0:N_PAR]
-    dt = par[P_DT]
-    o = N_PAR
-    sm = st[o : o + N_STATE]
-    o += N_STATE
-    p = st[o : o + nn]
-    o += nn
-    vg = st[o : o + ng]
-    o += ng
-    ql = st[o : o + nl]
-    o += nl
-    w = st[o : o + nl * nt].reshape((nl, nt))
-    o += nl * nt
-    qv = st[o : o + nv]
-    o += nv
-    filt = st[o : o + 2 * N_CH].reshape((N_CH, 2))
-    o += 2 * N_CH
-    out = st[o : o + N_CH]
-    o += N_CH
-    scr = st[o:]
-    o = 0
-    node_c0 = netf[o : o + nn]
-    o += nn
-    port_g = netf[o : o + 4]
-    o += 4
-    port_v0 = netf[o : o + 4]
-    o += 4
-    link_i = netf[o : o + nl]
-    o += nl
-    link_den = netf[o : o + nl]
-    o += nl
-    link_ri = netf[o : o + nl * nt].reshape((nl, nt))
-    o += nl * nt
-    link_r = netf[o : o + nl]
-    o += nl
-    fr_alpha = netf[o : o + nt]
-    o += nt
-    fr_beta = netf[o : o + nt]
-    o += nt
-    valve_k = netf[o : o + nv]
-    o += nv
-    valve_qt = netf[o : o + nv]
-    o += nv
-    valve_lin = netf[o : o + nv]
-    o += nv
-    gas_vbar = netf[o : o + ng]
-    o += ng
-    ch_filtered = netf[o : o + N_CH]
-    o = 0
-    node_port = neti[o : o + nn]
-    o += nn
-    node_gas = neti[o : o + nn]
-    o += nn
-    port_node = neti[o : o + 4]
-    o += 4
-    link_a = neti[o : o + nl]
-    o += nl
-    link_b = neti[o : o + nl]
-    o += nl
-    valve_a = neti[o : o + nv]
-    o += nv
-    valve_b = neti[o : o + nv]
-    o += nv
-    group_start = neti[o : o + ngr + 1]
-    for k in range(S_FSAT, S_FEND + 1):
-        sm[k] = 0.0
-    _run(
-        n_steps,
-        dt,
-        step0,
-        par,
-        sm,
-        p,
-        vg,
-        ql,
-        w,
-        qv,
-        filt,
-        out,
-        node_c0,
-        node_port,
-        node_gas,
-        port_node,
-        port_g,
-        port_v0,
-        link_a,
-        link_b,
-        link_i,
-        link_den,
-        link_ri,
-        link_r,
-        fr_alpha,
-        fr_beta,
-        valve_a,
-        valve_b,
-        valve_k,
-        valve_qt,
-        valve_lin,
-        gas_vbar,
-        ch_filtered,
-        group_start,
-        scr,
-    )
     for k in range(S_FSAT, S_FEND + 1):
         if sm[k] > 0.0:
             return 1
     return 0
+
+
+@njit(cache=True, error_model="numpy")
+def run_read(n_steps: int, step0: int, st: np.ndarray, dst: np.ndarray) -> int:
+    """:func:`run` (when ``n_steps`` > 0), then one sensor sample into ``dst``.
+
+    The sample is the sensor model's raw channels (anti-alias filter outputs when the filter is on,
+    else the truth outputs) plus the next row of the noise block, with ``dst[14]`` the setpoint
+    reading ``st[H_SETPOINT]``; the noise position advances by one row.
+
+    Returns
+    -------
+    int
+        1 when :func:`run` raised a fault flag, 0 when not; -1 (and nothing done, not even the
+        integration) when the noise block is used up or ``dst`` does not hold ``N_CH`` values.
+    """
+    pos = int(st[H_NOISE_POS])
+    if pos >= NOISE_ROWS or dst.shape[0] != N_CH:
+        return -1
+    raised = 0
+    if n_steps > 0:
+        raised = run(n_steps, step0, st)
+    nn = int(st[H_NN])
+    ng = int(st[H_NG])
+    nl = int(st[H_NL])
+    nt = int(st[H_NT])
+    nv = int(st[H_NV])
+    o_raw = N_HDR + N_PAR + N_STATE + nn + ng + nl + nl * nt + nv  # filt[:, 0], stride 2
+    stride = 2
+    if st[N_HDR + P_AA_ON] <= 0.5:
+        o_raw += 2 * N_CH  # out
+        stride = 1
+    o_noise = st.shape[0] - (NOISE_ROWS - pos) * N_CH
+    for c in range(N_CH):
+        dst[c] = st[o_raw + stride * c] + st[o_noise + c]
+    dst[14] = st[H_SETPOINT]
+    st[H_NOISE_POS] = pos + 1
+    return raised

@@ -67,7 +67,8 @@ _NOISE_GROUP = {
 FAULTS = ("cavitation", "flow_saturation", "end_stop", "stroke_limit", "tyre_lift_off")
 """Physical fault names :attr:`RigSimulator.fault` can take, highest priority first."""
 
-_NOISE_BLOCK = 4096
+_run = K.run
+_run_read = K.run_read
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +108,8 @@ class RigSimulator:
     -----
     Simulated time is quantised to the time step (``simulator.time_step``, divided by an integer
     when the rig's fastest oscillation needs it, see :meth:`highest_frequency`); :meth:`advance`
-    never passes ``t_end``.
+    never passes ``t_end``.  :meth:`advance_and_read` is :meth:`advance` plus :meth:`read_sensor_array`
+    in one compiled call (the per-tick path of the simulated bus).
     The first call compiles the integrator (numba, cached on disk afterwards).
     """
 
@@ -119,8 +121,6 @@ class RigSimulator:
         self._dt = cfg.time_step  # may be divided by an integer in _check_stability
         self._step = 0
         self._rng = np.random.default_rng(seed)
-        self._noise = np.zeros((0, K.N_CH))
-        self._noise_pos = 0
         self._sigma = np.array([getattr(cfg, _NOISE_GROUP[n]) if n in _NOISE_GROUP else 0.0 for n in SENSOR_SIGNALS])
         self._offset = np.array([cfg.sensor_offsets.get(n, 0.0) for n in SENSOR_SIGNALS])
         self.fault: str | None = None
@@ -243,23 +243,27 @@ class RigSimulator:
     def _reset_state(self) -> None:
         net = self.network
         nn, ng, nl = net.node_c0.size, net.gas_vbar.size, net.link_a.size
-        nt, nv = net.fr_b.size, net.valve_a.size
-        scratch = 3 * nn + 2 * nv * nv + 3 * nv + K.N_CH
-        sizes = [K.N_PAR, K.N_STATE, nn, ng, nl, nl * nt, nv, 2 * K.N_CH, K.N_CH, scratch]
+        nt, nv, ngr = net.fr_b.size, net.valve_a.size, net.valve_group_start.size - 1
+        regions = K.packed_sizes(nn, ng, nl, nt, nv, ngr)
+        sizes = [size for _, size in regions]
         self._st = np.zeros(sum(sizes))
-        views = np.split(self._st, np.cumsum(sizes)[:-1])
-        par, self._sm, self._p, self._vg, self._ql, w, self._qv, filt, self._out, _ = views
-        par[:] = self._par
-        self._par = par
-        self._w = w.reshape(nl, nt)
-        self._filt = filt.reshape(K.N_CH, 2)
+        views = dict(zip([name for name, _ in regions], np.split(self._st, np.cumsum(sizes)[:-1]), strict=True))
+        hdr = self._hdr = views["hdr"]
+        hdr[[K.H_NN, K.H_NG, K.H_NL, K.H_NT, K.H_NV, K.H_NGR]] = nn, ng, nl, nt, nv, ngr
+        views["par"][:] = self._par
+        self._par = views["par"]
+        self._sm, self._p, self._vg, self._ql = views["sm"], views["p"], views["vg"], views["ql"]
+        self._w = views["w"].reshape(nl, nt)
+        self._qv = views["qv"]
+        self._filt = views["filt"].reshape(K.N_CH, 2)
+        self._out = views["out"]
         self._sm[K.S_TEMP] = self.config.oil_temperature
         self._vg[:] = net.gas_vbar
         self._gas_index = [
             (int(net.node_gas[n]), n, "ab"[int(net.node_circuit[n])]) for n in range(nn) if net.node_gas[n] >= 0
         ]
         self._valve_keys = [f"valve_flow_{name}" for name in net.valve_names]
-        self._netf = np.concatenate(
+        views["netf"][:] = np.concatenate(
             [
                 net.node_c0,
                 net.port_g,
@@ -277,7 +281,7 @@ class RigSimulator:
                 K.CH_FILTERED,
             ]
         ).astype(float)
-        self._neti = np.concatenate(
+        views["neti"].view(np.int64)[:] = np.concatenate(
             [
                 net.node_port,
                 net.node_gas,
@@ -289,18 +293,18 @@ class RigSimulator:
                 net.valve_group_start,
             ]
         ).astype(np.int64)
-        self._lay = np.array([nn, ng, nl, nt, nv, net.valve_group_start.size - 1], dtype=np.int64)
+        self._noise = views["noise"].reshape(K.NOISE_ROWS, K.N_CH)
+        hdr[K.H_NOISE_POS] = K.NOISE_ROWS  # no noise drawn yet: the first sample draws a block
         self._out[2] = self._par[K.P_T1] + self.config.pad_mass * GRAVITY
         for k in range(4):
             self._out[9 + k] = self._par[K.P_PBAR] if net.port_node[k] >= 0 else 0.0
         self._out[13] = self.config.oil_temperature
         self._filt[:, 0] = self._out
-        self._raw = self._filt[:, 0] if self._par[K.P_AA_ON] > 0.5 else self._out
         self._offset_setpoint = float(self._offset[14])
-        self._setpoint_reading = self._offset_setpoint
+        hdr[K.H_SETPOINT] = self._offset_setpoint
         self._stroke = self.config.actuator_stroke
-        self._noise = np.zeros((0, K.N_CH))
-        self._noise_pos = _NOISE_BLOCK
+        self._values = np.empty(K.N_CH)  # read_sensor_values' sample buffer
+        self._checked_out: np.ndarray = self._values  # the last array advance_and_read accepted
 
     # ------------------------------------------------------------------ interface
     @property
@@ -327,11 +331,70 @@ class RigSimulator:
             if n < -1:
                 raise ValueError(f"{t_end=} lies before the simulated time {self.t!r} s")
             return
-        raised = K.run(n, self._step, self._st, self._netf, self._neti, self._lay)  # clears the flags first
+        raised = _run(n, self._step, self._st)  # clears the flags first
         t0 = self._step * self._dt
         self._step = target
         if raised or self._stroke_fault or self._active:
             self._update_faults(t0)
+
+    def advance_and_read(self, t_end: float, out: np.ndarray) -> None:
+        """:meth:`advance` to ``t_end`` [s], then :meth:`read_sensor_array` into ``out``, in one compiled call.
+
+        The same numbers, fault bookkeeping and noise as the two calls, bit for bit; the
+        simulated bus samples the rig this way once per DAQ tick.
+
+        Parameters
+        ----------
+        t_end : float
+            Time to integrate to [s] (quantised down to the time step, as in :meth:`advance`).
+        out : numpy.ndarray
+            Writable C-contiguous float64 array of shape ``(len(SENSOR_SIGNALS),)``; receives the
+            sample in :data:`SENSOR_SIGNALS` order (SI units, as :meth:`read_sensors`).
+
+        Raises
+        ------
+        ValueError
+            If ``t_end`` lies before the current time by more than one step (nothing is read
+            then), or for an ``out`` of another kind.
+        """
+        step = self._step
+        target = math.floor(t_end / self._dt + 1e-6)
+        n = target - step
+        if out is not self._checked_out:
+            self._check_out(out)
+        if n > 0:
+            raised = _run_read(n, step, self._st, out)  # -1: nothing done, a new noise block is due
+            if raised < 0:
+                raised = self._run_read_refilled(n, step, out)
+            self._step = target
+            if raised or self._stroke_fault or self._active:
+                self._update_faults(step * self._dt)
+        elif n >= -1:
+            if _run_read(0, step, self._st, out) < 0:
+                self._run_read_refilled(0, step, out)
+        else:
+            raise ValueError(f"{t_end=} lies before the simulated time {self.t!r} s")
+
+    def _check_out(self, out: np.ndarray) -> None:
+        """Accept ``out`` as a sample vector (remembered, so that the next call with it is free)."""
+        if not (
+            isinstance(out, np.ndarray)
+            and out.dtype == np.float64
+            and out.shape == (K.N_CH,)
+            and out.flags.c_contiguous
+            and out.flags.writeable
+        ):
+            kind = f"{out.dtype} array of shape {out.shape}" if isinstance(out, np.ndarray) else type(out).__name__
+            raise ValueError(f"out must be a writable C-contiguous float64 array of shape ({K.N_CH},), not {kind}")
+        self._checked_out = out
+
+    def _run_read_refilled(self, n: int, step: int, out: np.ndarray) -> int:
+        """:func:`hisrig.sim._kernel.run_read` after it refused: draw the next noise block, run again."""
+        self._check_out(out)
+        if self._hdr[K.H_NOISE_POS] < K.NOISE_ROWS:  # pragma: no cover - run_read refuses only these two
+            raise RuntimeError("run_read refused a valid sample vector with noise rows left")
+        self._refill_noise()
+        return _run_read(n, step, self._st, out)
 
     def _update_faults(self, t0: float) -> None:
         """Fault bookkeeping after an :meth:`advance` that started at ``t0`` [s]."""
@@ -369,7 +432,7 @@ class RigSimulator:
         """
         if left is not None:
             self._par[K.P_TGT_L] = self._clip_target("left", left)
-            self._setpoint_reading = float(self._par[K.P_TGT_L]) + self._offset_setpoint
+            self._hdr[K.H_SETPOINT] = float(self._par[K.P_TGT_L]) + self._offset_setpoint
         if right is not None:
             value = self._clip_target("right", right)
             if value != 0.0 and not self.config.right_pad_driven:
@@ -428,9 +491,10 @@ class RigSimulator:
     # ------------------------------------------------------------------ sensors
     def _refill_noise(self) -> None:
         """Draw the next block of scaled noise plus offsets (blocks keep it deterministic per seed)."""
-        block = self._rng.standard_normal((_NOISE_BLOCK, K.N_CH))
-        self._noise = block * self._sigma + self._offset
-        self._noise_pos = 0
+        block = self._rng.standard_normal((K.NOISE_ROWS, K.N_CH))
+        np.multiply(block, self._sigma, out=self._noise)
+        np.add(self._noise, self._offset, out=self._noise)
+        self._hdr[K.H_NOISE_POS] = 0
 
     def read_sensors(self) -> dict[str, float]:
         """Every canonical sensor signal (contract §2) at :attr:`t`, with the sensor model.
@@ -444,23 +508,21 @@ class RigSimulator:
 
     def read_sensor_values(self) -> list[float]:
         """The values of :meth:`read_sensors` as a list in :data:`SENSOR_SIGNALS` order (faster)."""
-        if self._noise_pos >= _NOISE_BLOCK:
-            self._refill_noise()
-        vals = (self._raw + self._noise[self._noise_pos]).tolist()
-        self._noise_pos += 1
-        vals[14] = self._setpoint_reading
-        return vals
+        values = self._values
+        if _run_read(0, 0, self._st, values) < 0:
+            self._run_read_refilled(0, 0, values)
+        return values.tolist()  # type: ignore[no-any-return]
 
     def read_sensor_array(self, out: np.ndarray) -> None:
-        """Write the values of :meth:`read_sensor_values` into ``out`` (float64, ``len(SENSOR_SIGNALS)``).
+        """Write the values of :meth:`read_sensor_values` into ``out`` (the same numbers, without a list).
 
-        The same numbers, without a Python list (the simulated bus samples this way).
+        ``out``: a writable C-contiguous float64 array of shape ``(len(SENSOR_SIGNALS),)``
+        (else ValueError).
         """
-        if self._noise_pos >= _NOISE_BLOCK:
-            self._refill_noise()
-        np.add(self._raw, self._noise[self._noise_pos], out=out)
-        self._noise_pos += 1
-        out[14] = self._setpoint_reading
+        if out is not self._checked_out:
+            self._check_out(out)
+        if _run_read(0, 0, self._st, out) < 0:
+            self._run_read_refilled(0, 0, out)
 
     def truth(self) -> dict[str, float]:
         """Noise-free physical state (same names as :meth:`read_sensors`, unfiltered, plus extras).

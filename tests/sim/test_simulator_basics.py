@@ -94,7 +94,10 @@ def test_plain_python_kernel_matches_the_compiled_one(tmp_path):
         "s = RigSimulator(load_rig('uts-half-car'))\n"
         "s.set_pad_target(left=0.004)\n"
         "s.advance(0.03)\n"
-        "print(json.dumps(s.truth()))\n"
+        "import numpy as np\n"
+        "o = np.empty(16)\n"
+        "s.advance_and_read(0.031, o)\n"
+        "print(json.dumps({'truth': s.truth(), 'sample': o.tolist()}))\n"
     )
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
@@ -102,6 +105,9 @@ def test_plain_python_kernel_matches_the_compiled_one(tmp_path):
     sim = RigSimulator(load_rig("uts-half-car"))
     sim.set_pad_target(left=0.004)
     sim.advance(0.03)
+    sample = np.empty(len(SENSOR_SIGNALS))
+    sim.advance_and_read(0.031, sample)
     jit = sim.truth()
     for name in ("bounce", "roll", "wheel_disp_left", "pressure_left_top", "valve_flow_left_top"):
-        assert py[name] == pytest.approx(jit[name], rel=1e-9, abs=1e-15), name
+        assert py["truth"][name] == pytest.approx(jit[name], rel=1e-9, abs=1e-15), name
+    assert py["sample"] == pytest.approx(sample.tolist(), rel=1e-9, abs=1e-12)
