@@ -697,6 +697,19 @@ class SimulatedRigBus(can.BusABC):
         self._c_wire = self._c_rx = self._c_overflow = self._c_drop = 0
         self._c_error = self._c_bus_off = self._c_tx_rejected = 0
         self._ns_per_bit = _NS // self._bitrate if _NS % self._bitrate == 0 else 0
+        # the longest wire time a sensor frame can take [ns] (worst-case stuffing, error-free)
+        self._daq_max_dur = (
+            max(
+                (
+                    classic_frame_bits(p.codec.frame_id, bytes(p.codec.dlc), p.codec.is_extended, "worst")
+                    * self._ns_per_bit
+                    for p in self._periodic
+                ),
+                default=0,
+            )
+            if self._ns_per_bit
+            else 0
+        )
         self._ifs_ns = bits_to_ns(3, self._bitrate)
         self._error_ns = bits_to_ns(ERROR_FRAME_BITS, self._bitrate)
         self._p_error = self._faults.error
@@ -731,6 +744,7 @@ class SimulatedRigBus(can.BusABC):
         self._readings: dict[str, float] | None = {}
         self._readings_ns = -1
         self._sim_values, self._sim_signals = _sample_vector_api(simulator)
+        self._sim_advance_read = _advance_read_api(simulator) if self._sim_values is not None else None
         self._values = np.zeros(len(self._sim_signals))  # the sample vector (when _sim_values)
         signals = self._sim_signals
         self._position_index = signals.index("actuator_position") if "actuator_position" in signals else -1
@@ -1763,11 +1777,15 @@ class SimulatedRigBus(can.BusABC):
             sim_values = self._sim_values
             if sim_values is not None:
                 if t != self._readings_ns:  # _sample, inlined
-                    sim = self._sim
-                    ts = t * 1e-9  # _seconds(t), inlined
-                    if sim.t < ts:
-                        sim.advance(ts)
-                    sim_values(self._values)
+                    advance_read = self._sim_advance_read
+                    if advance_read is not None:  # advance + sample in one compiled call
+                        advance_read(t * 1e-9, self._values)
+                    else:
+                        sim = self._sim
+                        ts = t * 1e-9  # _seconds(t), inlined
+                        if sim.t < ts:
+                            sim.advance(ts)
+                        sim_values(self._values)
                     self._readings = None
                     self._readings_ns = t
                 vals = self._values
@@ -1814,7 +1832,6 @@ class SimulatedRigBus(can.BusABC):
                         msgs: list[can.Message] = []
                         ends: list[int] = []
                         ids: list[int] = []
-                        gap = 0
                         prev = t
                         lane = True
                         lane_servo = 0
@@ -1829,8 +1846,6 @@ class SimulatedRigBus(can.BusABC):
                                 )  # fmt: skip
                                 ends.append(end)
                                 ids.append(frame.frame_id)
-                                gap = end - prev
-                                prev = end
                                 msgs.append(m)
                                 start += dur
                                 lane_servo = 1
@@ -1862,9 +1877,6 @@ class SimulatedRigBus(can.BusABC):
                                     m.dlc = dlc
                                     ends.append(end)
                                     ids.append(fid)
-                                    if end - prev > gap:  # noqa: PLR1730 (hot path: no call)
-                                        gap = end - prev
-                                    prev = end
                                     msgs.append(m)
                                     start += dur
                                     continue
@@ -1874,6 +1886,8 @@ class SimulatedRigBus(can.BusABC):
                         plan.reverse()
                         self._plan = plan
                         if msgs and ends[0] <= lane_limit:
+                            # back to back: after the first, no wait is longer than the longest frame
+                            gap = max(self._daq_max_dur, ends[0] - prev)
                             msgs.reverse()
                             self._ready_ends = ends
                             self._ready_ids = ids
@@ -2126,6 +2140,27 @@ def _sample_vector_api(sim: Any) -> tuple[Callable[[np.ndarray], None] | None, t
     ):
         return None, ()
     return cast(Callable[[np.ndarray], None], sim.read_sensor_array), tuple(SENSOR_SIGNALS)
+
+
+def _advance_read_api(sim: Any) -> Callable[[float, np.ndarray], None] | None:
+    """``sim.advance_and_read`` when ``sim`` is a :class:`hisrig.sim.RigSimulator` whose
+    ``advance_and_read(t, out)`` is its own (``advance(t)`` then ``read_sensor_array(out)`` in one
+    compiled call, bit for bit; ``tests/sim/test_advance_and_read.py``), else None.  The bus calls
+    it only when the simulator is behind or at the sample time, where it equals the guarded pair
+    ``if sim.t < t: sim.advance(t)`` + ``read_sensor_array`` of :meth:`SimulatedRigBus._sample`."""
+    try:
+        from hisrig.sim import RigSimulator
+    except ImportError:  # pragma: no cover - the simulator is optional for a toy source
+        return None
+    kind = type(sim)
+    method = getattr(kind, "advance_and_read", None)
+    if (
+        method is None
+        or method is not getattr(RigSimulator, "advance_and_read", None)
+        or kind.advance is not RigSimulator.advance
+    ):
+        return None
+    return cast(Callable[[float, np.ndarray], None], sim.advance_and_read)
 
 
 def _match(filters: Sequence[Any], can_id: int, extended: bool) -> bool:

@@ -239,6 +239,20 @@ def test_fast_equals_general_path_real_simulator(scenario: str) -> None:
     assert digests[0] == digests[1]
 
 
+def test_fused_advance_and_read_equals_the_two_calls() -> None:
+    """The DAQ tick's one-call sample (``RigSimulator.advance_and_read``) gives the frames of
+    ``advance`` + ``read_sensor_array``, bit for bit, with the servo following a sine."""
+    pytest.importorskip("hisrig.sim")
+    digests = []
+    for fused in (True, False):
+        with SimulatedRigBus("rig0", seed=3) as bus:
+            assert bus._sim_advance_read is not None
+            if not fused:
+                bus._sim_advance_read = None
+            digests.append(_run(bus, 0.15))
+    assert digests[0] == digests[1]
+
+
 @pytest.mark.parametrize("scenario", ["plain", "tiny_queues", "worst_rate"])
 def test_fast_equals_general_path_toy(scenario: str) -> None:
     digests = []
