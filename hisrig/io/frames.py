@@ -243,6 +243,19 @@ class ChannelTable:
             self.values.append(value if isinstance(value, int | str | type(None)) else str(value))
         return i
 
+    def extend_values(self, values: Iterable[Any]) -> None:
+        """Mirror another table: append the values beyond ``len(self.values)`` at the same indexes.
+
+        Values are taken as given (no merging of equal keys), so the indexes stay those of the
+        table ``values`` came from (e.g. a recorder's table in another process).
+        """
+        for v in list(values)[len(self.values) :]:
+            if len(self.values) >= 255:
+                raise RecordingError(f"more than 255 bus channels (channel={v!r})")
+            key = (type(v).__name__, v if isinstance(v, int | str | type(None)) else str(v))
+            self._index.setdefault(key, len(self.values))
+            self.values.append(v if isinstance(v, int | str | type(None)) else str(v))
+
     def value(self, index: int) -> Any:
         """The channel value of ``index`` (the index itself if unknown)."""
         return self.values[index] if 0 <= index < len(self.values) else index

@@ -212,6 +212,30 @@ def messages_to_frames(
     return out
 
 
+def convert_messages(
+    items: Sequence[can.Message], channels: ChannelTable, direction: int | None = None
+) -> tuple[FrameArray, int]:
+    """:func:`messages_to_frames` that never loses a batch to one bad message.
+
+    Returns the records of the convertible messages (in order) and the number of messages
+    left out (each logged as a warning): what the writers count in ``invalid_frames``.
+    """
+    try:
+        return messages_to_frames(items, channels, direction), 0
+    except (ValueError, TypeError, AttributeError, RecordingError):
+        # convert one by one (on a scratch table, so bad ones assign no index), count the bad ones
+        good = []
+        bad = 0
+        for it in items:
+            try:
+                messages_to_frames([it], ChannelTable(), direction)
+                good.append(it)
+            except (ValueError, TypeError, AttributeError, RecordingError) as err:
+                bad += 1
+                log.warning("frame not recorded: %s", err)
+        return messages_to_frames(good, channels, direction), bad
+
+
 def frames_to_messages(
     frames: FrameArray, channels: ChannelTable | Sequence[Any] | None = None
 ) -> Iterator[can.Message]:
@@ -407,6 +431,10 @@ class McapCanWriter(MessageWriter):
         self._q: collections.deque[can.Message] = collections.deque()
         self._qtx: collections.deque[can.Message] = collections.deque()
         self._cmds: collections.deque[tuple[str, tuple[Any, ...]]] = collections.deque()
+        # already converted records (extend_frames) with the channel values their indexes refer to
+        self._qf: collections.deque[tuple[FrameArray, tuple[Any, ...]]] = collections.deque()
+        self._qf_in = 0  # frames queued in _qf: incremented by the producer only
+        self._qf_out = 0  # ... and taken by the writer thread only
         self._dropped_queue = 0
         self._after_stop = 0
         self._stopping = False
@@ -485,6 +513,61 @@ class McapCanWriter(MessageWriter):
             q.extend(msgs[:room])
             self._refuse(len(msgs) - room)
 
+    def extend_frames(self, frames: FrameArray, direction: int | None = None, channels: Sequence[Any] = ()) -> int:
+        """Queue already converted :data:`FRAME_DTYPE` records; never blocks.
+
+        The writer loop skips :func:`messages_to_frames` for them (a recorder that converts
+        elsewhere, e.g. :class:`~hisrig.io.mcap_process.McapProcessWriter`'s receive thread).
+
+        Parameters
+        ----------
+        frames : FrameArray
+            Records, in order (copied: the caller may reuse its buffer).
+        direction : int, optional
+            Overrides the records' ``direction`` field (``DIRECTION_RX`` / ``DIRECTION_TX``).
+        channels : sequence
+            The channel values the records' ``channel`` indexes refer to (index i -> value i);
+            values beyond the writer's table are added at the same indexes.
+
+        Returns
+        -------
+        int
+            Frames queued; the rest (no room: ``queue_size``) are counted in ``dropped_queue``.
+        """
+        if frames.dtype != FRAME_DTYPE:
+            raise ValueError(f"frames.dtype={frames.dtype!r}: expected FRAME_DTYPE")
+        room = max(0, self._room - self.queued)
+        n = min(len(frames), room)
+        if n < len(frames):
+            self._refuse(len(frames) - n)
+        if n == 0:
+            return 0
+        part = np.array(frames[:n], dtype=FRAME_DTYPE, copy=True)
+        if direction is not None:
+            part["direction"] = direction
+        self._qf_in += n
+        self._qf.append((part, tuple(channels)))
+        return n
+
+    @property
+    def error(self) -> BaseException | None:
+        """The writer thread's failure (None while it is healthy); :meth:`stop` raises it."""
+        return self._error
+
+    @property
+    def queued(self) -> int:
+        """Frames waiting for the writer thread (messages and :meth:`extend_frames` records)."""
+        return len(self._q) + len(self._qtx) + self._qf_in - self._qf_out
+
+    def add_upstream_losses(self, *, dropped_queue: int = 0, invalid_frames: int = 0) -> None:
+        """Count frames lost before they reached this writer (a full ring in a recording
+        process, messages that could not be converted there) in ``dropped_queue`` /
+        ``invalid_frames``, so the file's loss records include them."""
+        if dropped_queue < 0 or invalid_frames < 0:
+            raise ValueError(f"{dropped_queue=}, {invalid_frames=}: must be >= 0")
+        self._dropped_queue += int(dropped_queue)
+        self._invalid += int(invalid_frames)
+
     def begin_segment(self, timestamp_s: float) -> None:
         """Frames from ``timestamp_s`` [s] on follow a gap on purpose (a trigger window opens).
 
@@ -552,7 +635,7 @@ class McapCanWriter(MessageWriter):
             "frames": self._frames,
             "dropped_queue": self._dropped_queue,
             "dropped_after_stop": self._after_stop,
-            "queued": len(self._q) + len(self._qtx),
+            "queued": self.queued,
             "batches": self._batches,
             "files": len(self._paths),
             **self._losses(),
@@ -561,7 +644,10 @@ class McapCanWriter(MessageWriter):
     def file_size(self) -> int:
         """Size of the current file [bytes] (python-can's SizedMessageWriter protocol)."""
         w = self._w
-        return w.tell() if w is not None else 0
+        try:
+            return w.tell() if w is not None else 0
+        except (ValueError, OSError):  # closed by the writer thread meanwhile (rotation, failure)
+            return 0
 
     def stop(self) -> None:
         """Drain the queue, write everything, finish the file (idempotent)."""
@@ -734,9 +820,11 @@ class McapCanWriter(MessageWriter):
             log.exception("McapCanWriter thread failed")
 
     def _loop(self) -> None:
-        q, qtx, cmds = self._q, self._qtx, self._cmds
+        q, qtx, cmds, qf = self._q, self._qtx, self._cmds, self._qf
         pending: list[can.Message] = []
         pending_tx: list[can.Message] = []
+        pending_frames: list[FrameArray] = []
+        n_pf = 0
         t_batch = t_flush = time.monotonic()
         left = 0
         while True:
@@ -747,29 +835,36 @@ class McapCanWriter(MessageWriter):
                 pending.extend(itertools.starmap(q.popleft, itertools.repeat((), n)))
             while qtx:
                 pending_tx.append(qtx.popleft())
+            while qf and n_pf < _PASS_FRAMES * 16:
+                arr, chans = qf.popleft()
+                self._channels.extend_values(chans)
+                pending_frames.append(arr)
+                n_pf += len(arr)
+                self._qf_out += len(arr)
             now = time.monotonic()
-            if (pending or pending_tx) and (
-                len(pending) + len(pending_tx) >= self._batch or now - t_batch >= self._batch_period or stopping
+            if (pending or pending_tx or pending_frames) and (
+                len(pending) + len(pending_tx) + n_pf >= self._batch or now - t_batch >= self._batch_period or stopping
             ):
-                self._write_batch(pending, pending_tx)
-                pending, pending_tx = [], []
+                self._write_batch(pending, pending_tx, pending_frames)
+                pending, pending_tx, pending_frames = [], [], []
+                n_pf = 0
                 t_batch = now
             while cmds:
                 self._command(*cmds.popleft())
             if now - t_flush >= self._flush_period or (
-                stopping and not q and not qtx and not pending and not pending_tx and not cmds
+                stopping and not q and not qtx and not qf and not pending and not pending_tx and not cmds
             ):
                 self._run_accounting()
                 self._write_losses(self._t_last or 0)
                 assert self._w is not None
                 self._w.flush(fsync=self._fsync)
                 t_flush = now
-                if stopping and not q and not qtx and not cmds:
+                if stopping and not q and not qtx and not qf and not cmds:
                     return
             elif sum(map(len, self._acct)) >= 32768:
                 self._run_accounting()
             left = len(q)
-            if not q:
+            if not q and not qf:
                 time.sleep(0.002)
             elif producing and self._switch is None:
                 # with the default 5 ms switch interval, offer the GIL between passes; a lowered
@@ -798,24 +893,31 @@ class McapCanWriter(MessageWriter):
             w.add_attachment(args[0], args[1], args[2])
 
     def _to_frames(self, items: list[can.Message], direction: int | None) -> FrameArray:
-        try:
-            return messages_to_frames(items, self._channels, direction)
-        except (ValueError, TypeError, AttributeError, RecordingError):
-            # one bad message must not lose the batch: convert one by one, count the bad ones
-            good = []
-            for it in items:
-                try:
-                    messages_to_frames([it], ChannelTable(), direction)
-                    good.append(it)
-                except (ValueError, TypeError, AttributeError, RecordingError) as err:
-                    self._invalid += 1
-                    log.warning("McapCanWriter: frame not recorded: %s", err)
-            return messages_to_frames(good, self._channels, direction)
+        frames, bad = convert_messages(items, self._channels, direction)
+        self._invalid += bad
+        return frames
 
-    def _write_batch(self, items: list[can.Message], tx: list[can.Message] | None = None) -> None:
-        frames = self._to_frames(items, None)
+    def _write_batch(
+        self,
+        items: list[can.Message],
+        tx: list[can.Message] | None = None,
+        pre: list[FrameArray] | None = None,
+    ) -> None:
+        parts = [self._to_frames(items, None)] if items or not (tx or pre) else []
         if tx:
-            frames = np.concatenate([frames, self._to_frames(tx, DIRECTION_TX)])
+            parts.append(self._to_frames(tx, DIRECTION_TX))
+        if pre:
+            parts.extend(pre)
+        frames = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        if self._rotating and pre and len(frames) > self._batch:
+            # records come in large blocks: check rotation per /can/frames message, as a
+            # thread converting messages pass by pass would at least
+            for i in range(0, len(frames), self._batch):
+                self._write_frames(frames[i : i + self._batch])
+        else:
+            self._write_frames(frames)
+
+    def _write_frames(self, frames: FrameArray) -> None:
         if len(frames) == 0:
             return
         assert self._w is not None
@@ -1041,6 +1143,12 @@ def _split_span(frames: FrameArray) -> list[FrameArray]:
 @functools.cache
 def _host_info() -> dict[str, str]:
     return {"host": socket.gethostname(), "platform": platform.platform(), "python": platform.python_version()}
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` made JSON-able (and picklable): dicts/lists kept, numpy scalars unwrapped, NaN
+    to None, anything else ``str()``; the form events' ``data`` is written in."""
+    return _jsonable(obj)
 
 
 def _jsonable(obj: Any) -> Any:
