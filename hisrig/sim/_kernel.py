@@ -120,7 +120,11 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
 
 # ---- packed state: everything the integrator reads and writes lives in one float64 array ``st``, so
 # a call passes a single array (numba checks and unboxes every array argument on each call, and a
-# call of a compiled function with many array arguments costs far more than the steps of a 1 ms tick)
+# call of a compiled function with many array arguments costs far more than the steps of a 1 ms tick).
+# The entry points are compiled without numba's reference counting (``_nrt=False``): they allocate
+# nothing, every array in them is a view of an argument the caller holds, and counting the ~35 views
+# of each call cost as much as the integration steps of an idle rig (0.7 us per call).
+_ENTRY_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
 H_NN, H_NG, H_NL, H_NT, H_NV, H_NGR = 0, 1, 2, 3, 4, 5
 """Header slots of ``st``: node, gas-volume, line-segment, friction-term, valve and valve-group counts."""
 H_NOISE_POS, H_SETPOINT = 6, 7
@@ -160,7 +164,7 @@ def packed_sizes(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> list[
     ]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_ENTRY_OPTIONS)
 def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     """Advance the packed state ``st`` by ``n_steps`` steps; returns 1 when a fault flag was raised.
 
@@ -548,7 +552,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     return 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_ENTRY_OPTIONS)
 def run_read(n_steps: int, step0: int, st: np.ndarray, dst: np.ndarray) -> int:
     """:func:`run` (when ``n_steps`` > 0), then one sensor sample into ``dst``.
 

@@ -69,6 +69,7 @@ FAULTS = ("cavitation", "flow_saturation", "end_stop", "stroke_limit", "tyre_lif
 
 _run = K.run
 _run_read = K.run_read
+_floor = math.floor
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +126,9 @@ class RigSimulator:
         self._offset = np.array([cfg.sensor_offsets.get(n, 0.0) for n in SENSOR_SIGNALS])
         self.fault: str | None = None
         self.fault_log: list[FaultEvent] = []
+        self._stroke_fault: str | None = None  # a target was clipped since the last advance
+        self._active: set[str] = set()  # the fault conditions of the last advance
+        self._faults_pending = False  # _stroke_fault or _active: the next advance updates the faults
         self._build_parameters()
         self._check_stability()
         self._reset_state()
@@ -334,7 +338,7 @@ class RigSimulator:
         raised = _run(n, self._step, self._st)  # clears the flags first
         t0 = self._step * self._dt
         self._step = target
-        if raised or self._stroke_fault or self._active:
+        if raised or self._faults_pending:
             self._update_faults(t0)
 
     def advance_and_read(self, t_end: float, out: np.ndarray) -> None:
@@ -358,7 +362,7 @@ class RigSimulator:
             then), or for an ``out`` of another kind.
         """
         step = self._step
-        target = math.floor(t_end / self._dt + 1e-6)
+        target = _floor(t_end / self._dt + 1e-6)
         n = target - step
         if out is not self._checked_out:
             self._check_out(out)
@@ -367,7 +371,7 @@ class RigSimulator:
             if raised < 0:
                 raised = self._run_read_refilled(n, step, out)
             self._step = target
-            if raised or self._stroke_fault or self._active:
+            if raised or self._faults_pending:
                 self._update_faults(step * self._dt)
         elif n >= -1:
             if _run_read(0, step, self._st, out) < 0:
@@ -416,9 +420,7 @@ class RigSimulator:
         self._active = active
         self.fault = next((name for name in FAULTS if name in active), None)
         self._stroke_fault = None
-
-    _stroke_fault: str | None = None
-    _active: set[str] = set()  # noqa: RUF012 - replaced per instance in advance()
+        self._faults_pending = bool(active)
 
     def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
         """Set the position-loop target of the pad actuators [m] (None: unchanged).
@@ -447,6 +449,7 @@ class RigSimulator:
         if value > stroke or value < -stroke:
             value = math.copysign(stroke, value)
             self._stroke_fault = "stroke_limit"
+            self._faults_pending = True
         return value
 
     def set_actuator_enabled(self, enabled: bool) -> None:
