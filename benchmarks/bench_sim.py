@@ -9,15 +9,27 @@ Run ``python benchmarks/bench_sim.py``.  Prints
   ``bulk``      one ``advance`` over the whole record (no sampling; the integrator's ceiling),
   ``sampled``   ``advance`` by 1 ms then ``read_sensors()`` (what the simulated CAN bus does),
   ``forced``    as ``sampled`` plus a sine pad target every 1 ms (a forced-vibration test);
-- the sampling overhead ratio sampled/bulk wall time (anchor: the bulk loop of the same run).
+- the sampling overhead ratio sampled/bulk wall time (anchor: the bulk loop of the same run);
+- the per-tick cost of the simulated bus's sampling path (issue 3): CPU time per 1 ms tick of
+  ``advance_and_read(t, out)`` against the two calls ``advance(t)`` + ``read_sensor_array(out)``
+  (the anchor, measured in the same run, interleaved), over 5000 ticks, median of 5, for the rig
+  at rest (what ``bench_simbus.py`` drives) and for a 2 mm 2 Hz sine pad target set every tick
+  (that ``set_pad_target`` call is in both loops).
 
-Target: RTF >= 20 for ``sampled`` and ``forced`` on a 2-core machine.
+Target: RTF >= 20 for ``sampled`` and ``forced`` on a 2-core machine; per-tick sampling path
+<= 11 us at rest.
+
+Measured on the 2-core reference machine (load ~1 from other jobs): at rest 8.6 us per tick for
+``advance_and_read`` vs 9.3 us for the two calls (0.92x); the sine target 13.2 vs 14.0 us.  Before
+the packed single-array kernel (commit ff7c9af) the two calls took 12.3 us at rest and 16.5 us
+with a 2 mm step target in the same kind of run.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -99,6 +111,65 @@ def main() -> None:
     rtf = min(duration / results["sampled"][0], duration / results["forced"][0])
     print(f"load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"target RTF >= 20 (wall) with 1 kHz sampling: {'met' if rtf >= 20 else 'NOT met'} (worst {rtf:.1f})")
+    bench_sampling_path()
+
+
+TICKS = 5000
+TICK_TARGET_US = 11.0
+
+
+def bench_sampling_path(repeat: int = 5) -> None:
+    """Per-tick CPU time of ``advance_and_read`` vs ``advance`` + ``read_sensor_array`` (see the docstring)."""
+    import numpy as np
+
+    from hisrig.model.params import load_rig
+    from hisrig.sim import SENSOR_SIGNALS, RigSimulator
+
+    rig = load_rig("uts-half-car")
+    w = 2 * math.pi * 2.0
+
+    def two_calls(sim: RigSimulator, out: np.ndarray, forced: bool) -> float:
+        advance, read = sim.advance, sim.read_sensor_array
+        c0 = time.process_time()
+        if forced:
+            for k in range(1, TICKS + 1):
+                sim.set_pad_target(left=0.002 * math.sin(w * k * 1e-3))
+                advance(k * 1e-3)
+                read(out)
+        else:
+            for k in range(1, TICKS + 1):
+                advance(k * 1e-3)
+                read(out)
+        return time.process_time() - c0
+
+    def one_call(sim: RigSimulator, out: np.ndarray, forced: bool) -> float:
+        advance_and_read = sim.advance_and_read
+        c0 = time.process_time()
+        if forced:
+            for k in range(1, TICKS + 1):
+                sim.set_pad_target(left=0.002 * math.sin(w * k * 1e-3))
+                advance_and_read(k * 1e-3, out)
+        else:
+            for k in range(1, TICKS + 1):
+                advance_and_read(k * 1e-3, out)
+        return time.process_time() - c0
+
+    print(f"sampling path per 1 ms tick ({TICKS} ticks, CPU time, median of {repeat}, interleaved):")
+    print(f"{'rig':>14}  {'advance+read [us]':>17}  {'advance_and_read [us]':>21}  {'ratio':>6}")
+    for label, forced in (("at rest", False), ("sine target", True)):
+        times: dict[str, list[float]] = {"two": [], "one": []}
+        for _ in range(repeat):
+            for name, loop in (("two", two_calls), ("one", one_call)):
+                sim = RigSimulator(rig, seed=0)
+                out = np.zeros(len(SENSOR_SIGNALS))
+                sim.advance_and_read(0.0, out)  # compiled and loaded outside the timing
+                times[name].append(loop(sim, out, forced) / TICKS * 1e6)
+        two, one = statistics.median(times["two"]), statistics.median(times["one"])
+        print(f"{label:>14}  {two:17.2f}  {one:21.2f}  {one / two:6.2f}")
+        if not forced:
+            verdict = "met" if one <= TICK_TARGET_US else "NOT met"
+            rest = f"target <= {TICK_TARGET_US:g} us per tick at rest: {verdict} ({one:.2f} us)"
+    print(rest)
 
 
 if __name__ == "__main__":
