@@ -54,6 +54,7 @@ import pandas as pd
 
 from hisrig.io import open_recording
 from hisrig.io.mcap_can import McapCanWriter, set_realtime_priority
+from hisrig.io.mcap_process import McapProcessWriter
 from hisrig.model.params import load_rig, resolve_dbc_path
 
 NAMES = ("RIG_ROAD", "RIG_BODY_DISP", "RIG_BODY_ACC", "RIG_PRESS_LEFT", "RIG_PRESS_RIGHT")
@@ -92,14 +93,19 @@ def make_frames(db: cantools.database.Database, n: int) -> list[can.Message]:
     return msgs
 
 
-def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple[float, np.ndarray, float]:
-    """Wall time, per-call latencies [ns] (if asked) and process CPU time (all threads)."""
+def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple[float, np.ndarray, float, float]:
+    """Wall time from the first ``on_message_received`` to the end of ``stop()``, per-call
+    latencies [ns] (if asked), CPU time (this process's threads plus, for the process writer,
+    its child's) and the construction time [s] (not in the wall time)."""
     gc.collect()
-    c0 = time.process_time()
     lat = np.empty(len(msgs), dtype=np.int64) if latencies else np.empty(0, dtype=np.int64)
     pc = time.perf_counter_ns
-    t0 = time.perf_counter()
+    t_make = time.perf_counter()
     w = make()
+    t_make = time.perf_counter() - t_make
+    pid = getattr(w, "pid", None)
+    c0 = time.process_time() + _child_cpu(pid)
+    t0 = time.perf_counter()
     cb = w.on_message_received
     if latencies:
         for i, m in enumerate(msgs):
@@ -110,7 +116,21 @@ def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple
         for m in msgs:
             cb(m)
     w.stop()
-    return time.perf_counter() - t0, lat, time.process_time() - c0
+    wall = time.perf_counter() - t0
+    c_child = float(w.stats["writer_process"]["cpu_s"]) if pid is not None else 0.0  # its total, at its end
+    return wall, lat, time.process_time() + c_child - c0, t_make
+
+
+def _child_cpu(pid: int | None) -> float:
+    """CPU time [s] of process ``pid`` so far (0 for None or a finished process)."""
+    if pid is None:
+        return 0.0
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 RT_RECEIVE, RT_WRITER = 20, 10
@@ -203,24 +223,35 @@ def main() -> None:
         def blf_writer():
             return can.BLFWriter(str(blf))
 
-        def mcap_writer():
-            return McapCanWriter(mc, rig=rig, queue_size=n + 1)
+        thread_mc = tmp / "thread.mcap"
 
-        t_blf, t_mc, c_blf, c_mc = [], [], [], []
+        def mcap_writer() -> McapProcessWriter:
+            return McapProcessWriter(mc, rig=rig, queue_size=n + 1)
+
+        def thread_writer() -> McapCanWriter:
+            return McapCanWriter(thread_mc, rig=rig, queue_size=n + 1)
+
+        t0 = time.perf_counter()
+        mcap_writer().stop()  # the first start in a process also starts the forkserver
+        first_start = time.perf_counter() - t0
+        runs: dict[str, list[tuple[float, np.ndarray, float, float]]] = {"blf": [], "mcap": [], "thread": []}
         for _ in range(args.repeat):
-            wall, _, cpu = time_writer(blf_writer, msgs)
-            t_blf.append(wall)
-            c_blf.append(cpu)
-            wall, _, cpu = time_writer(mcap_writer, msgs)
-            t_mc.append(wall)
-            c_mc.append(cpu)
-        fps_blf, fps_mc = n / statistics.median(t_blf), n / statistics.median(t_mc)
-        cpu_blf, cpu_mc = statistics.median(c_blf) / n * 1e6, statistics.median(c_mc) / n * 1e6
+            runs["blf"].append(time_writer(blf_writer, msgs))
+            runs["mcap"].append(time_writer(mcap_writer, msgs))
+            runs["thread"].append(time_writer(thread_writer, msgs))
+
+        def med(key: str, i: int) -> float:
+            return statistics.median(r[i] for r in runs[key])
+
+        fps_blf, fps_mc, fps_thread = n / med("blf", 0), n / med("mcap", 0), n / med("thread", 0)
+        cpu_blf, cpu_mc, cpu_thread = (med(k, 2) / n * 1e6 for k in ("blf", "mcap", "thread"))
+        make_blf, make_mc, make_thread = (med(k, 3) for k in ("blf", "mcap", "thread"))
         size_blf, size_mc = blf.stat().st_size / n, mc.stat().st_size / n
+        size_thread = thread_mc.stat().st_size / n
         raw = tmp / "raw.mcap"
 
-        def raw_writer() -> McapCanWriter:
-            return McapCanWriter(raw, rig=rig, queue_size=n + 1, decode_signals=False)
+        def raw_writer() -> McapProcessWriter:
+            return McapProcessWriter(raw, rig=rig, queue_size=n + 1, decode_signals=False)
 
         time_writer(raw_writer, msgs)
         size_raw = raw.stat().st_size / n
@@ -264,8 +295,11 @@ def main() -> None:
             procs = start_load(args.load_procs) if cond.startswith("loaded") else []
             rt = cond.endswith("+RT")
 
-            def mcap_stall_writer(prio: int | None = RT_WRITER if rt else None) -> McapCanWriter:
-                return McapCanWriter(mc, rig=rig, queue_size=n + 1, thread_priority=prio)
+            def mcap_stall_writer(prio: int | None = RT_WRITER if rt else None) -> McapProcessWriter:
+                return McapProcessWriter(mc, rig=rig, queue_size=n + 1, thread_priority=prio)
+
+            def thread_stall_writer(prio: int | None = RT_WRITER if rt else None) -> McapCanWriter:
+                return McapCanWriter(thread_mc, rig=rig, queue_size=n + 1, thread_priority=prio)
 
             try:
                 if rt:
@@ -275,12 +309,15 @@ def main() -> None:
                     lat_mc = min_max_of(
                         args.stall_repeat, lambda: time_writer(mcap_stall_writer, msgs, latencies=True)[1]
                     )
+                    lat_thread = min_max_of(
+                        args.stall_repeat, lambda: time_writer(thread_stall_writer, msgs, latencies=True)[1]
+                    )
                     lat_null = min_max_of(args.stall_repeat, lambda: time_writer(NullListener, msgs, latencies=True)[1])
             finally:
                 if rt:
                     set_realtime_priority(None)
                 stop_load(procs)
-            stalls[cond] = {"hisrig": lat_mc, "BLF": lat_blf, "no writer": lat_null}
+            stalls[cond] = {"hisrig": lat_mc, "thread writer": lat_thread, "BLF": lat_blf, "no writer": lat_null}
             gc_pauses[cond] = pauses
 
     def q(lat: np.ndarray, p: float) -> float:
@@ -293,14 +330,39 @@ def main() -> None:
     print("anchors: python-can BLFWriter/BLFReader, cantools decode_message, same run\n")
     row("benchmark", "hisrig", "anchor", "ratio", "target")
     row(
-        "write frames/s (McapCanWriter vs BLFWriter)",
+        "write frames/s (McapProcessWriter vs BLFWriter)",
         f"{fps_mc:,.0f}",
         f"{fps_blf:,.0f}",
         f"{fps_mc / fps_blf:.2f}x",
         ">= 2x",
     )
-    row("  CPU us/frame, all threads (anchor/hisrig)", f"{cpu_mc:.3f}", f"{cpu_blf:.3f}", f"{cpu_blf / cpu_mc:.2f}x")
+    row(
+        "  thread writer (McapCanWriter) vs BLFWriter",
+        f"{fps_thread:,.0f}",
+        f"{fps_blf:,.0f}",
+        f"{fps_thread / fps_blf:.2f}x",
+    )
+    row(
+        "  CPU us/frame, all threads+child (anchor/hisrig)",
+        f"{cpu_mc:.3f}",
+        f"{cpu_blf:.3f}",
+        f"{cpu_blf / cpu_mc:.2f}x",
+    )
+    row(
+        "  CPU us/frame, thread writer (anchor/thread)",
+        f"{cpu_thread:.3f}",
+        f"{cpu_blf:.3f}",
+        f"{cpu_blf / cpu_thread:.2f}x",
+    )
+    row(
+        "  construction [ms] (not timed above)",
+        f"{make_mc * 1e3:.1f}",
+        f"{make_blf * 1e3:.1f}",
+        "",
+        f"thread writer {make_thread * 1e3:.1f} ms; first process start {first_start * 1e3:.0f} ms",
+    )
     row("bytes/frame (MCAP vs BLF)", f"{size_mc:.2f}", f"{size_blf:.2f}", f"{size_mc / size_blf:.2f}x", "<= 1x")
+    row("  thread writer", f"{size_thread:.2f}", f"{size_blf:.2f}", f"{size_thread / size_blf:.2f}x")
     row(
         "  frames only (no /signals preview topics)",
         f"{size_raw:.2f}",
@@ -318,16 +380,16 @@ def main() -> None:
         f"\nreceive-path stall, per on_message_received call [ms] while recording {n} frames back to back"
         f" (median run of {args.stall_repeat} by max); loaded = {args.load_procs} busy competing process(es)"
     )
-    print(f"{'':22s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'p99.99':>8s} {'max':>8s} {'> 1 ms':>7s}  target")
+    print(f"{'':26s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'p99.99':>8s} {'max':>8s} {'> 1 ms':>7s}  target")
     for cond, per in stalls.items():
         for who, lat in per.items():
             print(
-                f"{cond + ' ' + who:22s} {q(lat, 50):8.4f} {q(lat, 99):8.4f} {q(lat, 99.9):8.4f} {q(lat, 99.99):8.4f}"
+                f"{cond + ' ' + who:26s} {q(lat, 50):8.4f} {q(lat, 99):8.4f} {q(lat, 99.9):8.4f} {q(lat, 99.99):8.4f}"
                 f" {lat.max() / 1e6:8.3f} {int(np.sum(lat > 1e6)):7d}  {'< 1 ms' if who == 'hisrig' else ''}"
             )
         p = gc_pauses[cond]
         print(
-            f"{'':22s} gc passes of generation 2 during these runs: {len(p)}, longest {max(p, default=0) * 1e3:.2f} ms"
+            f"{'':26s} gc passes of generation 2 during these runs: {len(p)}, longest {max(p, default=0) * 1e3:.2f} ms"
         )
     la1 = os.getloadavg()
     print(

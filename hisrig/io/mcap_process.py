@@ -40,9 +40,10 @@ Data path::
   finishes its file on SIGTERM.
 
 The child is started from a ``forkserver`` (safe with threads in the recording process; the
-server preloads this module, so a start costs a fork, not an interpreter start-up; the first
-start in a process also starts the server).  As with any ``multiprocessing`` start method but
-``fork``, the main script must guard its entry point with ``if __name__ == "__main__":``.
+server preloads this module, so a start costs a fork and the writer's set-up, about 70 ms here,
+not an interpreter start-up; the first start in a process also starts the server, about 0.5-1 s).
+The child does not import the recording process's main script (see :func:`_start_without_main`),
+so it runs no user code and an unguarded script is not re-run.
 """
 
 from __future__ import annotations
@@ -57,9 +58,11 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import sys
 import tempfile
 import threading
 import time
+import types
 import weakref
 from collections.abc import Mapping, Sequence
 from multiprocessing import reduction
@@ -112,10 +115,29 @@ def _context() -> Any:
         if _ctx is None:
             ctx = multiprocessing.get_context(start_method())
             if start_method() == "forkserver":
-                # '__main__' as multiprocessing's default (the children then skip re-importing it)
-                ctx.set_forkserver_preload(["__main__", __name__])
+                ctx.set_forkserver_preload([__name__])  # the server imports this module once
             _ctx = ctx
         return _ctx
+
+
+def _start_without_main(proc: Any) -> None:
+    """Start ``proc`` without the child re-importing the recording process's main script.
+
+    multiprocessing's non-fork start methods prepare every child by importing the parent's
+    ``__main__`` again (forkserver's own ``'__main__'`` preload has no effect on Python 3.11:
+    it filters its preparation data on a key that does not exist); the writer child needs
+    nothing from it, and a heavy main script (pandas, a plotting stack) made each start cost
+    about 0.35 s here instead of 0.07 s.  The preparation data are taken from
+    ``sys.modules["__main__"]`` while the process starts, so for those few milliseconds a bare
+    stand-in module takes its place.
+    """
+    with _ctx_lock:
+        real = sys.modules["__main__"]
+        sys.modules["__main__"] = types.ModuleType("__main__")
+        try:
+            proc.start()
+        finally:
+            sys.modules["__main__"] = real
 
 
 class _InheritedFd:
@@ -297,7 +319,7 @@ class McapProcessWriter(MessageWriter):
             daemon=True,
         )
         try:
-            self._proc.start()
+            _start_without_main(self._proc)
         except BaseException as err:
             child_conn.close()
             os.close(fd)
@@ -524,7 +546,7 @@ class McapProcessWriter(MessageWriter):
     @property
     def stats(self) -> dict[str, Any]:
         """Counters, as :attr:`McapCanWriter.stats` (frames written, ``dropped_queue``, queue
-        depth, batches, files, losses), plus ``writer_process`` (pid, alive)."""
+        depth, batches, files, losses), plus ``writer_process`` (pid, alive, CPU time [s])."""
         if not self._stopped:
             self._request_stats()
         return self._merged_stats()
@@ -642,6 +664,7 @@ class McapProcessWriter(MessageWriter):
         applied = int(s.pop("upstream_dropped", 0))
         applied_invalid = int(s.pop("upstream_invalid", 0))
         s.pop("file_size", None)
+        cpu = s.pop("process_cpu_s", None)
         s.setdefault("frames", 0)
         s["dropped_queue"] = int(s.get("dropped_queue", 0)) - applied + self._dropped
         s["dropped_after_stop"] = int(s.get("dropped_after_stop", 0)) + self._after_stop
@@ -651,7 +674,11 @@ class McapProcessWriter(MessageWriter):
         s["queued"] = len(self._q) + len(self._qtx) + in_ring + child_q
         s.setdefault("batches", 0)
         s["files"] = len(self._paths)
-        s["writer_process"] = {"pid": getattr(self, "pid", None), "alive": not self._child_gone and not self._stopped}
+        s["writer_process"] = {
+            "pid": getattr(self, "pid", None),
+            "alive": not self._child_gone and not self._stopped,
+            "cpu_s": cpu,  # the child's CPU time [s] at its last report (None before any)
+        }
         return s
 
     def _check_child(self) -> bool:
@@ -815,6 +842,7 @@ class _ChildLoop:
         s["upstream_dropped"] = self.dropped_seen
         s["upstream_invalid"] = self.invalid_seen
         s["file_size"] = self.writer.file_size()
+        s["process_cpu_s"] = time.process_time()
         return s
 
     def command(self, kind: str, arg: Any) -> None:
