@@ -81,13 +81,14 @@ from __future__ import annotations
 
 import functools
 import heapq
+import itertools
 import logging
 import math
 import random
 import re
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -379,6 +380,30 @@ class _MessageCodec:
         exec(compile("\n".join(lines), f"<decoder {self.name}>", "exec"), namespace)  # noqa: S102
         return cast(Callable[[bytes], dict[str, float]], namespace["decode"])
 
+    def tuple_decoder(self, names: Sequence[str]) -> Callable[[bytes], tuple[float, ...]] | None:
+        """A generated ``decode(data)`` returning the physical values of ``names`` as a tuple (0.0
+        for a name the message lacks), with :meth:`decode`'s arithmetic, for payloads of at least
+        :attr:`dlc` bytes; None when the message is not of the compiled kind."""
+        if not self._fast:
+            return None
+        layout = {row[0]: row for row in self._layout}
+        lines = ["def decode(data):", f"    word = int.from_bytes(data[:{self.dlc}], 'little')"]
+        exprs = []
+        for i, name in enumerate(names):
+            if name not in layout:
+                exprs.append("0.0")
+                continue
+            _name, scale, offset, _lo, _hi, start, length, signed = layout[name]
+            lines.append(f"    raw = (word >> {start}) & {(1 << length) - 1}")
+            if signed:
+                lines.append(f"    if raw >> {length - 1}: raw -= {1 << length}")
+            lines.append(f"    v{i} = raw * {scale!r} + {offset!r}")
+            exprs.append(f"v{i}")
+        lines.append(f"    return ({', '.join(exprs)},)")
+        namespace: dict[str, Any] = {}
+        exec(compile("\n".join(lines), f"<tuple decoder {self.name}>", "exec"), namespace)  # noqa: S102
+        return cast(Callable[[bytes], tuple[float, ...]], namespace["decode"])
+
     def encode(self, values: Mapping[str, float], alive: int | None = None) -> bytes:
         """Payload of the message; missing signals encode as 0, out-of-range values saturate.
 
@@ -630,6 +655,7 @@ class SimulatedRigBus(can.BusABC):
             raise DriverInitializationError(f"rig can.dbc: cannot load the CAN database: {err}") from err
         try:
             self._cmd_codec = _MessageCodec(self._db.get_message_by_name(COMMAND_MESSAGE))
+            self._cmd_tuple = self._cmd_codec.tuple_decoder(("actuator_setpoint", "enable", ALIVE))
             self._status_codec = _MessageCodec(self._db.get_message_by_name(STATUS_MESSAGE))
         except KeyError as err:
             raise DriverInitializationError(f"the rig's DBC lacks {err}: it needs ACT_CMD and ACT_STATUS") from err
@@ -715,7 +741,7 @@ class SimulatedRigBus(can.BusABC):
         self._p_error = self._faults.error
         self._any_drop = bool(self._faults.drop or self._faults.drop_ids)
         self._per_id: dict[int, int] = {}
-        self._per_id_pending: list[tuple[list[int], int]] = []  # (lane ids, how many were handed out)
+        self._per_id_pending: list[list[int]] = []  # ids of the lane frames handed out, per lane
         # the plan (tick-batched fast path, see _make_plan): queued frames in wire order, last first
         self._plan: list[tuple[int, int, _Frame]] = []
         self._plan_ok = self._p_error == 0.0 and self._speed is None
@@ -974,7 +1000,8 @@ class SimulatedRigBus(can.BusABC):
             else:
                 self._daq.sent += k
             pending = self._per_id_pending  # folded into _per_id by _fold_per_id (stats)
-            pending.append((self._ready_ids, k))
+            ids = self._ready_ids
+            pending.append(ids if k == len(ids) else ids[:k])
             if len(pending) >= 4096:
                 self._fold_per_id()
         self._ready_ends = []
@@ -982,9 +1009,8 @@ class SimulatedRigBus(can.BusABC):
     def _fold_per_id(self) -> None:
         """Add the frames the fast lane handed out to the per-id counters."""
         per_id = self._per_id
-        for ids, k in self._per_id_pending:
-            for fid in ids[:k]:
-                per_id[fid] = per_id.get(fid, 0) + 1
+        for fid, count in Counter(itertools.chain.from_iterable(self._per_id_pending)).items():
+            per_id[fid] = per_id.get(fid, 0) + count
         self._per_id_pending.clear()
 
     def _materialize(self, limit: int) -> bool:
@@ -1343,18 +1369,17 @@ class SimulatedRigBus(can.BusABC):
         ifs = self._ifs_ns
         start = ends[k - 1] + ifs if k else self._ready_start
         t0 = self._start_time
-        j = n - 1
-        for m in taken:  # in reverse wire order
+        prev = ends[k - 1] if k else self._now
+        gap = 0
+        j = k
+        for m in reversed(taken):  # taken is in reverse wire order
             e = ends[j] + dur
             ends[j] = e
             m.timestamp = t0 + e * 1e-9  # _seconds(e), inlined as in _materialize
-            j -= 1
-        prev = ends[k - 1] if k else self._now
-        gap = 0
-        for j in range(k, n):
-            if ends[j] - prev > gap:  # noqa: PLR1730 (hot path: no call)
-                gap = ends[j] - prev
-            prev = ends[j]
+            if e - prev > gap:  # noqa: PLR1730 (hot path: no call)
+                gap = e - prev
+            prev = e
+            j += 1
         host.seq += 1
         plan.insert(n - k, (key, host.seq, frame))  # after the frames received, before the rest
         self._lane_host = (k, frame, start + dur - ifs)
@@ -1975,12 +2000,17 @@ class SimulatedRigBus(can.BusABC):
     def _servo_command(self, frame: _Frame, t: int) -> None:
         if self._servo_node.silent:
             return
-        values = self._cmd_codec.decode(frame.data)
+        data = frame.data
+        decode = self._cmd_tuple
+        if decode is not None and len(data) >= self._cmd_codec.dlc:
+            setpoint, enable, alive = decode(data)
+        else:  # a short payload: cantools decodes what it holds
+            get = self._cmd_codec.decode(data).get
+            setpoint, enable, alive = get("actuator_setpoint", 0.0), get("enable", 0.0), get(ALIVE, 0)
         if not self._lazy_servo:
             self._advance_sim(t)  # the command acts at its arrival (else _SimAtBusTime does it)
         servo = self._servo
-        get = values.get
-        servo.on_command(t, float(get("actuator_setpoint", 0.0)), bool(round(get("enable", 0.0))), int(get(ALIVE, 0)))
+        servo.on_command(t, float(setpoint), bool(round(enable)), int(alive))
         deadline = servo.next_deadline_ns()  # _arm_servo_deadline, inlined
         if deadline is not None and deadline != self._servo_deadline:
             self._servo_deadline = deadline

@@ -173,6 +173,10 @@ def test_generated_decoder_equals_loop_and_cantools() -> None:
                 assert fast == codec_loop.decode(data)
                 ref = message.decode(data, decode_choices=False)
                 assert fast == pytest.approx(ref, rel=1e-12, abs=1e-12)
+                names = (*codec.signal_names[::-1], "not_a_signal")  # any order, a missing name
+                as_tuple = codec.tuple_decoder(names)
+                assert as_tuple is not None
+                assert as_tuple(data) == (*(fast[n] for n in names[:-1]), 0.0)
     finally:
         bus.shutdown()
 
