@@ -1697,11 +1697,16 @@ class SimulatedRigBus(can.BusABC):
         return readings
 
     def _sample(self, t: int) -> None:
-        self._advance_sim(t)
         if self._sim_values is not None:
-            self._sim_values(self._values)
+            advance_read = self._sim_advance_read
+            if advance_read is not None and self._sim.t <= _seconds(t):
+                advance_read(_seconds(t), self._values)  # the two calls below in one
+            else:
+                self._advance_sim(t)
+                self._sim_values(self._values)
             self._readings = None
         else:
+            self._advance_sim(t)
             self._readings = self._sim.read_sensors()
         self._readings_ns = t
 
@@ -1804,7 +1809,10 @@ class SimulatedRigBus(can.BusABC):
                 if t != self._readings_ns:  # _sample, inlined
                     advance_read = self._sim_advance_read
                     if advance_read is not None:  # advance + sample in one compiled call
-                        advance_read(t * 1e-9, self._values)
+                        try:
+                            advance_read(t * 1e-9, self._values)
+                        except ValueError:  # the simulator is ahead of t (not reached: events run in order)
+                            self._sample(t)
                     else:
                         sim = self._sim
                         ts = t * 1e-9  # _seconds(t), inlined
