@@ -699,7 +699,7 @@ class SimulatedRigBus(can.BusABC):
         self._daq_keys_sorted = keys == sorted(keys)
         self._daq_min_key = min(keys, default=-1)
         self._ready_servo = 0  # 1 when recv's fast lane begins with the servo's status frame
-        self._lane_host: tuple[int, _Frame, int] | None = None  # see _lane_send
+        self._lane_host: tuple[Any, ...] | None = None  # see _lane_send
         self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
         self._classic_bits = classic_frame_bits
         self._stuff_kernel = _stuff_kernel() if stuffing == "exact" else None
@@ -973,21 +973,8 @@ class SimulatedRigBus(can.BusABC):
                 break
             left += 1
         k = len(ends) - left
-        lane_host = self._lane_host
-        if lane_host is not None:  # hisrig's frame sent into the lane (_lane_send), after frame `pos`
-            self._lane_host = None
-            pos, frame, end_host = lane_host
-            if k > pos:  # a frame after it was received: it went out on the wire
-                del self._plan[-(k + 1) :]
-                self._complete_lane_host(frame, end_host)
-                k_plan = 0
-            else:
-                k_plan = k  # still queued: it stays at the head of the plan
-        else:
-            k_plan = k
         if k:
-            if k_plan:
-                del self._plan[-k_plan:]
+            del self._plan[-k:]
             end = ends[k - 1]
             self._now = self._cur_end = end
             self._wire_free = end + self._ifs_ns
@@ -1005,6 +992,14 @@ class SimulatedRigBus(can.BusABC):
             if len(pending) >= 4096:
                 self._fold_per_id()
         self._ready_ends = []
+        lane_host = self._lane_host
+        if lane_host is not None:  # hisrig's frame sent into the lane (_lane_send) after frame `pos`
+            self._lane_host = None
+            pos, end_host, fid, data, brs, key, seq, dur, queued = lane_host
+            if k > pos:  # a frame after it was received: it went out on the wire
+                self._complete_lane_host(fid, data, end_host)
+            else:  # still queued: it goes out next (the head of the plan)
+                self._plan.append((key, seq, _Frame(fid, data, False, self._host, queued, False, brs, False, key, dur)))
 
     def _fold_per_id(self) -> None:
         """Add the frames the fast lane handed out to the per-id counters."""
@@ -1146,7 +1141,7 @@ class SimulatedRigBus(can.BusABC):
                         per_id = self._per_id
                         per_id[fid] = per_id.get(fid, 0) + 1
                         if fid == self._cmd_id and not frame.ext:
-                            self._servo_command(frame, end)
+                            self._servo_command(frame.data, end)
                         self._host_log.append((fid, frame.data))
                         continue
                 if (
@@ -1341,16 +1336,13 @@ class SimulatedRigBus(can.BusABC):
             return False
         payload = msg.data
         data = bytes(payload if len(payload) == msg.dlc else payload[: msg.dlc])
-        frame = _Frame(fid, data, False, host, self._now, False, msg.bitrate_switch, False, key)
         durations = self._host_durations
         memo = (fid, False, data)
         dur = durations.get(memo)
         if dur is None:
             if len(durations) >= 4096:
                 durations.clear()
-            dur = durations[memo] = self._frame_ns(frame)
-        else:
-            frame.dur = dur
+            dur = durations[memo] = self._frame_ns(_Frame(fid, data, False, host, self._now, key=key))
         events = self._events
         if events and ends[-1] + dur >= events[0][0]:
             return False
@@ -1381,28 +1373,28 @@ class SimulatedRigBus(can.BusABC):
             prev = e
             j += 1
         host.seq += 1
-        plan.insert(n - k, (key, host.seq, frame))  # after the frames received, before the rest
-        self._lane_host = (k, frame, start + dur - ifs)
+        # its _Frame and plan entry only if it is still queued when the lane closes (_settle)
+        self._lane_host = (k, start + dur - ifs, fid, data, msg.bitrate_switch, key, host.seq, dur, self._now)
         self._ready_gap = gap
         self._ready = taken  # published last
         return True
 
-    def _complete_lane_host(self, frame: _Frame, t: int) -> None:
-        """hisrig's frame sent into recv's fast lane went out, ending at ``t`` [ns] (lock held):
-        :meth:`_finish`'s bookkeeping, with the bus clock at ``t`` for the servo command."""
+    def _complete_lane_host(self, fid: int, data: bytes, t: int) -> None:
+        """hisrig's frame (standard id ``fid``, payload ``data``) sent into recv's fast lane went
+        out, ending at ``t`` [ns] (lock held): :meth:`_finish`'s bookkeeping, with the bus clock
+        at ``t`` for the servo command."""
         self._c_wire += 1
         self._host.sent += 1
-        fid = frame.frame_id
         per_id = self._per_id
         per_id[fid] = per_id.get(fid, 0) + 1
         if fid == self._cmd_id:
             now = self._now
             self._now = t
             try:
-                self._servo_command(frame, t)
+                self._servo_command(data, t)
             finally:
                 self._now = now
-        self._host_log.append((fid, frame.data))
+        self._host_log.append((fid, data))
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         with self._lock:
@@ -1641,7 +1633,7 @@ class SimulatedRigBus(can.BusABC):
                 self._c_drop += 1
                 return
         if fid == self._cmd_id and node is not self._servo_node and not frame.ext:
-            self._servo_command(frame, t)
+            self._servo_command(frame.data, t)
         if node is self._host:
             self._host_log.append((fid, frame.data))
             if not self._receive_own:
@@ -2005,10 +1997,10 @@ class SimulatedRigBus(can.BusABC):
         }
         node.push(_Frame(fid, codec.encode(values), codec.is_extended, node, t))
 
-    def _servo_command(self, frame: _Frame, t: int) -> None:
+    def _servo_command(self, data: bytes, t: int) -> None:
+        """An ``ACT_CMD`` payload completed on the wire at ``t`` [ns]: the servo takes it."""
         if self._servo_node.silent:
             return
-        data = frame.data
         decode = self._cmd_tuple
         if decode is not None and len(data) >= self._cmd_codec.dlc:
             setpoint, enable, alive = decode(data)
