@@ -157,7 +157,7 @@ def packed_sizes(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> list[
         ("qv", nv),
         ("filt", 2 * N_CH),
         ("out", N_CH),
-        ("scratch", 3 * nn + 2 * nv * nv + 3 * nv + N_CH),
+        ("scratch", 3 * nn + 2 * nv * nv + 4 * nv + N_CH),
         ("netf", n_netf),
         ("neti", n_neti),
         ("noise", NOISE_ROWS * N_CH),
@@ -198,7 +198,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     o += 2 * N_CH
     out = st[o : o + N_CH]
     o += N_CH
-    n_scr = 3 * nn + 2 * nv * nv + 3 * nv + N_CH
+    n_scr = 3 * nn + 2 * nv * nv + 4 * nv + N_CH
     scr = st[o : o + n_scr]
     o += n_scr
     node_c0 = st[o : o + nn]
@@ -264,6 +264,8 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     dq = scr[o : o + nv]
     o += nv
     qtry = scr[o : o + nv]
+    o += nv
+    hfin = scr[o : o + nv]  # h(Q) of each valve at its final flow of the step
     o += nv
     ch = scr[o : o + N_CH]
     b1 = par[P_B1]
@@ -423,6 +425,59 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
             for gi in range(n_groups):
                 v0 = group_start[gi]
                 m_ = group_start[gi + 1] - v0
+                if m_ == 1:
+                    # a valve alone: the Newton below in scalars, the same operations in the same order
+                    av = valve_a[v0]
+                    bv = valve_b[v0]
+                    vk = valve_k[v0]
+                    vqt = valve_qt[v0]
+                    vlin = valve_lin[v0]
+                    x = 0.0
+                    x += 1.0 / cmp_[av]
+                    if av == bv:
+                        x -= 1.0 / cmp_[av]
+                    if bv == av:
+                        x -= 1.0 / cmp_[bv]
+                    x += 1.0 / cmp_[bv]
+                    bm = dt * x
+                    dp = pstar[av] - pstar[bv]
+                    q = qv[v0]
+                    hv, dh = _valve_h(q, vk, vqt, vlin)
+                    r = hv - dp
+                    r += bm * q
+                    norm_old = 0.0
+                    norm_old += r * r
+                    for _it in range(40):
+                        if norm_old <= RES_TOL2:
+                            break
+                        jv = bm
+                        jv += dh
+                        step_q = -r
+                        step_q = step_q / jv
+                        lam = 1.0
+                        norm_new = 0.0
+                        q_try = q
+                        for _ls in range(30):
+                            norm_new = 0.0
+                            q_try = q + lam * step_q
+                            hv, dh = _valve_h(q_try, vk, vqt, vlin)
+                            r = hv - dp
+                            r += bm * q_try
+                            norm_new += r * r
+                            if norm_new <= norm_old or lam < 1e-6:
+                                break
+                            lam *= 0.5
+                        big = 0.0
+                        scale = 0.0
+                        big = max(big, abs(q_try - q))
+                        scale = max(scale, abs(q_try))
+                        q = q_try
+                        norm_old = norm_new
+                        if big <= 1e-14 + 1e-11 * scale or norm_new <= RES_TOL2:
+                            break
+                    qv[v0] = q
+                    hfin[v0] = hv
+                    continue
                 for iv in range(m_):
                     v = v0 + iv
                     av = valve_a[v]
@@ -446,6 +501,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
                 for iv in range(m_):
                     v = v0 + iv
                     hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+                    hfin[v] = hv
                     r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
                     for iu in range(m_):
                         r += bmat[iv, iu] * qv[v0 + iu]
@@ -474,6 +530,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
                         for iv in range(m_):
                             v = v0 + iv
                             hv, _ = _valve_h(qtry[iv], valve_k[v], valve_qt[v], valve_lin[v])
+                            hfin[v] = hv
                             r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
                             for iu in range(m_):
                                 r += bmat[iv, iu] * qtry[iu]
@@ -497,8 +554,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
                 bv = valve_b[v]
                 pstar[av] -= dt * qv[v] / cmp_[av]
                 pstar[bv] += dt * qv[v] / cmp_[bv]
-                hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
-                pdiss += qv[v] * hv
+                pdiss += qv[v] * hfin[v]  # h at the final flow, from the last Newton evaluation
                 g = node_gas[bv]
                 if g >= 0:
                     vg[g] -= dt * qv[v]
