@@ -84,6 +84,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("--fsync", action="store_true", help="os.fsync the file at every flush (power-loss safe)")
     rec.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     rec.add_argument(
+        "--writer",
+        choices=("process", "thread"),
+        default="process",
+        help="encode/compress/write in a child process (default: no GIL waits on the receive path) "
+        "or in a thread of this process",
+    )
+    rec.add_argument(
         "--rt-priority",
         type=int,
         metavar="N",
@@ -347,6 +354,7 @@ def _record(args: argparse.Namespace) -> int:
                 writer_options=writer_options,
                 trigger=trigger,
                 realtime_priority=args.rt_priority,
+                writer=args.writer,
             ) as session,
             _markers_on_sigusr1(session),
             _trigger_on_sigusr2(session, trigger is not None),

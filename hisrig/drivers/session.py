@@ -1,6 +1,7 @@
 """A recording session: the one module that glues a live (or simulated) bus to a recording file.
 
-:class:`RecordingSession` opens a :class:`~hisrig.io.mcap_can.McapCanWriter` with the run's
+:class:`RecordingSession` opens a recording writer (by default
+:class:`~hisrig.io.mcap_process.McapProcessWriter`, see ``writer``) with the run's
 metadata (test kind and parameters, operator, rig, mass configuration, mean pressure, hisrig
 version, host, start time, plus free ``--meta`` pairs), the resolved rig and its DBC, and feeds it
 every received frame together with a :class:`~hisrig.drivers.sensors.SensorStream` that keeps
@@ -27,6 +28,7 @@ the bus is shut down; the previous handler is restored afterwards.
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import json
 import logging
@@ -244,9 +246,24 @@ class _BusStateWatch:
             self.last = state
 
 
-def _default_writer(path: Path, **kwargs: Any) -> Any:
+WriterKind = Literal["process", "thread"]
+_WRITER_KINDS: tuple[WriterKind, ...] = ("process", "thread")
+
+
+def _default_writer(path: Path, *, kind: WriterKind = "process", **kwargs: Any) -> Any:
+    """The recording writer: :class:`~hisrig.io.mcap_process.McapProcessWriter` (a child
+    process writes; the receive thread never waits for a writer thread's GIL) when it can
+    start, else (or with ``kind="thread"``) :class:`~hisrig.io.mcap_can.McapCanWriter`."""
     from hisrig.io.mcap_can import McapCanWriter
 
+    if kind == "process":
+        from hisrig.errors import RecordingError
+        from hisrig.io.mcap_process import McapProcessWriter
+
+        try:
+            return McapProcessWriter(path, **kwargs)
+        except (RecordingError, OSError) as err:
+            log.warning("the writer process could not start (%s); recording with the writer thread instead", err)
     return McapCanWriter(path, **kwargs)
 
 
@@ -281,7 +298,13 @@ class RecordingSession:
         Passed to the writer (rotation: ``max_bytes``, ``max_duration_s``; compression, ...).
     writer_factory : callable, optional
         ``factory(path, rig=, dbc=, metadata=, flush_period_s=, **writer_options)``; default
-        :class:`~hisrig.io.mcap_can.McapCanWriter`.
+        per ``writer``.
+    writer : {"process", "thread"}
+        Without ``writer_factory``: ``"process"`` (default) records with
+        :class:`~hisrig.io.mcap_process.McapProcessWriter`, whose encoding, compression and I/O
+        run in a child process (falling back, with a logged warning, to the thread writer when
+        the child cannot start); ``"thread"`` with :class:`~hisrig.io.mcap_can.McapCanWriter`
+        (a writer thread in this process).
     handle_sigterm : bool
         Install :func:`terminate_on_sigterm` while the session runs (main thread only).
     first_frame_timeout_s : float
@@ -321,6 +344,7 @@ class RecordingSession:
         flush_period_s: float = 1.0,
         writer_options: Mapping[str, Any] | None = None,
         writer_factory: Callable[..., Any] | None = None,
+        writer: WriterKind = "process",
         handle_sigterm: bool = True,
         first_frame_timeout_s: float = 10.0,
         freeze_gc: bool = True,
@@ -343,7 +367,10 @@ class RecordingSession:
         self.limits = limits if limits is not None else ActuatorLimits()
         self.flush_period_s = float(flush_period_s)
         self.writer_options = dict(writer_options or {})
-        self._writer_factory = writer_factory or _default_writer
+        if writer not in _WRITER_KINDS:
+            raise ValueError(f"{writer=} must be one of {_WRITER_KINDS}")
+        self.writer_kind: WriterKind = writer
+        self._writer_factory = writer_factory or functools.partial(_default_writer, kind=writer)
         self._handle_sigterm = handle_sigterm
         self.first_frame_timeout_s = float(first_frame_timeout_s)
         if realtime_priority is not None and not 2 <= realtime_priority <= 99:

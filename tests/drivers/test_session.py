@@ -389,7 +389,8 @@ def test_realtime_priority_for_receive_and_writer_threads(
 
     monkeypatch.setattr(os, "sched_setscheduler", fake, raising=False)
     out = tmp_path / "rt.mcap"
-    with RecordingSession(make_toy_bus(), out, rig=RIG, clock="bus", realtime_priority=30) as session:
+    # the thread writer: its thread is in this process, where the fake sees it
+    with RecordingSession(make_toy_bus(), out, rig=RIG, clock="bus", realtime_priority=30, writer="thread") as session:
         session.record_for(0.05)
     fifo = os.SCHED_FIFO
     assert ("MainThread", fifo, 30) in calls and ("McapCanWriter", fifo, 29) in calls
