@@ -56,13 +56,16 @@ def _drive(sim: RigSimulator, k: int) -> float:
             "simulator.sensor_offsets": {"actuator_setpoint": 0.001, "road_left": 1e-4},
         },
         {"bushing.stiffness": 3e5, "bushing.damping": 500.0, "simulator.valve_law": "linear"},
+        {"hydraulics.accumulator.position": 0.0},  # accumulator valves beside the port valves: coupled groups
     ],
-    ids=["default", "filtered-right-pad", "bushing"],
+    ids=["default", "filtered-right-pad", "bushing", "coupled-valves"],
 )
 def test_advance_and_read_equals_advance_then_read_sensor_array(rig, values):
     """Same samples, state, faults and noise stream over more than one noise block (4096 rows)."""
     rig = rig.with_values(values) if values else rig
     one, two = RigSimulator(rig, seed=5), RigSimulator(rig, seed=5)
+    if "hydraulics.accumulator.position" in values:
+        assert np.diff(one.network.valve_group_start).max() == 2  # the kernel's general group Newton
     out1, out2 = np.empty(N_CH), np.empty(N_CH)
     n_ticks = K.NOISE_ROWS + 300
     faults: set[str] = set()
