@@ -700,6 +700,7 @@ class SimulatedRigBus(can.BusABC):
         self._daq_min_key = min(keys, default=-1)
         self._ready_servo = 0  # 1 when recv's fast lane begins with the servo's status frame
         self._lane_host: tuple[Any, ...] | None = None  # see _lane_send
+        self._lane_rows: tuple[Any, ...] | None = None  # see _daq_tick's fused lane and _settle
         self._queues = (self._daq.queue, self._servo_node.queue, self._host.queue)
         self._classic_bits = classic_frame_bits
         self._stuff_kernel = _stuff_kernel() if stuffing == "exact" else None
@@ -973,8 +974,14 @@ class SimulatedRigBus(can.BusABC):
                 break
             left += 1
         k = len(ends) - left
-        if k:
+        lane_rows = self._lane_rows
+        if lane_rows is not None:  # a fused tick's lane: no plan entries yet
+            self._lane_rows = None
+            if left:
+                self._restore_lane_plan(lane_rows, k, len(ends))
+        elif k:
             del self._plan[-k:]
+        if k:
             end = ends[k - 1]
             self._now = self._cur_end = end
             self._wire_free = end + self._ifs_ns
@@ -1000,6 +1007,38 @@ class SimulatedRigBus(can.BusABC):
                 self._complete_lane_host(fid, data, end_host)
             else:  # still queued: it goes out next (the head of the plan)
                 self._plan.append((key, seq, _Frame(fid, data, False, self._host, queued, False, brs, False, key, dur)))
+
+    def _restore_lane_plan(self, lane_rows: tuple[Any, ...], k: int, n: int) -> None:
+        """Append the plan entries of frames ``k..n-1`` of a fused tick's lane (``_lane_rows``:
+        the kernel's rows, the DAQ sequence number before them, the leading status frame's entry
+        or None), in reverse wire order: the plan of the event-per-frame engine (lock held)."""
+        rows, seq0, lead = lane_rows
+        off = 1 if lead is not None else 0
+        plan = self._plan
+        slots = self._daq_lane_slots
+        npb = self._ns_per_bit
+        for i in range(n - 1, k - 1, -1):
+            r = i - off
+            if r < 0:
+                plan.append(lead)
+                continue
+            f, word, bits = rows[r]
+            frame, dlc, _fid, key, _ext = slots[f]
+            frame.data = word.to_bytes(dlc, "little")
+            frame.dur = bits * npb
+            plan.append((key, seq0 + 1 + r, frame))
+
+    def _lane_next_key(self, k: int) -> int:
+        """Arbitration key of frame ``k`` of the open lane."""
+        lane_rows = self._lane_rows
+        if lane_rows is None:
+            return int(self._plan[len(self._ready_ends) - 1 - k][0])
+        rows, _seq0, lead = lane_rows
+        if lead is not None:
+            if k == 0:
+                return int(lead[0])
+            k -= 1
+        return int(self._daq_lane_slots[rows[k][0]][3])
 
     def _fold_per_id(self) -> None:
         """Add the frames the fast lane handed out to the per-id counters."""
@@ -1322,17 +1361,16 @@ class SimulatedRigBus(can.BusABC):
             return False
         ends = self._ready_ends
         n = len(ends)
-        plan = self._plan
         left = len(self._ready)
-        if not left or len(plan) != n:  # all received, or frames queued beyond the lane
-            return False
+        if not left or len(self._plan) != (0 if self._lane_rows is not None else n):
+            return False  # all received, or frames queued beyond the lane
         keys = self._host_keys
         key = keys.get((fid, False, False))
         if key is None:
             if len(keys) >= 4096:
                 keys.clear()
             key = keys[fid, False, False] = _priority(fid, False, False)
-        if key >= plan[left - 1][0]:  # the next frame of the lane (keys rise along the lane)
+        if key >= self._lane_next_key(n - left):  # the next frame of the lane (keys rise along it)
             return False
         payload = msg.data
         data = bytes(payload if len(payload) == msg.dlc else payload[: msg.dlc])
@@ -1839,10 +1877,8 @@ class SimulatedRigBus(can.BusABC):
                     seq = daq.seq
                     plan = []
                     lead = servo_q.pop() if servo_q else None
-                    if lead is not None:
-                        plan.append(lead)
-                        if lead[2].dur < 0:
-                            self._frame_ns(lead[2])
+                    if lead is not None and lead[2].dur < 0:
+                        self._frame_ns(lead[2])
                     if lane_limit >= 0 and self._plain and self._daq_keys_sorted:
                         # _materialize, fused: the rows are in wire order, back to back from here
                         t_event = self._events[0][0]
@@ -1860,6 +1896,7 @@ class SimulatedRigBus(can.BusABC):
                         prev = t
                         lane = True
                         lane_servo = 0
+                        seq0 = seq
                         if lead is not None:  # the status frame, received like the sensor frames
                             frame = lead[2]
                             dur = frame.dur
@@ -1876,14 +1913,14 @@ class SimulatedRigBus(can.BusABC):
                                 lane_servo = 1
                             else:
                                 lane = False
+                                plan.append(lead)
+                        # The lane's frames get their plan entries only if the lane closes before
+                        # they are all received (_settle, from _lane_rows); the others now.
                         for f, word, bits in rows:
                             frame, dlc, fid, key, ext = lane_slots[f]
                             data = word.to_bytes(dlc, "little")
                             dur = bits * npb
-                            frame.data = data
-                            frame.dur = dur
                             seq += 1
-                            plan.append((key, seq, frame))
                             if lane:
                                 end = start + dur - ifs
                                 if end < t_event:
@@ -1906,22 +1943,30 @@ class SimulatedRigBus(can.BusABC):
                                     start += dur
                                     continue
                                 lane = False
+                            frame.data = data
+                            frame.dur = dur
                             frame.msg = None
+                            plan.append((key, seq, frame))
                         daq.seq = seq
                         plan.reverse()
                         self._plan = plan
+                        lane_rows = (rows, seq0, lead if lane_servo else None)
                         if msgs and ends[0] <= lane_limit:
                             # back to back: after the first, no wait is longer than the longest frame
-                            gap = max(self._daq_max_dur, ends[0] - prev)
+                            wait = ends[0] - prev
                             msgs.reverse()
                             self._ready_ends = ends
                             self._ready_ids = ids
                             self._ready_servo = lane_servo
                             self._ready_start = first
-                            self._ready_gap = gap
+                            self._ready_gap = wait if wait > self._daq_max_dur else self._daq_max_dur  # noqa: FURB136
+                            self._lane_rows = lane_rows
                             self._ready = msgs  # published last: recv's fast lane reads it without the lock
                             return True
+                        self._restore_lane_plan(lane_rows, 0, len(ends))
                         return False
+                    if lead is not None:
+                        plan.append(lead)
                     for f, word, bits in rows:
                         frame = slots[f]
                         frame.data = word.to_bytes(dlcs[f], "little")
