@@ -16,11 +16,13 @@ A value of +-inf (which the Python encoder rejects with ``OverflowError``) makes
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "classic_stuff_bits", "daq_tick"]
+__all__ = ["F_ALIVE_SLOT", "I_COLUMNS", "classic_stuff_bits", "daq_tick", "daq_tick_packed", "pack_tables"]
 
 # columns of the per-signal integer table ``sig_i``
 S_SRC, S_START, S_LENGTH, S_FRAME = 0, 1, 2, 3
@@ -29,6 +31,74 @@ F_ALIVE_SLOT = -2
 """``sig_i[:, S_SRC]`` value of the alive counter (``-1``: a signal the simulator does not provide)."""
 # columns of the per-frame integer table ``frame_i``
 FR_EVERY, FR_SIG0, FR_SIG1, FR_DLC, FR_CRC, FR_STATE, FR_STUFF, FR_FIXED, FR_EXACT = range(9)
+
+
+# header of the packed integer buffer of daq_tick_packed
+H_NSIG, H_NFRAME, H_NVALS, H_SIG, H_FRAME, H_ALIVE, H_TAB, H_SIZE = range(8)
+
+
+def pack_tables(
+    n_vals: int,
+    sig_i: npt.NDArray[np.int64],
+    sig_f: npt.NDArray[np.float64],
+    frame_i: npt.NDArray[np.int64],
+    alive: npt.NDArray[np.int64],
+    tab: npt.NDArray[np.int64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], tuple[npt.NDArray[Any], ...]]:
+    """The tables of :func:`daq_tick` in the two buffers of :func:`daq_tick_packed`.
+
+    Returns ``(fbuf, ibuf, views)``: ``fbuf`` holds the sample vector (``fbuf[:n_vals]``) and
+    ``sig_f``; ``ibuf`` a header and ``sig_i``, ``frame_i``, ``alive`` and ``tab``; ``views`` are
+    ``(vals, sig_i, sig_f, frame_i, alive, tab)`` as views into them (the same memory, so both
+    kernels see the same alive counters).
+    """
+    m, nf = sig_i.shape[0], frame_i.shape[0]
+    o_sig = H_SIZE
+    o_frame = o_sig + sig_i.size
+    o_alive = o_frame + frame_i.size
+    o_tab = o_alive + nf
+    ibuf = np.zeros(o_tab + tab.size, dtype=np.int64)
+    ibuf[:H_SIZE] = (m, nf, n_vals, o_sig, o_frame, o_alive, o_tab)
+    ibuf[o_sig:o_frame] = sig_i.ravel()
+    ibuf[o_frame:o_alive] = frame_i.ravel()
+    ibuf[o_alive:o_tab] = alive
+    ibuf[o_tab:] = tab.ravel()
+    fbuf = np.zeros(n_vals + sig_f.size, dtype=np.float64)
+    fbuf[n_vals:] = sig_f.ravel()
+    views = (
+        fbuf[:n_vals],
+        ibuf[o_sig:o_frame].reshape(sig_i.shape),
+        fbuf[n_vals:].reshape(sig_f.shape),
+        ibuf[o_frame:o_alive].reshape(frame_i.shape),
+        ibuf[o_alive:o_tab],
+        ibuf[o_tab:].reshape(tab.shape),
+    )
+    return fbuf, ibuf, views
+
+
+@njit(cache=True, nogil=True)
+def daq_tick_packed(  # pragma: no cover - compiled
+    fbuf: npt.NDArray[np.float64], tick: int, ibuf: npt.NDArray[np.int64], out: npt.NDArray[np.uint64]
+) -> int:
+    """:func:`daq_tick` on the buffers of :func:`pack_tables` (four arguments: numba's dispatch
+    costs about 0.15 us per argument, this runs every DAQ tick)."""
+    m = ibuf[H_NSIG]
+    nf = ibuf[H_NFRAME]
+    nv = ibuf[H_NVALS]
+    o_sig = ibuf[H_SIG]
+    o_frame = ibuf[H_FRAME]
+    o_alive = ibuf[H_ALIVE]
+    o_tab = ibuf[H_TAB]
+    return daq_tick(
+        fbuf[:nv],
+        tick,
+        ibuf[o_sig:o_frame].reshape((m, I_COLUMNS)),
+        fbuf[nv : nv + 4 * m].reshape((m, 4)),
+        ibuf[o_frame:o_alive].reshape((nf, 9)),
+        ibuf[o_alive:o_tab],
+        ibuf[o_tab : o_tab + 23 * 256].reshape((23, 256)),
+        out,
+    )
 
 
 @njit(cache=True, nogil=True)

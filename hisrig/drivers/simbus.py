@@ -775,6 +775,7 @@ class SimulatedRigBus(can.BusABC):
         self._values = np.zeros(len(self._sim_signals))  # the sample vector (when _sim_values)
         signals = self._sim_signals
         self._position_index = signals.index("actuator_position") if "actuator_position" in signals else -1
+        self._kernel_packed: tuple[Any, ...] | None = None  # the packed kernel and its buffers
         self._kernel = self._build_kernel()
         # A RigSimulator integrates the same steps however its advance() calls are split, so the
         # servo node advances it to a command's arrival only when the command changes it.
@@ -1806,15 +1807,22 @@ class SimulatedRigBus(can.BusABC):
             exact = self._stuffing == "exact"
             frame_i.append([p.every, first, len(sig_i), dlc, crc, packed >> 8, packed & 0xFF, fixed, int(exact)])
         n = len(self._periodic)
-        tab = _wire_table()
-        tables = (
+        fbuf, ibuf, views = wk.pack_tables(
+            len(names),
             np.array(sig_i, dtype=np.int64).reshape(-1, wk.I_COLUMNS),
             np.array(sig_f, dtype=np.float64).reshape(-1, 4),
-            np.array(frame_i, dtype=np.int64),
+            np.array(frame_i, dtype=np.int64).reshape(-1, 9),
             self._daq_alive,
-            tab,
-            np.zeros((n, 3), dtype=np.uint64),
+            _wire_table(),
         )
+        vals, *packed_tables = views
+        self._daq_alive = packed_tables[3]  # the same memory for both kernels and the Python encoders
+        out = np.zeros((n, 3), dtype=np.uint64)
+        tables = (*packed_tables, out)
+        if self._sim_values is not None and len(names) == len(self._values):
+            vals[:] = self._values
+            self._values = vals  # the simulator samples straight into the packed kernel's input
+            self._kernel_packed = (wk.daq_tick_packed, fbuf, ibuf, out)
         return (wk.daq_tick, tuple(names), tables)
 
     def _daq_tick(self, t: int, lane_limit: int = -1) -> bool:
@@ -1851,11 +1859,14 @@ class SimulatedRigBus(can.BusABC):
                         sim_values(self._values)
                     self._readings = None
                     self._readings_ns = t
-                vals = self._values
+                packed = self._kernel_packed
+                if packed is not None:
+                    n = packed[0](packed[1], tick, packed[2], packed[3])
+                else:
+                    n = kernel(self._values, tick, *tables)
             else:
                 get = self._readings_at(t).get
-                vals = np.array([get(k, 0.0) for k in names], dtype=np.float64)
-            n = kernel(vals, tick, *tables)
+                n = kernel(np.array([get(k, 0.0) for k in names], dtype=np.float64), tick, *tables)
             if n >= 0:
                 rows = tables[-1][:n].tolist()
                 npb = self._ns_per_bit

@@ -361,6 +361,29 @@ def test_kernel_encoding_equals_the_python_encoders() -> None:
             bus.shutdown()
 
 
+def test_packed_kernel_equals_the_kernel() -> None:
+    """daq_tick_packed (four arguments) encodes exactly as daq_tick on the same tables, and both
+    share the alive counters and the sample vector the simulator writes."""
+    pytest.importorskip("hisrig.sim")
+    from hisrig.drivers import _wire_kernel as wk
+
+    rng = np.random.default_rng(5)
+    with SimulatedRigBus("rig0", seed=0) as bus:
+        assert bus._kernel is not None and bus._kernel_packed is not None
+        kernel, _names, tables = bus._kernel
+        packed, fbuf, ibuf, out = bus._kernel_packed
+        assert np.shares_memory(bus._values, fbuf) and np.shares_memory(bus._daq_alive, ibuf)
+        for trial in range(300):
+            bus._values[:] = rng.normal(0.0, 1e-3, len(bus._values))
+            alive = bus._daq_alive.copy()
+            n = packed(fbuf, trial, ibuf, out)
+            rows = out[:n].tolist()
+            bus._daq_alive[:] = alive
+            assert kernel(bus._values, trial, *tables) == n
+            assert tables[-1][:n].tolist() == rows
+        assert wk.daq_tick_packed is packed
+
+
 def test_frame_time_equals_classic_frame_bits() -> None:
     from hisrig.drivers.simbus import _Frame
 
