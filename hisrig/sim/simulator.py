@@ -70,6 +70,8 @@ FAULTS = ("cavitation", "flow_saturation", "end_stop", "stroke_limit", "tyre_lif
 _run = K.run
 _run_read = K.run_read
 _floor = math.floor
+_P_TGT_L = K.P_TGT_L
+_H_SETPOINT = K.H_SETPOINT
 
 
 @dataclass(frozen=True, slots=True)
@@ -432,9 +434,13 @@ class RigSimulator:
         ValueError
             For a non-finite target, or a non-zero right target when the right pad is not driven.
         """
-        if left is not None:
-            self._par[K.P_TGT_L] = self._clip_target("left", left)
-            self._hdr[K.H_SETPOINT] = float(self._par[K.P_TGT_L]) + self._offset_setpoint
+        if left is not None:  # (the servo node's path, once per ACT_CMD: kept short)
+            value = float(left)
+            stroke = self._stroke
+            if not -stroke <= value <= stroke:  # beyond the stroke, or NaN
+                value = self._clip_target("left", value)
+            self._par[_P_TGT_L] = value
+            self._hdr[_H_SETPOINT] = value + self._offset_setpoint
         if right is not None:
             value = self._clip_target("right", right)
             if value != 0.0 and not self.config.right_pad_driven:

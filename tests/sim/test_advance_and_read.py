@@ -174,3 +174,21 @@ def test_the_kernel_refuses_a_short_vector_or_an_empty_noise_block(rig):
     assert K.run_read(10, 0, st, np.empty(N_CH - 1)) == -1
     assert K.run_read(10, 0, st, np.empty(N_CH)) == 0
     assert st[K.H_NOISE_POS] == 1
+
+
+def test_pad_targets_are_clipped_to_the_stroke_and_must_be_finite(rig):
+    sim = RigSimulator(rig)
+    stroke = sim.config.actuator_stroke
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError, match=r"left=.* must be finite"):
+            sim.set_pad_target(left=bad)
+    sim.set_pad_target(left=stroke)  # at the limit: not clipped
+    sim.advance(0.001)
+    assert "stroke_limit" not in {e.name for e in sim.fault_log}  # (flow saturation: a 5 cm step)
+    assert sim.truth()["actuator_setpoint"] == stroke
+    sim.set_pad_target(left=-2 * stroke)
+    assert sim.truth()["actuator_setpoint"] == -stroke
+    out = np.empty(N_CH)
+    sim.advance_and_read(0.002, out)
+    assert out[SENSOR_SIGNALS.index("actuator_setpoint")] == -stroke
+    assert [(e.t, e.name) for e in sim.fault_log if e.name == "stroke_limit"] == [(10 * sim.time_step, "stroke_limit")]
