@@ -747,6 +747,7 @@ class SimulatedRigBus(can.BusABC):
         self._plan: list[tuple[int, int, _Frame]] = []
         self._plan_ok = self._p_error == 0.0 and self._speed is None
         self._span_timeout: float | None = None
+        self._lane_timeout: Any = _UNCHECKED  # a recv timeout known to cover the open lane's waits
         self._span_ns = 0
         # recv's fast lane (see _materialize): the messages of the next planned sensor frames
         # (their frames stay at the head of the plan until _settle removes the ones handed out)
@@ -933,18 +934,25 @@ class SimulatedRigBus(can.BusABC):
         """
         ready = self._ready
         if ready:  # recv's fast lane: prepared sensor frames (virtual time only, see _materialize)
-            if timeout is None:
-                span = self._max_block_ns
-            elif timeout == self._span_timeout:
-                span = self._span_ns
-            else:
-                span = self._span_ns = max(0, round(timeout * _NS))
-                self._span_timeout = timeout
-            if span >= self._ready_gap:
+            if timeout == self._lane_timeout:  # this timeout already covers the lane's waits
                 try:  # list.pop is atomic: _settle takes what nobody popped (no lock needed here)
                     return ready.pop()
                 except IndexError:
                     pass
+            else:
+                if timeout is None:
+                    span = self._max_block_ns
+                elif timeout == self._span_timeout:
+                    span = self._span_ns
+                else:
+                    span = self._span_ns = max(0, round(timeout * _NS))
+                    self._span_timeout = timeout
+                if span >= self._ready_gap:
+                    self._lane_timeout = timeout
+                    try:
+                        return ready.pop()
+                    except IndexError:
+                        pass
         if self._speed is not None:
             return super().recv(timeout)
         if not self._open:
@@ -1115,6 +1123,7 @@ class SimulatedRigBus(can.BusABC):
         self._ready_servo = 0
         self._ready_start = first
         self._ready_gap = gap
+        self._lane_timeout = _UNCHECKED
         self._ready = msgs  # published last: recv's fast lane reads it without the lock
         return True
 
@@ -1415,6 +1424,7 @@ class SimulatedRigBus(can.BusABC):
         # its _Frame and plan entry only if it is still queued when the lane closes (_settle)
         self._lane_host = (k, start + dur - ifs, fid, data, msg.bitrate_switch, key, host.seq, dur, self._now)
         self._ready_gap = gap
+        self._lane_timeout = _UNCHECKED
         self._ready = taken  # published last
         return True
 
@@ -1972,6 +1982,7 @@ class SimulatedRigBus(can.BusABC):
                             self._ready_start = first
                             self._ready_gap = wait if wait > self._daq_max_dur else self._daq_max_dur  # noqa: FURB136
                             self._lane_rows = lane_rows
+                            self._lane_timeout = _UNCHECKED
                             self._ready = msgs  # published last: recv's fast lane reads it without the lock
                             return True
                         self._restore_lane_plan(lane_rows, 0, len(ends))
@@ -2183,6 +2194,8 @@ def _message(
     m.dlc = len(data)
     return m
 
+
+_UNCHECKED = object()  # SimulatedRigBus._lane_timeout of a lane no recv timeout was checked against
 
 _seconds = cast(Callable[[int], float], ns_to_s)  # int ns -> float s (hisrig.units)
 
