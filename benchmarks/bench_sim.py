@@ -19,10 +19,11 @@ Run ``python benchmarks/bench_sim.py``.  Prints
 Target: RTF >= 20 for ``sampled`` and ``forced`` on a 2-core machine; per-tick sampling path
 <= 11 us at rest.
 
-Measured on the 2-core reference machine (load ~1 from other jobs): at rest 8.6 us per tick for
-``advance_and_read`` vs 9.3 us for the two calls (0.92x); the sine target 13.2 vs 14.0 us.  Before
-the packed single-array kernel (commit ff7c9af) the two calls took 12.3 us at rest and 16.5 us
-with a 2 mm step target in the same kind of run.
+Measured on the 2-core reference machine (load ~2.8 from other jobs): at rest 7.5 us per tick for
+``advance_and_read`` vs 8.2 us for the two calls (0.91x); with the sine target 10.8 vs 12.0 us
+(0.90x).  The two calls before the packed single-array kernel, the scalar single-valve Newton and
+the compiled sample (commit ff7c9af), in the same loops at the same load: 12.4 us at rest and
+19.6 us with the sine target, i.e. ``advance_and_read`` takes 0.61x and 0.55x of that.
 """
 
 from __future__ import annotations
