@@ -44,6 +44,7 @@ from typing import Any, cast
 import can
 import cantools
 
+from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.simbus import SimulatedRigBus
 from hisrig.model.params import load_rig, resolve_dbc_path
 
@@ -84,7 +85,7 @@ def bench_physics(seconds: float) -> float:
 
 def bench_physics_cpu(seconds: float) -> float:
     """As :func:`bench_physics`, per second of process CPU time, sampled as the bus samples
-    (``read_sensor_array``)."""
+    (``advance_and_read``)."""
     import numpy as np
 
     from hisrig.sim import SENSOR_SIGNALS, RigSimulator
@@ -95,8 +96,7 @@ def bench_physics_cpu(seconds: float) -> float:
     out = np.zeros(len(SENSOR_SIGNALS))
     c0 = time.process_time()
     for i in range(1, round(seconds * 1000) + 1):
-        sim.advance(base + i * 1e-3)
-        sim.read_sensor_array(out)
+        sim.advance_and_read(base + i * 1e-3, out)
     return seconds / (time.process_time() - c0)
 
 
@@ -136,18 +136,22 @@ class _Toy:
 
 
 def bench_simbus(
-    seconds: float, *, stuffing: str = "exact", toy: bool = False, commands: str = "cantools"
+    seconds: float, *, stuffing: str = "exact", toy: bool = False, commands: str = "codec"
 ) -> tuple[float, float, dict[str, Any]]:
     """Virtual-time consumer loop: returns (real-time factor, frames/s, bus stats).
 
-    ``commands``: ``"cantools"`` (the benchmark: ACT_CMD encoded with cantools every 2 ms),
-    ``"prebuilt"`` (the same frame sent every 2 ms, built once: the bus's share of the command
-    cycle) or ``"none"`` (a consumer that only reads).
+    ``commands``: ``"codec"`` (the benchmark: ACT_CMD every 2 ms from hisrig's own
+    :meth:`FrameCodec.encode_command`, as the actuator commander sends it, setpoint and alive
+    counter encoded per frame), ``"cantools"`` (the same with a plain cantools ``encode`` and a
+    ``can.Message`` per frame: a consumer that does not use hisrig's codec), ``"prebuilt"`` (the
+    same frame sent every 2 ms, built once: the bus's share of the command cycle) or ``"none"``
+    (a consumer that only reads).
     The bus stats carry ``cpu_rtf``: simulated seconds per second of this process's CPU time
     (insensitive to other load on the machine).
     """
     db = cast(cantools.database.can.Database, cantools.database.load_file(str(resolve_dbc_path(load_rig()))))
     cmd = db.get_message_by_name("ACT_CMD")
+    codec = FrameCodec.from_rig(load_rig())
     prebuilt = can.Message(
         arbitration_id=0x50,
         data=cmd.encode({"actuator_setpoint": 0.0, "enable": 0, "alive_counter": 0}),
@@ -165,13 +169,16 @@ def bench_simbus(
         frames = 0
         t0 = time.perf_counter()
         c0 = time.process_time()
+        sends = commands != "none"
         while True:
             msg = bus.recv(timeout=1.0)
             frames += 1
             if msg is None or msg.timestamp >= t_end:
                 break
-            if msg.timestamp >= next_cmd and commands != "none":
-                if commands == "cantools":
+            if sends and msg.timestamp >= next_cmd:
+                if commands == "codec":
+                    bus.send(codec.encode_command(0.0, False, timestamp=msg.timestamp))
+                elif commands == "cantools":
                     data = cmd.encode({"actuator_setpoint": 0.0, "enable": 0, "alive_counter": alive})
                     bus.send(can.Message(arbitration_id=0x50, data=data, is_extended_id=False))
                 else:
@@ -227,7 +234,7 @@ def bench_consumer_cpu(seconds: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per run")
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
@@ -237,17 +244,29 @@ def main() -> None:
             return (*(statistics.median(r[i] for r in results) for i in range(2)), results[-1][2])
         return statistics.median(results)
 
+    la0 = os.getloadavg()[0]
     virtual_fps = med(bench_virtual, 20_000)
     physics_rtf = med(bench_physics, args.seconds)
     physics_cpu_rtf = med(bench_physics_cpu, args.seconds)
-    runs = [bench_simbus(args.seconds) for _ in range(args.repeat)]
-    rtf = statistics.median(r[0] for r in runs)
-    fps = statistics.median(r[1] for r in runs)
-    stats = runs[-1][2]
-    cpu_rtf = statistics.median(r[2]["cpu_rtf"] for r in runs)
-    total_ms = 1e3 / cpu_rtf
-    read_only_ms = statistics.median(1e3 / bench_simbus(args.seconds, commands="none")[2]["cpu_rtf"] for _ in runs)
-    prebuilt_ms = statistics.median(1e3 / bench_simbus(args.seconds, commands="prebuilt")[2]["cpu_rtf"] for _ in runs)
+    bench_simbus(0.5)  # warm-up: numba's cache, the DBC
+    # the consumer variants interleaved, so that a change of the machine's load hits all alike
+    modes = ("codec", "none", "prebuilt", "cantools")
+    runs: dict[str, list[tuple[float, float, dict[str, Any]]]] = {m: [] for m in modes}
+    for _ in range(args.repeat):
+        for m in modes:
+            runs[m].append(bench_simbus(args.seconds, commands=m))
+
+    def cpu_ms(mode: str) -> float:
+        return statistics.median(1e3 / r[2]["cpu_rtf"] for r in runs[mode])
+
+    rtf = statistics.median(r[0] for r in runs["codec"])
+    fps = statistics.median(r[1] for r in runs["codec"])
+    stats = runs["codec"][-1][2]
+    total_ms = cpu_ms("codec")
+    cpu_rtf = 1e3 / total_ms
+    read_only_ms = cpu_ms("none")
+    prebuilt_ms = cpu_ms("prebuilt")
+    cantools_ms = cpu_ms("cantools")
     rtf_worst, fps_worst, _ = med(bench_simbus, args.seconds, stuffing="worst")
     rtf_toy, fps_toy, _ = med(bench_simbus, args.seconds, toy=True)
     bus_runs = [bench_bus_only_cpu(args.seconds) for _ in range(args.repeat)]
@@ -263,6 +282,8 @@ def main() -> None:
         "anchor_physics_only_rtf": physics_rtf,
         "anchor_physics_only_cpu_rtf": physics_cpu_rtf,
         "simbus_cpu_rtf": cpu_rtf,
+        "simbus_cpu_rtf_read_only": 1e3 / read_only_ms,
+        "simbus_cpu_rtf_cantools_consumer": 1e3 / cantools_ms,
         "simbus_cpu_us_per_frame": cpu_us_frame,
         "cpu_ms_per_sim_s_total": total_ms,
         "cpu_ms_per_sim_s_physics_only": physics_ms,
@@ -270,9 +291,10 @@ def main() -> None:
         "cpu_ms_per_sim_s_command_cycle_bus": prebuilt_ms - read_only_ms,
         "cpu_ms_per_sim_s_consumer_encoding": total_ms - prebuilt_ms,
         "cpu_ms_per_sim_s_read_only_consumer": read_only_ms,
+        "cpu_ms_per_sim_s_cantools_consumer": cantools_ms,
         "cpu_ms_per_sim_s_bus_only": bus_ms,
         "cpu_us_per_frame_bus_only": bus_us_frame,
-        "cpu_ms_per_sim_s_consumer": consumer_ms,
+        "cpu_ms_per_sim_s_cantools_encoding_alone": consumer_ms,
         "simbus_rtf": rtf,
         "simbus_fps": fps,
         "simbus_rtf_worst_stuffing": rtf_worst,
@@ -285,37 +307,40 @@ def main() -> None:
         "ratio_simbus_rtf_to_physics_rtf": rtf / physics_rtf,
         "target_rtf": TARGET_RTF,
         "meets_target": cpu_rtf >= TARGET_RTF,
+        "load_average_1min_start": la0,
         "load_average_1min": os.getloadavg()[0],
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return
-    print(f"python-can virtual send+recv (anchor):   {virtual_fps:10.0f} frames/s")
-    print(f"RigSimulator alone at 1 kHz (anchor):     {physics_rtf:10.1f} x real time")
-    print(f"hisrig_sim, all sensors @1 kHz, exact:    {rtf:10.1f} x real time, {fps:8.0f} frames/s")
-    print(
-        f"  per process CPU second (load-free):     {cpu_rtf:10.1f} x real time "
-        f"(physics alone {physics_cpu_rtf:.1f} x), {frames_rx * cpu_rtf:8.0f} frames per CPU second"
-    )
+    print(f"python-can virtual send+recv (anchor):    {virtual_fps:10.0f} frames/s")
+    print(f"RigSimulator alone at 1 kHz (anchor):      {physics_rtf:10.1f} x real time")
+    print("hisrig_sim, every sensor frame at 1 kHz received, ACT_CMD at 500 Hz from hisrig's codec (the benchmark):")
+    print(f"  per process CPU second (load-free):      {cpu_rtf:10.1f} x real time   (target >= {TARGET_RTF:.0f})")
+    print(f"  per wall-clock second:                   {rtf:10.1f} x real time, {fps:8.0f} frames/s")
     print(
         f"  CPU per simulated second: total {total_ms:.1f} ms ({cpu_us_frame:.1f} us/frame) = "
         f"physics {physics_ms:.1f} + sensor stream {read_only_ms - physics_ms:.1f} "
-        f"+ ACT_CMD cycle (bus side) {prebuilt_ms - read_only_ms:.1f} + consumer's cantools encoding "
+        f"+ ACT_CMD cycle (bus side) {prebuilt_ms - read_only_ms:.1f} + consumer's encoding "
         f"{total_ms - prebuilt_ms:.1f}"
     )
     print(
-        f"  (bus with a constant source, read only: {bus_ms:.1f} ms, {bus_us_frame:.1f} us/frame; "
-        f"the consumer's encoding alone: {consumer_ms:.1f} ms)"
+        f"  the same with a read-only consumer:      {1e3 / read_only_ms:10.1f} x  ({read_only_ms:.1f} ms); "
+        f"with ACT_CMD encoded by cantools: {1e3 / cantools_ms:.1f} x ({cantools_ms:.1f} ms)"
     )
-    print(f"hisrig_sim, worst-case stuffing:          {rtf_worst:10.1f} x real time, {fps_worst:8.0f} frames/s")
-    print(f"hisrig_sim, toy source (bus only):        {rtf_toy:10.1f} x real time, {fps_toy:8.0f} frames/s")
+    print(
+        f"  (bus with a constant source, read only: {bus_ms:.1f} ms, {bus_us_frame:.1f} us/frame; "
+        f"cantools encoding of ACT_CMD alone: {consumer_ms:.1f} ms)"
+    )
+    print(f"hisrig_sim, worst-case stuffing:           {rtf_worst:10.1f} x real time, {fps_worst:8.0f} frames/s")
+    print(f"hisrig_sim, toy source (bus only):         {rtf_toy:10.1f} x real time, {fps_toy:8.0f} frames/s")
     print(f"bus: {offered:.0f} frames per simulated second, load {stats['bus_load']:.1%}")
     print(f"ratio simbus frames/s : virtual frames/s = {fps / virtual_fps:.2f}")
     print(f"ratio simbus RTF : physics-only RTF     = {rtf / physics_rtf:.2f}")
     print(
         f"target >= {TARGET_RTF:.0f}x real time per CPU second: "
         f"{'met' if cpu_rtf >= TARGET_RTF else 'NOT met'}"
-        f"  (1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
+        f"  (1-min load average {la0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, {os.cpu_count()} CPUs)"
     )
 
 
