@@ -29,9 +29,10 @@ Data path::
   ``dropped_queue`` (written into the file's loss records); it never waits.
 * Everything a frame depends on (a new channel value) is sent over the pipe before the frames
   are published; the child reads ``head`` first, then drains the pipe.
-* An idle flusher thread in the parent pushes frames left pending when the bus goes quiet
-  (older than ``2 * push_age_s``) and watches the child; it holds the GIL for microseconds per
-  tick.
+* An idle flusher thread in the parent pushes frames pending longer than ``2 * push_age_s``
+  (a quiet or slow bus) and watches the child; otherwise it holds the GIL for microseconds per
+  tick.  The receive path itself only appends and, every ``push_frames`` frames, pushes (it
+  never reads a clock, and it only ever *tries* the push lock).
 * Parent killed (SIGKILL): the child sees the pipe's EOF, drains the ring and finishes the file
   (footer, summary, loss records): only the frames still pending in the parent (at most about
   ``2 * push_age_s``) are lost.  Child died: every later frame counts as ``dropped_queue`` and
@@ -214,8 +215,11 @@ class McapProcessWriter(MessageWriter):
         The receive thread converts and publishes its pending frames when this many are
         pending (1..65536; default 256: about 0.3 ms of work per push here).
     push_age_s : float
-        ... or when the oldest pending frame is older than this [s] (default 10 ms); the idle
-        flusher pushes frames older than twice this when no further call comes.
+        The idle flusher thread (ticking every ``push_age_s``, default 10 ms) pushes frames
+        pending longer than twice this: at bus rates the receive thread mostly waits in
+        ``recv`` with the GIL released, so the flusher's push costs it nothing; back-to-back
+        calls push every ``push_frames`` themselves.  A frame reaches the child within about
+        ``3 * push_age_s``.
     ring_frames : int, optional
         Capacity of the shared ring [frames] (default ``queue_size``; 88 bytes per frame).
     process_nice : int
@@ -356,30 +360,34 @@ class McapProcessWriter(MessageWriter):
 
     # ---------------------------------------------------------------- receive path
     def on_message_received(self, msg: can.Message) -> None:
-        """Queue a received frame (``direction`` from ``msg.is_rx``); never blocks."""
+        """Queue a received frame (``direction`` from ``msg.is_rx``); never blocks.
+
+        Every ``push_frames`` frames the call converts and publishes them (about 0.3 ms);
+        frames that wait longer than ``2 * push_age_s`` are pushed by the idle flusher.
+        """
         q = self._q
-        if len(q) >= self._room:  # _room: the queue size; 0 once stopping
+        n = len(q)
+        if n >= self._room:  # _room: the queue size; 0 once stopping
             self._refuse()
             return
         q.append(msg)
-        now = time.monotonic()
-        if len(q) >= self._push_at or now >= self._t_due:
+        if n + 1 >= self._push_at:
             self._push_now()
-        elif self._t_due == _INF:
-            self._t_due = now + self._push_age
+        elif n == 0 and self._t_due == _INF:
+            self._t_due = time.monotonic() + self._push_age
 
     def on_message_sent(self, msg: can.Message) -> None:
         """Queue a frame hisrig sent (direction tx); never blocks."""
         q = self._qtx
-        if len(q) >= self._room:
+        n = len(q)
+        if n >= self._room:
             self._refuse()
             return
         q.append(msg)
-        now = time.monotonic()
-        if len(q) >= self._push_at or now >= self._t_due:
+        if n + 1 >= self._push_at:
             self._push_now()
-        elif self._t_due == _INF:
-            self._t_due = now + self._push_age
+        elif n == 0 and self._t_due == _INF:
+            self._t_due = time.monotonic() + self._push_age
 
     def extend_received(self, msgs: Sequence[can.Message]) -> None:
         """Queue many received frames at once (a trigger's pre-trigger buffer); never blocks.
