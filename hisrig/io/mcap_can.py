@@ -542,7 +542,7 @@ class McapCanWriter(MessageWriter):
             self._refuse(len(frames) - n)
         if n == 0:
             return 0
-        part = np.array(frames[:n], dtype=FRAME_DTYPE, copy=True)
+        part = frames[:n].copy()
         if direction is not None:
             part["direction"] = direction
         self._qf_in += n

@@ -75,7 +75,7 @@ import numpy as np
 from can.io.generic import MessageWriter
 
 from hisrig.errors import RecordingError
-from hisrig.io.frames import DIRECTION_TX, FRAME_DTYPE, ChannelTable, FrameArray, timestamps_to_ns
+from hisrig.io.frames import DIRECTION_TX, FRAME_DTYPE, ChannelTable, timestamps_to_ns
 from hisrig.io.mcap_can import McapCanWriter, convert_messages, jsonable
 from hisrig.model.params import RigParams
 
@@ -171,9 +171,15 @@ def _shared_block(size: int) -> tuple[int, mmap.mmap]:
     return fd, mm
 
 
-def _views(mm: mmap.mmap, capacity: int) -> tuple[np.ndarray[Any, Any], FrameArray]:
+_RAW: Final = np.dtype((np.void, FRAME_DTYPE.itemsize))
+"""Records as opaque bytes: copying these is a memcpy (a structured assignment copies field by
+field, about 5x slower)."""
+
+
+def _views(mm: mmap.mmap, capacity: int) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+    """The header's int64 slots and the ring's records (as :data:`_RAW`)."""
     hdr = np.ndarray((_HEADER_BYTES // 8,), dtype=np.int64, buffer=mm)
-    ring = np.ndarray((capacity,), dtype=FRAME_DTYPE, buffer=mm, offset=_HEADER_BYTES)
+    ring = np.ndarray((capacity,), dtype=_RAW, buffer=mm, offset=_HEADER_BYTES)
     return hdr, ring
 
 
@@ -223,11 +229,15 @@ class McapProcessWriter(MessageWriter):
     ring_frames : int, optional
         Capacity of the shared ring [frames] (default ``queue_size``; 88 bytes per frame).
     process_nice : int
-        The child runs at this ``nice`` increment (0..19, default 10): when the CPUs are
-        contended the scheduler prefers the recording process's receive thread (a preempted
-        receive call is a stall of a whole time slice) and gives the child, whose work is
-        throughput and not latency, what is left; at 10 its share of a contended core is still
-        about 10 %, far above what it needs at bus rates (about 0.4 us of CPU per frame).
+        The child runs at this ``nice`` increment (0..19, default 19): when the CPUs are
+        contended the scheduler prefers the recording process's receive thread (a receive call
+        preempted by the child is a stall of a whole time slice) and gives the child, whose work
+        is throughput and not latency, what is left.  At 19 its share of a core contended by one
+        busy nice-0 task is still about 1.4 % (14 ms/s), twice what a saturated 1 Mbit/s bus needs
+        (7.4k frames/s x about 0.8 us of child CPU per frame), and the ring (``ring_frames``, 27 s
+        of such a bus by default) absorbs the rest; idle CPU time goes to it in full.  Measured
+        with another process busy on this 2-core machine (150k frames back to back, 3 runs):
+        receive calls over 1 ms 29-34 at nice 0, 14-18 at 10, 2-4 at 19, same wall time.
     start_timeout_s : float
         How long to wait for the child to open the file [s].
 
@@ -249,7 +259,7 @@ class McapProcessWriter(MessageWriter):
         push_frames: int = 256,
         push_age_s: float = 0.01,
         ring_frames: int | None = None,
-        process_nice: int = 10,
+        process_nice: int = 19,
         start_timeout_s: float = 60.0,
         **writer_options: Any,
     ) -> None:
@@ -457,6 +467,7 @@ class McapProcessWriter(MessageWriter):
         k = len(frames)
         i = 0
         hdr, ring, cap = self._hdr, self._ring, self._cap
+        frames = frames.view(_RAW)
         while i < k:
             if self._child_gone:
                 self._dropped += k - i
@@ -739,7 +750,7 @@ class McapProcessWriter(MessageWriter):
                     close.close()
                 except (OSError, ValueError):
                     pass
-        self._ring = np.zeros(0, dtype=FRAME_DTYPE)
+        self._ring = np.zeros(0, dtype=_RAW)
         self._hdr = np.zeros(_HEADER_BYTES // 8, dtype=np.int64)
         mm = getattr(self, "_mm", None)
         if mm is not None:
@@ -832,7 +843,7 @@ class _ChildLoop:
         self,
         conn: multiprocessing.connection.Connection,
         hdr: np.ndarray[Any, Any],
-        ring: FrameArray,
+        ring: np.ndarray[Any, Any],
         writer: McapCanWriter,
         terminated: list[bool],
     ) -> None:
@@ -901,8 +912,8 @@ class _ChildLoop:
         s = self.tail % cap
         first = min(n, cap - s)
         part = ring[s : s + first]
-        frames = np.concatenate((part, ring[: n - first])) if n > first else part.copy()
-        w.extend_frames(frames, channels=self.values)
+        raw = np.concatenate((part, ring[: n - first])) if n > first else part.copy()
+        w.extend_frames(raw.view(FRAME_DTYPE), channels=self.values)
         self.tail += n
         hdr[_TAIL] = self.tail  # after the copy: the parent may overwrite these slots now
         return True
