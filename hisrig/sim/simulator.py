@@ -310,7 +310,7 @@ class RigSimulator:
         hdr[K.H_SETPOINT] = self._offset_setpoint
         self._stroke = self.config.actuator_stroke
         self._values = np.empty(K.N_CH)  # read_sensor_values' sample buffer
-        self._checked_out: np.ndarray = self._values  # the last array advance_and_read accepted
+        self._checked_out: np.ndarray = self._values  # the last out that advance_and_read or read_sensor_array accepted
 
     # ------------------------------------------------------------------ interface
     @property
