@@ -200,7 +200,9 @@ def test_broken_finished_file_is_redone(tmp_path: Path) -> None:
 
 def test_sigterm_during_a_test_leaves_finished_files_and_a_readable_partial(tmp_path: Path) -> None:
     plan_path = tmp_path / "resume.toml"
-    plan_path.write_text(RESUME)
+    # test two long enough in wall time (the simulated rig runs ~20x real time) for its partial
+    # file to pass a flush (at least once a second) before the signal
+    plan_path.write_text(RESUME.replace("duration = 6.0", "duration = 60.0"))
     out = tmp_path / "term"
     cmd = [sys.executable, "-m", "hisrig", "campaign", "run", str(plan_path), "--out", str(out), "--simulated",
            "--yes", "--jobs", "1", "--no-progress"]
