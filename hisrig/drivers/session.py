@@ -370,6 +370,7 @@ class RecordingSession:
         if writer not in _WRITER_KINDS:
             raise ValueError(f"{writer=} must be one of {_WRITER_KINDS}")
         self.writer_kind: WriterKind = writer
+        self._default_factory = writer_factory is None
         self._writer_factory = writer_factory or functools.partial(_default_writer, kind=writer)
         self._handle_sigterm = handle_sigterm
         self.first_frame_timeout_s = float(first_frame_timeout_s)
@@ -453,6 +454,10 @@ class RecordingSession:
         if self.user_metadata:
             metadata["user"] = self.user_metadata
         options = dict(self.writer_options)
+        if self._default_factory and self.clock == "bus":
+            # virtual time has no receive deadline: the writer child competes for the CPU as an
+            # equal (at its default nice 19 a loaded machine starves it and the pump waits)
+            options.setdefault("process_nice", 0)
         if self.realtime_priority is not None:
             options.setdefault("thread_priority", self.realtime_priority - 1)
         try:
