@@ -3,30 +3,71 @@
 Run with ``python benchmarks/bench_io.py [--frames N]`` (about a minute).  Prints, for the same
 synthetic rig frames (the DBC's sensor messages, encoded with cantools):
 
-1. write throughput, frames/s into ``McapCanWriter`` vs ``can.BLFWriter`` (target >= 2x),
-   each timed from the first ``on_message_received`` to the end of ``stop()``;
+1. write throughput, frames/s into ``McapProcessWriter`` (hisrig's default recorder: the
+   receive thread converts, a child process encodes, compresses and writes) vs
+   ``can.BLFWriter`` (target >= 2x), each timed from the first ``on_message_received`` to the
+   end of ``stop()``; the construction (for the process writer: the child's start and the file's
+   opening) is timed separately and printed; ``McapCanWriter`` (the writer thread) as a
+   reference row;
 2. file size, bytes/frame vs BLF (target <= 1x);
 3. recording -> DataFrame of physical signals: ``open_recording(mcap).signals()`` vs
    ``BLFReader`` + cantools ``decode_message`` per frame (target >= 20x);
 4. receive-path stall: per-call latency of ``on_message_received`` while recording, hisrig vs
-   BLFWriter (target < 1 ms), p50/p99/p99.99/max, without added load ("as is": whatever else
-   runs on the machine, see the load average printed), under a defined CPU load
-   (``--load-procs`` busy competing processes, default 1 on this 2-core machine), and under that
-   load with real-time priority ("loaded+RT").
+   the thread writer and BLFWriter (target < 1 ms), p50/p99/p99.9/p99.99/max, without added
+   load ("as is": whatever else runs on the machine, see the load average printed), under a
+   defined CPU load (``--load-procs`` busy competing processes, default 1 on this 2-core
+   machine), and under that load with real-time priority ("loaded+RT").
 
 What the stall benchmark measures: the caller (standing in for the Notifier's receive thread)
 calls ``on_message_received`` for every frame back to back, as fast as it can, while the writer
-records.  A call's latency is its own work plus any wait for the GIL while the writer thread
-holds it, plus any time the OS does not run the calling thread at all.  Back-to-back calls are
-the worst case for GIL contention (a real receive thread mostly waits in ``recv`` with the GIL
-released).  For hisrig the writer's GIL holds are bounded by its switch interval
-(``McapCanWriter(gil_switch_interval_s=...)``) and its work slices; a full ``gc`` pass is avoided
-as in a recording session (``gc.freeze()`` after set-up, see ``RecordingSession``).  Under load,
-what remains above that is the OS scheduler: at every GIL hand-over the woken thread waits for a
-core, up to a time slice (4 ms ticks here).  Two reference rows separate the causes: "no writer"
-(a deque append, no second thread: the OS and gc alone) and "loaded+RT" (the same load, with the
-receive thread and the writer thread at ``SCHED_FIFO`` priority, when the OS allows it).  The
-load average is printed at the start and the end of the run.
+records.  A call's latency is its own work plus any wait for the GIL while another thread of the
+process holds it, plus any time the OS does not run the calling thread at all.  Back-to-back
+calls are the worst case for GIL contention (a real receive thread mostly waits in ``recv`` with
+the GIL released).
+
+* The thread writer (``McapCanWriter``): calls are a deque append, but the receive thread waits
+  whenever the writer thread holds the GIL (bounded by its switch interval), and when the OS
+  preempts the writer thread *while it holds the GIL* the receive thread waits a whole scheduler
+  tick (4 ms here): its max stays at 3.6-6 ms even on a quiet machine.
+* The process writer (``McapProcessWriter``): no busy second thread in the recording process;
+  every 256th call converts and publishes 256 frames (about 0.3-0.4 ms, the p99.9 column), the
+  others are an append.  What remains above that is the OS preempting the receive thread
+  itself, which a call notices only while it runs: the calls spend about 1.7 us/frame of
+  conversion work, so under CPU contention they are hit more often than the thread writer's
+  0.2 us appends (the "> 1 ms" column), each hit costing a time slice.  The child runs at
+  nice 19 so that it is not what preempts the receive thread.
+* Reference rows: "no writer" (a deque append, no second thread: the OS and gc alone) and
+  "loaded+RT" (the same load, the receive thread and the writer thread at ``SCHED_FIFO``
+  priority, when the OS allows it).  A full ``gc`` pass is avoided as in a recording session
+  (``gc.freeze()`` after set-up).  The load average is printed at the start and the end.
+
+Measured on this shared 2-vCPU machine (Python 3.11, 150k frames, 6 runs of this script while
+other jobs used the machine: load average 1.1-3.2; absolute numbers vary by +-30 % between runs):
+
+=============================================  ==================================================
+quantity                                       hisrig (process writer) / thread writer / anchor
+=============================================  ==================================================
+write frames/s vs BLFWriter                    1.73-2.26x (2.26x at load 1.1) / 2.37-2.41x
+CPU us/frame incl. the child                   2.4-2.8 / 1.7 / BLF 4.0
+bytes/frame vs BLF                             0.97x (11.23 B) / 0.97x
+recording -> DataFrame vs cantools             31-41x
+stall max "as is" [ms] (median of 3)           0.72 and 0.95 at load 1.1-1.5 (0 calls > 1 ms);
+                                               3.6-4.5 at load 1.5-2.4 (2-23 calls > 1 ms) /
+                                               thread writer 3.8-6.4 at every load
+stall max "loaded" / "loaded+RT" [ms]          2.9-3.4 / 0.57-0.62;  thread 4.1-5.0 / 0.73-0.74
+stall p99.9 [ms]                               0.36-0.39 (the push calls) / 0.001-0.02
+process writer construction [ms]               70-76 with a rig (child: rig TOML + DBC parse),
+                                               12 without; first in a process 0.43-0.97 s
+                                               (starts the forkserver); thread writer 4-12
+=============================================  ==================================================
+
+So the process writer meets the "as is" stall target when the machine is not contended and
+removes the GIL-holder stalls the thread writer always shows, but when other jobs keep a core
+busy the OS preempting the receive thread itself (not the GIL) is what exceeds 1 ms, more often
+the more work the calls do; real-time priority ("loaded+RT", ``hisrig record --rt-priority``)
+is the remedy for that.  Its throughput is bounded by the receive thread's conversion
+(about 1.7 us/frame), about that of the whole thread writer: the child's parallel work only
+pays when a core is free.
 
 Ratios are against anchors measured in the same run (acquisition.md §4); absolute numbers depend
 on the machine.
