@@ -5,10 +5,13 @@
   ``.metadata``, ``.rig`` and ``.losses``.
 * :class:`hisrig.io.mcap_can.McapCanWriter` / ``McapCanReader``: the python-can writer/reader of
   the ``.mcap`` suffix (also through ``can.Logger("x.mcap")`` / ``can.LogReader``).
+* :class:`hisrig.io.mcap_process.McapProcessWriter`: the same writer in a child process (the
+  receive thread never waits for a writer thread's GIL); what recording sessions use.
 * :mod:`hisrig.io.frames`: the frame record and its MCAP schema;
   :mod:`hisrig.io.mcapfile`: the MCAP container, damage-tolerant scanning and :func:`recover_mcap`.
 
-Only :mod:`hisrig.io.mcap_can` imports python-can (lazily from here).
+Only :mod:`hisrig.io.mcap_can` and its process variant :mod:`hisrig.io.mcap_process` import
+python-can (neither is imported from here).
 """
 
 from __future__ import annotations

@@ -22,6 +22,9 @@ Receive path: :meth:`McapCanWriter.on_message_received` only appends ``(msg, dir
 bounded deque (an overflow is counted in ``dropped_queue`` and written to the log); a writer
 thread converts to records, detects alive-counter gaps, compresses (zstd) and writes, closing
 the chunk at least every ``flush_period_s`` so a killed recorder loses at most that window.
+The receive thread waits whenever the writer thread holds the GIL (a few ms when the OS preempts
+it meanwhile); :class:`~hisrig.io.mcap_process.McapProcessWriter` runs this writer in a child
+process instead, fed already converted records (:meth:`McapCanWriter.extend_frames`).
 """
 
 from __future__ import annotations

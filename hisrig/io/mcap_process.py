@@ -312,6 +312,7 @@ class McapProcessWriter(MessageWriter):
         self._after_stop = 0
         self._invalid = 0
         self._stopping = False
+        self._ticks = 0
         self._child_gone = False  # no more frames are published (child died or failed)
         self._pipe_broken = False
         self._failure: str | None = None
@@ -762,7 +763,14 @@ class McapProcessWriter(MessageWriter):
 
     def _flusher_tick(self) -> None:
         """Idle flusher: watch the child; push frames left pending when the bus went quiet."""
-        if not self._check_child():
+        self._ticks += 1
+        if self._child_gone:
+            return
+        if self._ticks % 10 == 0:  # Process.is_alive builds a selector: about 30 us of GIL
+            if not self._check_child():
+                return
+        elif int(self._hdr[_STATUS]) != _RUNNING:
+            self._check_child()
             return
         if not (self._q or self._qtx):
             return
