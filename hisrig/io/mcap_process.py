@@ -597,8 +597,11 @@ class McapProcessWriter(MessageWriter):
             while self._q or self._qtx:
                 self._push(65536, wait=True)
         reply = None
-        if self._send(("stop", None)):
-            reply = self._wait_reply(None)
+        with self._request_lock:  # a stats request in flight gets its own reply, not ours
+            if self._send(("stop", None)):
+                reply = self._wait_reply(None)
+                while reply is not None and reply[0] == "stats":  # (a stray one, never ours)
+                    reply = self._wait_reply(None)
         with self._proc_lock:
             self._proc.join(10.0)
             if self._proc.is_alive():  # pragma: no cover - a hung child

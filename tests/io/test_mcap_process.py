@@ -240,6 +240,21 @@ def test_a_killed_child_is_reported_by_stop_and_later_frames_count_as_dropped(tm
         w.add_event("late", 1.0)
 
 
+def test_a_stats_reply_left_in_the_pipe_does_not_fail_stop(tmp_path, make_messages):
+    """SIGTERM's SystemExit can leave a stats request unanswered (raised while stats() waits):
+    stop() takes the child's stop reply, not that stray one, and the file is complete."""
+    msgs = make_messages(200)
+    path = tmp_path / "s.mcap"
+    w = McapProcessWriter(path)
+    for m in msgs:
+        w.on_message_received(m)
+    assert w._send(("stats", None))  # what an interrupted stats() leaves behind
+    w.stop()
+    with open_recording(path) as rec:
+        assert len(rec.frames) == len(msgs) == w.stats["frames"]
+        assert not rec.losses["file_damage"]["truncated"]
+
+
 def test_a_failing_child_writer_is_reported_by_stop(tmp_path, make_messages):
     sub = tmp_path / "gone"
     sub.mkdir()
