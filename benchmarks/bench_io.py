@@ -41,20 +41,20 @@ the GIL released).
   priority, when the OS allows it).  A full ``gc`` pass is avoided as in a recording session
   (``gc.freeze()`` after set-up).  The load average is printed at the start and the end.
 
-Measured on this shared 2-vCPU machine (Python 3.11, 150k frames, 6 runs of this script while
+Measured on this shared 2-vCPU machine (Python 3.11, 150k frames, 7 runs of this script while
 other jobs used the machine: load average 1.1-3.2; absolute numbers vary by +-30 % between runs):
 
 =============================================  ==================================================
 quantity                                       hisrig (process writer) / thread writer / anchor
 =============================================  ==================================================
-write frames/s vs BLFWriter                    1.73-2.26x (2.26x at load 1.1) / 2.37-2.41x
+write frames/s vs BLFWriter                    1.73-2.27x (2.26-2.27x in the last runs) / 2.33-2.41x
 CPU us/frame incl. the child                   2.4-2.8 / 1.7 / BLF 4.0
 bytes/frame vs BLF                             0.97x (11.23 B) / 0.97x
 recording -> DataFrame vs cantools             31-41x
-stall max "as is" [ms] (median of 3)           0.72 and 0.95 at load 1.1-1.5 (0 calls > 1 ms);
-                                               3.6-4.5 at load 1.5-2.4 (2-23 calls > 1 ms) /
-                                               thread writer 3.8-6.4 at every load
-stall max "loaded" / "loaded+RT" [ms]          2.9-3.4 / 0.57-0.62;  thread 4.1-5.0 / 0.73-0.74
+stall max "as is" [ms] (median of 3)           0.55, 0.72, 0.95 in 3 of 7 runs (0 calls > 1 ms);
+                                               3.6-4.5 in 3 (2-23 calls > 1 ms), 12 at load 3.2 /
+                                               thread writer 3.8-6.4 in every run
+stall max "loaded" / "loaded+RT" [ms]          2.8-3.4 / 0.57-0.65;  thread 4.1-5.2 / 0.65-0.74
 stall p99.9 [ms]                               0.36-0.39 (the push calls) / 0.001-0.02
 process writer construction [ms]               70-76 with a rig (child: rig TOML + DBC parse),
                                                12 without; first in a process 0.43-0.97 s
