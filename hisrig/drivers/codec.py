@@ -28,6 +28,7 @@ import can
 import cantools
 import cantools.database
 
+from hisrig.drivers._message import message
 from hisrig.errors import DriverInitializationError, FrameDecodeError, SetpointError
 from hisrig.frames import ActuatorCommand, ActuatorState, ActuatorStatus, Frame, SensorFrame
 from hisrig.model.params import RigParams, load_rig, resolve_dbc_path
@@ -530,7 +531,7 @@ class FrameCodec:
                 c = (counters.get(cid, -1) + 1) % _ALIVE_MODULO
                 counters[cid] = c
             data = encode(setpoint, 1 if enable else 0, c)
-            return can.Message(timestamp=timestamp, arbitration_id=cid, is_extended_id=ext, data=data, dlc=len(data))
+            return message(timestamp, cid, ext, data, None, True, False, False, False)  # Message(...), faster
         m = self._messages[self.command_id]
         sig = m.get_signal_by_name("actuator_setpoint")
         if not (sig.minimum <= setpoint <= sig.maximum):

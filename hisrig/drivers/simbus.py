@@ -99,6 +99,8 @@ import cantools
 import cantools.database
 import numpy as np
 
+from hisrig.drivers._message import FAST_MESSAGE as _FAST_MESSAGE
+from hisrig.drivers._message import message as _message
 from hisrig.drivers.bus_timing import (
     _CRC15_TABLE,
     _STUFF_TABLES,
@@ -1076,7 +1078,7 @@ class SimulatedRigBus(can.BusABC):
         ifs = self._ifs_ns
         t0 = self._start_time
         channel = self._channel
-        new = _new_message
+        new = object.__new__
         message_cls = can.Message
         msgs: list[can.Message] = []
         ends: list[int] = []
@@ -1380,7 +1382,13 @@ class SimulatedRigBus(can.BusABC):
             if len(keys) >= 4096:
                 keys.clear()
             key = keys[fid, False, False] = _priority(fid, False, False)
-        if key >= self._lane_next_key(n - left):  # the next frame of the lane (keys rise along it)
+        k = n - left  # the frames received so far; the next one's key (keys rise along the lane)
+        lane_rows = self._lane_rows
+        if lane_rows is not None and lane_rows[2] is None:  # a fused tick's lane without status frame
+            next_key = self._daq_lane_slots[lane_rows[0][k][0]][3]
+        else:
+            next_key = self._lane_next_key(k)
+        if key >= next_key:
             return False
         payload = msg.data
         data = bytes(payload if len(payload) == msg.dlc else payload[: msg.dlc])
@@ -1908,7 +1916,7 @@ class SimulatedRigBus(can.BusABC):
                         ifs = self._ifs_ns
                         t0 = self._start_time
                         channel = self._channel
-                        new = _new_message
+                        new = object.__new__
                         message_cls = can.Message
                         lane_slots = self._daq_lane_slots
                         msgs: list[can.Message] = []
@@ -2157,42 +2165,6 @@ class _SimAtBusTime:
         bus = self._bus
         bus._advance_sim(bus._now)
         bus._sim.set_actuator_enabled(enabled)
-
-
-_MESSAGE_SLOTS = frozenset(
-    ("arbitration_id", "bitrate_switch", "channel", "data", "dlc", "error_state_indicator",
-     "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx", "timestamp")
-)  # fmt: skip
-_FAST_MESSAGE = _MESSAGE_SLOTS == set(can.Message.__slots__) - {"__weakref__"}
-_new_message = object.__new__
-
-
-def _message(
-    ts: float, fid: int, ext: bool, data: bytes, channel: Any, is_rx: bool,
-    fd: bool, brs: bool, remote: bool,
-) -> can.Message:  # fmt: skip
-    """A received :class:`can.Message`, built without ``Message.__init__`` when its slots are
-    the known ones (3x faster; the result equals the constructor's, see the tests)."""
-    if not _FAST_MESSAGE:  # pragma: no cover - another python-can layout
-        return can.Message(
-            timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_remote_frame=remote,
-            is_fd=fd, bitrate_switch=brs, dlc=len(data), data=data, channel=channel,
-            is_rx=is_rx, check=False,
-        )  # fmt: skip
-    m = object.__new__(can.Message)
-    m.timestamp = ts
-    m.arbitration_id = fid
-    m.is_extended_id = ext
-    m.is_remote_frame = remote
-    m.is_error_frame = False
-    m.channel = channel
-    m.is_fd = fd
-    m.is_rx = is_rx
-    m.bitrate_switch = brs
-    m.error_state_indicator = False
-    m.data = bytearray(data)
-    m.dlc = len(data)
-    return m
 
 
 _UNCHECKED = object()  # SimulatedRigBus._lane_timeout of a lane no recv timeout was checked against

@@ -272,3 +272,17 @@ def test_command_encoder_needs_every_signal_once() -> None:
     assert compiled is not None
     with pytest.raises(ValueError, match="every signal"):
         compiled.compile_encoder(("actuator_setpoint", "enable"))
+
+
+def test_command_message_equals_a_constructed_one() -> None:
+    """encode_command's message (slots set directly) is the one can.Message(...) builds."""
+    codec = FrameCodec()
+    for setpoint, enable in ((0.0, False), (0.0123, True), (-0.04, True)):
+        msg = codec.encode_command(setpoint, enable, timestamp=12.5)
+        ref = can.Message(
+            timestamp=12.5, arbitration_id=msg.arbitration_id, is_extended_id=False, data=bytes(msg.data), dlc=8
+        )
+        assert type(msg) is can.Message and msg.equals(ref, timestamp_delta=0.0)
+        assert repr(msg) == repr(ref) and str(msg) == str(ref)
+        assert isinstance(msg.data, bytearray) and msg.channel is None and msg.is_rx
+        assert all(getattr(msg, a) == getattr(ref, a) for a in can.Message.__slots__ if a != "__weakref__")
