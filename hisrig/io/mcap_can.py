@@ -131,6 +131,10 @@ def _kind_code(kind: tuple[Any, ...]) -> tuple[int, int]:
     return f, DIRECTION_RX if kind[6] else DIRECTION_TX
 
 
+_KIND_CODES: dict[tuple[Any, ...], tuple[int, int]] = {}
+"""Memo of :func:`_kind_code` (a flag tuple's flags and direction; a handful of tuples occur)."""
+
+
 def messages_to_frames(
     items: Sequence[can.Message],
     channels: ChannelTable,
@@ -147,22 +151,29 @@ def messages_to_frames(
     out = np.zeros(n, dtype=FRAME_DTYPE)
     if n == 0:
         return out
+    # range checks on the Python lists (min/max over a list: no numpy call per check)
     try:
         out["timestamp_ns"] = timestamps_to_ns(np.array(list(map(_G_TS, items)), dtype=np.float64))
-        ids = np.array(list(map(_G_ID, items)), dtype=np.int64)
+        id_list = list(map(_G_ID, items))
+        if min(id_list) < 0 or max(id_list) > 0x1FFFFFFF:
+            bad = next(i for i, v in enumerate(id_list) if not 0 <= v <= 0x1FFFFFFF)
+            raise ValueError(f"arbitration_id={id_list[bad]}: outside 0..0x1FFFFFFF")
+        ids = np.array(id_list, dtype=np.int64)
         dlcs = list(map(_G_DLC, items))
-    except (TypeError, ValueError, OverflowError) as err:
+    except (TypeError, OverflowError) as err:
         raise ValueError(f"bad timestamp, arbitration_id or dlc in a frame: {err}") from err
-    if ids.min() < 0 or ids.max() > 0x1FFFFFFF:
-        bad = int(np.flatnonzero((ids < 0) | (ids > 0x1FFFFFFF))[0])
-        raise ValueError(f"arbitration_id={int(ids[bad])}: outside 0..0x1FFFFFFF")
+    except ValueError as err:
+        if str(err).startswith("arbitration_id="):
+            raise
+        raise ValueError(f"bad timestamp, arbitration_id or dlc in a frame: {err}") from err
     out["arbitration_id"] = ids
     datas = list(map(_G_DATA, items))
     lens = list(map(len, datas))
+    hi = max(lens)
+    if hi > 64:
+        bad = next(i for i, v in enumerate(lens) if v > 64)
+        raise ValueError(f"frame {bad}: data of {lens[bad]} bytes (more than 64)")
     lengths = np.array(lens, dtype=np.int64)
-    if lengths.max() > 64:
-        bad = int(np.flatnonzero(lengths > 64)[0])
-        raise ValueError(f"frame {bad}: data of {int(lengths[bad])} bytes (more than 64)")
     if dlcs == lens:
         dlc = lengths
     else:
@@ -182,7 +193,12 @@ def messages_to_frames(
         kinds += map(_G_KIND, items[i : i + 256])
     first = kinds[0]
     if kinds.count(first) == n:
-        f, d = _kind_code(first)
+        code = _KIND_CODES.get(first)
+        if code is None:
+            code = _kind_code(first)
+            if len(_KIND_CODES) < 256:
+                _KIND_CODES[first] = code
+        f, d = code
         out["flags"] = f
         out["direction"] = d if direction is None else direction
     else:
@@ -203,8 +219,8 @@ def messages_to_frames(
         joined = np.frombuffer(b"".join(datas), dtype=np.uint8)
     except TypeError:
         joined = np.frombuffer(b"".join(bytes(d) for d in datas), dtype=np.uint8)
-    lo = int(lengths.min())
-    if lo == int(lengths.max()):
+    lo = min(lens)
+    if lo == hi:
         if lo:
             out["data"][:, :lo] = joined.reshape(n, lo)
     else:
