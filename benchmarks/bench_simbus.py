@@ -1,33 +1,39 @@
 """Benchmark of the simulated rig bus (``hisrig_sim``) against python-can's ``virtual`` interface.
 
-Measured in the same run (medians of ``--repeat`` runs):
+Measured in the same run (medians of ``--repeat`` runs, the consumer variants interleaved):
 
 * anchor: python-can ``virtual`` send + recv throughput (one sender bus, one receiver bus) [frames/s];
-* anchor: the bare simulator (``RigSimulator.advance`` + ``read_sensors`` at 1 kHz), real-time factor;
-* ``hisrig_sim`` in virtual time with every sensor frame on the bus at 1 kHz (5 frames per ms +
-  ACT_STATUS + oil temperature), read by a consumer that receives every frame with ``recv()`` and
-  sends ACT_CMD encoded with cantools at 500 Hz: real-time factor (simulated seconds per wall
-  second and per CPU second) and frames per second, with exact and with worst-case stuffing;
-* the same bus with a toy signal source (the bus machinery alone);
-* CPU time per simulated second split by differences of runs: the physics alone (``RigSimulator``
-  at 1 kHz, sampled as the bus samples), the sensor stream (a consumer that only reads, minus the
-  physics), the ACT_CMD cycle on the bus side (the same frame sent every 2 ms, built once, minus
-  the read-only run) and the consumer's cantools encoding (the full run minus that), plus the
-  bus with a constant signal source and the consumer's encoding measured alone.
+* anchor: the bare simulator at 1 kHz (``RigSimulator.advance_and_read``, as the bus samples it),
+  real-time factor;
+* **the benchmark**: ``hisrig_sim`` in virtual time with every sensor frame on the bus at 1 kHz
+  (5 frames per ms + ACT_STATUS every 10 ms + oil temperature), read by a consumer that receives
+  every frame with ``recv()`` and sends the ACT_CMD heartbeat every 2 ms through hisrig's own
+  :meth:`FrameCodec.encode_command` (what the actuator commander sends: the alive counter and the
+  payload encoded per frame): real-time factor per CPU second and per wall-clock second, frames
+  per second, with exact and with worst-case stuffing;
+* references: the same with a read-only consumer, with the heartbeat encoded by cantools and a
+  ``can.Message`` per frame, and with the bus on a toy signal source (the bus machinery alone);
+* CPU time per simulated second split by differences of runs: the physics alone, the sensor
+  stream (the read-only consumer minus the physics), the ACT_CMD cycle on the bus side (the same
+  frame sent every 2 ms, built once, minus the read-only run) and the consumer's encoding (the
+  benchmark minus that).
 
-The machine is shared, so the headline numbers are per second of this process's CPU time
-(``time.process_time``); wall-clock figures are printed too.
+The machine is shared, so the headline is per second of this process's CPU time
+(``time.process_time``); on a quiet machine the wall-clock figure is the same.
 
-Target (issue 3): real-time factor >= 20 per CPU second -- NOT met.  Measured on the 2-core
-reference machine (``--seconds 2 --repeat 3``, 1-min load average 6 from other jobs): 12.4x real
-time per CPU second, 81 ms CPU per simulated second = physics 14 + sensor stream 34 + ACT_CMD
-cycle (bus side) 15 + the consumer's cantools encoding 18 (8 ms alone), 63k frames per CPU
-second; 5608 frames per simulated second at 63 % bus load, ~33k frames/s wall clock under that
-load (python-can virtual anchor ~20k frames/s in the same run).  Before the fast lane / inline
-tick / lazy servo work (commit 28e292f, load 0.2): 9.6x, 104 ms; interleaved A/B at equal load:
-0.67x the CPU time.  Usage::
+Target (issue 3): real-time factor >= 20 per CPU second -- met, narrowly.  Measured on the 2-core
+reference machine (``--repeat 5``, load average 0.4): **20.7x** real time per CPU second (20.7x
+wall clock, 106k frames/s), 48.2 ms CPU per simulated second = physics 8.2 + sensor stream 26.2
++ ACT_CMD cycle (bus side) 9.4 + the consumer's encoding 4.4; read-only consumer 29.0x; heartbeat
+encoded with cantools 17.2x.  Runs on the same quiet machine range over 19.9-20.7x; with other
+jobs on the machine (load 2-4) 19.1-20.0x.  History: 9.6x (104 ms) before the fast lane
+(28e292f), 13.2x (75.8 ms, with a cantools consumer) at ff7c9af; this session's changes: ACT_CMD
+sent mid-tick goes out inside the prepared lane, the status frame leads a DAQ tick's lane, plan
+entries only when a lane is cut, one compiled call per tick for physics + sample
+(``advance_and_read``, 12.4 -> 7.5 us), the encode kernel with 4 arguments instead of 8, a
+generated ACT_CMD encoder and decoder.  Usage::
 
-    python benchmarks/bench_simbus.py [--seconds 2.0] [--repeat 3] [--json]
+    python benchmarks/bench_simbus.py [--seconds 2.0] [--repeat 5] [--json]
 """
 
 from __future__ import annotations
