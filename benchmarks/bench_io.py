@@ -61,6 +61,10 @@ process writer construction [ms]               70-76 with a rig (child: rig TOML
                                                (starts the forkserver); thread writer 4-12
 =============================================  ==================================================
 
+On the quiet machine (load average 0.8-1.0, no other job, two runs after the last changes):
+stall max "as is" 0.95 and 0.79 ms (0 calls > 1 ms; p99.99 0.44-0.63 ms), thread writer 3.9 ms;
+write 2.31x and 2.26x BLF.
+
 So the process writer meets the "as is" stall target when the machine is not contended and
 removes the GIL-holder stalls the thread writer always shows, but when other jobs keep a core
 busy the OS preempting the receive thread itself (not the GIL) is what exceeds 1 ms, more often
