@@ -555,8 +555,7 @@ class McapCanWriter(MessageWriter):
         """
         if frames.dtype != FRAME_DTYPE:
             raise ValueError(f"frames.dtype={frames.dtype!r}: expected FRAME_DTYPE")
-        room = max(0, self._room - self.queued)
-        n = min(len(frames), room)
+        n = min(len(frames), self.room)
         if n < len(frames):
             self._refuse(len(frames) - n)
         if n == 0:
@@ -577,6 +576,12 @@ class McapCanWriter(MessageWriter):
     def queued(self) -> int:
         """Frames waiting for the writer thread (messages and :meth:`extend_frames` records)."""
         return len(self._q) + len(self._qtx) + self._qf_in - self._qf_out
+
+    @property
+    def room(self) -> int:
+        """Frames :meth:`extend_frames` would take now (``queue_size`` minus :attr:`queued`;
+        0 once stopping or failed)."""
+        return max(0, self._room - self.queued)
 
     def add_upstream_losses(self, *, dropped_queue: int = 0, invalid_frames: int = 0) -> None:
         """Count frames lost before they reached this writer (a full ring in a recording

@@ -335,14 +335,23 @@ class McapProcessWriter(MessageWriter):
         )
         try:
             _start_without_main(self._proc)
-        except BaseException as err:
+        except Exception as err:
             child_conn.close()
             os.close(fd)
             self._release()
             raise RecordingError(f"cannot start the writer process for {str(self._base)!r}: {err}") from err
+        except BaseException:  # SIGTERM's SystemExit, Ctrl-C: not a failed start (no fallback); passed on
+            child_conn.close()
+            os.close(fd)
+            self._abort_start()
+            raise
         child_conn.close()
         os.close(fd)  # the child has its own copy; the mapping keeps the block
-        reply = self._wait_reply(start_timeout_s)
+        try:
+            reply = self._wait_reply(start_timeout_s)
+        except BaseException:  # interrupted while the child starts: it must not write on alone
+            self._abort_start()
+            raise
         if reply is None or reply[0] != "ready":
             self._abort_start()
             if reply is not None and reply[0] == "error":
@@ -450,13 +459,22 @@ class McapProcessWriter(MessageWriter):
         tx = list(itertools.starmap(qtx.popleft, itertools.repeat((), ntx)))
         if q or qtx:
             self._t_due = time.monotonic()  # more pending: the next call pushes again
-        if rx:
-            self._publish(rx, None, wait)
+        try:
+            if rx:
+                self._publish(rx, None, wait)
+        except BaseException:  # e.g. SIGTERM's SystemExit: the tx frames go back, not lost
+            if tx:
+                qtx.extendleft(reversed(tx))
+            raise
         if tx:
             self._publish(tx, DIRECTION_TX, wait)
 
     def _publish(self, items: list[can.Message], direction: int | None, wait: bool) -> None:
-        frames, bad = convert_messages(items, self._channels, direction)
+        try:
+            frames, bad = convert_messages(items, self._channels, direction)
+        except BaseException:  # e.g. SIGTERM's SystemExit mid-conversion: back to the front, in order
+            (self._qtx if direction == DIRECTION_TX else self._q).extendleft(reversed(items))
+            raise
         if bad:
             self._invalid += bad
             self._hdr[_INVALID] = self._invalid
@@ -742,9 +760,10 @@ class McapProcessWriter(MessageWriter):
 
     def _abort_start(self) -> None:
         with self._proc_lock:
-            if self._proc.is_alive():
-                self._proc.kill()
-            self._proc.join(10.0)
+            if self._proc.pid is not None:  # started
+                if self._proc.is_alive():
+                    self._proc.kill()
+                self._proc.join(10.0)
         self._release()
 
     def _release(self) -> None:
@@ -916,7 +935,7 @@ class _ChildLoop:
         if d > self.dropped_seen or v > self.invalid_seen:
             w.add_upstream_losses(dropped_queue=d - self.dropped_seen, invalid_frames=v - self.invalid_seen)
             self.dropped_seen, self.invalid_seen = d, v
-        n = min(head - self.tail, 16384, _CHILD_QUEUE_FRAMES - w.queued)
+        n = min(head - self.tail, 16384, _CHILD_QUEUE_FRAMES - w.queued, w.room)
         if n <= 0 or w.error is not None:
             return False
         cap = len(ring)

@@ -387,3 +387,66 @@ def test_sigkill_of_the_recording_process_leaves_a_finished_file(tmp_path):
     t_last = fr["timestamp_ns"][-1] / 1e9
     assert t_kill - t_last < flush_period_s + 0.35, (t_kill - t_last, len(fr))
     assert len(fr) > 2000 * (2.0 - flush_period_s - 0.5)
+
+
+def test_a_signal_while_the_child_starts_is_passed_on_and_the_child_ended(tmp_path, monkeypatch):
+    """SIGTERM's SystemExit (or Ctrl-C) during the start is not a failed start: it propagates
+    (no fallback writer swallows it) and the half-started child does not write on alone."""
+    import hisrig.io.mcap_process as mp
+
+    real = mp.McapProcessWriter._wait_reply
+
+    def interrupted(self, timeout):
+        real(self, timeout)  # the child is up
+        raise SystemExit(143)
+
+    monkeypatch.setattr(mp.McapProcessWriter, "_wait_reply", interrupted)
+    with pytest.raises(SystemExit):
+        McapProcessWriter(tmp_path / "t.mcap")
+    assert not [p for p in multiprocessing.active_children() if p.name.startswith("McapProcessWriter")]
+    monkeypatch.setattr(mp, "_start_without_main", lambda proc: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        McapProcessWriter(tmp_path / "k.mcap")
+
+
+def test_frames_of_an_interrupted_push_are_not_lost(tmp_path, make_messages, monkeypatch):
+    """A SystemExit inside a push (SIGTERM in virtual time, where the receive path runs in the
+    main thread) puts the frames it had taken back: stop() writes them all."""
+    import hisrig.io.mcap_process as mp
+
+    msgs = make_messages(60)  # 300 frames
+    w = McapProcessWriter(tmp_path / "i.mcap", push_frames=100)
+    real = mp.convert_messages
+    calls = [0]
+
+    def convert(*a, **k):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise SystemExit(143)
+        return real(*a, **k)
+
+    monkeypatch.setattr(mp, "convert_messages", convert)
+    handed = 0
+    with pytest.raises(SystemExit):
+        for m in msgs:
+            handed += 1
+            w.on_message_received(m)
+    for m in msgs[handed:]:
+        w.on_message_received(m)
+    w.stop()
+    with open_recording(tmp_path / "i.mcap") as rec:
+        assert len(rec.frames) == len(msgs) and rec.losses["dropped_queue"] == 0
+        np.testing.assert_array_equal(rec.frames["timestamp_ns"], [round(m.timestamp * 1e9) for m in msgs])
+
+
+def test_the_child_takes_only_what_its_writer_has_room_for(tmp_path, make_messages):
+    """A ring larger than the writer's queue: frames wait in the ring (the bound), none lost."""
+    msgs = make_messages(1000)  # 5000 frames back to back
+    path = tmp_path / "q.mcap"
+    w = McapProcessWriter(path, queue_size=300, ring_frames=20000)
+    for m in msgs:
+        w.on_message_received(m)
+    w.stop()
+    with open_recording(path) as rec:
+        assert len(rec.frames) + w.stats["dropped_queue"] == len(msgs)
+        assert len(rec.frames) == len(msgs)
