@@ -611,9 +611,15 @@ class McapProcessWriter(MessageWriter):
         self._flusher_stop.set()
         if self._flusher is not threading.current_thread():
             self._flusher.join()
-        with self._push_lock:
+        # A signal between a receive call's lock acquire and its try can strand the lock (a
+        # SystemExit there): after a short wait, drain without it (its holder is gone).
+        locked = self._push_lock.acquire(timeout=2.0)
+        try:
             while self._q or self._qtx:
                 self._push(65536, wait=True)
+        finally:
+            if locked:
+                self._push_lock.release()
         reply = None
         with self._request_lock:  # a stats request in flight gets its own reply, not ours
             if self._send(("stop", None)):
@@ -801,12 +807,16 @@ class McapProcessWriter(MessageWriter):
         if due == _INF:
             self._t_due = now + self._push_age  # appended while a push reset the due time
         elif now >= due + self._push_age:
-            with self._push_lock:
+            if not self._push_lock.acquire(timeout=0.5):  # busy, or stranded (see stop)
+                return
+            try:
                 left = len(self._q) + len(self._qtx)
                 while left > 0 and not self._stopping:
                     self._push(self._push_at)
                     left -= self._push_at
                     time.sleep(0)  # the receive thread may want the GIL between slices
+            finally:
+                self._push_lock.release()
 
 
 def _flusher_main(ref: weakref.ref[McapProcessWriter], stop: threading.Event, tick_s: float) -> None:

@@ -450,3 +450,16 @@ def test_the_child_takes_only_what_its_writer_has_room_for(tmp_path, make_messag
     with open_recording(path) as rec:
         assert len(rec.frames) + w.stats["dropped_queue"] == len(msgs)
         assert len(rec.frames) == len(msgs)
+
+
+def test_stop_finishes_with_a_stranded_push_lock(tmp_path, make_messages):
+    """A SystemExit between a receive call's lock acquire and its try leaves the push lock held
+    by nobody: stop() still drains, finishes the file and returns."""
+    msgs = make_messages(20)
+    w = McapProcessWriter(tmp_path / "l.mcap", push_frames=1000)
+    for m in msgs:
+        w.on_message_received(m)
+    assert w._push_lock.acquire(blocking=False)  # stranded
+    w.stop()
+    with open_recording(tmp_path / "l.mcap") as rec:
+        assert len(rec.frames) == len(msgs)
