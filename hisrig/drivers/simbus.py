@@ -941,20 +941,12 @@ class SimulatedRigBus(can.BusABC):
                     return ready.pop()
                 except IndexError:
                     pass
-            else:
-                if timeout is None:
-                    span = self._max_block_ns
-                elif timeout == self._span_timeout:
-                    span = self._span_ns
-                else:
-                    span = self._span_ns = max(0, round(timeout * _NS))
-                    self._span_timeout = timeout
-                if span >= self._ready_gap:
-                    self._lane_timeout = timeout
-                    try:
-                        return ready.pop()
-                    except IndexError:
-                        pass
+            elif self._span_of(timeout) >= self._ready_gap:
+                self._lane_timeout = timeout
+                try:
+                    return ready.pop()
+                except IndexError:
+                    pass
         if self._speed is not None:
             return super().recv(timeout)
         if not self._open:
@@ -1129,16 +1121,20 @@ class SimulatedRigBus(can.BusABC):
         self._ready = msgs  # published last: recv's fast lane reads it without the lock
         return True
 
+    def _span_of(self, timeout: float | None) -> int:
+        """A recv timeout as simulated nanoseconds (None: ``max_block_s``), the last one memoised."""
+        if timeout is None:
+            return self._max_block_ns
+        if timeout == self._span_timeout:
+            return self._span_ns
+        span = self._span_ns = max(0, round(timeout * _NS))
+        self._span_timeout = timeout
+        return span
+
     def _recv_planned(self, timeout: float | None) -> can.Message | None:
         """Virtual-time ``recv`` with an empty receive queue (lock held): planned frames first."""
         rx = self._rx
-        if timeout is None:
-            span = self._max_block_ns
-        elif timeout == self._span_timeout:
-            span = self._span_ns
-        else:
-            span = self._span_ns = max(0, round(timeout * _NS))
-            self._span_timeout = timeout
+        span = self._span_of(timeout)
         limit = self._now + span
         daq = self._daq
         if self._plan_ok and not self._plan and self._cur is None:
