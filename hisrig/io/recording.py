@@ -832,7 +832,7 @@ class McapRecording(Recording):
         lost_batches = 0
         if len(seq) > 1:
             d = np.diff(np.sort(seq))
-            lost_batches = int(np.sum(d[d > 1] - 1))
+            lost_batches = sum(int(g) - 1 for g in d[d > 1])
         return {
             "truncated": s.truncated,
             "complete": s.complete,
