@@ -17,13 +17,15 @@ from typing import TYPE_CHECKING, Any
 from hisrig.model.params import RigParams, default_rig, load_rig
 
 if TYPE_CHECKING:
-    from hisrig.model.modes import Mode, find_modes
+    from hisrig.model.modes import Mode, ModeSearch, find_modes, search_modes
     from hisrig.model.response import OUTPUT_UNITS, FrequencyResponse, frequency_response
     from hisrig.model.system import HalfCarModel
 
 _LAZY = {
     "Mode": "hisrig.model.modes",
     "find_modes": "hisrig.model.modes",
+    "ModeSearch": "hisrig.model.modes",
+    "search_modes": "hisrig.model.modes",
     "OUTPUT_UNITS": "hisrig.model.response",
     "FrequencyResponse": "hisrig.model.response",
     "frequency_response": "hisrig.model.response",
@@ -35,11 +37,13 @@ __all__ = [
     "FrequencyResponse",
     "HalfCarModel",
     "Mode",
+    "ModeSearch",
     "RigParams",
     "default_rig",
     "find_modes",
     "frequency_response",
     "load_rig",
+    "search_modes",
 ]
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hisrig._typing import ComplexArray, FloatArray
-from hisrig.errors import HisrigWarning, ModelError
+from hisrig.errors import HisrigWarning
 from hisrig.model.circuit import CircuitModel
 from hisrig.model.lumped import lumped_model
 from hisrig.model.params import RigParams
@@ -106,23 +106,61 @@ def log_det(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
     return np.log(sign) + logabs
 
 
-def log_characteristic(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
-    """``log [det D(s) * prod_k T21_k(s)]``: the characteristic function without its poles.
+def _bushing_stiffness(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
+    """``K_b + s C_b`` of the two top-mount bushings, shape ``(n, 2, 2)`` [N/m]."""
+    m = model.mech
+    return np.diag(m.kb)[None] + s[:, None, None] * np.diag(m.cb)[None]
 
-    ``det D`` has simple poles at the zeros of each circuit's ``T21`` (blocked-port resonances);
-    multiplying by them gives a function analytic in the search region with the same zeros, on
-    which Newton's method converges from much farther away.
+
+def characteristic_matrix(
+    model: HalfCarModel, s: ComplexArray, circuits: list[CircuitModel] | None = None
+) -> ComplexArray:
+    """The matrix whose determinant, times ``prod_k T21_k(s)``, is the characteristic function.
+
+    For a rigid top mount this is ``D(s)`` itself, shape ``(n, 4, 4)``.  With a bushing
+    ``K_b + s C_b`` in series with each strut, ``D(s)`` has poles where ``det(K_b + s H(s)) = 0``;
+    keeping the two bushing forces ``f`` as unknowns gives the ``(n, 6, 6)`` pencil ::
+
+        [ s^2 M + s C + K        L^T            ] [ x ]
+        [ -s H L          I + s H K_b^-1        ] [ f ]  = 0
+
+    whose Schur complement is ``D`` and whose determinant is ``det(I + s H K_b^-1) det D``: the
+    roots of ``det D`` and no poles but those of ``H`` (the circuits' blocked-port resonances,
+    removed by ``prod T21``).  It tends to ``D`` of the rigid mount as ``K_b`` grows, without the
+    cancellation of forming ``K_b`` and its Schur complement.
+    """
+    s = np.atleast_1d(np.asarray(s, dtype=complex))
+    cms = model.circuit_models(s) if circuits is None else circuits
+    if not cms:
+        return model.dynamic_matrix(s)
+    sh = s[:, None, None] * model.hydraulic_matrix(s, model.fluid_impedance(s, cms))
+    m = model.mech
+    if not np.any(m.kb):
+        return model.dynamic_matrix(s, sh)
+    kb = _bushing_stiffness(model, s)
+    out = np.empty((s.size, 6, 6), dtype=complex)
+    out[:, :4, :4] = (s**2)[:, None, None] * m.M + s[:, None, None] * m.C + m.K
+    out[:, :4, 4:] = m.L.T
+    out[:, 4:, :4] = -(sh @ m.L)
+    out[:, 4:, 4:] = np.eye(2) + sh @ np.linalg.inv(kb)
+    return out
+
+
+def log_characteristic(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
+    """``log [det A(s) * prod_k T21_k(s)]``: the characteristic function without its poles.
+
+    ``A`` is :func:`characteristic_matrix` (``D`` for a rigid top mount).  ``det D`` has simple
+    poles at the zeros of each circuit's ``T21`` (blocked-port resonances); multiplying by them
+    gives a function analytic in the search region with the same zeros, on which Newton's method
+    converges from much farther away.
     """
     s = np.atleast_1d(np.asarray(s, dtype=complex))
     cms = model.circuit_models(s) if model.circuits else []
-    k_eff = None
-    if cms:
-        h = model.hydraulic_matrix(s, model.fluid_impedance(s, cms))
-        k_eff = model.strut_stiffness(s, h)
-    sign, logabs = np.linalg.slogdet(model.dynamic_matrix(s, k_eff))
-    out = np.log(sign) + logabs
-    for cm in cms:
-        out = out + np.log(cm.transfer.c)
+    sign, logabs = np.linalg.slogdet(characteristic_matrix(model, s, cms))
+    with np.errstate(divide="ignore", invalid="ignore"):  # -inf exactly at a root is the answer
+        out = np.log(sign) + logabs
+        for cm in cms:
+            out = out + np.log(cm.transfer.c)
     return out
 
 
@@ -136,9 +174,10 @@ def _log_derivative(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
     h = 1e-6 * np.abs(s) + 1e-9
     n = s.size
     lf = log_characteristic(model, np.concatenate([s, s + h, s - h]))
-    plus = np.exp(lf[n : 2 * n] - lf[:n])
-    minus = np.exp(lf[2 * n :] - lf[:n])
-    return (plus - minus) / (2.0 * h)
+    with np.errstate(all="ignore"):  # non-finite where s is exactly a root: the callers stop there
+        plus = np.exp(lf[n : 2 * n] - lf[:n])
+        minus = np.exp(lf[2 * n :] - lf[:n])
+        return (plus - minus) / (2.0 * h)
 
 
 def _newton(
@@ -171,29 +210,92 @@ def _is_root(model: HalfCarModel, s: complex) -> bool:
 # ----------------------------------------------------------------------------- counting
 
 
-def _winding(values: ComplexArray) -> float:
-    phase = np.unwrap(np.angle(values))
-    return float((phase[-1] - phase[0]) / (2.0 * math.pi))
-
-
 def search_contour(f_min_hz: float, f_max_hz: float, zeta_max: float, n: int = 6000) -> ComplexArray:
-    """Closed counter-clockwise contour around ``f_min < |s|/2pi < f_max``, ``-0.01 < zeta < zeta_max``.
+    """Closed counter-clockwise polygon around ``f_min < |s|/2pi < f_max``, ``-0.01 < zeta < zeta_max``.
 
     Two rays of constant damping ratio (log-spaced points, as roots cluster at low ``|s|``) joined
     by arcs of constant ``|s|``.  The right ray lies at ``zeta = -0.01``, slightly in the right
     half-plane, so that undamped roots on the imaginary axis are inside and well clear of it.
+    The points are the vertices of the polygon that :func:`count_roots` integrates around (the
+    last vertex joins the first); the arcs of neighbouring frequency bands share their vertices,
+    so that bands tile the wedge exactly.
     """
     w_lo, w_hi = 2 * math.pi * f_min_hz, 2 * math.pi * f_max_hz
     ang_r = math.pi / 2 - math.asin(0.01)
     ang_l = math.pi / 2 + math.asin(zeta_max)
-    n_ray = int(0.4 * n)
+    n_ray = max(16, int(0.4 * n))
     n_arc = max(64, int(0.1 * n))
-    radii = np.geomspace(w_lo, w_hi, n_ray, endpoint=False)
-    right = radii * np.exp(1j * ang_r)
-    top = w_hi * np.exp(1j * np.linspace(ang_r, ang_l, n_arc, endpoint=False))
-    left = radii[::-1] * (w_hi / w_lo) ** (1.0 / n_ray) * np.exp(1j * ang_l)
-    bottom = w_lo * np.exp(1j * np.linspace(ang_l, ang_r, n_arc + 1))
+    radii = np.geomspace(w_lo, w_hi, n_ray + 1)
+    arc = np.linspace(ang_r, ang_l, n_arc + 1)
+    right = radii[:-1] * np.exp(1j * ang_r)
+    top = w_hi * np.exp(1j * arc[:-1])
+    left = radii[::-1][:-1] * np.exp(1j * ang_l)
+    bottom = w_lo * np.exp(1j * arc[::-1][:-1])
     return np.concatenate([right, top, left, bottom])
+
+
+def _unit_characteristic(model: HalfCarModel, s: ComplexArray) -> ComplexArray:
+    """``F(s) / |F(s)|`` of the pole-free characteristic function (NaN where it is not finite)."""
+    cms = model.circuit_models(s) if model.circuits else []
+    with np.errstate(all="ignore"):
+        sign = np.linalg.slogdet(characteristic_matrix(model, s, cms))[0]
+        for cm in cms:
+            c = cm.transfer.c
+            sign = sign * c / np.abs(c)
+    return np.where(np.isfinite(sign) & (sign != 0), sign, np.nan + 0j)
+
+
+@dataclass(frozen=True, slots=True)
+class RootCount:
+    """An argument-principle count of the characteristic function's zeros in one region.
+
+    Attributes
+    ----------
+    count : int
+        Winding number of ``F`` around the region's polygon (zeros inside, with multiplicity).
+    resolved : bool
+        False when the phase of ``F`` could not be followed along the whole contour (a zero on or
+        within a hair of the contour, or a non-finite value): the count is then not reliable.
+    points : int
+        Number of contour points evaluated.
+    """
+
+    count: int
+    resolved: bool
+    points: int
+
+
+MAX_PHASE_STEP = 0.5
+"""Largest phase change of ``F(s)`` between neighbouring contour points [rad]; finer steps are inserted."""
+
+
+def _count_polygon(model: HalfCarModel, vertices: ComplexArray, max_points: int = 200_000) -> RootCount:
+    """Winding number of ``F`` around the closed polygon ``vertices``, refined adaptively.
+
+    Wherever the phase of ``F`` turns by more than :data:`MAX_PHASE_STEP` between neighbouring
+    points, the chord between them is bisected (which leaves the polygon unchanged) until every
+    step is small enough or ``max_points`` is reached.
+    """
+    s = np.asarray(vertices, dtype=complex)
+    u = _unit_characteristic(model, s)
+    while True:
+        nxt = np.roll(u, -1)
+        step = np.angle(nxt / u)
+        bad = ~np.isfinite(step) | (np.abs(step) > MAX_PHASE_STEP)
+        if not bad.any() or s.size >= max_points:
+            break
+        idx = np.flatnonzero(bad)
+        mid = 0.5 * (s[idx] + np.roll(s, -1)[idx])
+        if np.any(np.abs(mid - s[idx]) < 1e-12 * np.abs(s[idx])):
+            break  # a zero sits on the contour: no bisection resolves it
+        u_mid = _unit_characteristic(model, mid)
+        s = np.insert(s, idx + 1, mid)
+        u = np.insert(u, idx + 1, u_mid)
+    step = np.angle(np.roll(u, -1) / u)
+    finite = np.isfinite(step)
+    total = float(np.sum(step[finite])) / (2.0 * math.pi)
+    resolved = bool(finite.all() and np.all(np.abs(step) <= MAX_PHASE_STEP + 1e-12))
+    return RootCount(round(total), resolved and abs(total - round(total)) < 0.05, int(s.size))
 
 
 def count_roots(
@@ -201,22 +303,82 @@ def count_roots(
 ) -> int:
     """Number of zeros of the pole-free characteristic function in the search wedge.
 
-    The argument principle applied to ``det D(s) * prod_k T21_k(s)`` (see
-    :func:`log_characteristic`): the winding number of ``det D`` plus those of the circuits'
-    ``T21``.  This counts every root of ``det D`` plus the spurious zeros where two circuits'
-    blocked-port poles coincide and enter ``D`` as one.  Valid for a rigid top mount (a bushing
-    adds poles).
+    The argument principle applied to ``det A(s) * prod_k T21_k(s)`` (see
+    :func:`log_characteristic`; ``A = D`` for a rigid top mount, the augmented pencil of
+    :func:`characteristic_matrix` with bushings): the winding number of ``det A`` plus those of
+    the circuits' ``T21``, followed with an adaptively refined contour.  This counts every root
+    of ``det D`` plus the spurious zeros where two circuits' blocked-port poles coincide and enter
+    ``D`` as one.
     """
-    if np.any(model.mech.kb):
-        raise ModelError("count_roots() supports rigid top mounts only")
-    s = search_contour(f_min_hz, f_max_hz, zeta_max, n)
-    cms = model.circuit_models(s)
-    k_eff = model.strut_stiffness(s, model.hydraulic_matrix(s, model.fluid_impedance(s, cms))) if cms else None
-    sign = np.linalg.slogdet(model.dynamic_matrix(s, k_eff))[0]
-    total = _winding(sign)
-    for cm in cms:
-        total += _winding(cm.transfer.c)
-    return round(total)
+    return _count_polygon(model, search_contour(f_min_hz, f_max_hz, zeta_max, n)).count
+
+
+def _inside(vertices: ComplexArray, points: list[complex]) -> list[bool]:
+    """Whether each point lies inside the closed polygon ``vertices`` (winding number 1)."""
+    if not points:
+        return []
+    p = np.asarray(points, dtype=complex)[:, None]
+    v = np.asarray(vertices, dtype=complex)[None, :]
+    with np.errstate(all="ignore"):
+        turn = np.angle((np.roll(v, -1, axis=1) - p) / (v - p)).sum(axis=1) / (2 * math.pi)
+    return [bool(t > 0.5) for t in turn]
+
+
+@dataclass(frozen=True, slots=True)
+class RegionCheck:
+    """The root search checked against the argument principle in one frequency band.
+
+    Attributes
+    ----------
+    f_lo_hz, f_hi_hz : float
+        Band of undamped natural frequency ``|s| / 2 pi`` [Hz].
+    zeta_max : float
+        Largest damping ratio of the region [-].
+    counted : int
+        Zeros of the characteristic function counted by the argument principle.
+    found : int
+        Zeros found by the search (roots and spurious zeros) inside the region.
+    resolved : bool
+        Whether the count itself is reliable (see :class:`RootCount`).
+    """
+
+    f_lo_hz: float
+    f_hi_hz: float
+    zeta_max: float
+    counted: int
+    found: int
+    resolved: bool
+
+    @property
+    def ok(self) -> bool:
+        """True when the count is reliable and equals the number of zeros found."""
+        return self.resolved and self.counted == self.found
+
+    def message(self) -> str:
+        """One sentence naming the region and what disagrees."""
+        where = f"{self.f_lo_hz:.4g}-{self.f_hi_hz:.4g} Hz (zeta < {self.zeta_max:g})"
+        if not self.resolved:
+            return (f"modes in {where}: the argument-principle count could not be resolved (a root "
+                    f"on the search contour?); {self.found} roots found there may be incomplete")
+        return (f"modes in {where}: the argument principle counts {self.counted} roots, the search "
+                f"found {self.found}; modes may be missing there")
+
+
+def search_regions(f_min_hz: float, f_max_hz: float, roots: list[complex] | None = None) -> list[tuple[float, float]]:
+    """Frequency bands [Hz] in which roots are counted and searched, about a factor 3 wide.
+
+    Each inner boundary is moved, within 15 % of its nominal place, to the frequency farthest (in
+    ``log |s|``) from the roots already found, so that no known root sits near a band edge.
+    """
+    n_band = max(1, math.ceil(math.log(f_max_hz / f_min_hz) / math.log(3.0)))
+    edges = list(np.geomspace(f_min_hz, f_max_hz, n_band + 1))
+    logs = np.log(np.abs(np.asarray(roots, dtype=complex)) / (2 * math.pi)) if roots else np.empty(0)
+    for k in range(1, n_band):
+        cand = np.log(edges[k]) + np.linspace(-0.15, 0.15, 61)
+        if logs.size:
+            gap = np.min(np.abs(cand[:, None] - logs[None, :]), axis=1)
+            edges[k] = float(np.exp(cand[int(np.argmax(gap))]))
+    return [(edges[k], edges[k + 1]) for k in range(n_band)]
 
 
 # ----------------------------------------------------------------------------- classification
@@ -303,6 +465,31 @@ def _equivalent_strut(model: HalfCarModel, s: complex, x: ComplexArray) -> tuple
 # ----------------------------------------------------------------------------- search
 
 
+@dataclass(frozen=True, slots=True)
+class ModeSearch:
+    """The outcome of a root search, with what was checked.
+
+    Attributes
+    ----------
+    modes : tuple of Mode
+        The roots of ``det D(s) = 0`` in the search band, sorted by damped frequency.
+    spurious : tuple of complex
+        Zeros of the pole-free characteristic function that are not roots of ``det D`` [rad/s]
+        (coinciding blocked-port resonances of identical circuits, see :func:`_refine`).
+    regions : tuple of RegionCheck
+        The argument-principle check of each frequency band (empty when not verified).
+    """
+
+    modes: tuple[Mode, ...]
+    spurious: tuple[complex, ...]
+    regions: tuple[RegionCheck, ...]
+
+    @property
+    def complete(self) -> bool:
+        """True when every band was verified and its count matches the zeros found."""
+        return bool(self.regions) and all(r.ok for r in self.regions)
+
+
 def find_modes(
     rig: RigParams | HalfCarModel,
     *,
@@ -314,6 +501,29 @@ def find_modes(
 ) -> tuple[Mode, ...]:
     """Every root of ``det D(s) = 0`` with ``f_min < f_n < f_max`` and ``zeta < zeta_max``.
 
+    The modes of :func:`search_modes`; see there for the parameters.  A band in which the roots
+    found and the argument-principle count disagree is a :class:`~hisrig.errors.HisrigWarning`
+    naming the band.
+
+    Returns
+    -------
+    tuple of Mode
+        Sorted by damped frequency.
+    """
+    return _search(rig, f_max_hz, f_min_hz, zeta_max, verify, progress, stacklevel=3).modes
+
+
+def search_modes(
+    rig: RigParams | HalfCarModel,
+    *,
+    f_max_hz: float = 1000.0,
+    f_min_hz: float = 0.05,
+    zeta_max: float = 0.95,
+    verify: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> ModeSearch:
+    """Search the roots of ``det D(s) = 0`` and check the search band by band.
+
     Parameters
     ----------
     rig : RigParams or HalfCarModel
@@ -322,21 +532,37 @@ def find_modes(
     zeta_max : float
         Largest damping ratio searched [-] (roots with a larger one are overdamped pairs).
     verify : bool
-        Check the number of roots by the argument principle (rigid top mounts) and scan for
-        missed roots if it disagrees.
+        Count the roots by the argument principle in each frequency band of
+        :func:`search_regions`, scan a band for missed roots where the count is larger than what
+        the seeded search found, and warn (:class:`~hisrig.errors.HisrigWarning`, naming the band)
+        wherever the count and the roots still disagree.
     progress : callable, optional
         Called with the fraction done (0..1).
 
     Returns
     -------
-    tuple of Mode
-        Sorted by damped frequency.
+    ModeSearch
+        The modes, the spurious zeros and the check of each band.
 
-    Raises
-    ------
-    ModelError
-        If the roots cannot be found consistently (the count check fails after a scan).
+    Warns
+    -----
+    HisrigWarning
+        For every band where the roots found and the argument-principle count disagree, and when
+        the accumulator is bottomed out.
     """
+    return _search(rig, f_max_hz, f_min_hz, zeta_max, verify, progress, stacklevel=3)
+
+
+def _search(
+    rig: RigParams | HalfCarModel,
+    f_max_hz: float,
+    f_min_hz: float,
+    zeta_max: float,
+    verify: bool,
+    progress: Callable[[float], None] | None,
+    *,
+    stacklevel: int,
+) -> ModeSearch:
     model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
     hyd = model.rig.hydraulics
     if hyd.arrangement != "none" and not hyd.accumulator_active:
@@ -344,22 +570,16 @@ def find_modes(
             "mean_pressure <= accumulator precharge: the accumulator is bottomed out and adds no "
             "gas compliance",
             HisrigWarning,
-            stacklevel=2,
+            stacklevel=stacklevel,
         )
     seeds = _lumped_seeds(model.rig, f_max_hz * 1.25, f_min_hz)
     roots, fake = _refine(model, seeds, progress)
-    if verify and not np.any(model.mech.kb):
-        expected = count_roots(model, f_min_hz, f_max_hz, zeta_max)
-        found = len(_in_band(roots, f_min_hz, f_max_hz, zeta_max)) + len(_in_band(fake, f_min_hz, f_max_hz, zeta_max))
-        if expected > found:
-            extra = _grid_seeds(model, f_min_hz, f_max_hz, zeta_max)
-            roots, fake = _refine(model, extra, None, known=roots, spurious=fake)
-            found = len(_in_band(roots, f_min_hz, f_max_hz, zeta_max)) + len(_in_band(fake, f_min_hz, f_max_hz, zeta_max))
-        if expected != found:
-            raise ModelError(
-                f"root search found {found} zeros of the characteristic function but the "
-                f"argument principle counts {expected} below {f_max_hz} Hz"
-            )
+    checks: list[RegionCheck] = []
+    if verify:
+        roots, fake, checks = _verify_regions(model, roots, fake, f_min_hz, f_max_hz, zeta_max)
+        for check in checks:
+            if not check.ok:
+                warnings.warn(check.message(), HisrigWarning, stacklevel=stacklevel)
     roots = _in_band(roots, f_min_hz, f_max_hz, zeta_max)
     modes = []
     for s in sorted(roots, key=lambda r: r.imag):
@@ -385,7 +605,8 @@ def find_modes(
         )
     if progress is not None:
         progress(1.0)
-    return tuple(_classify(modes))
+    spurious = tuple(sorted(_in_band(fake, f_min_hz, f_max_hz, zeta_max), key=lambda r: r.imag))
+    return ModeSearch(tuple(_classify(modes)), spurious, tuple(checks))
 
 
 def _in_band(roots: list[complex], f_min: float, f_max: float, zeta_max: float) -> list[complex]:
@@ -473,19 +694,64 @@ def _refine(
     return roots, fake
 
 
-def _grid_seeds(model: HalfCarModel, f_min: float, f_max: float, zeta_max: float) -> list[complex]:
-    """Local minima of ``|det D|`` on a log-frequency x damping grid."""
-    f = np.geomspace(f_min, f_max, 400)
-    zeta = np.linspace(0.001, zeta_max, 60)
+def _verify_regions(
+    model: HalfCarModel, roots: list[complex], fake: list[complex], f_min: float, f_max: float, zeta_max: float
+) -> tuple[list[complex], list[complex], list[RegionCheck]]:
+    """Count per band, scan the bands that miss roots, and return what each band's check says."""
+    checks = []
+    for lo, hi in search_regions(f_min, f_max, roots):
+        poly = search_contour(lo, hi, zeta_max, n=1500)
+        counted = _count_polygon(model, poly)
+        found = sum(_inside(poly, roots + fake))
+        for density in (1, 3):
+            if not counted.resolved or counted.count <= found:
+                break
+            roots, fake = _refine(model, _grid_seeds(model, lo, hi, zeta_max, density), None, known=roots, spurious=fake)
+            found = sum(_inside(poly, roots + fake))
+        checks.append(RegionCheck(lo, hi, zeta_max, counted.count, found, counted.resolved))
+    return roots, fake, checks
+
+
+def check_modes(
+    rig: RigParams | HalfCarModel,
+    modes: tuple[Mode, ...],
+    *,
+    f_max_hz: float = 1000.0,
+    f_min_hz: float = 0.05,
+    zeta_max: float = 0.95,
+) -> list[RegionCheck]:
+    """The argument-principle check of a set of modes, band by band (no search).
+
+    Spurious zeros of the characteristic function (coinciding blocked-port poles of identical
+    circuits, see :func:`_refine`) are not modes, so a band holding one counts one more than its
+    modes; :func:`find_modes` accounts for them, this check of a given set does not.
+    """
+    model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
+    roots = [m.s for m in modes]
+    out = []
+    for lo, hi in search_regions(f_min_hz, f_max_hz, roots):
+        poly = search_contour(lo, hi, zeta_max, n=1500)
+        counted = _count_polygon(model, poly)
+        out.append(RegionCheck(lo, hi, zeta_max, counted.count, sum(_inside(poly, roots)), counted.resolved))
+    return out
+
+
+def _grid_seeds(model: HalfCarModel, f_min: float, f_max: float, zeta_max: float, density: int = 1) -> list[complex]:
+    """Local minima of ``|F|`` (the pole-free characteristic function) on a log-f x damping grid."""
+    f = np.geomspace(f_min, f_max, 120 * density)
+    zeta = np.linspace(0.001, zeta_max, 40 * density)
     w = 2 * math.pi * f
     s = (-zeta[:, None] * w[None, :] + 1j * w[None, :] * np.sqrt(1 - zeta[:, None] ** 2)).ravel()
-    vals = np.linalg.slogdet(model.dynamic_matrix(s))[1].reshape(zeta.size, f.size)
+    with np.errstate(all="ignore"):
+        vals = np.real(log_characteristic(model, s)).reshape(zeta.size, f.size)
+    vals = np.where(np.isfinite(vals), vals, np.inf)
+    grid = s.reshape(zeta.size, f.size)
     seeds = []
-    for i in range(1, zeta.size - 1):
+    for i in range(zeta.size):
         for j in range(1, f.size - 1):
             v = vals[i, j]
-            if v <= vals[i - 1 : i + 2, j - 1 : j + 2].min():
-                seeds.append(complex(s.reshape(zeta.size, f.size)[i, j]))
+            if np.isfinite(v) and v <= vals[max(i - 1, 0) : i + 2, j - 1 : j + 2].min():
+                seeds.append(complex(grid[i, j]))
     return seeds
 
 
