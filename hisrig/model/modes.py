@@ -203,8 +203,14 @@ def _newton(
 
 
 def _is_root(model: HalfCarModel, s: complex) -> bool:
-    la = np.linalg.slogdet(model.dynamic_matrix(np.array([s, s * 1.001])))[1]
-    return bool(la[0] - la[1] < math.log(1e-4))
+    """Whether ``|det D|`` at ``s`` is far below its value a hair away.
+
+    A zero of the characteristic function that sits exactly on a blocked-port pole (where ``D``
+    itself is not finite) is not a root of ``det D``.
+    """
+    with np.errstate(all="ignore"):
+        la = np.linalg.slogdet(model.dynamic_matrix(np.array([s, s * 1.001])))[1]
+    return bool(np.all(np.isfinite(la)) and la[0] - la[1] < math.log(1e-4))
 
 
 # ----------------------------------------------------------------------------- counting

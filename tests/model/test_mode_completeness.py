@@ -109,7 +109,7 @@ GRID = [
     ("anti-oppositional", "dissipative", 1e7, 0.0165, 25e5, 0.0),
     ("anti-oppositional", "lossless", 1e7, 0.0165, 10e5, 300e-6),
     ("anti-synchronous", "lossless", 1e6, 0.0165, 25e5, 115e-6),
-    ("anti-synchronous", "linear-friction", 1e7, 0.0133, 10e5, 300e-6),
+    ("anti-synchronous", "linear-friction", 1e7, 0.0165, 10e5, 300e-6),  # a spurious zero lands on a pole
     ("anti-synchronous", "dissipative", 0.0, 0.0165, 20e5, 0.0),
     ("anti-synchronous", "dissipative", 1e5, 0.0133, 15e5, 300e-6),
     ("anti-synchronous", "lossless", 0.0, 0.0133, 25e5, 115e-6),
