@@ -136,9 +136,10 @@ def _check_variant(variant):
     counted = sum(r.counted for r in result.regions)
     assert counted == len(result.modes) + len(result.spurious)
     model = HalfCarModel(_variant(*variant))
-    for s in result.spurious:  # a spurious zero is not a root of det D
-        la = np.linalg.slogdet(model.dynamic_matrix(np.array([s, 1.001 * s])))[1]
-        assert la[0] - la[1] > np.log(1e-4)
+    for s in result.spurious:  # a spurious zero is not a root of det D (D may be infinite there)
+        with np.errstate(all="ignore"):
+            la = np.linalg.slogdet(model.dynamic_matrix(np.array([s, 1.001 * s])))[1]
+        assert not np.isfinite(la[0]) or la[0] - la[1] > np.log(1e-4)
     names = [m.name for m in result.modes]
     for name in ("bounce", "roll", "wheel_hop_sync", "wheel_hop_opp"):
         assert names.count(name) == 1
