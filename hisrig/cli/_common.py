@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 from collections.abc import Iterable, Iterator
 from typing import Any, TypeVar
 
-import numpy as np
-
+from hisrig.jsondoc import dumps, to_jsonable
 from hisrig.model.params import RigParams, load_rig
+
+__all__ = [
+    "add_json_argument",
+    "add_rig_arguments",
+    "format_table",
+    "print_json",
+    "progress",
+    "rig_from_args",
+    "to_jsonable",
+]
 
 T = TypeVar("T")
 
@@ -41,24 +48,9 @@ def add_json_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the result as one JSON document")
 
 
-def to_jsonable(obj: Any) -> Any:
-    """Convert numpy scalars/arrays, tuples and non-finite floats for JSON (NaN/inf become null)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def print_json(obj: Any) -> None:
-    """Print ``obj`` as JSON on stdout."""
-    json.dump(to_jsonable(obj), sys.stdout, indent=2, allow_nan=False)
+    """Print ``obj`` as one JSON document on stdout (:func:`hisrig.jsondoc.dumps`, NaN/inf as null)."""
+    sys.stdout.write(dumps(obj, indent=2))
     sys.stdout.write("\n")
 
 

@@ -34,7 +34,6 @@ import functools
 import itertools
 import json
 import logging
-import math
 import operator
 import os
 import platform
@@ -75,6 +74,7 @@ from hisrig.io.frames import (
     timestamps_to_ns,
 )
 from hisrig.io.mcapfile import McapFileWriter
+from hisrig.jsondoc import to_jsonable
 from hisrig.model.params import RigParams
 
 log = logging.getLogger(__name__)
@@ -901,7 +901,7 @@ class McapCanWriter(MessageWriter):
         if kind == "event":
             name, ts, data = args
             t_ns = int(timestamps_to_ns([ts])[0])
-            doc = {"name": name, "timestamp_s": ts, "data": _jsonable(data)}
+            doc = {"name": name, "timestamp_s": ts, "data": to_jsonable(data)}
             w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
         elif kind == "bus_state":
             state, ts = args
@@ -1169,24 +1169,8 @@ def _host_info() -> dict[str, str]:
     return {"host": socket.gethostname(), "platform": platform.platform(), "python": platform.python_version()}
 
 
-def jsonable(obj: Any) -> Any:
-    """``obj`` made JSON-able (and picklable): dicts/lists kept, numpy scalars unwrapped, NaN
-    to None, anything else ``str()``; the form events' ``data`` is written in."""
-    return _jsonable(obj)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and math.isnan(obj):
-        return None
-    if isinstance(obj, str | int | float | bool) or obj is None:
-        return obj
-    return str(obj)
+jsonable = to_jsonable
+"""The form events' ``data`` is written in: :func:`hisrig.jsondoc.to_jsonable`."""
 
 
 class RotatingMcapWriter(McapCanWriter):
