@@ -66,7 +66,7 @@ def main() -> None:
             entry = {"name": test.name, "kind": test.kind, "spec": test.to_dict()}
             cpu_a, wall_a, res = _cpu(lambda final=final, entry=entry: analyse_test(
                 {"path": str(final), "entry": entry, "rig": plan.rig_name, "simulated": True}))
-            assert "error" not in res, res
+            assert res.error is None, res.error
             print(f"analyse {test.kind:10s}: {cpu_a:.2f} CPU-s = {cpu_a / (per_s * rig_s):.2f} x the anchor's "
                   f"cost of its rig time (wall {wall_a:.1f} s)")
         rec_per_s = sum(c for _, _, c in rows) / sum(s for _, s, _ in rows)

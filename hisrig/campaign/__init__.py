@@ -3,8 +3,11 @@
 * :mod:`~hisrig.campaign.plan`: plan model and validation (pure, besides loading the rig);
 * :mod:`~hisrig.campaign.runner`: runs a plan on a bus (simulated or real), one MCAP per test and
   a resumable campaign index;
-* :mod:`~hisrig.campaign.analysis`: identification of every test, the valve fit and the
-  simulator's truth;
+* :mod:`~hisrig.campaign.analysis`: the analysis of a campaign folder, in steps of one module
+  each: :mod:`~hisrig.campaign.records` (a recording on a uniform time base),
+  :mod:`~hisrig.campaign.per_test` (the identification of one test),
+  :mod:`~hisrig.campaign.valve_fit` (the valve fit across tests) and
+  :mod:`~hisrig.campaign.checks` (identified against the simulator's truth, :mod:`hisrig.sim.truth`);
 * :mod:`~hisrig.campaign.report`: the HTML/JSON/PNG report.
 """
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from hisrig.campaign.analysis import CampaignAnalysis
+from hisrig.jsondoc import dumps
 
 __all__ = ["write_report"]
 
@@ -454,7 +455,6 @@ def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, A
     dict
         ``html``, ``json`` (paths) and ``figures`` (PNG paths).
     """
-    from hisrig.cli._common import to_jsonable
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -468,7 +468,7 @@ def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, A
         "valves": _fig_valves(figs, doc),
     }
     json_path = out / "analysis.json"
-    json_path.write_text(json.dumps(to_jsonable(doc), indent=1, allow_nan=False), encoding="utf-8")
+    json_path.write_text(dumps(doc, indent=1), encoding="utf-8")
     html_path = out / "report.html"
     html_path.write_text(_html(doc, figs, names), encoding="utf-8")
     return {"html": str(html_path), "json": str(json_path),

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hisrig.campaign.analysis import forced_truth, free_decay_truth, free_decay_truth_pair, uniform_time
+from hisrig.campaign.records import uniform_time
+from hisrig.drivers.trajectories import rebuild_program
 from hisrig.model.modes import find_modes
 from hisrig.model.params import load_rig
+from hisrig.sim.truth import forced_truth, free_decay_truth, free_decay_truth_pair
 
 
 def test_uniform_time_snaps_jittered_epoch_stamps_without_drift() -> None:
@@ -49,7 +51,7 @@ def test_forced_truth_linearises_the_simulated_valve_flows() -> None:
     rig = load_rig("uts-half-car")
     params = {"amplitude_m": 0.005, "f_start_hz": 0.5, "f_end_hz": 20.0, "duration_s": 6.0, "seed": 3,
               "ramp_s": 0.5, "settle_s": 0.5}
-    t = forced_truth(rig, kind="random", parameters=params, pad_rms_m=0.0013, pad_amplitude_m=0.005)
+    t = forced_truth(rig, rebuild_program("random", params), pad_rms_m=0.0013, pad_amplitude_m=0.005)
     (w,) = t["windows"]
     assert set(w["r_eq"]) == {"left_top", "left_bottom", "right_top", "right_bottom", "accumulator_a",
                               "accumulator_b"}
@@ -99,16 +101,16 @@ def test_valve_fit_on_simulated_rig_recovers_the_equivalent_linearisation() -> N
     """The issue's check: a fit to a simulated random test finds the simulator's own linearisation."""
     import warnings
 
-    from hisrig.campaign.analysis import FIT_BAND_HZ, project_truth, truth_model_response
+    from hisrig.campaign.valve_fit import FIT_BAND_HZ
     from hisrig.drivers.programs import random_program
     from hisrig.identification import body_modal_signals, estimate_frf
     from hisrig.identification.valves import ValveTest, fit_valve_coefficients
     from hisrig.sim.experiments import simulate_setpoints
+    from hisrig.sim.truth import project_truth, truth_model_response
 
     rig = load_rig("uts-half-car", {"hydraulics.mean_pressure": 20e5, "hydraulics.line.diameter": 0.0133})
     prog = random_program(0.005, 0.5, 20.0, 16.0, seed=5)
-    params = dict(prog.parameters)
-    truth = forced_truth(rig, kind="random", parameters=params, pad_rms_m=0.0013, pad_amplitude_m=0.005)
+    truth = forced_truth(rig, prog, pad_rms_m=0.0013, pad_amplitude_m=0.005)
     (w,) = truth["windows"]
     rec = simulate_setpoints(rig, prog.setpoints, prog.dt, signals=["road_left", "body_disp_left", "body_disp_right"],
                              window_s=tuple(w["window_s"]))
@@ -121,7 +123,8 @@ def test_valve_fit_on_simulated_rig_recovers_the_equivalent_linearisation() -> N
                            f_max_hz=25.0, output_names=["bounce", "roll"])
         test = ValveTest(rig, frf, "t")
         fit = fit_valve_coefficients(rig, [test], band_hz=FIT_BAND_HZ)
-    proj = project_truth([test], [truth_model_response(rig, truth["windows"], frf.f_hz, frf.outputs)], per_test=False)
+    proj = project_truth([test], [truth_model_response(rig, truth["windows"], frf.f_hz, frf.outputs)], per_test=False,
+                         band_hz=FIT_BAND_HZ)
     for p in fit.parameters:
         t = proj.value(p.key)
         assert p.ci95[0] <= t <= p.ci95[1], (p.key, p.value, p.ci95, t)
@@ -131,7 +134,7 @@ def test_valve_fit_on_simulated_rig_recovers_the_equivalent_linearisation() -> N
 
 
 def test_a_truth_that_cannot_be_computed_is_a_failed_check_not_a_missing_one() -> None:
-    from hisrig.campaign.analysis import _checks
+    from hisrig.campaign.checks import campaign_checks as _checks
     from hisrig.cli.demo import check_failures
 
     mode = {"name": "bounce", "zeta": 0.2, "zeta_ci95": [0.19, 0.21], "f_n_hz": 1.0, "f_n_ci95": [0.99, 1.01],
@@ -153,21 +156,20 @@ def test_a_truth_that_cannot_be_computed_is_a_failed_check_not_a_missing_one() -
 
 def test_pseudo_true_decay_rerun_reproduces_the_program() -> None:
     """The noise-free re-run of a recorded free-decay program: the pulse fires, both modes ring."""
-    from hisrig.campaign.analysis import pseudo_true_free_decay
+    from hisrig.sim.truth import pseudo_true_free_decay
 
     rig = load_rig("uts-half-car", {"hydraulics.mean_pressure": 10e5})
-    pt = pseudo_true_free_decay(rig, {"duration_s": 4.0, "method": "pulse", "settle_s": 0.5, "offset_m": 0.0,
-                                      "force_n": 1000.0, "pulse_s": 0.05, "roll_arm_m": 0.25})
+    pt = pseudo_true_free_decay(rig, rebuild_program("free-decay", {
+        "duration_s": 4.0, "method": "pulse", "settle_s": 0.5, "offset_m": 0.0, "force_n": 1000.0, "pulse_s": 0.05,
+        "roll_arm_m": 0.25}))
     assert {"bounce", "roll"} <= set(pt)
     assert 0.05 < pt["bounce"]["zeta"] < 0.6 and 0.8 < pt["bounce"]["f_n_hz"] < 1.3
     with pytest.raises(ValueError, match="lack"):
-        pseudo_true_free_decay(rig, {"force_n": 1000.0})
+        rebuild_program("free-decay", {"force_n": 1000.0})
 
 
 def test_a_program_missing_its_seed_is_not_silently_rebuilt() -> None:
-    from hisrig.campaign.analysis import _program_of
-
     params = {"amplitude_m": 0.005, "f_start_hz": 0.5, "f_end_hz": 20.0, "duration_s": 4.0}
     with pytest.raises(ValueError, match="seed"):
-        _program_of("random", params)
-    assert _program_of("random", {**params, "seed": 3}).parameters["seed"] == 3
+        rebuild_program("random", params)
+    assert rebuild_program("random", {**params, "seed": 3}).parameters["seed"] == 3

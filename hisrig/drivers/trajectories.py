@@ -1,0 +1,592 @@
+"""Test programs as pure setpoint trajectories of the wheel-pad actuator, with their steps marked.
+
+The trajectories are pure functions (numpy) of the options, one sample per command cycle, so
+they can be checked and tested without a bus.  Each starts and ends at the hold position (0 m
+by default): ``settle_s`` of rest, the excitation with cosine ramps in and out of ``ramp_s``,
+then ``settle_s`` of rest again.  The steps (settle, excitation start, ramp out, each dwell of a
+stepped sine, ...) are :class:`ProgramStep` records that become ``/events`` of the recording.
+
+Programs
+    ``idle``          hold position for ``duration_s``.
+    ``sine``          one sine dwell at ``frequency_hz``.
+    ``stepped-sine``  dwells at ``n_steps`` log-spaced frequencies, ``f_start_hz``..``f_end_hz``.
+    ``sweep``         a linear or logarithmic chirp from ``f_start_hz`` to ``f_end_hz``.
+    ``random``        band-limited (``f_start_hz``..``f_end_hz``), seeded, peak ``amplitude_m``.
+    ``free-decay``    ``method="pulse"``: a force pulse on the body (``bus.apply_body_force`` on the
+                      simulated rig); ``"release"``: hold the body at an offset and release it
+                      (``bus.release_from``); ``"step"`` (real hardware): the pad moves to
+                      ``amplitude_m`` and steps back to the hold position as fast as allowed.
+
+:func:`rebuild_program` makes a recorded program again from its recorded parameters (the same
+seed: the same setpoints), for the analysis of a recording.  This module needs numpy only (no
+python-can): offline analysis imports it.  Checking a program against the actuator limits and
+playing it are :mod:`hisrig.drivers.programs`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from hisrig._typing import FloatArray
+
+if TYPE_CHECKING:
+    from hisrig.drivers.actuators import ActuatorLimits
+
+__all__ = [
+    "DEFAULT_DT",
+    "PROGRAM_KINDS",
+    "FreeDecayMethod",
+    "Program",
+    "ProgramKind",
+    "ProgramStep",
+    "cosine_envelope",
+    "free_decay_program",
+    "idle_program",
+    "make_program",
+    "random_program",
+    "rebuild_program",
+    "sine_program",
+    "stepped_sine_program",
+    "sweep_program",
+]
+
+ProgramKind = Literal["free-decay", "sine", "stepped-sine", "sweep", "random", "idle"]
+PROGRAM_KINDS: tuple[ProgramKind, ...] = (
+    "free-decay",
+    "sine",
+    "stepped-sine",
+    "sweep",
+    "random",
+    "idle",
+)
+DEFAULT_DT = 0.002
+"""Command cycle of ``ACT_CMD`` in the rig's DBC [s]."""
+
+
+@dataclass(frozen=True, slots=True)
+class ProgramStep:
+    """One marked step of a program.
+
+    Attributes
+    ----------
+    t_s : float
+        Time from the program start [s].
+    name : str
+        Event name, e.g. ``"settle"``, ``"excitation_start"``, ``"dwell"``, ``"pulse"``, ``"end"``.
+    data : Mapping[str, Any]
+        Step parameters (frequency of a dwell, pulse force, ...), JSON-friendly.
+    action : str or None
+        Name of a bus method to call at the step (``"apply_body_force"``, ``"release_from"``).
+    action_kwargs : Mapping[str, float]
+        Keyword arguments of that call.
+    """
+
+    t_s: float
+    name: str
+    data: Mapping[str, Any] = field(default_factory=dict)
+    action: str | None = None
+    action_kwargs: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Program:
+    """A test program: setpoints at a fixed interval plus marked steps.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`PROGRAM_KINDS`.
+    parameters : Mapping[str, Any]
+        The options it was made with (JSON-friendly; recorded as metadata).
+    dt : float
+        Sample interval [s].
+    setpoints : ndarray, shape (n,)
+        Wheel-pad setpoints [m] at ``k * dt``.
+    steps : tuple of ProgramStep
+        In time order.
+    """
+
+    kind: str
+    parameters: Mapping[str, Any]
+    dt: float
+    setpoints: FloatArray
+    steps: tuple[ProgramStep, ...]
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the program [s]."""
+        return (self.setpoints.size - 1) * self.dt
+
+    @property
+    def t(self) -> FloatArray:
+        """Sample times [s], shape (n,)."""
+        return np.arange(self.setpoints.size, dtype=np.float64) * self.dt
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name}={value!r} must be a finite number > 0")
+    return v
+
+
+def _non_negative(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"{name}={value!r} must be a finite number >= 0")
+    return v
+
+
+def _n_samples(duration_s: float, dt: float) -> int:
+    return round(duration_s / dt)
+
+
+def cosine_envelope(n: int, n_ramp: int) -> FloatArray:
+    """A window of ``n`` samples rising over ``n_ramp`` samples (raised cosine), falling likewise.
+
+    Its first and last samples are 0 and the plateau is 1; the ramps have zero slope at both ends.
+    """
+    if n < 1:
+        raise ValueError(f"{n=} must be >= 1")
+    n_ramp = max(0, min(int(n_ramp), n // 2))
+    w = np.ones(n, dtype=np.float64)
+    if n_ramp > 0:
+        ramp = 0.5 - 0.5 * np.cos(np.pi * np.arange(n_ramp + 1) / n_ramp)
+        w[: n_ramp + 1] = ramp
+        w[n - n_ramp - 1 :] = ramp[::-1]
+    else:
+        w[0] = w[-1] = 0.0
+    return w
+
+
+def _frame(
+    kind: str,
+    params: Mapping[str, Any],
+    excitation: FloatArray,
+    dt: float,
+    settle_s: float,
+    offset: float,
+    steps: list[ProgramStep],
+) -> Program:
+    n_settle = _n_samples(settle_s, dt)
+    x = np.concatenate([np.zeros(n_settle), excitation, np.zeros(n_settle)]) + offset
+    t_exc = n_settle * dt
+    t_end = (x.size - 1) * dt
+    all_steps = [ProgramStep(0.0, "settle", {"duration_s": settle_s})]
+    all_steps += [ProgramStep(s.t_s + t_exc, s.name, s.data, s.action, s.action_kwargs) for s in steps]
+    all_steps.append(ProgramStep(t_end, "end", {}))
+    all_steps.sort(key=lambda s: s.t_s)
+    return Program(kind, dict(params), dt, x, tuple(all_steps))
+
+
+def _ramp_samples(ramp_s: float, dt: float, n: int) -> int:
+    return min(_n_samples(ramp_s, dt), n // 2)
+
+
+# ----------------------------------------------------------------------------- programs
+
+
+def idle_program(duration_s: float, *, dt: float = DEFAULT_DT, offset_m: float = 0.0) -> Program:
+    """Hold position for ``duration_s`` [s]."""
+    duration_s = _positive("duration_s", duration_s)
+    x = np.zeros(_n_samples(duration_s, dt) + 1) + offset_m
+    steps = (
+        ProgramStep(0.0, "idle", {"duration_s": duration_s}),
+        ProgramStep((x.size - 1) * dt, "end", {}),
+    )
+    return Program("idle", {"duration_s": duration_s, "offset_m": offset_m}, dt, x, steps)
+
+
+def sine_program(
+    amplitude_m: float,
+    frequency_hz: float,
+    duration_s: float,
+    *,
+    dt: float = DEFAULT_DT,
+    ramp_s: float = 0.5,
+    settle_s: float = 0.5,
+    offset_m: float = 0.0,
+) -> Program:
+    """One sine dwell.
+
+    Parameters
+    ----------
+    amplitude_m : float
+        Setpoint amplitude [m].
+    frequency_hz : float
+        Frequency [Hz]; must lie below the Nyquist frequency of ``dt``.
+    duration_s : float
+        Excitation length including the ramps [s].
+    dt : float
+        Sample interval [s] (the command cycle).
+    ramp_s : float
+        Raised-cosine ramp in and out [s] (shortened to half the excitation if needed).
+    settle_s : float
+        Rest before and after [s].
+    offset_m : float
+        Hold position [m].
+    """
+    amplitude_m = _positive("amplitude_m", amplitude_m)
+    frequency_hz = _positive("frequency_hz", frequency_hz)
+    duration_s = _positive("duration_s", duration_s)
+    ramp_s = _non_negative("ramp_s", ramp_s)
+    settle_s = _non_negative("settle_s", settle_s)
+    if frequency_hz >= 0.5 / dt:
+        raise ValueError(f"{frequency_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}")
+    n = _n_samples(duration_s, dt) + 1
+    nr = _ramp_samples(ramp_s, dt, n)
+    t = np.arange(n) * dt
+    x = amplitude_m * np.sin(2 * np.pi * frequency_hz * t) * cosine_envelope(n, nr)
+    params = {
+        "amplitude_m": amplitude_m,
+        "frequency_hz": frequency_hz,
+        "duration_s": duration_s,
+        "ramp_s": nr * dt,
+        "settle_s": settle_s,
+        "offset_m": offset_m,
+    }
+    steps = [
+        ProgramStep(0.0, "excitation_start", {"frequency_hz": frequency_hz, "amplitude_m": amplitude_m}),
+        ProgramStep(nr * dt, "steady", {"frequency_hz": frequency_hz}),
+        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
+        ProgramStep((n - 1) * dt, "excitation_end", {}),
+    ]
+    return _frame("sine", params, x, dt, settle_s, offset_m, steps)
+
+
+def stepped_sine_program(
+    amplitude_m: float,
+    f_start_hz: float,
+    f_end_hz: float,
+    *,
+    n_steps: int = 8,
+    dwell_s: float = 4.0,
+    dt: float = DEFAULT_DT,
+    ramp_s: float = 0.5,
+    settle_s: float = 0.5,
+    offset_m: float = 0.0,
+) -> Program:
+    """Sine dwells at ``n_steps`` log-spaced frequencies, each ramped in and out.
+
+    Each dwell (``dwell_s`` [s] including its ramps) is marked by a ``"dwell"`` step with its
+    ``frequency_hz`` and by ``"steady"`` once its ramp in is complete.
+    """
+    amplitude_m = _positive("amplitude_m", amplitude_m)
+    f_start_hz = _positive("f_start_hz", f_start_hz)
+    f_end_hz = _positive("f_end_hz", f_end_hz)
+    dwell_s = _positive("dwell_s", dwell_s)
+    if n_steps < 1:
+        raise ValueError(f"{n_steps=} must be >= 1")
+    if max(f_start_hz, f_end_hz) >= 0.5 / dt:
+        raise ValueError(f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz")
+    freqs = np.geomspace(f_start_hz, f_end_hz, n_steps) if n_steps > 1 else np.array([f_start_hz])
+    n = _n_samples(dwell_s, dt) + 1
+    nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
+    t = np.arange(n) * dt
+    env = cosine_envelope(n, nr)
+    parts, steps = [], []
+    for i, f in enumerate(freqs):
+        t0 = i * n * dt
+        parts.append(amplitude_m * np.sin(2 * np.pi * f * t) * env)
+        steps.append(ProgramStep(t0, "dwell", {"index": i, "frequency_hz": float(f), "amplitude_m": amplitude_m}))
+        steps.append(ProgramStep(t0 + nr * dt, "steady", {"index": i, "frequency_hz": float(f)}))
+    x = np.concatenate(parts)
+    steps.insert(0, ProgramStep(0.0, "excitation_start", {"frequencies_hz": [float(f) for f in freqs]}))
+    steps.append(ProgramStep((x.size - 1) * dt, "excitation_end", {}))
+    params = {
+        "amplitude_m": amplitude_m,
+        "f_start_hz": f_start_hz,
+        "f_end_hz": f_end_hz,
+        "n_steps": int(n_steps),
+        "dwell_s": dwell_s,
+        "ramp_s": nr * dt,
+        "settle_s": settle_s,
+        "offset_m": offset_m,
+    }
+    return _frame("stepped-sine", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
+
+
+def sweep_program(
+    amplitude_m: float,
+    f_start_hz: float,
+    f_end_hz: float,
+    duration_s: float,
+    *,
+    method: Literal["linear", "log"] = "log",
+    dt: float = DEFAULT_DT,
+    ramp_s: float = 0.5,
+    settle_s: float = 0.5,
+    offset_m: float = 0.0,
+) -> Program:
+    """A chirp from ``f_start_hz`` to ``f_end_hz`` [Hz] over ``duration_s`` [s] (ramps included).
+
+    ``method="linear"``: instantaneous frequency ``f0 + (f1 - f0) t / T``; ``"log"``:
+    ``f0 (f1/f0)^(t/T)``.  The phase is the exact integral of the instantaneous frequency.
+    """
+    methods = ("linear", "log")
+    if method not in methods:
+        raise ValueError(f"{method=} must be one of {methods}")
+    amplitude_m = _positive("amplitude_m", amplitude_m)
+    f0 = _positive("f_start_hz", f_start_hz)
+    f1 = _positive("f_end_hz", f_end_hz)
+    duration_s = _positive("duration_s", duration_s)
+    if max(f0, f1) >= 0.5 / dt:
+        raise ValueError(f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz")
+    n = _n_samples(duration_s, dt) + 1
+    nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
+    t = np.arange(n) * dt
+    big_t = (n - 1) * dt
+    if method == "linear" or math.isclose(f0, f1):
+        phase = 2 * np.pi * (f0 * t + 0.5 * (f1 - f0) * t * t / big_t)
+    else:
+        k = math.log(f1 / f0) / big_t
+        phase = 2 * np.pi * f0 * (np.exp(k * t) - 1.0) / k
+    x = amplitude_m * np.sin(phase) * cosine_envelope(n, nr)
+    params = {
+        "amplitude_m": amplitude_m,
+        "f_start_hz": f0,
+        "f_end_hz": f1,
+        "duration_s": duration_s,
+        "method": method,
+        "ramp_s": nr * dt,
+        "settle_s": settle_s,
+        "offset_m": offset_m,
+    }
+    steps = [
+        ProgramStep(0.0, "excitation_start", {"f_start_hz": f0, "f_end_hz": f1, "method": method}),
+        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
+        ProgramStep((n - 1) * dt, "excitation_end", {}),
+    ]
+    return _frame("sweep", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
+
+
+def random_program(
+    amplitude_m: float,
+    f_start_hz: float,
+    f_end_hz: float,
+    duration_s: float,
+    *,
+    seed: int = 0,
+    dt: float = DEFAULT_DT,
+    ramp_s: float = 0.5,
+    settle_s: float = 0.5,
+    offset_m: float = 0.0,
+) -> Program:
+    """Band-limited random excitation, flat between ``f_start_hz`` and ``f_end_hz`` [Hz].
+
+    Random phases (``np.random.default_rng(seed)``) on a flat amplitude spectrum in the band,
+    inverse FFT, scaled so that the peak ``|x|`` is ``amplitude_m`` [m], then ramped in and out.
+    The same seed gives the same trajectory.
+    """
+    amplitude_m = _positive("amplitude_m", amplitude_m)
+    f_lo = _positive("f_start_hz", f_start_hz)
+    f_hi = _positive("f_end_hz", f_end_hz)
+    duration_s = _positive("duration_s", duration_s)
+    if not f_lo < f_hi:
+        raise ValueError(f"{f_start_hz=} must be below {f_end_hz=}")
+    if f_hi >= 0.5 / dt:
+        raise ValueError(f"{f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}")
+    n = _n_samples(duration_s, dt) + 1
+    f = np.fft.rfftfreq(n, dt)
+    band = (f >= f_lo) & (f <= f_hi)
+    if not np.any(band):
+        raise ValueError(f"the band {f_lo}..{f_hi} Hz holds no frequency line of a {duration_s} s record")
+    rng = np.random.default_rng(seed)
+    spec = np.zeros(f.size, dtype=np.complex128)
+    spec[band] = np.exp(2j * np.pi * rng.random(int(band.sum())))
+    x = np.fft.irfft(spec, n)
+    nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
+    x = x * cosine_envelope(n, nr)
+    x *= amplitude_m / np.max(np.abs(x))
+    params = {
+        "amplitude_m": amplitude_m,
+        "f_start_hz": f_lo,
+        "f_end_hz": f_hi,
+        "duration_s": duration_s,
+        "seed": int(seed),
+        "ramp_s": nr * dt,
+        "settle_s": settle_s,
+        "offset_m": offset_m,
+    }
+    steps = [
+        ProgramStep(0.0, "excitation_start", {"f_start_hz": f_lo, "f_end_hz": f_hi, "seed": int(seed)}),
+        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
+        ProgramStep((n - 1) * dt, "excitation_end", {}),
+    ]
+    return _frame("random", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
+
+
+FreeDecayMethod = Literal["pulse", "release", "step"]
+
+
+def free_decay_program(
+    duration_s: float,
+    *,
+    method: FreeDecayMethod = "pulse",
+    amplitude_m: float = 0.005,
+    force_n: float = 1000.0,
+    pulse_s: float = 0.05,
+    roll_arm_m: float = 0.25,
+    roll_rad: float = 0.0,
+    limits: ActuatorLimits | None = None,
+    dt: float = DEFAULT_DT,
+    settle_s: float = 0.5,
+    offset_m: float = 0.0,
+) -> Program:
+    """A free decay: excite once at ``settle_s`` and record ``duration_s`` [s] of decay.
+
+    Parameters
+    ----------
+    duration_s : float
+        Decay record after the excitation [s].
+    method : {"pulse", "release", "step"}
+        ``"pulse"``: ``bus.apply_body_force(force_n, pulse_s, roll_arm_m=...)`` (simulated rig);
+        ``"release"``: ``bus.release_from(amplitude_m, roll_rad)`` (simulated rig);
+        ``"step"``: the pad rises to ``amplitude_m`` during the settle time and steps back to the
+        hold position as fast as ``limits`` allow (real hardware).
+    amplitude_m : float
+        Release offset of the body (``"release"``) or pad step height (``"step"``) [m].
+    force_n, pulse_s, roll_arm_m : float
+        Pulse force [N], its length [s] and its lateral arm [m] (a non-zero arm also excites roll).
+    roll_rad : float
+        Roll offset of a release [rad].
+    limits : ActuatorLimits, optional
+        For ``"step"``: the fastest allowed step (default :class:`ActuatorLimits`).
+    """
+    methods = ("pulse", "release", "step")
+    if method not in methods:
+        raise ValueError(f"{method=} must be one of {methods}")
+    duration_s = _positive("duration_s", duration_s)
+    settle_s = _non_negative("settle_s", settle_s)
+    params: dict[str, Any] = {
+        "duration_s": duration_s,
+        "method": method,
+        "settle_s": settle_s,
+        "offset_m": offset_m,
+    }
+    n_decay = _n_samples(duration_s, dt) + 1
+    if method == "pulse":
+        params.update(
+            force_n=float(force_n),
+            pulse_s=_positive("pulse_s", pulse_s),
+            roll_arm_m=float(roll_arm_m),
+        )
+        steps = [
+            ProgramStep(
+                0.0,
+                "pulse",
+                {"force_n": float(force_n), "duration_s": pulse_s, "roll_arm_m": float(roll_arm_m)},
+                action="apply_body_force",
+                action_kwargs={
+                    "force_n": float(force_n),
+                    "duration_s": pulse_s,
+                    "roll_arm_m": float(roll_arm_m),
+                },
+            ),
+            ProgramStep(pulse_s, "decay", {}),
+        ]
+        return _frame("free-decay", params, np.zeros(n_decay), dt, settle_s, offset_m, steps)
+    if method == "release":
+        params.update(amplitude_m=float(amplitude_m), roll_rad=float(roll_rad))
+        steps = [
+            ProgramStep(
+                0.0,
+                "release",
+                {"offset_bounce_m": float(amplitude_m), "offset_roll_rad": float(roll_rad)},
+                action="release_from",
+                action_kwargs={
+                    "offset_bounce_m": float(amplitude_m),
+                    "offset_roll_rad": float(roll_rad),
+                },
+            ),
+            ProgramStep(0.0, "decay", {}),
+        ]
+        return _frame("free-decay", params, np.zeros(n_decay), dt, settle_s, offset_m, steps)
+    # step: rise gently during the settle time, then step back as fast as allowed
+    amplitude_m = _positive("amplitude_m", amplitude_m)
+    # the actuator's limits are imported here only: the other methods need no driver module
+    from hisrig.drivers.actuators import ActuatorLimits, limit_trajectory
+
+    lim = limits or ActuatorLimits()
+    params.update(amplitude_m=amplitude_m)
+    n_settle = _n_samples(settle_s, dt)
+    if n_settle < 4:
+        raise ValueError(f"{settle_s=} is too short to raise the pad before the step")
+    rise = amplitude_m * cosine_envelope(2 * n_settle, n_settle)[:n_settle]
+    hold = np.full(n_settle, amplitude_m)
+    step_ref = np.zeros(n_decay)
+    fall, _, _ = limit_trajectory(
+        np.concatenate([[amplitude_m], step_ref]),
+        dt,
+        v_max=0.9 * lim.max_velocity_m_s,
+        a_max=0.9 * lim.max_acceleration_m_s2,
+    )
+    x = np.concatenate([rise, hold, fall[1:]]) + offset_m
+    t_step = 2 * n_settle * dt
+    steps_all = (
+        ProgramStep(0.0, "settle", {"duration_s": settle_s}),
+        ProgramStep(0.0, "pad_rise", {"amplitude_m": amplitude_m}),
+        ProgramStep(t_step, "step", {"amplitude_m": amplitude_m}),
+        ProgramStep(t_step, "decay", {}),
+        ProgramStep((x.size - 1) * dt, "end", {}),
+    )
+    return Program("free-decay", params, dt, x, steps_all)
+
+
+_MAKERS: Mapping[str, Callable[..., Program]] = {
+    "free-decay": free_decay_program,
+    "sine": sine_program,
+    "stepped-sine": stepped_sine_program,
+    "sweep": sweep_program,
+    "random": random_program,
+    "idle": idle_program,
+}
+
+
+def make_program(kind: str, **options: Any) -> Program:
+    """Build a program by kind (one of :data:`PROGRAM_KINDS`) with its keyword options."""
+    if kind not in _MAKERS:
+        raise ValueError(f"{kind=} must be one of {PROGRAM_KINDS}")
+    return _MAKERS[kind](**options)
+
+
+def rebuild_program(kind: str, parameters: Mapping[str, Any]) -> Program:
+    """The program of a recorded test, made again from its recorded parameters.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`PROGRAM_KINDS`.
+    parameters : Mapping
+        :attr:`Program.parameters` as recorded; keys the maker does not take are ignored.
+
+    Returns
+    -------
+    Program
+        The same setpoints and steps as the recorded program (a random program needs its
+        ``seed``, a free decay its ``method``).
+
+    Raises
+    ------
+    ValueError
+        An unknown kind, or a parameter the program needs is not recorded.
+    """
+    if kind not in _MAKERS:
+        raise ValueError(f"{kind=} must be one of {PROGRAM_KINDS}")
+    maker = _MAKERS[kind]
+    sig = inspect.signature(maker).parameters
+    needed = {k for k, p in sig.items() if p.default is inspect.Parameter.empty}
+    needed |= {"random": {"seed"}, "free-decay": {"method"}}.get(kind, set())
+    missing = needed - set(parameters)
+    if missing:
+        raise ValueError(f"the recorded {kind} parameters lack {sorted(missing)}: the program cannot be rebuilt")
+    return maker(**{k: v for k, v in parameters.items() if k in sig})
