@@ -7,15 +7,9 @@ the ``[rig]`` extra.
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError
-from importlib.metadata import version as _version
 from typing import Any
 
-try:
-    __version__ = _version("hisrig")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
-    __version__ = "0.0.0+unknown"
-
+from hisrig._version import __version__
 from hisrig.errors import HisrigError, HisrigWarning
 from hisrig.model.params import RigParams, load_rig
 

@@ -88,7 +88,7 @@ def analyse_campaign(
     ValueError
         No campaign index, or no complete test.
     """
-    from hisrig.campaign.runner import CampaignIndex
+    from hisrig.campaign.index import CampaignIndex
 
     t_start = time.perf_counter()
     folder = Path(out_dir)

@@ -416,7 +416,7 @@ class RecordingSession:
 
     def run_metadata(self) -> dict[str, str]:
         """The ``run`` metadata record (all values strings)."""
-        from hisrig import __version__
+        from hisrig._version import __version__
 
         veh = self.rig.vehicle
         mass = {

@@ -34,6 +34,7 @@ from hisrig.identification import caveats
 from hisrig.identification.caveats import emit
 from hisrig.identification.frf import FrfEstimate
 from hisrig.model.params import RigParams
+from hisrig.model.quadratic_law import GAUSSIAN_TURBULENT_FACTOR, TURBULENT_FACTOR
 from hisrig.model.response import frequency_response
 
 __all__ = [
@@ -53,7 +54,6 @@ __all__ = [
 CYLINDER_KEY = "hydraulics.valves.cylinder"
 ACCUMULATOR_KEY = "hydraulics.valves.accumulator"
 DEFAULT_FREE: tuple[str, str] = (CYLINDER_KEY, ACCUMULATOR_KEY)
-_GAUSS_TURBULENT = 2.0 * math.sqrt(2.0 / math.pi)   # R_eq / (K sigma_Q) for Gaussian flow, K Q|Q|
 
 
 # ============================================================================ inputs and results
@@ -894,7 +894,7 @@ def _flow_levels(rig: RigParams, test: _Prepared, keys: Sequence[str], values: F
             out[f"{g}_amplitude"] = qa
             key = CYLINDER_KEY if g == "cylinder" else ACCUMULATOR_KEY
             if key in vals and qa > 0:
-                out[f"{g}_k_quadratic"] = float(vals[key]) / (_turbulent_factor() * qa)
+                out[f"{g}_k_quadratic"] = float(vals[key]) / (TURBULENT_FACTOR * qa)
     else:
         df = np.gradient(f)
         for g, h in groups.items():
@@ -902,17 +902,8 @@ def _flow_levels(rig: RigParams, test: _Prepared, keys: Sequence[str], values: F
             out[f"{g}_rms"] = q_rms
             key = CYLINDER_KEY if g == "cylinder" else ACCUMULATOR_KEY
             if key in vals and q_rms > 0:
-                out[f"{g}_k_quadratic"] = float(vals[key]) / (_GAUSS_TURBULENT * q_rms)
+                out[f"{g}_k_quadratic"] = float(vals[key]) / (GAUSSIAN_TURBULENT_FACTOR * q_rms)
     return out
-
-
-def _turbulent_factor() -> float:
-    """8/(3 pi): from :mod:`hisrig.sim.valves` when available (single source), else the formula."""
-    try:
-        from hisrig.sim.valves import TURBULENT_FACTOR
-    except ImportError:  # pragma: no cover - sim layer absent
-        return 8.0 / (3.0 * math.pi)
-    return float(TURBULENT_FACTOR)
 
 
 @dataclass(frozen=True, slots=True)

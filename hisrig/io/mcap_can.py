@@ -723,7 +723,7 @@ class McapCanWriter(MessageWriter):
             path = self._next_path()
             self._f = open(path, "wb")  # noqa: SIM115 - closed in _close_file
             self._paths.append(path)
-        from hisrig import __version__
+        from hisrig._version import __version__
 
         w = self._w = McapFileWriter(
             self._f,

@@ -48,8 +48,6 @@ _SIN_PHI = np.sin(_PHI)
 _GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(80)  # probabilists' Hermite: weight exp(-x^2/2)
 _GH_W = _GH_W / math.sqrt(2.0 * math.pi)
 
-TURBULENT_FACTOR = 8.0 / (3.0 * math.pi)
-"""R_eq / (K Q̂) of the pure turbulent law ``K Q|Q|`` (≈ 0.849)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hisrig.model.params import load_rig
+from hisrig.model.quadratic_law import TURBULENT_FACTOR
 from hisrig.sim.valves import (
-    TURBULENT_FACTOR,
     RandomExcitation,
     SineExcitation,
     ValveLaw,
