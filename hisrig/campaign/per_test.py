@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from hisrig.campaign.records import TestRecord, load_test_record
-from hisrig.drivers.trajectories import rebuild_program
+from hisrig.drivers.trajectories import free_decay_window, rebuild_program
 from hisrig.model.params import RigParams, load_rig
 from hisrig.sim.truth import (
     BODY,
@@ -102,12 +102,10 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
     """Free-decay identification of one test: ``{"doc": JSON part, "plot": arrays}``."""
     from hisrig.identification import fit_free_decay
 
-    t_decay = rec.event("decay")
-    if t_decay is None:
-        t_decay = rec.event("step")
+    t_decay, t_end = free_decay_window(rec.events, time_key="t")
     if t_decay is None:
         raise ValueError(f"test {rec.name!r}: no 'decay' event in {rec.file}")
-    t_end = rec.event("end", last=True) or float(rec.t[-1])
+    t_end = t_end or float(rec.t[-1])
     sel = (rec.t >= t_decay) & (rec.t <= t_end)
     y = np.vstack([rec.signals[c][sel] for c in BODY])
     tt = rec.t[sel]

@@ -8,9 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hisrig._typing import FloatArray
+from hisrig.identification.resample import uniform_signals, uniform_time
 
 __all__ = ["TestRecord", "load_test_record", "uniform_time"]
 
@@ -32,7 +31,7 @@ class TestRecord:
         Bus time of ``t = 0`` [s].
     fs_hz : float
     signals : Mapping[str, FloatArray]
-        Canonical signals on ``t`` (SI).
+        Canonical signals on ``t`` (SI; NaN before a signal's first and after its last sample).
     events : tuple of dict
         ``name``, ``t`` (on ``t``), ``data``.
     parameters : Mapping[str, Any]
@@ -67,51 +66,9 @@ class TestRecord:
             return None
         return float(hits[-1] if last else hits[0])
 
-def uniform_time(timestamps: FloatArray) -> tuple[FloatArray, FloatArray, float]:
-    """Snap frame timestamps to their nominal sample slots.
-
-    The sensor frames of the rig are sampled on a fixed cycle and arrive with a small bus delay;
-    identification needs uniform samples.  Each row is put in slot ``round((t - t[0]) / T)``
-    (T the median interval).
-
-    Returns
-    -------
-    slots : FloatArray
-        Slot index of each row (float, integral values), shape (n,).
-    t_uniform : FloatArray
-        ``slots * T``, shape (n,) [s] from the first row.
-    period : float
-        T [s].
-
-    Raises
-    ------
-    ValueError
-        Fewer than 16 rows, or two rows in one slot (the frames are not periodic).
-    """
-    tb = np.asarray(timestamps, dtype=float)
-    if tb.size < 16:
-        raise ValueError(f"a test needs at least 16 samples, got {tb.size}")
-    rel = tb - tb[0]
-    period = float(np.median(np.diff(tb)))
-    if not period > 0:
-        raise ValueError(f"the sample interval {period=} must be > 0")
-    # refine the period on growing windows so that slot rounding never drifts (a median of
-    # float differences of epoch times is only good to ~1e-7 s)
-    n = min(tb.size, 512)
-    while True:
-        k = np.round(rel[:n] / period)
-        if n >= 16 and k[-1] > 0:
-            period = float(np.polyfit(k, rel[:n], 1)[0])
-        if n == tb.size:
-            break
-        n = min(tb.size, n * 8)
-    k = np.round(rel / period)
-    if np.any(np.diff(k) < 1):
-        raise ValueError("two samples fall in one sample slot: the sensor frames are not periodic")
-    return k, k * period, period
 
 def load_test_record(path: str | Path, entry: Mapping[str, Any], *, simulated: bool) -> TestRecord:
-    """Read one campaign recording onto a uniform time base (missing samples interpolated).
+    """Read one campaign recording onto a uniform time base (:func:`~hisrig.identification.resample.uniform_signals`).
 
     Parameters
     ----------
@@ -128,18 +85,8 @@ def load_test_record(path: str | Path, entry: Mapping[str, Any], *, simulated: b
         df = rec.signals()
         events = rec.events
         meta = rec.metadata
-    k, tu, period = uniform_time(df.index.to_numpy())
-    n = int(k[-1]) + 1
-    t = np.arange(n) * period
-    t0 = float(df.index[0])
-    jitter = float(np.max(np.abs(df.index.to_numpy() - t0 - tu)))
-    signals: dict[str, FloatArray] = {}
-    for col in df.columns:
-        v = df[col].to_numpy(dtype=float)
-        ok = np.isfinite(v)
-        if not np.any(ok):
-            continue
-        signals[str(col)] = np.interp(t, tu[ok], v[ok])
+    u = uniform_signals(df.index.to_numpy(), {str(c): df[c].to_numpy(dtype=float) for c in df.columns})
+    t0 = u.t0
     ev = tuple(
         {"name": e["name"], "t": float(e["timestamp_s"]) - t0, "data": e.get("data", {})} for e in events
     )
@@ -153,13 +100,13 @@ def load_test_record(path: str | Path, entry: Mapping[str, Any], *, simulated: b
         kind=str(entry["kind"]),
         file=Path(path).name,
         spec=spec,
-        t=t,
+        t=u.t,
         t0=t0,
-        fs_hz=1.0 / period,
-        signals=signals,
+        fs_hz=u.fs_hz,
+        signals=u.signals,
         events=ev,
         parameters=params,
         rig_overrides=dict(spec.get("overrides", {})),
         simulated=simulated,
-        max_jitter_s=jitter,
+        max_jitter_s=u.max_jitter_s,
     )

@@ -6,8 +6,9 @@ A SOURCE is
 * an ``.mcap`` recording (or any python-can log), decoded with :func:`hisrig.io.open_recording`
   (imported lazily, so CSV sources never need the ``[io]`` extra).
 
-Signals are put on one uniform time grid (the median sample interval): NaN gaps (dropped frames)
-are interpolated linearly and reported, leading and trailing NaN are trimmed.  The derived
+Signals are put on one uniform time grid by the rule every identification uses
+(:func:`hisrig.identification.resample.uniform_signals`: each sample in its slot, gaps
+interpolated and reported); a command keeps the span where all the signals it uses are valid.  The derived
 signals ``bounce``, ``roll`` (from ``body_disp_left/right``) and ``bounce_acc``, ``roll_acc``
 (from ``body_acc_left/right``) are available by name (bounce = (b2 L + b1 R)/(b1 + b2),
 roll = (L - R)/(b1 + b2) with the rig's half-track).
@@ -30,6 +31,7 @@ import numpy as np
 
 from hisrig._typing import FloatArray
 from hisrig.errors import HisrigError, HisrigWarning, RecordingFormatError
+from hisrig.identification.resample import uniform_signals
 from hisrig.model.params import RigParams
 
 DERIVED = {
@@ -63,6 +65,8 @@ class Source:
         Recording events (``name``, ``timestamp_s``, ``data``), empty for CSV.
     notes : list of str
         What was done to the data (resampling, gaps filled).
+    filled : dict of str to int
+        Per signal, the samples that were missing and interpolated.
     """
 
     path: str
@@ -73,6 +77,7 @@ class Source:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    filled: dict[str, int] = field(default_factory=dict)
 
     @property
     def names(self) -> list[str]:
@@ -125,9 +130,21 @@ class Source:
             raise HisrigError(f"{self.path}: missing {missing} (needed for {list(needed)}); "
                               f"available: {', '.join(self.names)}")
         use = {k: self.signals[k] for k in dict.fromkeys(base)}
-        t, use, more = _fill(self.t, use, self.path)
-        return Source(self.path, t, self.fs, use, self.rig, self.metadata, self.events,
-                      [*self.notes, *more])
+        ok_all = np.logical_and.reduce([np.isfinite(v) for v in use.values()])
+        if not ok_all.any():
+            raise HisrigError(f"{self.path}: the requested signals have no common valid samples")
+        first, last = int(np.argmax(ok_all)), int(ok_all.size - np.argmax(ok_all[::-1]))
+        notes = list(self.notes)
+        if first > 0 or last < ok_all.size:
+            notes.append(f"trimmed to {self.t[first]:.6g}-{self.t[last - 1]:.6g} s where all requested signals "
+                         "are valid")
+        for k in use:
+            frac = self.filled.get(k, 0) / max(int(np.count_nonzero(np.isfinite(self.signals[k]))), 1)
+            if frac > 0.01:
+                warnings.warn(f"{self.path}: {k}: {self.filled[k]} missing samples ({100 * frac:.2g} %) "
+                              "interpolated", HisrigWarning, stacklevel=2)
+        return Source(self.path, self.t[first:last], self.fs, {k: v[first:last] for k, v in use.items()},
+                      self.rig, self.metadata, self.events, notes, {k: self.filled.get(k, 0) for k in use})
 
     def window(self, t_start: float | None, t_end: float | None) -> Source:
         """A copy restricted to t_start <= t <= t_end [s]."""
@@ -139,7 +156,7 @@ class Source:
         if keep.sum() < 8:
             raise ValueError(f"{self.path}: the window [{t_start}, {t_end}] s holds fewer than 8 samples")
         return Source(self.path, self.t[keep], self.fs, {k: v[keep] for k, v in self.signals.items()},
-                      self.rig, self.metadata, self.events, self.notes)
+                      self.rig, self.metadata, self.events, self.notes, self.filled)
 
 
 def split_source_spec(spec: str) -> tuple[str, list[str]]:
@@ -155,70 +172,8 @@ def split_source_spec(spec: str) -> tuple[str, list[str]]:
     return spec, []
 
 
-def _uniform(t: FloatArray, cols: dict[str, FloatArray], path: str) -> tuple[FloatArray, dict[str, FloatArray], list[str]]:
-    notes: list[str] = []
-    order = np.argsort(t, kind="stable")
-    t = t[order]
-    cols = {k: v[order] for k, v in cols.items()}
-    if t.size < 8:
-        raise HisrigError(f"{path}: fewer than 8 samples")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        keep = np.concatenate(([True], dt > 0))
-        t = t[keep]
-        cols = {k: v[keep] for k, v in cols.items()}
-        notes.append(f"dropped {int((~keep).sum())} samples with repeated time stamps")
-        dt = np.diff(t)
-    step = float(np.median(dt))
-    if np.max(np.abs(dt - step)) > 0.01 * step:
-        # refine the interval by a straight-line fit of time against the sample number (robust to
-        # jitter and to dropped samples)
-        k = np.round((t - t[0]) / step)
-        step = float(np.polyfit(k, t, 1)[0])
-        grid = t[0] + step * np.arange(math.floor((t[-1] - t[0]) / step + 1e-9) + 1)
-        out = {}
-        for k, v in cols.items():
-            ok = np.isfinite(v)
-            if ok.sum() < 2:
-                out[k] = np.full(grid.size, np.nan)
-                continue
-            vv = np.interp(grid, t[ok], v[ok], left=np.nan, right=np.nan)
-            # do not bridge long gaps: NaN where the nearest original sample is far away
-            idx = np.clip(np.searchsorted(t[ok], grid), 1, ok.sum() - 1)
-            gap = np.minimum(np.abs(t[ok][idx] - grid), np.abs(t[ok][idx - 1] - grid))
-            vv[gap > 2.5 * step] = np.nan
-            out[k] = vv
-        notes.append(f"resampled onto a uniform {1 / step:.6g} Hz grid (time-stamp jitter "
-                     f"{np.max(np.abs(dt - step)) / step * 100:.2g} % of the interval)")
-        return grid, out, notes
-    return t, cols, notes
 
 
-def _fill(t: FloatArray, cols: dict[str, FloatArray], path: str) -> tuple[FloatArray, dict[str, FloatArray], list[str]]:
-    """Trim leading/trailing NaN of the used columns and interpolate interior gaps (reported)."""
-    notes: list[str] = []
-    ok_all = np.ones(t.size, dtype=bool)
-    for v in cols.values():
-        ok_all &= np.isfinite(v)
-    if not ok_all.any():
-        raise HisrigError(f"{path}: the requested signals have no common valid samples")
-    first, last = int(np.argmax(ok_all)), int(t.size - np.argmax(ok_all[::-1]))
-    t = t[first:last]
-    out = {}
-    for k, v in cols.items():
-        v = v[first:last].copy()
-        bad = ~np.isfinite(v)
-        if bad.any():
-            frac = bad.mean()
-            v[bad] = np.interp(t[bad], t[~bad], v[~bad])
-            msg = f"{k}: {int(bad.sum())} missing samples ({100 * frac:.2g} %) interpolated"
-            notes.append(msg)
-            if frac > 0.01:
-                warnings.warn(f"{path}: {msg}", HisrigWarning, stacklevel=3)
-        out[k] = v
-    if first > 0 or last < ok_all.size:
-        notes.append(f"trimmed to {t[0]:.6g}-{t[-1]:.6g} s where all requested signals are valid")
-    return t, out, notes
 
 
 def _read_csv(path: Path) -> tuple[FloatArray, dict[str, FloatArray]]:
@@ -293,9 +248,11 @@ def load_source(spec: str, needed: Sequence[str] | None = None) -> Source:
             raise HisrigError(f"{path}: cannot read the recording: {err}") from err
         t = np.asarray(df.index, dtype=float)
         cols = {str(c): np.asarray(df[c], dtype=float) for c in df.columns}
-    t, cols, notes = _uniform(np.asarray(t, dtype=float), cols, str(path))
-    fs = 1.0 / float(np.median(np.diff(t)))
-    src = Source(str(path), t, fs, cols, rig, metadata, events, notes)
+    try:
+        u = uniform_signals(t, cols)
+    except ValueError as err:
+        raise HisrigError(f"{path}: {err}") from err
+    src = Source(str(path), u.t0 + u.t, u.fs_hz, u.signals, rig, metadata, events, u.notes(), u.filled)
     return src.require(needed) if needed else src
 
 

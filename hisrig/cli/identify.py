@@ -85,6 +85,7 @@ def _default_signals(names: list[str]) -> list[str]:
 
 def _free_decay(args: argparse.Namespace) -> int:
     from hisrig.cli._sources import load_source
+    from hisrig.drivers.trajectories import free_decay_window
     from hisrig.identification.free_decay import fit_free_decay
 
     with warnings.catch_warnings(record=True) as caught:
@@ -95,9 +96,10 @@ def _free_decay(args: argparse.Namespace) -> int:
         else:
             names = _default_signals(probe.names)
         src = probe.require(names)
-        decay = [float(e["timestamp_s"]) for e in src.events if e.get("name") == "decay"]
-        if decay and args.t_start is None:
-            src = src.window(decay[0], None)    # free response only: after the pulse / release
+        t_decay, t_end = free_decay_window(src.events)
+        if t_decay is not None and args.t_start is None:
+            # free response only: after the pulse / release, up to the program's end
+            src = src.window(t_decay, t_end if args.t_end is None else None)
         y = np.vstack([src.get(n) for n in names])
         fit = fit_free_decay(src.t, y, n_modes=args.modes, channel_names=names, t_start=args.t_start,
                              t_end=args.t_end, lowpass_hz=args.lowpass, f_max_hz=args.f_max)

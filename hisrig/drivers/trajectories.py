@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -47,6 +47,7 @@ __all__ = [
     "ProgramStep",
     "cosine_envelope",
     "free_decay_program",
+    "free_decay_window",
     "idle_program",
     "make_program",
     "random_program",
@@ -590,3 +591,28 @@ def rebuild_program(kind: str, parameters: Mapping[str, Any]) -> Program:
     if missing:
         raise ValueError(f"the recorded {kind} parameters lack {sorted(missing)}: the program cannot be rebuilt")
     return maker(**{k: v for k, v in parameters.items() if k in sig})
+
+
+def free_decay_window(events: Sequence[Mapping[str, Any]], *, time_key: str = "timestamp_s") -> tuple[
+        float | None, float | None]:
+    """Where the free response of a recorded free-decay program is: from its start to its end.
+
+    Parameters
+    ----------
+    events : sequence of Mapping
+        The recording's events (``name`` and the time under ``time_key``).
+    time_key : str
+        The events' time field (``timestamp_s`` as recorded).
+
+    Returns
+    -------
+    start, end : float or None
+        The first ``decay`` event (else the first ``step``) and the last ``end`` event [s]; None
+        where the recording has no such event.
+    """
+    def times(name: str) -> list[float]:
+        return [float(e[time_key]) for e in events if e.get("name") == name]
+
+    start = (times("decay") or times("step") or [None])[0]
+    ends = times("end")
+    return start, (ends[-1] if ends else None)

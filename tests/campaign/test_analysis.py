@@ -173,3 +173,34 @@ def test_a_program_missing_its_seed_is_not_silently_rebuilt() -> None:
     with pytest.raises(ValueError, match="seed"):
         rebuild_program("random", params)
     assert rebuild_program("random", {**params, "seed": 3}).parameters["seed"] == 3
+
+
+def test_identify_and_campaign_analyse_give_the_same_numbers_on_one_file(
+        tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    """One resampling rule and one decay window: the CLI and the campaign agree on a recording."""
+    import json
+
+    pytest.importorskip("mcap")
+    from hisrig.campaign.per_test import analyse_free_decay
+    from hisrig.campaign.records import load_test_record
+    from hisrig.cli import main
+    from hisrig.cli._sources import load_source
+
+    path = tmp_path / "fd.mcap"
+    assert main(["record", "--out", str(path), "--simulated", "--test", "free-decay", "--duration", "4",
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    src = load_source(str(path))
+    rec = load_test_record(path, {"name": "fd", "kind": "free-decay", "spec": {}}, simulated=False)
+    for name in ("body_disp_left", "body_disp_right", "road_left"):
+        np.testing.assert_array_equal(src.signals[name], rec.signals[name])
+    np.testing.assert_allclose(src.t - src.t[0], rec.t, rtol=0, atol=1e-6)
+    assert main(["identify", "free-decay", str(path), "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)["modes"]
+    campaign = analyse_free_decay(rec, load_rig("uts-half-car"))["doc"]["modes"]
+    assert [m["name"] for m in cli] == [m["name"] for m in campaign] == ["bounce", "roll"]
+    for a, b in zip(cli, campaign, strict=True):
+        for key in ("f_n_hz", "zeta"):
+            assert a[key] == pytest.approx(b[key], rel=1e-7, abs=1e-12), key
+        for key in ("f_n_ci95", "zeta_ci95"):
+            assert a[key] == pytest.approx(b[key], rel=1e-7, abs=1e-12), key
