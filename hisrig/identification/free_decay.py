@@ -44,12 +44,14 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import optimize, signal, stats
+from scipy import signal, stats
 
 from hisrig._typing import ComplexArray, FloatArray
 from hisrig.errors import FitDidNotConvergeError, InsufficientDataError
 from hisrig.identification import caveats
 from hisrig.identification.caveats import emit
+from hisrig.identification.damped import MAX_ZETA as _MAX_ZETA
+from hisrig.identification.damped import DampedModesModel, fit_damped_modes
 
 __all__ = [
     "AmplitudeDamping",
@@ -64,8 +66,6 @@ __all__ = [
     "log_decrement",
 ]
 
-_MAX_ZETA = 0.99
-_MIN_ZETA = 0.0          # an undamped mode (zeta = 0) is a valid truth (rig without hydraulics)
 _ERA_MIN_ZETA = -0.01    # ERA seeds may scatter slightly unstable around an undamped mode
 
 
@@ -771,104 +771,8 @@ def _stabilisation(era: _Era, orders: Sequence[int], f_max: float) -> tuple[Stab
 # ============================================================================ NLS
 
 
-class _DecayModel:
-    """Sum of damped modes with common poles; parameters [f_n(k), zeta(k), a(c,k), b(c,k), off(c)]."""
-
-    def __init__(self, tau: FloatArray, y: FloatArray, w: FloatArray, n_modes: int) -> None:
-        self.tau = tau
-        self.y = y
-        self.w = w  # 1/sigma per channel
-        self.n = n_modes
-        self.n_ch = y.shape[0]
-
-    @property
-    def n_par(self) -> int:
-        return 2 * self.n + 2 * self.n_ch * self.n + self.n_ch
-
-    def unpack(self, p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        n, nc = self.n, self.n_ch
-        fn = p[:n]
-        z = p[n:2 * n]
-        a = p[2 * n:2 * n + nc * n].reshape(nc, n)
-        b = p[2 * n + nc * n:2 * n + 2 * nc * n].reshape(nc, n)
-        off = p[2 * n + 2 * nc * n:]
-        return fn, z, a, b, off
-
-    def _basis(self, fn: FloatArray, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        wn = 2 * math.pi * fn
-        sig = z * wn
-        wd = wn * np.sqrt(np.maximum(1 - z**2, 1e-12))
-        e = np.exp(np.minimum(-np.outer(sig, self.tau), 700.0))   # LM may try zeta < 0
-        ph = np.outer(wd, self.tau)
-        return e * np.cos(ph), e * np.sin(ph), sig, wd
-
-    def predict(self, p: FloatArray) -> FloatArray:
-        fn, z, a, b, off = self.unpack(p)
-        ec, es, _, _ = self._basis(fn, z)
-        return off[:, None] + a @ ec + b @ es
-
-    def residual(self, p: FloatArray) -> FloatArray:
-        return ((self.predict(p) - self.y) * self.w[:, None]).ravel()
-
-    def jacobian(self, p: FloatArray) -> FloatArray:
-        fn, z, a, b, _ = self.unpack(p)
-        n, nc, nt = self.n, self.n_ch, self.tau.size
-        ec, es, _, wd = self._basis(fn, z)
-        wn = 2 * math.pi * fn
-        sq = np.sqrt(np.maximum(1 - z**2, 1e-12))
-        jac = np.zeros((nc, nt, self.n_par))
-        tau = self.tau
-        for k in range(n):
-            yk = a[:, k, None] * ec[k] + b[:, k, None] * es[k]            # (nc, nt)
-            dy_dsig = -tau * yk
-            dy_dwd = tau * (-a[:, k, None] * es[k] + b[:, k, None] * ec[k])
-            jac[:, :, k] = dy_dsig * (2 * math.pi * z[k]) + dy_dwd * (2 * math.pi * sq[k])
-            jac[:, :, n + k] = dy_dsig * wn[k] + dy_dwd * (-wn[k] * z[k] / sq[k])
-            for c in range(nc):
-                jac[c, :, 2 * n + c * n + k] = ec[k]
-                jac[c, :, 2 * n + nc * n + c * n + k] = es[k]
-        for c in range(nc):
-            jac[c, :, 2 * n + 2 * nc * n + c] = 1.0
-        _ = wd
-        return (jac * self.w[:, None, None]).reshape(nc * nt, self.n_par)
-
-    def linear_seed(self, fn: FloatArray, z: FloatArray) -> FloatArray:
-        """Least-squares amplitudes and offsets for given poles."""
-        ec, es, _, _ = self._basis(fn, z)
-        basis = np.vstack([ec, es, np.ones((1, self.tau.size))]).T
-        coef, *_ = np.linalg.lstsq(basis, self.y.T, rcond=None)
-        a = coef[: self.n].T
-        b = coef[self.n: 2 * self.n].T
-        off = coef[2 * self.n]
-        return np.concatenate([fn, z, a.ravel(), b.ravel(), off])
 
 
-def _nls(model: _DecayModel, p0: FloatArray, f_max: float) -> optimize.OptimizeResult:
-    n = model.n
-    lo = np.full(model.n_par, -np.inf)
-    hi = np.full(model.n_par, np.inf)
-    lo[:n], hi[:n] = 1e-6, f_max
-    lo[n:2 * n], hi[n:2 * n] = _MIN_ZETA, _MAX_ZETA
-    p0 = p0.copy()
-    p0[:n] = np.clip(p0[:n], 2e-6, f_max * (1 - 1e-9))
-    p0[n:2 * n] = np.clip(p0[n:2 * n], 1e-6, 0.98)
-    # Levenberg-Marquardt (MINPACK) first: fast and robust from ERA seeds; the bounded trf solver
-    # only when LM leaves the physical region (zeta outside [0, 1) or f_n outside the band).  An
-    # undamped truth puts the unconstrained optimum at zeta < 0 half of the time: trf then starts
-    # from the LM solution with zeta on its bound 0.
-    res = optimize.least_squares(model.residual, p0, jac=model.jacobian, method="lm",
-                                 x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=400)
-    f_ok = bool(np.all((res.x[:n] > lo[:n]) & (res.x[:n] < hi[:n])))
-    ok = f_ok and np.all((res.x[n:2 * n] >= lo[n:2 * n]) & (res.x[n:2 * n] < hi[n:2 * n]))
-    if ok and res.status > 0:
-        return res
-    start = p0
-    if f_ok and res.status > 0 and np.all(np.isfinite(res.x)) and np.all(res.x[n:2 * n] > -0.05):
-        start = res.x.copy()
-        start[n:2 * n] = np.clip(start[n:2 * n], 0.0, 0.98)
-    return optimize.least_squares(model.residual, start, jac=model.jacobian, bounds=(lo, hi),
-                                  method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12,
-                                  gtol=1e-10, max_nfev=400)
 
 
 # ============================================================================ checks
@@ -1127,14 +1031,14 @@ def fit_free_decay(
     fn_seed, z_seed = _zeta_fn(s_seed)
 
     # ---------------------------------------------------------------- NLS
-    model = _DecayModel(tau, yw, 1.0 / sigma0, n_modes)
+    model = DampedModesModel(tau, yw, 1.0 / sigma0, n_modes)
     p0 = model.linear_seed(fn_seed, z_seed)
-    res = _nls(model, p0, f_max)
+    res = fit_damped_modes(model, p0, f_max)
     if n_ch > 1:
         r = res.fun.reshape(n_ch, n_w) / model.w[:, None]
         rms = np.sqrt(np.mean(r**2, axis=1))
-        model = _DecayModel(tau, yw, 1.0 / np.maximum(rms, 1e-300), n_modes)
-        res = _nls(model, res.x, f_max)
+        model = DampedModesModel(tau, yw, 1.0 / np.maximum(rms, 1e-300), n_modes)
+        res = fit_damped_modes(model, res.x, f_max)
     if not res.success and res.status <= 0:
         raise FitDidNotConvergeError(f"free-decay NLS did not converge: {res.message}")
     p = res.x

@@ -6,7 +6,8 @@
 - :mod:`hisrig.sim.config` — the ``[simulator]`` table of a rig file;
 - :mod:`hisrig.sim.compare` — step-response comparison with the impedance model (thesis ch. 6,
   ``hisrig sim compare``); :mod:`hisrig.sim.experiments` — simulated sine dwells and pad steps
-  (``hisrig sim frf``); :mod:`hisrig.sim.fitting` — damped-sinusoid least squares.
+  (``hisrig sim frf``); :mod:`hisrig.sim.truth` — what the identification of a simulated test
+  should find.
 
 Fidelity (tests/sim): with linear valves the simulation reproduces the impedance model within
 0.3 % / 0.1° over 0.5-20 Hz; with the quadratic valves the per-valve harmonic balance of

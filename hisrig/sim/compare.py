@@ -24,8 +24,8 @@ import numpy as np
 
 from hisrig._typing import FloatArray
 from hisrig.errors import IdentificationError
+from hisrig.identification.damped import DampedFit, fit_damped_sinusoids
 from hisrig.model.params import RigParams
-from hisrig.sim.fitting import DampedFit, fit_damped_sinusoids
 from hisrig.sim.simulator import RigSimulator
 
 StepPattern = Literal["bounce", "roll"]

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from hisrig.identification.damped import fit_damped_sinusoids
 from hisrig.model.params import load_rig
 from hisrig.sim import RigSimulator
-from hisrig.sim.fitting import fit_damped_sinusoids
 
 
 def _closed_form_frequencies(rig):

@@ -363,9 +363,11 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
     ``a + b A + c / max(A, v_eps / w)`` (non-negative: viscous, quadratic, Coulomb with a smoothed
     sign), realised as those physical forces on a one-DOF oscillator at ``f_hz`` released from
     ``a0``, integrated with :func:`scipy.integrate.solve_ivp` (independent of the rig simulator),
-    then fitted noise-free down to 2 % of ``a0`` by :func:`hisrig.sim.fitting.fit_damped_sinusoids`
-    (a least-squares damped sine independent of the identification code under test); the bias is
-    that fit minus the same kernel-averaged describing function of the surrogate.
+    then fitted noise-free down to 2 % of ``a0`` by the plain damped-sine least squares
+    :func:`hisrig.identification.damped.fit_damped_sinusoids` (on noise-free data the
+    least-squares optimum is a property of the record, not of the free-decay procedure under test:
+    no ERA seeds, windows or noise model); the bias is that fit minus the same kernel-averaged
+    describing function of the surrogate.
 
     Returns
     -------
@@ -376,7 +378,7 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
     from scipy.integrate import solve_ivp
     from scipy.optimize import nnls
 
-    from hisrig.sim.fitting import fit_damped_sinusoids
+    from hisrig.identification.damped import fit_damped_sinusoids
 
     w = 2.0 * math.pi * f_hz
     amp = np.asarray(amplitude_m, dtype=float)
@@ -394,8 +396,8 @@ def describing_function_bias(amplitude_m: Sequence[float], zeta: Sequence[float]
     t = np.arange(0.0, window_s, 1.0 / fs)
     sol = solve_ivp(rhs, (0.0, float(t[-1])), [a0, 0.0], t_eval=t, method="LSODA", rtol=1e-8,
                     atol=1e-12 * a0)
-    # the surrogate's noise-free record down to 2 % of its start, fitted by the simulator package's own
-    # damped-sinusoid least squares (hisrig.sim.fitting, not the identification code under test)
+    # the surrogate's noise-free record down to 2 % of its start, fitted by the plain damped-sine
+    # least squares from the known pole (not fit_free_decay's procedure)
     x = sol.y[0]
     keep = np.abs(x) <= a0 * 1.0001
     last = int(np.nonzero(np.abs(x) > 0.02 * a0)[0][-1]) + 1 if np.any(np.abs(x) > 0.02 * a0) else t.size
