@@ -1,7 +1,8 @@
-"""CAN frames of the rig <-> decoded records, through the rig's DBC (cantools).
+"""CAN frames of the rig <-> decoded records, through the rig's DBC.
 
-:class:`FrameCodec` loads the rig's CAN database once and keeps, per message, the cantools
-message object with its precompiled codec, the expected length and the canonical signal names.
+:class:`FrameCodec` loads the rig's CAN database once and keeps, per message, its layout and its
+scalar codec (:class:`hisrig.io.dbc.MessageCodec`: generated code for little-endian integer
+signals, cantools' codec otherwise).
 Decoding is strict by default, like cantools' ``decode(..., allow_truncated=False)``:
 
 * an identifier the DBC does not define raises :class:`~hisrig.errors.FrameDecodeError` naming
@@ -31,6 +32,7 @@ import cantools.database
 from hisrig.drivers._message import message
 from hisrig.errors import DriverInitializationError, FrameDecodeError, SetpointError
 from hisrig.frames import ActuatorCommand, ActuatorState, ActuatorStatus, Frame, SensorFrame
+from hisrig.io.dbc import ALIVE_COUNTER, DbcLayout, MessageCodec, MessageLayout
 from hisrig.model.params import RigParams, load_rig, resolve_dbc_path
 
 __all__ = [
@@ -45,8 +47,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-ALIVE_COUNTER = "alive_counter"
-"""Name of the 8-bit sequence counter carried by every periodic frame."""
 COMMAND_MESSAGE = "ACT_CMD"
 """DBC message name of the actuator command sent by hisrig."""
 STATUS_MESSAGE = "ACT_STATUS"
@@ -55,40 +55,6 @@ STATUS_MESSAGE = "ACT_STATUS"
 _ALIVE_MODULO = 256
 
 MessageKind = Literal["sensor", "command", "status"]
-
-
-@dataclass(frozen=True, slots=True)
-class MessageLayout:
-    """What the codec knows about one DBC message.
-
-    Attributes
-    ----------
-    arbitration_id : int
-        CAN identifier.
-    name : str
-        DBC message name.
-    kind : {"sensor", "command", "status"}
-        ``ACT_CMD`` is the command, ``ACT_STATUS`` the status, everything else a sensor frame.
-    length : int
-        Payload length [bytes] the DBC defines.
-    cycle_time_s : float or None
-        ``GenMsgCycleTime`` [s], None for a non-periodic message.
-    signals : tuple of str
-        Signal names without the alive counter.
-    has_alive_counter : bool
-        True when the message carries ``alive_counter``.
-    units : Mapping[str, str]
-        Unit of each signal (DBC unit strings).
-    """
-
-    arbitration_id: int
-    name: str
-    kind: MessageKind
-    length: int
-    cycle_time_s: float | None
-    signals: tuple[str, ...]
-    has_alive_counter: bool
-    units: Mapping[str, str]
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,85 +128,6 @@ class AliveCounterTracker:
         self._stats.clear()
 
 
-class _CompiledDecoder:
-    """A precompiled decoder of one DBC message with little-endian, non-multiplexed signals.
-
-    ``int.from_bytes`` once, then shift / mask / sign / scale per signal: the same arithmetic
-    as cantools' ``raw * scale + offset`` without its per-call dispatch.
-    """
-
-    __slots__ = ("fields", "length")
-
-    def __init__(self, fields: tuple[tuple[str, int, int, int, Any, Any, bool], ...], length: int):
-        self.fields = fields
-        self.length = length
-
-    @classmethod
-    def build(cls, message: Any) -> _CompiledDecoder | None:
-        """The decoder of ``message``, or None when cantools must do it (big-endian, mux, float)."""
-        if getattr(message, "is_multiplexed", lambda: False)() or message.is_container:
-            return None
-        fields = []
-        for sig in message.signals:
-            if sig.byte_order != "little_endian" or sig.is_float or sig.multiplexer_ids:
-                return None
-            sign = 1 << (sig.length - 1) if sig.is_signed else 0
-            as_int = isinstance(sig.scale, int) and isinstance(sig.offset, int)
-            fields.append((sig.name, sig.start, (1 << sig.length) - 1, sign, sig.scale, sig.offset, as_int))
-        return cls(tuple(fields), message.length)
-
-    def decode_sensor(self, data: bytes) -> tuple[dict[str, float], int | None]:
-        """Signals as floats without the alive counter, and the alive counter."""
-        raw = int.from_bytes(data, "little")
-        out: dict[str, float] = {}
-        alive = None
-        for name, shift, mask, sign, scale, offset, _ in self.fields:
-            v = (raw >> shift) & mask
-            if name == ALIVE_COUNTER:
-                alive = v
-                continue
-            if sign and v & sign:
-                v -= sign << 1
-            out[name] = float(v * scale + offset)
-        return out, alive
-
-    def encode(self, values: Mapping[str, float | int]) -> bytes:
-        """The payload for in-range ``values`` of every signal (cantools' rounding, no checks)."""
-        raw = 0
-        for name, shift, mask, _sign, scale, offset, as_int in self.fields:
-            v = values[name]
-            r = round(v - offset) if as_int and scale == 1 else round((v - offset) / scale)
-            raw |= (r & mask) << shift
-        return raw.to_bytes(self.length, "little")
-
-    def compile_encoder(self, names: tuple[str, ...]) -> Any:
-        """A generated ``encode(*values)`` taking the signals in ``names`` order (every signal once):
-        :meth:`encode`'s arithmetic as straight-line code, without the dict and the loop."""
-        if sorted(names) != sorted(f[0] for f in self.fields):
-            raise ValueError(f"{names=}: need every signal of the message once")
-        index = {name: i for i, name in enumerate(names)}
-        lines = [f"def encode({', '.join(f'v{i}' for i in range(len(names)))}):", "    raw = 0"]
-        for name, shift, mask, _sign, scale, offset, as_int in self.fields:
-            v = f"v{index[name]}"
-            r = f"round({v} - {offset!r})" if as_int and scale == 1 else f"round(({v} - {offset!r}) / {scale!r})"
-            lines.append(f"    raw |= ({r} & {mask}) << {shift}")
-        lines.append(f"    return raw.to_bytes({self.length}, 'little')")
-        namespace: dict[str, Any] = {}
-        exec(compile("\n".join(lines), "<hisrig command encoder>", "exec"), namespace)  # noqa: S102
-        return namespace["encode"]
-
-    def decode(self, data: bytes) -> dict[str, float | int]:
-        """Every signal (SI), integers where the DBC scaling is integral."""
-        raw = int.from_bytes(data, "little")
-        out: dict[str, float | int] = {}
-        for name, shift, mask, sign, scale, offset, as_int in self.fields:
-            v = (raw >> shift) & mask
-            if sign and v & sign:
-                v -= sign << 1
-            out[name] = v * scale + offset if not as_int else int(v * scale + offset)
-        return out
-
-
 class FrameCodec:
     """Encode and decode the rig's CAN frames with its DBC.
 
@@ -294,28 +181,19 @@ class FrameCodec:
         self.database = db
         self.allow_unknown = allow_unknown
         self.allow_dlc_mismatch = allow_dlc_mismatch
-        self._messages: dict[int, Any] = {}
-        self._compiled: dict[int, _CompiledDecoder | None] = {}
+        self.dbc = DbcLayout.from_database(db)
+        self._codecs: dict[int, MessageCodec] = {}
         self._layouts: dict[int, MessageLayout] = {}
+        self._kinds: dict[int, MessageKind] = {}
         self._by_name: dict[str, int] = {}
-        for m in db.messages:
-            names = tuple(s.name for s in m.signals if s.name != ALIVE_COUNTER)
-            kind: MessageKind = (
-                "command" if m.name == COMMAND_MESSAGE else "status" if m.name == STATUS_MESSAGE else "sensor"
+        for lay in self.dbc.messages.values():
+            arb_id = lay.frame_id
+            self._codecs[arb_id] = self.dbc.codec(lay)
+            self._layouts[arb_id] = lay
+            self._kinds[arb_id] = (
+                "command" if lay.name == COMMAND_MESSAGE else "status" if lay.name == STATUS_MESSAGE else "sensor"
             )
-            self._messages[m.frame_id] = m
-            self._compiled[m.frame_id] = _CompiledDecoder.build(m)
-            self._layouts[m.frame_id] = MessageLayout(
-                arbitration_id=m.frame_id,
-                name=m.name,
-                kind=kind,
-                length=m.length,
-                cycle_time_s=None if not m.cycle_time else m.cycle_time / 1000.0,
-                signals=names,
-                has_alive_counter=any(s.name == ALIVE_COUNTER for s in m.signals),
-                units={s.name: s.unit or "" for s in m.signals},
-            )
-            self._by_name[m.name] = m.frame_id
+            self._by_name[lay.name] = arb_id
         for required in (COMMAND_MESSAGE, STATUS_MESSAGE):
             if required not in self._by_name:
                 raise DriverInitializationError(f"the CAN database has no {required} message")
@@ -338,12 +216,20 @@ class FrameCodec:
     @property
     def sensor_ids(self) -> tuple[int, ...]:
         """Identifiers of the sensor messages."""
-        return tuple(i for i, lay in self._layouts.items() if lay.kind == "sensor")
+        return tuple(i for i, kind in self._kinds.items() if kind == "sensor")
 
     @property
     def sensor_signals(self) -> tuple[str, ...]:
         """Canonical names of every sensor signal (alive counters excluded)."""
-        return tuple(s for i in self.sensor_ids for s in self._layouts[i].signals)
+        return tuple(s for i in self.sensor_ids for s in self._layouts[i].value_names)
+
+    def kind(self, key: int | str) -> MessageKind:
+        """``"command"`` (``ACT_CMD``), ``"status"`` (``ACT_STATUS``) or ``"sensor"`` (the others)."""
+        return self._kinds[self._resolve(key)]
+
+    def message_codec(self, key: int | str) -> MessageCodec:
+        """The scalar :class:`~hisrig.io.dbc.MessageCodec` of a message by identifier or name."""
+        return self._codecs[self._resolve(key)]
 
     def layout(self, key: int | str) -> MessageLayout:
         """Layout of a message by identifier or name."""
@@ -356,8 +242,7 @@ class FrameCodec:
 
     def resolution(self, key: int | str, signal: str) -> float:
         """Scale factor (one LSB) of ``signal`` in message ``key``, in the signal's unit."""
-        m = self._messages[self._resolve(key)]
-        return float(m.get_signal_by_name(signal).scale)
+        return self._layouts[self._resolve(key)].signal(signal).scale
 
     def _resolve(self, key: int | str) -> int:
         if isinstance(key, str):
@@ -379,11 +264,12 @@ class FrameCodec:
             ``allow_dlc_mismatch``), a remote or error frame, or a payload cantools rejects.
         """
         arb_id = msg.arbitration_id
-        m = self._messages.get(arb_id)
-        if m is None:
+        codec = self._codecs.get(arb_id)
+        if codec is None:
             if self.allow_unknown:
                 return None
             raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} is not in the CAN database")
+        m = codec.message
         if msg.is_error_frame or msg.is_remote_frame:
             what = "an error frame" if msg.is_error_frame else "a remote frame"
             raise FrameDecodeError(f"arbitration_id=0x{arb_id:03X} ({m.name}) is {what}, not a data frame")
@@ -393,10 +279,8 @@ class FrameCodec:
                 raise FrameDecodeError(
                     f"arbitration_id=0x{arb_id:03X} ({m.name}): expected dlc={m.length}, got dlc={len(data)}"
                 )
-        else:
-            compiled = self._compiled[arb_id]
-            if compiled is not None:
-                return compiled.decode(data)
+        elif codec.decode_exact is not None:
+            return codec.decode_exact(data)
         try:
             decoded = m.decode(
                 data,
@@ -420,20 +304,27 @@ class FrameCodec:
             As :meth:`decode_signals`; also an ``actuator_state`` outside the known states.
         """
         arb_id = msg.arbitration_id
-        lay = self._layouts.get(arb_id)
-        if lay is not None and lay.kind == "sensor":  # the hot path: precompiled, no dict copies
-            compiled = self._compiled[arb_id]
+        kind = self._kinds.get(arb_id)
+        if kind == "sensor":  # the hot path: generated decoder, no dict copies
+            codec = self._codecs[arb_id]
+            decode = codec.decode_values
             data = msg.data
-            if compiled is not None and len(data) == lay.length and not msg.is_error_frame and not msg.is_remote_frame:
-                signals, alive_raw = compiled.decode_sensor(bytes(data))
-                return SensorFrame(float(msg.timestamp), arb_id, lay.name, signals, alive_raw)
+            if (
+                decode is not None
+                and len(data) == codec.layout.length
+                and not msg.is_error_frame
+                and not msg.is_remote_frame
+            ):
+                signals, alive_raw = decode(bytes(data))
+                return SensorFrame(float(msg.timestamp), arb_id, codec.layout.name, signals, alive_raw)
         values = self.decode_signals(msg)
         if values is None:
             return None
         lay = self._layouts[msg.arbitration_id]
+        kind = self._kinds[msg.arbitration_id]
         counter = values.pop(ALIVE_COUNTER, None)
         alive = None if counter is None else int(counter)
-        if lay.kind == "sensor":
+        if kind == "sensor":
             return SensorFrame(
                 timestamp=float(msg.timestamp),
                 arbitration_id=msg.arbitration_id,
@@ -441,7 +332,7 @@ class FrameCodec:
                 signals={k: float(v) for k, v in values.items()},
                 alive_counter=alive,
             )
-        if lay.kind == "command":
+        if kind == "command":
             return ActuatorCommand(
                 timestamp=float(msg.timestamp),
                 setpoint=float(values.get("actuator_setpoint", 0.0)),
@@ -480,18 +371,12 @@ class FrameCodec:
             A missing signal or a value outside the DBC range (names the signal and range).
         """
         arb_id = self._resolve(key)
-        m = self._messages[arb_id]
+        m = self._codecs[arb_id].message
         try:
             data = m.encode(dict(signals), scaling=True, padding=False, strict=True)
         except (cantools.database.EncodeError, KeyError, ValueError) as err:
             raise ValueError(f"cannot encode {m.name} (0x{arb_id:03X}) from {dict(signals)}: {err}") from err
-        return can.Message(
-            timestamp=timestamp,
-            arbitration_id=arb_id,
-            is_extended_id=bool(m.is_extended_frame),
-            data=data,
-            dlc=len(data),
-        )
+        return message(timestamp, arb_id, bool(m.is_extended_frame), bytes(data), None, True, False, False, False)
 
     def next_alive(self, key: int | str) -> int:
         """Next transmit alive counter of message ``key`` (0, 1, ..., 255, 0, ...); thread-safe."""
@@ -532,42 +417,30 @@ class FrameCodec:
                 counters[cid] = c
             data = encode(setpoint, 1 if enable else 0, c)
             return message(timestamp, cid, ext, data, None, True, False, False, False)  # Message(...), faster
-        m = self._messages[self.command_id]
-        sig = m.get_signal_by_name("actuator_setpoint")
-        if not (sig.minimum <= setpoint <= sig.maximum):
+        codec = self._codecs[self.command_id]
+        sig = codec.layout.signal("actuator_setpoint")
+        if not (sig.minimum <= setpoint <= sig.maximum):  # type: ignore[operator]
             raise SetpointError(f"{setpoint=} [m] outside the ACT_CMD range [{sig.minimum}, {sig.maximum}] [m]")
         values = {
             "actuator_setpoint": setpoint,
             "enable": int(bool(enable)),
             ALIVE_COUNTER: self.next_alive(self.command_id),
         }
-        compiled = self._compiled[self.command_id]
-        if compiled is None:
-            return self.encode_signals(self.command_id, values, timestamp=timestamp)
-        data = compiled.encode(values)  # the 2 ms hot path: precompiled, range checked above
-        return can.Message(
-            timestamp=timestamp,
-            arbitration_id=self.command_id,
-            is_extended_id=bool(m.is_extended_frame),
-            data=data,
-            dlc=len(data),
-        )
+        return self.encode_signals(self.command_id, values, timestamp=timestamp)
 
     _command_fast: tuple[Any, ...] | None = None  # see _build_command_fast; () when not available
 
     def _build_command_fast(self) -> tuple[Any, ...]:
         """``(min, max, encode(setpoint, enable, alive), id, extended)`` of ``ACT_CMD``, or ``()``
-        when its signals are not exactly those three or the compiled codec does not apply."""
-        cid = self.command_id
-        m = self._messages[cid]
-        compiled = self._compiled[cid]
+        when its signals are not exactly those three or its codec is not generated."""
+        codec = self._codecs[self.command_id]
         names = ("actuator_setpoint", "enable", ALIVE_COUNTER)
-        if compiled is None or sorted(s.name for s in m.signals) != sorted(names):
+        if not codec.compiled or sorted(codec.layout.signal_names) != sorted(names):
             return ()
-        sig = m.get_signal_by_name("actuator_setpoint")
+        sig = codec.layout.signal("actuator_setpoint")
         if sig.minimum is None or sig.maximum is None:
             return ()
-        return (sig.minimum, sig.maximum, compiled.compile_encoder(names), cid, bool(m.is_extended_frame))
+        return (sig.minimum, sig.maximum, codec.encoder(names), self.command_id, codec.layout.extended)
 
     def encode(self, frame: Frame) -> can.Message:
         """The CAN frame of a decoded record (inverse of :meth:`decode`, up to quantisation)."""

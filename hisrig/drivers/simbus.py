@@ -95,8 +95,6 @@ from pathlib import Path
 from typing import Any, Protocol, cast
 
 import can
-import cantools
-import cantools.database
 import numpy as np
 
 from hisrig.drivers._message import FAST_MESSAGE as _FAST_MESSAGE
@@ -115,6 +113,7 @@ from hisrig.drivers.bus_timing import (
 )
 from hisrig.drivers.servo import ServoConfig, ServoController
 from hisrig.errors import DriverInitializationError, DriverTimeoutError
+from hisrig.io.dbc import DbcLayout, MessageCodec, MessageLayout, dbc_layout
 from hisrig.model.params import RigParams, load_rig, parse_override, resolve_dbc_path
 from hisrig.units import ns_to_s
 
@@ -300,155 +299,12 @@ def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
     return FaultSpec(drop=drop, drop_ids=drop_ids, error=error, silent=tuple(silent), bus_off=tuple(bus_off))
 
 
-# ----------------------------------------------------------------------------- codecs
-
-
-class _MessageCodec:
-    """Precompiled encoder/decoder of one DBC message (little-endian integer signals)."""
-
-    __slots__ = (
-        "_compiled",
-        "_decoder",
-        "_fast",
-        "_layout",
-        "dlc",
-        "frame_id",
-        "is_extended",
-        "message",
-        "name",
-        "signal_names",
-    )
-
-    def __init__(self, message: cantools.database.Message) -> None:
-        self.message = message
-        self.name: str = message.name
-        self.frame_id: int = message.frame_id
-        self.is_extended: bool = bool(message.is_extended_frame)
-        self.dlc: int = message.length
-        self.signal_names = tuple(s.name for s in message.signals)
-        layout = []
-        fast = not message.is_multiplexed()
-        for s in message.signals:
-            if s.byte_order != "little_endian" or s.is_float:
-                fast = False
-                break
-            lo_raw = -(1 << (s.length - 1)) if s.is_signed else 0
-            hi_raw = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
-            scale, offset = float(s.scale), float(s.offset)
-            if s.minimum is not None:
-                lo_raw = max(lo_raw, math.ceil(round((s.minimum - offset) / scale, 9)))
-            if s.maximum is not None:
-                hi_raw = min(hi_raw, math.floor(round((s.maximum - offset) / scale, 9)))
-            layout.append((s.name, scale, offset, lo_raw, hi_raw, s.start, s.length, s.is_signed))
-        self._fast = fast
-        self._layout = tuple(layout)
-        self._compiled = self._compile() if fast else None
-        self._decoder = self._compile_decoder() if fast else None
-
-    def _compile(self) -> Callable[[Mapping[str, float], int | None], bytes]:
-        """Generate a straight-line encoder for this message (no per-signal loop)."""
-        lines = ["def encode(values, alive):", "    get = values.get", "    word = 0"]
-        for name, scale, offset, lo, hi, start, length, _signed in self._layout:
-            mask = (1 << length) - 1
-            if name == ALIVE:
-                lines.append(f"    v = get({name!r}, 0.0) if alive is None else alive")
-            else:
-                lines.append(f"    v = get({name!r}, 0.0)")
-            lines.append("    if v != v: v = 0.0")
-            if scale == 1.0 and offset == 0.0:
-                lines.append("    r = round(v)")
-            elif scale == 1.0:
-                lines.append(f"    r = round(v - {offset!r})")
-            else:
-                lines.append(f"    r = round((v - {offset!r}) / {scale!r})")
-            lines.append(f"    if r < {lo}: r = {lo}")
-            lines.append(f"    elif r > {hi}: r = {hi}")
-            lines.append(f"    word |= (r & {mask}) << {start}")
-        lines.append(f"    return word.to_bytes({self.dlc}, 'little')")
-        namespace: dict[str, Any] = {}
-        exec(compile("\n".join(lines), f"<encoder {self.name}>", "exec"), namespace)  # noqa: S102
-        return cast(Callable[[Mapping[str, float], int | None], bytes], namespace["encode"])
-
-    def _compile_decoder(self) -> Callable[[bytes], dict[str, float]]:
-        """Generate a straight-line decoder (the arithmetic of the loop in :meth:`decode`)."""
-        lines = ["def decode(data):", f"    word = int.from_bytes(data[:{self.dlc}], 'little')", "    out = {}"]
-        for name, scale, offset, _lo, _hi, start, length, signed in self._layout:
-            lines.append(f"    raw = (word >> {start}) & {(1 << length) - 1}")
-            if signed:
-                lines.append(f"    if raw >> {length - 1}: raw -= {1 << length}")
-            lines.append(f"    out[{name!r}] = raw * {scale!r} + {offset!r}")
-        lines.append("    return out")
-        namespace: dict[str, Any] = {}
-        exec(compile("\n".join(lines), f"<decoder {self.name}>", "exec"), namespace)  # noqa: S102
-        return cast(Callable[[bytes], dict[str, float]], namespace["decode"])
-
-    def tuple_decoder(self, names: Sequence[str]) -> Callable[[bytes], tuple[float, ...]] | None:
-        """A generated ``decode(data)`` returning the physical values of ``names`` as a tuple (0.0
-        for a name the message lacks), with :meth:`decode`'s arithmetic, for payloads of at least
-        :attr:`dlc` bytes; None when the message is not of the compiled kind."""
-        if not self._fast:
-            return None
-        layout = {row[0]: row for row in self._layout}
-        lines = ["def decode(data):", f"    word = int.from_bytes(data[:{self.dlc}], 'little')"]
-        exprs = []
-        for i, name in enumerate(names):
-            if name not in layout:
-                exprs.append("0.0")
-                continue
-            _name, scale, offset, _lo, _hi, start, length, signed = layout[name]
-            lines.append(f"    raw = (word >> {start}) & {(1 << length) - 1}")
-            if signed:
-                lines.append(f"    if raw >> {length - 1}: raw -= {1 << length}")
-            lines.append(f"    v{i} = raw * {scale!r} + {offset!r}")
-            exprs.append(f"v{i}")
-        lines.append(f"    return ({', '.join(exprs)},)")
-        namespace: dict[str, Any] = {}
-        exec(compile("\n".join(lines), f"<tuple decoder {self.name}>", "exec"), namespace)  # noqa: S102
-        return cast(Callable[[bytes], tuple[float, ...]], namespace["decode"])
-
-    def encode(self, values: Mapping[str, float], alive: int | None = None) -> bytes:
-        """Payload of the message; missing signals encode as 0, out-of-range values saturate.
-
-        ``alive`` (if given) is the value of the ``alive_counter`` signal.
-        """
-        if self._compiled is not None:
-            return self._compiled(values, alive)
-        if alive is not None:
-            values = {**values, ALIVE: alive}
-        phys = {}
-        for s in self.message.signals:
-            v = float(values.get(s.name, 0.0))
-            if math.isnan(v):
-                v = 0.0
-            if s.minimum is not None:
-                v = max(v, float(s.minimum))
-            if s.maximum is not None:
-                v = min(v, float(s.maximum))
-            phys[s.name] = v
-        return bytes(self.message.encode(phys, strict=False))
-
-    def decode(self, data: bytes) -> dict[str, float]:
-        """Physical signal values of a payload."""
-        if not self._fast or len(data) < self.dlc:
-            decoded = self.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
-            return {k: float(v) for k, v in cast(Mapping[str, float], decoded).items()}
-        if self._decoder is not None:
-            return self._decoder(bytes(data))
-        word = int.from_bytes(bytes(data[: self.dlc]), "little")
-        out = {}
-        for name, scale, offset, _lo, _hi, start, length, signed in self._layout:
-            raw = (word >> start) & ((1 << length) - 1)
-            if signed and raw >> (length - 1):
-                raw -= 1 << length
-            out[name] = raw * scale + offset
-        return out
-
-
-def _cycle_ns(message: cantools.database.Message) -> int | None:
-    cycle = message.cycle_time
+def _cycle_ns(layout: MessageLayout) -> int | None:
+    """The message's ``GenMsgCycleTime`` [ns], None when it is not periodic."""
+    cycle = layout.cycle_time_s
     if cycle is None or cycle <= 0:
         return None
-    return round(cycle * 1_000_000)
+    return round(cycle * _NS)
 
 
 # ----------------------------------------------------------------------------- nodes and frames
@@ -524,9 +380,12 @@ class _Node:
 
 @dataclass(frozen=True, slots=True)
 class _Periodic:
-    codec: _MessageCodec
+    codec: MessageCodec
     every: int  # ticks
     key: int  # arbitration priority
+    frame_id: int
+    ext: bool
+    dlc: int
 
 
 # ----------------------------------------------------------------------------- the bus
@@ -651,36 +510,38 @@ class SimulatedRigBus(can.BusABC):
 
         # the database
         try:
-            db = cantools.database.load_file(str(resolve_dbc_path(self._rig)))
-            self._db = cast(cantools.database.can.Database, db)
+            dbc = dbc_layout(resolve_dbc_path(self._rig))
         except Exception as err:
             raise DriverInitializationError(f"rig can.dbc: cannot load the CAN database: {err}") from err
+        self._dbc = dbc
         try:
-            self._cmd_codec = _MessageCodec(self._db.get_message_by_name(COMMAND_MESSAGE))
-            self._cmd_tuple = self._cmd_codec.tuple_decoder(("actuator_setpoint", "enable", ALIVE))
-            self._status_codec = _MessageCodec(self._db.get_message_by_name(STATUS_MESSAGE))
+            self._cmd_codec = dbc.codec(dbc.by_name(COMMAND_MESSAGE))
+            self._status_codec = dbc.codec(dbc.by_name(STATUS_MESSAGE))
         except KeyError as err:
             raise DriverInitializationError(f"the rig's DBC lacks {err}: it needs ACT_CMD and ACT_STATUS") from err
-        sensor_msgs = [m for m in self._db.messages if m.name not in (COMMAND_MESSAGE, STATUS_MESSAGE) and _cycle_ns(m)]
+        self._cmd_tuple = self._cmd_codec.tuple_decoder(("actuator_setpoint", "enable", ALIVE))
+        sensor_msgs = [
+            m for m in dbc.messages.values() if m.name not in (COMMAND_MESSAGE, STATUS_MESSAGE) and _cycle_ns(m)
+        ]
         if not sensor_msgs:
             raise DriverInitializationError("the rig's DBC defines no periodic sensor frame")
         fastest = min(_cycle_ns(m) or _INF for m in sensor_msgs)
         self._tick_ns = round(_NS / sensor_rate_hz)
         if self._tick_ns < 1000:
             raise ValueError(f"{sensor_rate_hz=}: at most 1 MHz")
-        codecs = [_MessageCodec(m) for m in sorted(sensor_msgs, key=lambda m: m.frame_id)]
         self._periodic = tuple(
             _Periodic(
-                c,
-                1
-                if (_cycle_ns(c.message) or fastest) <= fastest
-                else max(1, round((_cycle_ns(c.message) or 0) / self._tick_ns)),
-                _priority(c.frame_id, c.is_extended),
+                dbc.codec(m),
+                1 if (_cycle_ns(m) or fastest) <= fastest else max(1, round((_cycle_ns(m) or 0) / self._tick_ns)),
+                _priority(m.frame_id, m.extended),
+                m.frame_id,
+                m.extended,
+                m.length,
             )
-            for c in codecs
+            for m in sorted(sensor_msgs, key=lambda m: m.frame_id)
         )
-        self._cmd_id = self._cmd_codec.frame_id
-        self._status_period_ns = _cycle_ns(self._status_codec.message) or 10_000_000
+        self._cmd_id = self._cmd_codec.layout.frame_id
+        self._status_period_ns = _cycle_ns(self._status_codec.layout) or 10_000_000
         self._alive: dict[int, int] = {}
         self._daq_alive = np.full(len(self._periodic), -1, dtype=np.int64)  # per periodic frame
 
@@ -690,11 +551,11 @@ class SimulatedRigBus(can.BusABC):
         self._host = _Node("host", tx_queue_size)
         self._nodes = (self._daq, self._servo_node, self._host)
         self._daq_slots = tuple(
-            _Frame(p.codec.frame_id, b"", p.codec.is_extended, self._daq, 0, key=p.key) for p in self._periodic
+            _Frame(p.frame_id, b"", p.ext, self._daq, 0, key=p.key) for p in self._periodic
         )
-        self._daq_dlcs = tuple(p.codec.dlc for p in self._periodic)
+        self._daq_dlcs = tuple(p.dlc for p in self._periodic)
         self._daq_lane_slots = tuple(
-            (frame, p.codec.dlc, p.codec.frame_id, p.key, p.codec.is_extended)
+            (frame, p.dlc, p.frame_id, p.key, p.ext)
             for frame, p in zip(self._daq_slots, self._periodic, strict=True)
         )
         keys = [p.key for p in self._periodic]
@@ -730,7 +591,7 @@ class SimulatedRigBus(can.BusABC):
         self._daq_max_dur = (
             max(
                 (
-                    classic_frame_bits(p.codec.frame_id, bytes(p.codec.dlc), p.codec.is_extended, "worst")
+                    classic_frame_bits(p.frame_id, bytes(p.dlc), p.ext, "worst")
                     * self._ns_per_bit
                     for p in self._periodic
                 ),
@@ -825,6 +686,11 @@ class SimulatedRigBus(can.BusABC):
         return self._rig
 
     @property
+    def dbc(self) -> DbcLayout:
+        """The rig's CAN database (layouts and codecs of its messages)."""
+        return self._dbc
+
+    @property
     def sim_time(self) -> float:
         """Current simulated time [s] (without ``start_time``)."""
         with self._lock:
@@ -836,17 +702,17 @@ class SimulatedRigBus(can.BusABC):
     @property
     def sensor_ids(self) -> tuple[int, ...]:
         """Identifiers of the DAQ node's sensor frames."""
-        return tuple(p.codec.frame_id for p in self._periodic)
+        return tuple(p.frame_id for p in self._periodic)
 
     @property
     def status_id(self) -> int:
         """Identifier of ``ACT_STATUS``."""
-        return self._status_codec.frame_id
+        return self._status_codec.layout.frame_id
 
     @property
     def command_id(self) -> int:
         """Identifier of ``ACT_CMD``."""
-        return self._cmd_codec.frame_id
+        return self._cmd_codec.layout.frame_id
 
     @property
     def host_frames_on_wire(self) -> tuple[tuple[int, bytes], ...]:
@@ -1787,7 +1653,7 @@ class SimulatedRigBus(can.BusABC):
         None (the Python encoders are used) when numba is missing or a sensor frame is not made
         of little-endian integer signals only, or when frames are extended (kept simple).
         """
-        if not all(p.codec._fast for p in self._periodic):
+        if not all(p.codec.compiled for p in self._periodic):
             return None
         try:
             from hisrig.drivers import _wire_kernel as wk
@@ -1798,9 +1664,10 @@ class SimulatedRigBus(can.BusABC):
         sig_f: list[list[float]] = []
         frame_i: list[list[int]] = []
         for f, p in enumerate(self._periodic):
-            codec = p.codec
             first = len(sig_i)
-            for name, scale, offset, lo, hi, start, length, _signed in codec._layout:
+            for sig in p.codec.layout.signals:
+                name = sig.name
+                lo, hi = sig.raw_bounds
                 if name == ALIVE:
                     src = wk.F_ALIVE_SLOT
                 elif name in names:
@@ -1810,11 +1677,11 @@ class SimulatedRigBus(can.BusABC):
                 else:
                     names.append(name)
                     src = len(names) - 1
-                sig_i.append([src, start, length, f])
-                sig_f.append([scale, offset, float(lo), float(hi)])
-            dlc = codec.dlc
-            stuffable = (54 if codec.is_extended else 34) + 8 * dlc
-            _, _, crc, packed = _classic_header(codec.frame_id, codec.is_extended, False, dlc)
+                sig_i.append([src, sig.start, sig.length, f])
+                sig_f.append([sig.scale, sig.offset, float(lo), float(hi)])
+            dlc = p.dlc
+            stuffable = (54 if p.ext else 34) + 8 * dlc
+            _, _, crc, packed = _classic_header(p.frame_id, p.ext, False, dlc)
             fixed = stuffable + TRAILER_BITS
             if self._stuffing == "worst":
                 fixed += (stuffable - 1) // 4
@@ -2010,9 +1877,8 @@ class SimulatedRigBus(can.BusABC):
                 periodic = self._periodic
                 for f, word, bits in rows:
                     p = periodic[f]
-                    codec = p.codec
                     frame = _Frame(
-                        codec.frame_id, word.to_bytes(codec.dlc, "little"), codec.is_extended, daq, t,
+                        p.frame_id, word.to_bytes(p.dlc, "little"), p.ext, daq, t,
                         False, False, False, p.key, bits * npb if npb else bits_to_ns(bits, self._bitrate),
                     )  # fmt: skip
                     if len(q) < daq.capacity:
@@ -2027,15 +1893,14 @@ class SimulatedRigBus(can.BusABC):
         for i, p in enumerate(self._periodic):
             if tick % p.every:
                 continue
-            codec = p.codec
-            fid = codec.frame_id
+            fid = p.frame_id
             if silent and fid in silent:
                 continue
             if values is None:
                 values = self._readings_at(t)
             alive = (int(alive_of[i]) + 1) & 0xFF
             alive_of[i] = alive
-            frame = _Frame(fid, codec.encode(values, alive), codec.is_extended, daq, t, False, False, False, p.key)
+            frame = _Frame(fid, p.codec.encode(values, alive), p.ext, daq, t, False, False, False, p.key)
             self._frame_ns(frame)
             q = daq.queue
             if len(q) < daq.capacity:
@@ -2053,7 +1918,7 @@ class SimulatedRigBus(can.BusABC):
         servo = self._servo
         servo.on_time(t)
         codec = self._status_codec
-        fid = codec.frame_id
+        fid = codec.layout.frame_id
         if fid in self._silent_ids:
             return
         age = servo.command_age_s(t)
@@ -2066,14 +1931,14 @@ class SimulatedRigBus(can.BusABC):
             "actuator_command_age": min(age, 6.5535),
             ALIVE: float(self._next_alive(fid)),
         }
-        node.push(_Frame(fid, codec.encode(values), codec.is_extended, node, t))
+        node.push(_Frame(fid, codec.encode(values), codec.layout.extended, node, t))
 
     def _servo_command(self, data: bytes, t: int) -> None:
         """An ``ACT_CMD`` payload completed on the wire at ``t`` [ns]: the servo takes it."""
         if self._servo_node.silent:
             return
         decode = self._cmd_tuple
-        if decode is not None and len(data) >= self._cmd_codec.dlc:
+        if decode is not None and len(data) >= self._cmd_codec.layout.length:
             setpoint, enable, alive = decode(data)
         else:  # a short payload: cantools decodes what it holds
             get = self._cmd_codec.decode(data).get

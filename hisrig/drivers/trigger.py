@@ -164,7 +164,7 @@ def parse_condition(text: str, codec: FrameCodec | None = None) -> SignalConditi
 def _signal_units(codec: FrameCodec) -> dict[str, str]:
     out: dict[str, str] = {}
     for lay in codec.layouts.values():
-        for s in lay.signals:
+        for s in lay.value_names:
             out.setdefault(s, lay.units.get(s, ""))
     return out
 
@@ -356,7 +356,7 @@ class TriggeredRecorder(can.Listener):
 
     def _id_of(self, signal: str) -> int:
         for arb_id, lay in self.codec.layouts.items():
-            if signal in lay.signals:
+            if signal in lay.value_names:
                 return arb_id
         raise ValueError(f"{signal=} is not a signal of the DBC")
 

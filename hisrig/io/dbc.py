@@ -1,10 +1,15 @@
-"""Vectorised DBC decoding of frame arrays with numpy.
+"""The rig's DBC codec: message layouts, scalar encoding/decoding and vectorised decoding.
 
-cantools only *reads the DBC layout* here (start bit, length, byte order, sign, scale, offset,
-float type); decoding runs on whole frame arrays at once (about two orders of magnitude faster
-than ``Message.decode`` per frame, see ``benchmarks/bench_io.py``).
+cantools *reads the DBC layout* (start bit, length, byte order, sign, scale, offset, range, float
+type) into :class:`DbcLayout`; everything else is computed here from that layout:
 
-Conventions:
+* **vectorised**: :func:`decode_message` decodes whole frame arrays with numpy (recordings);
+* **scalar**: :class:`MessageCodec` encodes and decodes one frame with generated straight-line
+  Python code when every signal is a little-endian integer and the message is not multiplexed
+  (the drivers and the simulated bus), and falls back to cantools' own codec otherwise.  Its
+  rows (:attr:`SignalLayout.raw_bounds`) also feed the simulated bus's numba DAQ kernel.
+
+Vectorised conventions:
 
 * a frame whose data length differs from the DBC message length is counted as *wrong DLC*; its
   signals whose bits lie beyond the frame's valid bytes decode to NaN (never garbage);
@@ -16,10 +21,12 @@ Conventions:
 from __future__ import annotations
 
 import hashlib
+import math
 import os
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +53,24 @@ class SignalLayout:
     unit: str
     multiplexer_ids: tuple[int, ...] | None
     is_multiplexer: bool
+    minimum: float | None = None
+    """Smallest physical value the DBC allows (None: the raw range's)."""
+    maximum: float | None = None
+    """Largest physical value the DBC allows (None: the raw range's)."""
+    integral: bool = False
+    """Scale and offset are integers in the DBC: decoded values are integers (as cantools gives them)."""
+
+    @property
+    def raw_bounds(self) -> tuple[int, int]:
+        """The raw integers a saturating encoder clamps to: the signal's bit range within
+        ``[minimum, maximum]``."""
+        lo = -(1 << (self.length - 1)) if self.signed else 0
+        hi = (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+        if self.minimum is not None:
+            lo = max(lo, math.ceil(round((self.minimum - self.offset) / self.scale, 9)))
+        if self.maximum is not None:
+            hi = min(hi, math.floor(round((self.maximum - self.offset) / self.scale, 9)))
+        return lo, hi
 
     @property
     def bytes_needed(self) -> int:
@@ -66,6 +91,15 @@ class MessageLayout:
     length: int
     signals: tuple[SignalLayout, ...]
     cycle_time_s: float | None
+    value_names: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    """Names of the signals that carry values: every signal but the alive counter."""
+    has_alive_counter: bool = field(init=False, repr=False, compare=False)
+    """True when the message carries ``alive_counter``."""
+
+    def __post_init__(self) -> None:
+        names = tuple(s.name for s in self.signals)
+        object.__setattr__(self, "value_names", tuple(n for n in names if n != ALIVE_COUNTER))
+        object.__setattr__(self, "has_alive_counter", ALIVE_COUNTER in names)
 
     def signal(self, name: str) -> SignalLayout:
         """The signal called ``name``."""
@@ -73,6 +107,26 @@ class MessageLayout:
             if s.name == name:
                 return s
         raise KeyError(f"{name!r} is not a signal of {self.name}")
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """Names of every signal, in DBC order (the alive counter included)."""
+        return tuple(s.name for s in self.signals)
+
+
+    @property
+    def units(self) -> dict[str, str]:
+        """Unit of each signal (DBC unit strings, ``""`` when none)."""
+        return {s.name: s.unit for s in self.signals}
+
+    @property
+    def compilable(self) -> bool:
+        """True when :class:`MessageCodec` generates its code: every signal a little-endian
+        integer, no multiplexing."""
+        return all(
+            s.little_endian and not s.is_float and s.multiplexer_ids is None and not s.is_multiplexer
+            for s in self.signals
+        )
 
 
 class DbcLayout:
@@ -82,6 +136,13 @@ class DbcLayout:
     ----------
     source : path or str
         A ``.dbc`` file path, or the DBC text itself.
+
+    Attributes
+    ----------
+    messages : dict
+        ``(frame_id, extended)`` -> :class:`MessageLayout`.
+    database : cantools.database.Database
+        The parsed database (its per-message codec is :class:`MessageCodec`'s fallback).
     """
 
     def __init__(self, source: str | os.PathLike[str] | bytes) -> None:
@@ -90,20 +151,34 @@ class DbcLayout:
         try:
             if isinstance(source, bytes):
                 db = cantools.database.load_string(source.decode("utf-8", "replace"), database_format="dbc")
-                self.text = source.decode("utf-8", "replace")
+                text = source.decode("utf-8", "replace")
             elif isinstance(source, os.PathLike) or (
                 isinstance(source, str) and "\n" not in source and Path(source).exists()
             ):
                 path = Path(source)
-                self.text = path.read_text(encoding="utf-8", errors="replace")
-                db = cantools.database.load_string(self.text, database_format="dbc")
+                text = path.read_text(encoding="utf-8", errors="replace")
+                db = cantools.database.load_string(text, database_format="dbc")
             else:
-                self.text = str(source)
-                db = cantools.database.load_string(self.text, database_format="dbc")
+                text = str(source)
+                db = cantools.database.load_string(text, database_format="dbc")
         except Exception as err:  # cantools raises many types for bad input
             raise RecordingFormatError(f"cannot read the CAN database: {type(err).__name__}: {err}") from err
+        self._init(db, text)
+
+    @classmethod
+    def from_database(cls, database: Any) -> DbcLayout:
+        """The layout of a parsed cantools database (any format cantools reads)."""
+        self = cls.__new__(cls)
+        self._init(database, None)
+        return self
+
+    def _init(self, db: Any, text: str | None) -> None:
+        self.database = db
+        self._text = text
+        self._cantools: dict[tuple[int, bool], Any] = {}
+        self._codecs: dict[tuple[int, bool], MessageCodec] = {}
         msgs: dict[tuple[int, bool], MessageLayout] = {}
-        for m in db.messages:  # type: ignore[union-attr]
+        for m in db.messages:
             sigs = tuple(
                 SignalLayout(
                     name=s.name,
@@ -117,11 +192,15 @@ class DbcLayout:
                     unit=s.unit or "",
                     multiplexer_ids=tuple(s.multiplexer_ids) if s.multiplexer_ids else None,
                     is_multiplexer=bool(s.is_multiplexer),
+                    minimum=s.minimum,
+                    maximum=s.maximum,
+                    integral=isinstance(s.scale, int) and isinstance(s.offset, int),
                 )
                 for s in m.signals
             )
             ct = m.cycle_time
-            msgs[(int(m.frame_id), bool(m.is_extended_frame))] = MessageLayout(
+            key = (int(m.frame_id), bool(m.is_extended_frame))
+            msgs[key] = MessageLayout(
                 name=m.name,
                 frame_id=int(m.frame_id),
                 extended=bool(m.is_extended_frame),
@@ -129,7 +208,23 @@ class DbcLayout:
                 signals=sigs,
                 cycle_time_s=ct / 1000.0 if ct else None,
             )
+            self._cantools[key] = m
         self.messages = msgs
+
+    @property
+    def text(self) -> str:
+        """The DBC text (written from the database when it was not read from DBC text)."""
+        if self._text is None:
+            self._text = str(self.database.as_dbc_string())
+        return self._text
+
+    def codec(self, msg: MessageLayout) -> MessageCodec:
+        """The scalar :class:`MessageCodec` of one of this database's messages (built once)."""
+        key = (msg.frame_id, msg.extended)
+        codec = self._codecs.get(key)
+        if codec is None:
+            codec = self._codecs[key] = MessageCodec(self.messages[key], self._cantools[key])
+        return codec
 
     def by_name(self, name: str) -> MessageLayout:
         """The message called ``name``."""
@@ -161,6 +256,180 @@ def dbc_layout(source: str | os.PathLike[str] | bytes) -> DbcLayout:
         if len(_LAYOUTS) > 64:
             _LAYOUTS.pop(next(iter(_LAYOUTS)))
     return layout
+
+
+# ----------------------------------------------------------------------------- scalar codec
+
+
+def _generate(lines: list[str], label: str) -> Any:
+    """Compile the generated function ``lines`` (it is called ``f``) and return it."""
+    namespace: dict[str, Any] = {}
+    exec(compile("\n".join(lines), f"<dbc {label}>", "exec"), namespace)  # noqa: S102
+    return namespace["f"]
+
+
+def _raw_lines(sig: SignalLayout) -> list[str]:
+    """Generated lines: ``raw`` = the signal's (signed) raw integer from the little-endian ``word``."""
+    lines = [f"    raw = (word >> {sig.start}) & {(1 << sig.length) - 1}"]
+    if sig.signed:
+        lines.append(f"    if raw >> {sig.length - 1}: raw -= {1 << sig.length}")
+    return lines
+
+
+def _encode_lines(sig: SignalLayout, v: str, *, saturate: bool) -> list[str]:
+    """Generated lines: the raw integer of the physical value held in ``v`` ORed into ``word``.
+
+    Rounding is cantools' (``round``, half to even); ``saturate``: NaN encodes as 0 and the raw
+    value clamps to :attr:`SignalLayout.raw_bounds`.
+    """
+    lines = [f"    if {v} != {v}: {v} = 0.0"] if saturate else []
+    if sig.scale == 1.0 and sig.offset == 0.0:
+        lines.append(f"    r = round({v})")
+    elif sig.scale == 1.0:
+        lines.append(f"    r = round({v} - {sig.offset!r})")
+    else:
+        lines.append(f"    r = round(({v} - {sig.offset!r}) / {sig.scale!r})")
+    if saturate:
+        lo, hi = sig.raw_bounds
+        lines += [f"    if r < {lo}: r = {lo}", f"    elif r > {hi}: r = {hi}"]
+    lines.append(f"    word |= (r & {(1 << sig.length) - 1}) << {sig.start}")
+    return lines
+
+
+class MessageCodec:
+    """Scalar encoder and decoder of one DBC message.
+
+    When the message is :attr:`MessageLayout.compilable` (``compiled``), every method runs
+    generated straight-line code: one ``int.from_bytes``/``to_bytes`` and a shift, mask, sign,
+    scale and offset per signal, the arithmetic of cantools' ``raw * scale + offset`` and
+    ``round((value - offset) / scale)`` without its per-call dispatch.  Otherwise :meth:`encode`
+    and :meth:`decode` use cantools' codec of ``message`` and the generated attributes are None.
+
+    Parameters
+    ----------
+    layout : MessageLayout
+        The message.
+    message : cantools.database.Message
+        The same message as cantools parsed it (the fallback codec).
+
+    Attributes
+    ----------
+    decode_exact : callable or None
+        ``decode_exact(data) -> dict``: every signal of a payload of exactly ``layout.length``
+        bytes; integers where the DBC scaling is integral, floats otherwise (cantools' types).
+    decode_values : callable or None
+        ``decode_values(data) -> (dict, alive)``: the value signals as floats
+        (:attr:`MessageLayout.value_names`) and the raw alive counter (None without one), for a
+        payload of exactly ``layout.length`` bytes.
+    """
+
+    __slots__ = ("_decode_floats", "_saturating", "compiled", "decode_exact", "decode_values", "layout", "message")
+
+    def __init__(self, layout: MessageLayout, message: Any) -> None:
+        self.layout = layout
+        self.message = message
+        self.compiled = layout.compilable and not getattr(message, "is_container", False)
+        self._saturating: Callable[[Mapping[str, float], int | None], bytes] | None = None
+        self._decode_floats: Callable[[bytes], dict[str, float]] | None = None
+        self.decode_exact: Callable[[bytes], dict[str, float | int]] | None = None
+        self.decode_values: Callable[[bytes], tuple[dict[str, float], int | None]] | None = None
+        if not self.compiled:
+            return
+        name, n = layout.name, layout.length
+        lines = ["def f(values, alive):", "    get = values.get", "    word = 0"]
+        for s in layout.signals:
+            if s.name == ALIVE_COUNTER:
+                lines.append(f"    v = get({s.name!r}, 0.0) if alive is None else alive")
+            else:
+                lines.append(f"    v = get({s.name!r}, 0.0)")
+            lines += _encode_lines(s, "v", saturate=True)
+        lines.append(f"    return word.to_bytes({n}, 'little')")
+        self._saturating = _generate(lines, f"saturating encoder {name}")
+        floats = ["def f(data):", f"    word = int.from_bytes(data[:{n}], 'little')", "    out = {}"]
+        exact = ["def f(data):", "    word = int.from_bytes(data, 'little')", "    out = {}"]
+        values = ["def f(data):", "    word = int.from_bytes(data, 'little')", "    out = {}", "    alive = None"]
+        for s in layout.signals:
+            value = f"raw * {s.scale!r} + {s.offset!r}"
+            floats += [*_raw_lines(s), f"    out[{s.name!r}] = {value}"]
+            exact += [*_raw_lines(s), f"    out[{s.name!r}] = {f'int({value})' if s.integral else value}"]
+            if s.name == ALIVE_COUNTER:
+                values += [*_raw_lines(s), "    alive = raw"]
+            else:
+                values += [*_raw_lines(s), f"    out[{s.name!r}] = {value}"]
+        self._decode_floats = _generate([*floats, "    return out"], f"decoder {name}")
+        self.decode_exact = _generate([*exact, "    return out"], f"exact decoder {name}")
+        self.decode_values = _generate([*values, "    return out, alive"], f"value decoder {name}")
+
+    def encode(self, values: Mapping[str, float], alive: int | None = None) -> bytes:
+        """Payload of the message; missing signals encode as 0, NaN as 0, out-of-range values saturate.
+
+        ``alive`` (if given) is the value of the ``alive_counter`` signal.
+        """
+        if self._saturating is not None:
+            return self._saturating(values, alive)
+        if alive is not None:
+            values = {**values, ALIVE_COUNTER: alive}
+        phys = {}
+        for s in self.message.signals:
+            v = float(values.get(s.name, 0.0))
+            if math.isnan(v):
+                v = 0.0
+            if s.minimum is not None:
+                v = max(v, float(s.minimum))
+            if s.maximum is not None:
+                v = min(v, float(s.maximum))
+            phys[s.name] = v
+        return bytes(self.message.encode(phys, strict=False))
+
+    def decode(self, data: bytes) -> dict[str, float]:
+        """Physical signal values (floats) of a payload; a short one decodes the signals it holds."""
+        decode = self._decode_floats
+        if decode is None or len(data) < self.layout.length:
+            decoded = self.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
+            return {k: float(v) for k, v in decoded.items()}
+        return decode(bytes(data))
+
+    def encoder(self, names: Sequence[str]) -> Callable[..., bytes]:
+        """A generated ``encode(*values)`` taking every signal once, in ``names`` order: in-range
+        values, cantools' rounding, no checks (the caller checks the range).
+
+        Raises
+        ------
+        ValueError
+            ``names`` is not every signal of the message once, or the message is not ``compiled``.
+        """
+        if not self.compiled:
+            raise ValueError(f"{self.layout.name}: no generated encoder (not little-endian integers only)")
+        if sorted(names) != sorted(self.layout.signal_names):
+            raise ValueError(f"{names=}: need every signal of the message once")
+        index = {name: i for i, name in enumerate(names)}
+        lines = [f"def f({', '.join(f'v{i}' for i in range(len(names)))}):", "    word = 0"]
+        for s in self.layout.signals:
+            lines += _encode_lines(s, f"v{index[s.name]}", saturate=False)
+        lines.append(f"    return word.to_bytes({self.layout.length}, 'little')")
+        return cast(Callable[..., bytes], _generate(lines, f"encoder {self.layout.name}"))
+
+    def tuple_decoder(self, names: Sequence[str]) -> Callable[[bytes], tuple[float, ...]] | None:
+        """A generated ``decode(data)`` returning the physical values (floats) of ``names`` as a
+        tuple (0.0 for a name the message lacks), for payloads of at least ``layout.length``
+        bytes; None when the message is not ``compiled``."""
+        if not self.compiled:
+            return None
+        by_name = {s.name: s for s in self.layout.signals}
+        lines = ["def f(data):", f"    word = int.from_bytes(data[:{self.layout.length}], 'little')"]
+        exprs = []
+        for i, name in enumerate(names):
+            s = by_name.get(name)
+            if s is None:
+                exprs.append("0.0")
+                continue
+            lines += [*_raw_lines(s), f"    v{i} = raw * {s.scale!r} + {s.offset!r}"]
+            exprs.append(f"v{i}")
+        lines.append(f"    return ({', '.join(exprs)},)")
+        return cast(Callable[[bytes], tuple[float, ...]], _generate(lines, f"tuple decoder {self.layout.name}"))
+
+
+# ----------------------------------------------------------------------------- vectorised decoding
 
 
 def extract_raw(data: npt.NDArray[np.uint8], sig: SignalLayout) -> npt.NDArray[np.uint64]:

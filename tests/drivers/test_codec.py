@@ -258,20 +258,20 @@ def test_precompiled_command_encoder_matches_cantools(setpoint: float, enable: b
 
 @settings(max_examples=200, deadline=None)
 @given(setpoint=st.floats(-0.1, 0.1), enable=st.booleans(), alive=st.integers(0, 255))
-def test_generated_command_encoder_equals_the_compiled_loop(setpoint: float, enable: bool, alive: int) -> None:
-    """encode_command's straight-line encoder is the per-signal loop's arithmetic exactly."""
-    compiled = CODEC._compiled[CODEC.command_id]
-    assert compiled is not None
-    encode = compiled.compile_encoder(("actuator_setpoint", "enable", "alive_counter"))
+def test_generated_command_encoder_equals_cantools(setpoint: float, enable: bool, alive: int) -> None:
+    """encode_command's straight-line encoder (any argument order) gives cantools' payload."""
+    codec = CODEC.message_codec("ACT_CMD")
+    assert codec.compiled
+    encode = codec.encoder(("actuator_setpoint", "enable", "alive_counter"))
+    reverse = codec.encoder(("alive_counter", "enable", "actuator_setpoint"))
     values = {"actuator_setpoint": setpoint, "enable": int(enable), "alive_counter": alive}
-    assert encode(setpoint, int(enable), alive) == compiled.encode(values)
+    ref = DB.get_message_by_name("ACT_CMD").encode(values, strict=True)
+    assert encode(setpoint, int(enable), alive) == reverse(alive, int(enable), setpoint) == ref
 
 
 def test_command_encoder_needs_every_signal_once() -> None:
-    compiled = CODEC._compiled[CODEC.command_id]
-    assert compiled is not None
     with pytest.raises(ValueError, match="every signal"):
-        compiled.compile_encoder(("actuator_setpoint", "enable"))
+        CODEC.message_codec("ACT_CMD").encoder(("actuator_setpoint", "enable"))
 
 
 def test_command_message_equals_a_constructed_one() -> None:

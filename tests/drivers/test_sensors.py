@@ -27,7 +27,7 @@ def test_contract_recv_decodes_canonical_signals(bus_pair: Any) -> None:
     for f in frames:
         assert isinstance(f, SensorFrame)
         assert f.arbitration_id in bus_pair.far_ids
-        assert set(f.signals) == set(CODEC.layout(f.arbitration_id).signals)
+        assert set(f.signals) == set(CODEC.layout(f.arbitration_id).value_names)
         assert "alive_counter" not in f.signals
     ts = [f.timestamp for f in frames]
     assert ts == sorted(ts)

@@ -77,7 +77,7 @@ def test_fast_encoder_matches_cantools(make_toy_bus: Any, toy_source: Any) -> No
 
 def test_out_of_range_values_saturate(make_toy_bus: Any) -> None:
     bus = make_toy_bus()
-    codec = next(p.codec for p in bus._periodic if p.codec.name == "RIG_ROAD")
+    codec = bus.dbc.codec(bus.dbc.by_name("RIG_ROAD"))
     data = codec.encode({"road_left": 1.0, "road_right": -1.0, "actuator_force": float("nan")}, 0)
     got = DB.decode_message(0x100, data)
     assert got["road_left"] == pytest.approx(0.065534)

@@ -89,7 +89,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
 def _run(bus: SimulatedRigBus, seconds: float = 0.3) -> str:
     """Consume ``seconds`` of frames (ACT_CMD every 2 ms, some bursts); digest of what was seen."""
     h = hashlib.sha256()
-    cmd = bus._db.get_message_by_name("ACT_CMD")
+    cmd = bus.dbc.database.get_message_by_name("ACT_CMD")
     next_cmd = 0.0
     alive = 0
     n = 0
@@ -334,7 +334,9 @@ def test_kernel_encoding_equals_the_python_encoders() -> None:
             for trial in range(400):
                 values = {}
                 for p in bus._periodic:
-                    for name, scale, offset, lo, hi, *_ in p.codec._layout:
+                    for sig in p.codec.layout.signals:
+                        name, scale, offset = sig.name, sig.scale, sig.offset
+                        lo, hi = sig.raw_bounds
                         kind = trial % 5
                         if kind == 0:  # exact rounding ties
                             v = (int(rng.integers(lo, hi + 1)) + 0.5) * scale + offset
@@ -353,8 +355,8 @@ def test_kernel_encoding_equals_the_python_encoders() -> None:
                 for f, word, bits in rows:
                     codec = bus._periodic[f].codec
                     data = codec.encode(values, (int(alive_before[f]) + 1) & 0xFF)
-                    assert word.to_bytes(codec.dlc, "little") == data
-                    assert bits == classic_frame_bits(codec.frame_id, data, codec.is_extended, stuffing)
+                    assert word.to_bytes(codec.layout.length, "little") == data
+                    assert bits == classic_frame_bits(codec.layout.frame_id, data, codec.layout.extended, stuffing)
             vals[0] = float("inf")
             assert kernel(vals, 0, *tables) == -1
         finally:

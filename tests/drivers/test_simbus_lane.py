@@ -21,7 +21,9 @@ import numpy as np
 import pytest
 
 from hisrig.drivers.bus_timing import _classic_exact_stuff, _classic_header
-from hisrig.drivers.simbus import SimulatedRigBus, _MessageCodec
+from hisrig.drivers.simbus import SimulatedRigBus
+from hisrig.io.dbc import dbc_layout
+from hisrig.model.params import load_rig, resolve_dbc_path
 
 
 def _open_lane(bus: Any) -> list[can.Message]:
@@ -157,28 +159,29 @@ def test_lane_respects_short_timeouts(make_toy_bus: Any) -> None:
     assert nxt is not None and nxt.timestamp > t
 
 
-def test_generated_decoder_equals_loop_and_cantools() -> None:
-    bus = SimulatedRigBus("rig0", simulator=_ToySource(), seed=0)
-    try:
-        rng = np.random.default_rng(7)
-        for message in bus._db.messages:
-            codec = _MessageCodec(message)
-            if codec._decoder is None:
-                continue
-            for _ in range(300):
-                data = bytes(rng.integers(0, 256, codec.dlc, dtype=np.uint8))
-                fast = codec._decoder(data)
-                codec_loop = _MessageCodec(message)
-                codec_loop._decoder = None
-                assert fast == codec_loop.decode(data)
-                ref = message.decode(data, decode_choices=False)
-                assert fast == pytest.approx(ref, rel=1e-12, abs=1e-12)
-                names = (*codec.signal_names[::-1], "not_a_signal")  # any order, a missing name
-                as_tuple = codec.tuple_decoder(names)
-                assert as_tuple is not None
-                assert as_tuple(data) == (*(fast[n] for n in names[:-1]), 0.0)
-    finally:
-        bus.shutdown()
+def test_generated_decoders_equal_cantools() -> None:
+    """The scalar codec's generated decoders (floats, cantools' types, values + alive, tuples)
+    decode what cantools decodes."""
+    dbc = dbc_layout(resolve_dbc_path(load_rig("uts-half-car")))
+    rng = np.random.default_rng(7)
+    for layout in dbc.messages.values():
+        codec = dbc.codec(layout)
+        assert codec.compiled and codec.decode_exact is not None and codec.decode_values is not None
+        for _ in range(300):
+            data = bytes(rng.integers(0, 256, layout.length, dtype=np.uint8))
+            fast = codec.decode(data)
+            ref = codec.message.decode(data, decode_choices=False)
+            assert fast == pytest.approx(ref, rel=1e-12, abs=1e-12)
+            assert all(type(v) is float for v in fast.values())
+            exact = codec.decode_exact(data)
+            assert exact == ref and all(type(exact[k]) is type(ref[k]) for k in ref)
+            values, alive = codec.decode_values(data)
+            assert values == {k: float(v) for k, v in ref.items() if k != "alive_counter"}
+            assert alive == ref.get("alive_counter")
+            names = (*layout.signal_names[::-1], "not_a_signal")  # any order, a missing name
+            as_tuple = codec.tuple_decoder(names)
+            assert as_tuple is not None
+            assert as_tuple(data) == (*(fast[n] for n in names[:-1]), 0.0)
 
 
 def test_compiled_stuff_count_equals_python(make_toy_bus: Any) -> None:
@@ -284,7 +287,7 @@ def test_lane_with_a_reader_thread_and_a_sending_thread(make_toy_bus: Any) -> No
 
 def _command_run(bus: Any, seconds: float) -> tuple[list[tuple[Any, ...]], dict[str, Any]]:
     """Frames seen by a consumer that enables, moves, sends out-of-stroke setpoints, disables."""
-    cmd = bus._db.get_message_by_name("ACT_CMD")
+    cmd = bus.dbc.database.get_message_by_name("ACT_CMD")
     seen: list[tuple[Any, ...]] = []
     next_cmd, alive = 0.0, 0
     while True:

@@ -22,7 +22,7 @@ from hisrig.model.params import load_rig
 pytestmark = pytest.mark.timeout(120)
 RIG = load_rig("uts-half-car")
 CODEC = FrameCodec()
-BODY_DISP = CODEC.layout("RIG_BODY_DISP").arbitration_id
+BODY_DISP = CODEC.layout("RIG_BODY_DISP").frame_id
 
 
 # ---------------------------------------------------------------------------------- conditions
