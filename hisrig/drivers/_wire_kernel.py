@@ -1,7 +1,7 @@
 """numba kernel of the simulated bus's DAQ tick: encode every due sensor frame and count its bits.
 
 One call per DAQ tick replaces, per frame, the generated Python encoder of
-:class:`hisrig.drivers.simbus._MessageCodec` and :func:`hisrig.drivers.bus_timing.classic_frame_bits`
+:class:`hisrig.io.dbc.MessageCodec` and :func:`hisrig.drivers.bus_timing.classic_frame_bits`
 (exact stuffing).  The arithmetic is the same as theirs, operation for operation, so the payloads and
 bit counts are identical (``tests/drivers/test_simbus_fast.py`` checks both against the Python code):
 

@@ -113,7 +113,6 @@ class MessageLayout:
         """Names of every signal, in DBC order (the alive counter included)."""
         return tuple(s.name for s in self.signals)
 
-
     @property
     def units(self) -> dict[str, str]:
         """Unit of each signal (DBC unit strings, ``""`` when none)."""

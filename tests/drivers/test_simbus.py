@@ -386,7 +386,7 @@ def test_real_simulator_same_seed_bit_identical() -> None:
 
 
 def test_fast_message_equals_constructor() -> None:
-    from hisrig.drivers.simbus import _message
+    from hisrig.drivers._message import message as _message
 
     fast = _message(1.25, 0x101, False, b"\x01\x02", "rig0", True, False, False, False)
     ref = can.Message(

@@ -220,22 +220,15 @@ def test_golden_digest_mixed_calls(scenario: str, seed: int) -> None:
     assert digest_mixed(scenario, seed) == GOLDEN_MIXED[scenario, seed]
 
 
-def _general_only(bus: SimulatedRigBus) -> SimulatedRigBus:
-    """Switch the fast paths off: no plan, Python encoders (the event-per-frame engine)."""
-    bus._plan_ok = False
-    bus._kernel = None
-    return bus
-
-
 @pytest.mark.parametrize("scenario", ["plain", "faults", "own_filters"])
 def test_fast_equals_general_path_real_simulator(scenario: str) -> None:
     """Same frames, timestamps and counters with and without the fast paths, on the real physics."""
     pytest.importorskip("hisrig.sim")
     digests = []
-    for general in (False, True):
-        with SimulatedRigBus("rig0", seed=1, **SCENARIOS[scenario]) as bus:
-            assert bus._kernel is not None
-            digests.append(_run(_general_only(bus) if general else bus, 0.15))
+    for fast_paths in (True, False):
+        with SimulatedRigBus("rig0", seed=1, fast_paths=fast_paths, **SCENARIOS[scenario]) as bus:
+            assert (bus._kernel is not None) == fast_paths
+            digests.append(_run(bus, 0.15))
     assert digests[0] == digests[1]
 
 
@@ -256,9 +249,9 @@ def test_fused_advance_and_read_equals_the_two_calls() -> None:
 @pytest.mark.parametrize("scenario", ["plain", "tiny_queues", "worst_rate"])
 def test_fast_equals_general_path_toy(scenario: str) -> None:
     digests = []
-    for general in (False, True):
-        with SimulatedRigBus("rig0", simulator=_Toy(2), seed=2, **SCENARIOS[scenario]) as bus:
-            digests.append(_run(_general_only(bus) if general else bus, 0.1))
+    for fast_paths in (True, False):
+        with SimulatedRigBus("rig0", simulator=_Toy(2), seed=2, fast_paths=fast_paths, **SCENARIOS[scenario]) as bus:
+            digests.append(_run(bus, 0.1))
     assert digests[0] == digests[1]
 
 
@@ -387,7 +380,7 @@ def test_packed_kernel_equals_the_kernel() -> None:
 
 
 def test_frame_time_equals_classic_frame_bits() -> None:
-    from hisrig.drivers.simbus import _Frame
+    from hisrig.drivers.simbus.engine import _Frame
 
     rng = np.random.default_rng(5)
     bus = SimulatedRigBus("rig0", simulator=_Toy(0), bitrate=500_000)

@@ -107,11 +107,7 @@ def test_lane_is_closed_by_shutdown_and_send(make_toy_bus: Any) -> None:
 
 
 def _two_buses(make_toy_bus: Any) -> tuple[Any, Any]:
-    fast = make_toy_bus()
-    general = make_toy_bus()
-    general._plan_ok = False  # the event-per-frame engine
-    general._kernel = None
-    return fast, general
+    return make_toy_bus(), make_toy_bus(fast_paths=False)
 
 
 def _key(m: can.Message) -> tuple[Any, ...]:
@@ -185,7 +181,7 @@ def test_generated_decoders_equal_cantools() -> None:
 
 
 def test_compiled_stuff_count_equals_python(make_toy_bus: Any) -> None:
-    from hisrig.drivers.simbus import _stuff_kernel, _wire_table
+    from hisrig.drivers.simbus.engine import _stuff_kernel, _wire_table
 
     kernel = _stuff_kernel()
     if kernel is None:
