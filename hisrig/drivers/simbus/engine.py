@@ -621,25 +621,12 @@ class EventEngine:
             self._c_bus_off += 1
             raise can.CanOperationError("bus-off: the controller cannot transmit")
         host = self._host
-        keys = self._host_keys  # arbitration keys memoised per (id, extended, remote)
-        key = keys.get((fid, ext, remote))
-        if key is None:
-            if len(keys) >= 4096:
-                keys.clear()
-            key = keys[fid, ext, remote] = _priority(fid, ext, remote)
+        key = self._host_key(fid, ext, remote)
         frame = _Frame(fid, data, ext, host, self._now, fd, brs, remote, key)
         if fd or remote:
             self._frame_ns(frame)
-        else:  # hosts repeat their frames (a held setpoint): wire times memoised per payload
-            durations = self._host_durations
-            memo = (fid, ext, data)
-            dur = durations.get(memo)
-            if dur is None:
-                if len(durations) >= 4096:
-                    durations.clear()
-                dur = durations[memo] = self._frame_ns(frame)
-            else:
-                frame.dur = dur
+        else:
+            frame.dur = self._host_wire_ns(fid, ext, data, key)
         plan = self._plan
         if plan:  # all node queues are empty: queue the frame in the plan, in wire order
             n_host = 0
@@ -661,6 +648,28 @@ class EventEngine:
         if not pushed:
             self._c_tx_rejected += 1
             raise can.CanOperationError(f"transmit queue full ({self._host.capacity} frames): the bus is saturated")
+
+    def _host_key(self, fid: int, ext: bool, remote: bool) -> int:
+        """Arbitration key of hisrig's frame, memoised per ``(id, extended, remote)``."""
+        keys = self._host_keys
+        key = keys.get((fid, ext, remote))
+        if key is None:
+            if len(keys) >= 4096:
+                keys.clear()
+            key = keys[fid, ext, remote] = _priority(fid, ext, remote)
+        return key
+
+    def _host_wire_ns(self, fid: int, ext: bool, data: bytes, key: int) -> int:
+        """Wire time [ns] of hisrig's classic data frame, memoised per payload (hosts repeat
+        their frames: a held setpoint)."""
+        durations = self._host_durations
+        memo = (fid, ext, data)
+        dur = durations.get(memo)
+        if dur is None:
+            if len(durations) >= 4096:
+                durations.clear()
+            dur = durations[memo] = self._frame_ns(_Frame(fid, data, ext, self._host, self._now, key=key))
+        return dur
 
     def _catch_up(self) -> None:
         """Paced bus: run the simulation up to the time the wall clock asks for (lock held)."""

@@ -38,7 +38,6 @@ from hisrig.drivers.simbus.engine import (
     ALIVE,
     EventEngine,
     _Frame,
-    _priority,
     _seconds,
     _wire_table,
 )
@@ -234,15 +233,23 @@ class LaneEngine(EventEngine):
             start += dur
         if not msgs or ends[0] > limit:
             return False
+        self._open_lane(msgs, ends, ids, 0, first, gap)
+        return True
+
+    def _open_lane(
+        self, msgs: list[can.Message], ends: list[int], ids: list[int], servo: int, first: int, gap: int
+    ) -> None:
+        """Publish recv's fast lane (lock held): the received messages ``msgs``, their end times
+        [ns] and identifiers in wire order, ``servo`` 1 when the first is the servo's status
+        frame, the start of the first on the wire and the longest wait for one of them [ns]."""
         msgs.reverse()
         self._ready_ends = ends
         self._ready_ids = ids
-        self._ready_servo = 0
+        self._ready_servo = servo
         self._ready_start = first
         self._ready_gap = gap
         self._lane_timeout = _UNCHECKED
         self._ready = msgs  # published last: recv's fast lane reads it without the lock
-        return True
 
     def _span_of(self, timeout: float | None) -> int:
         """A recv timeout as simulated nanoseconds (None: ``max_block_s``), the last one memoised."""
@@ -377,12 +384,7 @@ class LaneEngine(EventEngine):
         left = len(self._ready)
         if not left or len(self._plan) != (0 if self._lane_rows is not None else n):
             return False  # all received, or frames queued beyond the lane
-        keys = self._host_keys
-        key = keys.get((fid, False, False))
-        if key is None:
-            if len(keys) >= 4096:
-                keys.clear()
-            key = keys[fid, False, False] = _priority(fid, False, False)
+        key = self._host_key(fid, False, False)
         k = n - left  # the frames received so far; the next one's key (keys rise along the lane)
         lane_rows = self._lane_rows
         if lane_rows is not None and lane_rows[2] is None:  # a fused tick's lane without status frame
@@ -393,13 +395,7 @@ class LaneEngine(EventEngine):
             return False
         payload = msg.data
         data = bytes(payload if len(payload) == msg.dlc else payload[: msg.dlc])
-        durations = self._host_durations
-        memo = (fid, False, data)
-        dur = durations.get(memo)
-        if dur is None:
-            if len(durations) >= 4096:
-                durations.clear()
-            dur = durations[memo] = self._frame_ns(_Frame(fid, data, False, host, self._now, key=key))
+        dur = self._host_wire_ns(fid, False, data, key)
         events = self._events
         if events and ends[-1] + dur >= events[0][0]:
             return False
@@ -642,15 +638,9 @@ class LaneEngine(EventEngine):
                         if msgs and ends[0] <= lane_limit:
                             # back to back: after the first, no wait is longer than the longest frame
                             wait = ends[0] - prev
-                            msgs.reverse()
-                            self._ready_ends = ends
-                            self._ready_ids = ids
-                            self._ready_servo = lane_servo
-                            self._ready_start = first
-                            self._ready_gap = wait if wait > self._daq_max_dur else self._daq_max_dur  # noqa: FURB136
                             self._lane_rows = lane_rows
-                            self._lane_timeout = _UNCHECKED
-                            self._ready = msgs  # published last: recv's fast lane reads it without the lock
+                            gap = wait if wait > self._daq_max_dur else self._daq_max_dur  # noqa: FURB136
+                            self._open_lane(msgs, ends, ids, lane_servo, first, gap)
                             return True
                         self._restore_lane_plan(lane_rows, 0, len(ends))
                         return False
