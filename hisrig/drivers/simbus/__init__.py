@@ -44,6 +44,7 @@ The modules, one concept each:
   arbitration, the wire, the DAQ and servo nodes);
 * :mod:`~hisrig.drivers.simbus.lanes`: the fused fast paths, bit-identical to the reference
   engine (``fast_paths=False`` switches them off);
+* :mod:`~hisrig.drivers.simbus.rig`: the simulated rig as the bus samples and drives it;
 * :mod:`~hisrig.drivers.simbus.pacing`: real-time pacing;
 * :mod:`~hisrig.drivers.simbus.bus`: the python-can facade :class:`SimulatedRigBus`.
 
@@ -51,7 +52,7 @@ Entry point ``hisrig_sim`` (pyproject ``can.interface``).
 """
 
 from hisrig.drivers.simbus.bus import SimulatedRigBus
-from hisrig.drivers.simbus.engine import SignalSource
 from hisrig.drivers.simbus.faults import FaultSpec, parse_faults
+from hisrig.drivers.simbus.rig import SignalSource
 
 __all__ = ["FaultSpec", "SignalSource", "SimulatedRigBus", "parse_faults"]

@@ -19,10 +19,11 @@ import can
 
 from hisrig.drivers.bus_timing import Stuffing
 from hisrig.drivers.servo import ServoController
-from hisrig.drivers.simbus.engine import _NS, SignalSource, _seconds
+from hisrig.drivers.simbus.engine import _NS, _seconds
 from hisrig.drivers.simbus.faults import FaultSpec, parse_faults
 from hisrig.drivers.simbus.lanes import LaneEngine
 from hisrig.drivers.simbus.pacing import Pacer, speed_factor
+from hisrig.drivers.simbus.rig import SignalSource
 from hisrig.errors import DriverInitializationError
 from hisrig.io.dbc import DbcLayout, dbc_layout
 from hisrig.model.params import RigParams, load_rig, parse_override, resolve_dbc_path

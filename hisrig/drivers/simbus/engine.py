@@ -23,7 +23,7 @@ import random
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, cast
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -45,12 +45,13 @@ from hisrig.drivers.bus_timing import (
 from hisrig.drivers.servo import ServoConfig, ServoController
 from hisrig.drivers.simbus.faults import FaultSpec
 from hisrig.drivers.simbus.pacing import Pacer
+from hisrig.drivers.simbus.rig import SignalSource, _advance_read_api, _sample_vector_api, _SimAtBusTime
 from hisrig.errors import DriverInitializationError, DriverTimeoutError
 from hisrig.io.dbc import DbcLayout, MessageCodec, MessageLayout
 from hisrig.model.params import RigParams
 from hisrig.units import ns_to_s
 
-__all__ = ["EventEngine", "SignalSource"]
+__all__ = ["EventEngine"]
 
 log = logging.getLogger(__name__)
 
@@ -67,25 +68,6 @@ _EV_DAQ = 2
 _EV_STATUS = 3
 
 _seconds = cast(Callable[[int], float], ns_to_s)  # int ns -> float s (hisrig.units)
-
-
-class SignalSource(Protocol):
-    """What the bus needs from the simulated rig (:class:`hisrig.sim.RigSimulator` has it)."""
-
-    @property
-    def t(self) -> float: ...
-
-    def advance(self, t_end: float) -> None: ...
-
-    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None: ...
-
-    def set_actuator_enabled(self, enabled: bool) -> None: ...
-
-    def read_sensors(self) -> dict[str, float]: ...
-
-    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None: ...
-
-    def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None: ...
 
 
 def _cycle_ns(layout: MessageLayout) -> int | None:
@@ -835,30 +817,6 @@ class EventEngine:
         log.debug("simbus: %s silent=%s at %.6f s", who, on, ns_to_s(self._now))
 
 
-class _SimAtBusTime:
-    """The simulator as the servo node drives it: advanced to the bus's current time before a change.
-
-    With :class:`hisrig.sim.RigSimulator` (whose trajectory does not depend on how ``advance`` is
-    split) a command that changes nothing (a repeated disable, a rejected setpoint) then costs no
-    integrator call; a command that changes the pad target or the loop still acts at its arrival.
-    """
-
-    __slots__ = ("_bus",)
-
-    def __init__(self, bus: EventEngine) -> None:
-        self._bus = bus
-
-    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
-        bus = self._bus
-        bus._advance_sim(bus._now)
-        bus._sim.set_pad_target(left=left, right=right)
-
-    def set_actuator_enabled(self, enabled: bool) -> None:
-        bus = self._bus
-        bus._advance_sim(bus._now)
-        bus._sim.set_actuator_enabled(enabled)
-
-
 @functools.cache
 def _wire_table() -> np.ndarray:
     """The stuffing and CRC tables of :mod:`hisrig.drivers.bus_timing` as one int64 array for the
@@ -877,48 +835,6 @@ def _stuff_kernel() -> Callable[..., int] | None:
     except ImportError:  # pragma: no cover - numba is part of the [rig] extra
         return None
     return cast(Callable[..., int], wk.classic_stuff_bits)
-
-
-def _sample_vector_api(sim: Any) -> tuple[Callable[[np.ndarray], None] | None, tuple[str, ...]]:
-    """``(sim.read_sensor_array, SENSOR_SIGNALS)`` when ``sim`` is a :class:`hisrig.sim.RigSimulator`
-    whose ``read_sensors()`` is ``dict(zip(SENSOR_SIGNALS, read_sensor_values()))`` and whose
-    ``read_sensor_array(out)`` writes those values into ``out`` (the vector form skips building a
-    dict and a list per DAQ tick; ``tests/drivers/test_simbus_fast.py`` checks the identities),
-    else ``(None, ())``."""
-    try:
-        from hisrig.sim import SENSOR_SIGNALS, RigSimulator
-    except ImportError:  # pragma: no cover - the simulator is optional for a toy source
-        return None, ()
-    kind = type(sim)
-    if not (
-        isinstance(sim, RigSimulator)
-        and kind.read_sensors is RigSimulator.read_sensors
-        and kind.read_sensor_values is RigSimulator.read_sensor_values
-        and kind.read_sensor_array is RigSimulator.read_sensor_array
-    ):
-        return None, ()
-    return cast(Callable[[np.ndarray], None], sim.read_sensor_array), tuple(SENSOR_SIGNALS)
-
-
-def _advance_read_api(sim: Any) -> Callable[[float, np.ndarray], None] | None:
-    """``sim.advance_and_read`` when ``sim`` is a :class:`hisrig.sim.RigSimulator` whose
-    ``advance_and_read(t, out)`` is its own (``advance(t)`` then ``read_sensor_array(out)`` in one
-    compiled call, bit for bit; ``tests/sim/test_advance_and_read.py``), else None.  The bus calls
-    it only when the simulator is behind or at the sample time, where it equals the guarded pair
-    ``if sim.t < t: sim.advance(t)`` + ``read_sensor_array`` of :meth:`SimulatedRigBus._sample`."""
-    try:
-        from hisrig.sim import RigSimulator
-    except ImportError:  # pragma: no cover - the simulator is optional for a toy source
-        return None
-    kind = type(sim)
-    method = getattr(kind, "advance_and_read", None)
-    if (
-        method is None
-        or method is not getattr(RigSimulator, "advance_and_read", None)
-        or kind.advance is not RigSimulator.advance
-    ):
-        return None
-    return cast(Callable[[float, np.ndarray], None], sim.advance_and_read)
 
 
 def _match(filters: Sequence[Any], can_id: int, extended: bool) -> bool:
