@@ -613,6 +613,7 @@ def free_decay_window(events: Sequence[Mapping[str, Any]], *, time_key: str = "t
     def times(name: str) -> list[float]:
         return [float(e[time_key]) for e in events if e.get("name") == name]
 
-    start = (times("decay") or times("step") or [None])[0]
+    starts = times("decay") or times("step")
+    start = starts[0] if starts else None
     ends = times("end")
     return start, (ends[-1] if ends else None)

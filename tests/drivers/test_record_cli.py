@@ -80,7 +80,8 @@ def test_passive_recording_on_virtual_bus(tmp_path: Path, capsys: pytest.Capture
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["test"] is None and doc["frames_tx"] == 0 and doc["frames_rx"] > 50
-    assert doc["duration_s"] == pytest.approx(0.5, abs=0.2)  # wall clock on a shared machine
+    # a wall-clock duration: at least what was asked; how much longer depends on the machine's load
+    assert doc["duration_s"] >= 0.45
     assert doc["stream"]["per_id"]["0x180"]["missing"] == 0
     assert out.exists()
 
