@@ -10,7 +10,7 @@ anchors and printed as ratios:
   number of residual evaluations the real fit needed (running it to convergence takes minutes);
 * free decay (two modes, one channel, 10 s at 200 Hz) and a Welch H1 estimate (120 s, 2 outputs).
 
-Accuracy of the free-decay fit on S2 (identification.md §1.2; ``--draws N``, default 200): bias,
+Accuracy of the free-decay fit on S2 (docs/identification.md §2.4; ``--draws N``, default 200): bias,
 RMS and interval coverage of (f1, zeta1, f2, zeta2) beside the Cramér-Rao lower bound
 (:mod:`hisrig.identification.bounds`) and the efficiency RMS/CRLB, plus the log-decrement and
 Hilbert anchors, and what it would take to meet issue 5's 0.5 % f2 target: the bound of f2 on
@@ -117,7 +117,7 @@ def _s2(duration_s: float = 10.0, fs: float = 200.0, signs: tuple[float, float] 
 
 
 def free_decay_accuracy(n_draws: int) -> None:
-    """S2 of identification.md §1.2 against the Cramér-Rao bound, with the anchors beside it."""
+    """S2 of docs/identification.md §2.4 against the Cramér-Rao bound, with the anchors beside it."""
     t, clean = _s2()
     sig = noise_std_for_snr(clean, 30.0)
     truth = np.array([v for f, z, _ in S2_TRUTH for v in (f, z)])
@@ -143,7 +143,7 @@ def free_decay_accuracy(n_draws: int) -> None:
     bound = np.ravel(np.column_stack([crlb.f_n_rel, crlb.zeta_rel]))
     names = ("f1", "zeta1", "f2", "zeta2")
     target = (0.5, 4.0, 0.5, 4.0)
-    print(f"\nfree decay S2 (1.2 Hz/0.25 + 1.6 Hz/0.35 in one channel, 200 Hz, 10 s, 30 dB as §1.2: "
+    print(f"\nfree decay S2 (1.2 Hz/0.25 + 1.6 Hz/0.35 in one channel, 200 Hz, 10 s, 30 dB as docs/identification.md §1: "
           f"sigma = rms/31.6 = {sig:.4g}), {n_draws} draws")
     print(f"  the RMS of {n_draws} draws is itself uncertain by ±{100 / np.sqrt(2 * n_draws):.1f} % (relative)")
     print("  param   bias %   RMS %   CRLB %   RMS/CRLB   95% cover   issue target %   target/CRLB")
@@ -176,15 +176,15 @@ def free_decay_accuracy(n_draws: int) -> None:
     print(f"    + released-from-rest phases known, no offset                 {known:6.3f}   infeasible")
     print(f"    + amplitudes known too (only f, zeta unknown; not realisable) {floor:6.3f}")
     print(f"    record 20 s, same noise sigma (signal gone after ~3 s)       {f2(t20, [1.0, 0.6], sig):6.3f}   no gain")
-    print(f"    record 20 s, sigma by the §1.2 rule (rms over 20 s)/31.6     "
+    print(f"    record 20 s, sigma by the §1 rule (rms over 20 s)/31.6       "
           f"{f2(t20, [1.0, 0.6], noise_std_for_snr(c20, 30)):6.3f}   (an artefact of the rule)")
-    print(f"    record 28.3 s, sigma by the §1.2 rule                        "
+    print(f"    record 28.3 s, sigma by the §1 rule                          "
           f"{f2(t28, [1.0, 0.6], noise_std_for_snr(c28, 30)):6.3f}")
     print(f"    SNR {need_db:.1f} dB (or a {10 ** ((need_db - 30) / 20):.2f}x larger release at the same sensor noise) "
           f"{f2(t, [1.0, 0.6], sig / 10 ** ((need_db - 30) / 20)):6.3f}")
     print(f"    sampled at 1 kHz, same per-sample sigma (white to 500 Hz)    {f2(t1k, [1.0, 0.6], sig):6.3f}")
     print(f"    second channel (L = m1 + m2, R = m1 - m2), same sigma each   {two_same:6.3f}")
-    print(f"    second channel, each sigma by the §1.2 rule on its channel   {two_def:6.3f}")
+    print(f"    second channel, each sigma by the §1 rule on its channel     {two_def:6.3f}")
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])

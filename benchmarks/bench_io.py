@@ -73,7 +73,7 @@ is the remedy for that.  Its throughput is bounded by the receive thread's conve
 (about 1.7 us/frame), about that of the whole thread writer: the child's parallel work only
 pays when a core is free.
 
-Ratios are against anchors measured in the same run (acquisition.md §4); absolute numbers depend
+Ratios are against anchors measured in the same run (docs/acquisition.md §7); absolute numbers depend
 on the machine.
 """
 

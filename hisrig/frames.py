@@ -3,7 +3,7 @@
 :class:`SensorFrame` is one decoded sensor frame (the ``RIG_*`` messages of the rig's DBC),
 :class:`ActuatorCommand` the servo-valve command hisrig sends (``ACT_CMD``) and
 :class:`ActuatorStatus` the servo controller's status (``ACT_STATUS``).  Values are SI with the
-canonical signal names of contract §2.  The conversion from and to CAN frames lives in
+canonical signal names of docs/contract.md §2.  The conversion from and to CAN frames lives in
 :class:`hisrig.drivers.codec.FrameCodec`; these records know nothing about buses or files.
 """
 

@@ -1,4 +1,5 @@
-"""The package's layers: the import graph read from the source follows the README's order.
+"""The package's layers: the import graph read from the source follows the README's order
+(docs/design.md §1).
 
 Every ``import`` and ``from ... import`` of a hisrig module counts, at module level, inside
 functions and under ``TYPE_CHECKING`` alike: a lazy import is still a dependency.

@@ -1,4 +1,4 @@
-"""The ``hisrig`` command line (contract §3).
+"""The ``hisrig`` command line (docs/contract.md §3).
 
 Each command lives in its own module of this package, which exports ``add_subparser(subparsers)``
 and keeps its heavy imports inside the function that runs the command.  Commands are listed

@@ -1,4 +1,4 @@
-"""Loading a SOURCE for the identification commands: a CSV (contract §2) or a recording.
+"""Loading a SOURCE for the identification commands: a CSV (docs/contract.md §2.3) or a recording.
 
 A SOURCE is
 

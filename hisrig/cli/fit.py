@@ -1,6 +1,6 @@
 """``hisrig fit valves``: effective valve loss coefficients against the impedance model.
 
-Each SOURCE is a recording or a CSV (contract §2).  Its rig conditions: the recording's attached
+Each SOURCE is a recording or a CSV (docs/contract.md §2.3).  Its rig conditions: the recording's attached
 rig when it has one, else ``--rig``; then the global ``--set`` overrides; then the source's own
 overrides written as ``SOURCE@KEY=VALUE[,KEY=VALUE...]``, e.g.
 

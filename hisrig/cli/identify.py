@@ -1,6 +1,6 @@
 """``hisrig identify {free-decay,transmissibility}``: modal fits and transmissibility estimates.
 
-SOURCE is a CSV (contract §2) or a recording; see :mod:`hisrig.cli._sources`.
+SOURCE is a CSV (docs/contract.md §2.3) or a recording; see :mod:`hisrig.cli._sources`.
 """
 
 from __future__ import annotations

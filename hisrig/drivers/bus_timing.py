@@ -1,6 +1,6 @@
 """Bit lengths and wire times of CAN and CAN FD frames (ISO 11898-1), for the simulated bus.
 
-The arithmetic is that of ``acquisition.md`` §3.
+The arithmetic is that of docs/acquisition.md §2.
 
 Classic data frame with ``n`` data bytes::
 

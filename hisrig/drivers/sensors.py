@@ -1,6 +1,6 @@
 """Decoded sensor frames from any python-can bus, with per-identifier drop and gap statistics.
 
-:class:`SensorStream` wraps a :class:`can.BusABC` (composition, house-style rule 2): ``recv``
+:class:`SensorStream` wraps a :class:`can.BusABC` (composition, docs/design.md §2): ``recv``
 and iteration read the bus and return :class:`~hisrig.frames.SensorFrame` records with canonical
 SI signals and the frame timestamps.  It is also a :class:`can.Listener`, so under a
 :class:`can.Notifier` (as :class:`hisrig.drivers.session.RecordingSession` uses it) it keeps the

@@ -9,7 +9,7 @@
 * :mod:`~hisrig.identification.bounds`: Cramér-Rao lower bounds of free-decay modal parameters.
 * :mod:`~hisrig.identification.caveats`: the named warnings.
 
-Method choices and the measured pitfalls behind them: ``identification.md``.
+Method choices and the measured pitfalls behind them: ``docs/identification.md``.
 """
 
 from __future__ import annotations

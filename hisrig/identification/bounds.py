@@ -11,7 +11,7 @@ Signal model, per channel c and mode k (tau = t - t[0])::
 
     y_c(t) = o_c + sum_k R_ck exp(-zeta_k w_k tau) cos(w_dk tau + phi_ck),   w_dk = w_k sqrt(1 - zeta_k^2)
 
-Released from rest (identification.md §1.2) means R_ck cos(phi_ck) = A_ck and
+Released from rest (docs/identification.md §2.4) means R_ck cos(phi_ck) = A_ck and
 R_ck sin(phi_ck) = -A_ck zeta_k w_k / w_dk, i.e. A_ck e^{-s tau}(cos w_d tau + s/w_d sin w_d tau).
 
 The nuisance parameters decide which estimator class the bound applies to:
@@ -117,7 +117,7 @@ def released_decay(t: ArrayLike, f_n_hz: float, zeta: float, amplitude: float = 
 
 
 def noise_std_for_snr(clean: ArrayLike, snr_db: float) -> float:
-    """Noise standard deviation of identification.md §1.2: rms(clean, whole record) / 10^(SNR/20).
+    """Noise standard deviation of docs/identification.md §1: rms(clean, whole record) / 10^(SNR/20).
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Modal parameters (natural frequency, damping ratio) from free-decay records.
 
-The main entry point, :func:`fit_free_decay`, follows identification.md §0–§1:
+The main entry point, :func:`fit_free_decay`, follows docs/identification.md §2:
 
 1. an eigensystem realisation (ERA, Juang & Pappa 1985) with a *large* Hankel matrix (not the
    2r x 2r default of python-control, which is biased or fails on noisy decays at 1-2 Hz and
@@ -21,7 +21,7 @@ Log decrement (:func:`log_decrement`) and the Hilbert envelope (:func:`hilbert_d
 provided as anchors: they see one blended "mode" when bounce and roll share a channel.
 
 Accuracy against the Cramér-Rao bound (:mod:`hisrig.identification.bounds`,
-``benchmarks/bench_identification.py``).  On S2 of identification.md §1.2 (1.2 Hz/0.25 and
+``benchmarks/bench_identification.py``).  On S2 of docs/identification.md §2.4 (1.2 Hz/0.25 and
 1.6 Hz/0.35, amplitudes 1.0/0.6 in one channel, 200 Hz, 10 s, noise sigma = rms/31.6) the bound
 of the relative std is f1 0.341 %, zeta1 1.03 %, f2 0.840 %, zeta2 3.06 %; the fit reaches it
 (RMS/CRLB 0.98-1.03 over 1000 draws, each +-2.2 % sampling), so there is no headroom left.
@@ -31,7 +31,7 @@ is 0.64 %.  What meets it
 (bound of f2): SNR 34.5 dB, i.e. a 1.68x larger release at the same sensor noise (0.50 %); the
 raw record at 1 kHz with the same per-sample noise (0.38 %); a second body channel
 (L = bounce + roll, R = bounce - roll, same sigma: 0.34 %).  A longer record at the same noise
-gains nothing (the decay is gone after ~3 s); only the §1.2 rule, which lowers sigma with the
+gains nothing (the decay is gone after ~3 s); only the noise rule of docs/identification.md §1, which lowers sigma with the
 record's rms, makes 28 s reach 0.50 %.
 """
 

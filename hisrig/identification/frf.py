@@ -8,7 +8,7 @@
   residual.
 * :func:`body_modal_signals`: bounce and roll from the left/right body signals.
 
-Error model (identification.md §2.1, Bendat & Piersol 2010 ch. 9), with n_d = n_eff averages:
+Error model (docs/identification.md §3.2, Bendat & Piersol 2010 ch. 9), with n_d = n_eff averages:
 
     eps = sqrt(1 - g^2) / (|g| sqrt(2 n_d))              (random error of |T|, phase std ~ eps rad)
     |T - T^|^2 <= F_{2, 2 n_d - 2; 0.95} / (n_d - 1) (1 - g^2)/g^2 |T^|^2   (95 % circle, nu = 2 n_d)
@@ -484,7 +484,7 @@ def resolution_check(
     The lines of the coarse estimate are every other line of the fine one, so they are compared
     directly.  For an unbiased estimate the differences are random: their size relative to the
     combined B&P standard deviation is about 1; values well above 1 mean resolution (leakage) bias
-    at that segment length (identification.md §0 finding 4, §5).
+    at that segment length (docs/identification.md §3.3, §4.6).
 
     Parameters
     ----------

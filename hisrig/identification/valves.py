@@ -5,7 +5,7 @@
   transmissibilities, jointly over several tests (each with its own rig conditions, e.g. mean
   pressures of 15, 20 and 25 bar).  Complex residuals weighted by the Bendat & Piersol standard
   deviation of each line, log-scaled parameters with bounds, ``least_squares(trf, x_scale='jac')``.
-  The report follows identification.md §5 (parameter +- CI, at-bound flags, equivalent strut
+  The report follows docs/identification.md §5 (parameter +- CI, at-bound flags, equivalent strut
   damping, SSE, reduced chi-square with its expected range, fit % per signal, correlations,
   condition number, residual sign-runs test, unscaled and scaled covariance).
 * :func:`fit_valves_to_damping`: the inverse problem of the free-vibration table (thesis Table 7.6):
@@ -548,7 +548,7 @@ def fit_valve_coefficients(
     Jacobian is a central difference.  Covariance of x: (J^T J)^-1 (unscaled, absolute weights) and
     times reduced chi2 (scaled); values by the delta method (std = value * std_x) and intervals
     exp(x +- 1.96 std_x).  Welch lines of a Hann window are correlated, so with independent-bin
-    weights the intervals are optimistic by roughly 15-20 % (identification.md §3.2); the runs test
+    weights the intervals are optimistic by roughly 15-20 % (docs/identification.md §4.2); the runs test
     reports it.
     """
     if not tests:
@@ -908,7 +908,7 @@ def _flow_levels(rig: RigParams, test: _Prepared, keys: Sequence[str], values: F
 
 @dataclass(frozen=True, slots=True)
 class ValveValidation:
-    """A fitted valve model checked against a held-out test (identification.md §5, item 7).
+    """A fitted valve model checked against a held-out test (docs/identification.md §5, valve fit item 7).
 
     Attributes
     ----------

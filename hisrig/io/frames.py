@@ -198,7 +198,7 @@ def flags_of(frames: FrameArray, name: str) -> npt.NDArray[np.bool_]:
 
 
 def frame_bits(frames: FrameArray, *, data_bitrate_ratio: float = 1.0) -> npt.NDArray[np.float64]:
-    """Bus time of each frame in nominal bit times, without stuffing (acquisition.md §3).
+    """Bus time of each frame in nominal bit times, without stuffing (docs/acquisition.md §2).
 
     Classic standard frame ``47 + 8n`` bits, extended ``67 + 8n``; CAN FD: arbitration 17 (36
     extended) + 13 trailer bits at the nominal rate and ``ESI 1 + DLC 4 + 8n + CRC field

@@ -2,7 +2,7 @@
 
 Why not ``mcap.writer.Writer`` / ``mcap.reader``: the python writer keeps schemas and channels
 inside the first chunk (a damaged first chunk makes every later one undecodable), and the
-python readers return 0 messages from a truncated file (acquisition.md §6).  Here
+python readers return 0 messages from a truncated file (docs/acquisition.md §5).  Here
 
 * :class:`McapFileWriter` writes schemas, channels, metadata and attachments as top-level records
   of the data section (outside chunks), closes a chunk on demand (:meth:`McapFileWriter.flush`,

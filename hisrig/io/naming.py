@@ -1,4 +1,4 @@
-"""Recording file names: ``YYYYMMDD-HHMM_<test>_<rig-config>.mcap`` (house style §4.3)."""
+"""Recording file names: ``YYYYMMDD-HHMM_<test>_<rig-config>.mcap`` (docs/acquisition.md §3.3, recordings/README.md)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The linear frequency-domain impedance model of the HIS half-car (numpy/scipy only).
 
-See ``impedance-model.md``: fluid elements as two-port transfer matrices (:mod:`.elements`),
+See ``docs/impedance-model.md``: fluid elements as two-port transfer matrices (:mod:`.elements`),
 circuits and their impedance matrices (:mod:`.circuit`), the coupled 4-DOF system (:mod:`.system`),
 forced vibration (:mod:`.response`), free vibration (:mod:`.modes`), the lumped R-I-C approximation
 (:mod:`.lumped`) and ride evaluation (:mod:`.ride`).

@@ -1,4 +1,4 @@
-"""One fluid circuit: its element chain, transfer matrix and 2x2 impedance matrix (§2.4).
+"""One fluid circuit: its element chain, transfer matrix and 2x2 impedance matrix (docs/impedance-model.md §3.4).
 
 Each circuit joins a chamber of the left cylinder (port "a") to a chamber of the right cylinder
 (port "b") through, in order along the line::

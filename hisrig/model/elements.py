@@ -1,4 +1,4 @@
-"""Fluid elements as two-port transfer matrices (impedance-model.md §2.3), vectorised over ``s``.
+"""Fluid elements as two-port transfer matrices (docs/impedance-model.md §3.3), vectorised over ``s``.
 
 A transfer matrix maps the state ``[P; Q]`` (dynamic pressure [Pa], volumetric flow [m^3/s] in the
 direction from port "a" towards port "b") upstream of an element to the state downstream::
@@ -69,7 +69,7 @@ class TwoPort:
 
 
 def propagation_factor(s: ComplexArray, radius: float, fluid: FluidParams) -> ComplexArray:
-    """The line-model factor ``N(s)`` of impedance-model.md §2.3.
+    """The line-model factor ``N(s)`` of docs/impedance-model.md §3.3.
 
     Parameters
     ----------

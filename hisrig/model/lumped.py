@@ -1,6 +1,6 @@
 """The lumped approximation: lines as chains of R-I-C segments, as a linear state-space model.
 
-This is the "pipes as R, I, C" model of impedance-model.md §3.2.  It seeds the exact root search
+This is the "pipes as R, I, C" model of docs/impedance-model.md §4.3.  It seeds the exact root search
 (:mod:`hisrig.model.modes`), is the oracle that search is tested against, and converts to a
 ``control.StateSpace`` so users can apply python-control's tools to the rig.
 

@@ -1,4 +1,4 @@
-"""Free vibration: roots of the characteristic equation ``det D(s) = 0`` (impedance-model.md §3.2).
+"""Free vibration: roots of the characteristic equation ``det D(s) = 0`` (docs/impedance-model.md §4.2).
 
 ``D(s)`` is transcendental (hyperbolic and Bessel functions of ``s``), so the roots are found by a
 seeded search: the eigenvalues of the lumped R-I-C approximation (:mod:`hisrig.model.lumped`) seed
@@ -61,7 +61,7 @@ class Mode:
         Parameters of the "equivalent" conventional strut for this mode [N/m], [N s/m]: the real
         ``k_eq``, ``c_eq`` with ``k_eq + s_r c_eq = phi^H (s_r H(s_r)) phi / (phi^H phi)`` for the
         strut-deflection pattern ``phi = L x_r``, plus the support spring and damper (the
-        Rayleigh-quotient definition of impedance-model.md §3.2; the thesis' own definition of
+        Rayleigh-quotient definition of docs/impedance-model.md §4.2; the thesis' own definition of
         Table 4.3 is not known).  The line oil's inertia acts like mass on the strut, so wheel-hop
         modes can show a negative equivalent stiffness.  NaN for fluid modes.
     """

@@ -1,4 +1,4 @@
-"""Rig description: TOML rig files (contract §1) loaded into typed, validated, immutable parameters.
+"""Rig description: TOML rig files (docs/contract.md §1) loaded into typed, validated, immutable parameters.
 
 A rig is one TOML file.  :func:`load_rig` accepts a path or the name of an embedded rig
 (``uts-half-car``), applies ``--set KEY=VALUE`` overrides by dotted key, and validates every value:
@@ -216,7 +216,7 @@ class CanParams:
 
 @dataclass(frozen=True, slots=True)
 class RigParams:
-    """A complete, validated rig description (contract §1).
+    """A complete, validated rig description (docs/contract.md §1).
 
     Attributes
     ----------
@@ -243,7 +243,7 @@ class RigParams:
     # -- derived geometry ---------------------------------------------------------------
     @property
     def strut_matrix(self) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float]]:
-        """``L`` of impedance-model.md §1.1: strut extensions ``Delta = L x``, x = [y_s, theta, y_1, y_2]."""
+        """``L`` of docs/impedance-model.md §2.1: strut extensions ``Delta = L x``, x = [y_s, theta, y_1, y_2]."""
         b1, b2 = self.vehicle.half_track
         return ((1.0, b1, -1.0, 0.0), (1.0, -b2, 0.0, -1.0))
 

@@ -1,4 +1,4 @@
-"""Forced vibration: frequency responses of every contract output to both ground inputs (§4.1)."""
+"""Forced vibration: frequency responses of every contract output to both ground inputs (docs/impedance-model.md §5.1)."""
 
 from __future__ import annotations
 
@@ -139,7 +139,7 @@ def frequency_response(
 
     Notes
     -----
-    ``H_X = D(s)^-1 E (K_t + s C_t)`` and the outputs of impedance-model.md §4.1; fluid pressures
+    ``H_X = D(s)^-1 E (K_t + s C_t)`` and the outputs of docs/impedance-model.md §5.1; fluid pressures
     ``P = s Z_sys G Delta_s`` with the strut's own extension ``Delta_s`` (the bushing rule).  All
     frequencies are solved at once (batched ``numpy.linalg.solve``).
     """

@@ -1,4 +1,4 @@
-"""Ride evaluation: ISO 8608 road input, ISO 2631-1 weighting and RMS indices (§4.2-§4.4).
+"""Ride evaluation: ISO 8608 road input, ISO 2631-1 weighting and RMS indices (docs/impedance-model.md §5.2-§5.4).
 
 The left and right tracks share the ISO 8608 displacement PSD; their cross-spectrum is
 ``S_in(f) = S_g(f) [[1, gamma(f)], [gamma(f), 1]]`` with a real coherence ``gamma`` (0 =

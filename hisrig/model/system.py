@@ -1,4 +1,4 @@
-"""The integrated half-car: mechanics + cylinder coupling + fluid impedance (§1, §2.2, §2.5, §3.1).
+"""The integrated half-car: mechanics + cylinder coupling + fluid impedance (docs/impedance-model.md §2, §3.2, §3.5, §4.1).
 
 ::
 
@@ -45,7 +45,7 @@ class Mechanics:
 
 
 def mechanics(rig: RigParams) -> Mechanics:
-    """Build the constant matrices of impedance-model.md §1.2 and the cylinder matrix G (§2.2)."""
+    """Build the constant matrices of docs/impedance-model.md §2.2 and the cylinder matrix G (§3.2)."""
     v = rig.vehicle
     L = np.array(rig.strut_matrix, dtype=float)
     M = np.diag([v.sprung_mass, v.roll_inertia, *v.unsprung_mass])

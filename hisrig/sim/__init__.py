@@ -1,6 +1,6 @@
 """Simulated rig: a nonlinear time-domain model of the half-car HIS rig (numpy/scipy/numba only).
 
-- :class:`RigSimulator` — the simulated rig (interfaces.md), used by the simulated CAN bus;
+- :class:`RigSimulator` — the simulated rig, used by the simulated CAN bus;
 - :mod:`hisrig.sim.valves` — the nonlinear valve law, its describing function and the
   harmonic-balance :func:`equivalent_linear_rig`;
 - :mod:`hisrig.sim.config` — the ``[simulator]`` table of a rig file;

@@ -83,7 +83,7 @@ SENSOR_SIGNALS: tuple[str, ...] = (
     "actuator_setpoint",
     "actuator_position",
 )
-"""Names :meth:`RigSimulator.read_sensors` returns (contract §2 plus ``actuator_position``)."""
+"""Names :meth:`RigSimulator.read_sensors` returns (docs/contract.md §2 plus ``actuator_position``)."""
 
 
 @dataclass(frozen=True, slots=True)

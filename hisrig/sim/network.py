@@ -1,6 +1,6 @@
 """The lumped-segment fluid network of the simulated rig (built once per simulator).
 
-Each circuit's line is cut at the damper-valve positions and the accumulator tee (contract §1) and
+Each circuit's line is cut at the damper-valve positions and the accumulator tee (docs/contract.md §1.3) and
 each piece is divided into segments of at most ``1/line_segments_per_metre`` metres.  A segment is
 a *link* (fluid inertance ρℓ/A, steady laminar resistance 8μℓ/(πr⁴), and for the ``dissipative``
 line model a frequency-dependent friction correction); its compliance Aℓ/β is split between its
@@ -10,7 +10,7 @@ extra compliance V(x)/β of the (moving-boundary) chamber volume.
 
 Frequency-dependent friction (dissipative line) [derived]: the exact laminar series impedance per
 unit length is ``Z = (ρν/(A r²)) ŝ N²(ŝ)``, ``ŝ = s r²/ν``, ``N² = −J0(κ)/J2(κ)``, ``κ = j sqrt(ŝ)``
-(impedance-model.md §2.3).  It is approximated by ``ŝ + 8 + 4 ŝ Σ m_i/(ŝ + n_i)`` (plug inertance,
+(docs/impedance-model.md §3.3).  It is approximated by ``ŝ + 8 + 4 ŝ Σ m_i/(ŝ + n_i)`` (plug inertance,
 Poiseuille resistance and a sum of relaxing terms, as in Zielke/Trikha weighting-function models)
 with fixed, log-spaced ``n_i`` and non-negative ``m_i`` fitted by NNLS; each term adds one
 first-order state per link.  The low-frequency limit (4/3 of the plug inertance) is kept.
@@ -35,7 +35,7 @@ from hisrig.sim.valves import valve_laws
 from hisrig.units import ATMOSPHERIC_PRESSURE
 
 PORTS = ("left_top", "left_bottom", "right_top", "right_bottom")
-"""Port order [1t, 1b, 2t, 2b] of impedance-model.md §2.2."""
+"""Port order [1t, 1b, 2t, 2b] of docs/impedance-model.md §3.2."""
 
 CHAMBER_VOLUME_FLOOR = 1.0e-5
 """Smallest chamber oil volume the simulator uses [m³] (a zero volume would be infinitely stiff)."""

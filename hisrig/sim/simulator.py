@@ -1,7 +1,7 @@
 """The simulated half-car HIS rig: a nonlinear time-domain model behind :class:`RigSimulator`.
 
-Physics (sign conventions of impedance-model.md §1: x = [y_s, θ, y_1, y_2], + up, θ + left side up,
-Δ = L x strut extension; contract §1 topology):
+Physics (sign conventions of docs/impedance-model.md §2: x = [y_s, θ, y_1, y_2], + up, θ + left side up,
+Δ = L x strut extension; docs/contract.md §1.3 topology):
 
 - **Mechanics**: sprung mass in bounce and roll, two unsprung masses, support springs with optional
   parallel damping, tyre springs (and dampers) to the wheel pads with unilateral contact
@@ -19,7 +19,7 @@ Physics (sign conventions of impedance-model.md §1: x = [y_s, θ, y_1, y_2], + 
   ``simulator.right_pad_driven``): proportional gain 2π·``actuator_bandwidth``, a second-order servo
   valve whose spool travel is limited (flow saturation: pad speed <= ``actuator_max_velocity``), a
   stroke limit, and a load cell under the pad mass.
-- **Sensors**: every canonical signal of contract §2, with noise, offsets and an optional
+- **Sensors**: every canonical signal of docs/contract.md §2, with noise, offsets and an optional
   2nd-order Butterworth anti-alias filter (continuous, discretised exactly at the time step),
   deterministic per seed.
 
@@ -506,7 +506,7 @@ class RigSimulator:
         self._hdr[K.H_NOISE_POS] = 0
 
     def read_sensors(self) -> dict[str, float]:
-        """Every canonical sensor signal (contract §2) at :attr:`t`, with the sensor model.
+        """Every canonical sensor signal (docs/contract.md §2) at :attr:`t`, with the sensor model.
 
         SI units, gauge pressures, oil temperature in °C; includes ``actuator_position`` (servo
         feedback) and ``actuator_setpoint`` (the current target, noise-free).  The load cell

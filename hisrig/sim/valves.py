@@ -5,7 +5,7 @@ The simulated damper valves follow a turbulent orifice law with a laminar region
     Δp(Q) = K · Q · sqrt(Q² + Q_t²)
 
 - for |Q| ≪ Q_t it is laminar, Δp ≈ (K Q_t) Q;
-- for |Q| ≫ Q_t it is the turbulent orifice Δp ≈ K Q|Q| (impedance-model.md §5.6).
+- for |Q| ≫ Q_t it is the turbulent orifice Δp ≈ K Q|Q| (docs/impedance-model.md §6).
 
 **Calibration.** The rig file gives one *linear* loss coefficient R per valve group.  The simulator
 reads it as the valve's equivalent linear coefficient at the reference flow amplitude

@@ -1,4 +1,4 @@
-"""Frame bit lengths against acquisition.md §3; exact stuffing against a naive bit-level oracle."""
+"""Frame bit lengths against docs/acquisition.md §2; exact stuffing against a naive bit-level oracle."""
 
 from __future__ import annotations
 

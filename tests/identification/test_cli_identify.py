@@ -1,4 +1,4 @@
-"""``hisrig identify ...`` and ``hisrig fit valves`` in-process on CSV sources (contract §3 keys)."""
+"""``hisrig identify ...`` and ``hisrig fit valves`` in-process on CSV sources (docs/contract.md §4 keys)."""
 
 from __future__ import annotations
 

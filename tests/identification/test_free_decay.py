@@ -1,7 +1,7 @@
-"""Free-decay identification against synthetic truth (identification.md §1.2 scenarios).
+"""Free-decay identification against synthetic truth (docs/identification.md §2.4 scenarios).
 
 The truth generator is independent of the code under test: closed-form damped cosines released
-from rest, white Gaussian noise from a seeded generator, SNR as defined in identification.md §1.2
+from rest, white Gaussian noise from a seeded generator, SNR as defined in docs/identification.md §1
 (noise sigma = rms(clean, whole record) / 10^(SNR/20)).
 """
 
@@ -67,13 +67,13 @@ def test_two_modes_one_channel_accuracy_and_coverage() -> None:
             cover[i, 2 * j] = mode.f_n_ci95[0] <= f0 <= mode.f_n_ci95[1]
             cover[i, 2 * j + 1] = mode.zeta_ci95[0] <= z0 <= mode.zeta_ci95[1]
         for est in (log_decrement(T, y), log_decrement(T, y, method="regression"), hilbert_damping(T, y)):
-            anchors[est.method].append(est.zeta / 0.25 - 1)   # against mode 1, as in §1.2
+            anchors[est.method].append(est.zeta / 0.25 - 1)   # against mode 1, as in docs/identification.md §2.4
     rms = np.sqrt(np.mean(err**2, axis=0)) * 100
     coverage = cover.mean(axis=0)
     anchor_rms = {k: float(np.sqrt(np.mean(np.square(v))) * 100) for k, v in anchors.items()}
     print(f"\nS2 NLS rms % (f1, z1, f2, z2): {np.round(rms, 2)}; coverage {coverage}")
     print(f"S2 anchors zeta1 rms %: {anchor_rms}")
-    # identification.md §1.2 reference: 0.34 / 1.0 / 0.82 / 3.1 %.  The Cramér-Rao bound of this
+    # docs/identification.md §2.4 reference: 0.34 / 1.0 / 0.82 / 3.1 %.  The Cramér-Rao bound of this
     # scenario is 0.341 / 1.03 / 0.840 / 3.06 % (test_crlb.py): issue 5's 0.5 % for f2 is below the
     # bound of any unbiased estimator, so f2 is held to 1.0 % (bound + sampling scatter), f1 to 0.5 %.
     assert rms[0] < 0.5

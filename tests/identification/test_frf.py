@@ -1,4 +1,4 @@
-"""Transmissibility estimation against Monte-Carlo truth (identification.md §2.3 set-up).
+"""Transmissibility estimation against Monte-Carlo truth (docs/identification.md §3.5 set-up).
 
 Truth: a roll-plane body (m = 400 kg, a = 0.75 m, I = 0.5625 m a^2, k = 11 370 N/m per corner,
 bounce 1.2 Hz / zeta 0.25, roll 1.6 Hz / zeta 0.35) driven at the left pad, discretised with the
@@ -96,7 +96,7 @@ def test_input_noise_bias_h1_low_h2_unbiased() -> None:
     n = int(320 * FS)
     u = random_input(rng, n)
     zl, _ = simulate(u)
-    u_meas = u + 1.0 * u.std() * rng.normal(size=n)   # about -10 dB in band (§2.3)
+    u_meas = u + 1.0 * u.std() * rng.normal(size=n)   # about -10 dB in band (docs/identification.md §3.3)
     ests = {e: estimate_frf(u_meas, zl, FS, estimator=e, nperseg=1024, f_max_hz=5.0)
             for e in ("H1", "H2", "Hv")}
     f = ests["H1"].f_hz

@@ -139,8 +139,8 @@ def test_per_test_fit_and_other_keys() -> None:
     assert fit.parameter(CYLINDER_KEY, "20bar").name == f"{CYLINDER_KEY}@20bar"
     for p in fit.parameters:
         assert abs(p.value / TRUE[p.key] - 1) < 0.03
-    # line friction (viscosity) and the cylinder valves are nearly interchangeable (§3.5 of the
-    # model notes): the fit says so instead of reporting two tight intervals
+    # line friction (viscosity) and the cylinder valves are nearly interchangeable (docs/impedance-model.md
+    # §4.5): the fit says so instead of reporting two tight intervals
     t0 = make_tests(rng)[0]
     t0 = ValveTest(t0.rig.with_values({ACCUMULATOR_KEY: TRUE[ACCUMULATOR_KEY]}), t0.frf, t0.label)
     with pytest.warns(caveats.IllConditionedWarning, match="unidentifiable"):

@@ -1,4 +1,4 @@
-"""Two-port elements and circuits against closed forms (impedance-model.md §2.3-§2.4)."""
+"""Two-port elements and circuits against closed forms (docs/impedance-model.md §3.3-§3.4)."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Cross-check of the root search in the time domain (impedance-model.md §3.2, ACAM 2007).
+"""Cross-check of the root search in the time domain (docs/impedance-model.md §4.2, ACAM 2007).
 
 A free decay of the lumped R-I-C state-space model (released from a static body offset) is
 identified with hisrig.identification; its bounce and roll modes must match the transfer-matrix

@@ -1,4 +1,4 @@
-"""The coupled model against closed forms and physical identities (impedance-model.md §3.3, §9)."""
+"""The coupled model against closed forms and physical identities (docs/impedance-model.md §4.4, §11)."""
 
 import numpy as np
 import pytest
@@ -119,7 +119,7 @@ def test_stiff_bushing_tends_to_rigid_and_soft_bushing_decouples():
 
 
 def test_decoupled_quarter_cars_closed_form():
-    # no HIS and I_s = m_s b^2: the half car splits into two quarter cars (house-style rule 17b)
+    # no HIS and I_s = m_s b^2: the half car splits into two quarter cars (docs/impedance-model.md §11)
     m_s, b, ks, kt, cs, mw = 1100.0, 0.75, 25000.0, 250000.0, 1500.0, 50.0
     rig = default_rig().with_values(
         {"hydraulics.arrangement": "none", "vehicle.roll_inertia": m_s * b**2, "vehicle.spring_damping": [cs, cs]}

@@ -1,4 +1,4 @@
-"""Free vibration: the root search against the lumped eigenvalues and closed forms (§3.2)."""
+"""Free vibration: the root search against the lumped eigenvalues and closed forms (docs/impedance-model.md §4.2)."""
 
 import math
 

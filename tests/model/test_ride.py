@@ -1,4 +1,4 @@
-"""Ride evaluation against the ISO tables and simple limits (§4.2-§4.4)."""
+"""Ride evaluation against the ISO tables and simple limits (docs/impedance-model.md §5.2-§5.4)."""
 
 import numpy as np
 import pytest
