@@ -17,11 +17,15 @@ from typing import TYPE_CHECKING, Any
 from hisrig.model.params import RigParams, default_rig, load_rig
 
 if TYPE_CHECKING:
+    from hisrig.model.lumped import LumpedModel, lumped_model
     from hisrig.model.modes import Mode, ModeSearch, find_modes, search_modes
     from hisrig.model.response import OUTPUT_UNITS, FrequencyResponse, frequency_response
+    from hisrig.model.ride import RideResult, ride_indices, sensitivity_sweep
     from hisrig.model.system import HalfCarModel
 
 _LAZY = {
+    "LumpedModel": "hisrig.model.lumped",
+    "lumped_model": "hisrig.model.lumped",
     "Mode": "hisrig.model.modes",
     "find_modes": "hisrig.model.modes",
     "ModeSearch": "hisrig.model.modes",
@@ -29,6 +33,9 @@ _LAZY = {
     "OUTPUT_UNITS": "hisrig.model.response",
     "FrequencyResponse": "hisrig.model.response",
     "frequency_response": "hisrig.model.response",
+    "RideResult": "hisrig.model.ride",
+    "ride_indices": "hisrig.model.ride",
+    "sensitivity_sweep": "hisrig.model.ride",
     "HalfCarModel": "hisrig.model.system",
 }
 
@@ -36,14 +43,19 @@ __all__ = [
     "OUTPUT_UNITS",
     "FrequencyResponse",
     "HalfCarModel",
+    "LumpedModel",
     "Mode",
     "ModeSearch",
+    "RideResult",
     "RigParams",
     "default_rig",
     "find_modes",
     "frequency_response",
     "load_rig",
+    "lumped_model",
+    "ride_indices",
     "search_modes",
+    "sensitivity_sweep",
 ]
 
 
