@@ -21,8 +21,9 @@ The nuisance parameters decide which estimator class the bound applies to:
 * ``"amplitude"``: the released-from-rest phase relation is known, only the A_ck are unknown;
 * ``"none"``: amplitudes and phases known (only f_n, zeta), an unreachable floor.
 
-Measured use: ``benchmarks/bench_identification.py`` (S2, the issue-5 target) and
-``tests/identification/test_crlb.py`` (against closed forms and Monte-Carlo).
+Used by ``benchmarks/bench_identification.py`` (the fit against the bound on the reference
+scenario S2 of docs/identification.md §2.4); checked by ``tests/identification/test_crlb.py``
+against closed forms and Monte-Carlo.
 """
 
 from __future__ import annotations

@@ -20,19 +20,9 @@ The main entry point, :func:`fit_free_decay`, follows docs/identification.md §2
 Log decrement (:func:`log_decrement`) and the Hilbert envelope (:func:`hilbert_damping`) are
 provided as anchors: they see one blended "mode" when bounce and roll share a channel.
 
-Accuracy against the Cramér-Rao bound (:mod:`hisrig.identification.bounds`,
-``benchmarks/bench_identification.py``).  On S2 of docs/identification.md §2.4 (1.2 Hz/0.25 and
-1.6 Hz/0.35, amplitudes 1.0/0.6 in one channel, 200 Hz, 10 s, noise sigma = rms/31.6) the bound
-of the relative std is f1 0.341 %, zeta1 1.03 %, f2 0.840 %, zeta2 3.06 %; the fit reaches it
-(RMS/CRLB 0.98-1.03 over 1000 draws, each +-2.2 % sampling), so there is no headroom left.
-Issue 5's target of 0.5 % RMS in f2 is therefore infeasible for any unbiased estimator under
-that noise definition: even knowing the released-from-rest phases and the zero offset the bound
-is 0.64 %.  What meets it
-(bound of f2): SNR 34.5 dB, i.e. a 1.68x larger release at the same sensor noise (0.50 %); the
-raw record at 1 kHz with the same per-sample noise (0.38 %); a second body channel
-(L = bounce + roll, R = bounce - roll, same sigma: 0.34 %).  A longer record at the same noise
-gains nothing (the decay is gone after ~3 s); only the noise rule of docs/identification.md §1, which lowers sigma with the
-record's rms, makes 28 s reach 0.50 %.
+Accuracy: :mod:`hisrig.identification.bounds` gives the Cramér-Rao lower bound of any record, and
+``benchmarks/bench_identification.py`` sets the fit's RMS errors on the reference scenario S2
+beside it (docs/identification.md §2.4, §2.5).
 """
 
 from __future__ import annotations
@@ -1252,7 +1242,7 @@ def fit_free_decay(
 
 
 def _zeta_interval(zeta: float, zeta_free: float, sd: float, q: float) -> tuple[tuple[float, float], str]:
-    """zeta interval honest at the bound zeta >= 0 (see ModeEstimate.zeta_interval)."""
+    """Interval of zeta, honest at the bound zeta >= 0 (see ModeEstimate.zeta_interval)."""
     if zeta - q * sd >= 0.0:
         return (zeta - q * sd, zeta + q * sd), "student_t"
     z = zeta_free
