@@ -19,8 +19,8 @@ The valve step is L-stable, so valve/compliance time constants far below dt rela
 explicit parts need ω·dt < 2 for the highest segment mode (≈ 2c/Δℓ).
 
 Entry points: :func:`run` (integrate) and :func:`run_read` (integrate, then one noisy sensor
-sample), both on one packed float64 state array (:func:`packed_sizes`) so that numba's per-call
-dispatch stays small next to the ~1 µs of a step.
+sample), both on one packed float64 state array (:func:`packed_sizes`), so that numba's per-call
+dispatch (argument checks and unboxing, per array) stays small next to the integration steps.
 """
 
 from __future__ import annotations
@@ -122,8 +122,8 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
 # a call passes a single array (numba checks and unboxes every array argument on each call, and a
 # call of a compiled function with many array arguments costs far more than the steps of a 1 ms tick).
 # The entry points are compiled without numba's reference counting (``_nrt=False``): they allocate
-# nothing, every array in them is a view of an argument the caller holds, and counting the ~35 views
-# of each call cost as much as the integration steps of an idle rig (0.7 us per call).
+# nothing and every array in them is a view of an argument the caller holds, so counting the ~35
+# views of each call would only add work comparable to the integration steps of an idle rig.
 _ENTRY_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
 H_NN, H_NG, H_NL, H_NT, H_NV, H_NGR = 0, 1, 2, 3, 4, 5
 """Header slots of ``st``: node, gas-volume, line-segment, friction-term, valve and valve-group counts."""
