@@ -1,7 +1,7 @@
 """python-can messages built without ``Message.__init__`` (the simulated bus's and the codec's hot paths).
 
 ``can.Message.__init__`` checks and converts every field; for a message whose fields are already
-of the right types this module sets the slots directly, about 2x faster.  It applies only when
+of the right types this module sets the slots directly, which skips that work.  It applies only when
 ``can.Message`` has exactly the slots known here (:data:`FAST_MESSAGE`); otherwise the constructor is
 used.  ``tests/drivers/test_simbus_lane.py`` checks that the results equal constructor-built ones.
 """
@@ -26,8 +26,10 @@ def message(
     ts: float, fid: int, ext: bool, data: bytes, channel: Any, is_rx: bool,
     fd: bool, brs: bool, remote: bool,
 ) -> can.Message:  # fmt: skip
-    """A :class:`can.Message` (``dlc = len(data)``, no error flags), built without
-    ``Message.__init__`` when its slots are the known ones; equal to the constructor's."""
+    """A :class:`can.Message` (``dlc = len(data)``, no error flags), equal to the constructor's.
+
+    Built without ``Message.__init__`` when the message's slots are the known ones.
+    """
     if not FAST_MESSAGE:  # pragma: no cover - another python-can layout
         return can.Message(
             timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_remote_frame=remote,

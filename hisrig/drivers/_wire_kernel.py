@@ -80,8 +80,11 @@ def pack_tables(
 def daq_tick_packed(  # pragma: no cover - compiled
     fbuf: npt.NDArray[np.float64], tick: int, ibuf: npt.NDArray[np.int64], out: npt.NDArray[np.uint64]
 ) -> int:
-    """:func:`daq_tick` on the buffers of :func:`pack_tables` (four arguments: numba's dispatch
-    costs about 0.15 us per argument, this runs every DAQ tick)."""
+    """:func:`daq_tick` on the buffers of :func:`pack_tables`.
+
+    Four arguments instead of one per table: numba's dispatch checks and unboxes every argument
+    on each call, and this runs every DAQ tick.
+    """
     m = ibuf[H_NSIG]
     nf = ibuf[H_NFRAME]
     nv = ibuf[H_NVALS]

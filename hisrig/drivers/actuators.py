@@ -111,6 +111,7 @@ class ActuatorLimits:
     startup_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
+        """Check that every limit is a finite number > 0."""
         for name in (
             "stroke_m",
             "max_velocity_m_s",
@@ -667,6 +668,7 @@ class ActuatorCommander(can.Listener):
 
     # -- lifecycle ---------------------------------------------------------------------------
     def __enter__(self) -> Self:
+        """Start the heartbeat and enable the actuator at the hold position (:meth:`start`)."""
         self.start()
         return self
 
@@ -676,6 +678,7 @@ class ActuatorCommander(can.Listener):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        """Go to the safe state (:meth:`close`), also on an exception; re-raise a fault seen meanwhile."""
         self.close()
         if exc_type is None and self._fault is not None:
             raise self._fault

@@ -1,5 +1,7 @@
-"""Replay of recordings: :class:`RecordedBus` (``can.Bus(interface="hisrig_replay")``) and
-:func:`replay_to_bus` (``hisrig replay``).
+"""Replay of recordings: :class:`RecordedBus` (interface ``hisrig_replay``) and :func:`replay_to_bus`.
+
+:class:`RecordedBus` is ``can.Bus(interface="hisrig_replay")``; :func:`replay_to_bus` is what
+``hisrig replay`` runs.
 
 Pacing anchors the recording's first timestamp to ``time.perf_counter()`` once and schedules every
 frame at ``t0 + (t - t_first) / speed``, so timing does not drift over long replays (the jitter of

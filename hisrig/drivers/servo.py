@@ -98,6 +98,7 @@ class ServoConfig:
     following_time_s: float = 0.05
 
     def __post_init__(self) -> None:
+        """Check that every time and distance is a finite positive number."""
         for name in ("watchdog_s", "stroke_m", "hold_time_s", "following_time_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):

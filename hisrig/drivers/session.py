@@ -251,9 +251,12 @@ _WRITER_KINDS: tuple[WriterKind, ...] = ("process", "thread")
 
 
 def _default_writer(path: Path, *, kind: WriterKind = "process", **kwargs: Any) -> Any:
-    """The recording writer: :class:`~hisrig.io.mcap_process.McapProcessWriter` (a child
-    process writes; the receive thread never waits for a writer thread's GIL) when it can
-    start, else (or with ``kind="thread"``) :class:`~hisrig.io.mcap_can.McapCanWriter`."""
+    """The recording writer of a session.
+
+    :class:`~hisrig.io.mcap_process.McapProcessWriter` (a child process writes; the receive
+    thread never waits for a writer thread's GIL) when it can start, else (or with
+    ``kind="thread"``) :class:`~hisrig.io.mcap_can.McapCanWriter`.
+    """
     from hisrig.io.mcap_can import McapCanWriter
 
     if kind == "process":
@@ -403,6 +406,7 @@ class RecordingSession:
 
     # -- lifecycle ---------------------------------------------------------------------------
     def __enter__(self) -> Self:
+        """Open the writer and start reading the bus (:meth:`start`)."""
         self.start()
         return self
 
@@ -412,6 +416,7 @@ class RecordingSession:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        """Bring the actuator to its safe state, then stop reading and finish the file (:meth:`stop`)."""
         self.stop()
 
     def run_metadata(self) -> dict[str, str]:

@@ -210,9 +210,11 @@ class SocketcandServer:
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> Self:
-        """Start the accept and pump threads; returns self.  Idempotent: ``with server.start():``
-        must not start a second pump (two pumps reading one bus would interleave its frames out of
-        order)."""
+        """Start the accept and pump threads; returns self.
+
+        Idempotent: ``with server.start():`` must not start a second pump (two pumps reading one
+        bus would interleave its frames out of order).
+        """
         if self._threads:
             return self
         for target, name in ((self._accept_loop, "accept"), (self._pump_loop, "pump")):
@@ -237,9 +239,11 @@ class SocketcandServer:
                 t.join(timeout=2.0)
 
     def __enter__(self) -> Self:
+        """Start serving (:meth:`start`)."""
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
+        """Stop serving and close every client (:meth:`stop`)."""
         self.stop()
 
     def serve_forever(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:

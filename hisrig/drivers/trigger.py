@@ -1,5 +1,7 @@
-"""Triggered recording: pre/post-trigger ring buffers, start/stop on decoded signal thresholds,
-manual triggers (as CANalyzer logging blocks, Kvaser Memorator or rosbag2 snapshot mode do).
+"""Triggered recording: pre/post-trigger buffers, start/stop on signal thresholds, manual triggers.
+
+Windows of a recording as CANalyzer logging blocks, Kvaser Memorator or rosbag2 snapshot mode
+make them.
 
 :class:`TriggeredRecorder` sits between the receive path and the recording writer (a
 :class:`~hisrig.io.mcap_can.McapCanWriter`): every frame, received or sent, passes through it,
@@ -103,6 +105,7 @@ class SignalCondition:
     text: str = ""
 
     def __post_init__(self) -> None:
+        """Check the operator and the threshold."""
         if self.op not in _OPS:
             raise ValueError(f"op={self.op!r} must be one of {_OPS}")
         if not math.isfinite(self.threshold):
@@ -200,6 +203,7 @@ class TriggerConfig:
     max_buffer_frames: int = 1_000_000
 
     def __post_init__(self) -> None:
+        """Check the pre/post-trigger times, the window count and the buffer size."""
         for name in ("pre_s", "post_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
