@@ -92,6 +92,7 @@ class CampaignProgress:
                              bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} rig-s [{elapsed}<{remaining}]{postfix}")
 
     def __call__(self, name: str, elapsed: float, total: float) -> None:
+        """Progress of test ``name``: ``elapsed`` of ``total`` seconds of rig time."""
         if self._bar is None:
             return
         with self._lock:
@@ -109,6 +110,7 @@ class CampaignProgress:
             self._bar.refresh()
 
     def note(self, name: str, status: str) -> None:
+        """Mark test ``name`` done and print its ``status`` line above the bar."""
         with self._lock:
             if name in self._totals:
                 self._done[name] = self._totals[name]
@@ -118,6 +120,7 @@ class CampaignProgress:
             print(f"  {name}: {status}", file=sys.stderr)
 
     def close(self) -> None:
+        """Close the bar."""
         with self._lock:
             if self._bar is not None:
                 self._bar.close()
