@@ -508,8 +508,10 @@ def decode_message(
     include: set[str] | None = None,
     preselected: bool = False,
 ) -> DecodedMessage:
-    """Decode every frame of ``msg`` in ``frames`` at once (``preselected``: ``frames`` holds
-    only data frames of ``msg`` already)."""
+    """Decode every frame of ``msg`` in ``frames`` at once.
+
+    With ``preselected``, ``frames`` holds only data frames of ``msg`` already.
+    """
     sub = frames if preselected else frames_of_message(frames, msg)
     width = max(8, msg.length, *(s.bytes_needed for s in msg.signals)) if msg.signals else 8
     data = sub["data"][:, :width]

@@ -7,7 +7,7 @@ in a child process, so that the receive thread never waits for a writer thread's
 Why: with the writer in a thread of the recording process, a receive call waits whenever that
 thread holds the GIL, and when the OS preempts the writer thread while it holds the GIL (other
 processes on the machine, both threads on one core) the receive thread waits a whole scheduler
-tick (4 ms here).  Pinning and a short switch interval only shrink that; the fix is structural.
+tick.  Pinning and a short switch interval only shrink that; the fix is structural.
 
 Data path::
 
@@ -41,8 +41,8 @@ Data path::
   finishes its file on SIGTERM.
 
 The child is started from a ``forkserver`` (safe with threads in the recording process; the
-server preloads this module, so a start costs a fork and the writer's set-up, about 70 ms here,
-not an interpreter start-up; the first start in a process also starts the server, about 0.5-1 s).
+server preloads this module, so a start costs a fork and the writer's set-up, not an interpreter
+start-up; the first start in a process also starts the server).
 The child does not import the recording process's main script (see :func:`_start_without_main`),
 so it runs no user code and an unguarded script is not re-run.
 """
@@ -101,8 +101,7 @@ stays the bound (and the place where an overload is counted)."""
 
 
 def start_method() -> str:
-    """The ``multiprocessing`` start method used for the writer process (``forkserver`` where
-    available, else ``spawn``)."""
+    """The ``multiprocessing`` start method of the writer process: ``forkserver``, else ``spawn``."""
     return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
 
 
@@ -172,8 +171,7 @@ def _shared_block(size: int) -> tuple[int, mmap.mmap]:
 
 
 _RAW: Final = np.dtype((np.void, FRAME_DTYPE.itemsize))
-"""Records as opaque bytes: copying these is a memcpy (a structured assignment copies field by
-field, about 5x slower)."""
+"""Records as opaque bytes: copying these is a memcpy (a structured assignment copies field by field)."""
 
 
 def _views(mm: mmap.mmap, capacity: int) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
@@ -188,8 +186,10 @@ _live: weakref.WeakSet[McapProcessWriter] = weakref.WeakSet()
 
 @atexit.register
 def _stop_live_writers() -> None:  # pragma: no cover - interpreter exit
-    """Finish writers never stopped before the interpreter exits (before multiprocessing's own
-    exit handler joins the children)."""
+    """Finish writers never stopped before the interpreter exits.
+
+    Registered so that it runs before multiprocessing's own exit handler joins the children.
+    """
     for w in list(_live):
         try:
             w.stop()
@@ -219,7 +219,7 @@ class McapProcessWriter(MessageWriter):
         process's own interval is never changed: it has no busy second thread).
     push_frames : int
         The receive thread converts and publishes its pending frames when this many are
-        pending (1..65536; default 256: about 0.3 ms of work per push here).
+        pending (1..65536; default 256).
     push_age_s : float
         The idle flusher thread (ticking every ``push_age_s``, default 10 ms) pushes frames
         pending longer than twice this: at bus rates the receive thread mostly waits in
@@ -583,8 +583,11 @@ class McapProcessWriter(MessageWriter):
 
     @property
     def stats(self) -> dict[str, Any]:
-        """Counters, as :attr:`McapCanWriter.stats` (frames written, ``dropped_queue``, queue
-        depth, batches, files, losses), plus ``writer_process`` (pid, alive, CPU time [s])."""
+        """Counters, as :attr:`McapCanWriter.stats`, plus ``writer_process``.
+
+        Frames written, ``dropped_queue``, queue depth, batches, files, losses; ``writer_process``
+        holds the child's pid, whether it is alive and its CPU time [s].
+        """
         if not self._stopped:
             self._request_stats()
         return self._merged_stats()
@@ -654,6 +657,7 @@ class McapProcessWriter(MessageWriter):
             raise RecordingError(msg) from error
 
     def __del__(self) -> None:  # pragma: no cover - best effort
+        """Stop a writer that was never stopped (best effort; logs a failure)."""
         if not getattr(self, "_stopped", True):
             try:
                 self.stop()
@@ -729,8 +733,10 @@ class McapProcessWriter(MessageWriter):
         return s
 
     def _check_child(self) -> bool:
-        """True while the child runs and its writer has not failed (any thread but the
-        receive path, which only reads ``_child_gone``)."""
+        """True while the child runs and its writer has not failed.
+
+        Called from any thread but the receive path, which only reads ``_child_gone``.
+        """
         if self._child_gone:
             return False
         alive = self._proc_alive()

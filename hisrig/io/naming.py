@@ -17,8 +17,11 @@ def _part(text: str, what: str) -> str:
 
 
 def recording_filename(test: str, rig_config: str, when: datetime | None = None, suffix: str = ".mcap") -> str:
-    """``20261212-1530_free-decay_uts-half-car.mcap`` for a test kind, rig configuration and
-    start time (UTC now by default; naive datetimes are taken as UTC)."""
+    """The file name of a test, e.g. ``20261212-1530_free-decay_uts-half-car.mcap``.
+
+    From the test kind, the rig configuration and the start time (UTC now by default; naive
+    datetimes are taken as UTC).
+    """
     t = when or datetime.now(UTC)
     if t.tzinfo is not None:
         t = t.astimezone(UTC)

@@ -126,8 +126,10 @@ class Recording:
         return self._stats
 
     def segment_starts(self) -> list[int]:
-        """Times [ns] where the recording resumes after a gap on purpose (trigger windows):
-        the ``segment_start`` events.  Alive-counter gaps across them are not losses."""
+        """Times [ns] where the recording resumes after a gap on purpose (trigger windows).
+
+        These are the ``segment_start`` events; alive-counter gaps across them are not losses.
+        """
         out = []
         for e in self.events:
             if e.get("name") == "segment_start":
@@ -154,9 +156,11 @@ class Recording:
         """Release the file."""
 
     def __enter__(self) -> Self:
+        """The recording itself (the file is already open)."""
         return self
 
     def __exit__(self, *exc: object) -> None:
+        """Release the file (:meth:`close`)."""
         self.close()
 
     # -- shared --------------------------------------------------------------------
@@ -255,8 +259,10 @@ class Recording:
         include_counters: bool = False,
         channel: Any = None,
     ) -> dict[str, Any]:
-        """Each signal as a pandas Series on its own frame timestamps [s], in SI units
-        (``channel``: only the frames of that bus, by name or index)."""
+        """Each signal as a pandas Series on its own frame timestamps [s], in SI units.
+
+        With ``channel``, only the frames of that bus (by name or index).
+        """
         import pandas as pd
 
         decoded = self.decode(start_s, end_s, channel=channel)
@@ -364,10 +370,13 @@ class Recording:
         return out
 
     def info(self, *, bitrate: float | None = None, data_bitrate: float | None = None) -> dict[str, Any]:
-        """Summary for ``hisrig info`` (contract keys ``frames``, ``duration_s``, ``dropped``,
-        ``topics``, ``metadata``, plus ``rates_hz`` per id, ``bus_load_percent`` (mean),
+        """Summary for ``hisrig info``.
+
+        The keys of docs/contract.md §4 (``frames``, ``duration_s``, ``dropped``, ``topics``,
+        ``metadata``), plus ``rates_hz`` per id, ``bus_load_percent`` (mean),
         ``bus_load_peak_percent`` (busiest 100 ms window, None for shorter recordings),
-        ``losses``, ``attachments``)."""
+        ``losses`` and ``attachments``.
+        """
         st = self.stats()
         duration = (st.t_max - st.t_min) / 1e9 if st.t_min is not None and st.t_max is not None else 0.0
         if bitrate is None:
@@ -741,8 +750,10 @@ class McapRecording(Recording):
                 pass
 
     def segment_starts(self) -> list[int]:
-        """Times [ns] where the recording resumes after a gap on purpose (trigger windows):
-        the ``segment_start`` events.  Alive-counter gaps across them are not losses."""
+        """Times [ns] where the recording resumes after a gap on purpose (trigger windows).
+
+        These are the ``segment_start`` events; alive-counter gaps across them are not losses.
+        """
         out = []
         for e in self.events:
             if e.get("name") == "segment_start":
@@ -768,11 +779,13 @@ class McapRecording(Recording):
 
     @property
     def channel_names(self) -> list[Any]:
+        """python-can channel value of each channel index (from ``/can/channels``)."""
         self._ensure_full()
         return [self._table_values[i] for i in sorted(self._table_values)]
 
     @property
     def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name (records of one name merged in file order)."""
         out: dict[str, dict[str, str]] = {}
         for name, data in self._scan.metadata:
             out.setdefault(name, {}).update(data)
@@ -780,11 +793,13 @@ class McapRecording(Recording):
 
     @property
     def events(self) -> list[dict[str, Any]]:
+        """The ``/events`` messages (``name``, ``timestamp_s``, ``data``) in time order."""
         self._ensure_full()
         return sorted(self._events or [], key=lambda e: e.get("timestamp_s", 0.0))
 
     @property
     def attachments(self) -> dict[str, tuple[str, bytes]]:
+        """Attachments: name -> (media type, data)."""
         return {a.name: (a.media_type, a.data) for a in self._scan.attachments}
 
     def _embedded_dbc(self) -> bytes | None:
@@ -795,6 +810,7 @@ class McapRecording(Recording):
 
     @property
     def rig(self) -> RigParams | None:
+        """The rig of the ``rig.toml`` attachment, or None (an invalid one warns)."""
         if not self._rig_loaded:
             self._rig_loaded = True
             for a in self._scan.attachments:
@@ -843,6 +859,7 @@ class McapRecording(Recording):
         }
 
     def topics(self) -> dict[str, Any]:
+        """Per topic: message count, message encoding and schema name."""
         self._ensure_full()
         out: dict[str, Any] = {}
         for cid, ch in sorted(self._scan.channels.items()):
@@ -881,6 +898,7 @@ class LogRecording(Recording):
         self._all, self._table = read_can_log(self.path)
 
     def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
+        """Frames with ``start_ns <= timestamp_ns < end_ns`` (all when None)."""
         fr = self._all
         if start_ns is None and end_ns is None:
             return fr
@@ -894,6 +912,7 @@ class LogRecording(Recording):
 
     @property
     def channel_names(self) -> list[Any]:
+        """python-can channel value of each channel index, in order of first appearance."""
         return list(self._table.values)
 
 
