@@ -180,12 +180,29 @@ def replay_to_bus(
 ) -> dict[str, Any]:
     """Send the frames of a recording onto ``bus`` with their original timing / ``speed``.
 
-    ``start_s`` / ``end_s`` [s after the first frame] seek into the recording; with ``loops``
-    the window repeats on one time line (loop ``k`` is scheduled ``k`` window lengths plus one
-    mean frame interval later, all against one ``perf_counter`` anchor: no drift across loops).
-    Error frames are skipped (they cannot be sent); a frame the bus refuses is counted in
-    ``failed``.  Returns ``{"sent", "skipped", "failed", "wall_s", "recorded_s", "late_max_s"}``
-    (``late_max_s``: the latest a frame went out after its due time).
+    Parameters
+    ----------
+    path : path
+        The recording (MCAP or any python-can log).
+    bus : can.BusABC
+        The bus to send on (not shut down here).
+    speed : float
+        Replay rate: 1 = recorded timing, 10 = ten times faster, 0 = as fast as possible.
+    rx_only : bool
+        Send only the frames the recorder received (leave out what it sent).
+    loops : int
+        Play the window this many times, on one time line: loop ``k`` is scheduled ``k``
+        window lengths plus one mean frame interval later, all against one ``perf_counter``
+        anchor (no drift across loops).
+    start_s, end_s : float
+        Window to play [s after the first frame]; ``end_s=None`` plays to the end.
+
+    Returns
+    -------
+    dict
+        ``sent``, ``skipped`` (error frames, which cannot be sent), ``failed`` (frames the bus
+        refused), ``wall_s``, ``recorded_s`` and ``late_max_s`` (the latest a frame went out
+        after its due time [s]).
     """
     if speed < 0:
         raise ValueError(f"{speed=}: must be >= 0")

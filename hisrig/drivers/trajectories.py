@@ -197,7 +197,17 @@ def _ramp_samples(ramp_s: float, dt: float, n: int) -> int:
 
 
 def idle_program(duration_s: float, *, dt: float = DEFAULT_DT, offset_m: float = 0.0) -> Program:
-    """Hold position for ``duration_s`` [s]."""
+    """Hold position for ``duration_s`` [s].
+
+    Parameters
+    ----------
+    duration_s : float
+        Length [s].
+    dt : float
+        Sample interval [s] (the command cycle).
+    offset_m : float
+        Hold position [m].
+    """
     duration_s = _positive("duration_s", duration_s)
     x = np.zeros(_n_samples(duration_s, dt) + 1) + offset_m
     steps = (
@@ -278,8 +288,27 @@ def stepped_sine_program(
 ) -> Program:
     """Sine dwells at ``n_steps`` log-spaced frequencies, each ramped in and out.
 
-    Each dwell (``dwell_s`` [s] including its ramps) is marked by a ``"dwell"`` step with its
-    ``frequency_hz`` and by ``"steady"`` once its ramp in is complete.
+    Each dwell is marked by a ``"dwell"`` step with its ``frequency_hz`` and by ``"steady"``
+    once its ramp in is complete.
+
+    Parameters
+    ----------
+    amplitude_m : float
+        Setpoint amplitude of every dwell [m].
+    f_start_hz, f_end_hz : float
+        First and last dwell frequency [Hz]; below the Nyquist frequency of ``dt``.
+    n_steps : int
+        Number of dwells (1 = one dwell at ``f_start_hz``).
+    dwell_s : float
+        Length of each dwell including its ramps [s].
+    dt : float
+        Sample interval [s] (the command cycle).
+    ramp_s : float
+        Raised-cosine ramp in and out [s] (shortened to half the excitation if needed).
+    settle_s : float
+        Rest before and after [s].
+    offset_m : float
+        Hold position [m].
     """
     amplitude_m = _positive("amplitude_m", amplitude_m)
     f_start_hz = _positive("f_start_hz", f_start_hz)
@@ -330,8 +359,25 @@ def sweep_program(
 ) -> Program:
     """A chirp from ``f_start_hz`` to ``f_end_hz`` [Hz] over ``duration_s`` [s] (ramps included).
 
-    ``method="linear"``: instantaneous frequency ``f0 + (f1 - f0) t / T``; ``"log"``:
-    ``f0 (f1/f0)^(t/T)``.  The phase is the exact integral of the instantaneous frequency.
+    Parameters
+    ----------
+    amplitude_m : float
+        Setpoint amplitude [m].
+    f_start_hz, f_end_hz : float
+        Start and end frequency [Hz]; below the Nyquist frequency of ``dt``.
+    duration_s : float
+        Excitation length including the ramps [s].
+    method : {"linear", "log"}
+        Instantaneous frequency ``f0 + (f1 - f0) t / T`` or ``f0 (f1/f0)^(t/T)``; the phase is
+        the exact integral of it.
+    dt : float
+        Sample interval [s] (the command cycle).
+    ramp_s : float
+        Raised-cosine ramp in and out [s] (shortened to half the excitation if needed).
+    settle_s : float
+        Rest before and after [s].
+    offset_m : float
+        Hold position [m].
     """
     methods = ("linear", "log")
     if method not in methods:
@@ -387,6 +433,25 @@ def random_program(
     Random phases (``np.random.default_rng(seed)``) on a flat amplitude spectrum in the band,
     inverse FFT, scaled so that the peak ``|x|`` is ``amplitude_m`` [m], then ramped in and out.
     The same seed gives the same trajectory.
+
+    Parameters
+    ----------
+    amplitude_m : float
+        Peak setpoint [m].
+    f_start_hz, f_end_hz : float
+        Band [Hz]; below the Nyquist frequency of ``dt``.
+    duration_s : float
+        Excitation length including the ramps [s].
+    seed : int
+        Seed of the random phases.
+    dt : float
+        Sample interval [s] (the command cycle).
+    ramp_s : float
+        Raised-cosine ramp in and out [s] (shortened to half the excitation if needed).
+    settle_s : float
+        Rest before and after [s].
+    offset_m : float
+        Hold position [m].
     """
     amplitude_m = _positive("amplitude_m", amplitude_m)
     f_lo = _positive("f_start_hz", f_start_hz)
@@ -554,7 +619,20 @@ _MAKERS: Mapping[str, Callable[..., Program]] = {
 
 
 def make_program(kind: str, **options: Any) -> Program:
-    """Build a program by kind (one of :data:`PROGRAM_KINDS`) with its keyword options."""
+    """Build a program by kind with its keyword options.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`PROGRAM_KINDS` (``"idle"``, ``"sine"``, ``"stepped-sine"``, ``"sweep"``,
+        ``"random"``, ``"free-decay"``).
+    **options
+        The keyword arguments of that kind's function (:func:`sine_program`, ...).
+
+    Returns
+    -------
+    Program
+    """
     if kind not in _MAKERS:
         raise ValueError(f"{kind=} must be one of {PROGRAM_KINDS}")
     return _MAKERS[kind](**options)

@@ -803,7 +803,21 @@ def _message(body: memoryview) -> RawMessage:
 
 @dataclass(frozen=True, slots=True)
 class RecoverReport:
-    """What :func:`recover_mcap` salvaged."""
+    """What :func:`recover_mcap` salvaged.
+
+    Attributes
+    ----------
+    messages : int
+        Messages copied to the new file.
+    chunks_lost : int
+        Damaged chunks skipped.
+    lost_bytes : int
+        Bytes of the input that could not be used.
+    problems : tuple of str
+        What was wrong, in file order.
+    was_complete : bool
+        Whether the input ended with its footer and closing magic (it was finished normally).
+    """
 
     messages: int
     chunks_lost: int
@@ -817,6 +831,17 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
 
     Streams chunk by chunk (memory: one chunk); schemas and channels first seen inside a chunk
     (other writers) are registered when they appear.
+
+    Parameters
+    ----------
+    src : path
+        The damaged or truncated MCAP file (read only).
+    dst : path
+        The new file; must differ from ``src``.
+
+    Returns
+    -------
+    RecoverReport
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise ValueError(f"{dst=}: must differ from the damaged input")

@@ -71,7 +71,15 @@ def _label(fid: int, ext: bool) -> str:
 
 
 class Recording:
-    """Common behaviour of recordings (see :func:`open_recording`)."""
+    """Common behaviour of recordings (see :func:`open_recording`).
+
+    Parameters
+    ----------
+    path : Path
+        The recording file.
+    dbc : path, optional
+        CAN database for decoding (default: the attached one, else the rig's / embedded one).
+    """
 
     path: Path
 
@@ -589,7 +597,20 @@ class FrameStats:
 
 
 class McapRecording(Recording):
-    """A hisrig MCAP recording (or any MCAP file with a ``/can/frames`` topic)."""
+    """A hisrig MCAP recording (or any MCAP file with a ``/can/frames`` topic).
+
+    Read tolerantly: a truncated or damaged file yields what is intact
+    (docs/acquisition.md §5), with the damage in :attr:`losses`.
+
+    Parameters
+    ----------
+    path : path
+        The ``.mcap`` file.
+    dbc : path, optional
+        CAN database for decoding (default: the attached one, else the rig's / embedded one).
+    warn : bool
+        Warn (:class:`~hisrig.errors.HisrigWarning`) about damage found while reading.
+    """
 
     def __init__(
         self,
@@ -889,7 +910,15 @@ def _join_frames(blobs: list[bytes]) -> FrameArray:
 
 
 class LogRecording(Recording):
-    """A python-can log read whole with python-can's reader for its suffix."""
+    """A python-can log read whole with python-can's reader for its suffix.
+
+    Parameters
+    ----------
+    path : path
+        ``.blf .asc .trc .csv .log``, optionally ``.gz``.
+    dbc : path, optional
+        CAN database for decoding (default: the rig's / embedded one).
+    """
 
     def __init__(self, path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None) -> None:
         super().__init__(Path(path), dbc)

@@ -185,7 +185,24 @@ def sensitivity_sweep(
     *,
     evaluate: Callable[[RigParams], Mapping[str, float]] | None = None,
 ) -> list[tuple[float, dict[str, float]]]:
-    """Ride indices (or any ``evaluate(rig)``) over values of one dotted rig key (thesis ch. 5, 8)."""
+    """Ride indices (or any ``evaluate(rig)``) over values of one dotted rig key (thesis ch. 5, 8).
+
+    Parameters
+    ----------
+    rig : RigParams
+        The base rig.
+    key : str
+        Dotted rig-file key, e.g. ``"hydraulics.valves.cylinder"``.
+    values : iterable of float
+        Values of ``key`` [its SI unit].
+    evaluate : callable, optional
+        ``evaluate(rig) -> {name: value}``; default the RMS indices of :func:`ride_indices`.
+
+    Returns
+    -------
+    list of (float, dict)
+        Each value with what ``evaluate`` gave for it.
+    """
     ev = evaluate or (lambda r: ride_indices(r).indices)
     return [(float(v), dict(ev(rig.with_values({key: v})))) for v in values]
 
