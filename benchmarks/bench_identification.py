@@ -13,8 +13,8 @@ anchors and printed as ratios:
 Accuracy of the free-decay fit on S2 (docs/identification.md §2.4; ``--draws N``, default 200): bias,
 RMS and interval coverage of (f1, zeta1, f2, zeta2) beside the Cramér-Rao lower bound
 (:mod:`hisrig.identification.bounds`) and the efficiency RMS/CRLB, plus the log-decrement and
-Hilbert anchors, and what it would take to meet issue 5's 0.5 % f2 target: the bound of f2 on
-S2 is 0.84 %, above the target, so no unbiased estimator can meet it as specified.
+Hilbert anchors, and what it would take to reach 0.5 % RMS in f2: the bound of f2 on S2 is
+0.84 %, so no unbiased estimator reaches it as specified (docs/identification.md §2.5).
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def free_decay_accuracy(n_draws: int) -> None:
     print(f"\nfree decay S2 (1.2 Hz/0.25 + 1.6 Hz/0.35 in one channel, 200 Hz, 10 s, 30 dB as docs/identification.md §1: "
           f"sigma = rms/31.6 = {sig:.4g}), {n_draws} draws")
     print(f"  the RMS of {n_draws} draws is itself uncertain by ±{100 / np.sqrt(2 * n_draws):.1f} % (relative)")
-    print("  param   bias %   RMS %   CRLB %   RMS/CRLB   95% cover   issue target %   target/CRLB")
+    print("  param   bias %   RMS %   CRLB %   RMS/CRLB   95% cover         target %   target/CRLB")
     for j, nm in enumerate(names):
         print(f"  {nm:6s} {100 * rel[:, j].mean():+7.3f} {100 * rms[j]:7.3f} {100 * bound[j]:8.3f} "
               f"{rms[j] / bound[j]:9.3f} {cover[:, j].mean():10.2f} {target[j]:12.1f} "

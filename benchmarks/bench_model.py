@@ -1,6 +1,6 @@
 """Impedance-model speed: vectorised FRFs vs a plain per-frequency loop, and the root search.
 
-Targets (issue 2): the full FRF set of the default rig at 2000 frequencies in well under 50 ms;
+Targets: the full FRF set of the default rig at 2000 frequencies in well under 50 ms;
 all modes below 1 kHz in under 0.5 s on the 2-core machine.
 """
 

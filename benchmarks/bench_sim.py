@@ -10,20 +10,14 @@ Run ``python benchmarks/bench_sim.py``.  Prints
   ``sampled``   ``advance`` by 1 ms then ``read_sensors()`` (what the simulated CAN bus does),
   ``forced``    as ``sampled`` plus a sine pad target every 1 ms (a forced-vibration test);
 - the sampling overhead ratio sampled/bulk wall time (anchor: the bulk loop of the same run);
-- the per-tick cost of the simulated bus's sampling path (issue 3): CPU time per 1 ms tick of
+- the per-tick cost of the simulated bus's sampling path: CPU time per 1 ms tick of
   ``advance_and_read(t, out)`` against the two calls ``advance(t)`` + ``read_sensor_array(out)``
   (the anchor, measured in the same run, interleaved), over 5000 ticks, median of 5, for the rig
   at rest (what ``bench_simbus.py`` drives) and for a 2 mm 2 Hz sine pad target set every tick
   (that ``set_pad_target`` call is in both loops).
 
 Target: RTF >= 20 for ``sampled`` and ``forced`` on a 2-core machine; per-tick sampling path
-<= 11 us at rest.
-
-Measured on the 2-core reference machine (load ~2.8 from other jobs): at rest 7.5 us per tick for
-``advance_and_read`` vs 8.2 us for the two calls (0.91x); with the sine target 10.8 vs 12.0 us
-(0.90x).  The two calls before the packed single-array kernel, the scalar single-valve Newton and
-the compiled sample (commit ff7c9af), in the same loops at the same load: 12.4 us at rest and
-19.6 us with the sine target, i.e. ``advance_and_read`` takes 0.61x and 0.55x of that.
+<= 11 µs at rest.  The last measured values are in the README's *Benchmarks* section.
 """
 
 from __future__ import annotations

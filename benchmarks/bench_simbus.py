@@ -21,17 +21,8 @@ Measured in the same run (medians of ``--repeat`` runs, the consumer variants in
 The machine is shared, so the headline is per second of this process's CPU time
 (``time.process_time``); on a quiet machine the wall-clock figure is the same.
 
-Target (issue 3): real-time factor >= 20 per CPU second -- met, narrowly.  Measured on the 2-core
-reference machine (``--repeat 5``, load average 0.4): **20.7x** real time per CPU second (20.7x
-wall clock, 106k frames/s), 48.2 ms CPU per simulated second = physics 8.2 + sensor stream 26.2
-+ ACT_CMD cycle (bus side) 9.4 + the consumer's encoding 4.4; read-only consumer 29.0x; heartbeat
-encoded with cantools 17.2x.  Runs on the same quiet machine range over 19.9-20.7x; with other
-jobs on the machine (load 2-4) 19.1-20.0x.  History: 9.6x (104 ms) before the fast lane
-(28e292f), 13.2x (75.8 ms, with a cantools consumer) at ff7c9af; this session's changes: ACT_CMD
-sent mid-tick goes out inside the prepared lane, the status frame leads a DAQ tick's lane, plan
-entries only when a lane is cut, one compiled call per tick for physics + sample
-(``advance_and_read``, 12.4 -> 7.5 us), the encode kernel with 4 arguments instead of 8, a
-generated ACT_CMD encoder and decoder.  Usage::
+Target: real-time factor >= 20 per CPU second; the last measured values are in the README's
+*Benchmarks* section.  Usage::
 
     python benchmarks/bench_simbus.py [--seconds 2.0] [--repeat 5] [--json]
 """

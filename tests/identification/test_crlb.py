@@ -81,8 +81,8 @@ def test_bound_scales_and_channels_add_information() -> None:
         free_decay_crlb(T, [1.2], [0.25], [1.0], noise_std=0.0)
 
 
-def test_issue5_f2_target_is_below_the_bound() -> None:
-    """The 0.5 % f2 RMS target of issue 5 is infeasible for any unbiased estimator (S2, 30 dB)."""
+def test_half_percent_f2_target_is_below_the_bound() -> None:
+    """A 0.5 % RMS target for f2 is infeasible for any unbiased estimator (S2, 30 dB)."""
     clean = _truth(T, 1.2, 0.25, 1.0) + _truth(T, 1.6, 0.35, 0.6)
     sig = noise_std_for_snr(clean, 30.0)
     full = free_decay_crlb(T, [1.2, 1.6], [0.25, 0.35], [1.0, 0.6], noise_std=sig)

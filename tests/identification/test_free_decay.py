@@ -74,8 +74,8 @@ def test_two_modes_one_channel_accuracy_and_coverage() -> None:
     print(f"\nS2 NLS rms % (f1, z1, f2, z2): {np.round(rms, 2)}; coverage {coverage}")
     print(f"S2 anchors zeta1 rms %: {anchor_rms}")
     # docs/identification.md §2.4 reference: 0.34 / 1.0 / 0.82 / 3.1 %.  The Cramér-Rao bound of this
-    # scenario is 0.341 / 1.03 / 0.840 / 3.06 % (test_crlb.py): issue 5's 0.5 % for f2 is below the
-    # bound of any unbiased estimator, so f2 is held to 1.0 % (bound + sampling scatter), f1 to 0.5 %.
+    # scenario is 0.341 / 1.03 / 0.840 / 3.06 % (test_crlb.py): 0.5 % for f2 is below the bound of
+    # any unbiased estimator, so f2 is held to 1.0 % (bound + sampling scatter), f1 to 0.5 %.
     assert rms[0] < 0.5
     assert rms[2] < 1.0
     assert rms[1] < 4.0 and rms[3] < 4.0
