@@ -45,7 +45,7 @@ from hisrig.drivers.bus_timing import (
 from hisrig.drivers.servo import ServoConfig, ServoController
 from hisrig.drivers.simbus.faults import FaultSpec
 from hisrig.drivers.simbus.pacing import Pacer
-from hisrig.drivers.simbus.rig import SignalSource, _advance_read_api, _sample_vector_api, _SimAtBusTime
+from hisrig.drivers.simbus.rig import SignalSource, _advance_read_api, _sample_vector_api
 from hisrig.errors import DriverInitializationError, DriverTimeoutError
 from hisrig.io.dbc import DbcLayout, MessageCodec, MessageLayout
 from hisrig.model.params import RigParams
@@ -154,6 +154,30 @@ class _Periodic:
     frame_id: int
     ext: bool
     dlc: int
+
+
+class _SimAtBusTime:
+    """The simulator as the servo node drives it: advanced to the bus's current time before a change.
+
+    With :class:`hisrig.sim.RigSimulator` (whose trajectory does not depend on how ``advance`` is
+    split) a command that changes nothing (a repeated disable, a rejected setpoint) then costs no
+    integrator call; a command that changes the pad target or the loop still acts at its arrival.
+    """
+
+    __slots__ = ("_bus",)
+
+    def __init__(self, bus: EventEngine) -> None:
+        self._bus = bus
+
+    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
+        bus = self._bus
+        bus._advance_sim(bus._now)
+        bus._sim.set_pad_target(left=left, right=right)
+
+    def set_actuator_enabled(self, enabled: bool) -> None:
+        bus = self._bus
+        bus._advance_sim(bus._now)
+        bus._sim.set_actuator_enabled(enabled)
 
 
 class EventEngine:

@@ -3,19 +3,16 @@
 :class:`SignalSource` is what the bus needs from the simulated rig (:class:`hisrig.sim.RigSimulator`
 has it; tests give toy sources).  With a genuine ``RigSimulator`` the bus samples it as a vector
 (:func:`_sample_vector_api`), advances and samples it in one compiled call
-(:func:`_advance_read_api`), and lets the servo node advance it only when a command changes it
-(:class:`_SimAtBusTime`).
+(:func:`_advance_read_api`); the engine's servo node advances it only when a command changes it
+(:class:`hisrig.drivers.simbus.engine._SimAtBusTime`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Protocol, cast
+from typing import Any, Protocol, cast
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from hisrig.drivers.simbus.engine import EventEngine
 
 __all__ = ["SignalSource"]
 
@@ -37,30 +34,6 @@ class SignalSource(Protocol):
     def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None: ...
 
     def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None: ...
-
-
-class _SimAtBusTime:
-    """The simulator as the servo node drives it: advanced to the bus's current time before a change.
-
-    With :class:`hisrig.sim.RigSimulator` (whose trajectory does not depend on how ``advance`` is
-    split) a command that changes nothing (a repeated disable, a rejected setpoint) then costs no
-    integrator call; a command that changes the pad target or the loop still acts at its arrival.
-    """
-
-    __slots__ = ("_bus",)
-
-    def __init__(self, bus: EventEngine) -> None:
-        self._bus = bus
-
-    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
-        bus = self._bus
-        bus._advance_sim(bus._now)
-        bus._sim.set_pad_target(left=left, right=right)
-
-    def set_actuator_enabled(self, enabled: bool) -> None:
-        bus = self._bus
-        bus._advance_sim(bus._now)
-        bus._sim.set_actuator_enabled(enabled)
 
 
 def _sample_vector_api(sim: Any) -> tuple[Callable[[np.ndarray], None] | None, tuple[str, ...]]:
