@@ -139,30 +139,60 @@ def test_cli_show_and_errors(tiny_campaign: Path, capsys: pytest.CaptureFixture[
     assert "no campaign index" in capsys.readouterr().err
 
 
+HOLD_IN_TEST_TWO = """
+import pathlib, sys, threading
+from hisrig.campaign import parse_plan
+from hisrig.campaign.runner import run_campaign
+
+plan_path, out, marker = sys.argv[1:4]
+plan = parse_plan(pathlib.Path(plan_path).read_text(), source=plan_path)
+
+def progress(name, elapsed, total):
+    # the progress hook holds the run inside test two (data recorded and flushed), so the
+    # parent kills it in that state whatever the machine's speed
+    if name == "two" and elapsed >= 3.0:
+        pathlib.Path(marker).write_text("held")
+        threading.Event().wait()
+
+run_campaign(plan, out, simulated=True, seed=2, jobs=1, progress=progress)
+"""
+
+
+def _wait_for(cond, proc: subprocess.Popen, what: str, timeout_s: float = 300.0) -> None:
+    """Poll ``cond()`` until it holds (a state, not a speed: the deadline only ends a hang)."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"{what}: never reached"
+        time.sleep(0.05)
+
+
 def test_resume_after_sigkill_during_test_two(tmp_path: Path) -> None:
     plan_path = tmp_path / "resume.toml"
     plan_path.write_text(RESUME)
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "hisrig", "campaign", "run", str(plan_path), "--out", str(out), "--simulated",
-           "--yes", "--jobs", "1", "--seed", "2", "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    marker = tmp_path / "held"
+    script = tmp_path / "hold.py"
+    script.write_text(HOLD_IN_TEST_TWO)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(plan_path), str(out), str(marker)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+    def partial_has_data() -> bool:
+        try:
+            e = json.loads((out / INDEX_NAME).read_text())["tests"][1]
+        except (OSError, json.JSONDecodeError, KeyError, IndexError):
+            return False
+        part = out / str(e.get("partial"))
+        return e.get("status") == "running" and part.exists() and part.stat().st_size > 50_000
+
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            assert proc.poll() is None, proc.communicate()
-            idx = out / INDEX_NAME
-            if idx.exists():
-                try:
-                    e = json.loads(idx.read_text())["tests"][1]
-                except (json.JSONDecodeError, KeyError):
-                    e = {}
-                part = out / str(e.get("partial"))
-                if e.get("status") == "running" and part.exists() and part.stat().st_size > 50_000:
-                    break
-            assert time.monotonic() < deadline, "test 2 never started"
-            time.sleep(0.05)
+        _wait_for(marker.exists, proc, "the hold inside test two")
+        _wait_for(partial_has_data, proc, "a flushed partial file of test two")  # the writer's flush
         os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
