@@ -11,9 +11,8 @@ Decoding is strict by default, like cantools' ``decode(..., allow_truncated=Fals
   naming the expected and the actual DLC (opt out with ``allow_dlc_mismatch=True``: short
   frames then decode the signals that fit, long frames ignore the excess bytes).
 
-:class:`AliveCounterTracker` follows the 8-bit ``alive_counter`` of every periodic frame per
-identifier and counts gaps (one or more missing frames) and duplicates.  The codec keeps the
-transmit counters of the frames hisrig sends (``ACT_CMD``).
+The codec keeps the transmit counters of the frames hisrig sends (``ACT_CMD``); the received
+counters are checked by :class:`hisrig.io.losses.LossAccount`.
 """
 
 from __future__ import annotations
@@ -39,8 +38,6 @@ __all__ = [
     "ALIVE_COUNTER",
     "COMMAND_MESSAGE",
     "STATUS_MESSAGE",
-    "AliveCounterTracker",
-    "AliveStats",
     "FrameCodec",
     "MessageLayout",
 ]
@@ -55,77 +52,6 @@ STATUS_MESSAGE = "ACT_STATUS"
 _ALIVE_MODULO = 256
 
 MessageKind = Literal["sensor", "command", "status"]
-
-
-@dataclass(frozen=True, slots=True)
-class AliveStats:
-    """Alive-counter statistics of one identifier.
-
-    Attributes
-    ----------
-    frames : int
-        Frames seen.
-    gaps : int
-        Number of discontinuities (each is one or more missing frames).
-    missing : int
-        Frames missing in total (counter increments beyond one, modulo 256).
-    duplicates : int
-        Frames that repeated the previous counter.
-    """
-
-    frames: int = 0
-    gaps: int = 0
-    missing: int = 0
-    duplicates: int = 0
-
-
-class AliveCounterTracker:
-    """Per-identifier tracking of 8-bit alive counters.
-
-    A counter that advances by ``1 + n`` (modulo 256) means ``n`` frames were lost: one gap,
-    ``n`` missing.  A repeated counter is a duplicate.  Losses of a multiple of 256 frames are
-    undetectable by construction; a timing check (see :class:`hisrig.drivers.sensors.SensorStream`)
-    covers those.
-    """
-
-    def __init__(self) -> None:
-        self._last: dict[int, int] = {}
-        self._stats: dict[int, list[int]] = {}
-
-    def update(self, arbitration_id: int, counter: int) -> int:
-        """Account for one frame; returns the number of frames missing just before it."""
-        st = self._stats.get(arbitration_id)
-        if st is None:
-            st = self._stats[arbitration_id] = [0, 0, 0, 0]
-        st[0] += 1
-        last = self._last.get(arbitration_id)
-        self._last[arbitration_id] = counter
-        if last is None:
-            return 0
-        step = (counter - last) % _ALIVE_MODULO
-        if step == 1:
-            return 0
-        if step == 0:
-            st[3] += 1
-            return 0
-        missing = step - 1
-        st[1] += 1
-        st[2] += missing
-        return missing
-
-    def stats(self, arbitration_id: int) -> AliveStats:
-        """Statistics of one identifier (zeros when never seen)."""
-        st = self._stats.get(arbitration_id)
-        return AliveStats() if st is None else AliveStats(*st)
-
-    def all_stats(self) -> dict[int, AliveStats]:
-        """Statistics of every identifier seen."""
-        return {i: AliveStats(*st) for i, st in sorted(self._stats.items())}
-
-    def reset(self) -> None:
-        """Forget all counters and statistics."""
-        self._last.clear()
-        self._stats.clear()
 
 
 class FrameCodec:

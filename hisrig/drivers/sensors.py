@@ -8,7 +8,9 @@ same statistics and the latest value of every signal without reading the bus its
 
 Statistics per identifier: frames, alive-counter gaps / missing frames / duplicates, late
 frames (an interval longer than ``late_factor`` times the DBC cycle time) and the longest
-interval; plus frames that failed to decode, unknown identifiers and error frames.
+interval; plus frames that failed to decode, unknown identifiers and error frames.  The loss
+counts are those of :class:`hisrig.io.losses.LossAccount`, the accounting the recorder and the
+reader use: a live view, the recorder and ``hisrig info`` give one recording the same counts.
 :class:`BusClock` follows the bus's time base (epoch on real adapters, simulated time on the
 simulated rig) from the frame timestamps.
 """
@@ -24,11 +26,25 @@ from typing import Any, Literal
 
 import can
 
-from hisrig.drivers.codec import AliveCounterTracker, FrameCodec
+from hisrig.drivers.codec import FrameCodec
 from hisrig.errors import FrameDecodeError
 from hisrig.frames import Frame, SensorFrame
+from hisrig.io.dbc import dbc_layout
+from hisrig.io.frames import DIRECTION_TX, ChannelTable
+from hisrig.io.losses import LossAccount, id_label
+from hisrig.io.mcap_can import convert_messages
 
 __all__ = ["BusClock", "IdStats", "SensorStream", "StreamStats"]
+
+_ACCOUNT_BATCH = 4096
+"""Frames buffered before the loss account runs (it also runs whenever statistics are read)."""
+
+
+def _new_account(codec: FrameCodec) -> LossAccount:
+    """A loss account on the codec's CAN database."""
+    if codec.dbc_path is not None:
+        return LossAccount(dbc_layout(codec.dbc_path))
+    return LossAccount(dbc_layout(codec.database.as_dbc_string().encode()))
 
 log = logging.getLogger(__name__)
 RECV_LOGGING_LEVEL = 9
@@ -124,6 +140,9 @@ class StreamStats:
         Frames with identifiers the DBC does not define.
     error_frames : int
         CAN error frames.
+    losses : Mapping[str, Any]
+        The loss counts (:meth:`hisrig.io.losses.LossAccount.to_dict`) of every frame seen,
+        sent ones included.
     """
 
     per_id: Mapping[int, IdStats] = field(default_factory=dict)
@@ -131,16 +150,17 @@ class StreamStats:
     decode_errors: int = 0
     unknown: int = 0
     error_frames: int = 0
+    losses: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def missing(self) -> int:
-        """Frames missing over all identifiers (alive counters)."""
-        return sum(s.missing for s in self.per_id.values())
+        """Frames missing over all streams (alive counters; sent frames included)."""
+        return sum((self.losses.get("alive_counter_missed") or {}).values())
 
     @property
     def gaps(self) -> int:
-        """Alive-counter gaps over all identifiers."""
-        return sum(s.gaps for s in self.per_id.values())
+        """Alive-counter gaps over all streams."""
+        return sum((self.losses.get("alive_counter_gaps") or {}).values())
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-friendly mapping (identifiers as ``"0x100"`` strings)."""
@@ -151,6 +171,7 @@ class StreamStats:
             "decode_errors": self.decode_errors,
             "unknown": self.unknown,
             "error_frames": self.error_frames,
+            "losses": dict(self.losses),
             "per_id": {
                 f"0x{i:03X}": {
                     "name": s.name,
@@ -227,7 +248,10 @@ class SensorStream(can.Listener):
         self.include_actuator = include_actuator
         self.on_frame = on_frame
         self.clock = BusClock()
-        self._alive = AliveCounterTracker()
+        self._loss = _new_account(codec)
+        self._channels = ChannelTable()
+        self._pending: list[can.Message] = []  # accounted in batches (one vectorised rule)
+        self._pending_tx: list[can.Message] = []
         self._timing: dict[int, _Timing] = {}
         self._latest: dict[str, float] = {}
         self._latest_time: dict[str, float] = {}
@@ -250,6 +274,7 @@ class SensorStream(can.Listener):
         if msg.is_error_frame:
             with self._lock:
                 self._error_frames += 1
+                self._queue_for_account(self._pending, msg)
             log.debug("error frame at %s", msg.timestamp)
             return None
         arb_id = msg.arbitration_id
@@ -257,6 +282,7 @@ class SensorStream(can.Listener):
         with self._lock:
             self._frames += 1
             self.clock.update(msg.timestamp)
+            self._queue_for_account(self._pending, msg)
             if lay is None:
                 self._unknown += 1
                 if arb_id not in self._unknown_seen:
@@ -291,11 +317,6 @@ class SensorStream(can.Listener):
                 tm.late += 1
         tm.last = ts
         tm.n += 1
-        counter = getattr(frame, "alive_counter", None)
-        if counter is not None and self.codec.layouts[arb_id].has_alive_counter:
-            missing = self._alive.update(arb_id, counter)
-            if missing:
-                log.debug("0x%03X: %d frame(s) missing before t=%.6f", arb_id, missing, ts)
         if isinstance(frame, SensorFrame):
             for name, value in frame.signals.items():
                 self._latest[name] = value
@@ -304,6 +325,32 @@ class SensorStream(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         """Listener entry point: account for ``msg`` (never raises with ``errors="count"``)."""
         self.process(msg)
+
+    def on_message_sent(self, msg: can.Message) -> None:
+        """A frame hisrig sent (direction tx): counted in :attr:`losses` only."""
+        with self._lock:
+            self._queue_for_account(self._pending_tx, msg)
+
+    def _queue_for_account(self, pending: list[can.Message], msg: can.Message) -> None:
+        pending.append(msg)
+        if len(pending) >= _ACCOUNT_BATCH:
+            self._run_account()
+
+    def _run_account(self) -> None:
+        """Account the pending frames (caller holds the lock)."""
+        for pending, direction in ((self._pending, None), (self._pending_tx, DIRECTION_TX)):
+            if pending:
+                frames, bad = convert_messages(pending, self._channels, direction)
+                pending.clear()
+                self._loss.add(invalid_frames=bad)
+                self._loss.update(frames)
+
+    @property
+    def losses(self) -> dict[str, Any]:
+        """The loss counts of the frames seen (:meth:`hisrig.io.losses.LossAccount.to_dict`)."""
+        with self._lock:
+            self._run_account()
+            return self._loss.to_dict()
 
     # -- reading -----------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> Frame | None:
@@ -356,17 +403,19 @@ class SensorStream(can.Listener):
     def stats(self) -> StreamStats:
         """A snapshot of the statistics."""
         with self._lock:
+            self._run_account()
+            acc = self._loss
             per_id = {}
             for arb_id, tm in sorted(self._timing.items()):
-                al = self._alive.stats(arb_id)
+                label = id_label(arb_id, False)
                 mean = (tm.last - tm.first) / (tm.n - 1) if tm.n > 1 else 0.0
                 per_id[arb_id] = IdStats(
                     arbitration_id=arb_id,
                     name=self.codec.layouts[arb_id].name,
                     frames=tm.n,
-                    gaps=al.gaps,
-                    missing=al.missing,
-                    duplicates=al.duplicates,
+                    gaps=acc.gaps.get(label, 0),
+                    missing=acc.missed.get(label, 0),
+                    duplicates=acc.repeats.get(label, 0),
                     late=tm.late,
                     max_interval_s=tm.max_interval,
                     mean_interval_s=mean,
@@ -377,11 +426,14 @@ class SensorStream(can.Listener):
                 decode_errors=self._decode_errors,
                 unknown=self._unknown,
                 error_frames=self._error_frames,
+                losses=acc.to_dict(),
             )
 
     def reset_stats(self) -> None:
         """Forget all statistics (the latest values are kept)."""
         with self._lock:
-            self._alive.reset()
+            self._pending.clear()
+            self._pending_tx.clear()
+            self._loss = _new_account(self.codec)
             self._timing.clear()
             self._frames = self._decode_errors = self._unknown = self._error_frames = 0

@@ -53,6 +53,7 @@ from hisrig.drivers.programs import Program, ProgramStep, run_program
 from hisrig.drivers.sensors import SensorStream
 from hisrig.drivers.trigger import TriggerConfig, TriggeredRecorder
 from hisrig.errors import DriverError, DriverTimeoutError
+from hisrig.io.losses import LossAccount
 from hisrig.model.params import RigParams, resolve_dbc_path
 
 __all__ = ["RecordingSession", "SessionSummary", "terminate_on_sigterm"]
@@ -150,7 +151,7 @@ class SessionSummary:
             "frames_tx": self.frames_tx,
             "frames": self.frames_rx + self.frames_tx,
             "events": self.events,
-            "dropped": int(self.writer.get("dropped_queue", 0)) + int(self.stream.get("missing", 0)),
+            "dropped": LossAccount.dropped_of(self.writer),  # the file's count, as `hisrig info`
             "stream": dict(self.stream),
             "actuator": None if self.commander is None else dict(self.commander),
             "writer": {k: v for k, v in self.writer.items() if _plain(v)},
@@ -163,10 +164,12 @@ def _plain(v: Any) -> bool:
 
 
 class _Gate(can.Listener):
-    """Passes frames to the writer while the session records; counts them."""
+    """Passes frames to the writer while the session records; counts them.  Sent frames also
+    go to ``live`` (the session's stream: its loss account sees what the writer sees)."""
 
-    def __init__(self, writer: Any) -> None:
+    def __init__(self, writer: Any, live: Any = None) -> None:
         self.writer = writer
+        self.live = live
         self.open = True
         self.rx = 0
         self.tx = 0
@@ -186,6 +189,8 @@ class _Gate(can.Listener):
             self.writer.on_message_received(msg)
 
     def on_message_sent(self, msg: can.Message) -> None:
+        if self.live is not None:
+            self.live.on_message_sent(msg)
         if self.open:
             self.tx += 1
             self._stamp(msg.timestamp)
@@ -486,7 +491,7 @@ class RecordingSession:
                 self._restore_signals()
                 raise
             sink = self._trigger
-        self._gate = _Gate(sink)
+        self._gate = _Gate(sink, self.stream)
         self._listeners = [self._gate, self.stream]
         if self.realtime_priority is not None:
             if self.clock == "wall":  # the Notifier's thread raises itself on its first frame

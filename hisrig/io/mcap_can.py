@@ -52,7 +52,7 @@ import numpy as np
 from can.io.generic import MessageReader, MessageWriter
 
 from hisrig.errors import HisrigWarning, RecordingError
-from hisrig.io.dbc import ALIVE_COUNTER, MessageLayout, dbc_layout, decode_message, extract_raw
+from hisrig.io.dbc import MessageLayout, dbc_layout, decode_message
 from hisrig.io.frames import (
     DIRECTION_RX,
     DIRECTION_TX,
@@ -73,6 +73,7 @@ from hisrig.io.frames import (
     schema_json,
     timestamps_to_ns,
 )
+from hisrig.io.losses import LossAccount
 from hisrig.io.mcapfile import McapFileWriter
 from hisrig.jsondoc import to_jsonable
 from hisrig.model.params import RigParams
@@ -465,16 +466,8 @@ class McapCanWriter(MessageWriter):
         self._channels_written = 0
         self._frames = 0
         self._batches = 0
-        self._error_frames = 0
-        self._unknown: dict[str, int] = {}
-        self._wrong_dlc: dict[str, int] = {}
-        self._alive_missed: dict[str, int] = {}
-        self._alive_repeats: dict[str, int] = {}
-        self._alive_last: dict[tuple[int, int, bool, int], tuple[int, int]] = {}
-        self._segments: list[int] = []  # begin_segment() times [ns], appended by the receive thread
+        self._loss = LossAccount(self._dbc)  # the one loss accounting (hisrig.io.losses)
         self._sig_bucket: dict[tuple[int, bool], int] = {}
-        self._bus_states = 0
-        self._invalid = 0
         self._acct: list[FrameArray] = []
         self._attachments: list[tuple[str, bytes, str]] = []
         self._extra_metadata: list[tuple[str, dict[str, str]]] = []
@@ -589,8 +582,9 @@ class McapCanWriter(MessageWriter):
         ``invalid_frames``, so the file's loss records include them."""
         if dropped_queue < 0 or invalid_frames < 0:
             raise ValueError(f"{dropped_queue=}, {invalid_frames=}: must be >= 0")
-        self._dropped_queue += int(dropped_queue)
-        self._invalid += int(invalid_frames)
+        self._dropped_queue += int(dropped_queue)  # this writer's producer is the only caller
+        if invalid_frames:
+            self._cmds.append(("upstream_invalid", (int(invalid_frames),)))  # the account's thread
 
     def begin_segment(self, timestamp_s: float) -> None:
         """Frames from ``timestamp_s`` [s] on follow a gap on purpose (a trigger window opens).
@@ -598,7 +592,7 @@ class McapCanWriter(MessageWriter):
         Alive-counter accounting does not count the frames left out before it as lost.
         """
         ns = int(timestamps_to_ns([timestamp_s])[0])
-        self._segments.append(ns)
+        self._loss.begin_segment(ns)  # now: frames accounted from here on see it
         self.add_event("segment_start", timestamp_s, timestamp_ns=ns)
 
     def write(self, msg: can.Message, *, direction: int | None = None) -> None:
@@ -811,16 +805,10 @@ class McapCanWriter(MessageWriter):
         self._w = None
 
     def _losses(self) -> dict[str, Any]:
+        # the account is the writer thread's; the queue overflows are counted by the receive path
         return {
+            **self._loss.merged({"dropped_queue": self._dropped_queue}),
             "frames": self._frames,
-            "dropped_queue": self._dropped_queue,
-            "alive_counter_missed": dict(self._alive_missed),
-            "alive_counter_repeats": dict(self._alive_repeats),
-            "error_frames": self._error_frames,
-            "bus_state_changes": self._bus_states,
-            "unknown_ids": dict(self._unknown),
-            "wrong_dlc": dict(self._wrong_dlc),
-            "invalid_frames": self._invalid,
         }
 
     def _write_channel(self, i: int, t_ns: int) -> None:
@@ -905,7 +893,7 @@ class McapCanWriter(MessageWriter):
             w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
         elif kind == "bus_state":
             state, ts = args
-            self._bus_states += 1
+            self._loss.add(bus_state_changes=1)
             t_ns = int(timestamps_to_ns([ts])[0])
             doc = {"name": "bus_state", "timestamp_s": ts, "data": {"state": state}}
             w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
@@ -915,10 +903,12 @@ class McapCanWriter(MessageWriter):
         elif kind == "attachment":
             self._attachments.append(args)
             w.add_attachment(args[0], args[1], args[2])
+        elif kind == "upstream_invalid":
+            self._loss.add(invalid_frames=args[0])
 
     def _to_frames(self, items: list[can.Message], direction: int | None) -> FrameArray:
         frames, bad = convert_messages(items, self._channels, direction)
-        self._invalid += bad
+        self._loss.add(invalid_frames=bad)
         return frames
 
     def _write_batch(
@@ -983,76 +973,13 @@ class McapCanWriter(MessageWriter):
         self._account(frames)
 
     def _account(self, frames: FrameArray) -> None:
-        flags = frames["flags"]
-        err = (flags & FLAG_ERROR) != 0
-        n_err = int(np.count_nonzero(err))
-        self._error_frames += n_err
-        if self._dbc is None:
+        groups = self._loss.update(frames)
+        if not self._decode or self._dbc is None:
             return
-        good = ~err & ((flags & FLAG_REMOTE) == 0)
-        idx = np.flatnonzero(good) if n_err or not good.all() else None
-        # work on small contiguous columns, grouped by (id, extended) with one argsort
-        ids = frames["arbitration_id"].astype(np.int64)
-        keys = ids | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
-        if idx is not None:
-            keys = keys[idx]
-        o = np.argsort(keys, kind="stable")
-        keys_sorted = keys[o]
-        order = idx[o] if idx is not None else o
-        bounds = np.flatnonzero(np.diff(keys_sorted)) + 1
-        starts = np.concatenate(([0], bounds)).tolist()
-        ends = np.concatenate((bounds, [len(keys_sorted)])).tolist()
-        length = frames["length"]
-        segments = np.array(self._segments, dtype=np.int64)
-        for lo, hi in zip(starts, ends, strict=True):
-            if hi <= lo:
-                continue
-            time.sleep(0)  # a GIL hand-over point per id: the receive thread never waits for all ids
-            k = int(keys_sorted[lo])
-            rows = order[lo:hi]
-            fid, is_ext = k & 0xFFFFFFFF, bool(k >> 32)
-            msg = self._dbc.messages.get((fid, is_ext))
-            label = f"0x{fid:X}" if is_ext else f"0x{fid:03X}"
-            if msg is None:
-                self._unknown[label] = self._unknown.get(label, 0) + (hi - lo)
-                continue
-            lens = length[rows]
-            bad = int(np.count_nonzero(lens != msg.length))
-            if bad:
-                self._wrong_dlc[label] = self._wrong_dlc.get(label, 0) + bad
-            try:
-                sig = msg.signal(ALIVE_COUNTER)
-            except KeyError:
-                sig = None
-            if sig is not None:
-                width = max(8, sig.bytes_needed)
-                data = frames["data"][rows, :width]
-                cd = frames["channel"][rows].astype(np.int64) * 2 + frames["direction"][rows]
-                codes = np.unique(cd).tolist() if len(cd) and cd.min() != cd.max() else [int(cd[0])]
-                for code in codes:
-                    ch, d = code // 2, code % 2
-                    sel = (cd == code) & (lens >= sig.bytes_needed)
-                    if not sel.any():
-                        continue
-                    c = extract_raw(data[sel], sig).astype(np.int64)
-                    seg = np.searchsorted(segments, frames["timestamp_ns"][rows][sel], side="right")
-                    akey = (fid, d, is_ext, ch)
-                    prev = self._alive_last.get(akey)
-                    if prev is not None:
-                        c = np.concatenate(([prev[0]], c))
-                        seg = np.concatenate(([prev[1]], seg))
-                    dd = np.diff(c) % 256
-                    if len(segments):  # no gap is counted across a trigger window's start
-                        dd = dd[seg[1:] == seg[:-1]]
-                    missed = int(np.sum((dd[dd != 0] - 1) % 256))
-                    rep = int(np.count_nonzero(dd == 0))
-                    self._alive_last[akey] = (int(c[-1]), int(seg[-1]))
-                    if missed:
-                        self._alive_missed[label] = self._alive_missed.get(label, 0) + missed
-                    if rep:
-                        self._alive_repeats[label] = self._alive_repeats.get(label, 0) + rep
-            if self._decode and (fid, is_ext) in self._ch_signals:
-                self._write_signals(frames, rows, msg)
+        for k, rows in groups:
+            key = (k & 0xFFFFFFFF, bool(k >> 32))
+            if key in self._ch_signals:
+                self._write_signals(frames, rows, self._dbc.messages[key])
 
     def _write_signals(self, frames: FrameArray, rows: Any, msg: MessageLayout) -> None:
         assert self._w is not None

@@ -38,7 +38,6 @@ from hisrig.io.dbc import (
     DecodedMessage,
     dbc_layout,
     decode_message,
-    extract_raw,
 )
 from hisrig.io.frames import (
     FLAG_BRS,
@@ -55,6 +54,7 @@ from hisrig.io.frames import (
     frame_bits,
     timestamps_to_ns,
 )
+from hisrig.io.losses import LossAccount, id_label
 from hisrig.io.mcapfile import McapScan
 from hisrig.model.params import RigParams
 
@@ -64,10 +64,6 @@ frame and spans at most a few batch periods."""
 
 MCAP_SUFFIXES = (".mcap",)
 CAN_LOG_SUFFIXES = (".blf", ".asc", ".trc", ".csv", ".log")
-
-
-def _label(fid: int, ext: bool) -> str:
-    return f"0x{fid:X}" if ext else f"0x{fid:03X}"
 
 
 class Recording:
@@ -244,7 +240,7 @@ class Recording:
         if not out and np.any(data):
             ids = sorted(
                 {
-                    _label(int(i), bool(e))
+                    id_label(int(i), bool(e))
                     for i, e in zip(
                         frames["arbitration_id"][data][:100000],
                         (frames["flags"][data][:100000] & FLAG_EXTENDED) != 0,
@@ -353,28 +349,18 @@ class Recording:
     def losses(self) -> dict[str, Any]:
         """Everything known to be lost or suspicious (reads all frames).
 
-        Keys: ``dropped_queue`` (writer receive-queue overflows), ``alive_counter_missed`` /
-        ``alive_counter_repeats`` (per frame id, from the frames read), ``error_frames``,
-        ``bus_state_changes``, ``unknown_ids`` (frame ids not in the DBC: kept raw),
-        ``wrong_dlc`` (per id), ``invalid_frames`` (refused by the writer), ``file_damage``
-        (truncation, lost chunks/bytes/batches, problem descriptions), ``dropped`` (total frames
-        known to be missing: queue overflows + alive-counter gaps).
+        The keys of :meth:`hisrig.io.losses.LossAccount.to_dict` (the one accounting the
+        writer and live views use too), counted over the frames read, with what only the writer
+        saw taken from the file's loss record (``dropped_queue``: receive-queue overflows,
+        ``invalid_frames``, ``bus_state_changes``), and ``file_damage`` (truncation, lost
+        chunks/bytes/batches, problem descriptions, and a recovered file's record of what its
+        source lost).  ``dropped``: frames known to be missing (queue overflows + alive-counter
+        gaps).
         """
         st = self.stats()
-        w = self._writer_losses()
-        missed = dict(st.missed)
-        out: dict[str, Any] = {
-            "dropped_queue": int(w.get("dropped_queue", 0)),
-            "alive_counter_missed": missed,
-            "alive_counter_repeats": dict(st.repeats),
-            "error_frames": st.error_frames,
-            "bus_state_changes": int(w.get("bus_state_changes", 0)),
-            "unknown_ids": dict(st.unknown),
-            "wrong_dlc": dict(st.wrong_dlc),
-            "invalid_frames": int(w.get("invalid_frames", 0)),
-            "file_damage": self._file_damage(),
-        }
-        out["dropped"] = out["dropped_queue"] + sum(missed.values())
+        out: dict[str, Any] = st.loss.merged(self._writer_losses())
+        del out["frames"]
+        out["file_damage"] = self._file_damage()
         return out
 
     def info(self, *, bitrate: float | None = None, data_bitrate: float | None = None) -> dict[str, Any]:
@@ -397,7 +383,7 @@ class Recording:
         for k, c in sorted(st.counts.items()):
             fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
             m = dbc.messages.get((fid, ext)) if dbc is not None else None
-            per_id[_label(fid, ext)] = {
+            per_id[id_label(fid, ext)] = {
                 "name": m.name if m else None,
                 "frames": c,
                 "rate_hz": c / duration if duration > 0 else None,
@@ -480,14 +466,13 @@ def _add_per_window(acc: dict[int, float], win: npt.NDArray[np.int64], bits: npt
 class FrameStats:
     """Statistics accumulated over frame arrays fed in file order (constant memory).
 
-    Frame counts per id, time span, bus bits, error frames, and against the DBC: unknown ids,
-    wrong DLCs and alive-counter gaps/repeats per (id, channel, direction), continued across
-    :meth:`update` calls.
+    Frame counts per id, time span, bus bits, and the losses (:attr:`loss`, a
+    :class:`~hisrig.io.losses.LossAccount`: error frames, unknown ids, wrong DLCs, alive-counter
+    gaps), continued across :meth:`update` calls.
     """
 
     def __init__(self, dbc: DbcLayout | None, *, segments: list[int] | None = None) -> None:
         self.dbc = dbc
-        self._segments = np.array(sorted(segments or ()), dtype=np.int64)
         self.frames = 0
         self.t_min: int | None = None
         self.t_max: int | None = None
@@ -497,12 +482,7 @@ class FrameStats:
         # bus bits per LOAD_WINDOW_NS window (absolute window index): peak bus load
         self.window_bits: dict[int, float] = {}
         self.window_brs_bits: dict[int, float] = {}
-        self.error_frames = 0
-        self.missed: dict[str, int] = {}
-        self.repeats: dict[str, int] = {}
-        self.unknown: dict[str, int] = {}
-        self.wrong_dlc: dict[str, int] = {}
-        self._last: dict[tuple[int, int], tuple[int, int]] = {}
+        self.loss = LossAccount(dbc, segments=segments or ())
 
     def peak_bits_per_window(self, data_bitrate_ratio: float = 1.0) -> float:
         """Bus bits of the busiest LOAD_WINDOW_NS window (data phase of BRS frames as in :meth:`bits`)."""
@@ -535,62 +515,16 @@ class FrameStats:
             data_bits = 5.0 + 8.0 * n + np.where(n <= 16, 27.0, 32.0)
             self.bits_brs_data += float(np.sum(data_bits))
             _add_per_window(self.window_brs_bits, win[brs], data_bits)
-        err = (flags & FLAG_ERROR) != 0
-        self.error_frames += int(np.count_nonzero(err))
         keys = frames["arbitration_id"].astype(np.int64) | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
         uniq, cnt = np.unique(keys, return_counts=True)
         for k, c in zip(uniq.tolist(), cnt.tolist(), strict=True):
             self.counts[k] = self.counts.get(k, 0) + c
-        data_rows = np.flatnonzero((flags & (FLAG_ERROR | FLAG_REMOTE)) == 0)
-        dkeys = keys[data_rows]
-        o = np.argsort(dkeys, kind="stable")
-        sk = dkeys[o]
-        rows_sorted = data_rows[o]
-        bounds = np.flatnonzero(np.diff(sk)) + 1
-        for a, b in zip([0, *bounds.tolist()], [*bounds.tolist(), len(sk)], strict=True):
-            if b <= a:
-                continue
-            k = int(sk[a])
-            fid, ext = k & 0xFFFFFFFF, bool(k >> 32)
-            label = _label(fid, ext)
-            m = self.dbc.messages.get((fid, ext)) if self.dbc is not None else None
-            if m is None:
-                self.unknown[label] = self.unknown.get(label, 0) + (b - a)
-                continue
-            rows = rows_sorted[a:b]
-            lens = frames["length"][rows]
-            bad = int(np.count_nonzero(lens != m.length))
-            if bad:
-                self.wrong_dlc[label] = self.wrong_dlc.get(label, 0) + bad
-            try:
-                sig = m.signal(ALIVE_COUNTER)
-            except KeyError:
-                continue
-            rows = rows[np.argsort(t[rows], kind="stable")]
-            rows = rows[frames["length"][rows] >= sig.bytes_needed]
-            if len(rows) == 0:
-                continue
-            code = frames["channel"][rows].astype(np.int64) * 2 + frames["direction"][rows]
-            cnt_all = extract_raw(frames["data"][rows, : max(8, sig.bytes_needed)], sig).astype(np.int64)
-            seg_all = np.searchsorted(self._segments, t[rows], side="right")
-            for c in np.unique(code).tolist():
-                sel = code == c
-                counter = cnt_all[sel]
-                seg = seg_all[sel]
-                prev = self._last.get((k, c))
-                if prev is not None:
-                    counter = np.concatenate(([prev[0]], counter))
-                    seg = np.concatenate(([prev[1]], seg))
-                self._last[(k, c)] = (int(counter[-1]), int(seg[-1]))
-                d = np.diff(counter) % 256
-                if len(self._segments):  # a gap on purpose (trigger windows) is not a loss
-                    d = d[seg[1:] == seg[:-1]]
-                n_missed = int(np.sum((d[d != 0] - 1) % 256))
-                n_rep = int(np.count_nonzero(d == 0))
-                if n_missed:
-                    self.missed[label] = self.missed.get(label, 0) + n_missed
-                if n_rep:
-                    self.repeats[label] = self.repeats.get(label, 0) + n_rep
+        self.loss.update(frames)
+
+    @property
+    def error_frames(self) -> int:
+        """Error frames seen."""
+        return self.loss.error_frames
 
 
 # ============================================================================ MCAP
@@ -769,20 +703,6 @@ class McapRecording(Recording):
         if not self._full_pass:
             for _ in self._frame_parts():
                 pass
-
-    def segment_starts(self) -> list[int]:
-        """Times [ns] where the recording resumes after a gap on purpose (trigger windows).
-
-        These are the ``segment_start`` events; alive-counter gaps across them are not losses.
-        """
-        out = []
-        for e in self.events:
-            if e.get("name") == "segment_start":
-                try:
-                    out.append(int((e.get("data") or {})["timestamp_ns"]))
-                except (KeyError, TypeError, ValueError):
-                    continue
-        return sorted(out)
 
     def _frame_parts(self) -> Iterator[FrameArray]:
         """The frames in parts of about 16k (the first whole pass also gathers events etc.)."""

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hisrig.drivers.codec import AliveCounterTracker, FrameCodec
+from hisrig.drivers.codec import FrameCodec
 from hisrig.errors import DriverInitializationError, FrameDecodeError, SetpointError
 from hisrig.frames import ActuatorCommand, ActuatorState, ActuatorStatus, SensorFrame
 from hisrig.model.params import load_rig, resolve_dbc_path
@@ -213,18 +213,6 @@ def test_layouts_from_dbc() -> None:
 def test_bad_dbc_path(tmp_path: object) -> None:
     with pytest.raises(DriverInitializationError, match="cannot load"):
         FrameCodec("/nonexistent/file.dbc")
-
-
-def test_alive_tracker_counts_gaps_and_duplicates() -> None:
-    tr = AliveCounterTracker()
-    seq = [250, 251, 252, 255, 0, 1, 1, 5]
-    missing = [tr.update(0x100, c) for c in seq]
-    assert missing == [0, 0, 0, 2, 0, 0, 0, 3]
-    st_ = tr.stats(0x100)
-    assert (st_.frames, st_.gaps, st_.missing, st_.duplicates) == (8, 2, 5, 1)
-    assert tr.stats(0x999).frames == 0
-    tr.reset()
-    assert tr.all_stats() == {}
 
 
 @pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
