@@ -52,7 +52,7 @@ from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.programs import Program, ProgramStep, run_program
 from hisrig.drivers.sensors import SensorStream
 from hisrig.drivers.trigger import TriggerConfig, TriggeredRecorder
-from hisrig.errors import DriverError, DriverTimeoutError
+from hisrig.errors import DriverError, DriverTimeoutError, RecordingError
 from hisrig.io.losses import LossAccount
 from hisrig.model.params import RigParams, resolve_dbc_path
 
@@ -374,6 +374,7 @@ class RecordingSession:
         self.user_metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self.limits = limits if limits is not None else ActuatorLimits()
         self.flush_period_s = float(flush_period_s)
+        self._hold_off = False
         self.writer_options = dict(writer_options or {})
         if writer not in _WRITER_KINDS:
             raise ValueError(f"{writer=} must be one of {_WRITER_KINDS}")
@@ -624,10 +625,43 @@ class RecordingSession:
         self._pumped += n
         if self._state_watch is not None and self._pumped % 256 < n:
             self._state_watch.poll(self.now())
+        if n:
+            self._hold_for_flush()
         if self._pumped >= 20_000:
             self._pumped = 0
             self._backpressure()
         return n
+
+    def _hold_for_flush(self) -> None:
+        """Virtual time: read no further than 3/4 of a flush period ahead of what the writer has
+        flushed, so that a killed recorder loses less than ``flush_period_s`` of recorded time
+        (the bus would otherwise run ahead by as much as the writer's queue holds).  A failed
+        writer ends the recording (its ``stop()`` reports what was written and lost)."""
+        w, gate = self.writer, self._gate
+        err = getattr(w, "error", None)
+        if err is not None:
+            raise RecordingError(f"the writer failed: {err}") from err
+        if gate is None or not gate.open or self._trigger is not None or gate.last is None or self._hold_off:
+            return  # a trigger leaves data out on purpose: the writer's time lags the bus's
+        lead_ns = int(0.75 * self.flush_period_s * 1e9)
+        t_ns = round(gate.last * 1e9)
+        deadline = None
+        while True:
+            flushed = getattr(w, "flushed_ns", None)
+            ref = flushed if flushed is not None else round((gate.first or gate.last) * 1e9)
+            if t_ns - ref <= lead_ns:
+                return
+            err = getattr(w, "error", None)
+            if err is not None:
+                raise RecordingError(f"the writer failed: {err}") from err
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + 60.0
+            elif now > deadline:  # a writer that stopped flushing: record on, unbounded
+                log.warning("the writer has flushed nothing for 60 s; recording on without waiting for it")
+                self._hold_off = True
+                return
+            time.sleep(0.002)
 
     def _watch_bus_state(self) -> None:
         while not self._watch_stop.wait(0.1):

@@ -322,7 +322,9 @@ class McapCanWriter(MessageWriter):
     metadata : mapping of name -> mapping of str -> str, optional
         Metadata records (test kind, parameters, operator, mass configuration, ...).
     flush_period_s : float
-        Longest time between chunk flushes [s] (0 < value <= 1): the crash-loss window.
+        The crash-loss window [s] (0 < value <= 1): the open chunk is flushed every half of it,
+        of the wall clock and of the frames' own time (virtual time runs faster than the wall
+        clock), so a killed recorder loses less than this much recorded time.
     queue_size : int
         Capacity of the receive queue [frames]; overflowing frames are counted, not stored.
     decode_signals : bool
@@ -457,6 +459,10 @@ class McapCanWriter(MessageWriter):
         self._qf_out = 0  # ... and taken by the writer thread only
         self._dropped_queue = 0
         self._after_stop = 0
+        self._taken = 0  # messages taken from the queues by the writer thread
+        self._durable_frames = 0  # frames written and flushed (they survive a crash)
+        self._durable_offset: int | None = None  # file size at the last flush [bytes]
+        self._flushed_ns: int | None = None  # newest frame time flushed [ns]
         self._stopping = False
         self._stopped = False
         self._error: BaseException | None = None
@@ -647,16 +653,27 @@ class McapCanWriter(MessageWriter):
         return list(self._paths)
 
     @property
+    def flushed_ns(self) -> int | None:
+        """Time [ns] of the newest frame flushed to the file (None before the first flush of
+        frames): what a crash now would keep."""
+        return self._flushed_ns
+
+    @property
     def stats(self) -> dict[str, Any]:
-        """Counters: frames written, ``dropped_queue``, queue depth, batches, losses..."""
+        """Counters: frames written, ``dropped_queue``, queue depth, batches, losses, and
+        ``frames_received`` (offered while recording, refused ones included) and
+        ``frames_flushed`` (safe in the file)."""
+        queued = self.queued
         return {
             "frames": self._frames,
             "dropped_queue": self._dropped_queue,
             "dropped_after_stop": self._after_stop,
-            "queued": self.queued,
+            "queued": queued,
             "batches": self._batches,
             "files": len(self._paths),
             **self._losses(),
+            "frames_received": self._taken + self._qf_out + queued + self._dropped_queue,
+            "frames_flushed": self._durable_frames,
         }
 
     def file_size(self) -> int:
@@ -683,14 +700,9 @@ class McapCanWriter(MessageWriter):
                 self._close_file()
             except Exception as exc:  # noqa: BLE001 - any failure surfaces as RecordingError
                 err = exc
-        else:
-            try:
-                if self._f is not None and self._ext_stream is None:
-                    self._f.close()
-            except OSError:
-                pass
+                self._salvage()
         if err is not None:
-            raise RecordingError(f"recording {self._current_name()} failed: {err}") from err
+            raise RecordingError(failure_message(self._current_name(), err, self.stats)) from err
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         if not getattr(self, "_stopped", True):
@@ -715,7 +727,9 @@ class McapCanWriter(MessageWriter):
             self._paths.append(Path(getattr(self._ext_stream, "name", "<stream>")))
         else:
             path = self._next_path()
-            self._f = open(path, "wb")  # noqa: SIM115 - closed in _close_file
+            # unbuffered: a failed write (disk full) leaves no bytes behind in a buffer, so the
+            # file can be cut back to its last flush (see _salvage)
+            self._f = open(path, "wb", buffering=0)  # noqa: SIM115 - closed in _close_file
             self._paths.append(path)
         from hisrig._version import __version__
 
@@ -785,6 +799,7 @@ class McapCanWriter(MessageWriter):
         for i in range(len(self._channels.values)):
             self._write_channel(i, 0)
         w.flush(fsync=self._fsync)
+        self._mark_durable()
 
     def _close_file(self) -> None:
         w = self._w
@@ -802,7 +817,47 @@ class McapCanWriter(MessageWriter):
                 self._f.close()
             else:
                 self._f.flush()
+        self._mark_durable(file_open=False)
         self._w = None
+
+    def _flush(self) -> None:
+        """Account, write the loss record, close the chunk and flush: what is written is safe."""
+        self._run_accounting()
+        self._write_losses(self._t_last or 0)
+        assert self._w is not None
+        self._w.flush(fsync=self._fsync)
+        self._mark_durable()
+
+    def _mark_durable(self, *, file_open: bool = True) -> None:
+        """Everything written so far reached the OS: remember the frames, their newest time and
+        the file offset (where :meth:`_salvage` cuts a failed file back to)."""
+        self._durable_frames = self._frames
+        if self._t_last is not None:
+            self._flushed_ns = self._t_last
+        self._durable_offset = None
+        if file_open and self._w is not None:
+            try:
+                self._durable_offset = self._w.tell()
+            except (OSError, ValueError):
+                pass
+
+    def _salvage(self) -> None:
+        """After a write failure: cut the file back to its last flush (no partial record stays,
+        the space of the failed chunk is freed) and close it; the file reads as a recording
+        that was not closed, and ``hisrig recover`` makes it whole."""
+        f, off = self._f, self._durable_offset
+        if f is None:
+            return
+        try:
+            if off is not None and hasattr(f, "truncate"):
+                f.truncate(off)
+        except (OSError, ValueError) as err:
+            log.debug("McapCanWriter: cannot cut %s back to byte %s: %s", self._current_name(), off, err)
+        if self._ext_stream is None:
+            try:
+                f.close()
+            except OSError:
+                pass
 
     def _losses(self) -> dict[str, Any]:
         # the account is the writer thread's; the queue overflows are counted by the receive path
@@ -825,11 +880,12 @@ class McapCanWriter(MessageWriter):
             set_realtime_priority(self._priority, "McapCanWriter thread")
         try:
             self._loop()
-        except BaseException as err:  # reported by stop(); the receive path keeps counting drops
+        except BaseException as err:  # reported once, by stop(); the receive path counts drops
             self._error = err
             self._qmax = 0
             self._room = 0
-            log.exception("McapCanWriter thread failed")
+            log.debug("McapCanWriter thread failed", exc_info=True)
+            self._salvage()
 
     def _loop(self) -> None:
         q, qtx, cmds, qf = self._q, self._qtx, self._cmds, self._qf
@@ -838,6 +894,11 @@ class McapCanWriter(MessageWriter):
         pending_frames: list[FrameArray] = []
         n_pf = 0
         t_batch = t_flush = time.monotonic()
+        # a chunk is closed every half flush period of the wall clock AND of the data's own
+        # clock: a killed recorder loses less than a period of data also when the data runs
+        # faster than the wall clock (virtual time) or a starved writer falls behind
+        half_s = self._flush_period / 2
+        half_ns = int(half_s * 1e9)
         left = 0
         while True:
             stopping = self._stopping
@@ -845,8 +906,10 @@ class McapCanWriter(MessageWriter):
             n = min(len(q), _PASS_FRAMES - len(pending))
             if n:
                 pending.extend(itertools.starmap(q.popleft, itertools.repeat((), n)))
+                self._taken += n
             while qtx:
                 pending_tx.append(qtx.popleft())
+                self._taken += 1
             while qf and n_pf < _PASS_FRAMES * 16:
                 arr, chans = qf.popleft()
                 self._channels.extend_values(chans)
@@ -863,13 +926,14 @@ class McapCanWriter(MessageWriter):
                 t_batch = now
             while cmds:
                 self._command(*cmds.popleft())
-            if now - t_flush >= self._flush_period or (
-                stopping and not q and not qtx and not qf and not pending and not pending_tx and not cmds
+            t_last, flushed = self._t_last, self._flushed_ns
+            data_due = t_last is not None and t_last - (self._t_first if flushed is None else flushed) >= half_ns
+            if (
+                now - t_flush >= half_s
+                or data_due
+                or (stopping and not q and not qtx and not qf and not pending and not pending_tx and not cmds)
             ):
-                self._run_accounting()
-                self._write_losses(self._t_last or 0)
-                assert self._w is not None
-                self._w.flush(fsync=self._fsync)
+                self._flush()
                 t_flush = now
                 if stopping and not q and not qtx and not qf and not cmds:
                     return
@@ -1022,6 +1086,18 @@ class McapCanWriter(MessageWriter):
             heads = [f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}' for t in ts]
         docs = [(head + "".join(vals) + "}").encode() for head, *vals in zip(heads, *strcols, strict=True)]
         self._w.add_messages(ch, [max(0, t) for t in ts], docs)
+
+
+def failure_message(name: str, err: BaseException, stats: Mapping[str, Any]) -> str:
+    """The one line that reports a failed recording: the cause, the frames safe in the file
+    and the frames lost (received but not written: queued, refused, in the failed chunk)."""
+    saved = int(stats.get("frames_flushed", 0))
+    lost = max(0, int(stats.get("frames_received", 0)) - saved)
+    cause = f"{err.strerror} (errno {err.errno})" if isinstance(err, OSError) and err.strerror else str(err)
+    return (
+        f"recording {name} failed: {cause}; {saved} frames written (readable; "
+        f"'hisrig recover' makes the file whole), {lost} frames lost"
+    )
 
 
 def set_realtime_priority(priority: int | None, what: str = "this thread") -> bool:

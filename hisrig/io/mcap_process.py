@@ -76,7 +76,8 @@ from can.io.generic import MessageWriter
 
 from hisrig.errors import RecordingError
 from hisrig.io.frames import DIRECTION_TX, FRAME_DTYPE, ChannelTable, timestamps_to_ns
-from hisrig.io.mcap_can import McapCanWriter, convert_messages, jsonable
+from hisrig.io.losses import LossAccount
+from hisrig.io.mcap_can import McapCanWriter, convert_messages, failure_message, jsonable
 from hisrig.model.params import RigParams
 
 __all__ = ["McapProcessWriter", "start_method"]
@@ -91,6 +92,7 @@ _DROPPED: Final = 24  # parent: frames refused (full ring, dead child), cumulati
 _INVALID: Final = 32  # parent: messages that could not be converted, cumulative
 _FILE_SIZE: Final = 40  # child: size of the current file [bytes]
 _QUEUED: Final = 48  # child: frames in its writer's queue
+_FLUSHED: Final = 56  # child: time of the newest frame flushed to the file [ns], -1 before any
 _HEADER_BYTES: Final = 4096
 _STARTING, _RUNNING, _FAILED, _FINISHED = 0, 1, 2, 3
 
@@ -229,15 +231,18 @@ class McapProcessWriter(MessageWriter):
     ring_frames : int, optional
         Capacity of the shared ring [frames] (default ``queue_size``; 88 bytes per frame).
     process_nice : int
-        The child runs at this ``nice`` increment (0..19, default 19): when the CPUs are
+        The child runs at this ``nice`` increment (0..19, default 10): when the CPUs are
         contended the scheduler prefers the recording process's receive thread (a receive call
         preempted by the child is a stall of a whole time slice) and gives the child, whose work
-        is throughput and not latency, what is left.  At 19 its share of a core contended by one
-        busy nice-0 task is still about 1.4 % (14 ms/s), twice what a saturated 1 Mbit/s bus needs
-        (7.4k frames/s x about 0.8 us of child CPU per frame), and the ring (``ring_frames``, 27 s
-        of such a bus by default) absorbs the rest; idle CPU time goes to it in full.  Measured
-        with another process busy on this 2-core machine (150k frames back to back, 3 runs):
-        receive calls over 1 ms 29-34 at nice 0, 14-18 at 10, 2-4 at 19, same wall time.
+        is throughput and not latency, a smaller share.  The share must still cover the bus: what
+        waits in the ring is lost if the recorder is killed, so a child that falls behind widens
+        the crash-loss window beyond ``flush_period_s``.  At 10 the child's weight (110 against
+        1024 per busy nice-0 task) covers a saturated 1 Mbit/s bus (7.4k frames/s x about 0.8 us
+        of child CPU per frame) against more than 30 busy tasks per core; at 19 (weight 15) about
+        4, and a machine loaded by 12 busy processes on 2 cores left the child 4.7 s behind after
+        10 s of a 4.5k frames/s recording.  Measured with another process busy on this 2-core
+        machine (150k frames back to back, 3 runs): receive calls over 1 ms 29-34 at nice 0,
+        14-18 at 10, 2-4 at 19, same wall time.
     start_timeout_s : float
         How long to wait for the child to open the file [s].
 
@@ -259,7 +264,7 @@ class McapProcessWriter(MessageWriter):
         push_frames: int = 256,
         push_age_s: float = 0.01,
         ring_frames: int | None = None,
-        process_nice: int = 19,
+        process_nice: int = 10,
         start_timeout_s: float = 60.0,
         **writer_options: Any,
     ) -> None:
@@ -326,6 +331,7 @@ class McapProcessWriter(MessageWriter):
         fd, mm = _shared_block(_HEADER_BYTES + capacity * FRAME_DTYPE.itemsize)
         self._mm: mmap.mmap | None = mm
         self._hdr, self._ring = _views(mm, capacity)
+        self._hdr[_FLUSHED] = -1
         self._conn, child_conn = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(
             target=_child_main,
@@ -592,6 +598,19 @@ class McapProcessWriter(MessageWriter):
             self._request_stats()
         return self._merged_stats()
 
+    @property
+    def flushed_ns(self) -> int | None:
+        """Time [ns] of the newest frame the child flushed to the file (None before any)."""
+        v = int(self._hdr[_FLUSHED]) if not self._stopped else -1
+        return None if v < 0 else v
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the writer can no longer write (None while it is healthy); :meth:`stop` raises it."""
+        if not self._child_gone and not self._stopped and int(self._hdr[_STATUS]) == _FAILED:
+            self._check_child()
+        return RecordingError(self._failure_text()) if self._child_gone else None
+
     def file_size(self) -> int:
         """Size of the current file [bytes] (python-can's SizedMessageWriter protocol)."""
         if self._stopped:
@@ -650,11 +669,9 @@ class McapProcessWriter(MessageWriter):
             self._failure = f"the writer process ended without finishing the file ({self._exit_description()})"
         self._release()
         if self._failure is not None:
-            msg = (
-                f"recording {str(self._paths[-1] if self._paths else self._base)!r} failed: {self._failure};"
-                f" {self._dropped} frames counted in dropped_queue"
-            )
-            raise RecordingError(msg) from error
+            name = str(self._paths[-1] if self._paths else self._base)
+            cause = error if isinstance(error, OSError) else RecordingError(self._failure)
+            raise RecordingError(failure_message(name, cause, self._merged_stats())) from error
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         """Stop a writer that was never stopped (best effort; logs a failure)."""
@@ -718,11 +735,24 @@ class McapProcessWriter(MessageWriter):
         cpu = s.pop("process_cpu_s", None)
         s.setdefault("frames", 0)
         s["dropped_queue"] = int(s.get("dropped_queue", 0)) - applied + self._dropped
+        s["dropped"] = LossAccount.dropped_of(s)
         s["dropped_after_stop"] = int(s.get("dropped_after_stop", 0)) + self._after_stop
         s["invalid_frames"] = int(s.get("invalid_frames", 0)) - applied_invalid + self._invalid
         in_ring = 0 if self._stopped else max(0, self._head - int(self._hdr[_TAIL]))
         child_q = 0 if self._stopped or self._child_gone else int(self._hdr[_QUEUED])
         s["queued"] = len(self._q) + len(self._qtx) + in_ring + child_q
+        # the child counts what it took from the ring; the rest is here (pending, in the ring,
+        # refused: a full ring, a failed or dead child; not convertible)
+        s["frames_received"] = (
+            int(s.get("frames_received", 0))
+            - applied
+            + self._dropped
+            + self._invalid
+            + len(self._q)
+            + len(self._qtx)
+            + in_ring
+        )
+        s.setdefault("frames_flushed", 0)
         s.setdefault("batches", 0)
         s["files"] = len(self._paths)
         s["writer_process"] = {
@@ -753,7 +783,9 @@ class McapProcessWriter(MessageWriter):
         if not self._child_gone:
             self._child_gone = True
             self._failure = self._failure or why
-            log.error("McapProcessWriter %s: %s; later frames are counted as dropped", self._base, why)
+            # reported once, by stop() (an error line with the counts); a log line here would
+            # be a second one
+            log.info("McapProcessWriter %s: %s; later frames are counted as dropped", self._base, why)
 
     def _failure_text(self) -> str:
         return self._failure or "the writer process is gone"
@@ -999,6 +1031,8 @@ class _ChildLoop:
             took = self.take_frames(head, ending)
             hdr[_FILE_SIZE] = w.file_size()
             hdr[_QUEUED] = w.queued
+            flushed = w.flushed_ns
+            hdr[_FLUSHED] = -1 if flushed is None else flushed
             if w.error is not None:
                 hdr[_STATUS] = _FAILED
                 if not ending:

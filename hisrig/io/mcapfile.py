@@ -105,7 +105,8 @@ class McapFileWriter:
     Parameters
     ----------
     stream : binary file
-        Opened for writing (``tell`` must work).
+        Opened for writing (``tell`` must work); a raw (unbuffered) file is fine: a write
+        the OS takes only in part is continued.
     compression : {"zstd", "lz4", ""}
         Chunk compression.
     level : int
@@ -149,16 +150,28 @@ class McapFileWriter:
         self._chunk_t0 = 0
         self._chunk_t1 = 0
         self._finished = False
-        self._s.write(MAGIC)
+        self._put(MAGIC)
         self._write_record(Header(profile=profile, library=library))
 
     # -- helpers ------------------------------------------------------------------------
+    def _put(self, data: bytes | bytearray | memoryview) -> None:
+        """Write all of ``data`` (an unbuffered stream may take part of it per call)."""
+        n = self._s.write(data)
+        if n is None or n >= len(data):
+            return
+        view = memoryview(data)
+        while n < len(view):  # a raw file: the rest, or the error (ENOSPC) that stopped it
+            k = self._s.write(view[n:])
+            if not k:
+                raise OSError(f"short write: {n} of {len(view)} bytes")
+            n += k
+
     def _write_record(self, rec: Any) -> tuple[int, int]:
         b = RecordBuilder()
         rec.write(b)
         data = b.end()
         offset = self._s.tell()
-        self._s.write(data)
+        self._put(data)
         return offset, len(data)
 
     def tell(self) -> int:
@@ -306,9 +319,9 @@ class McapFileWriter:
                 + _U64.pack(len(comp))
             )
             start = self._s.tell()
-            self._s.write(_REC.pack(Opcode.CHUNK, len(body) + len(comp)))
-            self._s.write(body)
-            self._s.write(comp)
+            self._put(_REC.pack(Opcode.CHUNK, len(body) + len(comp)))
+            self._put(body)
+            self._put(comp)
             chunk_len = self._s.tell() - start
             mi_start = self._s.tell()
             offsets: dict[int, int] = {}
@@ -317,7 +330,7 @@ class McapFileWriter:
                 offsets[cid] = mi_start + b.count
                 MessageIndex(channel_id=cid, records=recs).write(b)
             mi = b.end()
-            self._s.write(mi)
+            self._put(mi)
             self._chunk_indexes.append(
                 ChunkIndex(
                     message_start_time=self._chunk_t0,
@@ -424,7 +437,7 @@ class McapFileWriter:
         summary = b.end()
         crc = zlib.crc32(summary)
         crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
-        self._s.write(summary)
+        self._put(summary)
         self._write_record(
             Footer(
                 summary_start=summary_start,
@@ -432,7 +445,7 @@ class McapFileWriter:
                 summary_crc=crc,
             )
         )
-        self._s.write(MAGIC)
+        self._put(MAGIC)
         self._s.flush()
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -226,15 +227,18 @@ def test_a_killed_child_is_reported_by_stop_and_later_frames_count_as_dropped(tm
     for m in msgs[:1000]:
         w.on_message_received(m)
     os.kill(w.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 10
-    while w.stats["writer_process"]["alive"] and time.monotonic() < deadline:
+    deadline = time.monotonic() + 300  # ends a hang only: the state is what is waited for
+    while w.stats["writer_process"]["alive"]:
+        assert time.monotonic() < deadline, "the child's death was never noticed"
         time.sleep(0.01)  # the flusher notices within a tick
     for m in msgs[1000:]:
         w.on_message_received(m)
     assert w.stats["dropped_queue"] >= len(msgs) - 1000
     with pytest.raises(RecordingError, match="SIGKILL") as err:
         w.stop()
-    assert "dropped_queue" in str(err.value)
+    m = re.search(r"(\d+) frames written .*, (\d+) frames lost", str(err.value))
+    assert m is not None, str(err.value)
+    assert int(m[1]) + int(m[2]) == len(msgs)  # every frame is either safe in the file or counted lost
     w.stop()  # idempotent once reported
     with pytest.raises(RecordingError, match="stopped"):
         w.add_event("late", 1.0)
