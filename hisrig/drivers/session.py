@@ -635,12 +635,10 @@ class RecordingSession:
     def _hold_for_flush(self) -> None:
         """Virtual time: read no further than 3/4 of a flush period ahead of what the writer has
         flushed, so that a killed recorder loses less than ``flush_period_s`` of recorded time
-        (the bus would otherwise run ahead by as much as the writer's queue holds).  A failed
-        writer ends the recording (its ``stop()`` reports what was written and lost)."""
+        (the bus would otherwise run ahead by as much as the writer's queue holds)."""
         w, gate = self.writer, self._gate
-        err = getattr(w, "error", None)
-        if err is not None:
-            raise RecordingError(f"the writer failed: {err}") from err
+        if getattr(w, "error", None) is not None:
+            return  # the program's next progress report ends the recording (_check_writer)
         if gate is None or not gate.open or self._trigger is not None or gate.last is None or self._hold_off:
             return  # a trigger leaves data out on purpose: the writer's time lags the bus's
         lead_ns = int(0.75 * self.flush_period_s * 1e9)
@@ -651,9 +649,8 @@ class RecordingSession:
             ref = flushed if flushed is not None else round((gate.first or gate.last) * 1e9)
             if t_ns - ref <= lead_ns:
                 return
-            err = getattr(w, "error", None)
-            if err is not None:
-                raise RecordingError(f"the writer failed: {err}") from err
+            if getattr(w, "error", None) is not None:
+                return
             now = time.monotonic()
             if deadline is None:
                 deadline = now + 60.0
@@ -675,6 +672,14 @@ class RecordingSession:
         add = getattr(self.writer, "add_bus_state", None)
         if callable(add) and self._running and self._gate is not None and self._gate.open:
             add(state, t)
+
+    def _check_writer(self) -> None:
+        """End the recording when the writer failed (a full disk): raised where a program or a
+        passive recording reports progress, so the actuator goes to its safe state as for any
+        abort; the writer's ``stop()`` then reports the frames written and lost."""
+        err = getattr(self.writer, "error", None)
+        if err is not None:
+            raise RecordingError(f"the writer failed: {err}") from err
 
     def _pump_once(self) -> None:
         self.pump()
@@ -715,6 +720,7 @@ class RecordingSession:
         t0 = t_end - duration_s
         last_report = 0.0
         while True:
+            self._check_writer()
             now = self.now()
             if now >= t_end:
                 break
@@ -835,9 +841,14 @@ class RecordingSession:
             self.writer.add_event(step.name, t_bus, test=program.kind, t_program_s=step.t_s, **data)
             self._events += 1
 
+        def report(elapsed: float, total: float) -> None:
+            self._check_writer()
+            if progress is not None:
+                progress(elapsed, total)
+
         with self.commander() as cmd:
             self.add_event("actuator_enabled", hold_position_m=cmd.hold_position)
-            run_program(program, cmd, bus=self.bus, on_step=on_step, progress=progress, timeout=timeout)
+            run_program(program, cmd, bus=self.bus, on_step=on_step, progress=report, timeout=timeout)
         self.add_event("actuator_disabled")
         if tail_s > 0:
             self.record_for(tail_s)

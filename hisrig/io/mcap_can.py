@@ -435,6 +435,7 @@ class McapCanWriter(MessageWriter):
         self._dbc = dbc_layout(self._dbc_path) if self._dbc_path is not None else None
         self._user_metadata = {str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()}
         self._flush_period = float(flush_period_s)
+        self._half_period_ns = int(self._flush_period * 5e8)  # a chunk closes every half period
         self._qmax = int(queue_size)
         self._room = self._qmax  # what the receive path compares with: 0 once stopping or failed
         self._decode = bool(decode_signals) and self._dbc is not None
@@ -898,7 +899,6 @@ class McapCanWriter(MessageWriter):
         # clock: a killed recorder loses less than a period of data also when the data runs
         # faster than the wall clock (virtual time) or a starved writer falls behind
         half_s = self._flush_period / 2
-        half_ns = int(half_s * 1e9)
         left = 0
         while True:
             stopping = self._stopping
@@ -926,11 +926,9 @@ class McapCanWriter(MessageWriter):
                 t_batch = now
             while cmds:
                 self._command(*cmds.popleft())
-            t_last, flushed = self._t_last, self._flushed_ns
-            data_due = t_last is not None and t_last - (self._t_first if flushed is None else flushed) >= half_ns
             if (
                 now - t_flush >= half_s
-                or data_due
+                or self._data_due()
                 or (stopping and not q and not qtx and not qf and not pending and not pending_tx and not cmds)
             ):
                 self._flush()
@@ -987,13 +985,30 @@ class McapCanWriter(MessageWriter):
         if pre:
             parts.extend(pre)
         frames = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        if self._rotating and pre and len(frames) > self._batch:
-            # records come in large blocks: check rotation per /can/frames message, as a
-            # thread converting messages pass by pass would at least
+        if len(frames) > self._batch and ((self._rotating and pre) or self._crosses_flush(frames)):
+            # records come in large blocks, or span much frame time (frames faster than the
+            # wall clock): check rotation and the data-time flush per /can/frames message, as
+            # a thread converting messages pass by pass would at least
             for i in range(0, len(frames), self._batch):
                 self._write_frames(frames[i : i + self._batch])
+                if self._data_due():
+                    self._flush()
         else:
             self._write_frames(frames)
+
+    def _crosses_flush(self, frames: FrameArray) -> bool:
+        """``frames`` reach the time of the next data-time flush."""
+        ref = self._flushed_ns if self._flushed_ns is not None else self._t_first
+        t = frames["timestamp_ns"]
+        return int(t.max()) - (int(t.min()) if ref is None else ref) >= self._half_period_ns
+
+    def _data_due(self) -> bool:
+        """Half a flush period of frame time written since the last flush."""
+        t_last, flushed = self._t_last, self._flushed_ns
+        if t_last is None:
+            return False
+        ref = self._t_first if flushed is None else flushed
+        return ref is not None and t_last - ref >= self._half_period_ns
 
     def _write_frames(self, frames: FrameArray) -> None:
         if len(frames) == 0:

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from hisrig.io import open_recording
-from hisrig.io.mcapfile import recover_mcap
+from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcapfile import ChunkInfo, McapScan, recover_mcap
 
 # the recorder, with the simulated bus reporting the bus time of what it delivered: the test
 # kills in a state (10 s recorded), not after a guessed delay, and knows the bus time at the kill
@@ -109,3 +110,20 @@ def test_sigkill_loses_at_most_one_second_of_record_time(tmp_path, clock, writer
     with open_recording(tmp_path / "fixed.mcap") as fixed:
         np.testing.assert_array_equal(fixed.frames, fr)
     assert rep.messages > 0
+
+
+def test_chunks_follow_the_data_clock(tmp_path, make_messages):
+    """Frames much faster than the wall clock (virtual time, a replay) still close a chunk every
+    half flush period of their own time: a crash loses less than a period of data."""
+    msgs = make_messages(10_000)  # 10 s of frame time at the rig's rate, written in less wall time
+    path = tmp_path / "fast.mcap"
+    with McapCanWriter(path, flush_period_s=1.0) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    scan = McapScan.open(path)
+    try:
+        spans = [(b.end_ns - b.start_ns) / 1e9 for b in scan.blocks if isinstance(b, ChunkInfo) and b.end_ns]
+    finally:
+        scan.close()
+    # at most half a period, plus the one /can/frames message (256 frames: 51 ms) that crosses it
+    assert len(spans) >= 10 and max(spans) <= 0.5 + 0.052, spans
