@@ -22,6 +22,7 @@ This module needs mcap (records) and zstandard/lz4 but not python-can.
 from __future__ import annotations
 
 import io
+import json
 import mmap
 import os
 import struct
@@ -51,6 +52,7 @@ from mcap.records import (
 )
 
 from hisrig.errors import RecordingFormatError
+from hisrig.io.frames import FRAMES_TOPIC
 
 MAGIC: Final = b"\x89MCAP0\r\n"
 _U64 = struct.Struct("<Q")
@@ -80,6 +82,35 @@ def _compress(data: bytes | bytearray | memoryview, compression: str, level: int
     if compression == "":
         return data
     raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or ''")
+
+
+def _decompress_prefix(data: bytes | memoryview, compression: str) -> bytes:
+    """What a cut-off compressed chunk decompresses to (its first bytes; a stream decoder)."""
+    if compression == "":
+        return bytes(data)
+    if compression == "zstd":
+        import zstandard
+
+        return bytes(zstandard.ZstdDecompressor().decompressobj().decompress(bytes(data)))
+    if compression == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.LZ4FrameDecompressor().decompress(bytes(data)))
+    raise RecordingFormatError(f"chunk compression {compression!r} is not supported")
+
+
+def _complete_records(raw: bytes) -> tuple[int, int | None]:
+    """Length of the leading complete records of ``raw`` and the log time of its last message."""
+    pos, n, last = 0, len(raw), None
+    while pos + 9 <= n:
+        op, length = _REC.unpack_from(raw, pos)
+        end = pos + 9 + length
+        if end > n:
+            break
+        if op == Opcode.MESSAGE and length >= 22:
+            last = _MSG.unpack_from(raw, pos + 9)[2]
+        pos = end
+    return pos, last
 
 
 def _decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:
@@ -497,6 +528,9 @@ class ChunkInfo:
     uncompressed_crc: int
     data_offset: int
     data_length: int
+    salvage: int = 0
+    """An incomplete chunk (the file ends inside it): the length of the leading complete
+    records its cut-off data decompresses to [bytes]; 0 for a complete chunk."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -531,6 +565,11 @@ class McapScan:
     problems: list[str] = field(default_factory=list)
     lost_bytes: int = 0
     lost_chunks: int = 0
+    lost_spans: list[tuple[int, int]] = field(default_factory=list)
+    """Log-time ranges [ns] of messages known to be lost (lost chunks, the cut-off part of an
+    incomplete one): ``(start, end)``, from the chunk headers."""
+    salvaged_bytes: int = 0
+    """Uncompressed record bytes read from incomplete chunks."""
     truncated: bool = False
     complete: bool = False
     _buf: Any = None
@@ -586,6 +625,8 @@ class McapScan:
                         self._damage(pos, nxt, f"record opcode 0x{op:02x} with impossible length {length}")
                         pos = nxt
                         continue
+                if op == Opcode.CHUNK and self._salvage_chunk(pos, length):
+                    return
                 self._truncate(pos, f"record opcode 0x{op:02x} ({length} bytes)")
                 return
             body = memoryview(buf)[pos + 9 : end]
@@ -606,6 +647,47 @@ class McapScan:
             f"file ends at byte {size} on a record boundary without a footer: the recording "
             "was not closed (writer killed or file cut)"
         )
+
+    def _salvage_chunk(self, pos: int, length: int) -> bool:
+        """The file ends inside the chunk at ``pos``: keep the complete records its data
+        decompresses to (a stream decoder reads a cut-off zstd/lz4 frame up to the cut).  The
+        records cannot be CRC-checked (the CRC covers the whole chunk); a torn write shows as
+        a record that does not parse and ends the prefix."""
+        body = memoryview(self._buf)[pos + 9 : self.size]
+        try:
+            t0, t1, usize, crc = _CHUNK_HEAD.unpack_from(body, 0)
+            (clen,) = struct.unpack_from("<I", body, 28)
+            if clen > 16:
+                return False
+            comp = bytes(body[32 : 32 + clen]).decode()
+            (dlen,) = _U64.unpack_from(body, 32 + clen)
+            doff = 40 + clen
+            if comp not in ("", "zstd", "lz4") or usize > MAX_UNCOMPRESSED_CHUNK or t1 < t0 or doff + dlen != length:
+                return False
+            raw = _decompress_prefix(body[doff:], comp)
+        except (struct.error, UnicodeDecodeError):
+            return False
+        except Exception:  # noqa: BLE001 - zstd/lz4 raise their own error types
+            return False
+        usable, t_last = _complete_records(raw[:usize])
+        if usable == 0:
+            self.lost_spans.append((t0, t1))
+            self._truncate(pos, f"a chunk (log time {t0}..{t1} ns) of which nothing decompresses")
+            return True
+        avail = self.size - pos - 9 - doff
+        chunk = ChunkInfo(pos, self.size - pos, t0, t1, comp, usize, crc, pos + 9 + doff, avail, usable)
+        self.blocks.append(chunk)
+        self.truncated = True
+        self.salvaged_bytes += usable
+        lost_from = t0 if t_last is None else t_last
+        if t1 > lost_from or usable < usize:
+            self.lost_spans.append((lost_from, t1))
+        self.problems.append(
+            f"file truncated at byte {self.size} inside the chunk at byte {pos} (log time {t0}..{t1} ns): "
+            f"{usable} of its {usize} record bytes read, "
+            f"{(t1 - lost_from) / 1e9:.3f} s of log time after {lost_from} ns lost"
+        )
+        return True
 
     def _truncate(self, pos: int, what: str) -> None:
         self.truncated = True
@@ -702,6 +784,8 @@ class McapScan:
     def chunk_records(self, chunk: ChunkInfo) -> bytes | None:
         """The decompressed, CRC-checked records of ``chunk`` (None and a problem noted if bad)."""
         data = memoryview(self._buf)[chunk.data_offset : chunk.data_offset + chunk.data_length]
+        if chunk.salvage:
+            return _decompress_prefix(data, chunk.compression)[: chunk.salvage]
         try:
             raw = _decompress(data, chunk.compression, chunk.uncompressed_size)
         except Exception as err:  # noqa: BLE001 - zstd/lz4 raise their own error types
@@ -721,6 +805,7 @@ class McapScan:
             return
         self.lost_chunks += 1
         self.lost_bytes += chunk.length
+        self.lost_spans.append((chunk.start_ns, chunk.end_ns))
         self.problems.append(
             f"{key} ({chunk.length} bytes, log time {chunk.start_ns}..{chunk.end_ns} ns) skipped: {why}"
         )
@@ -837,13 +922,27 @@ class RecoverReport:
     lost_bytes: int
     problems: tuple[str, ...]
     was_complete: bool
+    frames: int = 0
+    """CAN frames recovered (records on ``/can/frames``)."""
+    lost_spans: tuple[tuple[int, int], ...] = ()
+    """Log-time ranges [ns] known to be lost (lost chunks, the cut-off part of the last one)."""
+    salvaged_bytes: int = 0
+    """Record bytes read from an incomplete chunk (the file ended inside it)."""
+
+    @property
+    def lost_time_s(self) -> float:
+        """Log time covered by :attr:`lost_spans` [s]."""
+        return sum(b - a for a, b in self.lost_spans) / 1e9
 
 
 def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> RecoverReport:
     """Copy every intact record of ``src`` into a new valid, indexed MCAP file ``dst``.
 
     Streams chunk by chunk (memory: one chunk); schemas and channels first seen inside a chunk
-    (other writers) are registered when they appear.
+    (other writers) are registered when they appear.  The complete records at the start of an
+    incomplete chunk (the file ends inside it) are kept.  What was lost (bytes, chunks, log-time
+    spans, problems) is written into ``dst`` as the ``hisrig.recovered`` metadata record, which
+    readers report as damage of the recovered file.
 
     Parameters
     ----------
@@ -855,6 +954,12 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
     Returns
     -------
     RecoverReport
+
+    Raises
+    ------
+    RecordingFormatError
+        Not an MCAP file, or nothing to recover (no message; no CAN frame in a file with a
+        ``/can/frames`` topic): ``dst`` is not left behind.
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise ValueError(f"{dst=}: must differ from the damaged input")
@@ -883,7 +988,8 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
                 w.add_metadata(name, meta)
             for a in scan.attachments:
                 w.add_attachment(a.name, a.data, a.media_type, a.log_time, a.create_time)
-            orphan = n = 0
+            orphan = n = frames = 0
+            has_frames = False
             for m in scan.iter_messages():
                 out = cid_map.get(m.channel_id)
                 if out is None:
@@ -893,26 +999,56 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
                         continue
                 w.add_message(out, m.log_time, bytes(m.data), m.publish_time, m.sequence)
                 n += 1
+                ch = scan.channels.get(m.channel_id)
+                if ch is not None and ch.topic == FRAMES_TOPIC:
+                    has_frames = True
+                    frames += len(m.data) // _frame_size(ch)
+            has_frames = has_frames or any(c.topic == FRAMES_TOPIC for c in scan.channels.values())
             problems = list(scan.problems)
             if orphan:
                 problems.append(f"{orphan} messages dropped: their channel or schema record was lost")
+            if n == 0 or (has_frames and frames == 0):
+                what = "no message" if n == 0 else f"{n} messages but no CAN frame"
+                raise RecordingFormatError(
+                    f"{str(src)!r}: nothing to recover ({what}); {scan.lost_bytes} bytes lost"
+                    + (f"; first problem: {problems[0]}" if problems else "")
+                )
+            spans = tuple(scan.lost_spans)
             w.add_metadata(
                 "hisrig.recovered",
                 {
                     "source": str(src),
                     "messages": str(n),
+                    "frames": str(frames),
                     "lost_chunks": str(scan.lost_chunks),
                     "lost_bytes": str(scan.lost_bytes),
+                    "lost_spans_ns": json.dumps([list(x) for x in spans]),
+                    "lost_time_s": repr(sum(b - a for a, b in spans) / 1e9),
+                    "salvaged_bytes": str(scan.salvaged_bytes),
+                    "was_complete": str(scan.complete).lower(),
                     "problems": "\n".join(problems),
                 },
             )
             w.finish()
-        return RecoverReport(
-            messages=n,
-            chunks_lost=scan.lost_chunks,
-            lost_bytes=scan.lost_bytes,
-            problems=tuple(problems),
-            was_complete=scan.complete,
-        )
-    finally:
+    except BaseException:
         scan.close()
+        Path(dst).unlink(missing_ok=True)
+        raise
+    scan.close()
+    return RecoverReport(
+        messages=n,
+        chunks_lost=scan.lost_chunks,
+        lost_bytes=scan.lost_bytes,
+        problems=tuple(problems),
+        was_complete=scan.complete,
+        frames=frames,
+        lost_spans=spans,
+        salvaged_bytes=scan.salvaged_bytes,
+    )
+
+
+def _frame_size(ch: ChannelInfo) -> int:
+    try:
+        return max(1, int(ch.metadata.get("record_size", "88")))
+    except ValueError:
+        return 88

@@ -153,7 +153,11 @@ class Recording:
             "lost_chunks": 0,
             "lost_bytes": 0,
             "lost_batches": 0,
+            "lost_time_s": 0.0,
+            "lost_spans_s": [],
+            "salvaged_bytes": 0,
             "problems": [],
+            "recovered_from": None,
         }
 
     def close(self) -> None:
@@ -572,19 +576,53 @@ class McapRecording(Recording):
         """Damage found so far."""
         return self._scan.problems
 
+    @property
+    def recovered_from(self) -> dict[str, Any] | None:
+        """What the recording this one was recovered from lost (``hisrig recover``'s
+        ``hisrig.recovered`` record: source, frames, lost chunks/bytes/spans/time, problems),
+        None for a file that was not recovered."""
+        rec = self.metadata.get("hisrig.recovered")
+        if rec is None:
+            return None
+        out: dict[str, Any] = {"source": rec.get("source")}
+        for k in ("messages", "frames", "lost_chunks", "lost_bytes", "salvaged_bytes"):
+            try:
+                out[k] = int(rec[k])
+            except (KeyError, ValueError):
+                out[k] = None
+        try:
+            out["lost_time_s"] = float(rec["lost_time_s"])
+            out["lost_spans_s"] = [[a / 1e9, b / 1e9] for a, b in json.loads(rec["lost_spans_ns"])]
+        except (KeyError, ValueError, TypeError):
+            out["lost_time_s"], out["lost_spans_s"] = None, []
+        out["was_complete"] = rec.get("was_complete") == "true"
+        out["problems"] = [p for p in rec.get("problems", "").split("\n") if p]
+        return out
+
     def damage_summary(self) -> str:
-        """One line on what was lost."""
+        """One line on what was lost (here, or by the recording this one was recovered from)."""
         s = self._scan
-        return (
-            f"damaged or truncated recording: {len(s.problems)} problem(s), "
-            f"{s.lost_chunks} chunk(s) and {s.lost_bytes} bytes lost; first: {s.problems[0]}"
-            if s.problems
-            else "intact"
-        )
+        if s.problems:
+            return (
+                f"damaged or truncated recording: {len(s.problems)} problem(s), "
+                f"{s.lost_chunks} chunk(s) and {s.lost_bytes} bytes lost; first: {s.problems[0]}"
+            )
+        r = self.recovered_from
+        if r is not None and (r["problems"] or not r["was_complete"]):
+            time_s = "unknown" if r["lost_time_s"] is None else f"{r['lost_time_s']:.3f} s"
+            return (
+                f"recovered from the damaged recording {r['source']}: {r['lost_chunks']} chunk(s) and "
+                f"{r['lost_bytes']} bytes lost, {time_s} of log time; first: "
+                f"{r['problems'][0] if r['problems'] else 'not closed'}"
+            )
+        return "intact"
 
     def _check_warn(self) -> None:
-        if self._warn and len(self._scan.problems) > self._warned:
-            self._warned = len(self._scan.problems)
+        if not self._warn:
+            return
+        n = len(self._scan.problems)
+        if n > self._warned or (self._warned == 0 and self.damage_summary() != "intact"):
+            self._warned = max(n, 1)
             warnings.warn(f"{self.path}: {self.damage_summary()}", HisrigWarning, stacklevel=3)
 
     def close(self) -> None:
@@ -796,7 +834,11 @@ class McapRecording(Recording):
             "lost_chunks": s.lost_chunks,
             "lost_bytes": s.lost_bytes,
             "lost_batches": lost_batches,
+            "lost_time_s": sum(b - a for a, b in s.lost_spans) / 1e9,
+            "lost_spans_s": [[a / 1e9, b / 1e9] for a, b in s.lost_spans],
+            "salvaged_bytes": s.salvaged_bytes,
             "problems": list(s.problems),
+            "recovered_from": self.recovered_from,
         }
 
     def topics(self) -> dict[str, Any]:

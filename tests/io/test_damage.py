@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,8 +84,9 @@ def test_truncated_file_recovers_every_complete_chunk(recording, tmp_path):
         p.write_bytes(data[:cut])
         expected = sum(len(f) for b, f in chunks if b.offset + b.length <= cut)
         frames, losses, warns = _read(p)
-        assert len(frames) == expected, f"cut at {cut}"
-        np.testing.assert_array_equal(frames, all_frames[:expected])
+        # every complete chunk, and what the cut-off one's intact start holds
+        assert len(frames) >= expected, f"cut at {cut}"
+        np.testing.assert_array_equal(frames, all_frames[: len(frames)])
         assert warns, f"no HisrigWarning for a file cut at {cut}"
         assert losses["file_damage"]["truncated"] or not losses["file_damage"]["complete"]
         if expected:
@@ -144,10 +148,17 @@ def test_recover_makes_a_valid_indexed_file(recording, tmp_path):
         assert summary is not None and summary.statistics.message_count == rep.messages
         n_frames = sum(len(m.data) // FRAME_DTYPE.itemsize for _, ch, m in r.iter_messages(topics=[FRAMES_TOPIC]))
     assert n_frames == expected
-    frames, _losses, warns = _read(dst)
-    assert len(frames) == expected and warns == []
-    with open_recording(dst) as rec:
-        assert rec.rig is not None and "hisrig.recovered" in rec.metadata
+    frames, losses, warns = _read(dst)
+    assert len(frames) == expected
+    # the recovered file is whole, and says what its source lost (it was not "intact")
+    assert len(warns) == 1 and "recovered from the damaged recording" in str(warns[0].message)
+    src_damage = losses["file_damage"]["recovered_from"]
+    assert src_damage["frames"] == expected and not src_damage["was_complete"]
+    assert src_damage["lost_time_s"] > 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HisrigWarning)
+        with open_recording(dst) as rec:
+            assert rec.rig is not None and "hisrig.recovered" in rec.metadata
     # the CLI
     assert main(["recover", str(src), "--out", str(tmp_path / "cli.mcap"), "--json"]) == 0
 
@@ -254,3 +265,61 @@ def test_time_window_boundaries_at_epoch_timestamps(tmp_path):
         for k in range(len(stamps) - 1)
     ]
     assert counts == [1] * (len(stamps) - 1)
+
+
+def test_a_file_cut_inside_a_chunk_keeps_that_chunks_intact_start(tmp_path, make_messages, rig):
+    """Finding: a file cut at 50 % kept only its completed chunks (0.86 s of 11 s)."""
+    path = tmp_path / "big_chunks.mcap"
+    # 15k frames/s: a chunk (half a second of frames) spans several 128 KiB zstd blocks, which
+    # a stream decoder gives back one by one
+    with McapCanWriter(path, rig=rig, batch_frames=100, signals_rate_hz=20.0) as w:
+        for m in make_messages(3000, rate_hz=3000.0):
+            w.write(m)
+    chunks = _chunk_frames(path)
+    block, in_chunk = max(chunks[:-1], key=lambda c: c[0].length)
+    p = tmp_path / "half.mcap"
+    p.write_bytes(path.read_bytes()[: block.offset + block.length // 2])
+    before = sum(len(f) for b, f in chunks[:2])
+    frames, losses, warns = _read(p)
+    assert len(frames) > before, "nothing of the cut-off chunk was salvaged"
+    assert len(frames) < before + len(in_chunk)
+    np.testing.assert_array_equal(frames, np.concatenate([f for _, f in chunks])[: len(frames)])
+    damage = losses["file_damage"]
+    assert damage["truncated"] and damage["salvaged_bytes"] > 0
+    # the time span lost: from the last salvaged frame to the chunk's end (its header's time)
+    assert damage["lost_time_s"] == pytest.approx((block.end_ns - frames["timestamp_ns"][-1]) / 1e9, abs=0.02)
+    assert warns and "inside the chunk" in str(warns[0].message)
+    rep = recover_mcap(p, tmp_path / "fixed.mcap")
+    assert rep.frames == len(frames) and rep.salvaged_bytes > 0 and rep.lost_time_s > 0
+
+
+def test_recovering_nothing_is_an_error(recording, tmp_path, capsys):
+    path, _ = recording
+    chunks = _chunk_frames(path)
+    p = tmp_path / "early.mcap"
+    p.write_bytes(path.read_bytes()[: chunks[0][0].offset + 60])  # cut before any frame record ends
+    out = tmp_path / "nothing.mcap"
+    with pytest.raises(RecordingFormatError, match="nothing to recover"):
+        recover_mcap(p, out)
+    assert not out.exists()
+    assert main(["recover", str(p), "--out", str(out)]) != 0
+    assert "error: " in capsys.readouterr().err and not out.exists()
+
+
+def test_identify_on_a_recovered_file_warns_of_the_damage(tmp_path):
+    cli = main
+    src = Path(__file__).parents[2] / "recordings" / "examples"
+    fd = sorted(src.glob("*free-decay*.mcap"))
+    if not fd:
+        pytest.skip("no example free-decay recording")
+    data = fd[0].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.8)])
+    fixed = tmp_path / "fixed.mcap"
+    assert cli(["recover", str(cut), "--out", str(fixed)]) == 0
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli(["identify", "free-decay", str(fixed), "--json"])
+    assert rc == 0
+    doc = json.loads(buf.getvalue())
+    assert any("recovered from the damaged recording" in w for w in doc["warnings"]), doc["warnings"]
