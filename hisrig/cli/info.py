@@ -87,6 +87,17 @@ def _print_text(info: dict[str, Any]) -> None:
                 if kk == "problems":
                     for p in vv:
                         print(f"  problem: {p}")
+                elif kk == "recovered_from":
+                    if vv:
+                        print(
+                            f"  recovered from: {vv['source']} ({vv['lost_chunks']} chunk(s), "
+                            f"{vv['lost_bytes']} bytes, {vv['lost_time_s']} s of log time lost)"
+                        )
+                        for p in vv["problems"]:
+                            print(f"  problem of the source: {p}")
+                elif kk == "lost_spans_s":
+                    for a, b in vv:
+                        print(f"  lost log time: {a:.6f} .. {b:.6f} s")
                 else:
                     print(f"  {kk}: {vv}")
         else:

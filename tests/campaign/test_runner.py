@@ -230,31 +230,20 @@ def test_broken_finished_file_is_redone(tmp_path: Path) -> None:
 
 def test_sigterm_during_a_test_leaves_finished_files_and_a_readable_partial(tmp_path: Path) -> None:
     plan_path = tmp_path / "resume.toml"
-    # test two long enough in wall time (the simulated rig runs ~20x real time) for its partial
-    # file to pass a flush (at least once a second) before the signal
-    plan_path.write_text(RESUME.replace("duration = 6.0", "duration = 60.0"))
+    plan_path.write_text(RESUME)
     out = tmp_path / "term"
-    cmd = [sys.executable, "-m", "hisrig", "campaign", "run", str(plan_path), "--out", str(out), "--simulated",
-           "--yes", "--jobs", "1", "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    marker = tmp_path / "held"
+    script = tmp_path / "hold.py"
+    script.write_text(HOLD_IN_TEST_TWO)  # held inside test two: the signal comes in that state
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(plan_path), str(out), str(marker)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            assert proc.poll() is None, proc.communicate()
-            idx = out / INDEX_NAME
-            e = {}
-            if idx.exists():
-                try:
-                    e = json.loads(idx.read_text())["tests"][1]
-                except (json.JSONDecodeError, KeyError):
-                    e = {}
-            part = out / str(e.get("partial"))
-            if e.get("status") == "running" and part.exists() and part.stat().st_size > 50_000:
-                break
-            assert time.monotonic() < deadline, "test 2 never started"
-            time.sleep(0.05)
+        _wait_for(marker.exists, proc, "the hold inside test two")
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()

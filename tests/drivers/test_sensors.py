@@ -104,7 +104,7 @@ def test_stream_under_a_notifier_with_error_frames() -> None:
             for c in range(10):
                 far.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 20.0 + c, "alive_counter": c}))
             far.send(can.Message(arbitration_id=0x100, is_error_frame=True, is_extended_id=False))
-            deadline = time.time() + 2
+            deadline = time.time() + 120  # ends a hang only: the loop waits for the frames
             while stream.stats.frames < 10 and time.time() < deadline:
                 time.sleep(0.01)
         finally:

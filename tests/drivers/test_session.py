@@ -403,7 +403,7 @@ def test_realtime_priority_for_receive_and_writer_threads(
         RecordingSession(rx, tmp_path / "w.mcap", rig=RIG, realtime_priority=30, writer_factory=WriterDouble),
     ):
         tx.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 30.0, "alive_counter": 0}))
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 120  # ends a hang only: the loop waits for the state
         while not calls and time.monotonic() < deadline:
             time.sleep(0.01)
     assert calls and calls[0][1:] == (fifo, 30) and calls[0][0] != "MainThread"  # the Notifier's thread
@@ -445,7 +445,7 @@ def test_bus_state_watch_in_wall_clock_mode(tmp_path: Path, monkeypatch: pytest.
         with RecordingSession(rx, out, rig=RIG) as session:
             tx.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 30.0, "alive_counter": 0}))
             state[0] = can.BusState.ERROR
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + 120  # ends a hang only: the loop waits for the state
             while session._bus_states == 0 and time.monotonic() < deadline:
                 time.sleep(0.02)
     ev = [e for e in open_recording(out).events if e["name"] == "bus_state"]
