@@ -89,10 +89,15 @@ def _print_text(info: dict[str, Any]) -> None:
                         print(f"  problem: {p}")
                 elif kk == "recovered_from":
                     if vv:
+                        t = "unknown" if vv["lost_time_s"] is None else f"{vv['lost_time_s']:.3f}"
                         print(
-                            f"  recovered from: {vv['source']} ({vv['lost_chunks']} chunk(s), "
-                            f"{vv['lost_bytes']} bytes, {vv['lost_time_s']} s of log time lost)"
+                            f"  recovered from: {vv['source']} ({t} s of log time, {vv['lost_chunks']} "
+                            f"chunk(s), {vv['lost_bytes']} bytes of the file and {vv['lost_record_bytes'] or 0} "
+                            f"record bytes of a cut-off chunk lost; {vv['salvaged_frames'] or 0} frames "
+                            "salvaged from it)"
                         )
+                        for a, b in vv["lost_spans_s"]:
+                            print(f"  lost log time of the source: {a:.6f} .. {b:.6f} s")
                         for p in vv["problems"]:
                             print(f"  problem of the source: {p}")
                 elif kk == "lost_spans_s":

@@ -36,6 +36,8 @@ def _run(args: argparse.Namespace) -> int:
         "lost_time_s": rep.lost_time_s,
         "lost_spans_s": [[a / 1e9, b / 1e9] for a, b in rep.lost_spans],
         "salvaged_bytes": rep.salvaged_bytes,
+        "salvaged_frames": rep.salvaged_frames,
+        "lost_record_bytes": rep.lost_record_bytes,
         "was_complete": rep.was_complete,
         "problems": list(rep.problems),
     }
@@ -44,7 +46,17 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     state = "was intact" if rep.was_complete and not rep.problems else "was damaged"
     print(f"{args.file} {state}: wrote {rep.messages} messages ({rep.frames} CAN frames) to {args.out}")
-    print(f"lost: {rep.chunks_lost} chunk(s), {rep.lost_bytes} bytes, {rep.lost_time_s:.3f} s of log time")
+    if rep.salvaged_bytes:
+        print(
+            f"salvaged: {rep.salvaged_frames} CAN frames ({rep.salvaged_bytes} record bytes) from the intact "
+            "start of the chunk the file ends in"
+        )
+    spans = ", ".join(f"{a / 1e9:.6f}..{b / 1e9:.6f}" for a, b in rep.lost_spans)
+    cut = f", {rep.lost_record_bytes} record bytes of the cut-off chunk" if rep.lost_record_bytes else ""
+    print(
+        f"lost: {rep.lost_time_s:.3f} s of log time{f' ({spans} s)' if spans else ''}; "
+        f"{rep.chunks_lost} chunk(s) and {rep.lost_bytes} bytes of the file{cut}"
+    )
     for p in rep.problems:
         print(f"  {p}")
     return 0

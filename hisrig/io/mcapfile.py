@@ -570,6 +570,9 @@ class McapScan:
     incomplete one): ``(start, end)``, from the chunk headers."""
     salvaged_bytes: int = 0
     """Uncompressed record bytes read from incomplete chunks."""
+    lost_record_bytes: int = 0
+    """Uncompressed record bytes of an incomplete chunk that could not be read (its header's
+    size less what was salvaged)."""
     truncated: bool = False
     complete: bool = False
     _buf: Any = None
@@ -670,6 +673,7 @@ class McapScan:
         except Exception:  # noqa: BLE001 - zstd/lz4 raise their own error types
             return False
         usable, t_last = _complete_records(raw[:usize])
+        self.lost_record_bytes += usize - usable
         if usable == 0:
             self.lost_spans.append((t0, t1))
             self._truncate(pos, f"a chunk (log time {t0}..{t1} ns) of which nothing decompresses")
@@ -822,6 +826,17 @@ class McapScan:
         Chunks whose header time range lies outside the window are not decompressed.
         Schemas and channels found inside chunks (other writers) are added as they appear.
         """
+        for _block, msg in self.iter_block_messages(start_ns=start_ns, end_ns=end_ns, channel_ids=channel_ids):
+            yield msg
+
+    def iter_block_messages(
+        self,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        channel_ids: set[int] | None = None,
+    ) -> Iterator[tuple[ChunkInfo | None, RawMessage]]:
+        """:meth:`iter_messages`, each message with the chunk it came from (None outside chunks)."""
         lo = -1 if start_ns is None else start_ns
         hi = 1 << 64 if end_ns is None else end_ns
         for block in self.blocks:
@@ -829,14 +844,15 @@ class McapScan:
                 body = memoryview(self._buf)[block[0] + 9 : block[1]]
                 msg = _message(body)
                 if lo <= msg.log_time < hi and (channel_ids is None or msg.channel_id in channel_ids):
-                    yield msg
+                    yield None, msg
                 continue
             if block.end_ns < lo or block.start_ns >= hi:
                 continue
             raw = self.chunk_records(block)
             if raw is None:
                 continue
-            yield from self._chunk_messages(block, raw, lo, hi, channel_ids)
+            for msg in self._chunk_messages(block, raw, lo, hi, channel_ids):
+                yield block, msg
 
     def _chunk_messages(
         self, chunk: ChunkInfo, raw: bytes, lo: int, hi: int, channel_ids: set[int] | None
@@ -928,6 +944,10 @@ class RecoverReport:
     """Log-time ranges [ns] known to be lost (lost chunks, the cut-off part of the last one)."""
     salvaged_bytes: int = 0
     """Record bytes read from an incomplete chunk (the file ended inside it)."""
+    salvaged_frames: int = 0
+    """CAN frames among :attr:`frames` that came from that incomplete chunk."""
+    lost_record_bytes: int = 0
+    """Record bytes of that chunk that could not be read (its header's size less the salvaged)."""
 
     @property
     def lost_time_s(self) -> float:
@@ -988,9 +1008,9 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
                 w.add_metadata(name, meta)
             for a in scan.attachments:
                 w.add_attachment(a.name, a.data, a.media_type, a.log_time, a.create_time)
-            orphan = n = frames = 0
+            orphan = n = frames = salvaged_frames = 0
             has_frames = False
-            for m in scan.iter_messages():
+            for block, m in scan.iter_block_messages():
                 out = cid_map.get(m.channel_id)
                 if out is None:
                     out = register(m.channel_id)
@@ -1002,7 +1022,10 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
                 ch = scan.channels.get(m.channel_id)
                 if ch is not None and ch.topic == FRAMES_TOPIC:
                     has_frames = True
-                    frames += len(m.data) // _frame_size(ch)
+                    k = len(m.data) // _frame_size(ch)
+                    frames += k
+                    if block is not None and block.salvage:
+                        salvaged_frames += k
             has_frames = has_frames or any(c.topic == FRAMES_TOPIC for c in scan.channels.values())
             problems = list(scan.problems)
             if orphan:
@@ -1025,6 +1048,8 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
                     "lost_spans_ns": json.dumps([list(x) for x in spans]),
                     "lost_time_s": repr(sum(b - a for a, b in spans) / 1e9),
                     "salvaged_bytes": str(scan.salvaged_bytes),
+                    "salvaged_frames": str(salvaged_frames),
+                    "lost_record_bytes": str(scan.lost_record_bytes),
                     "was_complete": str(scan.complete).lower(),
                     "problems": "\n".join(problems),
                 },
@@ -1044,6 +1069,8 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
         frames=frames,
         lost_spans=spans,
         salvaged_bytes=scan.salvaged_bytes,
+        salvaged_frames=salvaged_frames,
+        lost_record_bytes=scan.lost_record_bytes,
     )
 
 

@@ -585,7 +585,8 @@ class McapRecording(Recording):
         if rec is None:
             return None
         out: dict[str, Any] = {"source": rec.get("source")}
-        for k in ("messages", "frames", "lost_chunks", "lost_bytes", "salvaged_bytes"):
+        for k in ("messages", "frames", "lost_chunks", "lost_bytes", "salvaged_bytes", "salvaged_frames",
+                  "lost_record_bytes"):
             try:
                 out[k] = int(rec[k])
             except (KeyError, ValueError):
@@ -610,9 +611,10 @@ class McapRecording(Recording):
         r = self.recovered_from
         if r is not None and (r["problems"] or not r["was_complete"]):
             time_s = "unknown" if r["lost_time_s"] is None else f"{r['lost_time_s']:.3f} s"
+            cut = f", {r['lost_record_bytes']} record bytes of a cut-off chunk" if r["lost_record_bytes"] else ""
             return (
-                f"recovered from the damaged recording {r['source']}: {r['lost_chunks']} chunk(s) and "
-                f"{r['lost_bytes']} bytes lost, {time_s} of log time; first: "
+                f"recovered from the damaged recording {r['source']}: {time_s} of log time lost "
+                f"({r['lost_chunks']} chunk(s) and {r['lost_bytes']} bytes of the file{cut}); first: "
                 f"{r['problems'][0] if r['problems'] else 'not closed'}"
             )
         return "intact"
@@ -837,6 +839,7 @@ class McapRecording(Recording):
             "lost_time_s": sum(b - a for a, b in s.lost_spans) / 1e9,
             "lost_spans_s": [[a / 1e9, b / 1e9] for a, b in s.lost_spans],
             "salvaged_bytes": s.salvaged_bytes,
+            "lost_record_bytes": s.lost_record_bytes,
             "problems": list(s.problems),
             "recovered_from": self.recovered_from,
         }

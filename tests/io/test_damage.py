@@ -276,10 +276,11 @@ def test_a_file_cut_inside_a_chunk_keeps_that_chunks_intact_start(tmp_path, make
         for m in make_messages(3000, rate_hz=3000.0):
             w.write(m)
     chunks = _chunk_frames(path)
-    block, in_chunk = max(chunks[:-1], key=lambda c: c[0].length)
+    i = max(range(len(chunks) - 1), key=lambda k: chunks[k][0].length)
+    block, in_chunk = chunks[i]
     p = tmp_path / "half.mcap"
     p.write_bytes(path.read_bytes()[: block.offset + block.length // 2])
-    before = sum(len(f) for b, f in chunks[:2])
+    before = sum(len(f) for b, f in chunks[:i])
     frames, losses, warns = _read(p)
     assert len(frames) > before, "nothing of the cut-off chunk was salvaged"
     assert len(frames) < before + len(in_chunk)
@@ -306,20 +307,83 @@ def test_recovering_nothing_is_an_error(recording, tmp_path, capsys):
     assert "error: " in capsys.readouterr().err and not out.exists()
 
 
-def test_identify_on_a_recovered_file_warns_of_the_damage(tmp_path):
-    cli = main
-    src = Path(__file__).parents[2] / "recordings" / "examples"
-    fd = sorted(src.glob("*free-decay*.mcap"))
-    if not fd:
-        pytest.skip("no example free-decay recording")
-    data = fd[0].read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.8)])
-    fixed = tmp_path / "fixed.mcap"
-    assert cli(["recover", str(cut), "--out", str(fixed)]) == 0
+EXAMPLES = Path(__file__).parents[2] / "recordings" / "examples"
+
+
+@pytest.fixture(scope="module")
+def recovered_examples(tmp_path_factory):
+    """The example free-decay and random recordings cut at 80 % and recovered: {kind: path}."""
+    out = {}
+    d = tmp_path_factory.mktemp("recovered")
+    for kind in ("free-decay", "random"):
+        src = sorted(EXAMPLES.glob(f"*_{kind}_*.mcap"))
+        assert src, f"no example {kind} recording in {EXAMPLES}"
+        data = src[0].read_bytes()
+        cut = d / f"{kind}_cut.mcap"
+        cut.write_bytes(data[: int(len(data) * 0.8)])
+        out[kind] = d / f"{kind}_fixed.mcap"
+        rep = recover_mcap(cut, out[kind])
+        assert rep.lost_time_s > 0 and rep.lost_record_bytes > 0
+    return out
+
+
+def _cli_warnings(argv):
+    """Exit status and the warnings of a ``--json`` command: its document's ``warnings`` and
+    those it let through as Python warnings."""
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = cli(["identify", "free-decay", str(fixed), "--json"])
+    with warnings.catch_warnings(record=True) as caught, contextlib.redirect_stdout(buf):
+        warnings.simplefilter("always")
+        rc = main(argv)
+    doc = json.loads(buf.getvalue()) if rc == 0 else {}
+    return rc, [*doc.get("warnings", []), *(str(w.message) for w in caught if issubclass(w.category, HisrigWarning))]
+
+
+@pytest.mark.parametrize(
+    ("kind", "argv"),
+    [
+        ("free-decay", ["info", "{src}", "--json"]),
+        ("free-decay", ["export", "{src}", "--out", "{tmp}/x.csv", "--json"]),
+        ("free-decay", ["identify", "free-decay", "{src}", "--json"]),
+        ("random", ["identify", "transmissibility", "{src}", "--output", "body_disp_left", "--json"]),
+        # a short record: a coarse Welch grid and a wide band give the fit enough lines
+        ("random", ["fit", "valves", "{src}", "--nperseg", "512", "--band", "0.5,20", "--coherence-min", "0.3",
+                    "--json"]),
+    ],
+    ids=["info", "export", "identify-free-decay", "identify-transmissibility", "fit-valves"],
+)
+def test_every_result_from_a_recovered_file_warns_of_the_damage(recovered_examples, tmp_path, kind, argv):
+    """Finding: a recovered file reported itself complete, and results from it had no warning."""
+    src = recovered_examples[kind]
+    rc, warns = _cli_warnings([a.format(src=src, tmp=tmp_path) for a in argv])
     assert rc == 0
-    doc = json.loads(buf.getvalue())
-    assert any("recovered from the damaged recording" in w for w in doc["warnings"]), doc["warnings"]
+    hits = [w for w in warns if "recovered from the damaged recording" in w]
+    assert len(hits) == 1, warns
+    assert "s of log time lost" in hits[0] and "record bytes of a cut-off chunk" in hits[0]
+
+
+def test_recover_states_what_was_salvaged_and_lost(tmp_path, capsys):
+    src = min(EXAMPLES.glob("*_free-decay_*.mcap"))
+    data = src.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HisrigWarning)
+        with open_recording(src) as rec:
+            whole = rec.frames
+        frames_cut, _, _ = _read(cut)
+    assert main(["recover", str(cut), "--out", str(tmp_path / "a.mcap"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    # the reader and recover salvage the same frames: a prefix of the whole recording's
+    assert doc["frames"] == len(frames_cut) and 0 < doc["salvaged_frames"] < doc["frames"] < len(whole)
+    np.testing.assert_array_equal(frames_cut, whole[: len(frames_cut)])
+    (a, b), = doc["lost_spans_s"]
+    # from the last salvaged message (a batch of frames: its log time is at most a batch period
+    # before its last frame) to the cut-off chunk's end
+    assert frames_cut["timestamp_ns"][-1] / 1e9 - 0.02 <= a <= frames_cut["timestamp_ns"][-1] / 1e9
+    assert b - a == pytest.approx(doc["lost_time_s"]) and doc["lost_record_bytes"] > 0
+    assert main(["recover", str(cut), "--out", str(tmp_path / "b.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert f"({doc['frames']} CAN frames)" in text
+    assert f"salvaged: {doc['salvaged_frames']} CAN frames ({doc['salvaged_bytes']} record bytes)" in text
+    assert f"lost: {doc['lost_time_s']:.3f} s of log time ({a:.6f}..{b:.6f} s)" in text
+    assert f"{doc['lost_record_bytes']} record bytes of the cut-off chunk" in text
