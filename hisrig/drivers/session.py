@@ -164,8 +164,9 @@ def _plain(v: Any) -> bool:
 
 
 class _Gate(can.Listener):
-    """Passes frames to the writer while the session records; counts them.  Sent frames also
-    go to ``live`` (the session's stream: its loss account sees what the writer sees)."""
+    """Passes frames to the writer and to ``live`` (the session's stream) while the session
+    records; counts them.  The stream sees exactly the frames the writer sees, so its loss
+    account counts what the file holds."""
 
     def __init__(self, writer: Any, live: Any = None) -> None:
         self.writer = writer
@@ -187,14 +188,16 @@ class _Gate(can.Listener):
             self.rx += 1
             self._stamp(msg.timestamp)
             self.writer.on_message_received(msg)
+            if self.live is not None:
+                self.live.on_message_received(msg)
 
     def on_message_sent(self, msg: can.Message) -> None:
-        if self.live is not None:
-            self.live.on_message_sent(msg)
         if self.open:
             self.tx += 1
             self._stamp(msg.timestamp)
             self.writer.on_message_sent(msg)
+            if self.live is not None:
+                self.live.on_message_sent(msg)
 
     def on_error(self, exc: Exception) -> None:
         on_error = getattr(self.writer, "on_error", None)
@@ -493,7 +496,7 @@ class RecordingSession:
                 raise
             sink = self._trigger
         self._gate = _Gate(sink, self.stream)
-        self._listeners = [self._gate, self.stream]
+        self._listeners = [self._gate]
         if self.realtime_priority is not None:
             if self.clock == "wall":  # the Notifier's thread raises itself on its first frame
                 self._listeners.insert(0, _RealtimeOnce(self.realtime_priority))

@@ -125,22 +125,32 @@ def test_recorder_reader_and_live_view_agree_on_real_losses(tmp_path, db, dbc_pa
     assert "0x050" not in read["alive_counter_missed"]  # the sent frames lost nothing
 
 
-def test_session_summary_dropped_is_the_files(tmp_path, rig):
-    """``hisrig record``'s ``dropped`` and ``hisrig info``'s are one count of one file."""
+@pytest.mark.parametrize(("clock", "writer"), [("bus", "thread"), ("wall", "process")],
+                         ids=["virtual", "realtime"])
+def test_recorder_reader_and_live_stream_count_a_simulated_recording_alike(tmp_path, rig, clock, writer):
+    """Finding: a ``--realtime`` recording had 0 dropped by ``record`` and up to 1279
+    ``alive_counter_missed`` on 0x050 by ``info`` (sent frames whose stamps step back)."""
     from hisrig.drivers.programs import sine_program
     from hisrig.drivers.session import RecordingSession
+    from hisrig.errors import ActuatorFault
 
-    bus = can.Bus(interface="hisrig_sim", channel="rig0", rig=rig, seed=3,
+    bus = can.Bus(interface="hisrig_sim", channel="rig0", rig=rig, seed=3, realtime=clock == "wall",
                   faults="drop:0x101=0.05,error=0.002")
     out = tmp_path / "s.mcap"
     try:
-        with RecordingSession(bus, out, rig=rig, clock="bus", writer="thread") as s:
-            s.run_program(sine_program(0.001, 2.0, 1.0, settle_s=0.2))
+        with RecordingSession(bus, out, rig=rig, clock=clock, writer=writer) as s:
+            try:
+                s.run_program(sine_program(0.001, 2.0, 1.0, settle_s=0.2))
+            except ActuatorFault:  # a loaded machine may starve the heartbeat: still a recording
+                assert clock == "wall"
     finally:
         bus.shutdown()
     doc = s.summary.to_dict()
     with open_recording(out) as rec:
         info = rec.info()
-    assert doc["dropped"] == info["dropped"]
+    # one rule, one count: the recorder's (its summary and its writer), the file's, the live stream's
+    assert doc["dropped"] == info["dropped"] == s.summary.stream["losses"]["dropped"]
+    assert _project(doc["writer"]) == _project(info["losses"]) == _project(s.summary.stream["losses"])
+    assert s.summary.stream["losses"]["frames"] == doc["writer"]["frames"] == info["frames"]
     assert info["losses"]["alive_counter_missed"].get("0x101", 0) > 0 and info["losses"]["error_frames"] > 0
-    assert _project(s.summary.stream["losses"]) == _project(info["losses"])
+    assert "0x050" not in info["losses"]["alive_counter_missed"]  # the sent commands lost nothing
