@@ -644,6 +644,8 @@ class RecordingSession:
             return  # the program's next progress report ends the recording (_check_writer)
         if gate is None or not gate.open or self._trigger is not None or gate.last is None or self._hold_off:
             return  # a trigger leaves data out on purpose: the writer's time lags the bus's
+        if not hasattr(w, "flushed_ns"):
+            return  # a writer that does not say what it has flushed (a test double, a log writer)
         lead_ns = int(0.75 * self.flush_period_s * 1e9)
         t_ns = round(gate.last * 1e9)
         deadline = None

@@ -313,7 +313,7 @@ def test_several_programs_in_one_session(make_toy_bus: Callable[..., Any], tmp_p
         session.run_program(free_decay_program(0.2, method="pulse", settle_s=0.05))
         n_listeners = len(session._listeners)
     w = WriterDouble.instances[-1]
-    assert n_listeners == 3  # gate, stream and only the active commander
+    assert n_listeners == 2  # the gate (writer and stream) and only the active commander
     assert w.metadata["test"]["kind"] == "sine" and w.metadata["test.2"]["kind"] == "free-decay"
     names = [e[0] for e in w.events]
     assert names.count("actuator_enabled") == 2 and names.count("actuator_disabled") == 2
