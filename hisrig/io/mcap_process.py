@@ -1009,7 +1009,10 @@ class _ChildLoop:
             w.stop()
         except Exception as err:  # noqa: BLE001 - reported to the parent
             hdr[_STATUS] = _FAILED
-            self.reply(("error", loop_error or err))
+            # the cause (a full disk's OSError), not stop()'s message around it: the parent
+            # words the one failure line itself, with the counts of both processes
+            cause = err.__cause__ if isinstance(err, RecordingError) and err.__cause__ is not None else err
+            self.reply(("error", loop_error or cause))
             return
         if loop_error is not None:
             self.reply(("error", loop_error))
