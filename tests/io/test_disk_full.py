@@ -106,6 +106,7 @@ def _check_one_error_line(proc: subprocess.CompletedProcess[str], out: Path, tmp
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
     m = COUNTS.search(lines[0])
     assert m is not None, lines[0]
+    assert len(COUNTS.findall(lines[0])) == 1 and lines[0].count("failed") == 1, lines[0]  # said once
     written = int(m[1])
     assert written > 0
     assert len(_frames_in(out)) == written

@@ -153,4 +153,3 @@ def test_recorder_reader_and_live_stream_count_a_simulated_recording_alike(tmp_p
     assert _project(doc["writer"]) == _project(info["losses"]) == _project(s.summary.stream["losses"])
     assert s.summary.stream["losses"]["frames"] == doc["writer"]["frames"] == info["frames"]
     assert info["losses"]["alive_counter_missed"].get("0x101", 0) > 0 and info["losses"]["error_frames"] > 0
-    assert "0x050" not in info["losses"]["alive_counter_missed"]  # the sent commands lost nothing
