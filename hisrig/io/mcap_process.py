@@ -792,6 +792,11 @@ class McapProcessWriter(MessageWriter):
 
     def _exit_description(self) -> str:
         code = self._proc.exitcode
+        if code is None and self._proc.pid is not None:
+            # a broken pipe or a dead heartbeat: the child is usually dying; let it be reaped,
+            # so the report names the signal (a hung child stays "still running")
+            self._proc.join(2.0)
+            code = self._proc.exitcode
         if code is None:
             return f"pid {self._proc.pid} still running"
         if code < 0:

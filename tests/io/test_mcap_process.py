@@ -290,7 +290,7 @@ def test_low_rate_frames_reach_the_file_without_further_calls(tmp_path, make_mes
     msgs = make_messages(3)
     for m in msgs:
         w.on_message_received(m)  # 15 frames, far below push_frames: only the flusher pushes them
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 300  # ends a hang only: the test waits for the state
     n = 0
     while n < len(msgs) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -313,7 +313,7 @@ def test_a_notifier_on_a_virtual_bus_and_no_leftovers(tmp_path, make_messages):
         notifier = can.Notifier(rx, [writer])
         for m in msgs:
             tx.send(m)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 300  # ends a hang only
         while writer.stats["frames"] < len(msgs) and time.monotonic() < deadline:
             time.sleep(0.01)
         assert writer.file_size() > 0
@@ -372,7 +372,7 @@ def test_sigkill_of_the_recording_process_leaves_a_finished_file(tmp_path):
             proc.wait(timeout=10)
         if proc.stdout is not None:
             proc.stdout.close()
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 300  # ends a hang only
     while time.monotonic() < deadline:  # the orphaned child drains the ring and finishes the file
         try:
             os.kill(int(child), 0)

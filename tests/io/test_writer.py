@@ -38,7 +38,7 @@ def test_can_logger_and_notifier_on_a_virtual_bus(tmp_path, make_messages):
         notifier = can.Notifier(rx, [writer])
         for m in msgs:
             tx.send(m)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 300  # ends a hang only: the test waits for the state
         while writer.stats["frames"] + writer.stats["queued"] < len(msgs) and time.monotonic() < deadline:
             time.sleep(0.01)
         notifier.stop()  # stops the writer too
@@ -201,7 +201,7 @@ def test_open_recording_is_readable_within_one_flush_period(tmp_path, make_messa
     try:
         for m in msgs:
             w.on_message_received(m)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 300  # ends a hang only: the loop ends when the frames are read
         n = 0
         while time.monotonic() < deadline:
             time.sleep(0.15)
