@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hisrig.errors import HisrigWarning
 from hisrig.io import open_recording
 from hisrig.io.mcap_can import McapCanWriter
 from hisrig.io.mcapfile import ChunkInfo, McapScan, recover_mcap
@@ -107,7 +108,8 @@ def test_sigkill_loses_at_most_one_second_of_record_time(tmp_path, clock, writer
     # the frames kept are a prefix: no gap inside (the sensors' alive counters run on)
     assert losses["dropped"] == 0, losses
     rep = recover_mcap(out, tmp_path / "fixed.mcap")
-    with open_recording(tmp_path / "fixed.mcap") as fixed:
+    with pytest.warns(HisrigWarning, match="recovered from the damaged recording"), \
+            open_recording(tmp_path / "fixed.mcap") as fixed:
         np.testing.assert_array_equal(fixed.frames, fr)
     assert rep.messages > 0
 
