@@ -134,13 +134,15 @@ def test_recorded_bus_interface(rec_path):
 
 def test_recorded_bus_through_a_notifier_into_a_new_recording(rec_path, tmp_path):
     out = tmp_path / "again.mcap"
+    with open_recording(rec_path) as a:
+        n = len(a.frames)
     bus = can.Bus(interface="hisrig_replay", channel=str(rec_path), speed=0)
     writer = McapCanWriter(out)
     notifier = can.Notifier(bus, [writer], timeout=0.01)
-    deadline = time.monotonic() + 20
-    while not bus.exhausted and time.monotonic() < deadline:
+    deadline = time.monotonic() + 300  # ends a hang only: the test waits for the writer to hold every frame
+    while writer.stats["frames_received"] < n:
+        assert time.monotonic() < deadline, "the notifier never delivered every frame"
         time.sleep(0.01)
-    time.sleep(0.05)
     notifier.stop()
     bus.shutdown()
     with open_recording(rec_path) as a, open_recording(out) as b:
