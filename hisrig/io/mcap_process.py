@@ -741,11 +741,12 @@ class McapProcessWriter(MessageWriter):
         in_ring = 0 if self._stopped else max(0, self._head - int(self._hdr[_TAIL]))
         child_q = 0 if self._stopped or self._child_gone else int(self._hdr[_QUEUED])
         s["queued"] = len(self._q) + len(self._qtx) + in_ring + child_q
-        # the child counts what it took from the ring; the rest is here (pending, in the ring,
-        # refused: a full ring, a failed or dead child; not convertible)
+        # the child counts what it took from the ring (a killed child may not have reported its
+        # last takes: the ring's tail says how many it took); the rest is here (pending, in the
+        # ring, refused: a full ring, a failed or dead child; not convertible)
+        taken = self._head if self._stopped else int(self._hdr[_TAIL])  # stop() sets head to the tail
         s["frames_received"] = (
-            int(s.get("frames_received", 0))
-            - applied
+            max(int(s.get("frames_received", 0)) - applied, taken)
             + self._dropped
             + self._invalid
             + len(self._q)
