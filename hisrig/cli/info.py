@@ -87,6 +87,22 @@ def _print_text(info: dict[str, Any]) -> None:
                 if kk == "problems":
                     for p in vv:
                         print(f"  problem: {p}")
+                elif kk == "recovered_from":
+                    if vv:
+                        t = "unknown" if vv["lost_time_s"] is None else f"{vv['lost_time_s']:.3f}"
+                        print(
+                            f"  recovered from: {vv['source']} ({t} s of log time, {vv['lost_chunks']} "
+                            f"chunk(s), {vv['lost_bytes']} bytes of the file and {vv['lost_record_bytes'] or 0} "
+                            f"record bytes of a cut-off chunk lost; {vv['salvaged_frames'] or 0} frames "
+                            "salvaged from it)"
+                        )
+                        for a, b in vv["lost_spans_s"]:
+                            print(f"  lost log time of the source: {a:.6f} .. {b:.6f} s")
+                        for p in vv["problems"]:
+                            print(f"  problem of the source: {p}")
+                elif kk == "lost_spans_s":
+                    for a, b in vv:
+                        print(f"  lost log time: {a:.6f} .. {b:.6f} s")
                 else:
                     print(f"  {kk}: {vv}")
         else:

@@ -52,7 +52,8 @@ from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.programs import Program, ProgramStep, run_program
 from hisrig.drivers.sensors import SensorStream
 from hisrig.drivers.trigger import TriggerConfig, TriggeredRecorder
-from hisrig.errors import DriverError, DriverTimeoutError
+from hisrig.errors import DriverError, DriverTimeoutError, RecordingError
+from hisrig.io.losses import LossAccount
 from hisrig.model.params import RigParams, resolve_dbc_path
 
 __all__ = ["RecordingSession", "SessionSummary", "terminate_on_sigterm"]
@@ -150,7 +151,7 @@ class SessionSummary:
             "frames_tx": self.frames_tx,
             "frames": self.frames_rx + self.frames_tx,
             "events": self.events,
-            "dropped": int(self.writer.get("dropped_queue", 0)) + int(self.stream.get("missing", 0)),
+            "dropped": LossAccount.dropped_of(self.writer),  # the file's count, as `hisrig info`
             "stream": dict(self.stream),
             "actuator": None if self.commander is None else dict(self.commander),
             "writer": {k: v for k, v in self.writer.items() if _plain(v)},
@@ -163,10 +164,13 @@ def _plain(v: Any) -> bool:
 
 
 class _Gate(can.Listener):
-    """Passes frames to the writer while the session records; counts them."""
+    """Passes frames to the writer and to ``live`` (the session's stream) while the session
+    records; counts them.  The stream sees exactly the frames the writer sees, so its loss
+    account counts what the file holds."""
 
-    def __init__(self, writer: Any) -> None:
+    def __init__(self, writer: Any, live: Any = None) -> None:
         self.writer = writer
+        self.live = live
         self.open = True
         self.rx = 0
         self.tx = 0
@@ -184,12 +188,16 @@ class _Gate(can.Listener):
             self.rx += 1
             self._stamp(msg.timestamp)
             self.writer.on_message_received(msg)
+            if self.live is not None:
+                self.live.on_message_received(msg)
 
     def on_message_sent(self, msg: can.Message) -> None:
         if self.open:
             self.tx += 1
             self._stamp(msg.timestamp)
             self.writer.on_message_sent(msg)
+            if self.live is not None:
+                self.live.on_message_sent(msg)
 
     def on_error(self, exc: Exception) -> None:
         on_error = getattr(self.writer, "on_error", None)
@@ -369,6 +377,7 @@ class RecordingSession:
         self.user_metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self.limits = limits if limits is not None else ActuatorLimits()
         self.flush_period_s = float(flush_period_s)
+        self._hold_off = False
         self.writer_options = dict(writer_options or {})
         if writer not in _WRITER_KINDS:
             raise ValueError(f"{writer=} must be one of {_WRITER_KINDS}")
@@ -486,8 +495,8 @@ class RecordingSession:
                 self._restore_signals()
                 raise
             sink = self._trigger
-        self._gate = _Gate(sink)
-        self._listeners = [self._gate, self.stream]
+        self._gate = _Gate(sink, self.stream)
+        self._listeners = [self._gate]
         if self.realtime_priority is not None:
             if self.clock == "wall":  # the Notifier's thread raises itself on its first frame
                 self._listeners.insert(0, _RealtimeOnce(self.realtime_priority))
@@ -619,10 +628,42 @@ class RecordingSession:
         self._pumped += n
         if self._state_watch is not None and self._pumped % 256 < n:
             self._state_watch.poll(self.now())
+        if n:
+            self._hold_for_flush()
         if self._pumped >= 20_000:
             self._pumped = 0
             self._backpressure()
         return n
+
+    def _hold_for_flush(self) -> None:
+        """Virtual time: read no further than 3/4 of a flush period ahead of what the writer has
+        flushed, so that a killed recorder loses less than ``flush_period_s`` of recorded time
+        (the bus would otherwise run ahead by as much as the writer's queue holds)."""
+        w, gate = self.writer, self._gate
+        if getattr(w, "error", None) is not None:
+            return  # the program's next progress report ends the recording (_check_writer)
+        if gate is None or not gate.open or self._trigger is not None or gate.last is None or self._hold_off:
+            return  # a trigger leaves data out on purpose: the writer's time lags the bus's
+        if not hasattr(w, "flushed_ns"):
+            return  # a writer that does not say what it has flushed (a test double, a log writer)
+        lead_ns = int(0.75 * self.flush_period_s * 1e9)
+        t_ns = round(gate.last * 1e9)
+        deadline = None
+        while True:
+            flushed = getattr(w, "flushed_ns", None)
+            ref = flushed if flushed is not None else round((gate.first or gate.last) * 1e9)
+            if t_ns - ref <= lead_ns:
+                return
+            if getattr(w, "error", None) is not None:
+                return
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + 60.0
+            elif now > deadline:  # a writer that stopped flushing: record on, unbounded
+                log.warning("the writer has flushed nothing for 60 s; recording on without waiting for it")
+                self._hold_off = True
+                return
+            time.sleep(0.002)
 
     def _watch_bus_state(self) -> None:
         while not self._watch_stop.wait(0.1):
@@ -636,6 +677,14 @@ class RecordingSession:
         add = getattr(self.writer, "add_bus_state", None)
         if callable(add) and self._running and self._gate is not None and self._gate.open:
             add(state, t)
+
+    def _check_writer(self) -> None:
+        """End the recording when the writer failed (a full disk): raised where a program or a
+        passive recording reports progress, so the actuator goes to its safe state as for any
+        abort; the writer's ``stop()`` then reports the frames written and lost."""
+        err = getattr(self.writer, "error", None)
+        if err is not None:
+            raise RecordingError(f"the writer failed: {err}") from err
 
     def _pump_once(self) -> None:
         self.pump()
@@ -676,6 +725,7 @@ class RecordingSession:
         t0 = t_end - duration_s
         last_report = 0.0
         while True:
+            self._check_writer()
             now = self.now()
             if now >= t_end:
                 break
@@ -796,9 +846,14 @@ class RecordingSession:
             self.writer.add_event(step.name, t_bus, test=program.kind, t_program_s=step.t_s, **data)
             self._events += 1
 
+        def report(elapsed: float, total: float) -> None:
+            self._check_writer()
+            if progress is not None:
+                progress(elapsed, total)
+
         with self.commander() as cmd:
             self.add_event("actuator_enabled", hold_position_m=cmd.hold_position)
-            run_program(program, cmd, bus=self.bus, on_step=on_step, progress=progress, timeout=timeout)
+            run_program(program, cmd, bus=self.bus, on_step=on_step, progress=report, timeout=timeout)
         self.add_event("actuator_disabled")
         if tail_s > 0:
             self.record_for(tail_s)

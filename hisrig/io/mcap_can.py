@@ -52,7 +52,7 @@ import numpy as np
 from can.io.generic import MessageReader, MessageWriter
 
 from hisrig.errors import HisrigWarning, RecordingError
-from hisrig.io.dbc import ALIVE_COUNTER, MessageLayout, dbc_layout, decode_message, extract_raw
+from hisrig.io.dbc import MessageLayout, dbc_layout, decode_message
 from hisrig.io.frames import (
     DIRECTION_RX,
     DIRECTION_TX,
@@ -73,6 +73,7 @@ from hisrig.io.frames import (
     schema_json,
     timestamps_to_ns,
 )
+from hisrig.io.losses import LossAccount
 from hisrig.io.mcapfile import McapFileWriter
 from hisrig.jsondoc import to_jsonable
 from hisrig.model.params import RigParams
@@ -321,7 +322,9 @@ class McapCanWriter(MessageWriter):
     metadata : mapping of name -> mapping of str -> str, optional
         Metadata records (test kind, parameters, operator, mass configuration, ...).
     flush_period_s : float
-        Longest time between chunk flushes [s] (0 < value <= 1): the crash-loss window.
+        The crash-loss window [s] (0 < value <= 1): the open chunk is flushed every half of it,
+        of the wall clock and of the frames' own time (virtual time runs faster than the wall
+        clock), so a killed recorder loses less than this much recorded time.
     queue_size : int
         Capacity of the receive queue [frames]; overflowing frames are counted, not stored.
     decode_signals : bool
@@ -432,6 +435,7 @@ class McapCanWriter(MessageWriter):
         self._dbc = dbc_layout(self._dbc_path) if self._dbc_path is not None else None
         self._user_metadata = {str(k): {str(a): str(b) for a, b in v.items()} for k, v in (metadata or {}).items()}
         self._flush_period = float(flush_period_s)
+        self._half_period_ns = int(self._flush_period * 5e8)  # a chunk closes every half period
         self._qmax = int(queue_size)
         self._room = self._qmax  # what the receive path compares with: 0 once stopping or failed
         self._decode = bool(decode_signals) and self._dbc is not None
@@ -456,6 +460,10 @@ class McapCanWriter(MessageWriter):
         self._qf_out = 0  # ... and taken by the writer thread only
         self._dropped_queue = 0
         self._after_stop = 0
+        self._taken = 0  # messages taken from the queues by the writer thread
+        self._durable_frames = 0  # frames written and flushed (they survive a crash)
+        self._durable_offset: int | None = None  # file size at the last flush [bytes]
+        self._flushed_ns: int | None = None  # newest frame time flushed [ns]
         self._stopping = False
         self._stopped = False
         self._error: BaseException | None = None
@@ -465,16 +473,8 @@ class McapCanWriter(MessageWriter):
         self._channels_written = 0
         self._frames = 0
         self._batches = 0
-        self._error_frames = 0
-        self._unknown: dict[str, int] = {}
-        self._wrong_dlc: dict[str, int] = {}
-        self._alive_missed: dict[str, int] = {}
-        self._alive_repeats: dict[str, int] = {}
-        self._alive_last: dict[tuple[int, int, bool, int], tuple[int, int]] = {}
-        self._segments: list[int] = []  # begin_segment() times [ns], appended by the receive thread
+        self._loss = LossAccount(self._dbc)  # the one loss accounting (hisrig.io.losses)
         self._sig_bucket: dict[tuple[int, bool], int] = {}
-        self._bus_states = 0
-        self._invalid = 0
         self._acct: list[FrameArray] = []
         self._attachments: list[tuple[str, bytes, str]] = []
         self._extra_metadata: list[tuple[str, dict[str, str]]] = []
@@ -589,8 +589,9 @@ class McapCanWriter(MessageWriter):
         ``invalid_frames``, so the file's loss records include them."""
         if dropped_queue < 0 or invalid_frames < 0:
             raise ValueError(f"{dropped_queue=}, {invalid_frames=}: must be >= 0")
-        self._dropped_queue += int(dropped_queue)
-        self._invalid += int(invalid_frames)
+        self._dropped_queue += int(dropped_queue)  # this writer's producer is the only caller
+        if invalid_frames:
+            self._cmds.append(("upstream_invalid", (int(invalid_frames),)))  # the account's thread
 
     def begin_segment(self, timestamp_s: float) -> None:
         """Frames from ``timestamp_s`` [s] on follow a gap on purpose (a trigger window opens).
@@ -598,7 +599,7 @@ class McapCanWriter(MessageWriter):
         Alive-counter accounting does not count the frames left out before it as lost.
         """
         ns = int(timestamps_to_ns([timestamp_s])[0])
-        self._segments.append(ns)
+        self._loss.begin_segment(ns)  # now: frames accounted from here on see it
         self.add_event("segment_start", timestamp_s, timestamp_ns=ns)
 
     def write(self, msg: can.Message, *, direction: int | None = None) -> None:
@@ -653,16 +654,27 @@ class McapCanWriter(MessageWriter):
         return list(self._paths)
 
     @property
+    def flushed_ns(self) -> int | None:
+        """Time [ns] of the newest frame flushed to the file (None before the first flush of
+        frames): what a crash now would keep."""
+        return self._flushed_ns
+
+    @property
     def stats(self) -> dict[str, Any]:
-        """Counters: frames written, ``dropped_queue``, queue depth, batches, losses..."""
+        """Counters: frames written, ``dropped_queue``, queue depth, batches, losses, and
+        ``frames_received`` (offered while recording, refused ones included) and
+        ``frames_flushed`` (safe in the file)."""
+        queued = self.queued
         return {
             "frames": self._frames,
             "dropped_queue": self._dropped_queue,
             "dropped_after_stop": self._after_stop,
-            "queued": self.queued,
+            "queued": queued,
             "batches": self._batches,
             "files": len(self._paths),
             **self._losses(),
+            "frames_received": self._taken + self._qf_out + queued + self._dropped_queue,
+            "frames_flushed": self._durable_frames,
         }
 
     def file_size(self) -> int:
@@ -689,14 +701,9 @@ class McapCanWriter(MessageWriter):
                 self._close_file()
             except Exception as exc:  # noqa: BLE001 - any failure surfaces as RecordingError
                 err = exc
-        else:
-            try:
-                if self._f is not None and self._ext_stream is None:
-                    self._f.close()
-            except OSError:
-                pass
+                self._salvage()
         if err is not None:
-            raise RecordingError(f"recording {self._current_name()} failed: {err}") from err
+            raise RecordingError(failure_message(self._current_name(), err, self.stats)) from err
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         if not getattr(self, "_stopped", True):
@@ -721,7 +728,9 @@ class McapCanWriter(MessageWriter):
             self._paths.append(Path(getattr(self._ext_stream, "name", "<stream>")))
         else:
             path = self._next_path()
-            self._f = open(path, "wb")  # noqa: SIM115 - closed in _close_file
+            # unbuffered: a failed write (disk full) leaves no bytes behind in a buffer, so the
+            # file can be cut back to its last flush (see _salvage)
+            self._f = open(path, "wb", buffering=0)  # noqa: SIM115 - closed in _close_file
             self._paths.append(path)
         from hisrig._version import __version__
 
@@ -791,6 +800,7 @@ class McapCanWriter(MessageWriter):
         for i in range(len(self._channels.values)):
             self._write_channel(i, 0)
         w.flush(fsync=self._fsync)
+        self._mark_durable()
 
     def _close_file(self) -> None:
         w = self._w
@@ -808,19 +818,53 @@ class McapCanWriter(MessageWriter):
                 self._f.close()
             else:
                 self._f.flush()
+        self._mark_durable(file_open=False)
         self._w = None
 
+    def _flush(self) -> None:
+        """Account, write the loss record, close the chunk and flush: what is written is safe."""
+        self._run_accounting()
+        self._write_losses(self._t_last or 0)
+        assert self._w is not None
+        self._w.flush(fsync=self._fsync)
+        self._mark_durable()
+
+    def _mark_durable(self, *, file_open: bool = True) -> None:
+        """Everything written so far reached the OS: remember the frames, their newest time and
+        the file offset (where :meth:`_salvage` cuts a failed file back to)."""
+        self._durable_frames = self._frames
+        if self._t_last is not None:
+            self._flushed_ns = self._t_last
+        self._durable_offset = None
+        if file_open and self._w is not None:
+            try:
+                self._durable_offset = self._w.tell()
+            except (OSError, ValueError):
+                pass
+
+    def _salvage(self) -> None:
+        """After a write failure: cut the file back to its last flush (no partial record stays,
+        the space of the failed chunk is freed) and close it; the file reads as a recording
+        that was not closed, and ``hisrig recover`` makes it whole."""
+        f, off = self._f, self._durable_offset
+        if f is None:
+            return
+        try:
+            if off is not None and hasattr(f, "truncate"):
+                f.truncate(off)
+        except (OSError, ValueError) as err:
+            log.debug("McapCanWriter: cannot cut %s back to byte %s: %s", self._current_name(), off, err)
+        if self._ext_stream is None:
+            try:
+                f.close()
+            except OSError:
+                pass
+
     def _losses(self) -> dict[str, Any]:
+        # the account is the writer thread's; the queue overflows are counted by the receive path
         return {
+            **self._loss.merged({"dropped_queue": self._dropped_queue}),
             "frames": self._frames,
-            "dropped_queue": self._dropped_queue,
-            "alive_counter_missed": dict(self._alive_missed),
-            "alive_counter_repeats": dict(self._alive_repeats),
-            "error_frames": self._error_frames,
-            "bus_state_changes": self._bus_states,
-            "unknown_ids": dict(self._unknown),
-            "wrong_dlc": dict(self._wrong_dlc),
-            "invalid_frames": self._invalid,
         }
 
     def _write_channel(self, i: int, t_ns: int) -> None:
@@ -837,11 +881,12 @@ class McapCanWriter(MessageWriter):
             set_realtime_priority(self._priority, "McapCanWriter thread")
         try:
             self._loop()
-        except BaseException as err:  # reported by stop(); the receive path keeps counting drops
+        except BaseException as err:  # reported once, by stop(); the receive path counts drops
             self._error = err
             self._qmax = 0
             self._room = 0
-            log.exception("McapCanWriter thread failed")
+            log.debug("McapCanWriter thread failed", exc_info=True)
+            self._salvage()
 
     def _loop(self) -> None:
         q, qtx, cmds, qf = self._q, self._qtx, self._cmds, self._qf
@@ -850,6 +895,10 @@ class McapCanWriter(MessageWriter):
         pending_frames: list[FrameArray] = []
         n_pf = 0
         t_batch = t_flush = time.monotonic()
+        # a chunk is closed every half flush period of the wall clock AND of the data's own
+        # clock: a killed recorder loses less than a period of data also when the data runs
+        # faster than the wall clock (virtual time) or a starved writer falls behind
+        half_s = self._flush_period / 2
         left = 0
         while True:
             stopping = self._stopping
@@ -857,8 +906,10 @@ class McapCanWriter(MessageWriter):
             n = min(len(q), _PASS_FRAMES - len(pending))
             if n:
                 pending.extend(itertools.starmap(q.popleft, itertools.repeat((), n)))
+                self._taken += n
             while qtx:
                 pending_tx.append(qtx.popleft())
+                self._taken += 1
             while qf and n_pf < _PASS_FRAMES * 16:
                 arr, chans = qf.popleft()
                 self._channels.extend_values(chans)
@@ -875,13 +926,12 @@ class McapCanWriter(MessageWriter):
                 t_batch = now
             while cmds:
                 self._command(*cmds.popleft())
-            if now - t_flush >= self._flush_period or (
-                stopping and not q and not qtx and not qf and not pending and not pending_tx and not cmds
+            if (
+                now - t_flush >= half_s
+                or self._data_due()
+                or (stopping and not q and not qtx and not qf and not pending and not pending_tx and not cmds)
             ):
-                self._run_accounting()
-                self._write_losses(self._t_last or 0)
-                assert self._w is not None
-                self._w.flush(fsync=self._fsync)
+                self._flush()
                 t_flush = now
                 if stopping and not q and not qtx and not qf and not cmds:
                     return
@@ -905,7 +955,7 @@ class McapCanWriter(MessageWriter):
             w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
         elif kind == "bus_state":
             state, ts = args
-            self._bus_states += 1
+            self._loss.add(bus_state_changes=1)
             t_ns = int(timestamps_to_ns([ts])[0])
             doc = {"name": "bus_state", "timestamp_s": ts, "data": {"state": state}}
             w.add_message(self._ch_events, max(t_ns, 0), json.dumps(doc).encode())
@@ -915,10 +965,12 @@ class McapCanWriter(MessageWriter):
         elif kind == "attachment":
             self._attachments.append(args)
             w.add_attachment(args[0], args[1], args[2])
+        elif kind == "upstream_invalid":
+            self._loss.add(invalid_frames=args[0])
 
     def _to_frames(self, items: list[can.Message], direction: int | None) -> FrameArray:
         frames, bad = convert_messages(items, self._channels, direction)
-        self._invalid += bad
+        self._loss.add(invalid_frames=bad)
         return frames
 
     def _write_batch(
@@ -933,13 +985,30 @@ class McapCanWriter(MessageWriter):
         if pre:
             parts.extend(pre)
         frames = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        if self._rotating and pre and len(frames) > self._batch:
-            # records come in large blocks: check rotation per /can/frames message, as a
-            # thread converting messages pass by pass would at least
+        if len(frames) > self._batch and ((self._rotating and pre) or self._crosses_flush(frames)):
+            # records come in large blocks, or span much frame time (frames faster than the
+            # wall clock): check rotation and the data-time flush per /can/frames message, as
+            # a thread converting messages pass by pass would at least
             for i in range(0, len(frames), self._batch):
                 self._write_frames(frames[i : i + self._batch])
+                if self._data_due():
+                    self._flush()
         else:
             self._write_frames(frames)
+
+    def _crosses_flush(self, frames: FrameArray) -> bool:
+        """``frames`` reach the time of the next data-time flush."""
+        ref = self._flushed_ns if self._flushed_ns is not None else self._t_first
+        t = frames["timestamp_ns"]
+        return int(t.max()) - (int(t.min()) if ref is None else ref) >= self._half_period_ns
+
+    def _data_due(self) -> bool:
+        """Half a flush period of frame time written since the last flush."""
+        t_last, flushed = self._t_last, self._flushed_ns
+        if t_last is None:
+            return False
+        ref = self._t_first if flushed is None else flushed
+        return ref is not None and t_last - ref >= self._half_period_ns
 
     def _write_frames(self, frames: FrameArray) -> None:
         if len(frames) == 0:
@@ -983,76 +1052,13 @@ class McapCanWriter(MessageWriter):
         self._account(frames)
 
     def _account(self, frames: FrameArray) -> None:
-        flags = frames["flags"]
-        err = (flags & FLAG_ERROR) != 0
-        n_err = int(np.count_nonzero(err))
-        self._error_frames += n_err
-        if self._dbc is None:
+        groups = self._loss.update(frames)
+        if not self._decode or self._dbc is None:
             return
-        good = ~err & ((flags & FLAG_REMOTE) == 0)
-        idx = np.flatnonzero(good) if n_err or not good.all() else None
-        # work on small contiguous columns, grouped by (id, extended) with one argsort
-        ids = frames["arbitration_id"].astype(np.int64)
-        keys = ids | (((flags & FLAG_EXTENDED) != 0).astype(np.int64) << 32)
-        if idx is not None:
-            keys = keys[idx]
-        o = np.argsort(keys, kind="stable")
-        keys_sorted = keys[o]
-        order = idx[o] if idx is not None else o
-        bounds = np.flatnonzero(np.diff(keys_sorted)) + 1
-        starts = np.concatenate(([0], bounds)).tolist()
-        ends = np.concatenate((bounds, [len(keys_sorted)])).tolist()
-        length = frames["length"]
-        segments = np.array(self._segments, dtype=np.int64)
-        for lo, hi in zip(starts, ends, strict=True):
-            if hi <= lo:
-                continue
-            time.sleep(0)  # a GIL hand-over point per id: the receive thread never waits for all ids
-            k = int(keys_sorted[lo])
-            rows = order[lo:hi]
-            fid, is_ext = k & 0xFFFFFFFF, bool(k >> 32)
-            msg = self._dbc.messages.get((fid, is_ext))
-            label = f"0x{fid:X}" if is_ext else f"0x{fid:03X}"
-            if msg is None:
-                self._unknown[label] = self._unknown.get(label, 0) + (hi - lo)
-                continue
-            lens = length[rows]
-            bad = int(np.count_nonzero(lens != msg.length))
-            if bad:
-                self._wrong_dlc[label] = self._wrong_dlc.get(label, 0) + bad
-            try:
-                sig = msg.signal(ALIVE_COUNTER)
-            except KeyError:
-                sig = None
-            if sig is not None:
-                width = max(8, sig.bytes_needed)
-                data = frames["data"][rows, :width]
-                cd = frames["channel"][rows].astype(np.int64) * 2 + frames["direction"][rows]
-                codes = np.unique(cd).tolist() if len(cd) and cd.min() != cd.max() else [int(cd[0])]
-                for code in codes:
-                    ch, d = code // 2, code % 2
-                    sel = (cd == code) & (lens >= sig.bytes_needed)
-                    if not sel.any():
-                        continue
-                    c = extract_raw(data[sel], sig).astype(np.int64)
-                    seg = np.searchsorted(segments, frames["timestamp_ns"][rows][sel], side="right")
-                    akey = (fid, d, is_ext, ch)
-                    prev = self._alive_last.get(akey)
-                    if prev is not None:
-                        c = np.concatenate(([prev[0]], c))
-                        seg = np.concatenate(([prev[1]], seg))
-                    dd = np.diff(c) % 256
-                    if len(segments):  # no gap is counted across a trigger window's start
-                        dd = dd[seg[1:] == seg[:-1]]
-                    missed = int(np.sum((dd[dd != 0] - 1) % 256))
-                    rep = int(np.count_nonzero(dd == 0))
-                    self._alive_last[akey] = (int(c[-1]), int(seg[-1]))
-                    if missed:
-                        self._alive_missed[label] = self._alive_missed.get(label, 0) + missed
-                    if rep:
-                        self._alive_repeats[label] = self._alive_repeats.get(label, 0) + rep
-            if self._decode and (fid, is_ext) in self._ch_signals:
-                self._write_signals(frames, rows, msg)
+        for k, rows in groups:
+            key = (k & 0xFFFFFFFF, bool(k >> 32))
+            if key in self._ch_signals:
+                self._write_signals(frames, rows, self._dbc.messages[key])
 
     def _write_signals(self, frames: FrameArray, rows: Any, msg: MessageLayout) -> None:
         assert self._w is not None
@@ -1095,6 +1101,18 @@ class McapCanWriter(MessageWriter):
             heads = [f'{{"timestamp":{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}' for t in ts]
         docs = [(head + "".join(vals) + "}").encode() for head, *vals in zip(heads, *strcols, strict=True)]
         self._w.add_messages(ch, [max(0, t) for t in ts], docs)
+
+
+def failure_message(name: str, err: BaseException, stats: Mapping[str, Any]) -> str:
+    """The one line that reports a failed recording: the cause, the frames safe in the file
+    and the frames lost (received but not written: queued, refused, in the failed chunk)."""
+    saved = int(stats.get("frames_flushed", 0))
+    lost = max(0, int(stats.get("frames_received", 0)) - saved)
+    cause = f"{err.strerror} (errno {err.errno})" if isinstance(err, OSError) and err.strerror else str(err)
+    return (
+        f"recording {name} failed: {cause}; {saved} frames written (readable; "
+        f"'hisrig recover' makes the file whole), {lost} frames lost"
+    )
 
 
 def set_realtime_priority(priority: int | None, what: str = "this thread") -> bool:

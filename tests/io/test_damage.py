@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,8 +84,9 @@ def test_truncated_file_recovers_every_complete_chunk(recording, tmp_path):
         p.write_bytes(data[:cut])
         expected = sum(len(f) for b, f in chunks if b.offset + b.length <= cut)
         frames, losses, warns = _read(p)
-        assert len(frames) == expected, f"cut at {cut}"
-        np.testing.assert_array_equal(frames, all_frames[:expected])
+        # every complete chunk, and what the cut-off one's intact start holds
+        assert len(frames) >= expected, f"cut at {cut}"
+        np.testing.assert_array_equal(frames, all_frames[: len(frames)])
         assert warns, f"no HisrigWarning for a file cut at {cut}"
         assert losses["file_damage"]["truncated"] or not losses["file_damage"]["complete"]
         if expected:
@@ -144,10 +148,17 @@ def test_recover_makes_a_valid_indexed_file(recording, tmp_path):
         assert summary is not None and summary.statistics.message_count == rep.messages
         n_frames = sum(len(m.data) // FRAME_DTYPE.itemsize for _, ch, m in r.iter_messages(topics=[FRAMES_TOPIC]))
     assert n_frames == expected
-    frames, _losses, warns = _read(dst)
-    assert len(frames) == expected and warns == []
-    with open_recording(dst) as rec:
-        assert rec.rig is not None and "hisrig.recovered" in rec.metadata
+    frames, losses, warns = _read(dst)
+    assert len(frames) == expected
+    # the recovered file is whole, and says what its source lost (it was not "intact")
+    assert len(warns) == 1 and "recovered from the damaged recording" in str(warns[0].message)
+    src_damage = losses["file_damage"]["recovered_from"]
+    assert src_damage["frames"] == expected and not src_damage["was_complete"]
+    assert src_damage["lost_time_s"] > 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HisrigWarning)
+        with open_recording(dst) as rec:
+            assert rec.rig is not None and "hisrig.recovered" in rec.metadata
     # the CLI
     assert main(["recover", str(src), "--out", str(tmp_path / "cli.mcap"), "--json"]) == 0
 
@@ -254,3 +265,125 @@ def test_time_window_boundaries_at_epoch_timestamps(tmp_path):
         for k in range(len(stamps) - 1)
     ]
     assert counts == [1] * (len(stamps) - 1)
+
+
+def test_a_file_cut_inside_a_chunk_keeps_that_chunks_intact_start(tmp_path, make_messages, rig):
+    """Finding: a file cut at 50 % kept only its completed chunks (0.86 s of 11 s)."""
+    path = tmp_path / "big_chunks.mcap"
+    # 15k frames/s: a chunk (half a second of frames) spans several 128 KiB zstd blocks, which
+    # a stream decoder gives back one by one
+    with McapCanWriter(path, rig=rig, batch_frames=100, signals_rate_hz=20.0) as w:
+        for m in make_messages(3000, rate_hz=3000.0):
+            w.write(m)
+    chunks = _chunk_frames(path)
+    i = max(range(len(chunks) - 1), key=lambda k: chunks[k][0].length)
+    block, in_chunk = chunks[i]
+    p = tmp_path / "half.mcap"
+    p.write_bytes(path.read_bytes()[: block.offset + block.length // 2])
+    before = sum(len(f) for b, f in chunks[:i])
+    frames, losses, warns = _read(p)
+    assert len(frames) > before, "nothing of the cut-off chunk was salvaged"
+    assert len(frames) < before + len(in_chunk)
+    np.testing.assert_array_equal(frames, np.concatenate([f for _, f in chunks])[: len(frames)])
+    damage = losses["file_damage"]
+    assert damage["truncated"] and damage["salvaged_bytes"] > 0
+    # the time span lost: from the last salvaged frame to the chunk's end (its header's time)
+    assert damage["lost_time_s"] == pytest.approx((block.end_ns - frames["timestamp_ns"][-1]) / 1e9, abs=0.02)
+    assert warns and "inside the chunk" in str(warns[0].message)
+    rep = recover_mcap(p, tmp_path / "fixed.mcap")
+    assert rep.frames == len(frames) and rep.salvaged_bytes > 0 and rep.lost_time_s > 0
+
+
+def test_recovering_nothing_is_an_error(recording, tmp_path, capsys):
+    path, _ = recording
+    chunks = _chunk_frames(path)
+    p = tmp_path / "early.mcap"
+    p.write_bytes(path.read_bytes()[: chunks[0][0].offset + 60])  # cut before any frame record ends
+    out = tmp_path / "nothing.mcap"
+    with pytest.raises(RecordingFormatError, match="nothing to recover"):
+        recover_mcap(p, out)
+    assert not out.exists()
+    assert main(["recover", str(p), "--out", str(out)]) != 0
+    assert "error: " in capsys.readouterr().err and not out.exists()
+
+
+EXAMPLES = Path(__file__).parents[2] / "recordings" / "examples"
+
+
+@pytest.fixture(scope="module")
+def recovered_examples(tmp_path_factory):
+    """The example free-decay and random recordings cut at 80 % and recovered: {kind: path}."""
+    out = {}
+    d = tmp_path_factory.mktemp("recovered")
+    for kind in ("free-decay", "random"):
+        src = sorted(EXAMPLES.glob(f"*_{kind}_*.mcap"))
+        assert src, f"no example {kind} recording in {EXAMPLES}"
+        data = src[0].read_bytes()
+        cut = d / f"{kind}_cut.mcap"
+        cut.write_bytes(data[: int(len(data) * 0.8)])
+        out[kind] = d / f"{kind}_fixed.mcap"
+        rep = recover_mcap(cut, out[kind])
+        assert rep.lost_time_s > 0 and rep.lost_record_bytes > 0
+    return out
+
+
+def _cli_warnings(argv):
+    """Exit status and the warnings of a ``--json`` command: its document's ``warnings`` and
+    those it let through as Python warnings."""
+    buf = io.StringIO()
+    with warnings.catch_warnings(record=True) as caught, contextlib.redirect_stdout(buf):
+        warnings.simplefilter("always")
+        rc = main(argv)
+    doc = json.loads(buf.getvalue()) if rc == 0 else {}
+    return rc, [*doc.get("warnings", []), *(str(w.message) for w in caught if issubclass(w.category, HisrigWarning))]
+
+
+@pytest.mark.parametrize(
+    ("kind", "argv"),
+    [
+        ("free-decay", ["info", "{src}", "--json"]),
+        ("free-decay", ["export", "{src}", "--out", "{tmp}/x.csv", "--json"]),
+        ("free-decay", ["identify", "free-decay", "{src}", "--json"]),
+        ("random", ["identify", "transmissibility", "{src}", "--output", "body_disp_left", "--json"]),
+        # a short record: a coarse Welch grid and a wide band give the fit enough lines
+        ("random", ["fit", "valves", "{src}", "--nperseg", "512", "--band", "0.5,20", "--coherence-min", "0.3",
+                    "--json"]),
+    ],
+    ids=["info", "export", "identify-free-decay", "identify-transmissibility", "fit-valves"],
+)
+def test_every_result_from_a_recovered_file_warns_of_the_damage(recovered_examples, tmp_path, kind, argv):
+    """Finding: a recovered file reported itself complete, and results from it had no warning."""
+    src = recovered_examples[kind]
+    rc, warns = _cli_warnings([a.format(src=src, tmp=tmp_path) for a in argv])
+    assert rc == 0
+    hits = [w for w in warns if "recovered from the damaged recording" in w]
+    assert len(hits) == 1, warns
+    assert "s of log time lost" in hits[0] and "record bytes of a cut-off chunk" in hits[0]
+
+
+def test_recover_states_what_was_salvaged_and_lost(tmp_path, capsys):
+    src = min(EXAMPLES.glob("*_free-decay_*.mcap"))
+    data = src.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HisrigWarning)
+        with open_recording(src) as rec:
+            whole = rec.frames
+        frames_cut, _, _ = _read(cut)
+    assert main(["recover", str(cut), "--out", str(tmp_path / "a.mcap"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    # the reader and recover salvage the same frames: a prefix of the whole recording's
+    assert doc["frames"] == len(frames_cut) and 0 < doc["salvaged_frames"] < doc["frames"] < len(whole)
+    np.testing.assert_array_equal(frames_cut, whole[: len(frames_cut)])
+    (a, b), = doc["lost_spans_s"]
+    # from the last salvaged message (a batch of frames: its log time is at most a batch period
+    # before its last frame) to the cut-off chunk's end
+    assert frames_cut["timestamp_ns"][-1] / 1e9 - 0.02 <= a <= frames_cut["timestamp_ns"][-1] / 1e9
+    assert b - a == pytest.approx(doc["lost_time_s"]) and doc["lost_record_bytes"] > 0
+    assert main(["recover", str(cut), "--out", str(tmp_path / "b.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert f"({doc['frames']} CAN frames)" in text
+    assert f"salvaged: {doc['salvaged_frames']} CAN frames ({doc['salvaged_bytes']} record bytes)" in text
+    assert f"lost: {doc['lost_time_s']:.3f} s of log time ({a:.6f}..{b:.6f} s)" in text
+    assert f"{doc['lost_record_bytes']} record bytes of the cut-off chunk" in text
