@@ -356,11 +356,24 @@ class SensorStream(can.Listener):
     def recv(self, timeout: float | None = None) -> Frame | None:
         """The next sensor frame from the bus (None when ``timeout`` [s] expires).
 
+        ``timeout`` is wall-clock seconds, or the bus's own seconds on a bus whose
+        ``timeouts_in_bus_time`` is true (the virtual-time simulated rig).
+
         Other frames (actuator command/status, unknown ids with ``errors="count"``) are
         accounted for and skipped, unless ``include_actuator`` is set.
         """
         if self.bus is None:
             raise ValueError("this SensorStream has no bus (bus=None); use it as a Notifier listener")
+        if getattr(self.bus, "timeouts_in_bus_time", False):
+            # a virtual-time bus measures ``timeout`` in its own seconds: each wait gets all of it
+            # (a wall-clock deadline would end the wait while the simulator compiles or starves)
+            while True:
+                msg = self.bus.recv(timeout=timeout)
+                if msg is None:
+                    return None
+                frame = self.process(msg)
+                if frame is not None and (self.include_actuator or isinstance(frame, SensorFrame)):
+                    return frame
         deadline = None if timeout is None else time.perf_counter() + timeout
         while True:
             remaining = None if deadline is None else max(0.0, deadline - time.perf_counter())

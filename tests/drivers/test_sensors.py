@@ -133,6 +133,22 @@ def test_hisrig_sim_drops_are_counted_exactly(make_toy_bus: Callable[..., Any]) 
     assert disp.late > 0
 
 
+def test_virtual_time_recv_ignores_the_wall_clock(
+    make_toy_bus: Callable[..., Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On a virtual-time bus the timeout is bus time: a wall clock that races ahead (a starved or
+    compiling host) never ends the wait while the bus still delivers frames."""
+    from hisrig.drivers import sensors
+
+    wall = iter(range(0, 10**9, 1000))  # every reading of the wall clock is 1000 s later
+    monkeypatch.setattr(sensors.time, "perf_counter", lambda: float(next(wall)))
+    bus = make_toy_bus()
+    assert bus.timeouts_in_bus_time
+    stream = SensorStream(bus, CODEC)
+    frames = [stream.recv(timeout=0.01) for _ in range(50)]
+    assert all(isinstance(f, SensorFrame) for f in frames)
+
+
 def test_sensor_rate_and_oil_period_on_hisrig_sim(make_toy_bus: Callable[..., Any]) -> None:
     bus = make_toy_bus()
     stream = SensorStream(bus, CODEC)

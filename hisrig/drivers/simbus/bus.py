@@ -309,6 +309,11 @@ class SimulatedRigBus(LaneEngine, can.BusABC):
             self._run(limit, stop_on_rx=False)
             self._now = max(self._now, limit)
 
+    @property
+    def timeouts_in_bus_time(self) -> bool:
+        """True in virtual time: :meth:`recv`'s ``timeout`` is simulated seconds, not wall-clock."""
+        return self._speed is None
+
     # ------------------------------------------------------------------ python-can API
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Next received frame, or None after ``timeout``.
