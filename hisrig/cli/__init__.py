@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 from collections.abc import Sequence
 
 from hisrig.errors import HisrigError
@@ -70,6 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: object = None, line: str | None = None) -> None:
+    """Warnings as ``warning: ...`` lines on stderr (no source paths)."""
+    print(f"warning: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``hisrig`` command line; returns the exit status."""
     parser = build_parser()
@@ -80,16 +87,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help(sys.stderr)
         return 2
-    try:
-        return int(func(args) or 0)
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
-    except (HisrigError, OSError, ValueError) as err:
-        if args.debug:
-            raise
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+    with warnings.catch_warnings():
+        if not args.debug:
+            warnings.showwarning = _show_warning
+        try:
+            return int(func(args) or 0)
+        except KeyboardInterrupt:
+            print("error: interrupted", file=sys.stderr)
+            return 130
+        except (HisrigError, OSError, ValueError) as err:
+            if args.debug:
+                raise
+            print(f"error: {_describe(err)}", file=sys.stderr)
+            return 1
+        except MemoryError:
+            if args.debug:
+                raise
+            print("error: out of memory: the request is too large for this machine", file=sys.stderr)
+            return 1
+        except Exception as err:  # no traceback on any path a user can reach
+            if args.debug:
+                raise
+            print(f"error: {type(err).__name__}: {err} (an internal error: please report it; "
+                  "--debug shows the traceback)", file=sys.stderr)
+            return 1
+
+
+def _describe(err: BaseException) -> str:
+    """An error's message; an OSError names its file (``[Errno 2] ...: 'x'`` becomes ``x: ...``)."""
+    if isinstance(err, OSError) and not isinstance(err, HisrigError) and err.strerror:
+        names = [str(f) for f in (err.filename, err.filename2) if f is not None]
+        return f"{' -> '.join(names)}: {err.strerror}" if names else err.strerror
+    return str(err)
 
 
 if __name__ == "__main__":  # pragma: no cover

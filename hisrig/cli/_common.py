@@ -43,6 +43,11 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
     return load_rig(args.rig, args.overrides)
 
 
+def add_force_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--force``: allow replacing existing output files (refused otherwise)."""
+    parser.add_argument("--force", action="store_true", help="overwrite existing output files")
+
+
 def add_json_argument(parser: argparse.ArgumentParser) -> None:
     """``--json``: print one JSON document on stdout and nothing else there."""
     parser.add_argument("--json", action="store_true", help="print the result as one JSON document")

@@ -19,7 +19,6 @@ roll = (L - R)/(b1 + b2) with the rig's half-track).
 
 from __future__ import annotations
 
-import csv
 import math
 import warnings
 from collections.abc import Sequence
@@ -177,32 +176,69 @@ def split_source_spec(spec: str) -> tuple[str, list[str]]:
 
 
 def _read_csv(path: Path) -> tuple[FloatArray, dict[str, FloatArray]]:
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise HisrigError(f"{path}: empty CSV") from None
-        if not header or header[0] != "time":
-            raise HisrigError(f"{path}: the first CSV column must be 'time' [s], got {header[:1]}")
+    """Read a signal CSV (contract §2); every problem names the line and column."""
+    with path.open(newline="", encoding="utf-8", errors="replace") as fh:
+        lines = fh.read().splitlines()
+    if not lines or not lines[0].strip():
+        raise HisrigError(f"{path}: empty CSV (expected a header row starting with 'time')")
+    head = lines[0]
+    header = [h.strip() for h in head.split(",")]
+    if len(header) == 1:
+        for sep, name in ((";", "';'"), ("\t", "tabs")):
+            if sep in head:
+                raise HisrigError(f"{path}, line 1: fields separated by {name}: expected a comma-separated CSV")
+    if header[0] != "time":
+        where = (f"'time' is column {header.index('time') + 1}" if "time" in header
+                 else "there is no 'time' column")
+        raise HisrigError(f"{path}, line 1: {where}: expected 'time' [s] as the first column "
+                          f"(header: {', '.join(header[:8])}{' ...' if len(header) > 8 else ''})")
+    if len(set(header)) != len(header):
+        dup = sorted({h for h in header if header.count(h) > 1})
+        raise HisrigError(f"{path}, line 1: repeated column name(s) {dup}")
+    rows = [(i + 1, ln) for i, ln in enumerate(lines) if i > 0 and ln.strip()]
+    if not rows:
+        raise HisrigError(f"{path}: the header has no data rows after it")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        if data.shape[1] == len(header):
-            return data[:, 0], {h: data[:, i] for i, h in enumerate(header) if i > 0}
+        data = np.loadtxt([ln for _, ln in rows], delimiter=",", ndmin=2, dtype=float)
+        if data.shape[1] != len(header):
+            raise ValueError("column count")
     except ValueError:
-        pass   # empty fields or odd rows: the tolerant parser below
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        next(reader)
-        rows = [r for r in reader if r]
-    try:
-        data = np.array([[float(x) if x.strip() not in ("", "nan", "NaN") else np.nan for x in r]
-                         for r in rows], dtype=float)
-    except ValueError as err:
-        raise HisrigError(f"{path}: non-numeric value in the CSV ({err})") from err
-    if data.ndim != 2 or data.shape[1] != len(header):
-        raise HisrigError(f"{path}: every CSV row must have {len(header)} columns")
-    return data[:, 0], {h: data[:, i] for i, h in enumerate(header) if i > 0}
+        data = _parse_rows(path, header, rows)
+    t = data[:, 0]
+    bad_t = ~np.isfinite(t)
+    if bad_t.any():
+        lineno = rows[int(np.argmax(bad_t))][0]
+        raise HisrigError(f"{path}, line {lineno}: 'time' must be a finite number of seconds "
+                          f"({int(bad_t.sum())} row(s) are not)")
+    for c in range(1, len(header)):
+        v = data[:, c]
+        bad = ~np.isfinite(v)
+        if bad.any():
+            n_inf = int(np.count_nonzero(np.isinf(v)))
+            lineno = rows[int(np.argmax(bad))][0]
+            kinds = ", ".join(k for k in (f"{int(bad.sum()) - n_inf} empty or NaN" if int(bad.sum()) > n_inf else "",
+                                          f"{n_inf} infinite" if n_inf else "") if k)
+            warnings.warn(f"{path}: column {header[c]!r}: {kinds} of {len(v)} values (first at line {lineno}); "
+                          "treated as missing and interpolated where the signal is used", HisrigWarning,
+                          stacklevel=3)
+            v[bad] = np.nan
+    return t, {h: data[:, i] for i, h in enumerate(header) if i > 0}
+
+
+def _parse_rows(path: Path, header: list[str], rows: list[tuple[int, str]]) -> FloatArray:
+    """Parse the data rows one by one (empty fields are NaN); the first bad field is named."""
+    data = np.empty((len(rows), len(header)))
+    for r, (lineno, ln) in enumerate(rows):
+        fields = ln.split(",")
+        if len(fields) != len(header):
+            raise HisrigError(f"{path}, line {lineno}: {len(fields)} fields, expected {len(header)} as in the header")
+        for c, x in enumerate(fields):
+            x = x.strip()
+            try:
+                data[r, c] = float(x) if x else np.nan
+            except ValueError:
+                raise HisrigError(f"{path}, line {lineno}, column {header[c]!r}: {x!r} is not a number") from None
+    return data
 
 
 def load_source(spec: str, needed: Sequence[str] | None = None) -> Source:
@@ -231,7 +267,7 @@ def load_source(spec: str, needed: Sequence[str] | None = None) -> Source:
     rig = None
     metadata: dict[str, dict[str, str]] = {}
     events: list[dict[str, Any]] = []
-    if path.suffix.lower() == ".csv" and _looks_like_signal_csv(path):
+    if path.suffix.lower() == ".csv" and not _looks_like_can_log_csv(path):
         t, cols = _read_csv(path)
     else:
         try:
@@ -248,18 +284,27 @@ def load_source(spec: str, needed: Sequence[str] | None = None) -> Source:
             raise HisrigError(f"{path}: cannot read the recording: {err}") from err
         t = np.asarray(df.index, dtype=float)
         cols = {str(c): np.asarray(df[c], dtype=float) for c in df.columns}
+    n_rep = int(t.size - np.unique(t).size)
+    if n_rep > 0.01 * t.size:  # e.g. epoch seconds written with too few digits
+        raise HisrigError(f"{path}: {n_rep} of {t.size} samples repeat an earlier time stamp "
+                          f"({t.size - n_rep} distinct times): the time column is too coarse (too few "
+                          "digits written?) to identify from")
     try:
         u = uniform_signals(t, cols)
     except ValueError as err:
         raise HisrigError(f"{path}: {err}") from err
+    if u.dropped_repeats:
+        warnings.warn(f"{path}: {u.dropped_repeats} of {t.size} samples repeat an earlier time stamp: dropped",
+                      HisrigWarning, stacklevel=2)
     src = Source(str(path), u.t0 + u.t, u.fs_hz, u.signals, rig, metadata, events, u.notes(), u.filled)
     return src.require(needed) if needed else src
 
 
-def _looks_like_signal_csv(path: Path) -> bool:
-    with path.open(newline="") as fh:
+def _looks_like_can_log_csv(path: Path) -> bool:
+    """A python-can CSV log (``timestamp,arbitration_id,...``) rather than a signal CSV."""
+    with path.open(newline="", encoding="utf-8", errors="replace") as fh:
         first = fh.readline()
-    return first.split(",")[0].strip() == "time"
+    return [h.strip() for h in first.split(",")[:2]] == ["timestamp", "arbitration_id"]
 
 
 def source_rig(src: Source, base: RigParams, overrides: Sequence[str]) -> RigParams:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import struct
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,7 +31,10 @@ def iter_messages(path: str | os.PathLike[str]) -> Iterator[Any]:
 
         yield from McapCanReader(p)
     elif suffix in CAN_LOG_SUFFIXES:
-        yield from iter_log_messages(p)
+        try:
+            yield from iter_log_messages(p)
+        except (OSError, ValueError, EOFError, struct.error, UnicodeDecodeError, IndexError, KeyError) as err:
+            raise RecordingFormatError(f"{str(p)!r}: not a readable {suffix} log ({type(err).__name__}: {err})") from err
     else:
         raise RecordingFormatError(f"{str(p)!r}: unknown recording suffix {suffix!r}")
 
@@ -41,17 +45,23 @@ def convert(
     *,
     rig: Any = None,
     dbc: str | os.PathLike[str] | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
     """Convert ``src`` to ``dst`` by suffix; returns ``{"frames", "warnings", ...}``.
 
     MCAP output carries the frames losslessly (plus ``rig``/``dbc`` attachments when given);
-    python-can formats keep what they can hold (e.g. ASC/TRC round timestamps).
+    python-can formats keep what they can hold (e.g. ASC/TRC round timestamps).  ``dst`` is
+    written atomically (:func:`hisrig.atomic.atomic_output`): an existing ``dst`` is refused
+    unless ``force``, and a failed conversion leaves it as it was.
     """
+    from hisrig.atomic import atomic_output
     from hisrig.io.mcap_can import McapCanWriter, open_log_writer
 
     s, d = Path(src), Path(dst)
     if not s.exists():
         raise FileNotFoundError(f"input {str(s)!r} does not exist")
+    if not s.is_file():
+        raise RecordingFormatError(f"input {str(s)!r} is not a file")
     if s.resolve() == d.resolve():
         raise ValueError(f"output {str(d)!r} must differ from the input")
     if _suffix(d) not in MCAP_SUFFIXES + CAN_LOG_SUFFIXES:
@@ -62,10 +72,10 @@ def convert(
 
         rig_params = rig if isinstance(rig, RigParams) else load_rig(rig)
     n = 0
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, atomic_output(d, force=force, inputs=[s]) as tmp:
         warnings.simplefilter("always", HisrigWarning)
         if _suffix(d) in MCAP_SUFFIXES:
-            w = McapCanWriter(d, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}})
+            w = McapCanWriter(tmp, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}})
             try:
                 for m in iter_messages(s):
                     w.write(m)
@@ -82,7 +92,7 @@ def convert(
                 n -= bad
         else:
             skipped = 0
-            with open_log_writer(d) as logger:
+            with open_log_writer(tmp) as logger:
                 for m in iter_messages(s):
                     if _suffix(d) == ".trc" and m.is_remote_frame:
                         skipped += 1  # python-can's TRCWriter cannot write remote frames
@@ -96,6 +106,8 @@ def convert(
                     HisrigWarning,
                     stacklevel=2,
                 )
+        if n == 0:
+            raise RecordingFormatError(f"input {str(s)!r}: no CAN frames to convert")
     msgs = [str(c.message) for c in caught if issubclass(c.category, HisrigWarning)]
     for c in caught:
         if not issubclass(c.category, HisrigWarning):

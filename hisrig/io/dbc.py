@@ -246,12 +246,19 @@ def dbc_layout(source: str | os.PathLike[str] | bytes) -> DbcLayout:
         text = source.decode("utf-8", "replace")
     elif isinstance(source, os.PathLike) or (isinstance(source, str) and "\n" not in source and Path(source).exists()):
         text = Path(source).read_text(encoding="utf-8", errors="replace")
+    elif isinstance(source, str) and "\n" not in source:
+        raise RecordingFormatError(f"{source}: no such CAN database (DBC) file")
     else:
         text = str(source)
     key = hashlib.sha256(text.encode()).hexdigest()
     layout = _LAYOUTS.get(key)
     if layout is None:
-        layout = _LAYOUTS[key] = DbcLayout(text)
+        try:
+            layout = _LAYOUTS[key] = DbcLayout(text)
+        except RecordingFormatError as err:
+            if isinstance(source, bytes | bytearray) or "\n" in str(source):
+                raise
+            raise RecordingFormatError(f"{source}: {err}") from err
         if len(_LAYOUTS) > 64:
             _LAYOUTS.pop(next(iter(_LAYOUTS)))
     return layout

@@ -706,7 +706,7 @@ class McapCanWriter(MessageWriter):
             raise RecordingError(failure_message(self._current_name(), err, self.stats)) from err
 
     def __del__(self) -> None:  # pragma: no cover - best effort
-        if not getattr(self, "_stopped", True):
+        if not getattr(self, "_stopped", True) and hasattr(self, "_thread"):  # not half-constructed
             try:
                 self.stop()
             except Exception:

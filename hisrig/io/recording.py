@@ -189,6 +189,11 @@ class Recording:
             self._dbc_loaded = True
             if self._dbc_override is not None:
                 self._dbc = dbc_layout(self._dbc_override)
+                own = self._embedded_dbc()
+                if own is not None:
+                    from hisrig.io.dbc_check import warn_foreign_dbc
+
+                    warn_foreign_dbc(self.path, dbc_layout(own), self._dbc, self._dbc_override)
             else:
                 blob = self._embedded_dbc()
                 if blob is not None:
