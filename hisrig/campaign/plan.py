@@ -67,8 +67,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from hisrig.drivers.trajectories import DEFAULT_DT, MIN_SAMPLES_PER_CYCLE
 from hisrig.errors import HisrigError, RigFileError
 from hisrig.model.params import RigParams, load_rig, parse_override
+
+_F_MAX_HZ = 1.0 / (DEFAULT_DT * MIN_SAMPLES_PER_CYCLE)
+"""Highest commanded frequency a plan may ask for [Hz] (the programs' own bound)."""
 
 __all__ = [
     "EMBEDDED_PLANS",
@@ -334,12 +338,16 @@ def _options(where: str, kind: str, raw: Mapping[str, Any]) -> dict[str, Any]:
         opts.setdefault("f_end", 20.0)
         if not opts["f_start"] < opts["f_end"] and kind == "random":
             raise PlanError(f"{where}: f_start: must be below f_end ({opts['f_end']!r}), got {opts['f_start']!r}")
-        if max(opts["f_start"], opts["f_end"]) >= 250.0:
-            raise PlanError(f"{where}: f_end: must be below the 250 Hz Nyquist frequency of the 2 ms command cycle")
+        if max(opts["f_start"], opts["f_end"]) > _F_MAX_HZ:
+            raise PlanError(f"{where}: f_end: {max(opts['f_start'], opts['f_end'])!r} Hz: at most {_F_MAX_HZ:g} Hz "
+                            f"is commanded faithfully ({MIN_SAMPLES_PER_CYCLE} samples per cycle of the "
+                            f"{DEFAULT_DT * 1e3:g} ms command cycle)")
     elif "frequency" in raw or "f_start" in raw or "f_end" in raw:
         raise PlanError(f"{where}: frequency/f_start/f_end: not options of kind {kind!r}")
-    if kind == "sine" and opts["frequency"] >= 250.0:
-        raise PlanError(f"{where}: frequency: must be below the 250 Hz Nyquist frequency of the 2 ms command cycle")
+    if kind == "sine" and opts["frequency"] > _F_MAX_HZ:
+        raise PlanError(f"{where}: frequency: {opts['frequency']!r} Hz: at most {_F_MAX_HZ:g} Hz is commanded "
+                        f"faithfully ({MIN_SAMPLES_PER_CYCLE} samples per cycle of the {DEFAULT_DT * 1e3:g} ms "
+                        "command cycle)")
     if kind != "free-decay":
         for key in ("decay", "pulse", "roll_arm"):
             if key in raw:

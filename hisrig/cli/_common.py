@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 from hisrig.jsondoc import dumps, to_jsonable
@@ -46,6 +48,28 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
 def add_force_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--force``: allow replacing existing output files (refused otherwise)."""
     parser.add_argument("--force", action="store_true", help="overwrite existing output files")
+
+
+def check_outputs(args: argparse.Namespace, *options: str) -> None:
+    """Refuse, before any work, the output files of ``options`` (``--plot``, ``--csv``) that exist
+    (unless ``--force``); see :func:`hisrig.atomic.check_output`."""
+    from hisrig.atomic import check_output
+
+    for opt in options:
+        path = getattr(args, opt.lstrip("-").replace("-", "_"), None)
+        if path:
+            check_output(path, force=bool(getattr(args, "force", False)), option=opt)
+
+
+@contextlib.contextmanager
+def output_file(args: argparse.Namespace, option: str) -> Iterator[Path]:
+    """The temporary path to write the file of ``option`` to; renamed into place on success
+    (:func:`hisrig.atomic.atomic_output`)."""
+    from hisrig.atomic import atomic_output
+
+    path = getattr(args, option.lstrip("-").replace("-", "_"))
+    with atomic_output(path, force=bool(getattr(args, "force", False)), option=option) as tmp:
+        yield tmp
 
 
 def add_json_argument(parser: argparse.ArgumentParser) -> None:

@@ -17,7 +17,16 @@ import sys
 import warnings
 from typing import Any
 
-from hisrig.cli._common import add_json_argument, add_rig_arguments, format_table, print_json, rig_from_args
+from hisrig.cli._common import (
+    add_force_argument,
+    add_json_argument,
+    add_rig_arguments,
+    check_outputs,
+    format_table,
+    output_file,
+    print_json,
+    rig_from_args,
+)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -46,6 +55,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     v.add_argument("--per-test", action="store_true",
                    help="fit each source separately (effective coefficients depend on amplitude)")
     v.add_argument("--plot", metavar="FILE.png", help="draw measured vs fitted |T| and phase")
+    add_force_argument(v)
     add_json_argument(v)
     v.set_defaults(func=_valves)
 
@@ -54,6 +64,8 @@ def _valves(args: argparse.Namespace) -> int:
     from hisrig.cli._sources import load_source, source_rig, split_source_spec, transmissibility
     from hisrig.errors import HisrigError
     from hisrig.identification.valves import ValveTest, fit_valve_coefficients
+
+    check_outputs(args, "--plot")
 
     free = [k.strip() for k in args.free.split(",") if k.strip()]
     try:
@@ -134,7 +146,8 @@ def _valves(args: argparse.Namespace) -> int:
     if args.plot:
         from hisrig.plotting import plot_valve_fit
 
-        plot_valve_fit(fit, args.plot)
+        with output_file(args, "--plot") as tmp:
+            plot_valve_fit(fit, tmp)
     if args.json:
         print_json(doc)
         return 0

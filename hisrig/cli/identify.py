@@ -12,7 +12,14 @@ from typing import Any
 
 import numpy as np
 
-from hisrig.cli._common import add_json_argument, format_table, print_json
+from hisrig.cli._common import (
+    add_force_argument,
+    add_json_argument,
+    check_outputs,
+    format_table,
+    output_file,
+    print_json,
+)
 from hisrig.errors import HisrigError
 
 
@@ -35,6 +42,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     fd.add_argument("--f-max", type=float, default=None, metavar="HZ",
                     help="highest admissible natural frequency [Hz]")
     fd.add_argument("--plot", metavar="FILE.png", help="draw the reconstruction and zeta(A)")
+    add_force_argument(fd)
     add_json_argument(fd)
     fd.set_defaults(func=_free_decay)
 
@@ -58,6 +66,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--settle", type=float, default=1.0, metavar="S",
                     help="stepped sine: settle time after each dwell's ramp-in [s] (1.0)")
     tr.add_argument("--plot", metavar="FILE.png", help="draw |T|, phase and coherence")
+    add_force_argument(tr)
     add_json_argument(tr)
     tr.set_defaults(func=_transmissibility)
 
@@ -88,6 +97,7 @@ def _free_decay(args: argparse.Namespace) -> int:
     from hisrig.drivers.trajectories import free_decay_window
     from hisrig.identification.free_decay import fit_free_decay
 
+    check_outputs(args, "--plot")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         probe = load_source(args.source)
@@ -138,7 +148,8 @@ def _free_decay(args: argparse.Namespace) -> int:
     if args.plot:
         from hisrig.plotting import plot_free_decay
 
-        plot_free_decay(fit, src.t, y, args.plot)
+        with output_file(args, "--plot") as tmp:
+            plot_free_decay(fit, src.t, y, tmp)
     if args.json:
         print_json(doc)
         return 0
@@ -187,6 +198,8 @@ def _anchors(t: np.ndarray, y: np.ndarray, fit: Any, names: list[str]) -> dict[s
 def _transmissibility(args: argparse.Namespace) -> int:
     from hisrig.cli._sources import load_source, transmissibility_checked
 
+    check_outputs(args, "--plot")
+
     outputs = [s.strip() for o in args.output for s in o.split(",") if s.strip()]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -230,7 +243,8 @@ def _transmissibility(args: argparse.Namespace) -> int:
     if args.plot:
         from hisrig.plotting import plot_transmissibility
 
-        plot_transmissibility(est, args.plot)
+        with output_file(args, "--plot") as tmp:
+            plot_transmissibility(est, tmp)
     if args.json:
         print_json(doc)
         return 0

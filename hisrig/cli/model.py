@@ -11,12 +11,30 @@ from pathlib import Path
 import numpy as np
 
 from hisrig.cli._common import (
+    add_force_argument,
     add_json_argument,
     add_rig_arguments,
+    check_outputs,
     format_table,
+    output_file,
     print_json,
     rig_from_args,
 )
+
+MODES_F_MAX_HZ = 5000.0
+"""Highest ``model modes --f-max`` [Hz]."""
+
+FRF_F_MAX_HZ = 1e6
+"""Highest ``model frf --f-max`` [Hz]."""
+
+FRF_MAX_POINTS = 100_000
+"""Most ``model frf --n`` frequencies (each holds every output x input)."""
+
+RIDE_F_MAX_HZ = 1000.0
+"""Highest ``model ride --f-max`` [Hz] (ISO 8608 roads hold nothing near it at road speeds)."""
+
+RIDE_MAX_SPEED_M_S = 150.0
+"""Highest ``model ride --speed`` [m/s]."""
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -30,6 +48,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     modes.add_argument("--f-max", type=float, default=1000.0, help="highest undamped frequency [Hz] (1000)")
     modes.add_argument("--zeta-max", type=float, default=0.95, help="largest damping ratio searched (0.95)")
     modes.add_argument("--plot", metavar="FILE.png", help="draw the roots in the s-plane")
+    add_force_argument(modes)
     add_json_argument(modes)
     modes.set_defaults(func=_modes)
 
@@ -47,6 +66,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--json", action="store_true", help="print the result as one JSON document")
     out.add_argument("--csv", metavar="FILE", help="write f_hz and OUTPUT:INPUT:re/im columns to FILE")
     frf.add_argument("--plot", metavar="FILE.png", help="draw magnitude and phase for road_left")
+    add_force_argument(frf)
     frf.set_defaults(func=_frf)
 
     ride = sub.add_parser("ride", help="ride performance indices on an ISO 8608 road")
@@ -61,6 +81,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="sensitivity sweep of one rig key: KEY=v1,v2,... or KEY=START:STOP:N or KEY=log:START:STOP:N",
     )
     ride.add_argument("--plot", metavar="FILE.png", help="draw the output PSDs (or the sweep)")
+    add_force_argument(ride)
     add_json_argument(ride)
     ride.set_defaults(func=_ride)
 
@@ -75,13 +96,20 @@ def _warn_to_stderr(caught: list[warnings.WarningMessage]) -> list[str]:
 def _modes(args: argparse.Namespace) -> int:
     from hisrig.model.modes import find_modes
 
+    if not 0 < args.f_max <= MODES_F_MAX_HZ:
+        raise ValueError(f"--f-max {args.f_max:g}: must lie in (0, {MODES_F_MAX_HZ:g}] Hz "
+                         "(the root search's work grows with the band)")
+    if not 0 < args.zeta_max < 1:
+        raise ValueError(f"--zeta-max {args.zeta_max:g}: must lie in (0, 1)")
+    check_outputs(args, "--plot")
     rig = rig_from_args(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         modes = find_modes(rig, f_max_hz=args.f_max, zeta_max=args.zeta_max)
     msgs = _warn_to_stderr(caught)
     if args.plot:
-        _plot_modes(modes, args.plot)
+        with output_file(args, "--plot") as tmp:
+            _plot_modes(modes, str(tmp))
     if args.json:
         print_json(
             {
@@ -101,10 +129,10 @@ def _modes(args: argparse.Namespace) -> int:
 
 
 def _frequencies(args: argparse.Namespace) -> np.ndarray:
-    if not 0 < args.f_min < args.f_max:
-        raise ValueError(f"need 0 < --f-min ({args.f_min}) < --f-max ({args.f_max})")
-    if args.n < 2:
-        raise ValueError(f"--n must be at least 2, got {args.n}")
+    if not 0 < args.f_min < args.f_max <= FRF_F_MAX_HZ:
+        raise ValueError(f"need 0 < --f-min ({args.f_min:g}) < --f-max ({args.f_max:g}) <= {FRF_F_MAX_HZ:g} Hz")
+    if not 2 <= args.n <= FRF_MAX_POINTS:
+        raise ValueError(f"--n {args.n}: must lie in 2..{FRF_MAX_POINTS} frequencies")
     if args.linear:
         return np.linspace(args.f_min, args.f_max, args.n)
     return np.geomspace(args.f_min, args.f_max, args.n)
@@ -113,19 +141,22 @@ def _frequencies(args: argparse.Namespace) -> np.ndarray:
 def _frf(args: argparse.Namespace) -> int:
     from hisrig.model.response import frequency_response
 
-    rig = rig_from_args(args)
     f = _frequencies(args)
+    check_outputs(args, "--plot", "--csv")
+    rig = rig_from_args(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fr = frequency_response(rig, f, outputs=args.output)
     msgs = _warn_to_stderr(caught)
     if args.plot:
-        _plot_frf(fr, args.plot)
+        with output_file(args, "--plot") as tmp:
+            _plot_frf(fr, str(tmp))
     if args.json:
         print_json({**fr.to_dict(), "units": {o: fr.units(o) for o in fr.outputs}, "warnings": msgs})
         return 0
     if args.csv:
-        _write_csv(fr, Path(args.csv))
+        with output_file(args, "--csv") as tmp:
+            _write_csv(fr, tmp)
         print(f"wrote {len(f)} frequencies x {len(fr.outputs)} outputs x 2 inputs to {args.csv}")
         return 0
     rows = []
@@ -157,6 +188,13 @@ def _write_csv(fr: object, path: Path) -> None:
 def _ride(args: argparse.Namespace) -> int:
     from hisrig.model.ride import parse_sweep, ride_indices, sensitivity_sweep
 
+    if not 0 < args.speed <= RIDE_MAX_SPEED_M_S:
+        raise ValueError(f"--speed {args.speed:g}: must lie in (0, {RIDE_MAX_SPEED_M_S:g}] m/s")
+    if not 0 <= args.coherence <= 1:
+        raise ValueError(f"--coherence {args.coherence:g}: must lie in [0, 1]")
+    if not 0 < args.f_min < args.f_max <= RIDE_F_MAX_HZ:
+        raise ValueError(f"need 0 < --f-min ({args.f_min:g}) < --f-max ({args.f_max:g}) <= {RIDE_F_MAX_HZ:g} Hz")
+    check_outputs(args, "--plot")
     rig = rig_from_args(args)
     kw = {
         "road_class": args.road_class,
@@ -174,7 +212,8 @@ def _ride(args: argparse.Namespace) -> int:
             sweep = (key, sensitivity_sweep(rig, key, values, evaluate=lambda r: ride_indices(r, **kw).indices))  # type: ignore[arg-type]
     msgs = _warn_to_stderr(caught)
     if args.plot:
-        _plot_ride(result, sweep, args.plot)
+        with output_file(args, "--plot") as tmp:
+            _plot_ride(result, sweep, str(tmp))
     if args.json:
         doc: dict[str, object] = {"indices": result.indices, "settings": result.settings, "warnings": msgs}
         if sweep is not None:

@@ -17,9 +17,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import glob
+import math
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Iterator
 from typing import Any, cast
 
@@ -39,6 +42,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "through a test program (its steps become /events).",
     )
     p.add_argument("--out", required=True, metavar="FILE.mcap", help="output recording")
+    p.add_argument(
+        "--force",
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="",
+        help="overwrite an existing --out (replaced once the bus is open and recording starts)",
+    )
     sim = p.add_argument_group("simulated rig")
     sim.add_argument("--simulated", action="store_true", help="record the simulated rig (hisrig_sim)")
     sim.add_argument("--realtime", action="store_true", help="pace the simulated rig to the wall clock")
@@ -69,7 +80,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         choices=("pulse", "release", "step"),
         help="free-decay excitation (pulse on the simulated rig, step on hardware)",
     )
-    t.add_argument("--force", type=float, default=1000.0, metavar="N", help="pulse force [N]")
+    t.add_argument("--pulse-force", type=float, default=1000.0, metavar="N", help="free-decay pulse force [N] (1000)")
     t.add_argument("--tail", type=float, default=0.0, metavar="S", help="keep recording after the program [s]")
     lim = p.add_argument_group("actuator limits")
     lim.add_argument("--stroke", type=float, metavar="M", help="|setpoint| limit [m] (servo's)")
@@ -106,6 +117,33 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     trg.add_argument("--trigger-count", type=int, metavar="N", help="stop triggering after N windows")
     add_json_argument(p)
     p.set_defaults(func=_record)
+
+
+def _force_option(args: argparse.Namespace) -> None:
+    """``--force`` is the overwrite flag; ``--force N`` (the pulse force before) still works, with a warning."""
+    if args.force is True or args.force is False:
+        return
+    try:
+        value = float(args.force)
+    except ValueError:
+        raise ValueError(f"--force {args.force!r}: --force takes no value (the pulse force is --pulse-force N)") from None
+    warnings.warn(f"--force {args.force}: the pulse force is now --pulse-force N; --force means overwrite",
+                  FutureWarning, stacklevel=2)
+    args.pulse_force, args.force = value, False
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Refuse an existing recording (and rotated parts ``STEM_NNN.mcap``) unless ``--force``."""
+    from hisrig.atomic import OutputExistsError, check_output
+
+    out = check_output(args.out, force=bool(args.force), option="--out")
+    if args.max_bytes is not None or args.max_file_duration is not None:
+        parts = sorted(out.parent.glob(f"{glob.escape(out.stem)}_[0-9][0-9][0-9]{out.suffix}"))
+        if parts and not args.force:
+            raise OutputExistsError(
+                f"--out {args.out!r}: rotated parts exist ({', '.join(p.name for p in parts[:3])}"
+                f"{' ...' if len(parts) > 3 else ''}): pass --force to overwrite them"
+            )
 
 
 def _parse_meta(items: list[str]) -> dict[str, str]:
@@ -163,7 +201,7 @@ def _program(args: argparse.Namespace, limits: Any, *, simulated: bool) -> Any:
         args.duration,
         method=cast(FreeDecayMethod, method),
         amplitude_m=args.amplitude,
-        force_n=args.force,
+        force_n=args.pulse_force,
         limits=limits,
         **common,
     )
@@ -305,8 +343,10 @@ def _record(args: argparse.Namespace) -> int:
 
     if not args.out.endswith(".mcap"):
         raise ValueError(f"--out {args.out!r}: the recording must be a .mcap file")
-    if not args.duration > 0:
-        raise ValueError(f"--duration {args.duration}: must be > 0 s")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration {args.duration}: must be a finite number of seconds > 0")
+    _force_option(args)
+    _check_outputs(args)
     rig = rig_from_args(args)
     meta = _parse_meta(args.meta)
     overrides = {"max_velocity_m_s": args.max_velocity, "max_acceleration_m_s2": args.max_acceleration}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hisrig.cli._common import add_json_argument, print_json
+from hisrig.cli._common import add_force_argument, add_json_argument, print_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -18,15 +18,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "lost.  Nothing to recover is an error.",
     )
     p.add_argument("file", help="damaged .mcap")
-    p.add_argument("--out", required=True, help="output .mcap (must differ from FILE)")
+    p.add_argument("--out", required=True, help="output .mcap (must differ from FILE; written atomically)")
+    add_force_argument(p)
     add_json_argument(p)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from hisrig.atomic import atomic_output
     from hisrig.io import recover_mcap
 
-    rep = recover_mcap(args.file, args.out)
+    with atomic_output(args.out, force=args.force, inputs=[args.file], option="--out") as tmp:
+        rep = recover_mcap(args.file, tmp)
     doc = {
         "out": args.out,
         "messages": rep.messages,

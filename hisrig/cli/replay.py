@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from hisrig.cli._common import add_json_argument, print_json
 
@@ -47,10 +48,14 @@ def _run(args: argparse.Namespace) -> int:
 
     from hisrig.drivers.recorded import replay_to_bus
 
-    if args.speed < 0:
-        raise ValueError(f"--speed {args.speed}: must be >= 0")
-    if args.start < 0 or (args.end is not None and args.end <= args.start):
-        raise ValueError(f"--start {args.start} --end {args.end}: need 0 <= start < end")
+    if not (math.isfinite(args.speed) and args.speed >= 0):
+        raise ValueError(f"--speed {args.speed}: must be a finite factor >= 0 (0 = as fast as possible)")
+    if not (math.isfinite(args.start) and args.start >= 0) or (
+        args.end is not None and not (math.isfinite(args.end) and args.end > args.start)
+    ):
+        raise ValueError(f"--start {args.start} --end {args.end}: need finite 0 <= start < end")
+    if args.loop < 1:
+        raise ValueError(f"--loop {args.loop}: must be >= 1")
     ns = argparse.Namespace(channel=args.channel, interface=args.interface)
     if args.bitrate is not None:
         ns.bitrate = args.bitrate

@@ -8,9 +8,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from hisrig.cli._common import (
+    add_force_argument,
     add_json_argument,
     add_rig_arguments,
+    check_outputs,
     format_table,
+    output_file,
     print_json,
     rig_from_args,
 )
@@ -58,6 +61,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="dwell frequencies [Hz] [0.5,1,2,3,5,8,12,20]",
     )
     frf.add_argument("--plot", metavar="FILE.png", help="draw |T| of each output")
+    add_force_argument(frf)
     frf.set_defaults(func=_frf)
 
 
@@ -139,6 +143,7 @@ def _frf(args: argparse.Namespace) -> int:
     from hisrig.sim.experiments import sine_dwell
     from hisrig.sim.valves import SineExcitation, equivalent_linear_rig
 
+    check_outputs(args, "--plot")
     rig = rig_from_args(args)
     if not (math.isfinite(args.amplitude) and 0 < args.amplitude <= 0.05):
         raise ValueError(f"--amplitude {args.amplitude!r}: must lie in (0, 0.05] m")
@@ -183,7 +188,8 @@ def _frf(args: argparse.Namespace) -> int:
     if args.plot:
         f_dense = np.geomspace(min(f) / 1.5, max(f) * 1.5, 300)
         dense = frequency_response(rig, f_dense, outputs=list(FRF_OUTPUTS))
-        _plot_frf(args.plot, f, res, (f_dense, dense), hb)
+        with output_file(args, "--plot") as tmp:
+            _plot_frf(str(tmp), f, res, (f_dense, dense), hb)
     if args.json:
         print_json(doc)
         return 0

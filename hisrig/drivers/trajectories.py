@@ -40,6 +40,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_DT",
+    "MAX_PROGRAM_S",
+    "MIN_SAMPLES_PER_CYCLE",
     "PROGRAM_KINDS",
     "FreeDecayMethod",
     "Program",
@@ -147,8 +149,32 @@ def _non_negative(name: str, value: float) -> float:
     return v
 
 
+MAX_PROGRAM_S = 86400.0
+"""Longest test program [s]: its setpoints are computed ahead (one float per command cycle)."""
+
+MIN_SAMPLES_PER_CYCLE = 8
+"""Fewest command cycles per period of a commanded frequency: the command's zero-order hold then
+keeps the sine's amplitude within 2.6 % (sinc(1/8)) and its phase lag at or below 22.5 degrees."""
+
+
 def _n_samples(duration_s: float, dt: float) -> int:
+    if duration_s > MAX_PROGRAM_S:
+        raise ValueError(
+            f"duration {duration_s:g} s: a test program lasts at most {MAX_PROGRAM_S:g} s "
+            f"({round(MAX_PROGRAM_S / dt)} command cycles, computed ahead); split the run"
+        )
     return round(duration_s / dt)
+
+
+def _check_band(names: str, f_hz: float, dt: float) -> None:
+    """Refuse a commanded frequency with fewer than MIN_SAMPLES_PER_CYCLE command cycles per period."""
+    f_max = 1.0 / (dt * MIN_SAMPLES_PER_CYCLE)
+    if f_hz > f_max:
+        raise ValueError(
+            f"{names}: {f_hz:g} Hz is commanded with {1.0 / (dt * f_hz):.3g} samples per cycle at the "
+            f"{1.0 / dt:g} Hz command rate; at most {f_max:g} Hz ({MIN_SAMPLES_PER_CYCLE} samples per "
+            "cycle) is commanded faithfully"
+        )
 
 
 def cosine_envelope(n: int, n_ramp: int) -> FloatArray:
@@ -234,7 +260,7 @@ def sine_program(
     amplitude_m : float
         Setpoint amplitude [m].
     frequency_hz : float
-        Frequency [Hz]; must lie below the Nyquist frequency of ``dt``.
+        Frequency [Hz]; at most ``1 / (MIN_SAMPLES_PER_CYCLE dt)``.
     duration_s : float
         Excitation length including the ramps [s].
     dt : float
@@ -251,8 +277,7 @@ def sine_program(
     duration_s = _positive("duration_s", duration_s)
     ramp_s = _non_negative("ramp_s", ramp_s)
     settle_s = _non_negative("settle_s", settle_s)
-    if frequency_hz >= 0.5 / dt:
-        raise ValueError(f"{frequency_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}")
+    _check_band("frequency_hz", frequency_hz, dt)
     n = _n_samples(duration_s, dt) + 1
     nr = _ramp_samples(ramp_s, dt, n)
     t = np.arange(n) * dt
@@ -296,7 +321,7 @@ def stepped_sine_program(
     amplitude_m : float
         Setpoint amplitude of every dwell [m].
     f_start_hz, f_end_hz : float
-        First and last dwell frequency [Hz]; below the Nyquist frequency of ``dt``.
+        First and last dwell frequency [Hz]; at most ``1 / (MIN_SAMPLES_PER_CYCLE dt)``.
     n_steps : int
         Number of dwells (1 = one dwell at ``f_start_hz``).
     dwell_s : float
@@ -316,8 +341,7 @@ def stepped_sine_program(
     dwell_s = _positive("dwell_s", dwell_s)
     if n_steps < 1:
         raise ValueError(f"{n_steps=} must be >= 1")
-    if max(f_start_hz, f_end_hz) >= 0.5 / dt:
-        raise ValueError(f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz")
+    _check_band("f_start_hz/f_end_hz", max(f_start_hz, f_end_hz), dt)
     freqs = np.geomspace(f_start_hz, f_end_hz, n_steps) if n_steps > 1 else np.array([f_start_hz])
     n = _n_samples(dwell_s, dt) + 1
     nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
@@ -364,7 +388,7 @@ def sweep_program(
     amplitude_m : float
         Setpoint amplitude [m].
     f_start_hz, f_end_hz : float
-        Start and end frequency [Hz]; below the Nyquist frequency of ``dt``.
+        Start and end frequency [Hz]; at most ``1 / (MIN_SAMPLES_PER_CYCLE dt)``.
     duration_s : float
         Excitation length including the ramps [s].
     method : {"linear", "log"}
@@ -386,8 +410,7 @@ def sweep_program(
     f0 = _positive("f_start_hz", f_start_hz)
     f1 = _positive("f_end_hz", f_end_hz)
     duration_s = _positive("duration_s", duration_s)
-    if max(f0, f1) >= 0.5 / dt:
-        raise ValueError(f"{f_start_hz=} and {f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz")
+    _check_band("f_start_hz/f_end_hz", max(f0, f1), dt)
     n = _n_samples(duration_s, dt) + 1
     nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
     t = np.arange(n) * dt
@@ -439,7 +462,7 @@ def random_program(
     amplitude_m : float
         Peak setpoint [m].
     f_start_hz, f_end_hz : float
-        Band [Hz]; below the Nyquist frequency of ``dt``.
+        Band [Hz]; at most ``1 / (MIN_SAMPLES_PER_CYCLE dt)``.
     duration_s : float
         Excitation length including the ramps [s].
     seed : int
@@ -459,8 +482,7 @@ def random_program(
     duration_s = _positive("duration_s", duration_s)
     if not f_lo < f_hi:
         raise ValueError(f"{f_start_hz=} must be below {f_end_hz=}")
-    if f_hi >= 0.5 / dt:
-        raise ValueError(f"{f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}")
+    _check_band("f_end_hz", f_hi, dt)
     n = _n_samples(duration_s, dt) + 1
     f = np.fft.rfftfreq(n, dt)
     band = (f >= f_lo) & (f <= f_hi)

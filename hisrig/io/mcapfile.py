@@ -981,7 +981,9 @@ def recover_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Re
         Not an MCAP file, or nothing to recover (no message; no CAN frame in a file with a
         ``/can/frames`` topic): ``dst`` is not left behind.
     """
-    if Path(src).resolve() == Path(dst).resolve():
+    from hisrig.atomic import same_file
+
+    if Path(src).resolve() == Path(dst).resolve() or same_file(src, dst):
         raise ValueError(f"{dst=}: must differ from the damaged input")
     scan = McapScan.open(src)
     try:

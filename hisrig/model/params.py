@@ -40,12 +40,22 @@ EMBEDDED_RIGS = ("uts-half-car",)
 # ----------------------------------------------------------------------------- checks
 
 
+_SI_MIN, _SI_MAX = 1e-12, 1e15
+"""Magnitudes a rig quantity may take [SI]: far beyond any rig, inside what the model's arithmetic holds."""
+
+
 def _positive(v: Any) -> str | None:
-    return None if v > 0 else "must be > 0"
+    if not v > 0:
+        return "must be > 0"
+    if not _SI_MIN <= v <= _SI_MAX:
+        return f"must lie in [{_SI_MIN:g}, {_SI_MAX:g}] (SI units): the model cannot be evaluated beyond"
+    return None
 
 
 def _non_negative(v: Any) -> str | None:
-    return None if v >= 0 else "must be >= 0"
+    if not v >= 0:
+        return "must be >= 0"
+    return None if v == 0 else _positive(v)
 
 
 def _polytropic(v: Any) -> str | None:
@@ -466,8 +476,11 @@ def _read_toml(rig: str | Path) -> tuple[dict[str, Any], str]:
                 f"rig {str(rig)!r}: no such file and not an embedded rig "
                 f"(embedded: {', '.join(EMBEDDED_RIGS)})"
             )
-        data = text_path.read_text(encoding="utf-8")
         source = str(text_path)
+        try:
+            data = text_path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise RigFileError(f"rig {source}: not a TOML text file (byte {err.start} is not UTF-8)") from err
     try:
         return tomllib.loads(data), source
     except tomllib.TOMLDecodeError as err:
