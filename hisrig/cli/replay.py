@@ -53,7 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.start) and args.start >= 0) or (
         args.end is not None and not (math.isfinite(args.end) and args.end > args.start)
     ):
-        raise ValueError(f"--start {args.start} --end {args.end}: need finite 0 <= start < end")
+        raise ValueError(f"--start {args.start} --end {args.end}: need 0 <= start < end (finite)")
     if args.loop < 1:
         raise ValueError(f"--loop {args.loop}: must be >= 1")
     ns = argparse.Namespace(channel=args.channel, interface=args.interface)

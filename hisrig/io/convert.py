@@ -50,12 +50,13 @@ def convert(
     """Convert ``src`` to ``dst`` by suffix; returns ``{"frames", "warnings", ...}``.
 
     MCAP output carries the frames losslessly (plus ``rig``/``dbc`` attachments when given);
-    python-can formats keep what they can hold (e.g. ASC/TRC round timestamps).  ``dst`` is
+    python-can formats keep what they can hold: the written file is read back and every field a
+    format did not keep is a warning with its count (:mod:`hisrig.io.log_fidelity`).  ``dst`` is
     written atomically (:func:`hisrig.atomic.atomic_output`): an existing ``dst`` is refused
     unless ``force``, and a failed conversion leaves it as it was.
     """
     from hisrig.atomic import atomic_output
-    from hisrig.io.mcap_can import McapCanWriter, open_log_writer
+    from hisrig.io.mcap_can import McapCanWriter
 
     s, d = Path(src), Path(dst)
     if not s.exists():
@@ -90,22 +91,10 @@ def convert(
                     stacklevel=2,
                 )
                 n -= bad
+            if n and (rig_params is not None or dbc is not None):
+                _check_attached_dbc(s, tmp)
         else:
-            skipped = 0
-            with open_log_writer(tmp) as logger:
-                for m in iter_messages(s):
-                    if _suffix(d) == ".trc" and m.is_remote_frame:
-                        skipped += 1  # python-can's TRCWriter cannot write remote frames
-                        continue
-                    logger.on_message_received(m)
-                    n += 1
-            if skipped:
-                warnings.warn(
-                    f"{d.name}: python-can's TRC writer cannot write remote frames: "
-                    f"{skipped} remote frames not converted",
-                    HisrigWarning,
-                    stacklevel=2,
-                )
+            n = _write_can_log(s, tmp, _suffix(d))
         if n == 0:
             raise RecordingFormatError(f"input {str(s)!r}: no CAN frames to convert")
     msgs = [str(c.message) for c in caught if issubclass(c.category, HisrigWarning)]
@@ -113,3 +102,48 @@ def convert(
         if not issubclass(c.category, HisrigWarning):
             warnings.warn_explicit(c.message, c.category, c.filename, c.lineno)
     return {"input": str(s), "output": str(d), "frames": n, "warnings": msgs}
+
+
+def _write_can_log(src: Path, tmp: Path, fmt: str) -> int:
+    """Write the frames of ``src`` with python-can's writer of ``fmt`` to ``tmp``, read them back
+    and warn (with counts) for every frame or field the format did not keep; returns the count written."""
+    from itertools import zip_longest
+
+    from hisrig.io.log_fidelity import FidelityCheck, adapt_for_writer
+    from hisrig.io.mcap_can import iter_log_messages, open_log_writer
+
+    skipped: dict[str, int] = {}
+    n = 0
+    with open_log_writer(tmp) as logger:
+        for m in iter_messages(src):
+            out, why = adapt_for_writer(m, fmt)
+            if out is None:
+                skipped[str(why)] = skipped.get(str(why), 0) + 1
+                continue
+            logger.on_message_received(out)
+            n += 1
+    name = fmt.lstrip(".").upper()
+    if n == 0 and skipped:
+        raise RecordingFormatError(
+            f"{name} cannot hold any frame of {str(src)!r}: "
+            + ", ".join(f"{k} {why}" for why, k in skipped.items())
+        )
+    for why, k in skipped.items():
+        warnings.warn(f"{name} cannot hold {why}: {k} frames not converted", HisrigWarning, stacklevel=3)
+    kept = (m for m in iter_messages(src) if adapt_for_writer(m, fmt)[0] is not None)
+    check = FidelityCheck(fmt)
+    check.update(zip_longest(kept, iter_log_messages(tmp)))
+    for w in check.warnings():
+        warnings.warn(w, HisrigWarning, stacklevel=3)
+    return n
+
+
+def _check_attached_dbc(src: Path, written: Path) -> None:
+    """Warn, with counts, for frames of ``src`` that the DBC attached to ``written`` does not know."""
+    from hisrig.io.dbc_check import dbc_coverage, frame_coverage
+    from hisrig.io.recording import open_recording
+
+    with open_recording(written) as rec:
+        if rec.dbc is not None:
+            known, unknown = frame_coverage(rec.frames, rec.dbc)
+            dbc_coverage(src, known, unknown, strict=False, dbc=rec.dbc)

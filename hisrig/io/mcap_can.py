@@ -1255,17 +1255,15 @@ def read_can_log(path: str | os.PathLike[str]) -> tuple[FrameArray, ChannelTable
     parts: list[FrameArray] = []
     buf: list[can.Message] = []
     try:
-        reader = can.LogReader(str(path))
-    except ValueError as err:
-        from hisrig.errors import RecordingFormatError
-
-        raise RecordingFormatError(f"{str(path)!r}: {err}") from err
-    with reader:
-        for m in reader:
+        for m in iter_log_messages(path):
             buf.append(m)
             if len(buf) >= 65536:
                 parts.append(messages_to_frames(buf, table))
                 buf = []
+    except ValueError as err:  # python-can: unknown suffix or unparsable file
+        from hisrig.errors import RecordingFormatError
+
+        raise RecordingFormatError(f"{str(path)!r}: {err}") from err
     if buf:
         parts.append(messages_to_frames(buf, table))
     frames = np.concatenate(parts) if parts else np.zeros(0, dtype=FRAME_DTYPE)
@@ -1273,9 +1271,17 @@ def read_can_log(path: str | os.PathLike[str]) -> tuple[FrameArray, ChannelTable
 
 
 def iter_log_messages(path: str | os.PathLike[str]) -> Iterator[can.Message]:
-    """Messages of a python-can log (.blf .asc .trc .csv .log, .gz) from python-can's reader."""
+    """Messages of a python-can log (.blf .asc .trc .csv .log, .gz) from python-can's reader.
+
+    TRC buses are numbered from 1 and python-can's TRC writer writes channel ``c`` as bus
+    ``c + 1``: a TRC bus ``b`` is read as channel ``b - 1``, so that round trips keep the channel.
+    """
+    trc = Path(path).suffix.lower() == ".trc"
     with can.LogReader(str(path)) as reader:
-        yield from reader
+        for m in reader:
+            if trc and isinstance(m.channel, int) and m.channel >= 1:
+                m.channel -= 1
+            yield m
 
 
 def open_log_writer(path: str | os.PathLike[str]) -> MessageWriter:

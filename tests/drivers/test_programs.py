@@ -173,7 +173,7 @@ def test_check_program_names_the_violation() -> None:
     ("maker", "kwargs", "match"),
     [
         (sine_program, {"amplitude_m": -1.0, "frequency_hz": 1.0, "duration_s": 1.0}, "amplitude_m"),
-        (sine_program, {"amplitude_m": 1e-3, "frequency_hz": 300.0, "duration_s": 1.0}, "Nyquist"),
+        (sine_program, {"amplitude_m": 1e-3, "frequency_hz": 300.0, "duration_s": 1.0}, "samples per cycle"),
         (
             sweep_program,
             {"amplitude_m": 1e-3, "f_start_hz": 1.0, "f_end_hz": 5.0, "duration_s": 1.0, "method": "cubic"},

@@ -12,6 +12,7 @@ import pytest
 from hisrig.cli import main
 from hisrig.cli._sources import dwell_steps, load_source, split_source_spec
 from hisrig.model import frequency_response, load_rig
+from hisrig.errors import HisrigWarning
 
 TRUE = {"hydraulics.valves.cylinder": 4.2e8, "hydraulics.valves.accumulator": 2.5e8}
 
@@ -136,7 +137,8 @@ def test_source_helpers(tmp_path: Path) -> None:
     y[100] = np.nan
     p = tmp_path / "j.csv"
     write_csv(p, {"time": t, "body_disp_left": y, "body_disp_right": y})
-    src = load_source(str(p), ["bounce"])
+    with pytest.warns(HisrigWarning, match=r"'body_disp_(left|right)': 1 empty or NaN of 500 values \(first at line 102\)"):
+        src = load_source(str(p), ["bounce"])
     assert np.allclose(np.diff(src.t), 0.01, rtol=1e-4)
     assert any("resampled" in n for n in src.notes)
     assert np.all(np.isfinite(src.get("bounce")))

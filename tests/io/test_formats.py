@@ -53,8 +53,7 @@ def test_write_read_every_format(tmp_path, suffix, same):
         assert isinstance(w, McapCanWriter)
         expected = msgs
     else:
-        with can.LogReader(str(path)) as r:
-            expected = list(r)
+        expected = _python_can_read(path)
     with open_recording(path) as rec:
         fr = rec.frames
         assert len(fr) == len(expected)
@@ -75,13 +74,24 @@ def test_convert_mcap_to_format_and_back(tmp_path, suffix, same):
     mid = tmp_path / f"b{suffix}"
     rep = convert(src, mid)
     assert rep["frames"] == len(msgs)
-    with can.LogReader(str(mid)) as r:
-        in_format = list(r)
+    in_format = _python_can_read(mid)
     out = tmp_path / "c.mcap"
     assert convert(mid, out)["frames"] == len(msgs)
     back = list(iter_messages(out))
     for a, b in zip(in_format, back, strict=True):
         assert same(a, b) == []
+
+
+def _python_can_read(path):
+    """python-can's reading of a log, with hisrig's channel convention: TRC buses count from 1
+    (python-can's TRC writer writes channel c as bus c + 1), hisrig reads bus b as channel b - 1."""
+    with can.LogReader(str(path)) as r:
+        msgs = list(r)
+    if str(path).lower().endswith(".trc"):
+        for m in msgs:
+            if isinstance(m.channel, int) and m.channel >= 1:
+                m.channel -= 1
+    return msgs
 
 
 def _reference_files(shared_logs):
@@ -94,8 +104,7 @@ def test_every_reference_log_converts_to_mcap_and_back(tmp_path, shared_logs, sa
     for f in files:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # python-can warns on some odd reference files
-            with can.LogReader(str(f)) as r:
-                expected = list(r)
+            expected = _python_can_read(f)
             out = tmp_path / (f.name.replace(".", "_") + ".mcap")
             rep = convert(f, out)
             assert rep["frames"] == len(expected), f.name
