@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from hisrig.cli._common import add_json_argument, format_table, print_json
@@ -39,12 +40,19 @@ def _run(args: argparse.Namespace) -> int:
 
     from hisrig.errors import HisrigWarning
     from hisrig.io import open_recording
+    from hisrig.io.dbc_check import dbc_coverage, frame_coverage
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", HisrigWarning)
         rec = open_recording(args.file, dbc=args.dbc)
         try:
             info = rec.info(bitrate=args.bitrate, data_bitrate=args.data_bitrate)
+            dbc = rec.dbc
+            if dbc is not None:
+                # a DBC asked for by --dbc that decodes nothing is an error; the default one
+                # (the rig's, for a foreign log) only a warning: info still describes the frames
+                known, unknown = frame_coverage(rec.frames, dbc)
+                dbc_coverage(args.file, known, unknown, strict=args.dbc is not None, dbc=dbc)
         finally:
             rec.close()
     info["warnings"] = [str(w.message) for w in caught if issubclass(w.category, HisrigWarning)]
@@ -120,4 +128,4 @@ def _print_text(info: dict[str, Any]) -> None:
         for name, a in info["attachments"].items():
             print(f"  {name}  {a['media_type']}  {a['bytes']} bytes")
     for w in info["warnings"]:
-        print(f"warning: {w}")
+        print(f"warning: {w}", file=sys.stderr)

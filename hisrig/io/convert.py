@@ -67,6 +67,10 @@ def convert(
         raise ValueError(f"output {str(d)!r} must differ from the input")
     if _suffix(d) not in MCAP_SUFFIXES + CAN_LOG_SUFFIXES:
         raise ValueError(f"output {str(d)!r}: unknown suffix (expected .mcap .blf .asc .trc .csv .log)")
+    if dbc is not None:
+        from hisrig.io.dbc import dbc_layout
+
+        dbc_layout(dbc)  # a missing or unparsable DBC is named before anything is written
     rig_params = None
     if rig is not None:
         from hisrig.model.params import RigParams, load_rig
@@ -92,7 +96,7 @@ def convert(
                 )
                 n -= bad
             if n and (rig_params is not None or dbc is not None):
-                _check_attached_dbc(s, tmp)
+                _check_attached_dbc(s, tmp, dbc if dbc is not None else _rig_dbc(rig_params))
         else:
             n = _write_can_log(s, tmp, _suffix(d))
         if n == 0:
@@ -138,12 +142,26 @@ def _write_can_log(src: Path, tmp: Path, fmt: str) -> int:
     return n
 
 
-def _check_attached_dbc(src: Path, written: Path) -> None:
-    """Warn, with counts, for frames of ``src`` that the DBC attached to ``written`` does not know."""
+def _rig_dbc(rig: Any) -> Path | None:
+    from hisrig.model.params import resolve_dbc_path
+
+    return None if rig is None else resolve_dbc_path(rig)
+
+
+def _check_attached_dbc(src: Path, written: Path, source: str | os.PathLike[str] | None) -> None:
+    """Check the DBC attached to ``written`` (from ``source``) against the frames of ``src``.
+
+    A DBC other than the one ``src`` carries is a warning naming the differences; frames it does
+    not know are a warning with counts; a DBC that knows none of them is an error
+    (:func:`hisrig.io.dbc_check.dbc_coverage`): it was asked for, and would decode nothing.
+    """
     from hisrig.io.dbc_check import dbc_coverage, frame_coverage
     from hisrig.io.recording import open_recording
 
+    if source is not None and _suffix(src) in MCAP_SUFFIXES:
+        with open_recording(src, dbc=source) as rec:
+            rec.dbc  # noqa: B018 -- warns when it is not the recording's own DBC
     with open_recording(written) as rec:
         if rec.dbc is not None:
             known, unknown = frame_coverage(rec.frames, rec.dbc)
-            dbc_coverage(src, known, unknown, strict=False, dbc=rec.dbc)
+            dbc_coverage(src, known, unknown, strict=True, dbc=rec.dbc)

@@ -11,8 +11,8 @@ import pytest
 
 from hisrig.cli import main
 from hisrig.cli._sources import dwell_steps, load_source, split_source_spec
-from hisrig.model import frequency_response, load_rig
 from hisrig.errors import HisrigWarning
+from hisrig.model import frequency_response, load_rig
 
 TRUE = {"hydraulics.valves.cylinder": 4.2e8, "hydraulics.valves.accumulator": 2.5e8}
 
