@@ -131,20 +131,23 @@ def test_a_failed_convert_leaves_the_existing_output(tmp_path: Path, example: Pa
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temporary left
 
 
-def test_failed_commands_leave_existing_outputs_with_force(tmp_path: Path, example: Path) -> None:
+def test_failed_commands_leave_existing_outputs(tmp_path: Path, example: Path) -> None:
     zeros = _bad_input(tmp_path, "zeros")
+    sine = ["record", "--simulated", "--test", "sine", "--amplitude", "1e-4", "--duration", "0.5"]
     cases = {
         "export": (["export", str(zeros), "--out", "{out}"], ".csv"),
         "export-parquet": (["export", str(zeros), "--out", "{out}"], ".parquet"),
         "recover": (["recover", str(zeros), "--out", "{out}"], ".mcap"),
-        "record": (["record", "--simulated", "--test", "sine", "--frequency", "249", "--out", "{out}"], ".mcap"),
+        "record-rig": ([*sine, "--rig", "nosuch.toml", "--out", "{out}"], ".mcap"),
+        "record-249hz": ([*sine, "--frequency", "249", "--out", "{out}"], ".mcap"),
         "model frf --csv": (["model", "frf", "--f-max", "1e9", "--csv", "{out}"], ".csv"),
     }
-    for name, (argv, suffix) in cases.items():
-        out = tmp_path / f"{name.replace(' ', '_')}{suffix}"
-        out.write_bytes(b"precious")
-        assert main([a.replace("{out}", str(out)) for a in argv] + ["--force"]) == 1, name
-        assert out.read_bytes() == b"precious", name
+    for extra in ([], ["--force"]):  # refused as existing, then failing for its own reason
+        for name, (argv, suffix) in cases.items():
+            out = tmp_path / f"{name.replace(' ', '_')}{suffix}"
+            out.write_bytes(b"precious")
+            assert main([a.replace("{out}", str(out)) for a in argv] + extra) == 1, (name, extra)
+            assert out.read_bytes() == b"precious", (name, extra)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
@@ -175,12 +178,13 @@ def test_an_output_that_is_the_input_through_a_hard_link_is_refused(tmp_path: Pa
     link = tmp_path / ("link.csv" if command == "export" else "link.mcap")
     os.link(src, link)
     before = src.read_bytes()
-    argv = {"convert": ["convert", str(src), str(link), "--force"],
-            "recover": ["recover", str(src), "--out", str(link), "--force"],
-            "export": ["export", str(src), "--out", str(link), "--force"]}[command]
-    proc = hisrig_cli(*argv, cwd=tmp_path)
-    assert_one_error_line(proc, "the same file")
-    assert src.read_bytes() == before
+    argv = {"convert": ["convert", str(src), str(link)],
+            "recover": ["recover", str(src), "--out", str(link)],
+            "export": ["export", str(src), "--out", str(link)]}[command]
+    for extra in ([], ["--force"]):  # --force allows replacing a file, never the input
+        proc = hisrig_cli(*argv, *extra, cwd=tmp_path)
+        assert_one_error_line(proc, "the same file")
+        assert src.read_bytes() == before
 
 
 def test_atomic_output_replaces_only_on_success(tmp_path: Path) -> None:
@@ -450,6 +454,8 @@ def test_replay_refuses_a_nan_speed(tmp_path: Path, example: Path, capsys: pytes
 
 def test_a_sine_near_the_command_rate_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "s.mcap"
-    assert main(["record", "--simulated", "--test", "sine", "--frequency", "249", "--out", str(out)]) == 1
+    # 1e-4 m keeps the velocity and acceleration within the actuator's limits: only the rate refuses it
+    assert main(["record", "--simulated", "--test", "sine", "--frequency", "249", "--amplitude", "1e-4",
+                 "--duration", "0.5", "--out", str(out)]) == 1
     assert "samples per cycle" in capsys.readouterr().err
     assert not out.exists()
