@@ -397,7 +397,7 @@ def test_what_a_format_cannot_hold_is_counted(tmp_path: Path) -> None:
 
 
 def _shared_log(name: str) -> Path:
-    """A python-can reference log of the shared data (``HISRIG_SHARED``, else ``../shared`` of the tree)."""
+    """A python-can reference log of the shared data (``HISRIG_SHARED``, else the ``shared`` folder beside the checkout)."""
     env = os.environ.get("HISRIG_SHARED")
     bases = [Path(env)] if env else [ROOT.parent / "shared", Path("/work/shared")]
     for base in bases:

@@ -81,8 +81,11 @@ class _Figures:
         self.files: dict[str, str] = {}
 
     def save(self, fig: Any, name: str) -> str:
+        from hisrig.atomic import atomic_output
+
         path = self.out_dir / f"{name}.png"
-        fig.savefig(path, dpi=90, bbox_inches="tight")
+        with atomic_output(path, force=True) as tmp:  # the report folder's own files: replaced whole
+            fig.savefig(tmp, dpi=90, bbox_inches="tight", format="png")
         self.plt.close(fig)
         self.files[name] = base64.b64encode(path.read_bytes()).decode("ascii")
         return name
@@ -467,9 +470,12 @@ def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, A
         "overlays": _fig_fit_overlays(figs, doc, plots),
         "valves": _fig_valves(figs, doc),
     }
+    from hisrig.atomic import atomic_output
+
     json_path = out / "analysis.json"
-    json_path.write_text(dumps(doc, indent=1), encoding="utf-8")
     html_path = out / "report.html"
-    html_path.write_text(_html(doc, figs, names), encoding="utf-8")
+    for path, text in ((json_path, dumps(doc, indent=1)), (html_path, _html(doc, figs, names))):
+        with atomic_output(path, force=True) as tmp:  # a rerun replaces the report, never half of it
+            tmp.write_text(text, encoding="utf-8")
     return {"html": str(html_path), "json": str(json_path),
             "figures": [str(out / f"{n}.png") for n in figs.files]}
