@@ -141,6 +141,7 @@ def test_failed_commands_leave_existing_outputs(tmp_path: Path, example: Path) -
         "record-rig": ([*sine, "--rig", "nosuch.toml", "--out", "{out}"], ".mcap"),
         "record-249hz": ([*sine, "--frequency", "249", "--out", "{out}"], ".mcap"),
         "model frf --csv": (["model", "frf", "--f-max", "1e9", "--csv", "{out}"], ".csv"),
+        "identify --plot": (["identify", "free-decay", str(zeros), "--plot", "{out}"], ".png"),
     }
     for extra in ([], ["--force"]):  # refused as existing, then failing for its own reason
         for name, (argv, suffix) in cases.items():
