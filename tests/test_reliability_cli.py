@@ -222,6 +222,9 @@ def test_a_dbc_that_decodes_nothing_is_an_error(tmp_path: Path, example: Path) -
                  ["convert", str(example), "y.mcap", "--dbc", str(foreign)]):
         proc = hisrig_cli(*argv, cwd=tmp_path)
         assert_one_error_line(proc, "decodes none of the 20447 data frames", "0x100 (3645)", "the DBC has 0x1050 ACT_CMD")
+        warns = [ln for ln in proc.stderr.splitlines() if ln.startswith("warning: ")]
+        assert any("not the recording's own DBC" in w and "messages missing: 0x050 ACT_CMD" in w for w in warns), \
+            proc.stderr  # the warning that explains the error is not lost
     assert sorted(p.name for p in tmp_path.iterdir()) == ["foreign.dbc"]  # no output written
 
 

@@ -72,6 +72,19 @@ def output_file(args: argparse.Namespace, option: str) -> Iterator[Path]:
         yield tmp
 
 
+@contextlib.contextmanager
+def print_warnings_on_error(caught: list[Any]) -> Iterator[None]:
+    """When the block fails, print the warnings ``caught`` so far as ``warning: ...`` lines on
+    stderr before the error propagates (they often explain it: a DBC that is not the recording's
+    own, then nothing decodes)."""
+    try:
+        yield
+    except BaseException:
+        for w in caught:
+            print(f"warning: {w.message}", file=sys.stderr)
+        raise
+
+
 def add_json_argument(parser: argparse.ArgumentParser) -> None:
     """``--json``: print one JSON document on stdout and nothing else there."""
     parser.add_argument("--json", action="store_true", help="print the result as one JSON document")

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hisrig.cli._common import add_force_argument, add_json_argument, print_json
+from hisrig.cli._common import add_force_argument, add_json_argument, print_json, print_warnings_on_error
 
 TIME_FORMAT = "%.9f"
 """CSV time column [s]: nanosecond resolution, so absolute (epoch) times keep every sample distinct."""
@@ -58,7 +58,7 @@ def _run(args: argparse.Namespace) -> int:
     if suffix not in (".parquet", ".csv"):
         raise ValueError(f"--out {args.out!r}: expected a .parquet or .csv file")
     check_output(out, force=args.force, inputs=[args.file], option="--out")  # before the work
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, print_warnings_on_error(caught):
         warnings.simplefilter("always", HisrigWarning)
         with open_recording(args.file, dbc=args.dbc) as rec:
             dbc = rec.dbc

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from hisrig.cli._common import add_json_argument, format_table, print_json
+from hisrig.cli._common import add_json_argument, format_table, print_json, print_warnings_on_error
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -42,7 +42,7 @@ def _run(args: argparse.Namespace) -> int:
     from hisrig.io import open_recording
     from hisrig.io.dbc_check import dbc_coverage, frame_coverage
 
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, print_warnings_on_error(caught):
         warnings.simplefilter("always", HisrigWarning)
         rec = open_recording(args.file, dbc=args.dbc)
         try:

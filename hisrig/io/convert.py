@@ -77,30 +77,37 @@ def convert(
 
         rig_params = rig if isinstance(rig, RigParams) else load_rig(rig)
     n = 0
-    with warnings.catch_warnings(record=True) as caught, atomic_output(d, force=force, inputs=[s]) as tmp:
-        warnings.simplefilter("always", HisrigWarning)
-        if _suffix(d) in MCAP_SUFFIXES:
-            w = McapCanWriter(tmp, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}})
-            try:
-                for m in iter_messages(s):
-                    w.write(m)
-                    n += 1
-            finally:
-                w.stop()
-            bad = int(w.stats["invalid_frames"])
-            if bad:
-                warnings.warn(
-                    f"{s}: {bad} of {n} frames could not be stored (see the log)",
-                    HisrigWarning,
-                    stacklevel=2,
-                )
-                n -= bad
-            if n and (rig_params is not None or dbc is not None):
-                _check_attached_dbc(s, tmp, dbc if dbc is not None else _rig_dbc(rig_params))
-        else:
-            n = _write_can_log(s, tmp, _suffix(d))
-        if n == 0:
-            raise RecordingFormatError(f"input {str(s)!r}: no CAN frames to convert")
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with warnings.catch_warnings(record=True) as recorded, atomic_output(d, force=force, inputs=[s]) as tmp:
+            warnings.simplefilter("always", HisrigWarning)
+            caught = recorded
+            if _suffix(d) in MCAP_SUFFIXES:
+                w = McapCanWriter(tmp, rig=rig_params, dbc=dbc, metadata={"hisrig.convert": {"source": s.name}})
+                try:
+                    for m in iter_messages(s):
+                        w.write(m)
+                        n += 1
+                finally:
+                    w.stop()
+                bad = int(w.stats["invalid_frames"])
+                if bad:
+                    warnings.warn(
+                        f"{s}: {bad} of {n} frames could not be stored (see the log)",
+                        HisrigWarning,
+                        stacklevel=2,
+                    )
+                    n -= bad
+                if n and (rig_params is not None or dbc is not None):
+                    _check_attached_dbc(s, tmp, dbc if dbc is not None else _rig_dbc(rig_params))
+            else:
+                n = _write_can_log(s, tmp, _suffix(d))
+            if n == 0:
+                raise RecordingFormatError(f"input {str(s)!r}: no CAN frames to convert")
+    except BaseException:
+        for c in caught:  # the warnings that explain the failure are not lost with it
+            warnings.warn_explicit(c.message, c.category, c.filename, c.lineno)
+        raise
     msgs = [str(c.message) for c in caught if issubclass(c.category, HisrigWarning)]
     for c in caught:
         if not issubclass(c.category, HisrigWarning):
