@@ -18,6 +18,7 @@ simulated rig) from the frame timestamps.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -57,21 +58,50 @@ _ERROR_POLICIES: tuple[ErrorPolicy, ...] = ("raise", "count")
 class BusClock:
     """The bus's clock, followed from received frame timestamps.
 
-    ``last`` is the newest frame timestamp [s].  ``now()`` extrapolates it with the wall clock
-    (for buses paced to real time); ``now(extrapolate=False)`` is ``last`` (virtual-time buses,
-    whose clock only advances as frames are read).  Before the first frame, ``now()`` is
-    ``time.time()``.
+    ``last`` is the newest frame timestamp [s].  ``now()`` is the current bus time estimated
+    with the wall clock (for buses paced to real time); ``now(extrapolate=False)`` is ``last``
+    (virtual-time buses, whose clock only advances as frames are read).  Before the first
+    frame, ``now()`` is ``time.time()``.
+
+    The estimate: a frame stamped ``ts`` that is received at wall time ``w`` shows that the bus
+    time at ``w`` is at least ``ts`` (it was stamped before it arrived), so the offset
+    ``bus - wall`` is at least ``ts - w``.  The estimate follows the largest such bound (the
+    frames that arrived with the least delay), lowered by :attr:`DECAY` seconds per second so
+    that a bus clock that slows down or slips (a stalled simulator) is followed within about a
+    second; a bound more than :attr:`RESYNC_S` below it restarts the estimate there.  A frame
+    stamped before ``last`` (out of order) is ignored.  ``now()`` never decreases and is never
+    less than ``last``: frames stamped with it (the actuator's commands) stay in the order they
+    were sent, whatever the delays of the received frames.
     """
+
+    DECAY = 0.05
+    """How fast [s/s] the offset estimate sinks between bounds (lets a slower bus clock be followed)."""
+    RESYNC_S = 0.25
+    """A bound this far [s] below the estimate restarts it (a step back of the bus clock)."""
 
     def __init__(self) -> None:
         self._ts: float | None = None
+        self._offset = 0.0  # estimated bus time - perf_counter [s], as of _perf
         self._perf = 0.0
+        self._high = -math.inf  # the largest value now() returned
+        self._lock = threading.Lock()
 
     def update(self, timestamp: float) -> None:
-        """Account for a frame stamped ``timestamp`` [s]."""
-        if self._ts is None or timestamp >= self._ts:
+        """Account for a frame stamped ``timestamp`` [s], received now."""
+        perf = time.perf_counter()
+        bound = timestamp - perf
+        with self._lock:
+            if self._ts is None:
+                self._ts = timestamp
+                self._offset, self._perf = bound, perf
+                return
+            if timestamp < self._ts:  # out of order: older than what the clock already shows
+                return
             self._ts = timestamp
-            self._perf = time.perf_counter()
+            current = self._offset - self.DECAY * (perf - self._perf)
+            if bound > current or bound < current - self.RESYNC_S:
+                current = bound
+            self._offset, self._perf = current, perf
 
     @property
     def last(self) -> float | None:
@@ -79,12 +109,18 @@ class BusClock:
         return self._ts
 
     def now(self, *, extrapolate: bool = True) -> float:
-        """Current bus time [s]."""
+        """Current bus time [s] (never less than an earlier ``now()``)."""
         if self._ts is None:
             return time.time()
         if not extrapolate:
             return self._ts
-        return self._ts + (time.perf_counter() - self._perf)
+        perf = time.perf_counter()
+        with self._lock:
+            t = perf + self._offset - self.DECAY * (perf - self._perf)
+            if t < self._high:
+                return self._high
+            self._high = t
+            return t
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 import uuid
 from collections.abc import Callable
@@ -168,6 +169,30 @@ def test_bus_clock() -> None:
     clock.update(4.0)  # never goes back
     assert clock.last == 5.0 and clock.now(extrapolate=False) == 5.0
     assert clock.now() >= 5.0
+
+
+def test_bus_clock_follows_the_least_delayed_frames(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Frames that arrive late (a batch over a network) neither pull the estimate back nor make
+    ``now()`` decrease; a slower bus clock is followed at ``DECAY``."""
+    from hisrig.drivers import sensors
+
+    perf = [100.0]
+    monkeypatch.setattr(sensors.time, "perf_counter", lambda: perf[0])
+    clock = BusClock()
+    clock.update(5.0)  # on time: bus - wall = -95
+    perf[0] = 100.010
+    clock.update(5.005)  # arrived 5 ms after it was stamped
+    assert clock.now() == pytest.approx(5.010 - clock.DECAY * 0.010)
+    perf[0] = 100.011
+    clock.update(5.011)  # on time again
+    assert clock.now() == pytest.approx(5.011)
+    seen = [clock.now()]
+    for k in range(1, 200):  # the bus stops (a stalled server): now() still never goes back
+        perf[0] = 100.011 + 0.001 * k
+        clock.update(5.011 + 0.0001 * k)  # its clock creeps at a tenth of the wall clock
+        seen.append(clock.now())
+    assert all(b >= a for a, b in itertools.pairwise(seen))
+    assert seen[-1] == pytest.approx(5.011 + 0.199 * (1 - clock.DECAY))
 
 
 def test_stream_option_errors() -> None:
