@@ -440,11 +440,11 @@ def limit_trajectory(
     return y, lim.velocity_limited, lim.acceleration_limited
 
 
-def heartbeat_schedule(deadline: float, now: float, period: float) -> tuple[int, float]:
+def heartbeat_schedule(deadline: float, now: float, period: float, *, catch_up: int = 1) -> tuple[int, float]:
     """The wall-clock heartbeat's deadline scheduler, after waking up for ``deadline``.
 
     The heartbeat sleeps until ``deadline``, then calls this with the time it actually woke up
-    and sends one frame at once.
+    and sends its frames at once.
 
     Parameters
     ----------
@@ -454,21 +454,28 @@ def heartbeat_schedule(deadline: float, now: float, period: float) -> tuple[int,
         When the thread woke up [s] (``>= deadline`` unless the sleep returned early).
     period : float
         Heartbeat period [s].
+    catch_up : int
+        At most this many frames go out at this wake-up: the due cycles up to the one nearest
+        to ``now``, the newest ``catch_up`` of them.  1: one frame, for the cycle nearest to
+        ``now`` (no burst of late frames).  More: a thread that woke up a few periods late
+        still sends every cycle, so the rate the receiver counts holds.
 
     Returns
     -------
     skipped : int
-        Cycles missed because the thread woke up late: the frame sent now serves the cycle
-        nearest to ``now`` and the ones before it are counted as overruns, not sent as a
-        burst of stale frames.  So every frame goes out within half a period of its cycle's
-        deadline, and consecutive frames are at least half a period apart.
+        Due cycles not sent (beyond ``catch_up``), counted as overruns.  The frames sent now
+        are ``round((next_deadline - deadline) / period) - skipped``; with ``catch_up=1`` every
+        frame goes out within half a period of its cycle's deadline, and consecutive frames
+        are at least half a period apart.
     next_deadline : float
         When the next frame is due [s]: a whole number of periods after the first deadline,
         so the rate does not drift with the wake-up latency.
     """
+    if catch_up < 1:
+        raise ValueError(f"{catch_up=} must be >= 1")
     late = now - deadline
-    skipped = int((late + 0.5 * period) // period) if late >= 0.5 * period else 0
-    return skipped, deadline + (skipped + 1) * period
+    due = 1 + int((late + 0.5 * period) // period) if late >= 0.5 * period else 1
+    return max(0, due - catch_up), deadline + due * period
 
 
 @dataclass(frozen=True, slots=True)
@@ -572,6 +579,19 @@ class ActuatorCommander(can.Listener):
     bus_clock : BusClock, optional
         Share the bus clock of a stream that already follows the bus (a recording session), so
         the first commands are stamped in the bus's time base too.
+    channel : optional
+        The channel sent frames carry (``can.Message.channel``, as the recording logs it);
+        default: the channel of the frames received from the bus (``ACT_STATUS`` first).
+    catch_up_cycles : int
+        With ``clock="wall"``: when the heartbeat thread wakes up late, it sends the cycles it
+        missed, at most this many frames at once (default 8: a wake-up up to 16 ms late still
+        gives the servo every cycle, each with its own setpoint of the limited trajectory);
+        older ones are skipped and counted as overruns.  1: only the newest cycle.
+    realtime_priority : int, optional
+        With ``clock="wall"``: run the heartbeat thread at ``SCHED_FIFO`` priority
+        ``realtime_priority`` (Linux, 1..99, needs CAP_SYS_NICE; a refusal is logged and the
+        heartbeat runs at normal priority).  On a loaded host this keeps the OS from delaying
+        the thread's wake-ups.
 
     Examples
     --------
@@ -595,9 +615,14 @@ class ActuatorCommander(can.Listener):
         disable_cycles: int = 5,
         switch_interval_s: float | None = 0.0005,
         bus_clock: BusClock | None = None,
+        channel: Any = None,
+        catch_up_cycles: int = 8,
+        realtime_priority: int | None = None,
     ) -> None:
         if clock not in _CLOCKS:
             raise ValueError(f"{clock=} must be one of {_CLOCKS}")
+        if realtime_priority is not None and not 1 <= realtime_priority <= 99:
+            raise ValueError(f"{realtime_priority=} must lie in 1..99 (SCHED_FIFO) or be None")
         if cycle_s is None:
             cycle_s = codec.cycle_time_s(codec.command_id) or 0.002
         if not cycle_s > 0:
@@ -661,6 +686,14 @@ class ActuatorCommander(can.Listener):
         self._iv_max = 0.0
         self._last_setpoint = self.hold_position
         self._enable = False
+        self._channel = channel
+        self._realtime_priority = realtime_priority
+        if catch_up_cycles < 1:
+            raise ValueError(f"{catch_up_cycles=} must be >= 1")
+        self._catch_up = int(catch_up_cycles)
+        self._channel_given = channel is not None
+        self._last_tx_t = -math.inf
+        self._recent_sends: collections.deque[float] = collections.deque(maxlen=512)  # perf_counter [s]
         if switch_interval_s is not None and not switch_interval_s > 0:
             raise ValueError(f"{switch_interval_s=} must be > 0 or None")
         self._switch_interval = switch_interval_s
@@ -1029,7 +1062,12 @@ class ActuatorCommander(can.Listener):
         with self._lock:
             self.clock.update(msg.timestamp)
             if msg.arbitration_id == self.codec.status_id:
+                if not self._channel_given and msg.channel is not None:
+                    self._channel = msg.channel  # the actuator's channel
+                    self._channel_given = True
                 self._on_status(msg)
+            elif self._channel is None:
+                self._channel = msg.channel
             if self.clock_mode == "bus" and self._state not in (_IDLE, _STOPPED):
                 t = float(msg.timestamp)
                 if self._next_deadline is None:
@@ -1058,10 +1096,33 @@ class ActuatorCommander(can.Listener):
         if status.state == ActuatorState.ENABLED and self._enable:
             self._enabled_seen.set()
         if status.faulted and self._state not in (_STOPPED,):
+            cause = self._watchdog_cause(status) if status.fault_name == "watchdog" else ""
             self._set_fault(
                 f"actuator reports state={status.state.name.lower()} fault={status.fault_name} "
-                f"at t={status.timestamp:.6f} s (position {status.position:.6f} m)"
+                f"at t={status.timestamp:.6f} s (position {status.position:.6f} m){cause}"
             )
+
+    def _watchdog_cause(self, status: ActuatorStatus) -> str:
+        """Which side was late when the servo's watchdog fired: this process's heartbeat, or the
+        way to the servo (bus, adapter, bus server).  Caller holds the lock."""
+        age = float(status.command_age)
+        if not (math.isfinite(age) and age > 0):
+            return ""
+        now = time.perf_counter()
+        window = age + 0.1  # the sends that the servo should have seen, and some before
+        sends = [p for p in self._recent_sends if now - p <= window]
+        gaps = np.diff(np.asarray([*sends, now])) if sends else np.asarray([window])
+        own = float(gaps.max())
+        if own >= 0.8 * age:
+            return (
+                f": hisrig's heartbeat was late, {own * 1e3:.1f} ms without an ACT_CMD sent (the servo "
+                f"saw none for {age * 1e3:.1f} ms): this process was not scheduled in time (a starved host)"
+            )
+        return (
+            f": hisrig sent ACT_CMD on time (longest gap {own * 1e3:.1f} ms) but the servo saw none for "
+            f"{age * 1e3:.1f} ms: the commands were late by about {(age - own) * 1e3:.0f} ms on the way "
+            "(the bus, the adapter or the bus server)"
+        )
 
     def on_error(self, exc: Exception) -> None:
         """:class:`can.Listener`: a bus read error (the notifier stops reading) is a fault."""
@@ -1071,17 +1132,29 @@ class ActuatorCommander(can.Listener):
     # -- heartbeat ---------------------------------------------------------------------------
     def _heartbeat(self) -> None:
         period = self.cycle_s
+        if self._realtime_priority is not None:
+            from hisrig.io.mcap_can import set_realtime_priority
+
+            set_realtime_priority(self._realtime_priority, "actuator heartbeat thread")
         next_t = time.perf_counter()
         try:
             while not self._stopped.is_set():
                 delay = next_t - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-                # decide after waking up: a late wake-up serves the newest due cycle
-                skipped, next_t = heartbeat_schedule(next_t, time.perf_counter(), period)
+                # decide after waking up: a late wake-up sends the cycles it missed (the newest
+                # catch_up of them), each with the setpoint of its own cycle
+                now = time.perf_counter()
+                deadline = next_t
+                skipped, next_t = heartbeat_schedule(deadline, now, period, catch_up=self._catch_up)
+                n = round((next_t - deadline) / period) - skipped
                 self._overruns += skipped
                 with self._lock:
-                    self._tick_guarded(self.clock.now())
+                    t_now = self.clock.now()
+                    for k in range(n, 0, -1):  # the cycle k periods before the next deadline
+                        if self._stopped.is_set():
+                            break
+                        self._tick_guarded(t_now - max(0.0, now - (next_t - k * period)))
         except Exception as err:  # a dead heartbeat must still leave the actuator disabled
             log.exception("actuator heartbeat failed")
             with self._lock:
@@ -1196,7 +1269,13 @@ class ActuatorCommander(can.Listener):
 
     def _send(self, setpoint: float, enable: bool, t: float) -> bool:
         """Send one ``ACT_CMD``; True when the bus took it (a refusal is counted, never raised)."""
+        # the stamp is the send time (a late cycle's frame is stamped when it went out), and
+        # never goes back, so a recording sorted by time keeps the order they were sent in
+        if self.clock_mode == "wall":
+            t = self.clock.now()
+        t = max(t, self._last_tx_t)
         msg = self.codec.encode_command(setpoint, enable, timestamp=t)
+        msg.channel = self._channel
         try:
             self.bus.send(msg)
         except Exception as err:  # noqa: BLE001 - CanError, OSError of socket interfaces, any bus bug
@@ -1207,6 +1286,7 @@ class ActuatorCommander(can.Listener):
                 self._set_fault(f"ACT_CMD sends failing: {err!r}")
             return False
         self._consecutive_send_errors = 0
+        self._last_tx_t = t
         now = time.perf_counter()
         if self._last_send_perf is not None:
             iv = now - self._last_send_perf
@@ -1217,6 +1297,7 @@ class ActuatorCommander(can.Listener):
             self._iv_min = min(self._iv_min, iv)
             self._iv_max = max(self._iv_max, iv)
         self._last_send_perf = now
+        self._recent_sends.append(now)
         self._frames_sent += 1
         self._last_setpoint = setpoint
         log.log(TX_LOGGING_LEVEL, "tx %s", msg)
