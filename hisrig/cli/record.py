@@ -94,8 +94,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--rt-priority",
         type=int,
         metavar="N",
-        help="receive thread at SCHED_FIFO priority N, writer at N-1 (Linux, needs CAP_SYS_NICE): "
-        "no multi-ms receive stalls on a loaded machine",
+        help="receive thread at SCHED_FIFO priority N, writer at N-1, actuator heartbeat at N+1 (Linux, "
+        "needs CAP_SYS_NICE): no multi-ms receive stalls or late heartbeats on a loaded machine",
     )
     trg = p.add_argument_group("triggered recording (only the windows around triggers are written)")
     trg.add_argument("--trigger-start", metavar="COND", help="open a window, e.g. 'body_disp_left > 5 mm'")

@@ -176,6 +176,7 @@ class _Gate(can.Listener):
         self.tx = 0
         self.first: float | None = None
         self.last: float | None = None
+        self.channel: Any = None  # of the received frames: the frames hisrig sends carry it too
 
     def _stamp(self, t: float) -> None:
         if self.first is None:
@@ -184,6 +185,8 @@ class _Gate(can.Listener):
             self.last = t
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self.channel is None:
+            self.channel = msg.channel
         if self.open:
             self.rx += 1
             self._stamp(msg.timestamp)
@@ -332,8 +335,9 @@ class RecordingSession:
         Run the receive thread (the Notifier's, or the calling thread with ``clock="bus"``) at
         ``SCHED_FIFO`` priority ``realtime_priority`` and the writer thread one below (Linux,
         2..99, needs CAP_SYS_NICE; a refusal is logged and the session runs at normal
-        priority).  On a loaded machine this is what removes the multi-millisecond receive
-        stalls the OS scheduler causes (see ``benchmarks/bench_io.py``).
+        priority), and the actuator heartbeat thread one above.  On a loaded machine this is
+        what removes the multi-millisecond receive stalls the OS scheduler causes (see
+        ``benchmarks/bench_io.py``).
     trigger : TriggerConfig, optional
         Triggered recording (:mod:`hisrig.drivers.trigger`): only the windows around start
         and stop conditions, with pre/post-trigger buffers, go into the file.
@@ -782,6 +786,7 @@ class RecordingSession:
             raise DriverError("the session already has an active commander")
         assert self._gate is not None
         kwargs.setdefault("limits", self.limits)
+        kwargs.setdefault("channel", self._gate.channel)
         if self._commander is not None:  # a finished one: stop dispatching frames to it
             self._listeners = [x for x in self._listeners if x is not self._commander]
         if self.clock == "bus":
@@ -796,6 +801,8 @@ class RecordingSession:
             )
             self._listeners.append(cmd)
         else:
+            if self.realtime_priority is not None:  # the heartbeat above the receive thread
+                kwargs.setdefault("realtime_priority", min(99, self.realtime_priority + 1))
             cmd = ActuatorCommander(
                 self.bus,
                 self.codec,
