@@ -5,7 +5,8 @@ Another process then opens it with python-can::
     can.Bus(interface="socketcand", host="127.0.0.1", port=PORT, channel="rig0")
 
 The simulation is paced to the wall clock (a socketcand client cannot drive virtual time), times
-``--speed``.  With ``--port 0`` a free port is picked; the first line on stdout is
+``--speed``; when this process is not scheduled for longer than ``--max-lag`` the simulated rig
+waits for it (logged; ``stalls`` and ``slip_us`` in the statistics).  With ``--port 0`` a free port is picked; the first line on stdout is
 ``listening on HOST:PORT channel CHANNEL`` (or, with ``--json``, one JSON document with ``host``,
 ``port``, ``channel``).  SIGINT/SIGTERM stop the server cleanly; the bus statistics go to stderr.
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -45,8 +47,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--faults", default=None, help="fault injection, e.g. 'drop=0.01,silent=0x102@2.0'")
     p.add_argument("--sensor-rate", type=float, default=1000.0, help="DAQ sample rate [Hz] [1000]")
     p.add_argument(
-        "--max-lag", type=float, default=0.25,
-        help="when this process falls behind the clock by more than this [s], the rig waits; 0 = strict [0.25]",
+        "--max-lag", type=float, default=0.02,
+        help="when this process falls behind the clock by more than this [s] (it was not scheduled), "
+        "the rig waits; keep it below the servo's watchdog (0.05 s); 0 = never wait [0.02]",
+    )  # fmt: skip
+    p.add_argument(
+        "--rt-priority", type=int, metavar="N",
+        help="serve at SCHED_FIFO priority N (Linux, needs CAP_SYS_NICE): keeps real time on a loaded host",
     )  # fmt: skip
     p.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     p.add_argument(
@@ -64,19 +71,33 @@ def _run(args: argparse.Namespace) -> int:
     if not args.speed > 0:
         raise ValueError(f"--speed {args.speed}: must be > 0")
     rig = rig_from_args(args)
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise ValueError(f"--rt-priority {args.rt_priority}: must lie in 1..99")
+    if args.max_lag < 0:
+        raise ValueError(f"--max-lag {args.max_lag}: must be >= 0 s")
+    # a virtual-time bus paced by the server: its fast paths cost a fraction of the paced bus's
+    # per-frame work, and the simulation advances only while the server runs
     bus = SimulatedRigBus(
         args.channel,
         rig=rig,
         seed=args.seed,
-        realtime=args.speed,
+        realtime=False,
         bitrate=args.bitrate,
         faults=args.faults,
         sensor_rate_hz=args.sensor_rate,
-        max_lag_s=args.max_lag if args.max_lag > 0 else None,
     )
     stop = threading.Event()
     try:
-        server = SocketcandServer(bus, args.host, args.port, channel=args.channel, allow_remote=args.allow_remote)
+        server = SocketcandServer(
+            bus,
+            args.host,
+            args.port,
+            channel=args.channel,
+            allow_remote=args.allow_remote,
+            pace=args.speed,
+            max_lag_s=args.max_lag if args.max_lag > 0 else math.inf,
+            realtime_priority=args.rt_priority,
+        )
     except BaseException:
         bus.shutdown()
         raise

@@ -19,10 +19,12 @@ compares them literally, so the server sends the ``rawmode`` reply on its own an
 ``stream_delay_s`` (20 ms) before it streams frames to that client.  In raw mode the lines are
 padded into 64-byte slots aligned to the client's 1024-byte reads (:data:`SLOT`).
 
-One pump thread reads the bus and fans frames out to every client in raw mode through a bounded
-queue per client (a client that cannot keep up loses frames, counted in
-:attr:`SocketcandServer.stats`); each client has a reader thread that forwards its ``send``
-commands to the bus.
+One thread serves everything (an event loop on ``select``): it reads the clients' commands and
+forwards their ``send`` frames to the bus, reads the bus and writes every frame it has ready to
+each client in raw mode in one batch, without blocking (a client that cannot keep up has a
+bounded backlog and then loses frames, counted in :attr:`SocketcandServer.stats`).  One thread
+means no hand-over between threads per frame and one place that decides the order of commands
+and frames.  With ``pace`` the server also paces a virtual-time simulated rig to the wall clock.
 
 The server binds loopback only: any other address raises ``ValueError`` unless
 ``allow_remote=True``.
@@ -32,7 +34,8 @@ from __future__ import annotations
 
 import ipaddress
 import logging
-import queue
+import math
+import select
 import socket
 import threading
 import time
@@ -81,9 +84,6 @@ def parse_send(body: str) -> can.Message:
     )
 
 
-_RAW = object()
-"""Queue marker: the ``rawmode`` reply has been queued; stream frames after it."""
-
 SLOT = 64
 """Raw-mode lines are padded with spaces to multiples of this many bytes, and no line straddles a
 multiple of :data:`RECV_CHUNK`: python-can's client reads 1024 bytes at a time and logs a warning
@@ -125,21 +125,42 @@ def _check_loopback(host: str) -> None:
 
 
 class _Client:
-    def __init__(self, sock: socket.socket, addr: Any, queue_size: int) -> None:
+    """One connection: its non-blocking socket, the command text read so far, the bytes not yet
+    written, and where it stands in the handshake."""
+
+    def __init__(self, sock: socket.socket, addr: Any, capacity_bytes: int) -> None:
+        sock.setblocking(False)
         self.sock = sock
         self.addr = addr
-        self.queue: queue.Queue[str | object | None] = queue.Queue(maxsize=queue_size)
-        self.raw = threading.Event()
-        self.closed = threading.Event()
+        self.capacity = capacity_bytes
+        self.inbuf = ""
+        self.out = bytearray()
+        self.opened = False
+        self.raw_at: float | None = None  # perf_counter time from which frames stream
+        self.raw = False
+        self.offset = 0  # bytes sent since raw mode began (for the slot alignment)
+        self.closed = False
         self.dropped = 0
 
+    def write(self, data: bytes) -> None:
+        """Send what the socket takes now; keep the rest for when it is writable again."""
+        if self.out:
+            self.out += data
+            return
+        try:
+            n = self.sock.send(data)
+        except BlockingIOError:
+            n = 0
+        if n < len(data):
+            self.out += data[n:]
+
+    def flush(self) -> None:
+        n = self.sock.send(self.out)
+        del self.out[:n]
+
     def close(self) -> None:
-        if not self.closed.is_set():
-            self.closed.set()
-            try:
-                self.queue.put_nowait(None)
-            except queue.Full:
-                pass
+        if not self.closed:
+            self.closed = True
             try:
                 self.sock.shutdown(socket.SHUT_RDWR)
             except OSError:
@@ -153,8 +174,9 @@ class SocketcandServer:
     Parameters
     ----------
     bus : can.BusABC
-        The bus to serve; for :class:`~hisrig.drivers.simbus.SimulatedRigBus` use a paced one
-        (``realtime=True`` or a speed factor).
+        The bus to serve.  A bus on the wall clock (a real adapter, python-can's ``virtual``, a
+        paced :class:`~hisrig.drivers.simbus.SimulatedRigBus`) is relayed as it delivers; a
+        virtual-time simulated rig (``realtime=False``) needs ``pace``.
     host : str
         Address to bind; loopback only unless ``allow_remote``.
     port : int
@@ -164,9 +186,25 @@ class SocketcandServer:
     allow_remote : bool
         Permit a non-loopback bind address.
     client_queue_size : int
-        Frames buffered per client before frames are dropped for it.
+        Frames buffered per client (as :data:`SLOT`-byte lines) before frames are dropped for it.
     stream_delay_s : float
         Pause between the ``rawmode`` reply and the first frame (see the module docstring).
+    pace : float, optional
+        Serve a virtual-time bus (whose ``recv`` timeouts are simulated seconds) paced to the
+        wall clock at this many simulated seconds per wall second: the server reads the bus
+        until the next frame lies in the future, writes what it has read and waits until then
+        (for that, or for a command).  The simulation then advances only while this server
+        runs, so a stall of this process never looks like a silence of its clients.
+    max_lag_s : float
+        With ``pace``: when the server falls behind the wall clock by more than this [s] (this
+        process was not scheduled), the simulation waits for it (a clock slip, counted in
+        :attr:`stats` and logged) instead of racing through the backlog.  Keep it below the
+        watchdog times of the simulated nodes: commands that arrived during the stall are
+        applied after it, so the stall shows as a command gap up to this long.
+    realtime_priority : int, optional
+        Run the server thread at ``SCHED_FIFO`` priority ``realtime_priority`` (Linux, 1..99,
+        needs CAP_SYS_NICE; a refusal is logged and it runs at normal priority): a simulated
+        rig that keeps real time on a loaded host.
     """
 
     def __init__(
@@ -179,15 +217,28 @@ class SocketcandServer:
         allow_remote: bool = False,
         client_queue_size: int = 20_000,
         stream_delay_s: float = 0.02,
+        pace: float | None = None,
+        max_lag_s: float = 0.02,
+        realtime_priority: int | None = None,
     ) -> None:
         if not allow_remote:
             _check_loopback(host)
         if not 0 <= port <= 65535:
             raise ValueError(f"{port=}: must lie in 0..65535")
+        if pace is not None and not (math.isfinite(pace) and pace > 0):
+            raise ValueError(f"{pace=}: must be a speed factor > 0")
+        if not max_lag_s > 0:
+            raise ValueError(f"{max_lag_s=}: must be > 0 s (math.inf: never wait)")
         self._bus = bus
         self._channel = channel
-        self._queue_size = client_queue_size
+        self._capacity = client_queue_size * SLOT
         self._stream_delay = stream_delay_s
+        if realtime_priority is not None and not 1 <= realtime_priority <= 99:
+            raise ValueError(f"{realtime_priority=} must lie in 1..99 (SCHED_FIFO) or be None")
+        self._pace = pace
+        self._max_lag = float(max_lag_s)
+        self._realtime_priority = realtime_priority
+        self._batch = 4096  # frames per write at most
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -196,47 +247,47 @@ class SocketcandServer:
             self._sock.close()
             raise
         self._sock.listen(8)
-        self._sock.settimeout(0.2)
+        self._sock.setblocking(False)
         self.host, self.port = self._sock.getsockname()[:2]
-        self._clients: list[_Client] = []
-        self._lock = threading.Lock()
+        self._clients: dict[int, _Client] = {}  # by socket file descriptor
         self._stop = threading.Event()
         self._stopped = False
-        self._threads: list[threading.Thread] = []
+        self._thread: threading.Thread | None = None
         self.stats: dict[str, int] = {"clients": 0, "frames_out": 0, "frames_in": 0, "dropped": 0,
-                                      "bad_commands": 0}  # fmt: skip
+                                      "bad_commands": 0, "send_refused": 0, "stalls": 0, "slip_us": 0,
+                                      "longest_stall_us": 0}  # fmt: skip
         self.on_error: Callable[[BaseException], None] | None = None
-        self.error: BaseException | None = None  # why the pump stopped, if it failed
+        self.error: BaseException | None = None  # why the server stopped, if the bus failed
+        # pacing state (pace only)
+        self._wall0 = 0.0
+        self._t0: float | None = None  # timestamp of the first frame (simulated time at _wall0)
+        self._t = 0.0  # simulated time read so far, relative to _t0 [s]
+        self._held: tuple[can.Message | None, float] | None = None  # read, not yet due: (msg, due)
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> Self:
-        """Start the accept and pump threads; returns self.
+        """Start the server thread; returns self.
 
-        Idempotent: ``with server.start():`` must not start a second pump (two pumps reading one
-        bus would interleave its frames out of order).
+        Idempotent: ``with server.start():`` must not start a second one (two readers of one bus
+        would interleave its frames out of order).
         """
-        if self._threads:
-            return self
-        for target, name in ((self._accept_loop, "accept"), (self._pump_loop, "pump")):
-            t = threading.Thread(target=target, name=f"socketcand-{name}", daemon=True)
-            t.start()
-            self._threads.append(t)
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._serve, name="socketcand", daemon=True)
+            self._thread.start()
         return self
 
     def stop(self) -> None:
-        """Close every client and the listening socket, and join the threads (idempotent)."""
+        """Close every client and the listening socket, and join the thread (idempotent)."""
         if self._stopped:
             return
         self._stopped = True
         self._stop.set()
-        with self._lock:
-            clients = list(self._clients)
-        for c in clients:
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        for c in list(self._clients.values()):
             c.close()
+        self._clients.clear()
         self._sock.close()
-        for t in self._threads:
-            if t is not threading.current_thread():
-                t.join(timeout=2.0)
 
     def __enter__(self) -> Self:
         """Start serving (:meth:`start`)."""
@@ -247,7 +298,7 @@ class SocketcandServer:
         self.stop()
 
     def serve_forever(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
-        """Block until ``stop`` is set, ``duration_s`` passed, or the pump failed."""
+        """Block until ``stop`` is set, ``duration_s`` passed, or the bus failed."""
         end = None if duration_s is None else time.monotonic() + duration_s
         while not self._stop.is_set():
             if stop is not None and stop.is_set():
@@ -256,128 +307,204 @@ class SocketcandServer:
                 break
             time.sleep(0.05)
 
-    # -- threads --------------------------------------------------------------------------
-    def _accept_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                sock, addr = self._sock.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                break
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            client = _Client(sock, addr, self._queue_size)
-            with self._lock:
-                self._clients.append(client)
-                self.stats["clients"] += 1
-            for target, name in ((self._client_reader, "reader"), (self._client_writer, "writer")):
-                t = threading.Thread(target=target, args=(client,), name=f"socketcand-{name}", daemon=True)
-                t.start()
-                self._threads.append(t)
+    # -- the event loop -------------------------------------------------------------------
+    def _serve(self) -> None:
+        if self._realtime_priority is not None:
+            from hisrig.io.mcap_can import set_realtime_priority
 
-    def _pump_loop(self) -> None:
-        bus = self._bus
-        while not self._stop.is_set():
-            try:
-                msg = bus.recv(timeout=0.05)
-            except Exception as err:  # noqa: BLE001 - the bus died: stop serving, and say why
-                if self._stop.is_set():
-                    break
-                log.error("socketcand pump: %s", err)
+            set_realtime_priority(self._realtime_priority, "socketcand server thread")
+        try:
+            while not self._stop.is_set():
+                lines, wait = self._read_bus()
+                if lines:
+                    self._fan_out(lines)
+                self._poll_sockets(wait)
+        except Exception as err:  # noqa: BLE001 - the bus died: stop serving, and say why
+            if not self._stop.is_set():
+                log.error("socketcand: %s", err)
                 self.error = err
                 if self.on_error:
                     self.on_error(err)
                 self._stop.set()
-                break
-            if msg is None:
-                continue
-            line = format_frame(msg)
-            with self._lock:
-                clients = [c for c in self._clients if c.raw.is_set() and not c.closed.is_set()]
-            for c in clients:
-                try:
-                    c.queue.put_nowait(line)
-                except queue.Full:
-                    c.dropped += 1
-                    self.stats["dropped"] += 1
+        finally:
+            for c in list(self._clients.values()):
+                c.close()
 
-    def _client_writer(self, client: _Client) -> None:
-        offset = 0  # bytes sent since raw mode began (for the slot alignment)
-        while not client.closed.is_set():
-            try:
-                item = client.queue.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if item is None:
-                break
-            lines = [item]
-            while len(lines) < 512 and lines[-1] is not _RAW:
+    def _poll_sockets(self, wait: float) -> None:
+        """Wait up to ``wait`` [s] for a connection, a command or a writable backlog; serve them."""
+        clients = self._clients
+        readable = [self._sock, *(c.sock for c in clients.values())]
+        writable = [c.sock for c in clients.values() if c.out]
+        try:
+            r, w, _ = select.select(readable, writable, [], max(0.0, wait))
+        except (OSError, ValueError):  # a socket closed under us (stop)
+            if self._stop.is_set():
+                return
+            raise
+        for sock in w:
+            c = clients.get(sock.fileno())
+            if c is not None:
                 try:
-                    nxt = client.queue.get_nowait()
-                except queue.Empty:
-                    break
-                if nxt is None:
-                    client.closed.set()
-                    break
-                lines.append(nxt)
-            start_raw = lines[-1] is _RAW
-            if start_raw:
-                lines.pop()
-            text = [x for x in lines if isinstance(x, str)]
-            if client.raw.is_set():
-                payload, offset = _pack_slots(text, offset)
-            else:
-                payload = "".join(text).encode("ascii")
-            try:
-                if payload:
-                    client.sock.sendall(payload)
-            except OSError:
+                    c.flush()
+                except OSError:
+                    self._drop(c)
+        for sock in r:
+            if sock is self._sock:
+                self._accept()
+                continue
+            c = clients.get(sock.fileno())
+            if c is not None:
+                self._read_client(c)
+
+    def _accept(self) -> None:
+        try:
+            sock, addr = self._sock.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        client = _Client(sock, addr, self._capacity)
+        self._clients[sock.fileno()] = client
+        self.stats["clients"] += 1
+        client.write(b"< hi >")
+
+    def _read_client(self, client: _Client) -> None:
+        try:
+            chunk = client.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            chunk = b""
+        if not chunk:
+            self._drop(client)
+            return
+        buffer = client.inbuf + chunk.decode("ascii", errors="replace")
+        while True:
+            start = buffer.find("<")
+            if start < 0:
+                buffer = ""
                 break
-            self.stats["frames_out"] += sum(1 for x in text if x.startswith("< frame"))
-            if start_raw:  # the rawmode reply is out on its own: stream after a pause
-                time.sleep(self._stream_delay)
-                offset = 0
-                client.raw.set()
-        self._drop_client(client)
+            end = buffer.find(">", start + 1)
+            if end < 0:
+                buffer = buffer[start:]
+                if len(buffer) > 4096:
+                    buffer = ""
+                break
+            body = buffer[start + 1 : end].strip()
+            buffer = buffer[end + 1 :]
+            self._command(client, body)
+        client.inbuf = buffer
+
+    def _drop(self, client: _Client) -> None:
+        if not client.closed:
+            self._clients.pop(client.sock.fileno(), None)
+            client.close()
+
+    def _read_bus(self) -> tuple[list[str], float]:
+        """Frames to write now, and how long [s] the loop may wait before reading the bus again."""
+        if self._pace is None:
+            return self._read_wall_bus()
+        return self._read_paced_bus()
+
+    def _read_wall_bus(self) -> tuple[list[str], float]:
+        bus = self._bus
+        msg = bus.recv(timeout=0.001 if self._clients else 0.02)
+        if msg is None:
+            return [], 0.0
+        # every frame the bus has ready goes out in one batch (the rig's DAQ sends its sensor
+        # frames back to back)
+        lines = [format_frame(msg)]
+        while len(lines) < self._batch:
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            lines.append(format_frame(msg))
+        return lines, 0.0
+
+    def _read_paced_bus(self) -> tuple[list[str], float]:
+        bus = self._bus
+        assert self._pace is not None
+        speed = self._pace
+        step = 0.01  # simulated seconds a read may advance a silent bus
+        grain = 0.0005  # frames due this close [s] go out with the ones before (fewer wake-ups)
+        lines: list[str] = []
+        # catching up (after a stall), read a few milliseconds of frames at a time and look at
+        # the sockets in between: commands that arrived meanwhile apply close to their time
+        while len(lines) < 32:
+            if self._held is None:
+                msg = bus.recv(timeout=step)
+                if msg is not None:
+                    if self._t0 is None:  # the clock starts with the first frame (after any JIT)
+                        self._t0 = msg.timestamp
+                        self._wall0 = time.perf_counter()
+                    self._t = max(self._t, msg.timestamp - self._t0)
+                elif self._t0 is None:
+                    continue
+                else:
+                    self._t += step
+                self._held = (msg, self._wall0 + self._t / speed)
+            msg, due = self._held
+            now = time.perf_counter()
+            lag = now - due
+            if lag > self._max_lag:
+                self._slip(lag)  # the frame is due now, max_lag late
+            elif due > now + grain:  # the next frame lies in the future: write what is due, then wait
+                return lines, due - now
+            self._held = None
+            if msg is not None:
+                lines.append(format_frame(msg))
+        return lines, 0.0
+
+    def _slip(self, lag: float) -> None:
+        """This process was not scheduled for ``lag`` [s]: the simulated rig waits (the clock slips)."""
+        slip = lag - self._max_lag
+        self._wall0 += slip
+        if self._held is not None:
+            self._held = (self._held[0], self._held[1] + slip)
+        st = self.stats
+        st["stalls"] += 1
+        st["slip_us"] += round(slip * 1e6)
+        st["longest_stall_us"] = max(st["longest_stall_us"], round(lag * 1e6))
+        n = st["stalls"]
+        if n in (1, 10, 100) or n % 1000 == 0:
+            log.warning(
+                "socketcand: this process was not scheduled for %.1f ms at simulated t=%.3f s (%d stalls "
+                "so far): the simulated rig waited %.1f ms",
+                lag * 1e3, self._t, n, slip * 1e3,
+            )  # fmt: skip
+
+    def _fan_out(self, lines: list[str]) -> None:
+        now = time.perf_counter()
+        for c in list(self._clients.values()):
+            if not c.raw:
+                if c.raw_at is None or now < c.raw_at:
+                    continue
+                c.raw = True  # the rawmode reply went out on its own: stream from here
+                c.offset = 0
+            room = c.capacity - len(c.out)
+            batch = lines
+            if room < len(lines) * SLOT:  # a client that cannot keep up loses the newest frames
+                keep = max(0, room // SLOT)
+                lost = len(lines) - keep
+                c.dropped += lost
+                self.stats["dropped"] += lost
+                batch = lines[:keep]
+                if not batch:
+                    continue
+            payload, c.offset = _pack_slots(batch, c.offset)
+            try:
+                c.write(payload)
+            except OSError:
+                self._drop(c)
+                continue
+            self.stats["frames_out"] += len(batch)
 
     def _reply(self, client: _Client, text: str) -> None:
         try:
-            client.queue.put(text, timeout=1.0)
-        except queue.Full:
-            client.dropped += 1
+            client.write(text.encode("ascii"))
+        except OSError:
+            self._drop(client)
 
-    def _client_reader(self, client: _Client) -> None:
-        self._reply(client, "< hi >")
-        buffer = ""
-        opened = False
-        try:
-            while not client.closed.is_set() and not self._stop.is_set():
-                try:
-                    chunk = client.sock.recv(4096)
-                except OSError:
-                    break
-                if not chunk:
-                    break
-                buffer += chunk.decode("ascii", errors="replace")
-                while True:
-                    start = buffer.find("<")
-                    end = buffer.find(">", start + 1)
-                    if start < 0:
-                        buffer = ""
-                        break
-                    if end < 0:
-                        buffer = buffer[start:]
-                        if len(buffer) > 4096:
-                            buffer = ""
-                        break
-                    body = buffer[start + 1 : end].strip()
-                    buffer = buffer[end + 1 :]
-                    opened = self._command(client, body, opened)
-        finally:
-            client.close()
-            self._drop_client(client)
-
-    def _command(self, client: _Client, body: str, opened: bool) -> bool:
+    def _command(self, client: _Client, body: str) -> None:
         word = body.split(" ", 1)[0]
         if word == "open":
             channel = body[4:].strip()
@@ -386,20 +513,22 @@ class SocketcandServer:
                     client,
                     f"< error could not open bus {_safe(channel)!r} (serving {self._channel!r}) >",
                 )
-                return opened
+                return
             self._reply(client, "< ok >")
-            return True
+            client.opened = True
+            return
         if word == "echo":
             self._reply(client, "< echo >")
-            return opened
-        if not opened:
+            return
+        if not client.opened:
             self.stats["bad_commands"] += 1
             self._reply(client, "< error open a channel first >")
-            return opened
+            return
         if word == "rawmode":
             self._reply(client, "< ok >")
-            client.queue.put(_RAW)  # the writer switches to raw mode once the reply is sent
-            return opened
+            if client.raw_at is None:
+                client.raw_at = time.perf_counter() + self._stream_delay
+            return
         if word == "send":
             try:
                 msg = parse_send(body)
@@ -407,13 +536,15 @@ class SocketcandServer:
                 self.stats["frames_in"] += 1
             except (ValueError, can.CanError) as err:
                 self.stats["bad_commands"] += 1
-                self._reply(client, f"< error {_safe(str(err))} >")
-            return opened
+                if client.raw_at is not None:
+                    # in raw mode ``< error ... >`` is an error frame: a text there breaks clients
+                    # (python-can's parses the id and fails); socketcand itself only logs it
+                    self.stats["send_refused"] += 1
+                    n = self.stats["send_refused"]
+                    if n in (1, 10, 100, 1000) or n % 10_000 == 0:
+                        log.warning("socketcand: send refused (%d so far): %s", n, err)
+                else:
+                    self._reply(client, f"< error {_safe(str(err))} >")
+            return
         self.stats["bad_commands"] += 1
         self._reply(client, f"< error unknown command '{word}' >")
-        return opened
-
-    def _drop_client(self, client: _Client) -> None:
-        with self._lock:
-            if client in self._clients:
-                self._clients.remove(client)

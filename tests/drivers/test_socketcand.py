@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from typing import Any
 
@@ -245,8 +246,9 @@ def test_start_is_idempotent_so_one_pump_keeps_the_frame_order() -> None:
         server = SocketcandServer(bus, "127.0.0.1", 0)
         with server.start() as again:
             assert again is server
-            pumps = [t for t in server._threads if t.name == "socketcand-pump"]
-            assert len(pumps) == 1
-            assert server.start() is server and len(server._threads) == 2
+            thread = server._thread
+            assert thread is not None and thread.is_alive()
+            assert server.start() is server and server._thread is thread
+            assert [t.name for t in threading.enumerate()].count("socketcand") == 1
     finally:
         bus.shutdown()
