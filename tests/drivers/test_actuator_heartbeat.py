@@ -76,3 +76,44 @@ def test_a_stall_is_counted_and_not_caught_up_in_a_burst() -> None:
     assert max(gaps) == pytest.approx(8.3 * PERIOD)
     # back on the original grid afterwards: no drift from the latency
     assert sends[-1] == pytest.approx(100.0 + (len(sends) + overruns - 1) * PERIOD, abs=1e-9)
+
+
+def simulate_catch_up(lat: list[float], catch_up: int, period: float = PERIOD, t0: float = 100.0) -> tuple[list[list[float]], int]:
+    """The scheduler with ``catch_up``: per wake-up, the deadlines of the cycles sent; overruns."""
+    now, deadline = t0, t0
+    bursts: list[list[float]] = []
+    overruns = 0
+    for late in lat:
+        now += max(0.0, deadline - now) + late * period
+        skipped, next_deadline = heartbeat_schedule(deadline, now, period, catch_up=catch_up)
+        n = round((next_deadline - deadline) / period) - skipped
+        bursts.append([next_deadline - k * period for k in range(n, 0, -1)])
+        overruns += skipped
+        deadline = next_deadline
+    return bursts, overruns
+
+
+@settings(max_examples=150, deadline=None)
+@given(latencies, st.integers(1, 12))
+def test_catch_up_sends_the_newest_missed_cycles_each_once(lat: list[float], catch_up: int) -> None:
+    bursts, overruns = simulate_catch_up(lat, catch_up)
+    sent = [d for b in bursts for d in b]
+    assert all(1 <= len(b) <= catch_up for b in bursts)
+    # each cycle of the grid at most once, in order, and every elapsed cycle sent or counted
+    steps = [(b - a) / PERIOD for a, b in itertools.pairwise(sent)]
+    assert all(s > 1 - 1e-6 and abs(s - round(s)) < 1e-6 for s in steps)
+    assert len(sent) + overruns == round((sent[-1] - 100.0) / PERIOD) + 1
+    if catch_up == 1:  # one frame per wake-up, as without catch-up
+        assert all(len(b) == 1 for b in bursts)
+
+
+def test_a_short_stall_is_caught_up_so_the_receiver_counts_every_cycle() -> None:
+    bursts, overruns = simulate_catch_up([0.0] * 10 + [5.2] + [0.0] * 10, catch_up=8)
+    assert overruns == 0 and max(len(b) for b in bursts) == 6  # the 5 missed cycles and the due one
+    bursts, overruns = simulate_catch_up([0.0] * 10 + [20.0] + [0.0] * 10, catch_up=8)
+    assert overruns == 13 and max(len(b) for b in bursts) == 8  # a long stall: only the newest 8
+
+
+def test_catch_up_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="catch_up"):
+        heartbeat_schedule(0.0, 0.0, PERIOD, catch_up=0)

@@ -86,6 +86,15 @@ def _recv_until(bus: can.BusABC, pred: Any, timeout: float = 5.0) -> can.Message
     raise AssertionError("expected frame did not arrive")
 
 
+def _wait_for(pred: Any, timeout: float = 30.0) -> None:
+    """Until ``pred()`` holds (a deadline only so a broken server fails the test instead of hanging)."""
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            raise AssertionError("the state was not reached")
+        time.sleep(0.005)
+
+
 def test_slots_align_to_the_clients_reads() -> None:
     lines = [
         format_frame(
@@ -134,6 +143,8 @@ def test_python_can_client_against_in_process_server(make_toy_bus: Any, caplog: 
                 lambda m: m.arbitration_id == 0x60 and DB.decode_message(0x60, m.data)["actuator_state"] != "disabled",
             )
             assert DB.decode_message(0x60, status.data)["actuator_state"] in ("enabled", "fault")
+            # the server reads the sends when it gets to them: wait for that state, not a time
+            _wait_for(lambda: server.stats["frames_in"] >= 25)
         finally:
             client.shutdown()
     assert server.stats["frames_in"] == 25
