@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 PY = sys.executable
+RT: dict[str, list[str]] = {"server": [], "record": []}  # --rt-priority flags, when asked for
 SINE = ["--test", "sine", "--amplitude", "0.002", "--frequency", "2", "--duration", "4"]
 WATCHDOG_S = 0.05
 
@@ -51,7 +52,7 @@ def _busy(enabled: bool) -> Iterator[None]:
 def _sim_server(*extra: str) -> Iterator[tuple[int, dict[str, Any]]]:
     """A ``hisrig sim-server`` on a free port; yields (port, stats filled in on exit)."""
     proc = subprocess.Popen(
-        [PY, "-m", "hisrig", "sim-server", "--port", "0", "--duration", "60", *extra],
+        [PY, "-m", "hisrig", "sim-server", "--port", "0", "--duration", "60", *RT["server"], *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -76,7 +77,8 @@ def _sim_server(*extra: str) -> Iterator[tuple[int, dict[str, Any]]]:
 def _record(out: Path, bus: list[str]) -> dict[str, Any]:
     """One ``hisrig record`` sine test and ``hisrig info`` of its file, as a table row."""
     proc = subprocess.run(
-        [PY, "-m", "hisrig", "record", *bus, *SINE, "--out", str(out), "--json", "--no-progress"],
+        [PY, "-m", "hisrig", "record", *bus, *SINE, *RT["record"], "--out", str(out), "--json", "--no-progress"],
+        check=False,
         capture_output=True,
         text=True,
         timeout=120,
@@ -98,7 +100,7 @@ def _record(out: Path, bus: list[str]) -> dict[str, Any]:
         )
     if out.exists():
         info = subprocess.run(
-            [PY, "-m", "hisrig", "info", str(out), "--json"], capture_output=True, text=True, timeout=120
+            [PY, "-m", "hisrig", "info", str(out), "--json"], check=False, capture_output=True, text=True, timeout=120
         )
         if info.returncode == 0:
             d = json.loads(info.stdout)
@@ -156,7 +158,7 @@ def throughput(speed: float, seconds: float, busy: bool) -> dict[str, float]:
     """Frames/s python-can's client received, and the rate the server wrote, at ``--speed speed``."""
     with _busy(busy), _sim_server("--speed", str(speed)) as (port, stats):
         t0 = time.perf_counter()
-        out = subprocess.run([PY, "-c", _CLIENT, str(port), str(seconds)], capture_output=True, text=True, timeout=120)
+        out = subprocess.run([PY, "-c", _CLIENT, str(port), str(seconds)], check=False, capture_output=True, text=True, timeout=120)
         wall = time.perf_counter() - t0
     if out.returncode != 0:
         raise RuntimeError(out.stderr)
@@ -210,9 +212,16 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=0, help="only this many consecutive network-path sine tests")
     ap.add_argument("--repeat", type=int, default=3, help="sine tests per path in the table [3]")
     ap.add_argument("--no-busy", action="store_true", help="no competing busy process")
+    ap.add_argument(
+        "--rt-priority", type=int, metavar="N",
+        help="sim-server at SCHED_FIFO N+10, record at N (its heartbeat N+1; needs CAP_SYS_NICE)",
+    )  # fmt: skip
     args = ap.parse_args()
     busy = not args.no_busy
-    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, busy competitor: {busy}")
+    if args.rt_priority is not None:
+        RT["server"] = ["--rt-priority", str(args.rt_priority + 10)]
+        RT["record"] = ["--rt-priority", str(args.rt_priority)]
+    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, busy competitor: {busy}, real-time priority: {args.rt_priority}")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         if args.runs:

@@ -537,6 +537,7 @@ class CommanderStats:
 _IDLE, _STARTING, _RUNNING, _STOPPING, _DISABLING, _STOPPED = range(6)
 _STATE_NAMES = ("idle", "starting", "running", "stopping", "disabling", "stopped")
 _REST_TOLERANCE_M = 1e-6
+_RECEIVE_LAG_NOTE_S = 0.05  # a receive lag above this [s] is named in timeout and fault messages
 _SEND_FAULT_AFTER = 10  # consecutive refused ACT_CMD frames: a fault (go safe)
 _SEND_GIVE_UP_AFTER = 50  # consecutive refused frames while going safe: stop trying
 _TICK_FAILURES_FATAL = 3  # consecutive exceptions in the heartbeat: disable directly
@@ -693,7 +694,7 @@ class ActuatorCommander(can.Listener):
         self._catch_up = int(catch_up_cycles)
         self._channel_given = channel is not None
         self._last_tx_t = -math.inf
-        self._recent_sends: collections.deque[float] = collections.deque(maxlen=512)  # perf_counter [s]
+        self._recent_sends: collections.deque[float] = collections.deque(maxlen=4096)  # perf_counter [s], ~8 s
         if switch_interval_s is not None and not switch_interval_s > 0:
             raise ValueError(f"{switch_interval_s=} must be > 0 or None")
         self._switch_interval = switch_interval_s
@@ -766,9 +767,11 @@ class ActuatorCommander(can.Listener):
                     self._enable = True
                     self._state = _RUNNING
             if wait_enabled and not self._wait(self._enabled_seen, self.limits.startup_timeout_s):
+                with self._lock:
+                    note = self._receive_lag_note()
                 raise DriverTimeoutError(
                     f"the actuator did not report the enabled state within "
-                    f"startup_timeout_s={self.limits.startup_timeout_s} s"
+                    f"startup_timeout_s={self.limits.startup_timeout_s} s{note}"
                 )
             self._raise_fault()
         except BaseException:
@@ -1102,26 +1105,56 @@ class ActuatorCommander(can.Listener):
                 f"at t={status.timestamp:.6f} s (position {status.position:.6f} m){cause}"
             )
 
+    def _receive_lag_note(self) -> str:
+        """``"; the frames received lag ..."`` when this process reads the bus late (caller holds
+        the lock), else ``""``.
+
+        The lag is :meth:`BusClock.lag`: how far the newest frame lies behind the wall clock,
+        from the least-delayed frame since the first.  Frames queued unread in this process (a
+        receive path slower than the bus, or a starved host) show as a lag that grows.
+        """
+        if self.clock_mode != "wall":
+            return ""
+        lag = self.clock.lag()
+        if not lag > _RECEIVE_LAG_NOTE_S:
+            return ""
+        return (
+            f"; the frames received lag the bus by {lag:.3f} s: this process reads them slower than the "
+            "bus sends them (a starved host, or an interface that parses slowly), or the bus server "
+            "was not scheduled"
+        )
+
     def _watchdog_cause(self, status: ActuatorStatus) -> str:
-        """Which side was late when the servo's watchdog fired: this process's heartbeat, or the
-        way to the servo (bus, adapter, bus server).  Caller holds the lock."""
+        """Which side was late when the servo's watchdog fired (caller holds the lock).
+
+        The servo saw no command for ``status.command_age`` seconds before the status frame was
+        stamped.  That interval is mapped onto this process's send times (the status arrived
+        ``clock.now() - status.timestamp`` after it was stamped): when this process sent no
+        ``ACT_CMD`` for most of it, its heartbeat was late (not scheduled: a starved host);
+        otherwise the commands were delayed on the way (the bus, the adapter, the bus server).
+        """
         age = float(status.command_age)
         if not (math.isfinite(age) and age > 0):
             return ""
         now = time.perf_counter()
-        window = age + 0.1  # the sends that the servo should have seen, and some before
-        sends = [p for p in self._recent_sends if now - p <= window]
-        gaps = np.diff(np.asarray([*sends, now])) if sends else np.asarray([window])
-        own = float(gaps.max())
+        delay = max(0.0, self.clock.now() - float(status.timestamp)) if self.clock_mode == "wall" else 0.0
+        lo, hi = now - delay - age, now - delay  # the servo's silence, on this process's clock
+        late = self._receive_lag_note()
+        recent = self._recent_sends
+        if len(recent) == recent.maxlen and recent[0] > lo:  # the sends then are forgotten
+            return late
+        sends = [p for p in recent if lo <= p <= hi]
+        own = float(np.diff(np.asarray([lo, *sends, hi])).max())
         if own >= 0.8 * age:
             return (
-                f": hisrig's heartbeat was late, {own * 1e3:.1f} ms without an ACT_CMD sent (the servo "
-                f"saw none for {age * 1e3:.1f} ms): this process was not scheduled in time (a starved host)"
+                f": hisrig's heartbeat was late, no ACT_CMD sent for {own * 1e3:.1f} ms of the "
+                f"{age * 1e3:.1f} ms the servo saw none: this process was not scheduled in time "
+                f"(a starved host; --rt-priority helps){late}"
             )
         return (
             f": hisrig sent ACT_CMD on time (longest gap {own * 1e3:.1f} ms) but the servo saw none for "
             f"{age * 1e3:.1f} ms: the commands were late by about {(age - own) * 1e3:.0f} ms on the way "
-            "(the bus, the adapter or the bus server)"
+            f"(the bus, the adapter or the bus server){late}"
         )
 
     def on_error(self, exc: Exception) -> None:
@@ -1193,7 +1226,7 @@ class ActuatorCommander(can.Listener):
             if age is not None and age > self.limits.status_timeout_s:
                 self._set_fault(
                     f"ACT_STATUS stopped arriving: none for {age:.3f} s "
-                    f"(status_timeout_s={self.limits.status_timeout_s})"
+                    f"(status_timeout_s={self.limits.status_timeout_s}){self._receive_lag_note()}"
                 )
                 state = self._state
         if state == _STARTING:

@@ -84,6 +84,7 @@ class BusClock:
         self._offset = 0.0  # estimated bus time - perf_counter [s], as of _perf
         self._perf = 0.0
         self._high = -math.inf  # the largest value now() returned
+        self._best = -math.inf  # the largest bound ever seen (no decay, no restart) [s]
         self._lock = threading.Lock()
 
     def update(self, timestamp: float) -> None:
@@ -93,11 +94,12 @@ class BusClock:
         with self._lock:
             if self._ts is None:
                 self._ts = timestamp
-                self._offset, self._perf = bound, perf
+                self._offset, self._perf, self._best = bound, perf, bound
                 return
             if timestamp < self._ts:  # out of order: older than what the clock already shows
                 return
             self._ts = timestamp
+            self._best = max(self._best, bound)
             current = self._offset - self.DECAY * (perf - self._perf)
             if bound > current or bound < current - self.RESYNC_S:
                 current = bound
@@ -107,6 +109,19 @@ class BusClock:
     def last(self) -> float | None:
         """Timestamp of the newest frame [s], None before the first."""
         return self._ts
+
+    def lag(self) -> float:
+        """How far [s] the newest frame lies behind the wall clock, measured from the frame that
+        arrived with the least delay since the first (0 before the first frame).
+
+        Frames that queue unread in this process (it reads slower than the bus sends, or it was
+        not scheduled) make it grow; so do a bus that falls silent and a bus clock that slips
+        behind the wall clock (a starved simulator).
+        """
+        with self._lock:
+            if self._ts is None:
+                return 0.0
+            return max(0.0, time.perf_counter() + self._best - self._ts)
 
     def now(self, *, extrapolate: bool = True) -> float:
         """Current bus time [s] (never less than an earlier ``now()``)."""

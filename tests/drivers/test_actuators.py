@@ -797,3 +797,63 @@ def test_rate_limiter_brakes_before_the_end_stop() -> None:
     # was 7.4 mm beyond and 2.5 x a_max, then 50 um and 1.12 x: now exact up to rounding
     assert worst_y <= stroke
     assert worst_a <= a_max * (1 + 1e-9)
+
+
+def _status(t: float, age: float, state: ActuatorState = ActuatorState.FAULT) -> ActuatorStatus:
+    return ActuatorStatus(t, state, 1, 0.0, age, 0)
+
+
+def test_a_watchdog_fault_names_the_late_side(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The servo saw no command for 60 ms: was this process's heartbeat late, or the way to the
+    servo?  Decided from this process's own send times (fake clock: exact, no machine speed)."""
+    from hisrig.drivers import actuators, sensors
+
+    perf = [1000.0]
+    monkeypatch.setattr(actuators.time, "perf_counter", lambda: perf[0])
+    monkeypatch.setattr(sensors.time, "perf_counter", lambda: perf[0])
+    bus = can.Bus(interface="virtual", channel=f"cause-{uuid.uuid4().hex}")
+    try:
+        cmd = ActuatorCommander(bus, CODEC, limits=ActuatorLimits())
+        cmd.clock.update(10.0)  # bus time 10 s at perf 1000 s
+        # heartbeat on time until 1000.1, then nothing for 70 ms (this process stalled)
+        cmd._recent_sends.extend(1000.0 + k * DT for k in range(51))
+        perf[0] = 1000.17
+        cmd.clock.update(10.17)  # the status arrives on time
+        with cmd._lock:
+            ours = cmd._watchdog_cause(_status(10.17, 0.06))
+        assert "hisrig's heartbeat was late" in ours and "70.0 ms" not in ours and "60.0 ms" in ours
+        # the heartbeat kept going, but the servo saw nothing for 60 ms: late on the way
+        cmd._recent_sends.extend(1000.1 + k * DT for k in range(1, 36))
+        with cmd._lock:
+            theirs = cmd._watchdog_cause(_status(10.17, 0.06))
+        assert "sent ACT_CMD on time (longest gap 2.0 ms)" in theirs and "late by about 58 ms on the way" in theirs
+        # a status that arrives 300 ms late: the servo's silence lies 300 ms back on our clock
+        perf[0] = 1000.47
+        with cmd._lock:
+            delayed = cmd._watchdog_cause(_status(10.17, 0.06))
+        assert "on the way" in delayed and "the frames received lag the bus by 0.300 s" in delayed
+    finally:
+        bus.shutdown()
+
+
+def test_a_startup_timeout_names_a_receive_lag(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Status frames that queue unread in this process (a starved host) are named as such."""
+    from hisrig.drivers import actuators, sensors
+
+    perf = [1000.0]
+    monkeypatch.setattr(actuators.time, "perf_counter", lambda: perf[0])
+    monkeypatch.setattr(sensors.time, "perf_counter", lambda: perf[0])
+    bus = can.Bus(interface="virtual", channel=f"lag-{uuid.uuid4().hex}")
+    try:
+        cmd = ActuatorCommander(bus, CODEC, limits=ActuatorLimits())
+        cmd.clock.update(10.0)
+        perf[0] = 1001.0
+        cmd.clock.update(10.2)  # 1 s later the newest frame read is stamped 0.2 s: 0.8 s behind
+        with cmd._lock:
+            note = cmd._receive_lag_note()
+        assert note.startswith("; the frames received lag the bus by 0.800 s")
+        cmd.clock.update(11.0)  # caught up
+        with cmd._lock:
+            assert cmd._receive_lag_note() == ""
+    finally:
+        bus.shutdown()
