@@ -180,31 +180,50 @@ def _fmt(v: Any, spec: str) -> str:
     return str(v)
 
 
-def print_rows(title: str, rows: list[dict[str, Any]]) -> None:
+def print_header(title: str) -> None:
     print(f"\n{title}")
     print(
         f"{'run':>3} {'rc':>2} {'rate Hz':>8} {'p99 ms':>7} {'max ms':>7} {'overrun':>7} {'wdog':>4} "
-        f"{'rec drop':>8} {'info drop':>9} {'alive':>5} {'stall':>5}  channels"
+        f"{'rec drop':>8} {'info drop':>9} {'alive':>5} {'stall':>5}  channels",
+        flush=True,
     )
-    for k, r in enumerate(rows):
-        print(
-            f"{k:>3} {r['rc']:>2} {_fmt(r.get('rate_hz'), '8.1f'):>8} {_fmt(r.get('p99_ms'), '7.2f'):>7} "
-            f"{_fmt(r.get('max_ms'), '7.2f'):>7} {_fmt(r.get('overruns'), 'd'):>7} {int(r['watchdog']):>4} "
-            f"{_fmt(r.get('record_dropped'), 'd'):>8} {_fmt(r.get('info_dropped'), 'd'):>9} "
-            f"{_fmt(r.get('alive_missed'), 'd'):>5} {_fmt(r.get('server_stalls'), 'd'):>5}  {r.get('channels', '-')}"
-        )
-        if r.get("error"):
-            print(f"      {r['error']}")
+
+
+def print_row(k: int, r: dict[str, Any]) -> None:
+    print(
+        f"{k:>3} {r['rc']:>2} {_fmt(r.get('rate_hz'), '8.1f'):>8} {_fmt(r.get('p99_ms'), '7.2f'):>7} "
+        f"{_fmt(r.get('max_ms'), '7.2f'):>7} {_fmt(r.get('overruns'), 'd'):>7} {int(r['watchdog']):>4} "
+        f"{_fmt(r.get('record_dropped'), 'd'):>8} {_fmt(r.get('info_dropped'), 'd'):>9} "
+        f"{_fmt(r.get('alive_missed'), 'd'):>5} {_fmt(r.get('server_stalls'), 'd'):>5}  {r.get('channels', '-')}  "
+        f"(load {os.getloadavg()[0]:.1f})",
+        flush=True,
+    )
+    if r.get("error"):
+        print(f"      {r['error']}", flush=True)
+
+
+def print_summary(rows: list[dict[str, Any]]) -> None:
     ok = [r for r in rows if r.get("rate_hz") is not None]
-    if ok:
-        rates = [r["rate_hz"] for r in ok]
-        print(
-            f"    summary: {len(rows)} runs, {sum(r['watchdog'] for r in rows)} watchdog faults, "
-            f"{sum(r['rc'] != 0 for r in rows)} failed; rate {min(rates):.1f}..{max(rates):.1f} Hz "
-            f"(500 +- 1 %: {sum(495 <= x <= 505 for x in rates)}/{len(rows)}); worst max interval "
-            f"{max(r['max_ms'] for r in ok):.2f} ms (watchdog {WATCHDOG_S * 1e3:.0f} ms); losses by record "
-            f"{sum(r.get('record_dropped') or 0 for r in ok)}, by info {sum(r.get('info_dropped') or 0 for r in rows)}"
-        )
+    rates = [r["rate_hz"] for r in ok]
+    print(
+        f"    summary: {len(rows)} runs, {sum(r['watchdog'] for r in rows)} watchdog faults, "
+        f"{sum(r['rc'] != 0 for r in rows)} failed; rate "
+        + (f"{min(rates):.1f}..{max(rates):.1f} Hz" if rates else "-")
+        + f" (500 +- 1 %: {sum(495 <= x <= 505 for x in rates)}/{len(rows)}); worst max interval "
+        + (f"{max(r['max_ms'] for r in ok):.2f} ms" if ok else "-")
+        + f" (watchdog {WATCHDOG_S * 1e3:.0f} ms); losses by record "
+        f"{sum(r.get('record_dropped') or 0 for r in ok)}, by info {sum(r.get('info_dropped') or 0 for r in rows)}",
+        flush=True,
+    )
+
+
+def run_rows(title: str, n: int, run: Any, tmp: Path, busy: bool) -> None:
+    print_header(title)
+    rows = []
+    for k in range(n):
+        rows.append(run(tmp, k, busy))
+        print_row(k, rows[-1])
+    print_summary(rows)
 
 
 def main() -> int:
@@ -225,25 +244,22 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         if args.runs:
-            print_rows(
-                f"{args.runs} consecutive network-path sine tests",
-                [network_run(tmp, k, busy) for k in range(args.runs)],
-            )
+            run_rows(f"{args.runs} consecutive network-path sine tests", args.runs, network_run, tmp, busy)
             print(f"load after: {os.getloadavg()[0]:.1f}")
             return 0
-        print_rows("1a. heartbeat in-process (record --simulated --realtime)", [in_process_run(tmp, k, busy) for k in range(args.repeat)])
-        print_rows("1b. heartbeat over the network (sim-server + record -i socketcand)", [network_run(tmp, k, busy) for k in range(args.repeat)])
+        run_rows("1a. heartbeat in-process (record --simulated --realtime)", args.repeat, in_process_run, tmp, busy)
+        run_rows("1b. heartbeat over the network (sim-server + record -i socketcand)", args.repeat, network_run, tmp, busy)
         from hisrig.drivers.bus_timing import classic_frame_bits
 
         worst8 = 1e6 / classic_frame_bits(0x100, bytes(8), stuffing="worst")
         worst0 = 1e6 / classic_frame_bits(0x100, b"", stuffing="worst")
         print(f"\n2. frames/s received by python-can's socketcand client (1 Mbit/s worst case: {worst8:.0f} "
               f"8-byte frames/s, {worst0:.0f} 0-byte)")
-        print(f"{'speed':>5} {'offered/s':>9} {'received/s':>10} {'vs 8-byte worst':>15} {'server dropped':>14}")
+        print(f"{'speed':>5} {'offered/s':>9} {'received/s':>10} {'vs 8-byte worst':>15} {'server dropped':>14}", flush=True)
         for speed in (1.0, 2.0, 4.0):
             r = throughput(speed, 3.0, busy)
             print(f"{speed:>5.0f} {r['offered_per_s']:>9.0f} {r['received_per_s']:>10.0f} "
-                  f"{r['received_per_s'] / worst8:>15.2f} {r['server_dropped']:>14.0f}")
+                  f"{r['received_per_s'] / worst8:>15.2f} {r['server_dropped']:>14.0f}", flush=True)
         print(f"load after: {os.getloadavg()[0]:.1f}")
     return 0
 

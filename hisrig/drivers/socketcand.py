@@ -32,6 +32,7 @@ The server binds loopback only: any other address raises ``ValueError`` unless
 
 from __future__ import annotations
 
+import collections
 import ipaddress
 import logging
 import math
@@ -205,6 +206,10 @@ class SocketcandServer:
         Run the server thread at ``SCHED_FIFO`` priority ``realtime_priority`` (Linux, 1..99,
         needs CAP_SYS_NICE; a refusal is logged and it runs at normal priority): a simulated
         rig that keeps real time on a loaded host.
+    send_retry_s : float
+        A client's frame that the bus refuses with :class:`can.CanOperationError` (its transmit
+        queue is full) is offered again, in order, for up to this long [s]; then it is refused
+        (``stats["send_refused"]``).
     """
 
     def __init__(
@@ -220,6 +225,7 @@ class SocketcandServer:
         pace: float | None = None,
         max_lag_s: float = 0.02,
         realtime_priority: int | None = None,
+        send_retry_s: float = 0.05,
     ) -> None:
         if not allow_remote:
             _check_loopback(host)
@@ -239,6 +245,8 @@ class SocketcandServer:
         self._max_lag = float(max_lag_s)
         self._realtime_priority = realtime_priority
         self._batch = 4096  # frames per write at most
+        self._send_retry_s = float(send_retry_s)
+        self._pending: collections.deque[tuple[can.Message, _Client, float]] = collections.deque()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -316,6 +324,10 @@ class SocketcandServer:
         try:
             while not self._stop.is_set():
                 lines, wait = self._read_bus()
+                if self._pending:  # the bus moved on: frames it refused may fit now
+                    self._send_pending()
+                    if self._pending:
+                        wait = min(wait, 0.0005)
                 if lines:
                     self._fan_out(lines)
                 self._poll_sockets(wait)
@@ -498,6 +510,40 @@ class SocketcandServer:
                 continue
             self.stats["frames_out"] += len(batch)
 
+    def _send_pending(self) -> None:
+        """Put the clients' frames on the bus in the order they came.  A bus whose transmit queue
+        is full (after this process stalled, the frames read at once exceed it) gets them as it
+        drains; a frame it still refuses after ``send_retry_s`` is refused (counted, logged)."""
+        pending = self._pending
+        while pending:
+            msg, client, deadline = pending[0]
+            try:
+                self._bus.send(msg)
+            except can.CanOperationError as err:
+                if time.perf_counter() < deadline:
+                    return  # try again when the bus has moved on
+                pending.popleft()
+                self._refuse(client, err)
+                continue
+            except can.CanError as err:
+                pending.popleft()
+                self._refuse(client, err)
+                continue
+            pending.popleft()
+            self.stats["frames_in"] += 1
+
+    def _refuse(self, client: _Client, err: Exception, counter: str = "send_refused") -> None:
+        """A ``send`` not done: counted under ``counter``, and told to the client (logged in raw mode)."""
+        self.stats[counter] += 1
+        if client.raw_at is not None:
+            # in raw mode ``< error ... >`` is an error frame: a text there breaks clients
+            # (python-can's parses the id and fails); socketcand itself only logs it
+            n = self.stats[counter]
+            if n in (1, 10, 100, 1000) or n % 10_000 == 0:
+                log.warning("socketcand: %s (%d so far): %s", counter.replace("_", " "), n, err)
+        elif not client.closed:
+            self._reply(client, f"< error {_safe(str(err))} >")
+
     def _reply(self, client: _Client, text: str) -> None:
         try:
             client.write(text.encode("ascii"))
@@ -532,19 +578,11 @@ class SocketcandServer:
         if word == "send":
             try:
                 msg = parse_send(body)
-                self._bus.send(msg)
-                self.stats["frames_in"] += 1
-            except (ValueError, can.CanError) as err:
-                self.stats["bad_commands"] += 1
-                if client.raw_at is not None:
-                    # in raw mode ``< error ... >`` is an error frame: a text there breaks clients
-                    # (python-can's parses the id and fails); socketcand itself only logs it
-                    self.stats["send_refused"] += 1
-                    n = self.stats["send_refused"]
-                    if n in (1, 10, 100, 1000) or n % 10_000 == 0:
-                        log.warning("socketcand: send refused (%d so far): %s", n, err)
-                else:
-                    self._reply(client, f"< error {_safe(str(err))} >")
+            except ValueError as err:
+                self._refuse(client, err, "bad_commands")
+                return
+            self._pending.append((msg, client, time.perf_counter() + self._send_retry_s))
+            self._send_pending()
             return
         self.stats["bad_commands"] += 1
         self._reply(client, f"< error unknown command '{word}' >")

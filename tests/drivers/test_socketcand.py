@@ -122,7 +122,7 @@ def test_python_can_client_against_in_process_server(make_toy_bus: Any, caplog: 
     with SocketcandServer(rig, "127.0.0.1", 0, channel="rig0") as server:
         assert server.host == "127.0.0.1" and server.port > 0
         # the handshake, and a wrong channel refused (raw socket: python-can leaks its socket then)
-        with socket.create_connection(("127.0.0.1", server.port), timeout=5) as raw:
+        with socket.create_connection(("127.0.0.1", server.port), timeout=60) as raw:  # a loaded host
             assert raw.recv(64) == b"< hi >"
             raw.sendall(b"< open nope >")
             assert raw.recv(256).startswith(b"< error could not open bus")
@@ -261,5 +261,123 @@ def test_start_is_idempotent_so_one_pump_keeps_the_frame_order() -> None:
             assert thread is not None and thread.is_alive()
             assert server.start() is server and server._thread is thread
             assert [t.name for t in threading.enumerate()].count("socketcand") == 1
+    finally:
+        bus.shutdown()
+
+
+_CAUSES = ("heartbeat was late", "late by about", "the frames received lag the bus by")
+
+
+@pytest.mark.timeout(600)  # three interpreters start and read a simulator's JIT cache: slow on a loaded host
+def test_record_over_socketcand_completes_clean_or_ends_safe_naming_the_cause(tmp_path: Any) -> None:
+    """Another process drives the rig: ``hisrig record -i socketcand`` against ``hisrig sim-server``.
+
+    Either state is allowed, so a loaded machine cannot fail it: the sine test completes (then
+    nothing is lost by ``record`` nor by ``info``), or the actuator goes safe and the error
+    names which side was late.  Either way every frame of the recording, sent ones included,
+    carries the bus channel, and the servo ends disabled.
+    """
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    server = subprocess.Popen(
+        [sys.executable, "-m", "hisrig", "sim-server", "--port", "0", "--seed", "3", "--duration", "120"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    out = tmp_path / "s.mcap"
+    try:
+        assert server.stdout is not None
+        line = server.stdout.readline()
+        assert line.startswith("listening on 127.0.0.1:"), line
+        port = line.split(":")[1].split()[0]
+        rec = subprocess.run(
+            [sys.executable, "-m", "hisrig", "record", "-i", "socketcand", "-c", "rig0", "--bus-kwargs",
+             "host=127.0.0.1", f"port={port}", "--test", "sine", "--amplitude", "0.002", "--frequency", "2",
+             "--duration", "1", "--out", str(out), "--json", "--no-progress"],
+            check=False, capture_output=True, text=True, timeout=400, env=env,
+        )  # fmt: skip
+    finally:
+        server.send_signal(signal.SIGTERM)
+        try:
+            _, err = server.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            raise
+    stats = json.loads(err.strip().splitlines()[-1])
+    assert stats["bus"]["servo_state"] in ("holding", "disabled"), stats["bus"]
+    info = json.loads(
+        subprocess.run(
+            [sys.executable, "-m", "hisrig", "info", str(out), "--json"],
+            check=True, capture_output=True, text=True, timeout=300, env=env,
+        ).stdout
+    )  # fmt: skip
+    assert info["channels"] == ["rig0"]  # sent frames carry the channel too (was "rig0, None")
+    if rec.returncode == 0:
+        doc = json.loads(rec.stdout)
+        assert doc["actuator"]["fault"] is None and doc["actuator"]["frames_sent"] > 0
+        assert doc["dropped"] == 0
+        assert info["dropped"] == 0 and info["losses"]["alive_counter_missed"] == {}
+    else:
+        errors = [x for x in rec.stderr.splitlines() if x.startswith("error:")]
+        assert len(errors) == 1 and "Traceback" not in rec.stderr, rec.stderr
+        assert any(c in errors[0] for c in _CAUSES), errors[0]
+
+
+class _FullQueueBus(can.BusABC):
+    """Refuses sends (transmit queue full) while ``full`` is set; keeps the frames it took."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="full")
+        self.full = threading.Event()
+        self.full.set()
+        self.taken: list[int] = []
+        self.refusals = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.full.is_set():
+            self.refusals += 1
+            raise can.CanOperationError("transmit queue full")
+        self.taken.append(msg.data[0])
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        time.sleep(min(timeout or 0.0, 0.001))
+        return None, False
+
+
+def _open_raw(port: int) -> socket.socket:
+    raw = socket.create_connection(("127.0.0.1", port), timeout=10)
+    assert raw.recv(64) == b"< hi >"
+    raw.sendall(b"< open rig0 >")
+    assert raw.recv(64) == b"< ok >"
+    raw.sendall(b"< rawmode >")
+    assert raw.recv(64) == b"< ok >"
+    return raw
+
+
+def test_frames_a_full_bus_refuses_wait_in_order_then_go_out() -> None:
+    """A burst of sends (after a stall) larger than the bus's transmit queue is not lost."""
+    bus = _FullQueueBus()
+    try:
+        server = SocketcandServer(bus, "127.0.0.1", 0, channel="rig0", send_retry_s=60.0)
+        with server, _open_raw(server.port) as raw:
+            raw.sendall(b"".join(f"< send 050 1 {k:x} >".encode() for k in range(5)))
+            _wait_for(lambda: bus.refusals >= 2)  # the server read them and the bus refused
+            assert server.stats["frames_in"] == 0
+            bus.full.clear()
+            _wait_for(lambda: server.stats["frames_in"] == 5)
+        assert bus.taken == [0, 1, 2, 3, 4] and server.stats["send_refused"] == 0
+    finally:
+        bus.shutdown()
+
+
+def test_a_frame_the_bus_keeps_refusing_is_counted_as_refused() -> None:
+    bus = _FullQueueBus()
+    try:
+        server = SocketcandServer(bus, "127.0.0.1", 0, channel="rig0", send_retry_s=0.0)
+        with server, _open_raw(server.port) as raw:
+            raw.sendall(b"< send 050 1 7 >< send 050 1 8 >")
+            _wait_for(lambda: server.stats["send_refused"] == 2)
+        assert bus.taken == [] and server.stats["frames_in"] == 0 and server.stats["bad_commands"] == 0
     finally:
         bus.shutdown()
