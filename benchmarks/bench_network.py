@@ -235,10 +235,15 @@ def main() -> int:
         "--rt-priority", type=int, metavar="N",
         help="sim-server at SCHED_FIFO N+10, record at N (its heartbeat N+1; needs CAP_SYS_NICE)",
     )  # fmt: skip
+    ap.add_argument(
+        "--rt-record-only", action="store_true",
+        help="--rt-priority for record only (a sim-server without the option: an older checkout)",
+    )  # fmt: skip
     args = ap.parse_args()
     busy = not args.no_busy
-    if args.rt_priority is not None:
+    if args.rt_priority is not None and not args.rt_record_only:
         RT["server"] = ["--rt-priority", str(args.rt_priority + 10)]
+    if args.rt_priority is not None:
         RT["record"] = ["--rt-priority", str(args.rt_priority)]
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, busy competitor: {busy}, real-time priority: {args.rt_priority}")
     with tempfile.TemporaryDirectory() as d:
