@@ -172,6 +172,39 @@ def throughput(speed: float, seconds: float, busy: bool) -> dict[str, float]:
     }
 
 
+def stage_costs(n: int = 20_000) -> dict[str, float]:
+    """Per-frame cost [us] of each stage a received frame goes through in ``hisrig record`` over
+    socketcand, measured here one after the other on the same frames (the rig's sensor ids)."""
+    import can
+    from can.interfaces.socketcand.socketcand import convert_ascii_message_to_can_message
+
+    from hisrig.drivers.codec import FrameCodec
+    from hisrig.drivers.sensors import SensorStream
+    from hisrig.drivers.socketcand import format_frame
+    from hisrig.model.params import default_rig
+
+    codec = FrameCodec.from_rig(default_rig())
+    ids = [0x100, 0x101, 0x102, 0x103, 0x104]
+    msgs = [
+        can.Message(timestamp=1.0 + k * 2e-4, arbitration_id=ids[k % 5], data=bytes(7), is_extended_id=False)
+        for k in range(n)
+    ]
+    out: dict[str, float] = {}
+    t = time.perf_counter()
+    lines = [format_frame(m) for m in msgs]
+    out["server: format_frame"] = (time.perf_counter() - t) / n * 1e6
+    t = time.perf_counter()
+    for line in lines:
+        convert_ascii_message_to_can_message(line)
+    out["client: python-can socketcand parse"] = (time.perf_counter() - t) / n * 1e6
+    stream = SensorStream(None, codec, errors="count")
+    t = time.perf_counter()
+    for m in msgs:
+        stream.process(m)
+    out["record: SensorStream.process (decode, stats)"] = (time.perf_counter() - t) / n * 1e6
+    return out
+
+
 def _fmt(v: Any, spec: str) -> str:
     if v is None:
         return "-"
@@ -265,6 +298,9 @@ def main() -> int:
             r = throughput(speed, 3.0, busy)
             print(f"{speed:>5.0f} {r['offered_per_s']:>9.0f} {r['received_per_s']:>10.0f} "
                   f"{r['received_per_s'] / worst8:>15.2f} {r['server_dropped']:>14.0f}", flush=True)
+        print("\n3. where a received frame's time goes (per frame, this process, same frames)")
+        for name, us in stage_costs().items():
+            print(f"{name:<48} {us:7.2f} us  (x 5110 frames/s = {us * 5110 / 1e4:5.1f} % of a core)")
         print(f"load after: {os.getloadavg()[0]:.1f}")
     return 0
 
