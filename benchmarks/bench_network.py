@@ -14,6 +14,12 @@ as the CLI a user would type, in subprocesses of the interpreter running this sc
 2. Frames received per second by python-can's socketcand client (a bare ``recv`` loop in its own
    process) from ``sim-server --speed S``, against the rate the server offered and the 1 Mbit/s
    worst case (8-byte standard frames with worst-case stuffing, and 0-byte ones).
+3. Where a received frame's time goes: the per-frame cost of the server's formatting, python-can's
+   parsing and hisrig's ``SensorStream``, one after the other in this process.
+
+Targets: with one competing busy process, the heartbeat at 500 Hz +- 1 % with no interval over
+the servo's watchdog (50 ms), no watchdog fault, nothing lost by ``record`` nor by ``info``, and
+only the bus channel in ``info``'s channels; the client receives what the server offers.
 """
 
 from __future__ import annotations
