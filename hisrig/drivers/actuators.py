@@ -537,6 +537,7 @@ class CommanderStats:
 _IDLE, _STARTING, _RUNNING, _STOPPING, _DISABLING, _STOPPED = range(6)
 _STATE_NAMES = ("idle", "starting", "running", "stopping", "disabling", "stopped")
 _REST_TOLERANCE_M = 1e-6
+_NO_COMMAND_AGE_S = 6.5  # a status command age this high [s] means none yet (the signal saturates at 6.5535)
 _RECEIVE_LAG_NOTE_S = 0.05  # a receive lag above this [s] is named in timeout and fault messages
 _SEND_FAULT_AFTER = 10  # consecutive refused ACT_CMD frames: a fault (go safe)
 _SEND_GIVE_UP_AFTER = 50  # consecutive refused frames while going safe: stop trying
@@ -768,7 +769,7 @@ class ActuatorCommander(can.Listener):
                     self._state = _RUNNING
             if wait_enabled and not self._wait(self._enabled_seen, self.limits.startup_timeout_s):
                 with self._lock:
-                    note = self._receive_lag_note()
+                    note = self._status_note() + self._receive_lag_note()
                 raise DriverTimeoutError(
                     f"the actuator did not report the enabled state within "
                     f"startup_timeout_s={self.limits.startup_timeout_s} s{note}"
@@ -1104,6 +1105,19 @@ class ActuatorCommander(can.Listener):
                 f"actuator reports state={status.state.name.lower()} fault={status.fault_name} "
                 f"at t={status.timestamp:.6f} s (position {status.position:.6f} m){cause}"
             )
+
+    def _status_note(self) -> str:
+        """``"; it reports ..."``: the newest status's state and command age (caller holds the lock)."""
+        st = self._status
+        if st is None:
+            return ""
+        age = float(st.command_age)
+        seen = (
+            f"its last ACT_CMD {age * 1e3:.1f} ms before"
+            if age < _NO_COMMAND_AGE_S
+            else "no ACT_CMD received yet: the commands do not reach it"
+        )
+        return f"; it reports state={st.state.name.lower()} at t={st.timestamp:.6f} s, {seen}"
 
     def _receive_lag_note(self) -> str:
         """``"; the frames received lag ..."`` when this process reads the bus late (caller holds

@@ -855,5 +855,9 @@ def test_a_startup_timeout_names_a_receive_lag(monkeypatch: pytest.MonkeyPatch) 
         cmd.clock.update(11.0)  # caught up
         with cmd._lock:
             assert cmd._receive_lag_note() == ""
+            cmd._status = _status(11.0, 6.5535, ActuatorState.DISABLED)
+            assert cmd._status_note().endswith("state=disabled at t=11.000000 s, no ACT_CMD received yet: the commands do not reach it")
+            cmd._status = _status(11.0, 0.0123, ActuatorState.DISABLED)
+            assert cmd._status_note().endswith("its last ACT_CMD 12.3 ms before")
     finally:
         bus.shutdown()
