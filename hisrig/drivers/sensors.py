@@ -18,6 +18,7 @@ simulated rig) from the frame timestamps.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -57,34 +58,84 @@ _ERROR_POLICIES: tuple[ErrorPolicy, ...] = ("raise", "count")
 class BusClock:
     """The bus's clock, followed from received frame timestamps.
 
-    ``last`` is the newest frame timestamp [s].  ``now()`` extrapolates it with the wall clock
-    (for buses paced to real time); ``now(extrapolate=False)`` is ``last`` (virtual-time buses,
-    whose clock only advances as frames are read).  Before the first frame, ``now()`` is
-    ``time.time()``.
+    ``last`` is the newest frame timestamp [s].  ``now()`` is the current bus time estimated
+    with the wall clock (for buses paced to real time); ``now(extrapolate=False)`` is ``last``
+    (virtual-time buses, whose clock only advances as frames are read).  Before the first
+    frame, ``now()`` is ``time.time()``.
+
+    The estimate: a frame stamped ``ts`` that is received at wall time ``w`` shows that the bus
+    time at ``w`` is at least ``ts`` (it was stamped before it arrived), so the offset
+    ``bus - wall`` is at least ``ts - w``.  The estimate follows the largest such bound (the
+    frames that arrived with the least delay), lowered by :attr:`DECAY` seconds per second so
+    that a bus clock that slows down or slips (a stalled simulator) is followed within about a
+    second; a bound more than :attr:`RESYNC_S` below it restarts the estimate there.  A frame
+    stamped before ``last`` (out of order) is ignored.  ``now()`` never decreases and is never
+    less than ``last``: frames stamped with it (the actuator's commands) stay in the order they
+    were sent, whatever the delays of the received frames.
     """
+
+    DECAY = 0.05
+    """How fast [s/s] the offset estimate sinks between bounds (lets a slower bus clock be followed)."""
+    RESYNC_S = 0.25
+    """A bound this far [s] below the estimate restarts it (a step back of the bus clock)."""
 
     def __init__(self) -> None:
         self._ts: float | None = None
+        self._offset = 0.0  # estimated bus time - perf_counter [s], as of _perf
         self._perf = 0.0
+        self._high = -math.inf  # the largest value now() returned
+        self._best = -math.inf  # the largest bound ever seen (no decay, no restart) [s]
+        self._lock = threading.Lock()
 
     def update(self, timestamp: float) -> None:
-        """Account for a frame stamped ``timestamp`` [s]."""
-        if self._ts is None or timestamp >= self._ts:
+        """Account for a frame stamped ``timestamp`` [s], received now."""
+        perf = time.perf_counter()
+        bound = timestamp - perf
+        with self._lock:
+            if self._ts is None:
+                self._ts = timestamp
+                self._offset, self._perf, self._best = bound, perf, bound
+                return
+            if timestamp < self._ts:  # out of order: older than what the clock already shows
+                return
             self._ts = timestamp
-            self._perf = time.perf_counter()
+            self._best = max(self._best, bound)
+            current = self._offset - self.DECAY * (perf - self._perf)
+            if bound > current or bound < current - self.RESYNC_S:
+                current = bound
+            self._offset, self._perf = current, perf
 
     @property
     def last(self) -> float | None:
         """Timestamp of the newest frame [s], None before the first."""
         return self._ts
 
+    def lag(self) -> float:
+        """How far [s] the newest frame lies behind the wall clock, measured from the frame that
+        arrived with the least delay since the first (0 before the first frame).
+
+        Frames that queue unread in this process (it reads slower than the bus sends, or it was
+        not scheduled) make it grow; so do a bus that falls silent and a bus clock that slips
+        behind the wall clock (a starved simulator).
+        """
+        with self._lock:
+            if self._ts is None:
+                return 0.0
+            return max(0.0, time.perf_counter() + self._best - self._ts)
+
     def now(self, *, extrapolate: bool = True) -> float:
-        """Current bus time [s]."""
+        """Current bus time [s] (never less than an earlier ``now()``)."""
         if self._ts is None:
             return time.time()
         if not extrapolate:
             return self._ts
-        return self._ts + (time.perf_counter() - self._perf)
+        perf = time.perf_counter()
+        with self._lock:
+            t = perf + self._offset - self.DECAY * (perf - self._perf)
+            if t < self._high:
+                return self._high
+            self._high = t
+            return t
 
 
 @dataclass(frozen=True, slots=True)
