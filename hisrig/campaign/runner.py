@@ -294,7 +294,7 @@ class CampaignResult:
     out_dir : Path
     index : Path
     recorded : tuple of str
-        Tests recorded in this run.
+        Tests recorded in this run, in the plan's order (parallel tests finish in any order).
     skipped : tuple of str
         Finished tests kept from an earlier run.
     wall_s : float
@@ -500,7 +500,9 @@ def run_campaign(
                 finished(test, summary)
         else:
             _run_parallel(todo, job_of, jobs, started, finished, failed, progress)
-    return CampaignResult(out, index.path, tuple(recorded), tuple(skipped), time.perf_counter() - t0)
+    done = set(recorded)  # parallel workers finish in any order: report the plan's order
+    in_order = tuple(t.name for t in todo if t.name in done)
+    return CampaignResult(out, index.path, in_order, tuple(skipped), time.perf_counter() - t0)
 
 
 def _run_parallel(

@@ -273,13 +273,16 @@ def test_wall_clock_session_on_paced_sim_stamps_tx_in_bus_time(
     limits = ActuatorLimits(status_timeout_s=0.5)
     with _session(bus, tmp_path, clock="wall", limits=limits) as session:
         session.run_program(sine_program(0.001, 2.0, 0.4, ramp_s=0.1, settle_s=0.1))
+        t_end = bus.sim_time  # the paced bus's own time when the session ends [s]
     w = WriterDouble.instances[-1]
     rx_t = [m.timestamp for m in w.rx]
     tx_t = [m.timestamp for m in w.tx]
     assert min(rx_t) < 0.5 and max(rx_t) < 30.0  # simulated time from 0, not the epoch
-    assert min(tx_t) >= min(rx_t) - 0.05 and max(tx_t) <= max(rx_t) + 0.05
+    # every stamp lies on the bus's time line: after the first frame, before the session's end
+    # (a loaded host reads the last frames late, so commands may be stamped past the last one read)
+    assert min(tx_t) >= min(rx_t) - 0.05 and max(tx_t) <= t_end + 0.05
     for _, t, _ in w.events:
-        assert min(rx_t) - 0.05 <= t <= max(rx_t) + 0.05
+        assert min(rx_t) - 0.05 <= t <= t_end + 0.05
     cmds = _tx_commands(w)
     assert not cmds[-1].enable
 
