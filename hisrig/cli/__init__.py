@@ -32,6 +32,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("sim", "sim", "simulated rig: compare its modes with the impedance model"),
     ("sim-server", "sim_server", "the simulated rig as a socketcand server on loopback"),
     ("campaign", "campaign", "run and analyse test campaigns"),
+    ("optimise", "optimise", "Pareto-optimal designs and sensitivities on the impedance model (thesis ch. 8)"),
 )
 
 

@@ -80,6 +80,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--sweep", metavar="KEY=SPEC",
         help="sensitivity sweep of one rig key: KEY=v1,v2,... or KEY=START:STOP:N or KEY=log:START:STOP:N",
     )
+    ride.add_argument(
+        "--designs", metavar="FILE.csv",
+        help="evaluate many designs at once: one design per row, columns are dotted rig keys",
+    )
     ride.add_argument("--plot", metavar="FILE.png", help="draw the output PSDs (or the sweep)")
     add_force_argument(ride)
     add_json_argument(ride)
@@ -196,6 +200,10 @@ def _ride(args: argparse.Namespace) -> int:
         raise ValueError(f"need 0 < --f-min ({args.f_min:g}) < --f-max ({args.f_max:g}) <= {RIDE_F_MAX_HZ:g} Hz")
     check_outputs(args, "--plot")
     rig = rig_from_args(args)
+    if args.designs:
+        if args.sweep:
+            raise ValueError("--designs and --sweep cannot be combined")
+        return _ride_designs(args, rig)
     kw = {
         "road_class": args.road_class,
         "speed": args.speed,
@@ -228,6 +236,82 @@ def _ride(args: argparse.Namespace) -> int:
         names = list(result.indices)[:6]
         print(f"\nsensitivity to {sweep[0]}:")
         print(format_table([sweep[0], *names], [[v, *[ind[n] for n in names]] for v, ind in sweep[1]]))
+    return 0
+
+
+def _read_designs(path: Path) -> tuple[list[str], list[dict[str, object]]]:
+    """Rows of a designs CSV as ``{dotted key: value}`` (numbers as floats, other cells as strings)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read: {err.strerror or err}") from err
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    if not header or not all(h.strip() for h in header):
+        raise ValueError(f"{path}: line 1: expected a header of dotted rig keys, got {header!r}")
+    keys = [h.strip() for h in header]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"{path}: line 1: a column appears twice")
+    rows: list[dict[str, object]] = []
+    for line, cells in enumerate(reader, start=2):
+        if not cells or all(not c.strip() for c in cells):
+            continue
+        if len(cells) != len(keys):
+            raise ValueError(f"{path}: line {line}: {len(cells)} cells, expected {len(keys)} ({', '.join(keys)})")
+        row: dict[str, object] = {}
+        for k, c in zip(keys, cells, strict=True):
+            c = c.strip()
+            if not c:
+                raise ValueError(f"{path}: line {line}: {k}: empty cell")
+            try:
+                row[k] = float(c)
+            except ValueError:
+                row[k] = c
+        rows.append(row)
+    if not rows:
+        raise ValueError(f"{path}: no designs (only a header)")
+    return keys, rows
+
+
+def _ride_designs(args: argparse.Namespace, rig: object) -> int:
+    from hisrig.design.batch import NUMERIC_KEYS, RideSettings, evaluate_designs, validate_design
+    from hisrig.design.objectives import OBJECTIVES, objective_values
+    from hisrig.errors import RigFileError
+    from hisrig.model.params import RigParams
+
+    assert isinstance(rig, RigParams)
+    path = Path(args.designs)
+    keys, rows = _read_designs(path)
+    for line, row in enumerate(rows, start=2):
+        try:
+            validate_design(rig, row)
+        except RigFileError as err:
+            raise ValueError(f"{path}: line {line}: {err}") from None
+    cols = {k: np.array([r[k] for r in rows], dtype=float if k in NUMERIC_KEYS else object) for k in keys}
+    settings = RideSettings(
+        road_class=args.road_class, speed=args.speed, coherence=args.coherence, f_min_hz=args.f_min,
+        f_max_hz=args.f_max, n=800,
+    )
+    res = evaluate_designs(rig, cols, settings)
+    names = OBJECTIVES[:3]
+    obj, _ = objective_values(res, names)
+    msgs = []
+    bottomed = [i + 2 for i in np.flatnonzero(~res.accumulator_active)] if rig.hydraulics.arrangement != "none" else []
+    if bottomed and any(str(r.get("hydraulics.arrangement", rig.hydraulics.arrangement)) != "none" for r in rows):
+        msgs.append(f"mean_pressure <= accumulator precharge on line(s) {', '.join(map(str, bottomed[:10]))}: "
+                    "the accumulator is bottomed out and adds no gas compliance")
+    for m in msgs:
+        print(f"warning: {m}", file=sys.stderr)
+    designs = [
+        {"design": rows[i], "indices": res.row(i), "objectives": dict(zip(names, obj[i].tolist(), strict=True))}
+        for i in range(len(rows))
+    ]
+    if args.json:
+        print_json({"designs": designs, "settings": settings.to_dict(), "warnings": msgs})
+        return 0
+    print(f"{rig.name}: {len(rows)} designs, ISO 8608 class {args.road_class} at {args.speed:g} m/s")
+    table = [[i + 2, *obj[i].tolist(), float(res.indices["roll_stiffness"][i])] for i in range(len(rows))]
+    print(format_table(["line", *names, "roll stiffness [N m/rad]"], table))
     return 0
 
 

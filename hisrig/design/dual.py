@@ -210,9 +210,9 @@ def dissipative_factor(kappa: Any) -> Dual:
     With ``J2 = (2/k) J1 - J0``, ``-J0/J2 = 1 / (1 - (2/k) rho)`` where ``rho = J1/J0`` and
     ``d rho/dk = 1 - rho/k + rho^2``.  ``rho`` comes from the backward recurrence for
     ``0.2 <= |k| <= 60`` (enough terms for full double precision, checked against scipy's
-    Bessel functions in the tests); elsewhere from ``scipy.special.jve`` (and, below
-    ``|k| = 1e-3``, the series ``-8/k^2 + 4/3 + k^2/36`` as in
-    :func:`hisrig.model.elements.propagation_factor`).
+    Bessel functions in the tests); elsewhere ``-J0/J2`` and ``rho`` from ``scipy.special.jve``
+    (and, below ``|k| = 1e-3``, the series ``-8/k^2 + 4/3 + k^2/36``), as in
+    :func:`hisrig.model.elements.propagation_factor`.
     """
     kappa = lift(kappa)
     k = np.asarray(kappa.v, dtype=complex)
@@ -223,12 +223,15 @@ def dissipative_factor(kappa: Any) -> Dual:
         kf = k[fast]
         rho[fast] = _j1_over_j0(kf, int(float(np.max(np.abs(kf)))) + 16)
     slow = ~fast
+    ratio = np.empty_like(k)
     if np.any(slow):
         ks = k[slow]
         with np.errstate(all="ignore"):
-            rho[slow] = special.jve(1, ks) / special.jve(0, ks)
+            j0, j1, j2 = special.jve(0, ks), special.jve(1, ks), special.jve(2, ks)
+            rho[slow] = j1 / j0
+            ratio[slow] = -j0 / j2
     with np.errstate(all="ignore"):
-        ratio = 1.0 / (1.0 - 2.0 * rho / k)
+        ratio[fast] = 1.0 / (1.0 - 2.0 * rho[fast] / k[fast])
     tiny = ak < 1e-3
     if np.any(tiny):
         k2 = k[tiny] ** 2

@@ -5,12 +5,14 @@ Two methods, both on pymoo (the ``[optimise]`` extra):
 ``nsga2``
     pymoo's NSGA-II on the unit cube for the whole budget.
 ``hisrig``
-    NSGA-II for part of the budget, then gradient refinement: points spread over the current
-    front are each moved onto the Pareto front by a Pascoletti-Serafini scalarisation (minimise
-    ``t`` subject to ``(f_i(u) - f_i(u_0)) / range_i <= t`` and the roll-stiffness constraint),
-    solved by SLSQP with the exact Jacobians of :meth:`SetProblem.jacobian`.  Each refined point
-    dominates or equals its start.  A Jacobian row costs :data:`TANGENT_COST` evaluations in the
-    budget.
+    NSGA-II for half the budget, then gradient refinement for a quarter: points spread over the
+    current front are each moved onto the Pareto front by a Pascoletti-Serafini scalarisation
+    (minimise ``t`` subject to ``(f_i(u) - f_i(u_0)) / range_i <= w_i t`` and the roll-stiffness
+    constraint; ``w = 1``; from the extreme point of objective ``i``, that objective alone is
+    minimised), solved by SLSQP with the exact Jacobians of :meth:`SetProblem.jacobian`.  The
+    refined designs
+    join NSGA-II's population, which evolves for the last quarter.  A Jacobian row costs
+    :data:`TANGENT_COST` evaluations in the budget.
 
 Every evaluation is kept in an archive; the Pareto set is the non-dominated feasible part of
 the archive.  A checkpoint (one pickle per set, written atomically) after every generation and
@@ -21,9 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pickle
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from hisrig.design._atomic import write_atomic
 from hisrig.design.executor import Executor, InlineExecutor
 from hisrig.design.pareto import base_points, nondominated, spread_indices, utopia
 from hisrig.design.problem import SetProblem, evaluate_chunk, split_rows
@@ -42,8 +43,15 @@ TANGENT_COST = 3
 """Budget charged per derivative row (a dual row costs about three plain rows; the benchmark
 prints the measured ratio)."""
 
-GA_FRACTION = 0.6
+GA_FRACTION = 0.5
 """Share of the budget the ``hisrig`` method gives NSGA-II before refining."""
+
+REFINE_FRACTION = 0.25
+"""Share of the budget for the gradient refinement; NSGA-II then continues with the refined
+designs in its population."""
+
+REFINE_ITERATIONS = 8
+"""SLSQP iterations per refined point."""
 
 CHECKPOINT_VERSION = 1
 
@@ -139,20 +147,6 @@ class SetResult:
 
 
 # ----------------------------------------------------------------------------- checkpoints
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run_key(problem: SetProblem, method: str, budget: int, population: int, seed: int, batch_size: int) -> str:
@@ -252,14 +246,18 @@ def optimise_set(
         raise ValueError(f"method {method!r} is not one of hisrig, nsga2")
     executor = executor or InlineExecutor()
     key = run_key(problem, method, budget, population or 0, seed, batch_size)
-    ga_budget = budget if method == "nsga2" else max(1, int(round(GA_FRACTION * budget)))
+    if method == "nsga2":
+        limits = {"ga1": budget}
+    else:
+        limits = {"ga1": max(1, int(GA_FRACTION * budget)), "refine": int((GA_FRACTION + REFINE_FRACTION) * budget),
+                  "ga2": budget}
     state: dict[str, Any]
     if resume and checkpoint is not None and checkpoint.exists():
         state = _load(checkpoint, key)
     else:
         algo = _nsga2(population)
         algo.setup(_PymooProblem.make(problem.n_var, problem.n_obj, problem.n_constr), seed=seed, verbose=False)
-        state = {"key": key, "stage": "ga", "algorithm": algo, "archive": Archive.empty(problem.n_var, problem.n_obj, problem.n_constr),
+        state = {"key": key, "stage": "ga1", "algorithm": algo, "archive": Archive.empty(problem.n_var, problem.n_obj, problem.n_constr),
                  "refine": None}
     archive: Archive = state["archive"]
     steps = 0
@@ -274,31 +272,59 @@ def optimise_set(
             raise _Stopped
 
     try:
-        if state["stage"] == "ga":
-            algo = state["algorithm"]
-            while archive.evaluations < ga_budget:
-                pop = algo.ask()
-                remaining = ga_budget - archive.evaluations
-                if len(pop) > remaining:
-                    pop = pop[:remaining]
-                u = np.clip(pop.get("X"), 0.0, 1.0)
-                f, g = _evaluate(problem, u, executor, batch_size)
-                pop.set("F", f)
-                if problem.n_constr:
-                    pop.set("G", g)
-                algo.tell(infills=pop)
-                archive.add(u, f, g)
-                step_done()
+        if state["stage"] == "ga1":
+            _generations(problem, state, limits["ga1"], executor, batch_size, step_done)
             state["stage"] = "refine" if method == "hisrig" else "done"
-            state["algorithm"] = None
             step_done()
         if state["stage"] == "refine":
-            _refine(problem, archive, budget, state, step_done)
+            _refine(problem, archive, limits["refine"], state, step_done)
+            _inject(state, problem)
+            state["stage"] = "ga2"
+            step_done()
+        if state["stage"] == "ga2":
+            _generations(problem, state, limits["ga2"], executor, batch_size, step_done)
             state["stage"] = "done"
             step_done()
     except _Stopped:
         pass
     return SetResult(problem.dset.name, problem, archive, method, budget, seed, executor.description)
+
+
+def _generations(
+    problem: SetProblem, state: dict[str, Any], limit: int, executor: Executor, batch_size: int,
+    step_done: Callable[[], None],
+) -> None:
+    """NSGA-II generations (ask, evaluate, tell) until the archive holds ``limit`` evaluations."""
+    algo = state["algorithm"]
+    archive: Archive = state["archive"]
+    while archive.evaluations < limit:
+        pop = algo.ask()
+        remaining = limit - archive.evaluations
+        if len(pop) > remaining:
+            pop = pop[:remaining]
+        u = np.clip(pop.get("X"), 0.0, 1.0)
+        f, g = _evaluate(problem, u, executor, batch_size)
+        pop.set("F", f)
+        if problem.n_constr:
+            pop.set("G", g)
+        algo.tell(infills=pop)
+        archive.add(u, f, g)
+        step_done()
+
+
+def _inject(state: dict[str, Any], problem: SetProblem) -> None:
+    """Hand the refined designs to NSGA-II as offspring (its survival keeps the good ones)."""
+    from pymoo.core.population import Population
+
+    ref = state.get("refine") or {}
+    out = ref.get("out", [])
+    if not out:
+        return
+    pop = Population.new("X", np.array([o[0] for o in out]))
+    pop.set("F", np.array([o[1] for o in out]))
+    if problem.n_constr:
+        pop.set("G", np.array([o[2] for o in out]))
+    state["algorithm"].tell(infills=pop)
 
 
 class _Stopped(Exception):
@@ -311,10 +337,8 @@ class _Budget(Exception):
 
 def _refine(problem: SetProblem, archive: Archive, budget: int, state: dict[str, Any], step_done: Callable[[], None]) -> None:
     """Move points spread over the front onto the Pareto front (Pascoletti-Serafini + SLSQP)."""
-    from scipy.optimize import minimize
-
     n_var = problem.n_var
-    per_jac = 1 + TANGENT_COST * n_var
+    per_jac = 1 + TANGENT_COST * n_var  # a Jacobian with its value
     if state["refine"] is None:
         front = archive.front()
         if front.size == 0:
@@ -322,9 +346,13 @@ def _refine(problem: SetProblem, archive: Archive, budget: int, state: dict[str,
         f = archive.f[front]
         lo, hi = f.min(axis=0), f.max(axis=0)
         span = np.where(hi > lo, hi - lo, np.abs(lo) + 1e-12)
-        n_points = max(problem.n_obj + 1, (budget - archive.evaluations) // (8 * per_jac))
+        n_points = max(problem.n_obj + 1, (budget - archive.evaluations) // (5 * per_jac))
         starts = [int(front[i]) for i in spread_indices(f, min(n_points, front.size))]
-        state["refine"] = {"starts": starts, "done": 0, "span": span}
+        extremes = [int(front[i]) for i in np.argmin(f, axis=0)]
+        # extremes: minimise that objective alone (weight inf marks "the others are free")
+        weights = [np.where(np.eye(problem.n_obj)[extremes.index(i)] > 0, 1.0, np.inf) if i in extremes
+                   else np.ones(problem.n_obj) for i in starts]
+        state["refine"] = {"starts": starts, "weights": weights, "done": 0, "span": span, "out": []}
     ref = state["refine"]
     span = ref["span"]
     while archive.evaluations + 3 * per_jac <= budget:
@@ -334,43 +362,84 @@ def _refine(problem: SetProblem, archive: Archive, budget: int, state: dict[str,
             if not fresh:
                 break
             f = archive.f[fresh]
-            n_more = max(1, (budget - archive.evaluations) // (8 * per_jac))
-            ref["starts"] += [fresh[i] for i in spread_indices(f, min(n_more, len(fresh)))]
+            n_more = max(1, (budget - archive.evaluations) // (5 * per_jac))
+            more = [fresh[i] for i in spread_indices(f, min(n_more, len(fresh)))]
+            ref["starts"] += more
+            ref["weights"] += [np.ones(problem.n_obj)] * len(more)
         i0 = ref["starts"][ref["done"]]
+        w = ref["weights"][ref["done"]]
         u0, f0 = archive.u[i0].copy(), archive.f[i0].copy()
-        cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-
-        def jac_at(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-            u = np.clip(u, 0.0, 1.0)
-            k = u.tobytes()
-            if k not in cache:
-                if archive.evaluations + per_jac > budget:
-                    raise _Budget
-                f, g, jf, jg = problem.jacobian(u[None])
-                archive.add(u[None], f, g, cost=per_jac)
-                cache[k] = (f[0], g[0], jf[0], jg[0])
-            return cache[k]
-
-        def cons(z: np.ndarray) -> np.ndarray:
-            f, g, _, _ = jac_at(z[:-1])
-            return np.concatenate([z[-1] - (f - f0) / span, -g])
-
-        def cons_jac(z: np.ndarray) -> np.ndarray:
-            _, _, jf, jg = jac_at(z[:-1])
-            top = np.hstack([-jf / span[:, None], np.ones((jf.shape[0], 1))])
-            bottom = np.hstack([-jg, np.zeros((jg.shape[0], 1))])
-            return np.vstack([top, bottom])
-
-        z0 = np.append(u0, 0.0)
-        bounds = [(0.0, 1.0)] * n_var + [(None, None)]
         try:
-            minimize(
-                lambda z: z[-1], z0, jac=lambda z: np.append(np.zeros(n_var), 1.0), method="SLSQP",
-                bounds=bounds, constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}],
-                options={"maxiter": 12, "ftol": 1e-6},
-            )
+            u_end, f_end, g_end = _refine_one(problem, archive, budget, u0, f0, archive.g[i0].copy(), w, span)
         except _Budget:
             step_done()
             break
+        if np.all(g_end <= 0) and (np.all(f_end <= f0) or not np.all(np.isfinite(w))):
+            ref["out"].append((u_end, f_end, g_end))
         ref["done"] += 1
         step_done()
+
+
+def _refine_one(
+    problem: SetProblem, archive: Archive, budget: int, u0: np.ndarray, f0: np.ndarray, g0: np.ndarray,
+    w: np.ndarray, span: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Pascoletti-Serafini refinement from ``u0`` along ``w`` (raises _Budget when out of budget)."""
+    from scipy.optimize import minimize
+
+    n_var = problem.n_var
+    per_jac = 1 + TANGENT_COST * n_var  # a Jacobian with its value
+    values: dict[bytes, tuple[np.ndarray, np.ndarray]] = {u0.tobytes(): (f0, g0)}
+    jacs: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def value_at(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.clip(u, 0.0, 1.0)
+        k = u.tobytes()
+        if k not in values:
+            if archive.evaluations + 1 > budget:
+                raise _Budget
+            f, g = problem.evaluate(u[None])
+            archive.add(u[None], f, g)
+            values[k] = (f[0], g[0])
+        return values[k]
+
+    def jac_at(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.clip(u, 0.0, 1.0)
+        k = u.tobytes()
+        if k not in jacs:
+            known = k in values
+            cost = per_jac - 1 if known else per_jac  # the value row of a known design is free
+            if archive.evaluations + cost > budget:
+                raise _Budget
+            f, g, jf, jg = problem.jacobian(u[None])
+            if known:
+                archive.evaluations += cost
+            else:
+                archive.add(u[None], f, g, cost=cost)
+                values[k] = (f[0], g[0])
+            jacs[k] = (jf[0], jg[0])
+        return jacs[k]
+
+    on = np.isfinite(w)  # objectives held by the scalarisation (the others are free)
+    w_on = w[on]
+
+    def cons(z: np.ndarray) -> np.ndarray:
+        f, g = value_at(z[:-1])
+        return np.concatenate([w_on * z[-1] - (f[on] - f0[on]) / span[on], -g])
+
+    def cons_jac(z: np.ndarray) -> np.ndarray:
+        jf, jg = jac_at(z[:-1])
+        top = np.hstack([-jf[on] / span[on, None], w_on[:, None]])
+        bottom = np.hstack([-jg, np.zeros((jg.shape[0], 1))])
+        return np.vstack([top, bottom])
+
+    z0 = np.append(u0, 0.0)
+    bounds = [(0.0, 1.0)] * n_var + [(None, None)]
+    sol = minimize(
+        lambda z: z[-1], z0, jac=lambda z: np.append(np.zeros(n_var), 1.0), method="SLSQP",
+        bounds=bounds, constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac}],
+        options={"maxiter": REFINE_ITERATIONS, "ftol": 1e-7},
+    )
+    u_end = np.clip(sol.x[:-1], 0.0, 1.0)
+    f_end, g_end = value_at(u_end)
+    return u_end, f_end, g_end

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["base_points", "compromise_index", "hypervolume", "nondominated", "spread_indices", "utopia"]
+__all__ = ["base_points", "compromise_index", "hypervolume", "hypervolume_slicing", "nondominated", "spread_indices", "utopia"]
 
 
 def nondominated(f: np.ndarray, feasible: np.ndarray | None = None) -> np.ndarray:
@@ -87,9 +87,23 @@ def spread_indices(f: np.ndarray, k: int, first: Sequence[int] = ()) -> list[int
 def hypervolume(f: np.ndarray, ref: np.ndarray) -> float:
     """Exact hypervolume dominated by the rows of ``f`` and bounded by the reference point ``ref``.
 
-    Points not strictly better than ``ref`` in every objective contribute nothing.  Recursive
-    slicing along the last objective down to an exact 2-D sweep.
+    Points not strictly better than ``ref`` in every objective contribute nothing.  Uses
+    moocore's exact algorithm when it is installed (it comes with pymoo), else :func:`hypervolume_slicing`.
     """
+    f = np.asarray(f, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    f = f[np.all(f < ref, axis=1)]
+    if f.size == 0:
+        return 0.0
+    try:
+        import moocore
+    except ImportError:
+        return hypervolume_slicing(f, ref)
+    return float(moocore.hypervolume(f, ref=ref))
+
+
+def hypervolume_slicing(f: np.ndarray, ref: np.ndarray) -> float:
+    """Exact hypervolume by recursive slicing along the last objective down to a 2-D sweep (small sets)."""
     f = np.asarray(f, dtype=float)
     ref = np.asarray(ref, dtype=float)
     f = f[np.all(f < ref, axis=1)]

@@ -131,6 +131,11 @@ class Plan:
     sensitivity_factors: tuple[float, ...] = (0.5, 0.79, 1.0, 1.26, 2.0)
     sensitivity_mechanical: tuple[str, ...] = ()
     source: str = field(default="", compare=False)
+    rig_params: RigParams | None = field(default=None, compare=False)
+
+    def base_rig(self) -> RigParams:
+        """The rig the plan runs on (with the ``--set`` overrides it was parsed with)."""
+        return self.rig_params if self.rig_params is not None else load_rig(self.rig)
 
     def with_options(self, **kw: Any) -> Plan:
         """A copy with optimiser options replaced (``budget``, ``seed``, ...)."""
@@ -186,7 +191,9 @@ def _check_rig_values(rig: RigParams, values: Mapping[str, Any], where: str) -> 
         raise PlanError(f"{where}{err}") from err
 
 
-def parse_plan(data: Mapping[str, Any], source: str = "<plan>", rig: RigParams | None = None) -> Plan:
+def parse_plan(
+    data: Mapping[str, Any], source: str = "<plan>", rig: RigParams | str | None = None, overrides: Sequence[str] = ()
+) -> Plan:
     """Validate a plan mapping (as read from TOML).
 
     Parameters
@@ -195,8 +202,11 @@ def parse_plan(data: Mapping[str, Any], source: str = "<plan>", rig: RigParams |
         The plan tables.
     source : str
         Where it came from (for messages).
-    rig : RigParams, optional
-        The rig to check keys and bounds against (default: the plan's ``rig``).
+    rig : RigParams or str, optional
+        The rig (or a rig path / embedded name) to run on and check keys and bounds against
+        (default: the plan's ``rig``).
+    overrides : sequence of "KEY=VALUE"
+        ``--set`` overrides of the rig (when ``rig`` is not a RigParams).
     """
     w = f"plan {source}: "
     _check_known(
@@ -204,9 +214,10 @@ def parse_plan(data: Mapping[str, Any], source: str = "<plan>", rig: RigParams |
     )
     name = _get(data, "name", w, str)
     rig_name = _get(data, "rig", w, str, "uts-half-car")
-    if rig is None:
+    if not isinstance(rig, RigParams):
+        rig_name = rig or rig_name
         try:
-            rig = load_rig(rig_name)
+            rig = load_rig(rig_name, overrides)
         except RigFileError as err:
             raise PlanError(f"{w}rig: {err}") from err
     road = _get(data, "road", w, dict, {})
@@ -330,7 +341,7 @@ def parse_plan(data: Mapping[str, Any], source: str = "<plan>", rig: RigParams |
         name=name, rig=rig_name, ride=ride, objectives=names, roll_mode=roll_mode, reference=reference,
         sets=tuple(sets), method=method, budget=ints["budget"], quick_budget=ints["quick_budget"],
         population=ints["population"], seed=ints["seed"], batch_size=ints["batch_size"], sensitivity_set=sset,
-        sensitivity_factors=factors, sensitivity_mechanical=mech, source=source,
+        sensitivity_factors=factors, sensitivity_mechanical=mech, source=source, rig_params=rig,
     )
 
 
@@ -353,7 +364,7 @@ def _variable(v: Any, where: str) -> Variable:
     return Variable(key, lo, hi, scale)  # type: ignore[arg-type]
 
 
-def load_plan(plan: str | Path = "thesis-ch8", rig: RigParams | None = None) -> Plan:
+def load_plan(plan: str | Path = "thesis-ch8", rig: RigParams | str | None = None, overrides: Sequence[str] = ()) -> Plan:
     """Read and validate a plan file, or an embedded plan by name (``thesis-ch8``)."""
     p = Path(plan)
     if str(plan) in EMBEDDED_PLANS and not p.exists():
@@ -368,4 +379,4 @@ def load_plan(plan: str | Path = "thesis-ch8", rig: RigParams | None = None) -> 
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise PlanError(f"plan {source}: not valid TOML: {err}") from err
-    return parse_plan(data, source, rig)
+    return parse_plan(data, source, rig, overrides)

@@ -1,0 +1,286 @@
+"""The optimisation report: ``optimise.json``, CSVs, PNG figures and one self-contained HTML page.
+
+``write_report(doc, out_dir)`` writes::
+
+    out_dir/optimise.json          the document of ``hisrig optimise --json``
+    out_dir/pareto_SET.csv         per set: one Pareto design per row (dotted keys, objectives)
+    out_dir/sensitivity.csv        d ln J / d ln p per base point, parameter and objective
+    out_dir/fig_*.png              objective space (Figs 8.1-8.2), design space (Figs 8.3-8.5),
+                                   sensitivity sweeps (Figs 8.8-8.13)
+    out_dir/report.html            figures embedded, every table
+
+Every file is written atomically.  matplotlib is imported lazily with the Agg backend.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hisrig.design._atomic import write_atomic
+from hisrig.design.objectives import OBJECTIVE_UNITS
+
+__all__ = ["write_report"]
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1200px;color:#222}
+h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
+th{background:#f3f3f3}td.l,th.l{text-align:left}img{max-width:100%;border:1px solid #eee;margin:.4em 0}
+.verdict{font-size:1.1em;background:#f4f8f4;border-left:4px solid #4a4;padding:.6em 1em}.small{font-size:.85em;color:#555}
+"""
+_MARKERS = {"his-15bar": "o", "his-20bar": "+", "his-25bar": "^", "conventional": "*"}
+_BASE_MARKERS = {"J1_min": "o", "J2_min": "s", "J3_min": "D", "N_min": "^"}
+
+
+def _f(v: Any, fmt: str = ".4g") -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int | float):
+        return format(float(v), fmt) if math.isfinite(float(v)) else "–"
+    return html.escape(str(v))
+
+
+def _table(headers: list[str], rows: list[list[str]], left: int = 1) -> str:
+    out = ["<table><tr>"] + [f"<th class='{'l' if i < left else ''}'>{html.escape(h)}</th>" for i, h in enumerate(headers)]
+    out.append("</tr>")
+    for r in rows:
+        out.append("<tr>" + "".join(f"<td class='{'l' if i < left else ''}'>{c}</td>" for i, c in enumerate(r)) + "</tr>")
+    return "".join(out) + "</table>"
+
+
+def _csv_bytes(header: list[str], rows: list[list[Any]]) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue().encode("utf-8")
+
+
+class _Figures:
+    def __init__(self, out_dir: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        self.plt = plt
+        self.out_dir = out_dir
+        self.b64: dict[str, str] = {}
+
+    def save(self, fig: Any, name: str) -> str:
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+        self.plt.close(fig)
+        write_atomic(self.out_dir / f"{name}.png", buf.getvalue())
+        self.b64[name] = base64.b64encode(buf.getvalue()).decode("ascii")
+        return name
+
+    def img(self, name: str, alt: str) -> str:
+        return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{self.b64[name]}'>"
+
+
+def _label(name: str) -> str:
+    return f"{name} [{OBJECTIVE_UNITS.get(name, '')}]"
+
+
+def _fig_objectives(figs: _Figures, doc: dict[str, Any]) -> str:
+    names = doc["objectives"]
+    pairs = [(i, j) for i in range(len(names)) for j in range(i + 1, len(names))]
+    fig, axes = figs.plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4.2))
+    axes = np.atleast_1d(axes)
+    for s in doc["sets"]:
+        f = np.array([[p["objectives"][n] for n in names] for p in s["pareto"]])
+        if f.size == 0:
+            continue
+        comp = doc["comparison"]["sets"].get(s["name"], {}).get("point")
+        for ax, (i, j) in zip(axes, pairs, strict=True):
+            ax.scatter(f[:, i], f[:, j], s=10, marker=_MARKERS.get(s["name"], "."), alpha=0.6, label=s["name"])
+            if comp:
+                ax.scatter([comp["objectives"][names[i]]], [comp["objectives"][names[j]]], s=90, marker="x", color="k")
+    for ax, (i, j) in zip(axes, pairs, strict=True):
+        ax.set_xlabel(_label(names[i]))
+        ax.set_ylabel(_label(names[j]))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Pareto sets in the objective space (x: compromise on the common scale); Figs 8.1-8.2 analogue", fontsize=10)
+    return figs.save(fig, "fig_objective_space")
+
+
+def _fig_designs(figs: _Figures, doc: dict[str, Any], conventional: bool) -> str | None:
+    sets = [s for s in doc["sets"] if (s["fixed"].get("hydraulics.arrangement") == "none") == conventional and s["pareto"]]
+    if not sets:
+        return None
+    keys = [v["key"] for v in sets[0]["variables"]]
+    log = {v["key"]: v["scale"] == "log" for v in sets[0]["variables"]}
+    pairs = [(keys[i], keys[i + 1]) for i in range(0, len(keys) - 1, 2)] or [(keys[0], keys[0])]
+    fig, axes = figs.plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4.2))
+    axes = np.atleast_1d(axes)
+    for s in sets:
+        for ax, (a, b) in zip(axes, pairs, strict=True):
+            x = [p["design"][a] for p in s["pareto"]]
+            y = [p["design"][b] for p in s["pareto"]]
+            ax.scatter(x, y, s=10, marker=_MARKERS.get(s["name"], "."), alpha=0.6, label=s["name"])
+    for ax, (a, b) in zip(axes, pairs, strict=True):
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        if log.get(a):
+            ax.set_xscale("log")
+        if log.get(b):
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8)
+    what = "conventional vehicle (Fig. 8.5 analogue)" if conventional else "HIS vehicle (Figs 8.3-8.4 analogue)"
+    fig.suptitle(f"Pareto sets in the design space: {what}", fontsize=10)
+    return figs.save(fig, "fig_design_space_" + ("conventional" if conventional else "his"))
+
+
+def _fig_sensitivity(figs: _Figures, doc: dict[str, Any], objective: str) -> str | None:
+    pts = doc["sensitivity"]
+    if not pts:
+        return None
+    keys = list(pts[0]["sweeps"])
+    ncol = 4
+    nrow = math.ceil(len(keys) / ncol)
+    fig, axes = figs.plt.subplots(nrow, ncol, figsize=(4 * ncol, 3.0 * nrow), squeeze=False)
+    for k, ax in zip(keys, axes.ravel(), strict=False):
+        for p in pts:
+            sw = p["sweeps"][k]
+            ax.plot(sw["factors"], sw["objectives"][objective], marker=_BASE_MARKERS.get(p["base_point"], "."), ms=4,
+                    label=p["base_point"])
+        ax.set_xscale("log")
+        ax.set_title(k, fontsize=8)
+        ax.set_xlabel("factor on the base value", fontsize=7)
+        ax.grid(alpha=0.3, which="both")
+    for ax in axes.ravel()[len(keys):]:
+        ax.axis("off")
+    axes[0, 0].set_ylabel(_label(objective))
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{objective}: single-parameter perturbations from the base points (Figs 8.8-8.13 analogue)", fontsize=10)
+    fig.tight_layout()
+    return figs.save(fig, f"fig_sensitivity_{objective}")
+
+
+def _verdict(doc: dict[str, Any]) -> str:
+    c = doc["comparison"]
+    if c.get("his_improves") is None:
+        return "No conventional set in this plan: no HIS-versus-conventional verdict."
+    sets = c["sets"]
+    conv = next((s["name"] for s in doc["sets"] if s["fixed"].get("hydraulics.arrangement") == "none"), None)
+    best = c["best_his"]
+    d_conv, d_best = sets[conv]["distance"], sets[best]["distance"]
+    ranking = ", ".join(f"{k} {v['distance']:.3f}" for k, v in sorted(sets.items(), key=lambda kv: kv[1]["distance"]))
+    yes = c["his_improves"]
+    return (
+        f"<p class='verdict'><b>Does HIS improve the compromise at equal roll stiffness? {'Yes' if yes else 'No'}.</b> "
+        f"Every set is held to the same static roll stiffness (at least {_f(doc['roll_stiffness_min'])} N m/rad, the "
+        f"conventional reference vehicle's). On the common scale the best compromise of {html.escape(str(best))} lies "
+        f"{d_best:.3f} from the utopia point against {d_conv:.3f} for the conventional suspension "
+        f"({'closer' if yes else 'not closer'}); distances: {html.escape(ranking)}. "
+        f"The {html.escape(str(best))} Pareto set dominates "
+        f"{100 * sets[best].get('dominates_conventional', 0.0):.0f} % of the conventional Pareto designs.</p>"
+    )
+
+
+def _html(doc: dict[str, Any], figs: _Figures, names: dict[str, str | None]) -> str:
+    objs = doc["objectives"]
+    parts = [(f"<!doctype html><html><head><meta charset='utf-8'><title>hisrig optimise: {html.escape(doc['plan'])}</title>"
+             f"<style>{_CSS}</style></head><body>")]
+    parts.append(f"<h1>Design optimisation and sensitivity: {html.escape(doc['plan'])} on {html.escape(doc['rig'])}</h1>")
+    ride = doc["ride"]
+    parts.append(
+        f"<p class='small'>Road ISO 8608 class {ride['road_class']} at {ride['speed_m_s']:g} m/s, track coherence "
+        f"{ride['coherence']:g}, band {ride['f_min_hz']:g}-{ride['f_max_hz']:g} Hz ({ride['n']} points); method "
+        f"{html.escape(doc['method'])}, {html.escape(doc['executor'])}. Road, bounds and the reference vehicle of the "
+        "embedded plan are assumed values (the thesis' are not available); see the plan file.</p>"
+    )
+    parts.append("<h2>HIS versus conventional</h2>" + _verdict(doc))
+    rows = []
+    for s in doc["sets"]:
+        c = doc["comparison"]["sets"].get(s["name"])
+        if not c:
+            rows.append([html.escape(s["name"]), _f(s["evaluations"]), "0"] + ["–"] * (2 * len(objs) + 3))
+            continue
+        rows.append([html.escape(s["name"]), _f(s["evaluations"]), _f(len(s["pareto"]))]
+                    + [_f(s["utopia"][o]) for o in objs] + [_f(c["point"]["objectives"][o]) for o in objs]
+                    + [_f(c["point"]["roll_stiffness"]), _f(c["distance"], ".3f"), _f(s["hypervolume"], ".4f")])
+    parts.append(_table(["set", "evaluations", "Pareto designs", *[f"utopia {o}" for o in objs],
+                         *[f"compromise {o}" for o in objs], "compromise roll stiffness [N m/rad]",
+                         "distance to utopia (common scale)", "hypervolume"], rows))
+    parts.append(f"<p class='small'>{html.escape(doc['hypervolume_note'])}.</p>")
+    parts.append("<h2>Pareto sets</h2>" + figs.img(names["objectives"] or "", "objective space"))
+    for key in ("design_his", "design_conventional"):
+        if names.get(key):
+            parts.append(figs.img(names[key] or "", key))
+    parts.append("<h2>Compromise solutions and base points (Table 8.4 analogue)</h2>")
+    for s in doc["sets"]:
+        if not s["base_points"]:
+            continue
+        keys = [v["key"] for v in s["variables"]]
+        rows = [[k, *[_f(p["design"][v]) for v in keys], *[_f(p["objectives"][o]) for o in objs]]
+                for k, p in s["base_points"].items()]
+        parts.append(f"<h3>{html.escape(s['name'])}</h3>" + _table(["point", *keys, *objs], rows))
+    if doc["sensitivity"]:
+        parts.append(f"<h2>Sensitivity from the base points of {html.escape(doc['sensitivity'][0]['set'])}</h2>")
+        summ = doc["sensitivity_summary"]
+        sobjs = [o for o in objs if o != "J4_roll_compliance"]
+        parts.append("<p>Effect on each objective of increasing each parameter (Table 8.6 analogue): + increases, "
+                     "− decreases, 0 no effect (|d ln J/d ln p| ≤ 0.02), +/− depends on the base point.</p>")
+        parts.append(_table(["parameter", *sobjs], [[k, *[html.escape(v[o]) for o in sobjs]] for k, v in summ.items()]))
+        parts.append("<p>Local normalised sensitivities d ln J / d ln p (exact forward derivatives):</p>")
+        rows = []
+        for p in doc["sensitivity"]:
+            for k, v in p["local"].items():
+                rows.append([p["base_point"], k, *[_f(v[o], "+.3f") for o in sobjs]])
+        parts.append(_table(["base point", "parameter", *sobjs], rows, left=2))
+        for o in sobjs:
+            if names.get(f"sens_{o}"):
+                parts.append(figs.img(names[f"sens_{o}"] or "", f"sensitivity {o}"))
+    parts.append("</body></html>")
+    return "".join(parts)
+
+
+def write_report(doc: dict[str, Any], out_dir: str | Path) -> dict[str, str]:
+    """Write every output of an optimisation study to ``out_dir``; returns ``{what: file name}``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, str] = {}
+    for s in doc["sets"]:
+        keys = [v["key"] for v in s["variables"]]
+        objs = doc["objectives"]
+        rows = [[*[p["design"][k] for k in keys], *[p["objectives"][o] for o in objs]] for p in s["pareto"]]
+        name = f"pareto_{s['name']}.csv"
+        write_atomic(out / name, _csv_bytes([*keys, *objs], rows))
+        files[f"pareto_{s['name']}"] = name
+    if doc["sensitivity"]:
+        sobjs = list(next(iter(doc["sensitivity"][0]["local"].values())))
+        rows = [[p["set"], p["base_point"], k, *[v[o] for o in sobjs]] for p in doc["sensitivity"] for k, v in p["local"].items()]
+        write_atomic(out / "sensitivity.csv", _csv_bytes(["set", "base_point", "parameter", *[f"dlnJ_dlnp_{o}" for o in sobjs]], rows))
+        files["sensitivity"] = "sensitivity.csv"
+    figs = _Figures(out)
+    names: dict[str, str | None] = {
+        "objectives": _fig_objectives(figs, doc),
+        "design_his": _fig_designs(figs, doc, conventional=False),
+        "design_conventional": _fig_designs(figs, doc, conventional=True),
+    }
+    for o in doc["objectives"]:
+        if o != "J4_roll_compliance":
+            names[f"sens_{o}"] = _fig_sensitivity(figs, doc, o)
+    files.update({k: f"{v}.png" for k, v in names.items() if v})
+    files["report"] = "report.html"
+    files["json"] = "optimise.json"
+    write_atomic(out / "report.html", _html(doc, figs, names).encode("utf-8"))
+    from hisrig.cli._common import to_jsonable
+
+    write_atomic(out / "optimise.json", json.dumps(to_jsonable({**doc, "files": files}), indent=1, allow_nan=False).encode())
+    return files
