@@ -78,9 +78,9 @@ class _Figures:
         self.out_dir = out_dir
         self.b64: dict[str, str] = {}
 
-    def save(self, fig: Any, name: str) -> str:
+    def save(self, fig: Any, name: str, tight: bool = True) -> str:
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight" if tight else None)
         self.plt.close(fig)
         write_atomic(self.out_dir / f"{name}.png", buf.getvalue())
         self.b64[name] = base64.b64encode(buf.getvalue()).decode("ascii")
@@ -158,17 +158,17 @@ def _fig_sensitivity(figs: _Figures, doc: dict[str, Any], objective: str) -> str
             sw = p["sweeps"][k]
             ax.plot(sw["factors"], sw["objectives"][objective], marker=_BASE_MARKERS.get(p["base_point"], "."), ms=4,
                     label=p["base_point"])
-        ax.set_xscale("log")
         ax.set_title(k, fontsize=8)
         ax.set_xlabel("factor on the base value", fontsize=7)
-        ax.grid(alpha=0.3, which="both")
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
     for ax in axes.ravel()[len(keys):]:
         ax.axis("off")
     axes[0, 0].set_ylabel(_label(objective))
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{objective}: single-parameter perturbations from the base points (Figs 8.8-8.13 analogue)", fontsize=10)
-    fig.tight_layout()
-    return figs.save(fig, f"fig_sensitivity_{objective}")
+    fig.subplots_adjust(hspace=0.55, wspace=0.3, top=0.92)
+    return figs.save(fig, f"fig_sensitivity_{objective}", tight=False)
 
 
 def _verdict(doc: dict[str, Any]) -> str:
