@@ -126,10 +126,11 @@ def run_study(
                 batch_size=plan.batch_size, executor=executor, checkpoint=ckpt, resume=resume, progress=cb,
             )
         )
-    variables: dict[str, dict[str, Any]] = {}
+    variables: dict[str, dict[str, Any]] = {}  # every key once, bounds the union over the sets (each set has its own)
     for dset in plan.sets:
         for v in dset.variables:
-            variables.setdefault(v.key, v.to_dict())
+            d = variables.setdefault(v.key, v.to_dict())
+            d["lower"], d["upper"] = min(d["lower"], v.lower), max(d["upper"], v.upper)
     comparison = compare_sets(results)
     sets_doc = []
     for r in results:

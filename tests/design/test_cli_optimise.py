@@ -1,6 +1,12 @@
 """``hisrig optimise`` and ``hisrig model ride --designs`` end to end."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -22,7 +28,10 @@ def test_optimise_json_shape_and_report(capsys, tmp_path):
     assert code == 0, stderr
     doc = json.loads(stdout)
     assert doc["objectives"] == ["J1_ride", "J2_working_space", "J3_road_holding"]
-    assert {"key", "lower", "upper", "scale"} <= set(doc["variables"][0])
+    assert {"objectives", "variables", "sets", "sensitivity"} <= set(doc)
+    assert all(set(v) == {"key", "lower", "upper", "scale"} for v in doc["variables"])
+    pre = next(v for v in doc["variables"] if v["key"] == "hydraulics.accumulator.precharge")
+    assert (pre["lower"], pre["upper"]) == (4.5e5, 22.5e5)  # the union of the sets' bounds
     assert [s["name"] for s in doc["sets"]] == ["his-15bar", "his-20bar", "his-25bar", "conventional"]
     for s in doc["sets"]:
         assert {"name", "fixed", "pareto", "utopia", "compromise", "base_points", "evaluations", "hypervolume"} <= set(s)
@@ -30,6 +39,8 @@ def test_optimise_json_shape_and_report(capsys, tmp_path):
         p = s["pareto"][0]
         assert set(p["objectives"]) == set(doc["objectives"]) and p["design"]
         assert set(s["base_points"]) == {"J1_min", "J2_min", "J3_min", "N_min"}
+        assert set(s["compromise"]) == {"design", "objectives"} and s["compromise"] == s["base_points"]["N_min"]
+        assert set(s["utopia"]) == set(doc["objectives"]) and isinstance(s["hypervolume"], float)
     assert doc["comparison"]["his_improves"] in (True, False)
     assert len(doc["sensitivity"]) == 4 and doc["sensitivity_summary"]
     for f in ("optimise.json", "report.html", "pareto_his-20bar.csv", "sensitivity.csv", "fig_objective_space.png"):
@@ -43,6 +54,39 @@ def test_optimise_json_shape_and_report(capsys, tmp_path):
                                  "--resume", "--no-progress")
     assert code == 0, stderr
     assert json.loads(stdout2)["sets"] == doc["sets"]
+
+
+def test_resume_after_sigkill_gives_the_uninterrupted_result(capsys, tmp_path):
+    out = tmp_path / "killed"
+    argv = ["optimise", "--budget", "240", "--seed", "3", "--no-sensitivity", "--out", str(out)]
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    log = tmp_path / "stderr.txt"  # a file, not a pipe: nobody reads the bar while the run goes on
+    with log.open("wb") as err_file:
+        proc = subprocess.Popen([sys.executable, "-m", "hisrig", *argv], stdout=subprocess.DEVNULL, stderr=err_file,
+                                env=env)
+    try:
+        deadline = time.monotonic() + 120
+        ckpt = out / "checkpoints" / "his-20bar.ckpt"  # the first set is done, the second under way
+        while not ckpt.exists():
+            assert proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, "the second set never started"
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    err = log.read_text(encoding="utf-8")
+    assert "optimise:" in err and "eval" in err  # the progress bar ran on stderr
+    assert not (out / "optimise.json").exists()
+    code, stdout, stderr = _run(capsys, *argv, "--resume", "--json", "--no-progress")
+    assert code == 0, stderr
+    resumed = json.loads(stdout)
+    code, stdout, stderr = _run(capsys, *argv[:-1], str(tmp_path / "whole"), "--json", "--no-progress")
+    assert code == 0, stderr
+    assert resumed["sets"] == json.loads(stdout)["sets"]
 
 
 def test_optimise_errors(capsys, tmp_path):
