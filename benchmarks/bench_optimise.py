@@ -25,7 +25,7 @@ import numpy as np
 
 from hisrig.design.executor import ProcessExecutor
 from hisrig.design.optimise import TANGENT_COST, optimise_set
-from hisrig.design.pareto import hypervolume, nondominated
+from hisrig.design.pareto import hypervolume, nondominated, spread_indices
 from hisrig.design.plan import load_plan
 from hisrig.design.problem import SetProblem, evaluate_chunk, split_rows
 from hisrig.model.ride import ride_indices
@@ -93,6 +93,7 @@ def optimiser(plan, pr: SetProblem, budget: int, seeds: list[int]) -> None:  # t
             f"pymoo NSGA-II (pop {plan.population})": ("nsga2", plan.population),
             f"hisrig (NSGA-II pop {plan.population} + gradient refinement)": ("hisrig", plan.population)}
     table: dict[str, list[float]] = {}
+    sizes: list[int] = []
     for label, (m, p) in runs.items():
         vals = []
         for s in seeds:
@@ -100,6 +101,7 @@ def optimiser(plan, pr: SetProblem, budget: int, seeds: list[int]) -> None:  # t
             r = optimise_set(pr, method=m, budget=budget, population=p, seed=s)
             assert r.archive.evaluations <= budget
             vals.append(hv(r.pareto_f))
+            sizes.append(len(r.pareto))
             print(f"    {label:58s} seed {s}: HV {vals[-1]:.4f} = {vals[-1] / hv_ref:.4f} of the reference, "
                   f"{r.archive.evaluations} evaluations, {time.perf_counter() - t:.1f} s")
         table[label] = vals
@@ -112,6 +114,10 @@ def optimiser(plan, pr: SetProblem, budget: int, seeds: list[int]) -> None:  # t
     for k, v in table.items():
         gap = 1 - np.mean(v) / hv_ref
         print(f"  {k:58s}: {100 * gap:5.2f} % below the reference front (goal within 1 %)")
+    n = int(np.mean(sizes))
+    sub = hv(ref[spread_indices(ref, n)])
+    print(f"  bound from the number of points: {n} well-spread designs of the reference front itself are "
+          f"{100 * (1 - sub / hv_ref):.2f} % below it (the runs' fronts hold {min(sizes)}-{max(sizes)} designs)")
 
 
 def main() -> None:

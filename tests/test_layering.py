@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "hisrig"
 
-LAYERS = ("core", "model", "identification", "sim", "io", "drivers", "plotting", "campaign", "cli")
+LAYERS = ("core", "model", "identification", "sim", "io", "drivers", "plotting", "design", "campaign", "cli")
 """Lowest first: a module imports modules of its own layer or of lower ones (README, Layout).
 
 ``core`` is the package's top-level modules (errors, units, frames, jsondoc, ...); ``cli`` also

@@ -71,6 +71,8 @@ def analyse_campaign(
     *,
     jobs: int = 1,
     progress: Callable[[str, int, int], None] | None = None,
+    map_tests: Callable[[Callable[[dict[str, Any]], TestAnalysis], list[dict[str, Any]]], list[TestAnalysis]]
+    | None = None,
 ) -> CampaignAnalysis:
     """Analyse every complete test of a campaign folder.
 
@@ -82,6 +84,9 @@ def analyse_campaign(
         Worker processes for the per-test identification.
     progress : callable, optional
         ``progress(stage, done, total)``.
+    map_tests : callable, optional
+        ``map_tests(analyse_test, jobs)``: runs the per-test analyses elsewhere (a Dask cluster)
+        and returns their results in order; replaces the local worker processes (``jobs``).
 
     Raises
     ------
@@ -103,7 +108,11 @@ def analyse_campaign(
     jobs_list = [{"path": str(folder / e["file"]), "entry": e, "rig": index.doc["rig"], "simulated": simulated}
                  for e in entries]
     results: list[TestAnalysis] = []
-    if jobs > 1 and len(jobs_list) > 1:
+    if map_tests is not None:
+        results = list(map_tests(analyse_test, jobs_list))
+        if progress is not None:
+            progress("identify", len(jobs_list), len(jobs_list))
+    elif jobs > 1 and len(jobs_list) > 1:
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")

@@ -5,7 +5,7 @@
     interrupted campaign in the same folder.  On the real rig the operator is asked to set each
     test's conditions and confirm (``--yes`` skips the question); on the simulated rig the
     conditions are applied to the simulator as rig overrides.
-``hisrig campaign analyse DIR [--jobs N] [--json]``
+``hisrig campaign analyse DIR [--jobs N | --scheduler ADDR] [--json]``
     Identification of every test, the valve fit and the report (``DIR/report/``).
 ``hisrig campaign show PLAN [--json]``
     The validated test matrix of a plan.
@@ -54,7 +54,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         a = sub.add_parser(name, help="identify every test, fit the valves, write the report" if name == "analyse"
                            else argparse.SUPPRESS)
         a.add_argument("dir", metavar="DIR", help="campaign folder")
-        a.add_argument("--jobs", type=int, default=None, help="worker processes [min(2, CPUs)]")
+        where = a.add_mutually_exclusive_group()
+        where.add_argument("--jobs", type=int, default=None, help="worker processes [min(2, CPUs)]")
+        where.add_argument("--scheduler", metavar="ADDR", default=None,
+                           help="run the per-test analyses on a Dask scheduler, e.g. tcp://127.0.0.1:8786 "
+                                "(the workers must see DIR)")
         a.add_argument("--report", metavar="DIR", default=None, help="report folder [DIR/report]")
         a.add_argument("--no-progress", action="store_true", help="no progress on stderr")
         add_json_argument(a)
@@ -208,12 +212,24 @@ class _AnalyseProgress:
             print(f"  {stage}: {done}/{total}", file=sys.stderr)
 
 
-def analyse_folder(folder: Path, report_dir: Path, *, jobs: int, progress: bool) -> tuple[Any, dict[str, Any]]:
+def analyse_folder(
+    folder: Path, report_dir: Path, *, jobs: int, progress: bool, scheduler: str | None = None
+) -> tuple[Any, dict[str, Any]]:
     """Analyse a campaign folder and write the report (shared by ``campaign analyse`` and ``demo``)."""
     from hisrig.campaign.analysis import analyse_campaign
     from hisrig.campaign.report import write_report
 
-    analysis = analyse_campaign(folder, jobs=jobs, progress=_AnalyseProgress(progress))
+    if scheduler:
+        from hisrig.design.executor import DaskExecutor
+
+        ex = DaskExecutor(scheduler)
+        try:
+            analysis = analyse_campaign(folder, jobs=jobs, progress=_AnalyseProgress(progress),
+                                        map_tests=lambda fn, items: ex.map(fn, [(i,) for i in items]))
+        finally:
+            ex.close()
+    else:
+        analysis = analyse_campaign(folder, jobs=jobs, progress=_AnalyseProgress(progress))
     files = write_report(analysis, report_dir)
     return analysis, files
 
@@ -222,7 +238,7 @@ def _analyse(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     report = Path(args.report) if args.report else folder / "report"
     jobs = args.jobs if args.jobs is not None else default_jobs()
-    analysis, files = analyse_folder(folder, report, jobs=jobs, progress=not args.no_progress)
+    analysis, files = analyse_folder(folder, report, jobs=jobs, progress=not args.no_progress, scheduler=args.scheduler)
     if args.json:
         doc = dict(analysis.doc)
         doc["report"] = files

@@ -18,7 +18,6 @@ import base64
 import csv
 import html
 import io
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import numpy as np
 
 from hisrig.design._atomic import write_atomic
 from hisrig.design.objectives import OBJECTIVE_UNITS
+from hisrig.jsondoc import dumps
 
 __all__ = ["write_report"]
 
@@ -188,8 +188,15 @@ def _verdict(doc: dict[str, Any]) -> str:
         f"{d_best:.3f} from the utopia point against {d_conv:.3f} for the conventional suspension "
         f"({'closer' if yes else 'not closer'}); distances: {html.escape(ranking)}. "
         f"The {html.escape(str(best))} Pareto set dominates "
-        f"{100 * sets[best].get('dominates_conventional', 0.0):.0f} % of the conventional Pareto designs.</p>"
+        f"{100 * sets[best].get('dominates_conventional', 0.0):.0f} % of the conventional Pareto designs. "
+        f"Its compromise against the conventional one: {_changes(sets[best]['point']['objectives'], sets[conv]['point']['objectives'])}; "
+        f"its utopia point against the conventional one: {_changes(sets[best]['utopia'], sets[conv]['utopia'])}.</p>"
     )
+
+
+def _changes(a: dict[str, float], b: dict[str, float]) -> str:
+    """``J1 -5.1 %, J2 ...``: the relative change of each objective from ``b`` to ``a``."""
+    return ", ".join(f"{html.escape(k)} {100 * (a[k] / b[k] - 1):+.1f} %" for k in a if b.get(k))
 
 
 def _html(doc: dict[str, Any], figs: _Figures, names: dict[str, str | None]) -> str:
@@ -280,7 +287,5 @@ def write_report(doc: dict[str, Any], out_dir: str | Path) -> dict[str, str]:
     files["report"] = "report.html"
     files["json"] = "optimise.json"
     write_atomic(out / "report.html", _html(doc, figs, names).encode("utf-8"))
-    from hisrig.cli._common import to_jsonable
-
-    write_atomic(out / "optimise.json", json.dumps(to_jsonable({**doc, "files": files}), indent=1, allow_nan=False).encode())
+    write_atomic(out / "optimise.json", (dumps({**doc, "files": files}, indent=1) + "\n").encode())
     return files

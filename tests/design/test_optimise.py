@@ -93,7 +93,7 @@ def test_dask_local_cluster_gives_the_same_pareto_set(plan):
     kw = {"method": "hisrig", "budget": 120, "population": 16, "seed": 4, "batch_size": 8}
     local = optimise_set(pr, executor=InlineExecutor(), **kw)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=":0") as cluster:
         ex = DaskExecutor(cluster.scheduler_address)
         try:
             assert "2 workers" in ex.description
