@@ -5,13 +5,13 @@ Two methods, both on pymoo (the ``[optimise]`` extra):
 ``nsga2``
     pymoo's NSGA-II on the unit cube for the whole budget.
 ``hisrig``
-    NSGA-II for half the budget, then gradient refinement for a quarter: points spread over the
+    NSGA-II for a fifth of the budget, then gradient refinement for a tenth: points spread over the
     current front are each moved onto the Pareto front by a Pascoletti-Serafini scalarisation
     (minimise ``t`` subject to ``(f_i(u) - f_i(u_0)) / range_i <= w_i t`` and the roll-stiffness
     constraint; ``w = 1``; from the extreme point of objective ``i``, that objective alone is
     minimised), solved by SLSQP with the exact Jacobians of :meth:`SetProblem.jacobian`.  The
     refined designs
-    join NSGA-II's population, which evolves for the last quarter.  A Jacobian row costs
+    join NSGA-II's population, which evolves for the rest of the budget.  A Jacobian row costs
     :data:`TANGENT_COST` evaluations in the budget.
 
 Every evaluation is kept in an archive; the Pareto set is the non-dominated feasible part of
@@ -43,10 +43,11 @@ TANGENT_COST = 3
 """Budget charged per derivative row (a dual row costs about three plain rows; the benchmark
 prints the measured ratio)."""
 
-GA_FRACTION = 0.5
-"""Share of the budget the ``hisrig`` method gives NSGA-II before refining."""
+GA_FRACTION = 0.2
+"""Share of the budget the ``hisrig`` method gives NSGA-II before refining (early: the refined
+points then take part in most of NSGA-II's run; benchmarks/bench_optimise.py compares)."""
 
-REFINE_FRACTION = 0.25
+REFINE_FRACTION = 0.1
 """Share of the budget for the gradient refinement; NSGA-II then continues with the refined
 designs in its population."""
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hisrig.design.executor import InlineExecutor, ProcessExecutor
-from hisrig.design.optimise import optimise_set
+from hisrig.design.optimise import GA_FRACTION, optimise_set
 from hisrig.design.pareto import nondominated
 from hisrig.design.plan import load_plan
 from hisrig.design.problem import SetProblem
@@ -50,9 +50,10 @@ def test_pareto_set_is_feasible_non_dominated_and_within_budget(plan, method):
 def test_refinement_moves_points_that_dominate_their_starts(plan):
     pr = _problem(plan, "conventional")
     res = optimise_set(pr, method="hisrig", budget=300, population=16, seed=1, batch_size=16, stop_after=None)
-    base = optimise_set(pr, method="nsga2", budget=150, population=16, seed=1, batch_size=16)
-    # the hisrig run's first half is the same NSGA-II run; its final front is at least as good at J1
-    assert np.array_equal(res.archive.u[:150], base.archive.u)
+    first = int(GA_FRACTION * 300)
+    base = optimise_set(pr, method="nsga2", budget=first, population=16, seed=1, batch_size=16)
+    # the hisrig run starts with the same NSGA-II run; its final front is at least as good at J1
+    assert np.array_equal(res.archive.u[:first], base.archive.u)
     assert res.pareto_f[:, 0].min() <= base.pareto_f[:, 0].min()
 
 
