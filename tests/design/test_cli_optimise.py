@@ -46,6 +46,7 @@ def test_optimise_json_shape_and_report(capsys, tmp_path):
     for f in ("optimise.json", "report.html", "pareto_his-20bar.csv", "sensitivity.csv", "fig_objective_space.png"):
         assert (out / f).is_file(), f
     assert "Does HIS improve the compromise" in (out / "report.html").read_text(encoding="utf-8")
+    assert (out / "report.html").stat().st_mode & 0o777 == 0o644  # readable by all, like any other output
     # an existing run is never overwritten without --resume
     code, _, stderr = _run(capsys, "optimise", "--budget", "60", "--out", str(out), "--no-progress")
     assert code == 1 and stderr.startswith("error:") and "--resume" in stderr
