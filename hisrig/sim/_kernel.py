@@ -19,8 +19,8 @@ The valve step is L-stable, so valve/compliance time constants far below dt rela
 explicit parts need ω·dt < 2 for the highest segment mode (≈ 2c/Δℓ).
 
 Entry points: :func:`run` (integrate) and :func:`run_read` (integrate, then one noisy sensor
-sample), both on one packed float64 state array (:func:`packed_sizes`), so that numba's per-call
-dispatch (argument checks and unboxing, per array) stays small next to the integration steps.
+sample), both on one packed float64 state array (:func:`packed_sizes`) so that numba's per-call
+dispatch stays small next to the ~1 µs of a step.
 """
 
 from __future__ import annotations
@@ -122,9 +122,13 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
 # a call passes a single array (numba checks and unboxes every array argument on each call, and a
 # call of a compiled function with many array arguments costs far more than the steps of a 1 ms tick).
 # The entry points are compiled without numba's reference counting (``_nrt=False``): they allocate
-# nothing and every array in them is a view of an argument the caller holds, so counting the ~35
-# views of each call would only add work comparable to the integration steps of an idle rig.
+# nothing, every array in them is a view of an argument the caller holds, and counting the ~35 views
+# of each call cost as much as the integration steps of an idle rig (0.7 us per call).  The steps
+# are functions inlined into the entry points (numba IR inlining: the same operations in the same
+# order, no call and no reference counting per step).
 _ENTRY_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
+_STEP_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False, "inline": "always"}
+
 H_NN, H_NG, H_NL, H_NT, H_NV, H_NGR = 0, 1, 2, 3, 4, 5
 """Header slots of ``st``: node, gas-volume, line-segment, friction-term, valve and valve-group counts."""
 H_NOISE_POS, H_SETPOINT = 6, 7
@@ -133,35 +137,388 @@ N_HDR = 8
 NOISE_ROWS = 4096
 """Rows of the noise block at the end of ``st`` (one row per sensor sample)."""
 
+REGIONS = (
+    "hdr", "par", "sm", "p", "vg", "ql", "w", "qv", "filt", "out",
+    # scratch of a step
+    "cmp", "pstar", "inflow", "jac", "bmat", "res", "dq", "qtry", "hfin", "ch",
+    # float network constants
+    "node_c0", "port_g", "port_v0", "link_i", "link_den", "link_ri", "link_r", "fr_alpha", "fr_beta",
+    "valve_k", "valve_qt", "valve_lin", "gas_vbar", "ch_filtered",
+    # int64 network constants, stored bit for bit
+    "node_port", "node_gas", "port_node", "link_a", "link_b", "valve_a", "valve_b", "group_start",
+    "noise",
+)  # fmt: skip
+"""The regions of the packed state ``st``, in order; their lengths: :func:`region_lengths`."""
+
+
+@njit(**_STEP_OPTIONS)
+def region_lengths(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> tuple[int, ...]:
+    """Lengths of the :data:`REGIONS` of ``st`` (the same order), for the network's counts.
+
+    ``hdr`` (counts, noise position, setpoint reading), ``par``, ``sm`` (mechanical state), ``p``
+    (node pressures), ``vg`` (gas volumes), ``ql`` (line flows), ``w`` (friction states,
+    ``nl x nt``), ``qv`` (valve flows), ``filt`` (anti-alias filter states, ``N_CH x 2``), ``out``
+    (truth outputs), the scratch of a step, the network constants (float, then int64 stored bit for
+    bit) and ``noise`` (``NOISE_ROWS x N_CH`` scaled noise plus offsets).  The kernels compute the
+    offsets from these lengths, so the compiler sees them as sums of the counts.
+    """
+    return (
+        N_HDR, N_PAR, N_STATE, nn, ng, nl, nl * nt, nv, 2 * N_CH, N_CH,
+        nn, nn, nn, nv * nv, nv * nv, nv, nv, nv, nv, N_CH,
+        nn, 4, 4, nl, nl, nl * nt, nl, nt, nt, nv, nv, nv, ng, N_CH,
+        nn, nn, 4, nl, nl, nv, nv, ngr + 1,
+        NOISE_ROWS * N_CH,
+    )  # fmt: skip
+
+
+_R = {name: r for r, name in enumerate(REGIONS)}
+R_PAR, R_SM, R_P, R_VG, R_QL, R_W, R_QV = _R["par"], _R["sm"], _R["p"], _R["vg"], _R["ql"], _R["w"], _R["qv"]
+R_FILT, R_OUT, R_CMP, R_PSTAR, R_INFLOW = _R["filt"], _R["out"], _R["cmp"], _R["pstar"], _R["inflow"]
+R_JAC, R_BMAT, R_RES, R_DQ, R_QTRY, R_HFIN, R_CH = (_R[n] for n in ("jac", "bmat", "res", "dq", "qtry", "hfin", "ch"))
+R_NODE_C0, R_PORT_G, R_PORT_V0, R_LINK_I, R_LINK_DEN, R_LINK_RI, R_LINK_R = (
+    _R[n] for n in ("node_c0", "port_g", "port_v0", "link_i", "link_den", "link_ri", "link_r")
+)
+R_FR_ALPHA, R_FR_BETA, R_VALVE_K, R_VALVE_QT, R_VALVE_LIN, R_GAS_VBAR, R_CH_FILTERED = (
+    _R[n] for n in ("fr_alpha", "fr_beta", "valve_k", "valve_qt", "valve_lin", "gas_vbar", "ch_filtered")
+)
+R_NODE_PORT, R_NODE_GAS, R_PORT_NODE, R_LINK_A, R_LINK_B, R_VALVE_A, R_VALVE_B, R_GROUP_START = (
+    _R[n] for n in ("node_port", "node_gas", "port_node", "link_a", "link_b", "valve_a", "valve_b", "group_start")
+)
+R_NOISE = _R["noise"]
+INT_REGIONS = frozenset(REGIONS[R_NODE_PORT:R_NOISE])
+"""Regions that hold int64 values (read through ``.view(np.int64)``)."""
+
 
 def packed_sizes(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> list[tuple[str, int]]:
-    """The regions of the packed state ``st`` in order, as ``(name, length)``.
+    """The regions of the packed state ``st`` in order, as ``(name, length)`` (:func:`region_lengths`)."""
+    lengths = region_lengths.py_func(nn, ng, nl, nt, nv, ngr) if HAVE_NUMBA else region_lengths(nn, ng, nl, nt, nv, ngr)
+    if len(lengths) != len(REGIONS):  # pragma: no cover - a layout edit that forgot one side
+        raise AssertionError("region_lengths and REGIONS disagree")
+    return list(zip(REGIONS, lengths, strict=True))
 
-    ``hdr`` (sizes, noise position, setpoint reading), ``par``, ``sm`` (mechanical state),
-    ``p`` (node pressures), ``vg`` (gas volumes), ``ql`` (line flows), ``w`` (friction states,
-    ``nl x nt``), ``qv`` (valve flows), ``filt`` (anti-alias filter states, ``N_CH x 2``), ``out``
-    (truth outputs), ``scratch``, ``netf`` (float network constants), ``neti`` (int64 network
-    constants, stored bit for bit), ``noise`` (``NOISE_ROWS x N_CH`` scaled noise plus offsets).
-    :func:`run` unpacks the same regions in the same order.
-    """
-    n_netf = nn + 4 + 4 + nl + nl + nl * nt + nl + nt + nt + nv + nv + nv + ng + N_CH
-    n_neti = nn + nn + 4 + nl + nl + nv + nv + ngr + 1
-    return [
-        ("hdr", N_HDR),
-        ("par", N_PAR),
-        ("sm", N_STATE),
-        ("p", nn),
-        ("vg", ng),
-        ("ql", nl),
-        ("w", nl * nt),
-        ("qv", nv),
-        ("filt", 2 * N_CH),
-        ("out", N_CH),
-        ("scratch", 3 * nn + 2 * nv * nv + 4 * nv + N_CH),
-        ("netf", n_netf),
-        ("neti", n_neti),
-        ("noise", NOISE_ROWS * N_CH),
-    ]
+
+@njit(**_STEP_OPTIONS)
+def _start(lengths: tuple[int, ...], r: int) -> int:
+    """Offset in ``st`` of region ``r`` of :data:`REGIONS` [array slots]."""
+    o = 0
+    for i in range(r):
+        o += lengths[i]
+    return o
+
+
+@njit(**_STEP_OPTIONS)
+def _region(st: np.ndarray, lengths: tuple[int, ...], r: int) -> np.ndarray:
+    """Region ``r`` of :data:`REGIONS` as a view of ``st``."""
+    o = _start(lengths, r)
+    return st[o : o + lengths[r]]
+
+
+@njit(**_STEP_OPTIONS)
+def _int_region(st: np.ndarray, lengths: tuple[int, ...], r: int) -> np.ndarray:
+    """Region ``r`` (one of :data:`INT_REGIONS`) as an int64 view of ``st``."""
+    o = _start(lengths, r)
+    return st[o : o + lengths[r]].view(np.int64)
+
+
+@njit(**_STEP_OPTIONS)
+def _mechanics(t: float, dt: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, port_node: np.ndarray,
+               port_g: np.ndarray) -> None:
+    """Mechanics: strut, spring, tyre and bushing forces from the pressures at the start of the step,
+    then velocities and positions (symplectic Euler); the seal friction's power into ``sm[S_PDISS]``."""
+    b1 = par[P_B1]
+    b2 = par[P_B2]
+    rigid = par[P_RIGID] > 0.5
+    ys = sm[S_Q]
+    th = sm[S_Q + 1]
+    vs = sm[S_QD]
+    vth = sm[S_QD + 1]
+    fbody0 = 0.0
+    fbody1 = 0.0
+    sm[S_PDISS] = 0.0
+    for i in range(2):
+        bi = b1 if i == 0 else -b2
+        yb = ys + bi * th
+        ybd = vs + bi * vth
+        yw = sm[S_Q + 2 + i]
+        ywd = sm[S_QD + 2 + i]
+        d = yb - yw
+        dd = ybd - ywd
+        dsd = dd if rigid else sm[S_ZD + i] - ywd
+        fh = 0.0
+        for k in range(2 * i, 2 * i + 2):
+            nk = port_node[k]
+            if nk >= 0:
+                fh -= port_g[k] * p[nk]
+        ff = -par[P_FC] * math.tanh(dsd / par[P_VEPS])
+        fstrut = fh + ff
+        fspring = -par[P_KS1 + i] * d - par[P_CS1 + i] * dd
+        ft = par[P_KT1 + i] * (sm[S_PAD + i] - yw) + par[P_CT1 + i] * (sm[S_PADV + i] - ywd)
+        if par[P_LIFT] > 0.5 and ft < -par[P_T1 + i]:
+            ft = -par[P_T1 + i]
+            sm[S_FLIFT] += 1.0
+        sm[S_FT + i] = ft
+        sm[S_FH + i] = fh
+        if rigid:
+            fb = fspring + fstrut
+        else:
+            # bushing damper implicit in the strut-top velocity (stable for any c_b)
+            mb = par[P_MB]
+            cb = par[P_CB]
+            zd = (sm[S_ZD + i] + dt * (par[P_KB] * (yb - sm[S_Z + i]) + cb * ybd + fstrut) / mb) / (
+                1.0 + dt * cb / mb
+            )
+            fbush = par[P_KB] * (yb - sm[S_Z + i]) + cb * (ybd - zd)
+            fb = fspring - fbush
+            sm[S_ZD + i] = zd
+        fwheel = -fspring - fstrut + ft
+        sm[S_QDD + 2 + i] = fwheel / par[P_M1 + i]
+        if i == 0:
+            fbody0 = fb
+        else:
+            fbody1 = fb
+        sm[S_PDISS] += abs(ff * dsd)
+    fext = par[P_FEXT] if (par[P_TON] <= t < par[P_TOFF]) else 0.0
+    sm[S_QDD] = (fbody0 + fbody1 + fext) / par[P_MS]
+    sm[S_QDD + 1] = (b1 * fbody0 - b2 * fbody1 + fext * par[P_ARM]) / par[P_IS]
+    for k in range(4):
+        sm[S_QD + k] += dt * sm[S_QDD + k]
+        sm[S_Q + k] += dt * sm[S_QD + k]
+    if not rigid:
+        for i in range(2):
+            sm[S_Z + i] += dt * sm[S_ZD + i]
+
+
+@njit(**_STEP_OPTIONS)
+def _actuators(dt: float, par: np.ndarray, sm: np.ndarray) -> None:
+    """Servo actuators (spool with implicit damping, clipped; pad velocity and position), then the new
+    strut extensions of this step's piston motion."""
+    for j in range(2):
+        if j == 1 and par[P_RDRIVEN] < 0.5:
+            sm[S_PAD + 1] = 0.0
+            sm[S_PADV + 1] = 0.0
+            sm[S_PADA + 1] = 0.0
+            continue
+        u = 0.0
+        if par[P_ENABLED] > 0.5:
+            u = par[P_KP] * (par[P_TGT_L + j] - sm[S_PAD + j]) / par[P_VMAX]
+            if u > 1.0:
+                u = 1.0
+                sm[S_FSAT] += 1.0
+            elif u < -1.0:
+                u = -1.0
+                sm[S_FSAT] += 1.0
+        wsv = par[P_WSV]
+        spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (1.0 + 2.0 * par[P_ZSV] * wsv * dt)
+        sp = sm[S_SP + j] + dt * spd
+        if sp > 1.0:
+            sp = 1.0
+            spd = 0.0
+        elif sp < -1.0:
+            sp = -1.0
+            spd = 0.0
+        sm[S_SP + j] = sp
+        sm[S_SPD + j] = spd
+        vnew = par[P_VMAX] * sp
+        pad = sm[S_PAD + j] + dt * vnew
+        if pad > par[P_STROKE]:
+            pad = par[P_STROKE]
+            vnew = 0.0
+            sm[S_FEND] += 1.0
+        elif pad < -par[P_STROKE]:
+            pad = -par[P_STROKE]
+            vnew = 0.0
+            sm[S_FEND] += 1.0
+        sm[S_PADA + j] = (vnew - sm[S_PADV + j]) / dt
+        sm[S_PADV + j] = vnew
+        sm[S_PAD + j] = pad
+    b1 = par[P_B1]
+    b2 = par[P_B2]
+    rigid = par[P_RIGID] > 0.5
+    for i in range(2):
+        bi = b1 if i == 0 else -b2
+        if rigid:
+            sm[S_DS + i] = sm[S_Q] + bi * sm[S_Q + 1] - sm[S_Q + 2 + i]
+        else:
+            sm[S_DS + i] = sm[S_Z + i] - sm[S_Q + 2 + i]
+
+
+@njit(**_STEP_OPTIONS)
+def _valve_alone(v0: int, dt: float, cmp_: np.ndarray, pstar: np.ndarray, qv: np.ndarray, hfin: np.ndarray,
+                 valve_a: np.ndarray, valve_b: np.ndarray, valve_k: np.ndarray, valve_qt: np.ndarray,
+                 valve_lin: np.ndarray) -> None:
+    """Damper valves, a valve alone in its group: the Newton of :func:`_valve_group` in scalars, the
+    same operations in the same order."""
+    av = valve_a[v0]
+    bv = valve_b[v0]
+    vk = valve_k[v0]
+    vqt = valve_qt[v0]
+    vlin = valve_lin[v0]
+    x = 0.0
+    x += 1.0 / cmp_[av]
+    if av == bv:
+        x -= 1.0 / cmp_[av]
+    if bv == av:
+        x -= 1.0 / cmp_[bv]
+    x += 1.0 / cmp_[bv]
+    bm = dt * x
+    dp = pstar[av] - pstar[bv]
+    q = qv[v0]
+    hv, dh = _valve_h(q, vk, vqt, vlin)
+    r = hv - dp
+    r += bm * q
+    norm_old = 0.0
+    norm_old += r * r
+    for _it in range(40):
+        if norm_old <= RES_TOL2:
+            break
+        jv = bm
+        jv += dh
+        step_q = -r
+        step_q = step_q / jv
+        lam = 1.0
+        norm_new = 0.0
+        q_try = q
+        for _ls in range(30):
+            norm_new = 0.0
+            q_try = q + lam * step_q
+            hv, dh = _valve_h(q_try, vk, vqt, vlin)
+            r = hv - dp
+            r += bm * q_try
+            norm_new += r * r
+            if norm_new <= norm_old or lam < 1e-6:
+                break
+            lam *= 0.5
+        big = 0.0
+        scale = 0.0
+        big = max(big, abs(q_try - q))
+        scale = max(scale, abs(q_try))
+        q = q_try
+        norm_old = norm_new
+        if big <= 1e-14 + 1e-11 * scale or norm_new <= RES_TOL2:
+            break
+    qv[v0] = q
+    hfin[v0] = hv
+
+
+@njit(**_STEP_OPTIONS)
+def _valve_group(v0: int, m_: int, dt: float, cmp_: np.ndarray, pstar: np.ndarray, qv: np.ndarray,
+                 hfin: np.ndarray, valve_a: np.ndarray, valve_b: np.ndarray, valve_k: np.ndarray,
+                 valve_qt: np.ndarray, valve_lin: np.ndarray, jac: np.ndarray, bmat: np.ndarray, res: np.ndarray,
+                 dq: np.ndarray, qtry: np.ndarray) -> None:
+    """Damper valves of one coupled group: backward Euler on their flows, Newton with the SPD Jacobian
+    ``diag(dh/dQ) + dt B`` and backtracking."""
+    for iv in range(m_):
+        v = v0 + iv
+        av = valve_a[v]
+        bv = valve_b[v]
+        for iu in range(m_):
+            u_ = v0 + iu
+            au = valve_a[u_]
+            bu = valve_b[u_]
+            x = 0.0
+            if av == au:
+                x += 1.0 / cmp_[av]
+            if av == bu:
+                x -= 1.0 / cmp_[av]
+            if bv == au:
+                x -= 1.0 / cmp_[bv]
+            if bv == bu:
+                x += 1.0 / cmp_[bv]
+            bmat[iv, iu] = dt * x
+    # Newton with backtracking on the valve flows of this group
+    norm_old = 0.0
+    for iv in range(m_):
+        v = v0 + iv
+        hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+        hfin[v] = hv
+        r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
+        for iu in range(m_):
+            r += bmat[iv, iu] * qv[v0 + iu]
+        res[iv] = r
+        norm_old += r * r
+    for _it in range(40):
+        if norm_old <= RES_TOL2:
+            break
+        for iv in range(m_):
+            v = v0 + iv
+            _, dh = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
+            for iu in range(m_):
+                jac[iv, iu] = bmat[iv, iu]
+            jac[iv, iv] += dh
+            dq[iv] = -res[iv]
+        if m_ == 1:
+            dq[0] = dq[0] / jac[0, 0]
+        else:
+            _solve(jac, dq, m_)
+        lam = 1.0
+        norm_new = 0.0
+        for _ls in range(30):
+            norm_new = 0.0
+            for iv in range(m_):
+                qtry[iv] = qv[v0 + iv] + lam * dq[iv]
+            for iv in range(m_):
+                v = v0 + iv
+                hv, _ = _valve_h(qtry[iv], valve_k[v], valve_qt[v], valve_lin[v])
+                hfin[v] = hv
+                r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
+                for iu in range(m_):
+                    r += bmat[iv, iu] * qtry[iu]
+                res[iv] = r
+                norm_new += r * r
+            if norm_new <= norm_old or lam < 1e-6:
+                break
+            lam *= 0.5
+        big = 0.0
+        scale = 0.0
+        for iv in range(m_):
+            v = v0 + iv
+            big = max(big, abs(qtry[iv] - qv[v]))
+            scale = max(scale, abs(qtry[iv]))
+            qv[v] = qtry[iv]
+        norm_old = norm_new
+        if big <= 1e-14 + 1e-11 * scale or norm_new <= RES_TOL2:
+            break
+
+
+@njit(**_STEP_OPTIONS)
+def _heat_and_outputs(s: int, n_steps: int, dt: float, pdiss: float, par: np.ndarray, sm: np.ndarray,
+                      p: np.ndarray, port_node: np.ndarray, ch: np.ndarray, out: np.ndarray, filt: np.ndarray,
+                      ch_filtered: np.ndarray) -> None:
+    """Oil temperature from the dissipated power, the truth outputs and the anti-alias filters (the
+    outputs only at the last step of a call when the filters are off)."""
+    b1 = par[P_B1]
+    b2 = par[P_B2]
+    sm[S_WORK] += dt * pdiss
+    sm[S_TEMP] += dt * (pdiss - par[P_HLOSS] * (sm[S_TEMP] - par[P_TAMB])) / par[P_CTH]
+    aa = par[P_AA_ON] > 0.5
+    if aa or s == n_steps - 1:
+        ch[0] = sm[S_PAD]
+        ch[1] = sm[S_PAD + 1]
+        ch[2] = par[P_T1] + sm[S_FT] + par[P_MPAD] * (par[P_G] + sm[S_PADA])
+        ch[3] = sm[S_Q] + b1 * sm[S_Q + 1]
+        ch[4] = sm[S_Q] - b2 * sm[S_Q + 1]
+        ch[5] = sm[S_QDD] + b1 * sm[S_QDD + 1]
+        ch[6] = sm[S_QDD] - b2 * sm[S_QDD + 1]
+        ch[7] = sm[S_Q + 2]
+        ch[8] = sm[S_Q + 3]
+        for k in range(4):
+            nk = port_node[k]
+            ch[9 + k] = par[P_PBAR] + p[nk] if nk >= 0 else 0.0
+        ch[13] = sm[S_TEMP]
+        ch[14] = par[P_TGT_L]
+        ch[15] = sm[S_PAD]
+        for c in range(N_CH):
+            out[c] = ch[c]
+        if aa:
+            for c in range(N_CH):
+                if ch_filtered[c] > 0.5:
+                    x0 = filt[c, 0]
+                    x1 = filt[c, 1]
+                    filt[c, 0] = par[P_AA_P00] * x0 + par[P_AA_P01] * x1 + par[P_AA_G0] * ch[c]
+                    filt[c, 1] = par[P_AA_P10] * x0 + par[P_AA_P11] * x1 + par[P_AA_G1] * ch[c]
+                else:
+                    filt[c, 0] = ch[c]
+                    filt[c, 1] = 0.0
 
 
 @njit(**_ENTRY_OPTIONS)
@@ -172,102 +529,56 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     with each condition), so the return value is 0 exactly when they all stay 0.  ``st`` is laid out
     as :func:`packed_sizes` says; the steps are described in the module docstring.
     """
-    nn = int(st[H_NN])
-    ng = int(st[H_NG])
     nl = int(st[H_NL])
     nt = int(st[H_NT])
     nv = int(st[H_NV])
-    n_groups = int(st[H_NGR])
-    o = N_HDR
-    par = st[o : o + N_PAR]
-    o += N_PAR
+    lengths = region_lengths(int(st[H_NN]), int(st[H_NG]), nl, nt, nv, int(st[H_NGR]))
+    nn = lengths[R_P]
+    n_groups = lengths[R_GROUP_START] - 1
+    par = _region(st, lengths, R_PAR)
     dt = par[P_DT]
-    sm = st[o : o + N_STATE]
-    o += N_STATE
-    p = st[o : o + nn]
-    o += nn
-    vg = st[o : o + ng]
-    o += ng
-    ql = st[o : o + nl]
-    o += nl
-    w = st[o : o + nl * nt].reshape((nl, nt))
-    o += nl * nt
-    qv = st[o : o + nv]
-    o += nv
-    filt = st[o : o + 2 * N_CH].reshape((N_CH, 2))
-    o += 2 * N_CH
-    out = st[o : o + N_CH]
-    o += N_CH
-    n_scr = 3 * nn + 2 * nv * nv + 4 * nv + N_CH
-    scr = st[o : o + n_scr]
-    o += n_scr
-    node_c0 = st[o : o + nn]
-    o += nn
-    port_g = st[o : o + 4]
-    o += 4
-    port_v0 = st[o : o + 4]
-    o += 4
-    link_i = st[o : o + nl]
-    o += nl
-    link_den = st[o : o + nl]
-    o += nl
-    link_ri = st[o : o + nl * nt].reshape((nl, nt))
-    o += nl * nt
-    link_r = st[o : o + nl]
-    o += nl
-    fr_alpha = st[o : o + nt]
-    o += nt
-    fr_beta = st[o : o + nt]
-    o += nt
-    valve_k = st[o : o + nv]
-    o += nv
-    valve_qt = st[o : o + nv]
-    o += nv
-    valve_lin = st[o : o + nv]
-    o += nv
-    gas_vbar = st[o : o + ng]
-    o += ng
-    ch_filtered = st[o : o + N_CH]
-    o += N_CH
-    neti = st[o : o + nn + nn + 4 + nl + nl + nv + nv + n_groups + 1].view(np.int64)
-    o = 0
-    node_port = neti[o : o + nn]
-    o += nn
-    node_gas = neti[o : o + nn]
-    o += nn
-    port_node = neti[o : o + 4]
-    o += 4
-    link_a = neti[o : o + nl]
-    o += nl
-    link_b = neti[o : o + nl]
-    o += nl
-    valve_a = neti[o : o + nv]
-    o += nv
-    valve_b = neti[o : o + nv]
-    o += nv
-    group_start = neti[o : o + n_groups + 1]
+    sm = _region(st, lengths, R_SM)
+    p = _region(st, lengths, R_P)
+    vg = _region(st, lengths, R_VG)
+    ql = _region(st, lengths, R_QL)
+    w = _region(st, lengths, R_W).reshape((nl, nt))
+    qv = _region(st, lengths, R_QV)
+    filt = _region(st, lengths, R_FILT).reshape((N_CH, 2))
+    out = _region(st, lengths, R_OUT)
+    cmp_ = _region(st, lengths, R_CMP)
+    pstar = _region(st, lengths, R_PSTAR)
+    inflow = _region(st, lengths, R_INFLOW)
+    jac = _region(st, lengths, R_JAC).reshape((nv, nv))
+    bmat = _region(st, lengths, R_BMAT).reshape((nv, nv))
+    res = _region(st, lengths, R_RES)
+    dq = _region(st, lengths, R_DQ)
+    qtry = _region(st, lengths, R_QTRY)
+    hfin = _region(st, lengths, R_HFIN)  # h(Q) of each valve at its final flow of the step
+    ch = _region(st, lengths, R_CH)
+    node_c0 = _region(st, lengths, R_NODE_C0)
+    port_g = _region(st, lengths, R_PORT_G)
+    port_v0 = _region(st, lengths, R_PORT_V0)
+    link_i = _region(st, lengths, R_LINK_I)
+    link_den = _region(st, lengths, R_LINK_DEN)
+    link_ri = _region(st, lengths, R_LINK_RI).reshape((nl, nt))
+    link_r = _region(st, lengths, R_LINK_R)
+    fr_alpha = _region(st, lengths, R_FR_ALPHA)
+    fr_beta = _region(st, lengths, R_FR_BETA)
+    valve_k = _region(st, lengths, R_VALVE_K)
+    valve_qt = _region(st, lengths, R_VALVE_QT)
+    valve_lin = _region(st, lengths, R_VALVE_LIN)
+    gas_vbar = _region(st, lengths, R_GAS_VBAR)
+    ch_filtered = _region(st, lengths, R_CH_FILTERED)
+    node_port = _int_region(st, lengths, R_NODE_PORT)
+    node_gas = _int_region(st, lengths, R_NODE_GAS)
+    port_node = _int_region(st, lengths, R_PORT_NODE)
+    link_a = _int_region(st, lengths, R_LINK_A)
+    link_b = _int_region(st, lengths, R_LINK_B)
+    valve_a = _int_region(st, lengths, R_VALVE_A)
+    valve_b = _int_region(st, lengths, R_VALVE_B)
+    group_start = _int_region(st, lengths, R_GROUP_START)
     for k in range(S_FSAT, S_FEND + 1):
         sm[k] = 0.0
-    o = 0
-    cmp_ = scr[o : o + nn]
-    o += nn
-    pstar = scr[o : o + nn]
-    o += nn
-    inflow = scr[o : o + nn]
-    o += nn
-    jac = scr[o : o + nv * nv].reshape((nv, nv))
-    o += nv * nv
-    bmat = scr[o : o + nv * nv].reshape((nv, nv))
-    o += nv * nv
-    res = scr[o : o + nv]
-    o += nv
-    dq = scr[o : o + nv]
-    o += nv
-    qtry = scr[o : o + nv]
-    o += nv
-    hfin = scr[o : o + nv]  # h(Q) of each valve at its final flow of the step
-    o += nv
-    ch = scr[o : o + N_CH]
     b1 = par[P_B1]
     b2 = par[P_B2]
     rigid = par[P_RIGID] > 0.5
@@ -276,113 +587,9 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     npoly = par[P_NPOLY]
     for s in range(n_steps):
         t = (step0 + s) * dt
-        # ---------------------------------------------------------------- mechanics
-        ys = sm[S_Q]
-        th = sm[S_Q + 1]
-        vs = sm[S_QD]
-        vth = sm[S_QD + 1]
-        fbody0 = 0.0
-        fbody1 = 0.0
-        sm[S_PDISS] = 0.0
-        for i in range(2):
-            bi = b1 if i == 0 else -b2
-            yb = ys + bi * th
-            ybd = vs + bi * vth
-            yw = sm[S_Q + 2 + i]
-            ywd = sm[S_QD + 2 + i]
-            d = yb - yw
-            dd = ybd - ywd
-            dsd = dd if rigid else sm[S_ZD + i] - ywd
-            fh = 0.0
-            for k in range(2 * i, 2 * i + 2):
-                nk = port_node[k]
-                if nk >= 0:
-                    fh -= port_g[k] * p[nk]
-            ff = -par[P_FC] * math.tanh(dsd / par[P_VEPS])
-            fstrut = fh + ff
-            fspring = -par[P_KS1 + i] * d - par[P_CS1 + i] * dd
-            ft = par[P_KT1 + i] * (sm[S_PAD + i] - yw) + par[P_CT1 + i] * (sm[S_PADV + i] - ywd)
-            if par[P_LIFT] > 0.5 and ft < -par[P_T1 + i]:
-                ft = -par[P_T1 + i]
-                sm[S_FLIFT] += 1.0
-            sm[S_FT + i] = ft
-            sm[S_FH + i] = fh
-            if rigid:
-                fb = fspring + fstrut
-            else:
-                # bushing damper implicit in the strut-top velocity (stable for any c_b)
-                mb = par[P_MB]
-                cb = par[P_CB]
-                zd = (sm[S_ZD + i] + dt * (par[P_KB] * (yb - sm[S_Z + i]) + cb * ybd + fstrut) / mb) / (
-                    1.0 + dt * cb / mb
-                )
-                fbush = par[P_KB] * (yb - sm[S_Z + i]) + cb * (ybd - zd)
-                fb = fspring - fbush
-                sm[S_ZD + i] = zd
-            fwheel = -fspring - fstrut + ft
-            sm[S_QDD + 2 + i] = fwheel / par[P_M1 + i]
-            if i == 0:
-                fbody0 = fb
-            else:
-                fbody1 = fb
-            sm[S_PDISS] += abs(ff * dsd)
-        fext = par[P_FEXT] if (par[P_TON] <= t < par[P_TOFF]) else 0.0
-        sm[S_QDD] = (fbody0 + fbody1 + fext) / par[P_MS]
-        sm[S_QDD + 1] = (b1 * fbody0 - b2 * fbody1 + fext * par[P_ARM]) / par[P_IS]
-        for k in range(4):
-            sm[S_QD + k] += dt * sm[S_QDD + k]
-            sm[S_Q + k] += dt * sm[S_QD + k]
-        if not rigid:
-            for i in range(2):
-                sm[S_Z + i] += dt * sm[S_ZD + i]
-        # ---------------------------------------------------------------- actuators
-        for j in range(2):
-            if j == 1 and par[P_RDRIVEN] < 0.5:
-                sm[S_PAD + 1] = 0.0
-                sm[S_PADV + 1] = 0.0
-                sm[S_PADA + 1] = 0.0
-                continue
-            u = 0.0
-            if par[P_ENABLED] > 0.5:
-                u = par[P_KP] * (par[P_TGT_L + j] - sm[S_PAD + j]) / par[P_VMAX]
-                if u > 1.0:
-                    u = 1.0
-                    sm[S_FSAT] += 1.0
-                elif u < -1.0:
-                    u = -1.0
-                    sm[S_FSAT] += 1.0
-            wsv = par[P_WSV]
-            spd = (sm[S_SPD + j] + dt * wsv * wsv * (u - sm[S_SP + j])) / (1.0 + 2.0 * par[P_ZSV] * wsv * dt)
-            sp = sm[S_SP + j] + dt * spd
-            if sp > 1.0:
-                sp = 1.0
-                spd = 0.0
-            elif sp < -1.0:
-                sp = -1.0
-                spd = 0.0
-            sm[S_SP + j] = sp
-            sm[S_SPD + j] = spd
-            vnew = par[P_VMAX] * sp
-            pad = sm[S_PAD + j] + dt * vnew
-            if pad > par[P_STROKE]:
-                pad = par[P_STROKE]
-                vnew = 0.0
-                sm[S_FEND] += 1.0
-            elif pad < -par[P_STROKE]:
-                pad = -par[P_STROKE]
-                vnew = 0.0
-                sm[S_FEND] += 1.0
-            sm[S_PADA + j] = (vnew - sm[S_PADV + j]) / dt
-            sm[S_PADV + j] = vnew
-            sm[S_PAD + j] = pad
-        # new strut extensions and rates (piston motion of this step)
-        for i in range(2):
-            bi = b1 if i == 0 else -b2
-            if rigid:
-                sm[S_DS + i] = sm[S_Q] + bi * sm[S_Q + 1] - sm[S_Q + 2 + i]
-            else:
-                sm[S_DS + i] = sm[S_Z + i] - sm[S_Q + 2 + i]
-        # ---------------------------------------------------------------- fluid
+        _mechanics(t, dt, par, sm, p, port_node, port_g)
+        _actuators(dt, par, sm)
+        # ---------------------------------------------------------------- fluid: lines, nodes, valves
         pdiss = sm[S_PDISS]
         if nn > 0:
             for n in range(nn):
@@ -426,129 +633,10 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
                 v0 = group_start[gi]
                 m_ = group_start[gi + 1] - v0
                 if m_ == 1:
-                    # a valve alone: the Newton below in scalars, the same operations in the same order
-                    av = valve_a[v0]
-                    bv = valve_b[v0]
-                    vk = valve_k[v0]
-                    vqt = valve_qt[v0]
-                    vlin = valve_lin[v0]
-                    x = 0.0
-                    x += 1.0 / cmp_[av]
-                    if av == bv:
-                        x -= 1.0 / cmp_[av]
-                    if bv == av:
-                        x -= 1.0 / cmp_[bv]
-                    x += 1.0 / cmp_[bv]
-                    bm = dt * x
-                    dp = pstar[av] - pstar[bv]
-                    q = qv[v0]
-                    hv, dh = _valve_h(q, vk, vqt, vlin)
-                    r = hv - dp
-                    r += bm * q
-                    norm_old = 0.0
-                    norm_old += r * r
-                    for _it in range(40):
-                        if norm_old <= RES_TOL2:
-                            break
-                        jv = bm
-                        jv += dh
-                        step_q = -r
-                        step_q = step_q / jv
-                        lam = 1.0
-                        norm_new = 0.0
-                        q_try = q
-                        for _ls in range(30):
-                            norm_new = 0.0
-                            q_try = q + lam * step_q
-                            hv, dh = _valve_h(q_try, vk, vqt, vlin)
-                            r = hv - dp
-                            r += bm * q_try
-                            norm_new += r * r
-                            if norm_new <= norm_old or lam < 1e-6:
-                                break
-                            lam *= 0.5
-                        big = 0.0
-                        scale = 0.0
-                        big = max(big, abs(q_try - q))
-                        scale = max(scale, abs(q_try))
-                        q = q_try
-                        norm_old = norm_new
-                        if big <= 1e-14 + 1e-11 * scale or norm_new <= RES_TOL2:
-                            break
-                    qv[v0] = q
-                    hfin[v0] = hv
-                    continue
-                for iv in range(m_):
-                    v = v0 + iv
-                    av = valve_a[v]
-                    bv = valve_b[v]
-                    for iu in range(m_):
-                        u_ = v0 + iu
-                        au = valve_a[u_]
-                        bu = valve_b[u_]
-                        x = 0.0
-                        if av == au:
-                            x += 1.0 / cmp_[av]
-                        if av == bu:
-                            x -= 1.0 / cmp_[av]
-                        if bv == au:
-                            x -= 1.0 / cmp_[bv]
-                        if bv == bu:
-                            x += 1.0 / cmp_[bv]
-                        bmat[iv, iu] = dt * x
-                # Newton with backtracking on the valve flows of this group
-                norm_old = 0.0
-                for iv in range(m_):
-                    v = v0 + iv
-                    hv, _ = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
-                    hfin[v] = hv
-                    r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
-                    for iu in range(m_):
-                        r += bmat[iv, iu] * qv[v0 + iu]
-                    res[iv] = r
-                    norm_old += r * r
-                for _it in range(40):
-                    if norm_old <= RES_TOL2:
-                        break
-                    for iv in range(m_):
-                        v = v0 + iv
-                        _, dh = _valve_h(qv[v], valve_k[v], valve_qt[v], valve_lin[v])
-                        for iu in range(m_):
-                            jac[iv, iu] = bmat[iv, iu]
-                        jac[iv, iv] += dh
-                        dq[iv] = -res[iv]
-                    if m_ == 1:
-                        dq[0] = dq[0] / jac[0, 0]
-                    else:
-                        _solve(jac, dq, m_)
-                    lam = 1.0
-                    norm_new = 0.0
-                    for _ls in range(30):
-                        norm_new = 0.0
-                        for iv in range(m_):
-                            qtry[iv] = qv[v0 + iv] + lam * dq[iv]
-                        for iv in range(m_):
-                            v = v0 + iv
-                            hv, _ = _valve_h(qtry[iv], valve_k[v], valve_qt[v], valve_lin[v])
-                            hfin[v] = hv
-                            r = hv - (pstar[valve_a[v]] - pstar[valve_b[v]])
-                            for iu in range(m_):
-                                r += bmat[iv, iu] * qtry[iu]
-                            res[iv] = r
-                            norm_new += r * r
-                        if norm_new <= norm_old or lam < 1e-6:
-                            break
-                        lam *= 0.5
-                    big = 0.0
-                    scale = 0.0
-                    for iv in range(m_):
-                        v = v0 + iv
-                        big = max(big, abs(qtry[iv] - qv[v]))
-                        scale = max(scale, abs(qtry[iv]))
-                        qv[v] = qtry[iv]
-                    norm_old = norm_new
-                    if big <= 1e-14 + 1e-11 * scale or norm_new <= RES_TOL2:
-                        break
+                    _valve_alone(v0, dt, cmp_, pstar, qv, hfin, valve_a, valve_b, valve_k, valve_qt, valve_lin)
+                else:
+                    _valve_group(v0, m_, dt, cmp_, pstar, qv, hfin, valve_a, valve_b, valve_k, valve_qt, valve_lin,
+                                 jac, bmat, res, dq, qtry)
             for v in range(nv):
                 av = valve_a[v]
                 bv = valve_b[v]
@@ -569,39 +657,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
                     p[n] = pstar[n]
                     if par[P_PBAR] + p[n] < par[P_PVAP]:
                         sm[S_FCAV] += 1.0
-        # ---------------------------------------------------------------- heat
-        sm[S_WORK] += dt * pdiss
-        sm[S_TEMP] += dt * (pdiss - par[P_HLOSS] * (sm[S_TEMP] - par[P_TAMB])) / par[P_CTH]
-        # ---------------------------------------------------------------- outputs
-        aa = par[P_AA_ON] > 0.5
-        if aa or s == n_steps - 1:
-            ch[0] = sm[S_PAD]
-            ch[1] = sm[S_PAD + 1]
-            ch[2] = par[P_T1] + sm[S_FT] + par[P_MPAD] * (par[P_G] + sm[S_PADA])
-            ch[3] = sm[S_Q] + b1 * sm[S_Q + 1]
-            ch[4] = sm[S_Q] - b2 * sm[S_Q + 1]
-            ch[5] = sm[S_QDD] + b1 * sm[S_QDD + 1]
-            ch[6] = sm[S_QDD] - b2 * sm[S_QDD + 1]
-            ch[7] = sm[S_Q + 2]
-            ch[8] = sm[S_Q + 3]
-            for k in range(4):
-                nk = port_node[k]
-                ch[9 + k] = par[P_PBAR] + p[nk] if nk >= 0 else 0.0
-            ch[13] = sm[S_TEMP]
-            ch[14] = par[P_TGT_L]
-            ch[15] = sm[S_PAD]
-            for c in range(N_CH):
-                out[c] = ch[c]
-            if aa:
-                for c in range(N_CH):
-                    if ch_filtered[c] > 0.5:
-                        x0 = filt[c, 0]
-                        x1 = filt[c, 1]
-                        filt[c, 0] = par[P_AA_P00] * x0 + par[P_AA_P01] * x1 + par[P_AA_G0] * ch[c]
-                        filt[c, 1] = par[P_AA_P10] * x0 + par[P_AA_P11] * x1 + par[P_AA_G1] * ch[c]
-                    else:
-                        filt[c, 0] = ch[c]
-                        filt[c, 1] = 0.0
+        _heat_and_outputs(s, n_steps, dt, pdiss, par, sm, p, port_node, ch, out, filt, ch_filtered)
     for k in range(S_FSAT, S_FEND + 1):
         if sm[k] > 0.0:
             return 1
@@ -628,17 +684,15 @@ def run_read(n_steps: int, step0: int, st: np.ndarray, dst: np.ndarray) -> int:
     raised = 0
     if n_steps > 0:
         raised = run(n_steps, step0, st)
-    nn = int(st[H_NN])
-    ng = int(st[H_NG])
-    nl = int(st[H_NL])
-    nt = int(st[H_NT])
-    nv = int(st[H_NV])
-    o_raw = N_HDR + N_PAR + N_STATE + nn + ng + nl + nl * nt + nv  # filt[:, 0], stride 2
+    lengths = region_lengths(
+        int(st[H_NN]), int(st[H_NG]), int(st[H_NL]), int(st[H_NT]), int(st[H_NV]), int(st[H_NGR])
+    )
+    o_raw = _start(lengths, R_FILT)  # filt[:, 0], stride 2
     stride = 2
-    if st[N_HDR + P_AA_ON] <= 0.5:
-        o_raw += 2 * N_CH  # out
+    if st[_start(lengths, R_PAR) + P_AA_ON] <= 0.5:
+        o_raw = _start(lengths, R_OUT)
         stride = 1
-    o_noise = st.shape[0] - (NOISE_ROWS - pos) * N_CH
+    o_noise = _start(lengths, R_NOISE) + pos * N_CH
     for c in range(N_CH):
         dst[c] = st[o_raw + stride * c] + st[o_noise + c]
     dst[14] = st[H_SETPOINT]

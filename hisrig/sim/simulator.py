@@ -269,36 +269,20 @@ class RigSimulator:
             (int(net.node_gas[n]), n, "ab"[int(net.node_circuit[n])]) for n in range(nn) if net.node_gas[n] >= 0
         ]
         self._valve_keys = [f"valve_flow_{name}" for name in net.valve_names]
-        views["netf"][:] = np.concatenate(
-            [
-                net.node_c0,
-                net.port_g,
-                net.port_v0,
-                net.link_i,
-                self._link_den,
-                net.link_ri.ravel(),
-                net.link_r,
-                self._fr_alpha,
-                self._fr_beta,
-                net.valve_k,
-                net.valve_qt,
-                net.valve_lin,
-                net.gas_vbar,
-                K.CH_FILTERED,
-            ]
-        ).astype(float)
-        views["neti"].view(np.int64)[:] = np.concatenate(
-            [
-                net.node_port,
-                net.node_gas,
-                net.port_node,
-                net.link_a,
-                net.link_b,
-                net.valve_a,
-                net.valve_b,
-                net.valve_group_start,
-            ]
-        ).astype(np.int64)
+        constants = {
+            "node_c0": net.node_c0, "port_g": net.port_g, "port_v0": net.port_v0, "link_i": net.link_i,
+            "link_den": self._link_den, "link_ri": net.link_ri.ravel(), "link_r": net.link_r,
+            "fr_alpha": self._fr_alpha, "fr_beta": self._fr_beta, "valve_k": net.valve_k, "valve_qt": net.valve_qt,
+            "valve_lin": net.valve_lin, "gas_vbar": net.gas_vbar, "ch_filtered": K.CH_FILTERED,
+            "node_port": net.node_port, "node_gas": net.node_gas, "port_node": net.port_node, "link_a": net.link_a,
+            "link_b": net.link_b, "valve_a": net.valve_a, "valve_b": net.valve_b,
+            "group_start": net.valve_group_start,
+        }
+        for name, values in constants.items():
+            if name in K.INT_REGIONS:
+                views[name].view(np.int64)[:] = np.asarray(values).astype(np.int64)
+            else:
+                views[name][:] = np.asarray(values).astype(float)
         self._noise = views["noise"].reshape(K.NOISE_ROWS, K.N_CH)
         hdr[K.H_NOISE_POS] = K.NOISE_ROWS  # no noise drawn yet: the first sample draws a block
         self._out[2] = self._par[K.P_T1] + self.config.pad_mass * GRAVITY
