@@ -221,8 +221,9 @@ def _int_region(st: np.ndarray, lengths: tuple[int, ...], r: int) -> np.ndarray:
 
 
 @njit(**_STEP_OPTIONS)
-def _mechanics(t: float, dt: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, port_node: np.ndarray,
-               port_g: np.ndarray) -> None:
+def _mechanics(
+    t: float, dt: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, port_node: np.ndarray, port_g: np.ndarray
+) -> None:
     """Mechanics: strut, spring, tyre and bushing forces from the pressures at the start of the step,
     then velocities and positions (symplectic Euler); the seal friction's power into ``sm[S_PDISS]``."""
     b1 = par[P_B1]
@@ -264,9 +265,7 @@ def _mechanics(t: float, dt: float, par: np.ndarray, sm: np.ndarray, p: np.ndarr
             # bushing damper implicit in the strut-top velocity (stable for any c_b)
             mb = par[P_MB]
             cb = par[P_CB]
-            zd = (sm[S_ZD + i] + dt * (par[P_KB] * (yb - sm[S_Z + i]) + cb * ybd + fstrut) / mb) / (
-                1.0 + dt * cb / mb
-            )
+            zd = (sm[S_ZD + i] + dt * (par[P_KB] * (yb - sm[S_Z + i]) + cb * ybd + fstrut) / mb) / (1.0 + dt * cb / mb)
             fbush = par[P_KB] * (yb - sm[S_Z + i]) + cb * (ybd - zd)
             fb = fspring - fbush
             sm[S_ZD + i] = zd
@@ -343,9 +342,19 @@ def _actuators(dt: float, par: np.ndarray, sm: np.ndarray) -> None:
 
 
 @njit(**_STEP_OPTIONS)
-def _valve_alone(v0: int, dt: float, cmp_: np.ndarray, pstar: np.ndarray, qv: np.ndarray, hfin: np.ndarray,
-                 valve_a: np.ndarray, valve_b: np.ndarray, valve_k: np.ndarray, valve_qt: np.ndarray,
-                 valve_lin: np.ndarray) -> None:
+def _valve_alone(
+    v0: int,
+    dt: float,
+    cmp_: np.ndarray,
+    pstar: np.ndarray,
+    qv: np.ndarray,
+    hfin: np.ndarray,
+    valve_a: np.ndarray,
+    valve_b: np.ndarray,
+    valve_k: np.ndarray,
+    valve_qt: np.ndarray,
+    valve_lin: np.ndarray,
+) -> None:
     """Damper valves, a valve alone in its group: the Newton of :func:`_valve_group` in scalars, the
     same operations in the same order."""
     av = valve_a[v0]
@@ -401,10 +410,25 @@ def _valve_alone(v0: int, dt: float, cmp_: np.ndarray, pstar: np.ndarray, qv: np
 
 
 @njit(**_STEP_OPTIONS)
-def _valve_group(v0: int, m_: int, dt: float, cmp_: np.ndarray, pstar: np.ndarray, qv: np.ndarray,
-                 hfin: np.ndarray, valve_a: np.ndarray, valve_b: np.ndarray, valve_k: np.ndarray,
-                 valve_qt: np.ndarray, valve_lin: np.ndarray, jac: np.ndarray, bmat: np.ndarray, res: np.ndarray,
-                 dq: np.ndarray, qtry: np.ndarray) -> None:
+def _valve_group(
+    v0: int,
+    m_: int,
+    dt: float,
+    cmp_: np.ndarray,
+    pstar: np.ndarray,
+    qv: np.ndarray,
+    hfin: np.ndarray,
+    valve_a: np.ndarray,
+    valve_b: np.ndarray,
+    valve_k: np.ndarray,
+    valve_qt: np.ndarray,
+    valve_lin: np.ndarray,
+    jac: np.ndarray,
+    bmat: np.ndarray,
+    res: np.ndarray,
+    dq: np.ndarray,
+    qtry: np.ndarray,
+) -> None:
     """Damper valves of one coupled group: backward Euler on their flows, Newton with the SPD Jacobian
     ``diag(dh/dQ) + dt B`` and backtracking."""
     for iv in range(m_):
@@ -481,9 +505,131 @@ def _valve_group(v0: int, m_: int, dt: float, cmp_: np.ndarray, pstar: np.ndarra
 
 
 @njit(**_STEP_OPTIONS)
-def _heat_and_outputs(s: int, n_steps: int, dt: float, pdiss: float, par: np.ndarray, sm: np.ndarray,
-                      p: np.ndarray, port_node: np.ndarray, ch: np.ndarray, out: np.ndarray, filt: np.ndarray,
-                      ch_filtered: np.ndarray) -> None:
+def _lines_and_predictor(
+    dt: float, pdiss: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, vg: np.ndarray, ql: np.ndarray,
+    w: np.ndarray, cmp_: np.ndarray, pstar: np.ndarray, inflow: np.ndarray, node_c0: np.ndarray,
+    node_port: np.ndarray, node_gas: np.ndarray, port_g: np.ndarray, port_v0: np.ndarray, port_node: np.ndarray,
+    link_a: np.ndarray, link_b: np.ndarray, link_i: np.ndarray, link_den: np.ndarray, link_ri: np.ndarray,
+    link_r: np.ndarray, fr_alpha: np.ndarray, fr_beta: np.ndarray,
+) -> float:  # fmt: skip
+    """Node compliances (oil and gas), line-segment flows with implicit friction, the pistons' flows
+    and the explicit node pressure predictor ``pstar``; returns ``pdiss`` plus the lines' loss [W]."""
+    b1 = par[P_B1]
+    b2 = par[P_B2]
+    rigid = par[P_RIGID] > 0.5
+    beta = par[P_BETA]
+    pbar_abs = par[P_PBAR_ABS]
+    npoly = par[P_NPOLY]
+    nn = cmp_.shape[0]
+    nt = fr_alpha.shape[0]
+    for n in range(nn):
+        c = node_c0[n]
+        k = node_port[n]
+        if k >= 0:
+            vol = port_v0[k] - port_g[k] * sm[S_DS + k // 2]
+            vol = max(vol, par[P_VFLOOR])
+            c += vol / beta
+        g = node_gas[n]
+        if g >= 0:
+            c = vg[g] / (npoly * (pbar_abs + p[n]))
+        cmp_[n] = c
+        inflow[n] = 0.0
+    for k in range(ql.shape[0]):
+        a = link_a[k]
+        b = link_b[k]
+        acc = p[a] - p[b]
+        for m in range(nt):
+            acc += link_ri[k, m] * fr_alpha[m] * w[k, m]
+        qn = (ql[k] + dt * acc / link_i[k]) / link_den[k]
+        for m in range(nt):
+            w[k, m] = fr_alpha[m] * w[k, m] + fr_beta[m] * qn
+        ql[k] = qn
+        inflow[a] -= qn
+        inflow[b] += qn
+        pdiss += link_r[k] * qn * qn
+    for k in range(4):
+        nk = port_node[k]
+        if nk >= 0:
+            i = k // 2
+            if rigid:
+                bi = b1 if i == 0 else -b2
+                dsd = sm[S_QD] + bi * sm[S_QD + 1] - sm[S_QD + 2 + i]
+            else:
+                dsd = sm[S_ZD + i] - sm[S_QD + 2 + i]
+            inflow[nk] += port_g[k] * dsd
+    for n in range(nn):
+        pstar[n] = p[n] + dt * inflow[n] / cmp_[n]
+    return pdiss
+
+
+@njit(**_STEP_OPTIONS)
+def _valves(
+    dt: float, pdiss: float, vg: np.ndarray, qv: np.ndarray, cmp_: np.ndarray, pstar: np.ndarray, hfin: np.ndarray,
+    node_gas: np.ndarray, valve_a: np.ndarray, valve_b: np.ndarray, valve_k: np.ndarray, valve_qt: np.ndarray,
+    valve_lin: np.ndarray, group_start: np.ndarray, jac: np.ndarray, bmat: np.ndarray, res: np.ndarray,
+    dq: np.ndarray, qtry: np.ndarray,
+) -> float:  # fmt: skip
+    """All damper valves by backward Euler (group by group), then their flows into the predicted node
+    pressures and the gas volumes; returns ``pdiss`` plus the valves' loss [W]."""
+    for gi in range(group_start.shape[0] - 1):
+        v0 = group_start[gi]
+        m_ = group_start[gi + 1] - v0
+        if m_ == 1:
+            _valve_alone(v0, dt, cmp_, pstar, qv, hfin, valve_a, valve_b, valve_k, valve_qt, valve_lin)
+        else:
+            _valve_group(
+                v0, m_, dt, cmp_, pstar, qv, hfin, valve_a, valve_b, valve_k, valve_qt, valve_lin, jac, bmat, res,
+                dq, qtry,
+            )  # fmt: skip
+    for v in range(qv.shape[0]):
+        av = valve_a[v]
+        bv = valve_b[v]
+        pstar[av] -= dt * qv[v] / cmp_[av]
+        pstar[bv] += dt * qv[v] / cmp_[bv]
+        pdiss += qv[v] * hfin[v]  # h at the final flow, from the last Newton evaluation
+        g = node_gas[bv]
+        if g >= 0:
+            vg[g] -= dt * qv[v]
+        g = node_gas[av]
+        if g >= 0:
+            vg[g] += dt * qv[v]
+    return pdiss
+
+
+@njit(**_STEP_OPTIONS)
+def _node_pressures(
+    par: np.ndarray, sm: np.ndarray, p: np.ndarray, vg: np.ndarray, pstar: np.ndarray, node_gas: np.ndarray,
+    gas_vbar: np.ndarray,
+) -> None:  # fmt: skip
+    """Node pressures: the exact gas law ``p V^n = const`` at gas volumes, else the corrected
+    predictor; counts the steps with a cavitating node in ``sm[S_FCAV]``."""
+    pbar_abs = par[P_PBAR_ABS]
+    npoly = par[P_NPOLY]
+    for n in range(p.shape[0]):
+        g = node_gas[n]
+        if g >= 0:
+            p[n] = pbar_abs * ((gas_vbar[g] / vg[g]) ** npoly - 1.0)
+        else:
+            p[n] = pstar[n]
+            if par[P_PBAR] + p[n] < par[P_PVAP]:
+                sm[S_FCAV] += 1.0
+
+
+@njit(**_STEP_OPTIONS)
+def _heat_and_outputs(
+    s: int,
+    n_steps: int,
+    dt: float,
+    pdiss: float,
+    par: np.ndarray,
+    sm: np.ndarray,
+    p: np.ndarray,
+    port_node: np.ndarray,
+    ch: np.ndarray,
+    out: np.ndarray,
+    filt: np.ndarray,
+    ch_filtered: np.ndarray,
+) -> None:
     """Oil temperature from the dissipated power, the truth outputs and the anti-alias filters (the
     outputs only at the last step of a call when the filters are off)."""
     b1 = par[P_B1]
@@ -534,7 +680,6 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     nv = int(st[H_NV])
     lengths = region_lengths(int(st[H_NN]), int(st[H_NG]), nl, nt, nv, int(st[H_NGR]))
     nn = lengths[R_P]
-    n_groups = lengths[R_GROUP_START] - 1
     par = _region(st, lengths, R_PAR)
     dt = par[P_DT]
     sm = _region(st, lengths, R_SM)
@@ -579,84 +724,21 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     group_start = _int_region(st, lengths, R_GROUP_START)
     for k in range(S_FSAT, S_FEND + 1):
         sm[k] = 0.0
-    b1 = par[P_B1]
-    b2 = par[P_B2]
-    rigid = par[P_RIGID] > 0.5
-    beta = par[P_BETA]
-    pbar_abs = par[P_PBAR_ABS]
-    npoly = par[P_NPOLY]
     for s in range(n_steps):
         t = (step0 + s) * dt
         _mechanics(t, dt, par, sm, p, port_node, port_g)
         _actuators(dt, par, sm)
-        # ---------------------------------------------------------------- fluid: lines, nodes, valves
         pdiss = sm[S_PDISS]
         if nn > 0:
-            for n in range(nn):
-                c = node_c0[n]
-                k = node_port[n]
-                if k >= 0:
-                    vol = port_v0[k] - port_g[k] * sm[S_DS + k // 2]
-                    vol = max(vol, par[P_VFLOOR])
-                    c += vol / beta
-                g = node_gas[n]
-                if g >= 0:
-                    c = vg[g] / (npoly * (pbar_abs + p[n]))
-                cmp_[n] = c
-                inflow[n] = 0.0
-            for k in range(nl):
-                a = link_a[k]
-                b = link_b[k]
-                acc = p[a] - p[b]
-                for m in range(nt):
-                    acc += link_ri[k, m] * fr_alpha[m] * w[k, m]
-                qn = (ql[k] + dt * acc / link_i[k]) / link_den[k]
-                for m in range(nt):
-                    w[k, m] = fr_alpha[m] * w[k, m] + fr_beta[m] * qn
-                ql[k] = qn
-                inflow[a] -= qn
-                inflow[b] += qn
-                pdiss += link_r[k] * qn * qn
-            for k in range(4):
-                nk = port_node[k]
-                if nk >= 0:
-                    i = k // 2
-                    if rigid:
-                        bi = b1 if i == 0 else -b2
-                        dsd = sm[S_QD] + bi * sm[S_QD + 1] - sm[S_QD + 2 + i]
-                    else:
-                        dsd = sm[S_ZD + i] - sm[S_QD + 2 + i]
-                    inflow[nk] += port_g[k] * dsd
-            for n in range(nn):
-                pstar[n] = p[n] + dt * inflow[n] / cmp_[n]
-            for gi in range(n_groups):
-                v0 = group_start[gi]
-                m_ = group_start[gi + 1] - v0
-                if m_ == 1:
-                    _valve_alone(v0, dt, cmp_, pstar, qv, hfin, valve_a, valve_b, valve_k, valve_qt, valve_lin)
-                else:
-                    _valve_group(v0, m_, dt, cmp_, pstar, qv, hfin, valve_a, valve_b, valve_k, valve_qt, valve_lin,
-                                 jac, bmat, res, dq, qtry)
-            for v in range(nv):
-                av = valve_a[v]
-                bv = valve_b[v]
-                pstar[av] -= dt * qv[v] / cmp_[av]
-                pstar[bv] += dt * qv[v] / cmp_[bv]
-                pdiss += qv[v] * hfin[v]  # h at the final flow, from the last Newton evaluation
-                g = node_gas[bv]
-                if g >= 0:
-                    vg[g] -= dt * qv[v]
-                g = node_gas[av]
-                if g >= 0:
-                    vg[g] += dt * qv[v]
-            for n in range(nn):
-                g = node_gas[n]
-                if g >= 0:
-                    p[n] = pbar_abs * ((gas_vbar[g] / vg[g]) ** npoly - 1.0)
-                else:
-                    p[n] = pstar[n]
-                    if par[P_PBAR] + p[n] < par[P_PVAP]:
-                        sm[S_FCAV] += 1.0
+            pdiss = _lines_and_predictor(
+                dt, pdiss, par, sm, p, vg, ql, w, cmp_, pstar, inflow, node_c0, node_port, node_gas, port_g,
+                port_v0, port_node, link_a, link_b, link_i, link_den, link_ri, link_r, fr_alpha, fr_beta,
+            )  # fmt: skip
+            pdiss = _valves(
+                dt, pdiss, vg, qv, cmp_, pstar, hfin, node_gas, valve_a, valve_b, valve_k, valve_qt, valve_lin,
+                group_start, jac, bmat, res, dq, qtry,
+            )  # fmt: skip
+            _node_pressures(par, sm, p, vg, pstar, node_gas, gas_vbar)
         _heat_and_outputs(s, n_steps, dt, pdiss, par, sm, p, port_node, ch, out, filt, ch_filtered)
     for k in range(S_FSAT, S_FEND + 1):
         if sm[k] > 0.0:
@@ -684,9 +766,7 @@ def run_read(n_steps: int, step0: int, st: np.ndarray, dst: np.ndarray) -> int:
     raised = 0
     if n_steps > 0:
         raised = run(n_steps, step0, st)
-    lengths = region_lengths(
-        int(st[H_NN]), int(st[H_NG]), int(st[H_NL]), int(st[H_NT]), int(st[H_NV]), int(st[H_NGR])
-    )
+    lengths = region_lengths(int(st[H_NN]), int(st[H_NG]), int(st[H_NL]), int(st[H_NT]), int(st[H_NV]), int(st[H_NGR]))
     o_raw = _start(lengths, R_FILT)  # filt[:, 0], stride 2
     stride = 2
     if st[_start(lengths, R_PAR) + P_AA_ON] <= 0.5:

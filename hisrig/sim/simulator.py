@@ -270,12 +270,27 @@ class RigSimulator:
         ]
         self._valve_keys = [f"valve_flow_{name}" for name in net.valve_names]
         constants = {
-            "node_c0": net.node_c0, "port_g": net.port_g, "port_v0": net.port_v0, "link_i": net.link_i,
-            "link_den": self._link_den, "link_ri": net.link_ri.ravel(), "link_r": net.link_r,
-            "fr_alpha": self._fr_alpha, "fr_beta": self._fr_beta, "valve_k": net.valve_k, "valve_qt": net.valve_qt,
-            "valve_lin": net.valve_lin, "gas_vbar": net.gas_vbar, "ch_filtered": K.CH_FILTERED,
-            "node_port": net.node_port, "node_gas": net.node_gas, "port_node": net.port_node, "link_a": net.link_a,
-            "link_b": net.link_b, "valve_a": net.valve_a, "valve_b": net.valve_b,
+            "node_c0": net.node_c0,
+            "port_g": net.port_g,
+            "port_v0": net.port_v0,
+            "link_i": net.link_i,
+            "link_den": self._link_den,
+            "link_ri": net.link_ri.ravel(),
+            "link_r": net.link_r,
+            "fr_alpha": self._fr_alpha,
+            "fr_beta": self._fr_beta,
+            "valve_k": net.valve_k,
+            "valve_qt": net.valve_qt,
+            "valve_lin": net.valve_lin,
+            "gas_vbar": net.gas_vbar,
+            "ch_filtered": K.CH_FILTERED,
+            "node_port": net.node_port,
+            "node_gas": net.node_gas,
+            "port_node": net.port_node,
+            "link_a": net.link_a,
+            "link_b": net.link_b,
+            "valve_a": net.valve_a,
+            "valve_b": net.valve_b,
             "group_start": net.valve_group_start,
         }
         for name, values in constants.items():
