@@ -892,6 +892,70 @@ def fit_free_decay(
     default window starts at the first lobe reaching half the largest excursion (at the record
     start if the record begins on it, at the end of a hold plateau after a release).  Calibration against synthetic truth: tests/identification/test_free_decay.py.
     """
+    yy, tt, fs, names = _checked_input(t, y, n_modes, channel_names, confidence)
+    n_ch, n_t = yy.shape
+    warn: list[str] = []
+    yy, sigma0, filtered = _noise_and_lowpass(yy, fs, lowpass_hz, prefiltered)
+    i0, i1 = _fit_window(yy, tt, fs, sigma0, t_start, t_end)
+    n_par = 2 * n_modes + 2 * n_ch * n_modes + n_ch
+    n_w = i1 - i0
+    if n_w < max(3 * n_par, 30):
+        raise InsufficientDataError(
+            f"fit window has {n_w} samples, fewer than needed for {n_par} parameters "
+            f"(at least {max(3 * n_par, 30)})")
+    tw = tt[i0:i1]
+    yw = yy[:, i0:i1]
+    tau = tw - tw[0]
+    seed = _era_seed(yw, sigma0, fs, n_modes, era_fs_hz, hankel_size, max_order, f_max_hz, warn)
+    nls = _nls(tau, yw, sigma0, n_modes, seed, fs, confidence)
+    noise, res_rms, ratio = _noise_and_residual(nls, tau, sigma0, filtered)
+    pair = _lr_pair(names)
+    modes = _mode_estimates(nls, tau, names, pair, noise, warn)
+    _check_modes(modes, nls, warn)
+    if ratio > 2.0:  # model error: residual well above the noise where the response is large
+        emit(warn, caveats.ModelErrorWarning,
+             f"residual RMS is {ratio:.3g} x the noise where the response exceeds 3 sigma: the linear "
+             "modal model does not explain the decay (amplitude-dependent valve damping, clipping, "
+             "more modes?); use zeta(A) (zeta_vs_amplitude) rather than one zeta")
+    f_low = min(m_.f_d_hz for m_ in modes)
+    periods = (tw[-1] - tw[0]) * f_low
+    if periods < 2.0 or n_w < 20 * n_par:
+        emit(warn, caveats.ShortRecordWarning,
+             f"fit window {tw[-1] - tw[0]:.3g} s holds {periods:.2g} periods of the lowest mode and "
+             f"{n_w} samples for {n_par} parameters")
+    c_dom, cycles, amp_range = _cycles(tw, yw, nls.off, noise, names, warn)
+    y_raw = np.asarray(y, dtype=float).reshape(n_ch, n_t)[:, i0:i1]
+    for c in range(n_ch):  # clipping (on the unfiltered samples of the window)
+        if _clipped(y_raw[c], float(nls.off[c]), float(noise[c]), modes[0].f_d_hz, fs):
+            emit(warn, caveats.ClippedSignalWarning,
+                 f"{names[c]} has flat tops at its extreme value: a clipped sensor biases damping; "
+                 "start the fit after the clipped peaks (--t-start) or use another sensor")
+    if filtered:
+        _check_filter_transient(tt, yy[c_dom] - nls.off[c_dom], noise[c_dom], tw[0], fs, lowpass_hz, warn)
+    backbones = _backbones(modes, nls, tw, yw, names, pair, noise)
+    pnames = [f"f_n[{k}]" for k in range(n_modes)] + [f"zeta[{k}]" for k in range(n_modes)]
+    pnames += [f"a[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
+    pnames += [f"b[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
+    pnames += [f"offset[{names[c]}]" for c in range(n_ch)]
+    method = (f"ERA seed (order {seed.order}, Hankel {seed.era_shape[0]}x{seed.era_shape[1]}, "
+              f"block-average x{seed.qd} to {seed.fs_d:g} Hz) + NLS (least_squares LM, bounded TRF fallback, "
+              f"analytic Jacobian, {n_modes} modes x {n_ch} channels)")
+    return FreeDecayFit(
+        modes=tuple(modes), channel_names=names, t_start=float(tw[0]), t_end=float(tw[-1]),
+        fs_hz=fs, offsets=nls.off.copy(), amplitude_range=amp_range, noise_std=noise,
+        residual_rms=res_rms, residual_to_noise=ratio, covariance=nls.cov,
+        parameter_names=tuple(pnames), covariance_inflation=nls.inflation, dof=int(nls.dof),
+        stabilisation=seed.stabilisation, zeta_vs_amplitude=backbones, warnings=tuple(warn), method=method,
+        era_order=seed.order, hankel_shape=seed.era_shape, cycles_above_10_sigma=cycles,
+        filtered=filtered, _cos=nls.a[:, nls.order_idx], _sin=nls.b[:, nls.order_idx])
+
+
+# ---------------------------------------------------------------- the steps of fit_free_decay
+
+
+def _checked_input(t: ArrayLike, y: ArrayLike, n_modes: int, channel_names: Sequence[str] | None,
+                   confidence: float) -> tuple[FloatArray, FloatArray, float, tuple[str, ...]]:
+    """The response as ``(n_ch, n_t)``, the times, the sample rate [Hz] and the channel names."""
     yy = np.asarray(y, dtype=float)
     if yy.ndim == 1:
         yy = yy[None, :]
@@ -909,9 +973,14 @@ def fit_free_decay(
         raise ValueError(f"{len(names)=} channel names given for {n_ch=} channels")
     if not 0 < confidence < 1:
         raise ValueError(f"{confidence=} must lie in (0, 1)")
-    warn: list[str] = []
+    return yy, tt, fs, names
 
-    sigma0 = np.array([max(estimate_noise_std(yy[c]), 1e-300) for c in range(n_ch)])
+
+def _noise_and_lowpass(yy: FloatArray, fs: float, lowpass_hz: float | None,
+                       prefiltered: bool) -> tuple[FloatArray, FloatArray, bool]:
+    """Per-channel noise std (of the raw samples, scaled by the filter's band), the response after the
+    optional zero-phase low-pass, and whether it counts as filtered."""
+    sigma0 = np.array([max(estimate_noise_std(yy[c]), 1e-300) for c in range(yy.shape[0])])
     filtered = prefiltered
     if lowpass_hz is not None:
         if not 0 < lowpass_hz < fs / 2:
@@ -920,42 +989,15 @@ def fit_free_decay(
         yy = signal.sosfiltfilt(sos, yy, axis=1)
         sigma0 = sigma0 * math.sqrt(min(1.0, 2 * lowpass_hz / fs))
         filtered = True
+    return yy, sigma0, filtered
 
-    # ---------------------------------------------------------------- fit window
-    tail = yy[:, -max(8, n_t // 10):]
-    ref = np.median(tail, axis=1)
-    # an undamped decay still oscillates in the tail: its median is biased by the partial cycle
-    swinging = np.ptp(tail, axis=1) > 20.0 * sigma0
-    ref = np.where(swinging, 0.5 * (tail.max(axis=1) + tail.min(axis=1)), ref)
-    z = np.sqrt(np.sum(((yy - ref[:, None]) / sigma0[:, None]) ** 2, axis=0))
+
+def _fit_window(yy: FloatArray, tt: FloatArray, fs: float, sigma0: FloatArray, t_start: float | None,
+                t_end: float | None) -> tuple[int, int]:
+    """Sample range ``[i0, i1)`` of the fit window (the default start: :func:`_default_start`)."""
+    n_t = yy.shape[1]
     if t_start is None:
-        # the first lobe that reaches half the largest excursion (and 8 noise sigma): a lightly
-        # damped or undamped decay has many peaks of (almost) equal height, and two undamped modes
-        # beat, so the largest excursion may come seconds after the release
-        z_top = float(np.max(z))
-        top = z >= max(0.5 * z_top, min(8.0 * math.sqrt(n_ch), z_top))
-        i_first = int(np.argmax(top))
-        i_stop = i_first + int(np.argmin(top[i_first:])) if not top[i_first:].all() else n_t
-        i_max = i_first + int(np.argmax(z[i_first:i_stop]))
-        below = z < z[i_max] - 6.0 * math.sqrt(n_ch)
-        k = 5
-        run = np.convolve(below[i_max:].astype(int), np.ones(k, dtype=int), "valid")
-        hit = np.flatnonzero(run == k)
-        plateau = int(hit[0]) if hit.size else 0
-        # a short "plateau" is the rounded top of a peak (release from rest, first peak after a
-        # pulse): the free decay starts at the peak.  A long one is a hold: start at its end.
-        # the rounded top of a peak stays within 6 sigma of its maximum for about
-        # acos(1 - 6 sqrt(n_ch)/z_max)/w each side: wide for a slow, clean, lightly damped decay
-        c_dom = int(np.argmax(np.ptp(yy, axis=1) / sigma0))
-        f_dom = max(_dominant_frequency(yy[c_dom], fs), 1.0 / (tt[-1] - tt[0]))
-        half_top = fs * math.acos(max(-1.0, 1.0 - 6.0 * math.sqrt(n_ch) / max(float(z[i_max]), 1e-300)))
-        half_top /= 2 * math.pi * f_dom
-        i0 = i_max if plateau <= max(10, round(0.05 * fs), 2 * half_top) else i_max + plateau - 1
-        # a record that begins on the top of the largest lobe (release from rest at the first
-        # sample): the noisy argmax lands a few samples late, and every sample dropped at the start
-        # costs ~3 % in the f2 variance of the S2 scenario (Cramér-Rao bound, bounds.py); fit from t[0]
-        if i0 == i_max and i_first == 0:
-            i0 = 0
+        i0 = _default_start(yy, tt, fs, sigma0)
     else:
         if not tt[0] <= t_start < tt[-1]:
             raise ValueError(f"{t_start=} lies outside the record [{tt[0]:g}, {tt[-1]:g}] s")
@@ -966,17 +1008,72 @@ def fit_free_decay(
         if not tt[i0] < t_end <= tt[-1] + 0.5 / fs:
             raise ValueError(f"{t_end=} must lie after t_start and within the record")
         i1 = int(np.searchsorted(tt, t_end, side="right"))
-    n_par = 2 * n_modes + 2 * n_ch * n_modes + n_ch
-    n_w = i1 - i0
-    if n_w < max(3 * n_par, 30):
-        raise InsufficientDataError(
-            f"fit window has {n_w} samples, fewer than needed for {n_par} parameters "
-            f"(at least {max(3 * n_par, 30)})")
-    tw = tt[i0:i1]
-    yw = yy[:, i0:i1]
-    tau = tw - tw[0]
+    return i0, i1
 
-    # ---------------------------------------------------------------- ERA seed
+
+def _default_start(yy: FloatArray, tt: FloatArray, fs: float, sigma0: FloatArray) -> int:
+    """First sample of the default fit window: the peak of the first lobe that reaches half the largest
+    excursion (the record start when the record begins on it), or the end of a hold plateau."""
+    n_ch, n_t = yy.shape
+    tail = yy[:, -max(8, n_t // 10):]
+    ref = np.median(tail, axis=1)
+    # an undamped decay still oscillates in the tail: its median is biased by the partial cycle
+    swinging = np.ptp(tail, axis=1) > 20.0 * sigma0
+    ref = np.where(swinging, 0.5 * (tail.max(axis=1) + tail.min(axis=1)), ref)
+    z = np.sqrt(np.sum(((yy - ref[:, None]) / sigma0[:, None]) ** 2, axis=0))
+    # the first lobe that reaches half the largest excursion (and 8 noise sigma): a lightly
+    # damped or undamped decay has many peaks of (almost) equal height, and two undamped modes
+    # beat, so the largest excursion may come seconds after the release
+    z_top = float(np.max(z))
+    top = z >= max(0.5 * z_top, min(8.0 * math.sqrt(n_ch), z_top))
+    i_first = int(np.argmax(top))
+    i_stop = i_first + int(np.argmin(top[i_first:])) if not top[i_first:].all() else n_t
+    i_max = i_first + int(np.argmax(z[i_first:i_stop]))
+    below = z < z[i_max] - 6.0 * math.sqrt(n_ch)
+    k = 5
+    run = np.convolve(below[i_max:].astype(int), np.ones(k, dtype=int), "valid")
+    hit = np.flatnonzero(run == k)
+    plateau = int(hit[0]) if hit.size else 0
+    # a short "plateau" is the rounded top of a peak (release from rest, first peak after a
+    # pulse): the free decay starts at the peak.  A long one is a hold: start at its end.
+    # the rounded top of a peak stays within 6 sigma of its maximum for about
+    # acos(1 - 6 sqrt(n_ch)/z_max)/w each side: wide for a slow, clean, lightly damped decay
+    c_dom = int(np.argmax(np.ptp(yy, axis=1) / sigma0))
+    f_dom = max(_dominant_frequency(yy[c_dom], fs), 1.0 / (tt[-1] - tt[0]))
+    half_top = fs * math.acos(max(-1.0, 1.0 - 6.0 * math.sqrt(n_ch) / max(float(z[i_max]), 1e-300)))
+    half_top /= 2 * math.pi * f_dom
+    i0 = i_max if plateau <= max(10, round(0.05 * fs), 2 * half_top) else i_max + plateau - 1
+    # a record that begins on the top of the largest lobe (release from rest at the first
+    # sample): the noisy argmax lands a few samples late, and every sample dropped at the start
+    # costs ~3 % in the f2 variance of the S2 scenario (Cramér-Rao bound, bounds.py); fit from t[0]
+    if i0 == i_max and i_first == 0:
+        i0 = 0
+    return i0
+
+
+@dataclass(frozen=True, slots=True)
+class _Seed:
+    """The ERA seed of the fit: seed poles, the admissible frequency limit and what the report cites."""
+
+    s: ComplexArray
+    """Seed poles [rad/s], one per mode."""
+    f_max: float
+    """Highest admissible natural frequency [Hz]."""
+    order: int
+    """Model order the seed poles come from."""
+    stabilisation: tuple[StabilisationRow, ...]
+    era_shape: tuple[int, int]
+    qd: int
+    """Block-averaging factor of the realisation."""
+    fs_d: float
+    """Rate of the block averages [Hz]."""
+
+
+def _era_seed(yw: FloatArray, sigma0: FloatArray, fs: float, n_modes: int, era_fs_hz: float, hankel_size: int,
+              max_order: int | None, f_max_hz: float | None, warn: list[str]) -> _Seed:
+    """Seed poles from an ERA on block averages of the window, and the stabilisation table; spreads the
+    found frequencies (with a ModesMergedWarning) when fewer oscillatory poles than modes are found."""
+    n_ch, n_w = yw.shape
     qd = max(1, round(fs / era_fs_hz))
     nd = n_w // qd
     yd = (yw[:, : nd * qd] / sigma0[:, None]).reshape(n_ch, nd, qd).mean(axis=2)
@@ -1018,17 +1115,47 @@ def fit_free_decay(
         emit(warn, caveats.ModesMergedWarning,
              f"the realisation found {seeds.s.size} oscillatory pole(s) for {n_modes} requested modes; "
              "the extra modes were seeded by spreading the found frequencies")
-    fn_seed, z_seed = _zeta_fn(s_seed)
+    return _Seed(s_seed, f_max, seed_order, stab, era.shape, qd, fs_d)
 
-    # ---------------------------------------------------------------- NLS
+
+@dataclass(frozen=True, slots=True)
+class _NlsFit:
+    """The nonlinear least-squares fit of the window: parameters, covariance and residual."""
+
+    p: FloatArray
+    cov: FloatArray
+    """Parameter covariance, inflated for coloured residuals."""
+    inflation: float
+    dof: int
+    resid: FloatArray
+    """Model minus data, shape (n_ch, n_w)."""
+    fn: FloatArray
+    zeta: FloatArray
+    a: FloatArray
+    b: FloatArray
+    off: FloatArray
+    zeta_free: FloatArray
+    """zeta, or at the bound 0 the unconstrained optimum one Gauss-Newton step away."""
+    order_idx: np.ndarray
+    """Modes in order of frequency."""
+    tq: float
+    """Student t quantile of the requested confidence."""
+
+
+def _nls(tau: FloatArray, yw: FloatArray, sigma0: FloatArray, n_modes: int, seed: _Seed, fs: float,
+         confidence: float) -> _NlsFit:
+    """Damped modes fitted from the seed (reweighted by the per-channel residual RMS when there are
+    several channels), with the covariance s^2 (J^T J)^-1 times the coloured-noise factor."""
+    n_ch, n_w = yw.shape
+    fn_seed, z_seed = _zeta_fn(seed.s)
     model = DampedModesModel(tau, yw, 1.0 / sigma0, n_modes)
     p0 = model.linear_seed(fn_seed, z_seed)
-    res = fit_damped_modes(model, p0, f_max)
+    res = fit_damped_modes(model, p0, seed.f_max)
     if n_ch > 1:
         r = res.fun.reshape(n_ch, n_w) / model.w[:, None]
         rms = np.sqrt(np.mean(r**2, axis=1))
         model = DampedModesModel(tau, yw, 1.0 / np.maximum(rms, 1e-300), n_modes)
-        res = fit_damped_modes(model, res.x, f_max)
+        res = fit_damped_modes(model, res.x, seed.f_max)
     if not res.success and res.status <= 0:
         raise FitDidNotConvergeError(f"free-decay NLS did not converge: {res.message}")
     p = res.x
@@ -1050,16 +1177,22 @@ def fit_free_decay(
     zeta_free = np.where(zeta <= 1e-9, zeta + step[n_modes:2 * n_modes], zeta)
     order_idx = np.argsort(fn)
     tq = float(stats.t.ppf(0.5 + confidence / 2, max(dof, 1)))
+    return _NlsFit(p, cov, inflation, dof, resid, fn, zeta, a, b, off, zeta_free, order_idx, tq)
 
-    # ---------------------------------------------------------------- noise and residual checks
+
+def _noise_and_residual(nls: _NlsFit, tau: FloatArray, sigma0: FloatArray,
+                        filtered: bool) -> tuple[FloatArray, FloatArray, float]:
+    """Per-channel noise std (from the residual where the fitted response has decayed, else the raw
+    estimate), the residual RMS where the response exceeds 3 noise sigma, and their largest ratio."""
+    n_ch, n_w = nls.resid.shape
     env = np.zeros((n_ch, n_w))
-    wn_all = 2 * math.pi * fn
-    for k in range(n_modes):
-        env += np.hypot(a[:, k], b[:, k])[:, None] * np.exp(-zeta[k] * wn_all[k] * tau)[None, :]
+    wn_all = 2 * math.pi * nls.fn
+    for k in range(nls.fn.size):
+        env += np.hypot(nls.a[:, k], nls.b[:, k])[:, None] * np.exp(-nls.zeta[k] * wn_all[k] * tau)[None, :]
     noise = np.empty(n_ch)
     res_rms = np.empty(n_ch)
     for c in range(n_ch):
-        rc = resid[c]
+        rc = nls.resid[c]
         tail = env[c] < 0.5 * sigma0[c]
         if tail.sum() >= max(50, n_w // 10):
             noise[c] = float(np.sqrt(np.mean(rc[tail] ** 2)))
@@ -1068,14 +1201,18 @@ def fit_free_decay(
         active = env[c] >= 3 * noise[c]
         res_rms[c] = float(np.sqrt(np.mean(rc[active] ** 2))) if active.any() else float(
             np.sqrt(np.mean(rc**2)))
-    ratio = float(np.max(res_rms / np.maximum(noise, 1e-300)))
+    return noise, res_rms, float(np.max(res_rms / np.maximum(noise, 1e-300)))
 
-    # ---------------------------------------------------------------- mode naming and results
-    pair = _lr_pair(names)
-    cos_sorted = a[:, order_idx]
-    sin_sorted = b[:, order_idx]
+
+def _mode_estimates(nls: _NlsFit, tau: FloatArray, names: tuple[str, ...], pair: tuple[int, int] | None,
+                    noise: FloatArray, warn: list[str]) -> list[ModeEstimate]:
+    """The modes in order of frequency, named (bounce/roll from a left/right pair), with intervals
+    honest at the bound zeta >= 0 (an AtBoundWarning per mode on it)."""
+    n_modes = nls.fn.size
+    cov, fn, zeta, a, b = nls.cov, nls.fn, nls.zeta, nls.a, nls.b
+    wn_all = 2 * math.pi * fn
     modes_tmp: list[dict[str, object]] = []
-    for rank, k in enumerate(order_idx):
+    for rank, k in enumerate(nls.order_idx):
         i_f, i_z = int(k), n_modes + int(k)
         sd_f = math.sqrt(max(cov[i_f, i_f], 0.0))
         sd_z = math.sqrt(max(cov[i_z, i_z], 0.0))
@@ -1091,7 +1228,7 @@ def fit_free_decay(
             phase_lr = float(np.degrees(np.angle(amps[pair[1]] * np.conj(amps[pair[0]]))))
         modes_tmp.append({"rank": rank, "f": float(fn[k]), "z": float(zeta[k]), "sd_f": sd_f, "sd_z": sd_z,
                           "amps": amps, "rng": (lo, a0), "ch": names[ch_best], "phase": phase_lr,
-                          "z_free": float(zeta_free[k]),
+                          "z_free": float(nls.zeta_free[k]),
                           "a_ref": _reference_amplitude(tau, a0, decay)})
     labels = [f"mode{i + 1}" for i in range(n_modes)]
     if pair is not None:
@@ -1102,6 +1239,7 @@ def fit_free_decay(
             labels[i_b] = "bounce"
         if cosines[i_r] < -0.5 and labels[i_r] == f"mode{i_r + 1}":  # a lone anti-phase mode is roll too
             labels[i_r] = "roll"
+    tq = nls.tq
     modes: list[ModeEstimate] = []
     for d, lab in zip(modes_tmp, labels, strict=True):
         f, zz, sd_f, sd_z = float(d["f"]), float(d["z"]), float(d["sd_f"]), float(d["sd_z"])  # type: ignore[arg-type]
@@ -1123,8 +1261,15 @@ def fit_free_decay(
             amplitude_channel=str(d["ch"]), phase_lr_deg=d["phase"],  # type: ignore[arg-type]
             at_bound=at_bound, zeta_unconstrained=z_free, zeta_interval=z_method,
             amplitude_ref=float(d["a_ref"])))  # type: ignore[arg-type]
+    return modes
 
-    # merged modes
+
+def _check_modes(modes: list[ModeEstimate], nls: _NlsFit, warn: list[str]) -> None:
+    """ModesMergedWarning for two modes on one pole (or correlated beyond 0.99) and for a mode whose
+    amplitudes are not significant (Wald statistic of its cosine and sine amplitudes <= 100)."""
+    n_modes = len(modes)
+    n_ch = nls.off.size
+    cov, order_idx = nls.cov, nls.order_idx
     for i in range(n_modes):
         for j in range(i + 1, n_modes):
             mi, mj = modes[i], modes[j]
@@ -1136,41 +1281,26 @@ def fit_free_decay(
                      f"modes {mi.name} ({mi.f_n_hz:.4g} Hz) and {mj.name} ({mj.f_n_hz:.4g} Hz) "
                      f"map to one pole (|corr(f)| = {abs(corr):.3f}); fit fewer modes or use "
                      "both body channels")
-
-    # modes that fit only noise: Wald statistic of the mode's amplitudes
-    cov_pinv = None
     for rank, k in enumerate(order_idx):
         idx = [2 * n_modes + c * n_modes + int(k) for c in range(n_ch)]
         idx += [2 * n_modes + n_ch * n_modes + c * n_modes + int(k) for c in range(n_ch)]
         sub = cov[np.ix_(idx, idx)]
-        vec = p[idx]
+        vec = nls.p[idx]
         try:
             chi2 = float(vec @ np.linalg.solve(sub, vec))
         except np.linalg.LinAlgError:
-            cov_pinv = np.linalg.pinv(sub)
-            chi2 = float(vec @ cov_pinv @ vec)
+            chi2 = float(vec @ np.linalg.pinv(sub) @ vec)
         if not chi2 > 100.0:
             emit(warn, caveats.ModesMergedWarning,
                  f"{modes[rank].name} ({modes[rank].f_n_hz:.4g} Hz, zeta {modes[rank].zeta:.3g}) is not "
                  f"significant (amplitude {math.sqrt(max(chi2, 0.0)):.3g} standard errors): the data hold "
                  "fewer modes than requested, or two modes merged into one pole")
 
-    # model error: residual well above the noise where the response is large
-    if ratio > 2.0:
-        emit(warn, caveats.ModelErrorWarning,
-             f"residual RMS is {ratio:.3g} x the noise where the response exceeds 3 sigma: the linear "
-             "modal model does not explain the decay (amplitude-dependent valve damping, clipping, "
-             "more modes?); use zeta(A) (zeta_vs_amplitude) rather than one zeta")
 
-    # record length
-    f_low = min(m_.f_d_hz for m_ in modes)
-    periods = (tw[-1] - tw[0]) * f_low
-    if periods < 2.0 or n_w < 20 * n_par:
-        emit(warn, caveats.ShortRecordWarning,
-             f"fit window {tw[-1] - tw[0]:.3g} s holds {periods:.2g} periods of the lowest mode and "
-             f"{n_w} samples for {n_par} parameters")
-
-    # cycles above 10 sigma, on the channel with the largest normalised excursion
+def _cycles(tw: FloatArray, yw: FloatArray, off: FloatArray, noise: FloatArray, names: tuple[str, ...],
+            warn: list[str]) -> tuple[int, float, tuple[float, float]]:
+    """The channel with the largest normalised excursion, its cycles above 10 noise sigma (a
+    FewCyclesWarning below 3) and the range of extrema above 3 sigma over all channels."""
     c_dom = int(np.argmax(np.max(np.abs(yw - off[:, None]), axis=1) / noise))
     _, ax = _extrema(tw, yw[c_dom] - off[c_dom], 3.0 * noise[c_dom])
     cycles = 0.5 * float(np.sum(ax > 10.0 * noise[c_dom]))
@@ -1179,33 +1309,36 @@ def fit_free_decay(
              f"only {cycles:g} cycles above 10 noise sigma on {names[c_dom]}: damping rests on few "
              "cycles; a larger release or a less noisy sensor helps")
     all_ext = []
-    for c in range(n_ch):
+    for c in range(yw.shape[0]):
         _, axc = _extrema(tw, yw[c] - off[c], 3.0 * noise[c])
         all_ext.extend(axc[axc > 3.0 * noise[c]].tolist())
     amp_range = (float(min(all_ext)), float(max(all_ext))) if all_ext else (math.nan, math.nan)
+    return c_dom, cycles, amp_range
 
-    # clipping (on the unfiltered samples of the window)
-    y_raw = np.asarray(y, dtype=float).reshape(n_ch, n_t)[:, i0:i1]
-    for c in range(n_ch):
-        if _clipped(y_raw[c], float(off[c]), float(noise[c]), modes[0].f_d_hz, fs):
-            emit(warn, caveats.ClippedSignalWarning,
-                 f"{names[c]} has flat tops at its extreme value: a clipped sensor biases damping; "
-                 "start the fit after the clipped peaks (--t-start) or use another sensor")
 
-    # filter transient: first extremum of the record inside the window
-    if filtered:
-        c = c_dom
-        tx_all, _ = _extrema(tt, yy[c] - off[c], 3.0 * noise[c])
-        settle = 2.0 / lowpass_hz if lowpass_hz is not None else 0.0
-        first = float(tx_all[0]) if tx_all.size else tt[0]
-        if tw[0] <= max(first, tt[0] + settle) + 0.5 / fs:
-            emit(warn, caveats.FilterTransientWarning,
-                 f"the fit window starts at {tw[0]:.4g} s, at or before the first extremum after "
-                 "filtering (start-up transient); start later (t_start) or fit the unfiltered data")
+def _check_filter_transient(tt: FloatArray, y0: FloatArray, noise: float, t0: float, fs: float,
+                            lowpass_hz: float | None, warn: list[str]) -> None:
+    """FilterTransientWarning when the window (from ``t0`` [s]) starts at or before the first extremum
+    of the filtered record ``y0`` (offset removed), or within two periods of the low-pass."""
+    tx_all, _ = _extrema(tt, y0, 3.0 * noise)
+    settle = 2.0 / lowpass_hz if lowpass_hz is not None else 0.0
+    first = float(tx_all[0]) if tx_all.size else tt[0]
+    if t0 <= max(first, tt[0] + settle) + 0.5 / fs:
+        emit(warn, caveats.FilterTransientWarning,
+             f"the fit window starts at {t0:.4g} s, at or before the first extremum after "
+             "filtering (start-up transient); start later (t_start) or fit the unfiltered data")
 
-    # zeta(A) per mode on a modally filtered channel
+
+def _backbones(modes: list[ModeEstimate], nls: _NlsFit, tw: FloatArray, yw: FloatArray, names: tuple[str, ...],
+               pair: tuple[int, int] | None, noise: FloatArray) -> dict[str, AmplitudeDamping]:
+    """zeta(A) per mode from the half-cycle decrements of a modally filtered channel (the other modes'
+    fitted response removed; bounce and roll from the half sum and difference of the pair)."""
+    n_ch = yw.shape[0]
+    n_modes = len(modes)
+    tau = tw - tw[0]
+    a, b = nls.a, nls.b
     backbones: dict[str, AmplitudeDamping] = {}
-    for rank, k in enumerate(order_idx):
+    for rank, k in enumerate(nls.order_idx):
         mode = modes[rank]
         others = [int(j) for j in range(n_modes) if j != k]
         if pair is not None and mode.name in ("bounce", "roll"):
@@ -1218,27 +1351,11 @@ def fit_free_decay(
             comb = np.zeros(n_ch)
             comb[int(np.argmax(np.abs(a[:, k] - 1j * b[:, k]) / noise))] = 1.0
             label = f"{mode.name}@{names[int(np.argmax(comb))]}"
-        other = _partial(tau, a, b, fn, zeta, others)
-        yc = comb @ (yw - off[:, None] - other)
+        other = _partial(tau, a, b, nls.fn, nls.zeta, others)
+        yc = comb @ (yw - nls.off[:, None] - other)
         sig_c = float(math.sqrt(np.sum((comb * noise) ** 2)))
         backbones[mode.name] = half_cycle_damping(tw, yc, noise_std=sig_c, channel=label)
-
-    # names of parameters for the covariance
-    pnames = [f"f_n[{k}]" for k in range(n_modes)] + [f"zeta[{k}]" for k in range(n_modes)]
-    pnames += [f"a[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
-    pnames += [f"b[{names[c]},{k}]" for c in range(n_ch) for k in range(n_modes)]
-    pnames += [f"offset[{names[c]}]" for c in range(n_ch)]
-    method = (f"ERA seed (order {seed_order}, Hankel {era.shape[0]}x{era.shape[1]}, "
-              f"block-average x{qd} to {fs_d:g} Hz) + NLS (least_squares LM, bounded TRF fallback, analytic Jacobian, "
-              f"{n_modes} modes x {n_ch} channels)")
-    return FreeDecayFit(
-        modes=tuple(modes), channel_names=names, t_start=float(tw[0]), t_end=float(tw[-1]),
-        fs_hz=fs, offsets=off.copy(), amplitude_range=amp_range, noise_std=noise,
-        residual_rms=res_rms, residual_to_noise=ratio, covariance=cov,
-        parameter_names=tuple(pnames), covariance_inflation=inflation, dof=int(dof),
-        stabilisation=stab, zeta_vs_amplitude=backbones, warnings=tuple(warn), method=method,
-        era_order=seed_order, hankel_shape=era.shape, cycles_above_10_sigma=cycles,
-        filtered=filtered, _cos=cos_sorted, _sin=sin_sorted)
+    return backbones
 
 
 def _zeta_interval(zeta: float, zeta_free: float, sd: float, q: float) -> tuple[tuple[float, float], str]:
