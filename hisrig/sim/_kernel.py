@@ -160,7 +160,7 @@ def region_lengths(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> tup
     ``nl x nt``), ``qv`` (valve flows), ``filt`` (anti-alias filter states, ``N_CH x 2``), ``out``
     (truth outputs), the scratch of a step, the network constants (float, then int64 stored bit for
     bit) and ``noise`` (``NOISE_ROWS x N_CH`` scaled noise plus offsets).  The kernels compute the
-    offsets from these lengths, so the compiler sees them as sums of the counts.
+    offsets by summing these lengths in this order (:func:`run`, :func:`run_read`).
     """
     return (
         N_HDR, N_PAR, N_STATE, nn, ng, nl, nl * nt, nv, 2 * N_CH, N_CH,
@@ -191,44 +191,28 @@ INT_REGIONS = frozenset(REGIONS[R_NODE_PORT:R_NOISE])
 
 def packed_sizes(nn: int, ng: int, nl: int, nt: int, nv: int, ngr: int) -> list[tuple[str, int]]:
     """The regions of the packed state ``st`` in order, as ``(name, length)`` (:func:`region_lengths`)."""
-    lengths = region_lengths.py_func(nn, ng, nl, nt, nv, ngr) if HAVE_NUMBA else region_lengths(nn, ng, nl, nt, nv, ngr)
+    lengths = getattr(region_lengths, "py_func", region_lengths)(nn, ng, nl, nt, nv, ngr)  # plain Python
     if len(lengths) != len(REGIONS):  # pragma: no cover - a layout edit that forgot one side
         raise AssertionError("region_lengths and REGIONS disagree")
     return list(zip(REGIONS, lengths, strict=True))
 
 
 @njit(**_STEP_OPTIONS)
-def _start(lengths: tuple[int, ...], r: int) -> int:
-    """Offset in ``st`` of region ``r`` of :data:`REGIONS` [array slots]."""
-    o = 0
-    for i in range(r):
-        o += lengths[i]
-    return o
-
-
-@njit(**_STEP_OPTIONS)
-def _region(st: np.ndarray, lengths: tuple[int, ...], r: int) -> np.ndarray:
-    """Region ``r`` of :data:`REGIONS` as a view of ``st``."""
-    o = _start(lengths, r)
-    return st[o : o + lengths[r]]
-
-
-@njit(**_STEP_OPTIONS)
-def _int_region(st: np.ndarray, lengths: tuple[int, ...], r: int) -> np.ndarray:
-    """Region ``r`` (one of :data:`INT_REGIONS`) as an int64 view of ``st``."""
-    o = _start(lengths, r)
-    return st[o : o + lengths[r]].view(np.int64)
-
-
-@njit(**_STEP_OPTIONS)
 def _mechanics(
-    t: float, dt: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, port_node: np.ndarray, port_g: np.ndarray
+    cst: tuple[float, ...],
+    t: float,
+    dt: float,
+    par: np.ndarray,
+    sm: np.ndarray,
+    p: np.ndarray,
+    port_node: np.ndarray,
+    port_g: np.ndarray,
 ) -> None:
     """Mechanics: strut, spring, tyre and bushing forces from the pressures at the start of the step,
     then velocities and positions (symplectic Euler); the seal friction's power into ``sm[S_PDISS]``."""
-    b1 = par[P_B1]
-    b2 = par[P_B2]
-    rigid = par[P_RIGID] > 0.5
+    b1 = cst[0]
+    b2 = cst[1]
+    rigid = cst[2] > 0.5
     ys = sm[S_Q]
     th = sm[S_Q + 1]
     vs = sm[S_QD]
@@ -288,7 +272,7 @@ def _mechanics(
 
 
 @njit(**_STEP_OPTIONS)
-def _actuators(dt: float, par: np.ndarray, sm: np.ndarray) -> None:
+def _actuators(cst: tuple[float, ...], dt: float, par: np.ndarray, sm: np.ndarray) -> None:
     """Servo actuators (spool with implicit damping, clipped; pad velocity and position), then the new
     strut extensions of this step's piston motion."""
     for j in range(2):
@@ -330,9 +314,9 @@ def _actuators(dt: float, par: np.ndarray, sm: np.ndarray) -> None:
         sm[S_PADA + j] = (vnew - sm[S_PADV + j]) / dt
         sm[S_PADV + j] = vnew
         sm[S_PAD + j] = pad
-    b1 = par[P_B1]
-    b2 = par[P_B2]
-    rigid = par[P_RIGID] > 0.5
+    b1 = cst[0]
+    b2 = cst[1]
+    rigid = cst[2] > 0.5
     for i in range(2):
         bi = b1 if i == 0 else -b2
         if rigid:
@@ -506,7 +490,7 @@ def _valve_group(
 
 @njit(**_STEP_OPTIONS)
 def _lines_and_predictor(
-    dt: float, pdiss: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, vg: np.ndarray, ql: np.ndarray,
+    cst: tuple[float, ...], dt: float, pdiss: float, par: np.ndarray, sm: np.ndarray, p: np.ndarray, vg: np.ndarray, ql: np.ndarray,
     w: np.ndarray, cmp_: np.ndarray, pstar: np.ndarray, inflow: np.ndarray, node_c0: np.ndarray,
     node_port: np.ndarray, node_gas: np.ndarray, port_g: np.ndarray, port_v0: np.ndarray, port_node: np.ndarray,
     link_a: np.ndarray, link_b: np.ndarray, link_i: np.ndarray, link_den: np.ndarray, link_ri: np.ndarray,
@@ -514,12 +498,12 @@ def _lines_and_predictor(
 ) -> float:  # fmt: skip
     """Node compliances (oil and gas), line-segment flows with implicit friction, the pistons' flows
     and the explicit node pressure predictor ``pstar``; returns ``pdiss`` plus the lines' loss [W]."""
-    b1 = par[P_B1]
-    b2 = par[P_B2]
-    rigid = par[P_RIGID] > 0.5
-    beta = par[P_BETA]
-    pbar_abs = par[P_PBAR_ABS]
-    npoly = par[P_NPOLY]
+    b1 = cst[0]
+    b2 = cst[1]
+    rigid = cst[2] > 0.5
+    beta = cst[3]
+    pbar_abs = cst[4]
+    npoly = cst[5]
     nn = cmp_.shape[0]
     nt = fr_alpha.shape[0]
     for n in range(nn):
@@ -598,13 +582,13 @@ def _valves(
 
 @njit(**_STEP_OPTIONS)
 def _node_pressures(
-    par: np.ndarray, sm: np.ndarray, p: np.ndarray, vg: np.ndarray, pstar: np.ndarray, node_gas: np.ndarray,
+    cst: tuple[float, ...], par: np.ndarray, sm: np.ndarray, p: np.ndarray, vg: np.ndarray, pstar: np.ndarray, node_gas: np.ndarray,
     gas_vbar: np.ndarray,
 ) -> None:  # fmt: skip
     """Node pressures: the exact gas law ``p V^n = const`` at gas volumes, else the corrected
     predictor; counts the steps with a cavitating node in ``sm[S_FCAV]``."""
-    pbar_abs = par[P_PBAR_ABS]
-    npoly = par[P_NPOLY]
+    pbar_abs = cst[4]
+    npoly = cst[5]
     for n in range(p.shape[0]):
         g = node_gas[n]
         if g >= 0:
@@ -617,6 +601,7 @@ def _node_pressures(
 
 @njit(**_STEP_OPTIONS)
 def _heat_and_outputs(
+    cst: tuple[float, ...],
     s: int,
     n_steps: int,
     dt: float,
@@ -632,8 +617,8 @@ def _heat_and_outputs(
 ) -> None:
     """Oil temperature from the dissipated power, the truth outputs and the anti-alias filters (the
     outputs only at the last step of a call when the filters are off)."""
-    b1 = par[P_B1]
-    b2 = par[P_B2]
+    b1 = cst[0]
+    b2 = cst[1]
     sm[S_WORK] += dt * pdiss
     sm[S_TEMP] += dt * (pdiss - par[P_HLOSS] * (sm[S_TEMP] - par[P_TAMB])) / par[P_CTH]
     aa = par[P_AA_ON] > 0.5
@@ -680,66 +665,115 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     nv = int(st[H_NV])
     lengths = region_lengths(int(st[H_NN]), int(st[H_NG]), nl, nt, nv, int(st[H_NGR]))
     nn = lengths[R_P]
-    par = _region(st, lengths, R_PAR)
+    # the views in REGIONS order, offsets summed here (sums of the counts, which the compiler keeps in
+    # registers and uses to tell regions apart: an offset read from memory costs 15 % per step)
+    o = N_HDR
+    par = st[o : o + lengths[R_PAR]]
+    o += lengths[R_PAR]
     dt = par[P_DT]
-    sm = _region(st, lengths, R_SM)
-    p = _region(st, lengths, R_P)
-    vg = _region(st, lengths, R_VG)
-    ql = _region(st, lengths, R_QL)
-    w = _region(st, lengths, R_W).reshape((nl, nt))
-    qv = _region(st, lengths, R_QV)
-    filt = _region(st, lengths, R_FILT).reshape((N_CH, 2))
-    out = _region(st, lengths, R_OUT)
-    cmp_ = _region(st, lengths, R_CMP)
-    pstar = _region(st, lengths, R_PSTAR)
-    inflow = _region(st, lengths, R_INFLOW)
-    jac = _region(st, lengths, R_JAC).reshape((nv, nv))
-    bmat = _region(st, lengths, R_BMAT).reshape((nv, nv))
-    res = _region(st, lengths, R_RES)
-    dq = _region(st, lengths, R_DQ)
-    qtry = _region(st, lengths, R_QTRY)
-    hfin = _region(st, lengths, R_HFIN)  # h(Q) of each valve at its final flow of the step
-    ch = _region(st, lengths, R_CH)
-    node_c0 = _region(st, lengths, R_NODE_C0)
-    port_g = _region(st, lengths, R_PORT_G)
-    port_v0 = _region(st, lengths, R_PORT_V0)
-    link_i = _region(st, lengths, R_LINK_I)
-    link_den = _region(st, lengths, R_LINK_DEN)
-    link_ri = _region(st, lengths, R_LINK_RI).reshape((nl, nt))
-    link_r = _region(st, lengths, R_LINK_R)
-    fr_alpha = _region(st, lengths, R_FR_ALPHA)
-    fr_beta = _region(st, lengths, R_FR_BETA)
-    valve_k = _region(st, lengths, R_VALVE_K)
-    valve_qt = _region(st, lengths, R_VALVE_QT)
-    valve_lin = _region(st, lengths, R_VALVE_LIN)
-    gas_vbar = _region(st, lengths, R_GAS_VBAR)
-    ch_filtered = _region(st, lengths, R_CH_FILTERED)
-    node_port = _int_region(st, lengths, R_NODE_PORT)
-    node_gas = _int_region(st, lengths, R_NODE_GAS)
-    port_node = _int_region(st, lengths, R_PORT_NODE)
-    link_a = _int_region(st, lengths, R_LINK_A)
-    link_b = _int_region(st, lengths, R_LINK_B)
-    valve_a = _int_region(st, lengths, R_VALVE_A)
-    valve_b = _int_region(st, lengths, R_VALVE_B)
-    group_start = _int_region(st, lengths, R_GROUP_START)
+    sm = st[o : o + lengths[R_SM]]
+    o += lengths[R_SM]
+    p = st[o : o + lengths[R_P]]
+    o += lengths[R_P]
+    vg = st[o : o + lengths[R_VG]]
+    o += lengths[R_VG]
+    ql = st[o : o + lengths[R_QL]]
+    o += lengths[R_QL]
+    w = st[o : o + lengths[R_W]].reshape((nl, nt))
+    o += lengths[R_W]
+    qv = st[o : o + lengths[R_QV]]
+    o += lengths[R_QV]
+    filt = st[o : o + lengths[R_FILT]].reshape((N_CH, 2))
+    o += lengths[R_FILT]
+    out = st[o : o + lengths[R_OUT]]
+    o += lengths[R_OUT]
+    cmp_ = st[o : o + lengths[R_CMP]]
+    o += lengths[R_CMP]
+    pstar = st[o : o + lengths[R_PSTAR]]
+    o += lengths[R_PSTAR]
+    inflow = st[o : o + lengths[R_INFLOW]]
+    o += lengths[R_INFLOW]
+    jac = st[o : o + lengths[R_JAC]].reshape((nv, nv))
+    o += lengths[R_JAC]
+    bmat = st[o : o + lengths[R_BMAT]].reshape((nv, nv))
+    o += lengths[R_BMAT]
+    res = st[o : o + lengths[R_RES]]
+    o += lengths[R_RES]
+    dq = st[o : o + lengths[R_DQ]]
+    o += lengths[R_DQ]
+    qtry = st[o : o + lengths[R_QTRY]]
+    o += lengths[R_QTRY]
+    hfin = st[o : o + lengths[R_HFIN]]  # h(Q) of each valve at its final flow of the step
+    o += lengths[R_HFIN]
+    ch = st[o : o + lengths[R_CH]]
+    o += lengths[R_CH]
+    node_c0 = st[o : o + lengths[R_NODE_C0]]
+    o += lengths[R_NODE_C0]
+    port_g = st[o : o + lengths[R_PORT_G]]
+    o += lengths[R_PORT_G]
+    port_v0 = st[o : o + lengths[R_PORT_V0]]
+    o += lengths[R_PORT_V0]
+    link_i = st[o : o + lengths[R_LINK_I]]
+    o += lengths[R_LINK_I]
+    link_den = st[o : o + lengths[R_LINK_DEN]]
+    o += lengths[R_LINK_DEN]
+    link_ri = st[o : o + lengths[R_LINK_RI]].reshape((nl, nt))
+    o += lengths[R_LINK_RI]
+    link_r = st[o : o + lengths[R_LINK_R]]
+    o += lengths[R_LINK_R]
+    fr_alpha = st[o : o + lengths[R_FR_ALPHA]]
+    o += lengths[R_FR_ALPHA]
+    fr_beta = st[o : o + lengths[R_FR_BETA]]
+    o += lengths[R_FR_BETA]
+    valve_k = st[o : o + lengths[R_VALVE_K]]
+    o += lengths[R_VALVE_K]
+    valve_qt = st[o : o + lengths[R_VALVE_QT]]
+    o += lengths[R_VALVE_QT]
+    valve_lin = st[o : o + lengths[R_VALVE_LIN]]
+    o += lengths[R_VALVE_LIN]
+    gas_vbar = st[o : o + lengths[R_GAS_VBAR]]
+    o += lengths[R_GAS_VBAR]
+    ch_filtered = st[o : o + lengths[R_CH_FILTERED]]
+    o += lengths[R_CH_FILTERED]
+    n_int = 0
+    for r in range(R_NODE_PORT, R_NOISE):
+        n_int += lengths[r]
+    neti = st[o : o + n_int].view(np.int64)  # one int64 view, sliced (a view per region is slower)
+    o = 0
+    node_port = neti[o : o + lengths[R_NODE_PORT]]
+    o += lengths[R_NODE_PORT]
+    node_gas = neti[o : o + lengths[R_NODE_GAS]]
+    o += lengths[R_NODE_GAS]
+    port_node = neti[o : o + lengths[R_PORT_NODE]]
+    o += lengths[R_PORT_NODE]
+    link_a = neti[o : o + lengths[R_LINK_A]]
+    o += lengths[R_LINK_A]
+    link_b = neti[o : o + lengths[R_LINK_B]]
+    o += lengths[R_LINK_B]
+    valve_a = neti[o : o + lengths[R_VALVE_A]]
+    o += lengths[R_VALVE_A]
+    valve_b = neti[o : o + lengths[R_VALVE_B]]
+    o += lengths[R_VALVE_B]
+    group_start = neti[o : o + lengths[R_GROUP_START]]
+    o += lengths[R_GROUP_START]
     for k in range(S_FSAT, S_FEND + 1):
         sm[k] = 0.0
+    cst = (par[P_B1], par[P_B2], par[P_RIGID], par[P_BETA], par[P_PBAR_ABS], par[P_NPOLY])  # read once a call
     for s in range(n_steps):
         t = (step0 + s) * dt
-        _mechanics(t, dt, par, sm, p, port_node, port_g)
-        _actuators(dt, par, sm)
+        _mechanics(cst, t, dt, par, sm, p, port_node, port_g)
+        _actuators(cst, dt, par, sm)
         pdiss = sm[S_PDISS]
         if nn > 0:
-            pdiss = _lines_and_predictor(
-                dt, pdiss, par, sm, p, vg, ql, w, cmp_, pstar, inflow, node_c0, node_port, node_gas, port_g,
+            pdiss = _lines_and_predictor(cst, dt, pdiss, par, sm, p, vg, ql, w, cmp_, pstar, inflow, node_c0, node_port, node_gas, port_g,
                 port_v0, port_node, link_a, link_b, link_i, link_den, link_ri, link_r, fr_alpha, fr_beta,
             )  # fmt: skip
             pdiss = _valves(
                 dt, pdiss, vg, qv, cmp_, pstar, hfin, node_gas, valve_a, valve_b, valve_k, valve_qt, valve_lin,
                 group_start, jac, bmat, res, dq, qtry,
             )  # fmt: skip
-            _node_pressures(par, sm, p, vg, pstar, node_gas, gas_vbar)
-        _heat_and_outputs(s, n_steps, dt, pdiss, par, sm, p, port_node, ch, out, filt, ch_filtered)
+            _node_pressures(cst, par, sm, p, vg, pstar, node_gas, gas_vbar)
+        _heat_and_outputs(cst, s, n_steps, dt, pdiss, par, sm, p, port_node, ch, out, filt, ch_filtered)
     for k in range(S_FSAT, S_FEND + 1):
         if sm[k] > 0.0:
             return 1
@@ -767,12 +801,14 @@ def run_read(n_steps: int, step0: int, st: np.ndarray, dst: np.ndarray) -> int:
     if n_steps > 0:
         raised = run(n_steps, step0, st)
     lengths = region_lengths(int(st[H_NN]), int(st[H_NG]), int(st[H_NL]), int(st[H_NT]), int(st[H_NV]), int(st[H_NGR]))
-    o_raw = _start(lengths, R_FILT)  # filt[:, 0], stride 2
+    o_raw = N_HDR  # filt[:, 0], stride 2
+    for r in range(R_FILT - 1):
+        o_raw += lengths[1 + r]
     stride = 2
-    if st[_start(lengths, R_PAR) + P_AA_ON] <= 0.5:
-        o_raw = _start(lengths, R_OUT)
+    if st[N_HDR + P_AA_ON] <= 0.5:
+        o_raw += lengths[R_FILT]  # out
         stride = 1
-    o_noise = _start(lengths, R_NOISE) + pos * N_CH
+    o_noise = st.shape[0] - (NOISE_ROWS - pos) * N_CH
     for c in range(N_CH):
         dst[c] = st[o_raw + stride * c] + st[o_noise + c]
     dst[14] = st[H_SETPOINT]
