@@ -19,8 +19,8 @@ The valve step is L-stable, so valve/compliance time constants far below dt rela
 explicit parts need ω·dt < 2 for the highest segment mode (≈ 2c/Δℓ).
 
 Entry points: :func:`run` (integrate) and :func:`run_read` (integrate, then one noisy sensor
-sample), both on one packed float64 state array (:func:`packed_sizes`) so that numba's per-call
-dispatch stays small next to the ~1 µs of a step.
+sample), both on one packed float64 state array (:func:`packed_sizes`), so that numba's per-call
+dispatch (argument checks and unboxing, per array) stays small next to the integration steps.
 """
 
 from __future__ import annotations
@@ -122,8 +122,8 @@ def _solve(a: np.ndarray, b: np.ndarray, n: int) -> None:
 # a call passes a single array (numba checks and unboxes every array argument on each call, and a
 # call of a compiled function with many array arguments costs far more than the steps of a 1 ms tick).
 # The entry points are compiled without numba's reference counting (``_nrt=False``): they allocate
-# nothing, every array in them is a view of an argument the caller holds, and counting the ~35 views
-# of each call cost as much as the integration steps of an idle rig (0.7 us per call).  The steps
+# nothing and every array in them is a view of an argument the caller holds, so counting the ~35
+# views of each call would only add work comparable to the integration steps of an idle rig.  The steps
 # are functions inlined into the entry points (numba IR inlining: the same operations in the same
 # order, no call and no reference counting per step).
 _ENTRY_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
@@ -666,7 +666,7 @@ def run(n_steps: int, step0: int, st: np.ndarray) -> int:
     lengths = region_lengths(int(st[H_NN]), int(st[H_NG]), nl, nt, nv, int(st[H_NGR]))
     nn = lengths[R_P]
     # the views in REGIONS order, offsets summed here (sums of the counts, which the compiler keeps in
-    # registers and uses to tell regions apart: an offset read from memory costs 15 % per step)
+    # registers and uses to tell regions apart; an offset read from memory slows every step)
     o = N_HDR
     par = st[o : o + lengths[R_PAR]]
     o += lengths[R_PAR]
