@@ -1,10 +1,10 @@
 """Ride indices of many designs at once, vectorised over designs and frequencies.
 
-The same physics as :mod:`hisrig.model` (impedance-model.md §1-§4: the element chain of each
-circuit, ``H = G^T Z_sys G``, the series bushing, ``D(s)``, the FRFs of §4.1 and the ISO 8608 /
-ISO 2631-1 ride indices of §4.2-§4.4), written for arrays of parameters: a design is one row, every
-dotted rig key it changes is a column, and one call evaluates a whole batch on a
-``(designs, frequencies)`` grid with batched linear algebra.  :func:`hisrig.model.ride.ride_indices`
+The same physics as :mod:`hisrig.model` (docs/impedance-model.md §3-§5: the element chain of
+each circuit (§3.3-§3.5), ``H = G^T Z_sys G`` and the series bushing (§4.1), ``D(s)`` (§4.2), the
+FRFs of §5.1 and the ISO 8608 / ISO 2631-1 ride indices of §5.2-§5.4), written for arrays of
+parameters: a design is one row, every dotted rig key it changes is a column, and one call
+evaluates a whole batch on a ``(designs, frequencies)`` grid with batched linear algebra.  :func:`hisrig.model.ride.ride_indices`
 is the reference implementation; the tests hold this kernel to it.
 
 Every quantity is a :class:`~hisrig.design.dual.Dual`, so a derivative seed per row
@@ -12,7 +12,7 @@ Every quantity is a :class:`~hisrig.design.dual.Dual`, so a derivative seed per 
 
 Also computed: the static roll stiffness, the roll moment on the body per roll angle with the
 wheels held and the body free to bounce, at ``s -> 0`` (each circuit then acts through its total
-compliance ``C_tot = C_a + C_line + (V_a + V_b)/beta``, §3.3) [N m/rad].
+compliance ``C_tot = C_a + C_line + (V_a + V_b)/beta``, docs/impedance-model.md §4.4) [N m/rad].
 """
 
 from __future__ import annotations
