@@ -366,6 +366,93 @@ def excitation_window(src: Source) -> tuple[float | None, float | None]:
     return t0, t1
 
 
+METHODS = ("auto", "welch", "stepped-sine", "periodic")
+"""Transmissibility methods of ``identify transmissibility`` and ``fit valves`` (``--method``)."""
+
+
+def periodic_period(src: Source, x: FloatArray | None = None) -> float | None:
+    """Period [s] of a periodic test: from its ``period`` events, else detected in a CSV's input.
+
+    Detection (:func:`hisrig.identification.periodic.detect_period`) runs only when the source
+    names no test program (a CSV); it needs two or more whole periods.
+    """
+    for e in src.events:
+        if e.get("name") == "period" and e.get("data", {}).get("period_s"):
+            return float(e["data"]["period_s"])
+    if x is None or excitation_kind(src) is not None:
+        return None
+    from hisrig.identification.periodic import detect_period
+
+    n = detect_period(x, src.fs)
+    return None if n is None else n / src.fs
+
+
+def periodic_layout(src: Source, period_s: float) -> tuple[int, list[tuple[int, int]], list[int] | None]:
+    """Samples per period, (start sample, periods) per realisation, and lines from the events.
+
+    A recording of a ``multisine`` program marks each period (``period`` events with
+    ``realisation`` and ``transient``); the realisations start at their first steady period.
+    Without events the whole source is one realisation from its first sample.
+    """
+    n = round(period_s * src.fs)
+    per = [e for e in src.events if e.get("name") == "period"]
+    lines = None
+    for e in src.events:
+        if e.get("name") == "excitation_start" and e.get("data", {}).get("excited_lines"):
+            lines = [int(k) for k in e["data"]["excited_lines"]]
+    if not per:
+        return n, [(0, src.t.size // n)], lines
+    blocks: dict[int, list[float]] = {}
+    for e in per:
+        data = e.get("data", {})
+        if not data.get("transient", False):
+            blocks.setdefault(int(data.get("realisation", 0)), []).append(float(e["timestamp_s"]))
+    out = []
+    for m in sorted(blocks):
+        start = int(np.searchsorted(src.t, min(blocks[m]) - 0.25 / src.fs))
+        k = min(len(blocks[m]), (src.t.size - start) // n)
+        if k >= 1:
+            out.append((start, k))
+    if not out:
+        raise HisrigError(f"{src.path}: the period events leave no whole steady period in the recording")
+    return n, out, lines
+
+
+def periodic_transmissibility(
+    src: Source,
+    input_name: str,
+    outputs: Sequence[str],
+    *,
+    period_s: float | None = None,
+    coherence_min: float = 0.5,
+    f_max_hz: float | None = None,
+    half_track: tuple[float, float] | None = None,
+) -> Any:
+    """The periodic BLA of a source (:func:`hisrig.identification.periodic.estimate_frf_periodic`).
+
+    Returns
+    -------
+    hisrig.identification.periodic.PeriodicFrf
+
+    Raises
+    ------
+    HisrigError
+        No period (no ``period`` events and none detected) or too few periods.
+    """
+    from hisrig.identification.periodic import estimate_frf_periodic
+
+    x = src.get(input_name, half_track)
+    if period_s is None:
+        period_s = periodic_period(src, x)
+    if period_s is None:
+        raise HisrigError(f"{src.path}: no period events and no periodic input found; give --period")
+    n, blocks, lines = periodic_layout(src, period_s)
+    y = np.vstack([src.get(o, half_track) for o in outputs])
+    return estimate_frf_periodic(x, y, src.fs, n / src.fs, realisations=blocks, excited=lines,
+                                 coherence_threshold=coherence_min, f_max_hz=f_max_hz,
+                                 input_name=input_name, output_names=list(outputs))
+
+
 def transmissibility(
     src: Source,
     input_name: str,
@@ -380,8 +467,11 @@ def transmissibility(
     f_max_hz: float | None = None,
     settle_s: float = 1.0,
     half_track: tuple[float, float] | None = None,
+    period_s: float | None = None,
 ) -> Any:
-    """Transmissibility estimate from a source: stepped sine when dwell events exist, else Welch.
+    """Transmissibility estimate from a source: stepped sine when dwell events exist, the
+    periodic BLA for a periodic test (``period`` events, or a CSV whose input repeats), else Welch
+    (``estimator="LPM"``: the local polynomial method).
 
     Returns
     -------
@@ -390,7 +480,7 @@ def transmissibility(
     return transmissibility_checked(
         src, input_name, outputs, method=method, estimator=estimator, nperseg=nperseg,
         overlap=overlap, window=window, coherence_min=coherence_min, f_max_hz=f_max_hz,
-        settle_s=settle_s, half_track=half_track, check=False)[0]
+        settle_s=settle_s, half_track=half_track, period_s=period_s, check=False)[0]
 
 
 def transmissibility_checked(
@@ -407,6 +497,7 @@ def transmissibility_checked(
     f_max_hz: float | None = None,
     settle_s: float = 1.0,
     half_track: tuple[float, float] | None = None,
+    period_s: float | None = None,
     check: bool = True,
 ) -> tuple[Any, dict[str, Any] | None]:
     """As :func:`transmissibility`, plus the nperseg / 2 nperseg resolution check (Welch only)."""
@@ -414,11 +505,16 @@ def transmissibility_checked(
 
     kind = excitation_kind(src)
     steps = dwell_steps(src.events, settle_s)
-    if method == "auto":
-        method = "stepped-sine" if steps else "welch"
-    if method not in ("welch", "stepped-sine"):
-        raise ValueError(f"{method=} must be one of ['auto', 'welch', 'stepped-sine']")
     x = src.get(input_name, half_track)
+    if method == "auto":
+        method = "stepped-sine" if steps else (
+            "periodic" if estimator.upper() != "LPM" and (period_s or periodic_period(src, x)) else "welch")
+    if method not in METHODS[1:]:
+        raise ValueError(f"{method=} must be one of {list(METHODS)}")
+    if method == "periodic":
+        return periodic_transmissibility(src, input_name, outputs, period_s=period_s,
+                                         coherence_min=coherence_min, f_max_hz=f_max_hz,
+                                         half_track=half_track).estimate, None
     y = np.vstack([src.get(o, half_track) for o in outputs])
     if method == "stepped-sine":
         if not steps:
@@ -438,6 +534,12 @@ def transmissibility_checked(
     if nperseg is None:
         nperseg = int(min(8192, 2 ** max(5, math.floor(math.log2(max(n // 8, 32))))))
     excitation = "sweep" if kind == "sweep" else "random"
+    if estimator.upper() == "LPM":
+        from hisrig.identification.lpm import estimate_frf_lpm
+
+        return estimate_frf_lpm(x[sel], y[:, sel], src.fs, coherence_threshold=coherence_min,
+                                f_max_hz=f_max_hz, input_name=input_name,
+                                output_names=list(outputs)), None
     opts: dict[str, Any] = {"estimator": estimator, "window": window, "overlap": overlap,
                             "coherence_threshold": coherence_min, "f_max_hz": f_max_hz}
     est = estimate_frf(x[sel], y[:, sel], src.fs, nperseg=nperseg, excitation=excitation,  # type: ignore[arg-type]

@@ -7,7 +7,10 @@ overrides written as ``SOURCE@KEY=VALUE[,KEY=VALUE...]``, e.g.
     hisrig fit valves run15.csv@hydraulics.mean_pressure=15e5 run20.csv@hydraulics.mean_pressure=20e5
 
 The transmissibilities are estimated as in ``identify transmissibility`` (stepped sine when the
-recording has dwell events, else Welch H1) and fitted jointly (or per test with ``--per-test``).
+recording has dwell events, the periodic best linear approximation for a multisine test or a CSV
+whose input repeats, else Welch H1) and fitted jointly (or per test with ``--per-test``); the
+lines are weighted by their standard deviation (Bendat & Piersol from the coherence for Welch,
+the measured noise + nonlinear distortion variance for the periodic BLA).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from hisrig.cli._common import (
     print_json,
     rig_from_args,
 )
+from hisrig.cli._sources import METHODS
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -44,9 +48,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     v.add_argument("--input", default="road_left", metavar="SIG", help="input signal (road_left)")
     v.add_argument("--output", action="append", default=None, metavar="SIG",
                    help="output signal(s) (default body_disp_left/right, else body_acc_left/right)")
-    v.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv"], help="estimator (H1)")
-    v.add_argument("--method", default="auto", choices=["auto", "welch", "stepped-sine"],
-                   help="transmissibility method (auto)")
+    v.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv", "lpm"],
+                   help="estimator of random tests (H1; lpm: local polynomial method)")
+    v.add_argument("--method", default="auto", choices=list(METHODS),
+                   help="transmissibility method (auto: stepped sine with dwell events, periodic BLA "
+                        "with period events or a repeating input, else Welch)")
+    v.add_argument("--period", type=float, default=None, metavar="S",
+                   help="period of a periodic (multisine) test [s] (default: from the events or detected)")
     v.add_argument("--nperseg", type=int, default=None, help="Welch segment length [samples]")
     v.add_argument("--coherence-min", type=float, default=0.5, help="coherence threshold (0.5)")
     v.add_argument("--band", default="0.3,8", metavar="F1,F2", help="fitted band [Hz] (0.3,8)")
@@ -97,7 +105,7 @@ def _valves(args: argparse.Namespace) -> int:
             est = transmissibility(src, args.input, outputs, method=args.method,
                                    estimator=args.estimator, nperseg=args.nperseg,
                                    coherence_min=args.coherence_min, settle_s=args.settle,
-                                   half_track=rig.vehicle.half_track)
+                                   half_track=rig.vehicle.half_track, period_s=args.period)
             label = f"test{i + 1}"
             tests.append(ValveTest(rig, est, label))
             info.append({"label": label, "source": path, "overrides": overrides,

@@ -37,6 +37,7 @@ __all__ = [
     "FrfEstimate",
     "SineDwellLine",
     "body_modal_signals",
+    "circle_radius95",
     "effective_averages",
     "estimate_frf",
     "estimate_frf_stepped_sine",
@@ -107,6 +108,14 @@ class FrfEstimate:
         Stepped sine: output harmonics RMS / fundamental per line, (n_out, n_f).
     input_amplitude : FloatArray or None
         Stepped sine: input fundamental amplitude per line [input unit].
+    noise_std : FloatArray or None
+        Estimators whose error is measured rather than inferred from coherence (periodic BLA,
+        LPM): the standard deviation of |T| (and of Re T, Im T) due to noise, (n_out, n_f)
+        [output unit / input unit].  ``mag_err`` is then sqrt(noise_std^2 + distortion_std^2).
+    distortion_std : FloatArray or None
+        Periodic BLA with two or more realisations: the standard deviation of |T| due to the
+        stochastic nonlinear distortion, (n_out, n_f) [output unit / input unit]; NaN where it
+        cannot be told from noise (one realisation).
     warnings : tuple of str
         ``"name: message"`` of warnings raised.
     """
@@ -132,6 +141,8 @@ class FrfEstimate:
     input_psd: FloatArray
     harmonic_distortion: FloatArray | None = None
     input_amplitude: FloatArray | None = None
+    noise_std: FloatArray | None = None
+    distortion_std: FloatArray | None = None
     warnings: tuple[str, ...] = field(default=())
 
     def index(self, output: str) -> int:
@@ -161,7 +172,9 @@ class FrfEstimate:
             input_psd=self.input_psd[keep],
             harmonic_distortion=None if self.harmonic_distortion is None
             else self.harmonic_distortion[:, keep],
-            input_amplitude=None if self.input_amplitude is None else self.input_amplitude[keep])
+            input_amplitude=None if self.input_amplitude is None else self.input_amplitude[keep],
+            noise_std=None if self.noise_std is None else self.noise_std[:, keep],
+            distortion_std=None if self.distortion_std is None else self.distortion_std[:, keep])
 
 
 # ============================================================================ helpers
@@ -204,6 +217,29 @@ def _error_bars(h: ComplexArray, coh: FloatArray, n_eff: float) -> tuple[FloatAr
     else:
         rad = np.full(h.shape, np.inf)
     return rel * np.abs(h), rel, rad
+
+
+def circle_radius95(std: ArrayLike, dof: float = math.inf) -> FloatArray:
+    """Radius of the 95 % confidence circle of a complex estimate with a measured error.
+
+    Parameters
+    ----------
+    std : array_like
+        Standard deviation of each of Re T and Im T (= that of |T| for a circular error).
+    dof : float
+        Real degrees of freedom of the variance estimate behind ``std`` (inf: known variance).
+
+    Returns
+    -------
+    FloatArray
+        ``std sqrt(2 F_{2, dof; 0.95})``; with known variance ``std sqrt(-2 ln 0.05)``.
+    """
+    s = np.asarray(std, dtype=float)
+    if not math.isfinite(dof):
+        return np.sqrt(-2.0 * math.log(0.05)) * s
+    if dof <= 0:
+        return np.full(s.shape, np.inf)
+    return np.sqrt(2.0 * float(stats.f.ppf(0.95, 2, dof))) * s
 
 
 def _as_outputs(y: ArrayLike, n: int) -> FloatArray:
@@ -733,7 +769,7 @@ def estimate_frf_stepped_sine(
     expl = np.array([ln.explained for ln in lines]).T
     thd = np.array([ln.harmonic_distortion for ln in lines]).T
     amp = np.array([ln.input_amplitude for ln in lines])
-    rad = np.sqrt(-2.0 * math.log(0.05)) * mag   # 95 % circle of a circular complex Gaussian
+    rad = circle_radius95(mag)   # 95 % circle of a circular complex Gaussian
     valid = (expl >= coherence_threshold) & np.isfinite(mag)
     return FrfEstimate(
         f_hz=f, h=h, coherence=expl, mag_err=mag, rel_err=rel, circle_radius95=rad, valid=valid,
@@ -769,4 +805,10 @@ def stack_estimates(estimates: Mapping[str, FrfEstimate]) -> FrfEstimate:
         coherence=cat([e.coherence for _, e in items]), mag_err=cat([e.mag_err for _, e in items]),
         rel_err=cat([e.rel_err for _, e in items]),
         circle_radius95=cat([e.circle_radius95 for _, e in items]),
-        valid=cat([e.valid for _, e in items]))
+        valid=cat([e.valid for _, e in items]),
+        harmonic_distortion=None if any(e.harmonic_distortion is None for _, e in items)
+        else cat([e.harmonic_distortion for _, e in items if e.harmonic_distortion is not None]),
+        noise_std=None if any(e.noise_std is None for _, e in items)
+        else cat([e.noise_std for _, e in items if e.noise_std is not None]),
+        distortion_std=None if any(e.distortion_std is None for _, e in items)
+        else cat([e.distortion_std for _, e in items if e.distortion_std is not None]))

@@ -360,9 +360,11 @@ def _prepare(test: ValveTest, label: str, band: tuple[float, float] | None,
     if np.all(np.isnan(frf.mag_err)):
         raise ValueError(f"test {label!r}: the estimate has no error bars (a sweep?); use random or "
                          "stepped-sine excitation for a weighted fit")
+    # a measured error (periodic BLA, LPM) does not scale with |T|: no reweighting by |T_model|
+    rel = frf.rel_err if frf.noise_std is None else np.full(frf.rel_err.shape, np.nan)
     return _Prepared(label=label, rig=test.rig, input=frf.input, outputs=frf.outputs,
                      f=frf.f_hz[any_line], mask=sel[:, any_line], h=frf.h[:, any_line],
-                     sigma=frf.mag_err[:, any_line], frf=frf, rel=frf.rel_err[:, any_line])
+                     sigma=frf.mag_err[:, any_line], frf=frf, rel=rel[:, any_line])
 
 
 class _Problem:
