@@ -17,6 +17,7 @@ from hisrig._typing import PathLike
 if TYPE_CHECKING:  # pragma: no cover
     from hisrig.identification.free_decay import FreeDecayFit
     from hisrig.identification.frf import FrfEstimate
+    from hisrig.identification.periodic import PeriodicFrf
     from hisrig.identification.valves import ValveFit
 
 
@@ -124,6 +125,59 @@ def plot_transmissibility(est: FrfEstimate, path: PathLike, *, title: str | None
     ax0.set_title(title or f"{est.estimator}, {est.excitation}, nperseg {est.nperseg}, "
                   f"n_eff {est.n_eff:.1f} (bands: ±2σ; dots: below coherence {est.coherence_threshold:g})",
                   fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_bla_distortion(res: PeriodicFrf, path: PathLike, *, title: str | None = None,
+                        others: Sequence[tuple[str, PeriodicFrf]] = ()) -> None:
+    """Best linear approximation with its noise and nonlinear-distortion levels, per output.
+
+    Top row: |G_BLA| with its noise and distortion standard deviations (same units).  Bottom
+    row: output amplitude at the excited lines, at the odd and even non-excited lines, and the
+    noise level (Pintelon & Schoukens' picture).
+
+    Parameters
+    ----------
+    res : PeriodicFrf
+        The estimate.
+    path : path
+        Output PNG.
+    title : str, optional
+        Label of ``res``'s columns.
+    others : sequence of (label, PeriodicFrf)
+        More estimates drawn as further columns of the same outputs (e.g. another valve law).
+    """
+    plt = _pyplot()
+    items = [(title or "", res), *others]
+    outs = list(res.estimate.outputs)
+    fig, axes = plt.subplots(2, len(outs) * len(items), figsize=(4.5 * len(outs) * len(items), 7),
+                             squeeze=False, sharex=True)
+    for c, (label, r) in enumerate(items):
+        est, ne = r.estimate, r.nonexcited
+        for i, o in enumerate(outs):
+            col = c * len(outs) + i
+            j = est.index(o)
+            a0, a1 = axes[0, col], axes[1, col]
+            a0.loglog(est.f_hz, np.abs(est.h[j]), "k", lw=1.0, label="|G_BLA|")
+            a0.loglog(est.f_hz, est.noise_std[j], "g.", ms=3, label="noise std")
+            if est.distortion_std is not None and not np.all(np.isnan(est.distortion_std[j])):
+                a0.loglog(est.f_hz, np.where(est.distortion_std[j] > 0, est.distortion_std[j], np.nan),
+                          "r.", ms=3, label="distortion std")
+            a0.set_title(f"{label} {o}".strip(), fontsize=9)
+            a1.loglog(ne.f_excited_hz, ne.excited[j], "k.", ms=3, label="excited")
+            if ne.f_odd_hz.size:
+                a1.loglog(ne.f_odd_hz, ne.odd[j], "r^", ms=3, label="odd non-excited")
+            if ne.f_even_hz.size:
+                a1.loglog(ne.f_even_hz, ne.even[j], "bs", ms=2.5, label="even non-excited")
+            a1.loglog(ne.f_excited_hz, ne.noise_excited[j], "g.", ms=2, label="noise")
+            a1.set_xlabel("f [Hz]")
+            if col == 0:
+                a0.set_ylabel(f"per {est.input}")
+                a1.set_ylabel("output amplitude")
+                a0.legend(fontsize=7)
+                a1.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -20,6 +20,7 @@ from hisrig.cli._common import (
     output_file,
     print_json,
 )
+from hisrig.cli._sources import METHODS
 from hisrig.errors import HisrigError
 
 
@@ -53,9 +54,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     tr.add_argument("--output", action="append", required=True, metavar="SIG",
                     help="output signal (repeatable or comma-separated; also bounce, roll, "
                          "bounce_acc, roll_acc)")
-    tr.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv"], help="estimator (H1)")
-    tr.add_argument("--method", default="auto", choices=["auto", "welch", "stepped-sine"],
-                    help="auto: stepped sine when the recording has dwell events, else Welch")
+    tr.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv", "lpm"],
+                    help="estimator of random tests (H1; lpm: local polynomial method, no leakage)")
+    tr.add_argument("--method", default="auto", choices=list(METHODS),
+                    help="auto: stepped sine when the recording has dwell events, the periodic BLA "
+                         "with period events or a repeating input, else Welch")
+    tr.add_argument("--period", type=float, default=None, metavar="S",
+                    help="period of a periodic (multisine) test [s] (default: from the events or detected)")
     tr.add_argument("--nperseg", type=int, default=None,
                     help="Welch segment length [samples] (default: about 8 segments, at most 8192)")
     tr.add_argument("--overlap", type=float, default=0.5, help="Welch overlap fraction (0.5)")
@@ -196,18 +201,33 @@ def _anchors(t: np.ndarray, y: np.ndarray, fit: Any, names: list[str]) -> dict[s
 
 
 def _transmissibility(args: argparse.Namespace) -> int:
-    from hisrig.cli._sources import load_source, transmissibility_checked
+    from hisrig.cli._sources import (
+        load_source,
+        periodic_period,
+        periodic_transmissibility,
+        transmissibility_checked,
+    )
 
     check_outputs(args, "--plot")
 
     outputs = [s.strip() for o in args.output for s in o.split(",") if s.strip()]
+    periodic = None
+    check: dict[str, Any] | None = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         src = load_source(args.source, [args.input, *outputs])
-        est, check = transmissibility_checked(
-            src, args.input, outputs, method=args.method, estimator=args.estimator,
-            nperseg=args.nperseg, overlap=args.overlap, window=args.window,
-            coherence_min=args.coherence_min, f_max_hz=args.f_max, settle_s=args.settle)
+        method = args.method
+        if method == "auto" and args.estimator != "lpm" and not any(e.get("name") == "dwell" for e in src.events):
+            method = "periodic" if (args.period or periodic_period(src, src.get(args.input))) else "auto"
+        if method == "periodic":
+            periodic = periodic_transmissibility(src, args.input, outputs, period_s=args.period,
+                                                 coherence_min=args.coherence_min, f_max_hz=args.f_max)
+            est = periodic.estimate
+        else:
+            est, check = transmissibility_checked(
+                src, args.input, outputs, method=method, estimator=args.estimator,
+                nperseg=args.nperseg, overlap=args.overlap, window=args.window,
+                coherence_min=args.coherence_min, f_max_hz=args.f_max, settle_s=args.settle)
     warn = _collect(caught, est.warnings)
     doc: dict[str, Any] = {
         "f_hz": est.f_hz.tolist(),
@@ -237,14 +257,27 @@ def _transmissibility(args: argparse.Namespace) -> int:
         }
         if est.harmonic_distortion is not None:
             entry["harmonic_distortion"] = est.harmonic_distortion[i].tolist()
+        if est.noise_std is not None:
+            entry["noise_std"] = est.noise_std[i].tolist()
+        if est.distortion_std is not None:
+            entry["distortion_std"] = est.distortion_std[i].tolist()
         doc["outputs"][o] = entry
     if est.input_amplitude is not None:
         doc["input_amplitude"] = est.input_amplitude.tolist()
+    if periodic is not None:
+        doc["periodic"] = _periodic_doc(periodic)
     if args.plot:
         from hisrig.plotting import plot_transmissibility
 
         with output_file(args, "--plot") as tmp:
             plot_transmissibility(est, tmp)
+        if periodic is not None:
+            from hisrig.atomic import atomic_output
+            from hisrig.plotting import plot_bla_distortion
+
+            with atomic_output(_sibling(args.plot, "-distortion"), force=bool(getattr(args, "force", False)),
+                               option="--plot") as tmp:
+                plot_bla_distortion(periodic, tmp)
     if args.json:
         print_json(doc)
         return 0
@@ -259,6 +292,45 @@ def _transmissibility(args: argparse.Namespace) -> int:
         k = int(np.argmax(np.where(v, np.abs(est.h[i]), -np.inf)))
         print(f"{o}: peak |T| {abs(est.h[i, k]):.4g} ± {est.mag_err[i, k]:.2g} at {est.f_hz[k]:.3f} Hz; "
               f"{int(v.sum())}/{v.size} valid lines")
+    if periodic is not None:
+        ne = periodic.nonexcited
+        print(f"periodic: {periodic.n_realisations} realisation(s) x {min(periodic.n_periods)} steady "
+              f"periods of {periodic.period_s:g} s ({sum(periodic.transient_periods)} transient dropped)")
+        for i, o in enumerate(est.outputs):
+            dist = "" if est.distortion_std is None or np.all(np.isnan(est.distortion_std[i])) else (
+                f"; median distortion/noise std {np.nanmedian(est.distortion_std[i] / est.noise_std[i]):.3g}")
+            print(f"{o}: odd/even non-excited level^2 / noise^2 {ne.ratio_to_noise('odd')[i]:.3g} / "
+                  f"{ne.ratio_to_noise('even')[i]:.3g}{dist}")
     for w in warn:
         print(f"warning: {w}", file=sys.stderr)
     return 0
+
+
+def _sibling(path: str, suffix: str) -> str:
+    """``a/b.png`` -> ``a/b-suffix.png``."""
+    from pathlib import Path
+
+    p = Path(path)
+    return str(p.with_name(p.stem + suffix + p.suffix))
+
+
+def _periodic_doc(res: Any) -> dict[str, Any]:
+    """JSON of a PeriodicFrf's layout and its non-excited lines."""
+    ne = res.nonexcited
+    return {
+        "period_s": res.period_s,
+        "n_realisations": res.n_realisations,
+        "n_periods": list(res.n_periods),
+        "transient_periods": list(res.transient_periods),
+        "excited_lines": res.excited_lines.tolist(),
+        "odd_multisine": ne.odd_multisine,
+        "nonexcited": {
+            "f_odd_hz": ne.f_odd_hz.tolist(), "f_even_hz": ne.f_even_hz.tolist(),
+            "outputs": {o: {"excited": ne.excited[i].tolist(), "noise_excited": ne.noise_excited[i].tolist(),
+                            "odd": ne.odd[i].tolist(), "noise_odd": ne.noise_odd[i].tolist(),
+                            "even": ne.even[i].tolist(), "noise_even": ne.noise_even[i].tolist(),
+                            "odd_to_noise": float(ne.ratio_to_noise("odd")[i]),
+                            "even_to_noise": float(ne.ratio_to_noise("even")[i])}
+                        for i, o in enumerate(res.estimate.outputs)},
+        },
+    }
