@@ -448,7 +448,8 @@ def periodic_transmissibility(
         raise HisrigError(f"{src.path}: no period events and no periodic input found; give --period")
     n, blocks, lines = periodic_layout(src, period_s)
     y = np.vstack([src.get(o, half_track) for o in outputs])
-    return estimate_frf_periodic(x, y, src.fs, n / src.fs, realisations=blocks, excited=lines,
+    # n samples per period: the sampling rate that makes the nominal period exact
+    return estimate_frf_periodic(x, y, n / period_s, period_s, realisations=blocks, excited=lines,
                                  coherence_threshold=coherence_min, f_max_hz=f_max_hz,
                                  input_name=input_name, output_names=list(outputs))
 

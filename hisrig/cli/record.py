@@ -28,7 +28,7 @@ from typing import Any, cast
 
 from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
 
-TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "idle")
+TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "multisine", "idle")
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -59,7 +59,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_rig_arguments(p)
     t = p.add_argument_group("test program")
     t.add_argument("--test", choices=TEST_KINDS, help="drive the actuator through this program")
-    t.add_argument("--amplitude", type=float, default=0.002, metavar="M", help="setpoint amplitude [m] (0.002)")
+    t.add_argument("--amplitude", type=float, default=0.002, metavar="M",
+                   help="setpoint amplitude [m] (0.002); the RMS for a multisine")
     f = t.add_mutually_exclusive_group()
     f.add_argument("--frequency", type=float, metavar="HZ", help="sine frequency [Hz] (2)")
     f.add_argument("--f-start", type=float, metavar="HZ", help="start of a sweep / band [Hz] (0.5)")
@@ -81,6 +82,16 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="free-decay excitation (pulse on the simulated rig, step on hardware)",
     )
     t.add_argument("--pulse-force", type=float, default=1000.0, metavar="N", help="free-decay pulse force [N] (1000)")
+    ms = p.add_argument_group("multisine (--test multisine; band --f-start/--f-end, RMS --amplitude)")
+    ms.add_argument("--period", type=float, default=20.0, metavar="S", help="period [s] (20)")
+    ms.add_argument("--periods", type=int, default=5, metavar="P", help="steady periods per realisation (5)")
+    ms.add_argument("--realisations", type=int, default=1, metavar="M",
+                    help="realisations with new random phases (1; >= 2 separates distortion from noise)")
+    ms.add_argument("--transient-periods", type=int, default=1, metavar="N",
+                    help="periods played first in each realisation to reach steady state (1)")
+    ms.add_argument("--detection-group", type=int, default=0, metavar="G",
+                    help="leave one random line of every G odd lines out, to detect odd distortion (0: none)")
+    ms.add_argument("--all-lines", action="store_true", help="excite odd and even lines (default odd only)")
     t.add_argument("--tail", type=float, default=0.0, metavar="S", help="keep recording after the program [s]")
     lim = p.add_argument_group("actuator limits")
     lim.add_argument("--stroke", type=float, metavar="M", help="|setpoint| limit [m] (servo's)")
@@ -173,7 +184,7 @@ def _program(args: argparse.Namespace, limits: Any, *, simulated: bool) -> Any:
     f_end = 20.0 if args.f_end is None else args.f_end
     if args.f_end is not None and kind == "sine":
         raise ValueError("--f-end is for sweep, stepped-sine and random; sine takes --frequency")
-    if args.frequency is not None and kind in ("sweep", "stepped-sine", "random"):
+    if args.frequency is not None and kind in ("sweep", "stepped-sine", "random", "multisine"):
         raise ValueError(f"--test {kind} takes --f-start/--f-end, not --frequency")
     if kind == "sine":
         freq = 2.0 if args.frequency is None else args.frequency
@@ -194,6 +205,16 @@ def _program(args: argparse.Namespace, limits: Any, *, simulated: bool) -> Any:
         )
     if kind == "random":
         return random_program(args.amplitude, f_start, f_end, args.duration, seed=args.seed, ramp_s=args.ramp, **common)
+    if kind == "multisine":
+        from hisrig.drivers.programs import check_program_scaled, multisine_program
+
+        prog = multisine_program(
+            args.amplitude, f_start, f_end, period_s=args.period, periods=args.periods,
+            realisations=args.realisations, transient_periods=args.transient_periods,
+            odd=not args.all_lines, detection_group=args.detection_group, seed=args.seed,
+            ramp_s=args.ramp, **common)
+        check_program_scaled(prog, limits, args.amplitude)
+        return prog
     if kind == "idle":
         return idle_program(args.duration)
     method = args.decay or ("pulse" if simulated else "step")

@@ -28,6 +28,8 @@ from hisrig.drivers.trajectories import (
     free_decay_program,
     idle_program,
     make_program,
+    multisine_lines,
+    multisine_program,
     random_program,
     rebuild_program,
     sine_program,
@@ -44,10 +46,13 @@ __all__ = [
     "ProgramKind",
     "ProgramStep",
     "check_program",
+    "check_program_scaled",
     "cosine_envelope",
     "free_decay_program",
     "idle_program",
     "make_program",
+    "multisine_lines",
+    "multisine_program",
     "random_program",
     "rebuild_program",
     "run_program",
@@ -99,6 +104,32 @@ def check_program(program: Program, limits: ActuatorLimits, *, tolerance: float 
                 "exceeds "
                 f"max_acceleration_m_s2={limits.max_acceleration_m_s2:.6g} [m/s^2]"
             )
+
+
+
+def check_program_scaled(program: Program, limits: ActuatorLimits, amplitude: float, name: str = "RMS") -> None:
+    """:func:`check_program`, naming in a violation the largest ``amplitude`` within the limits.
+
+    For a program linear in its amplitude (a multisine scaled to an RMS, a random program to a
+    peak): the setpoints, velocities and accelerations scale with it, so the largest admissible
+    amplitude is ``amplitude`` times the smallest ratio of limit to worst value.
+
+    Raises
+    ------
+    SetpointError
+        As :func:`check_program`, with the largest admissible ``name`` [m] appended.
+    """
+    try:
+        check_program(program, limits)
+    except SetpointError as err:
+        x = program.setpoints - float(program.parameters.get("offset_m", 0.0))
+        v = np.diff(x) / program.dt
+        a = np.diff(np.concatenate([[0.0], v])) / program.dt
+        room = min(limits.stroke_m / max(float(np.max(np.abs(x))), 1e-300),
+                   limits.max_velocity_m_s / max(float(np.max(np.abs(v))), 1e-300),
+                   limits.max_acceleration_m_s2 / max(float(np.max(np.abs(a))), 1e-300))
+        raise SetpointError(f"{err}; the largest {name} within the limits for this band is "
+                            f"{amplitude * room:.4g} m") from None
 
 
 def run_program(

@@ -12,6 +12,9 @@ Programs
     ``stepped-sine``  dwells at ``n_steps`` log-spaced frequencies, ``f_start_hz``..``f_end_hz``.
     ``sweep``         a linear or logarithmic chirp from ``f_start_hz`` to ``f_end_hz``.
     ``random``        band-limited (``f_start_hz``..``f_end_hz``), seeded, peak ``amplitude_m``.
+    ``multisine``     odd (or full) random-phase multisine of RMS ``rms_m`` in a band: ``periods``
+                      steady periods of ``period_s`` after ``transient_periods`` in each of
+                      ``realisations`` with new random phases; optional detection lines left out.
     ``free-decay``    ``method="pulse"``: a force pulse on the body (``bus.apply_body_force`` on the
                       simulated rig); ``"release"``: hold the body at an offset and release it
                       (``bus.release_from``); ``"step"`` (real hardware): the pad moves to
@@ -52,6 +55,8 @@ __all__ = [
     "free_decay_window",
     "idle_program",
     "make_program",
+    "multisine_lines",
+    "multisine_program",
     "random_program",
     "rebuild_program",
     "sine_program",
@@ -59,13 +64,14 @@ __all__ = [
     "sweep_program",
 ]
 
-ProgramKind = Literal["free-decay", "sine", "stepped-sine", "sweep", "random", "idle"]
+ProgramKind = Literal["free-decay", "sine", "stepped-sine", "sweep", "random", "multisine", "idle"]
 PROGRAM_KINDS: tuple[ProgramKind, ...] = (
     "free-decay",
     "sine",
     "stepped-sine",
     "sweep",
     "random",
+    "multisine",
     "idle",
 )
 DEFAULT_DT = 0.002
@@ -513,6 +519,166 @@ def random_program(
     return _frame("random", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
 
 
+def multisine_lines(
+    f_start_hz: float,
+    f_end_hz: float,
+    period_s: float,
+    *,
+    odd: bool = True,
+    detection_group: int = 0,
+    seed: int = 0,
+) -> np.ndarray:
+    """Excited DFT lines k (f = k / period_s) of a multisine.
+
+    Parameters
+    ----------
+    f_start_hz, f_end_hz : float
+        Band [Hz]; the lines with f_start <= k / period_s <= f_end.
+    period_s : float
+        Period [s].
+    odd : bool
+        Odd lines only (an odd multisine: even nonlinear distortion then falls on the even lines).
+    detection_group : int
+        0: every candidate line; G >= 2: one line chosen at random in each group of G consecutive
+        candidates is left out (a detection line for odd distortion; Pintelon & Schoukens'
+        random-odd multisine has G = 3).
+    seed : int
+        Seed of the choice of detection lines.
+
+    Returns
+    -------
+    numpy.ndarray of int
+    """
+    k0 = max(1, math.ceil(f_start_hz * period_s - 1e-9))
+    k1 = math.floor(f_end_hz * period_s + 1e-9)
+    k = np.arange(k0, k1 + 1)
+    if odd:
+        k = k[k % 2 == 1]
+    if detection_group == 1 or detection_group < 0:
+        raise ValueError(f"{detection_group=} must be 0 (none) or >= 2")
+    if detection_group >= 2 and k.size:
+        rng = np.random.default_rng([int(seed), 1])
+        n_groups = k.size // detection_group
+        drop = np.arange(n_groups) * detection_group + rng.integers(0, detection_group, n_groups)
+        k = np.delete(k, drop)
+    return k
+
+
+def multisine_program(
+    rms_m: float,
+    f_start_hz: float,
+    f_end_hz: float,
+    *,
+    period_s: float = 20.0,
+    periods: int = 5,
+    realisations: int = 1,
+    transient_periods: int = 1,
+    odd: bool = True,
+    detection_group: int = 0,
+    seed: int = 0,
+    dt: float = DEFAULT_DT,
+    ramp_s: float = 0.5,
+    settle_s: float = 0.5,
+    offset_m: float = 0.0,
+) -> Program:
+    """Random-phase multisine for periodic FRF and best-linear-approximation tests.
+
+    Each realisation is a flat-amplitude multisine on :func:`multisine_lines` with phases drawn
+    uniformly (``np.random.default_rng([seed, m])``), scaled to ``rms_m``; it is ramped in over
+    ``ramp_s`` (the periodic waveform's own last ``ramp_s`` under a raised cosine), played for
+    ``transient_periods + periods`` whole periods and ramped out likewise.  Steps: a
+    ``realisation`` step at each ramp in, a ``period`` step at the start of every period
+    (``index``, ``realisation``, ``transient``, ``period_s``), ``ramp_out`` per realisation;
+    ``excitation_start`` carries the ``excited_lines``.
+
+    Parameters
+    ----------
+    rms_m : float
+        RMS of each realisation's steady part [m].
+    f_start_hz, f_end_hz : float
+        Band [Hz].
+    period_s : float
+        Period [s]; an integer number of ``dt`` (and of the sensor interval, for leakage-free
+        analysis).
+    periods : int
+        Steady periods per realisation (>= 2 for a noise estimate from one realisation).
+    realisations : int
+        Realisations with new random phases (>= 2 separates noise from nonlinear distortion).
+    transient_periods : int
+        Periods played first in each realisation for the rig to reach steady state (marked
+        ``transient``).
+    odd, detection_group : see :func:`multisine_lines`.
+    seed : int
+        Seed of the phases and detection lines.
+    dt, ramp_s, settle_s, offset_m
+        As for the other programs.
+
+    Raises
+    ------
+    ValueError
+        Bad options, a period that is not an integer number of ``dt``, a band with no line.
+    """
+    rms_m = _positive("rms_m", rms_m)
+    f_lo = _positive("f_start_hz", f_start_hz)
+    f_hi = _positive("f_end_hz", f_end_hz)
+    period_s = _positive("period_s", period_s)
+    ramp_s = _non_negative("ramp_s", ramp_s)
+    settle_s = _non_negative("settle_s", settle_s)
+    if not f_lo < f_hi:
+        raise ValueError(f"{f_start_hz=} must be below {f_end_hz=}")
+    if f_hi >= 0.5 / dt:
+        raise ValueError(f"{f_end_hz=} must be below the Nyquist frequency {0.5 / dt} Hz of {dt=}")
+    for name, v, lo in (("periods", periods, 1), ("realisations", realisations, 1),
+                        ("transient_periods", transient_periods, 0)):
+        if int(v) != v or v < lo:
+            raise ValueError(f"{name}={v!r} must be an integer >= {lo}")
+    if periods < 2 and realisations < 2:
+        raise ValueError(f"{periods=} and {realisations=}: need two periods or two realisations for a variance")
+    n = period_s / dt
+    if abs(n - round(n)) > 1e-9 * n:
+        raise ValueError(f"{period_s=} is not an integer number of command cycles {dt=}")
+    n = round(n)
+    lines = multisine_lines(f_lo, f_hi, period_s, odd=odd, detection_group=detection_group, seed=seed)
+    if lines.size == 0:
+        raise ValueError(f"the band {f_lo}..{f_hi} Hz holds no {'odd ' if odd else ''}line of a {period_s} s period")
+    nr = min(_n_samples(ramp_s, dt), n)
+    up = cosine_envelope(2 * nr + 1, nr)[:nr] if nr else np.zeros(0)
+    parts: list[FloatArray] = []
+    steps: list[ProgramStep] = []
+    n_play = int(transient_periods) + int(periods)
+    t0 = 0
+    for m in range(int(realisations)):
+        rng = np.random.default_rng([int(seed), 2, m])
+        spec = np.zeros(n // 2 + 1, dtype=np.complex128)
+        spec[lines] = np.exp(2j * np.pi * rng.random(lines.size))
+        wave = np.fft.irfft(spec, n)
+        wave *= rms_m / float(np.sqrt(np.mean(wave**2)))
+        steps.append(ProgramStep(t0 * dt, "realisation", {"index": m, "period_s": period_s}))
+        ramp_in = wave[n - nr:] * up
+        body = np.tile(wave, n_play)
+        ramp_out = wave[:nr] * up[::-1]
+        t_first = t0 + nr
+        for p in range(n_play):
+            steps.append(ProgramStep((t_first + p * n) * dt, "period", {
+                "index": p, "realisation": m, "transient": p < transient_periods, "period_s": period_s}))
+        steps.append(ProgramStep((t_first + n_play * n) * dt, "ramp_out", {"realisation": m}))
+        parts += [ramp_in, body, ramp_out]
+        t0 += nr + n_play * n + nr
+    x = np.concatenate([*parts, [0.0]])
+    steps.insert(0, ProgramStep(0.0, "excitation_start", {
+        "f_start_hz": f_lo, "f_end_hz": f_hi, "period_s": period_s, "rms_m": rms_m,
+        "excited_lines": [int(k) for k in lines], "seed": int(seed)}))
+    steps.append(ProgramStep((x.size - 1) * dt, "excitation_end", {}))
+    params = {
+        "rms_m": rms_m, "f_start_hz": f_lo, "f_end_hz": f_hi, "period_s": period_s,
+        "periods": int(periods), "realisations": int(realisations),
+        "transient_periods": int(transient_periods), "odd": bool(odd),
+        "detection_group": int(detection_group), "seed": int(seed), "ramp_s": nr * dt,
+        "settle_s": settle_s, "offset_m": offset_m,
+    }
+    return _frame("multisine", params, x, dt, settle_s, offset_m, steps)
+
+
 FreeDecayMethod = Literal["pulse", "release", "step"]
 
 
@@ -636,6 +802,7 @@ _MAKERS: Mapping[str, Callable[..., Program]] = {
     "stepped-sine": stepped_sine_program,
     "sweep": sweep_program,
     "random": random_program,
+    "multisine": multisine_program,
     "idle": idle_program,
 }
 
@@ -673,8 +840,8 @@ def rebuild_program(kind: str, parameters: Mapping[str, Any]) -> Program:
     Returns
     -------
     Program
-        The same setpoints and steps as the recorded program (a random program needs its
-        ``seed``, a free decay its ``method``).
+        The same setpoints and steps as the recorded program (a random program or a multisine
+        needs its ``seed``, a free decay its ``method``).
 
     Raises
     ------
@@ -686,7 +853,7 @@ def rebuild_program(kind: str, parameters: Mapping[str, Any]) -> Program:
     maker = _MAKERS[kind]
     sig = inspect.signature(maker).parameters
     needed = {k for k, p in sig.items() if p.default is inspect.Parameter.empty}
-    needed |= {"random": {"seed"}, "free-decay": {"method"}}.get(kind, set())
+    needed |= {"random": {"seed"}, "multisine": {"seed"}, "free-decay": {"method"}}.get(kind, set())
     missing = needed - set(parameters)
     if missing:
         raise ValueError(f"the recorded {kind} parameters lack {sorted(missing)}: the program cannot be rebuilt")

@@ -17,11 +17,15 @@ from hisrig.drivers.programs import (
     Program,
     ProgramStep,
     check_program,
+    check_program_scaled,
     cosine_envelope,
     free_decay_program,
     idle_program,
     make_program,
+    multisine_lines,
+    multisine_program,
     random_program,
+    rebuild_program,
     run_program,
     sine_program,
     stepped_sine_program,
@@ -191,7 +195,7 @@ def test_bad_options_are_named(maker: Callable[..., Program], kwargs: dict[str, 
 
 
 def test_make_program_registry() -> None:
-    assert set(PROGRAM_KINDS) == {"free-decay", "sine", "stepped-sine", "sweep", "random", "idle"}
+    assert set(PROGRAM_KINDS) == {"free-decay", "sine", "stepped-sine", "sweep", "random", "multisine", "idle"}
     p = make_program("sine", amplitude_m=0.001, frequency_hz=1.0, duration_s=1.0)
     assert p.kind == "sine"
     with pytest.raises(ValueError, match="one of"):
@@ -216,6 +220,61 @@ def test_generated_programs_respect_default_limits(kind: str, amplitude: float, 
     _starts_and_ends_at_rest(p)
     assert all(a.t_s <= b.t_s for a, b in zip(p.steps, p.steps[1:], strict=False))
     assert p.steps[-1].name == "end" and p.steps[-1].t_s == pytest.approx(p.duration_s)
+
+
+def test_multisine_lines_periods_events_and_rms() -> None:
+    k = multisine_lines(0.3, 20.0, 20.0)
+    assert k[0] == 7 and k[-1] == 399 and np.all(k % 2 == 1)
+    kd = multisine_lines(0.3, 20.0, 20.0, detection_group=3, seed=4)
+    assert kd.size == k.size - k.size // 3 and set(kd) < set(k)
+    assert np.array_equal(kd, multisine_lines(0.3, 20.0, 20.0, detection_group=3, seed=4))
+    p = multisine_program(0.001, 0.5, 10.0, period_s=2.0, periods=3, realisations=2, transient_periods=1,
+                          detection_group=3, seed=7)
+    check_program(p, LIMITS)
+    _starts_and_ends_at_rest(p)
+    n = round(2.0 / DT)
+    per = [s for s in p.steps if s.name == "period"]
+    assert len(per) == 2 * 4 and [s.data["transient"] for s in per[:4]] == [True, False, False, False]
+    assert {s.data["realisation"] for s in per} == {0, 1}
+    start = next(s for s in p.steps if s.name == "excitation_start")
+    lines = np.array(start.data["excited_lines"])
+    assert np.array_equal(lines, multisine_lines(0.5, 10.0, 2.0, detection_group=3, seed=7))
+    spectra = []
+    for m in (0, 1):
+        steady = [s for s in per if s.data["realisation"] == m and not s.data["transient"]]
+        i0 = round(steady[0].t_s / DT)
+        seg = p.setpoints[i0:i0 + 3 * n].reshape(3, n)
+        np.testing.assert_allclose(seg, seg[[0, 0, 0]], atol=1e-15)       # exactly periodic
+        assert np.sqrt(np.mean(seg**2)) == pytest.approx(0.001, rel=1e-9)
+        spec = np.fft.rfft(seg[0])
+        on = np.zeros(spec.size, bool)
+        on[lines] = True
+        assert np.max(np.abs(spec[~on])) < 1e-9 * np.max(np.abs(spec[on]))   # only the excited lines
+        np.testing.assert_allclose(np.abs(spec[on]), np.abs(spec[on])[0], rtol=1e-9)   # flat amplitude
+        spectra.append(spec[on])
+    assert not np.allclose(np.angle(spectra[0]), np.angle(spectra[1]))      # new phases per realisation
+    assert p.duration_s == pytest.approx(2 * 0.5 + 2 * (2 * 0.5 + 4 * 2.0))
+    again = rebuild_program("multisine", p.parameters)          # the analysis of a recording rebuilds it
+    np.testing.assert_array_equal(again.setpoints, p.setpoints)
+    assert again.steps == p.steps
+
+
+def test_multisine_limits_and_bad_options() -> None:
+    big = multisine_program(0.005, 0.3, 20.0)
+    with pytest.raises(SetpointError, match="largest RMS within the limits for this band is ") as err:
+        check_program_scaled(big, LIMITS, 0.005)
+    largest = float(str(err.value).split(" is ")[-1].split()[0])
+    check_program_scaled(multisine_program(0.999 * largest, 0.3, 20.0), LIMITS, 0.999 * largest)
+    with pytest.raises(SetpointError):
+        check_program(multisine_program(1.01 * largest, 0.3, 20.0), LIMITS)
+    with pytest.raises(ValueError, match="integer number of command cycles"):
+        multisine_program(0.001, 0.5, 5.0, period_s=1.0001)
+    with pytest.raises(ValueError, match="two periods or two realisations"):
+        multisine_program(0.001, 0.5, 5.0, periods=1, realisations=1)
+    with pytest.raises(ValueError, match="no odd line"):
+        multisine_program(0.001, 0.9, 1.2, period_s=2.0)
+    with pytest.raises(ValueError, match="detection_group"):
+        multisine_lines(0.5, 5.0, 2.0, detection_group=1)
 
 
 # ---------------------------------------------------------------------------- playback on the toy rig

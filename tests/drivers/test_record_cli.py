@@ -57,6 +57,29 @@ def test_simulated_sine_recording_reads_back(tmp_path: Path, capsys: pytest.Capt
     assert isinstance(last, ActuatorCommand) and not last.enable
 
 
+def test_simulated_multisine_recording_marks_periods_and_gives_the_bla(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hisrig.io import open_recording
+
+    out = tmp_path / "ms.mcap"
+    argv = ["record", "--simulated", "--test", "multisine", "--amplitude", "0.001", "--f-start", "1",
+            "--f-end", "6", "--period", "1", "--periods", "2", "--realisations", "2", "--ramp", "0.2",
+            "--out", str(out), "--json"]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["test"] == "multisine" and doc["parameters"]["realisations"] == 2
+    rec = open_recording(out)
+    per = [e for e in rec.events if e["name"] == "period"]
+    assert len(per) == 2 * 3 and sum(e["data"]["transient"] for e in per) == 2
+    assert [e["data"]["realisation"] for e in per] == [0, 0, 0, 1, 1, 1]
+    assert main(["identify", "transmissibility", str(out), "--output", "body_disp_left", "--json"]) == 0
+    tr = json.loads(capsys.readouterr().out)
+    assert tr["estimator"] == "BLA" and tr["periodic"]["n_realisations"] == 2
+    assert tr["f_hz"] == pytest.approx([1.0, 3.0, 5.0], rel=1e-12)
+    entry = tr["outputs"]["body_disp_left"]
+    assert len(entry["noise_std"]) == len(entry["distortion_std"]) == 3
+
+
 def test_passive_recording_on_virtual_bus(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     channel = f"cli-{uuid.uuid4().hex}"
     stop = threading.Event()
