@@ -53,7 +53,7 @@ def main() -> None:
         u = rng.normal(size=n)
         y0 = signal.lfilter(b, a, u)
         y = y0 + 0.1 * y0.std() * rng.normal(size=n)
-        for name in runs:
+        for name, got in runs.items():
             t0 = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -63,7 +63,7 @@ def main() -> None:
                     nps = 1024 if "1024" in name else 4096
                     est = estimate_frf(u, y, FS, nperseg=nps, f_max_hz=10.0)
             times[name] += time.perf_counter() - t0
-            runs[name].append(est)
+            got.append(est)
     welch_t = times["Welch H1, nperseg 1024 (0.049 Hz)"]
     print(f"single mode {F0} Hz, zeta {ZETA}, fs {FS} Hz, {T_S:.0f} s records, output SNR 20 dB, "
           f"{args.draws} draws\n")

@@ -161,7 +161,8 @@ def plot_bla_distortion(res: PeriodicFrf, path: PathLike, *, title: str | None =
             j = est.index(o)
             a0, a1 = axes[0, col], axes[1, col]
             a0.loglog(est.f_hz, np.abs(est.h[j]), "k", lw=1.0, label="|G_BLA|")
-            a0.loglog(est.f_hz, est.noise_std[j], "g.", ms=3, label="noise std")
+            if est.noise_std is not None:
+                a0.loglog(est.f_hz, est.noise_std[j], "g.", ms=3, label="noise std")
             if est.distortion_std is not None and not np.all(np.isnan(est.distortion_std[j])):
                 a0.loglog(est.f_hz, np.where(est.distortion_std[j] > 0, est.distortion_std[j], np.nan),
                           "r.", ms=3, label="distortion std")

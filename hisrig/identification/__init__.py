@@ -4,6 +4,9 @@
   stabilisation, zeta(A) backbones, log-decrement and Hilbert anchors).
 * :mod:`~hisrig.identification.frf`: H1/H2/Hv transmissibilities with coherence and Bendat &
   Piersol error bounds; stepped-sine processing; bounce/roll signals.
+* :mod:`~hisrig.identification.periodic`: multisine transmissibilities by period averaging; the
+  best linear approximation with its noise and nonlinear-distortion variances.
+* :mod:`~hisrig.identification.lpm`: the Local Polynomial Method for non-periodic excitation.
 * :mod:`~hisrig.identification.valves`: effective valve loss coefficients fitted against the
   impedance model (grey box, frequency domain), and the damping-matching inverse problem.
 * :mod:`~hisrig.identification.bounds`: Cramér-Rao lower bounds of free-decay modal parameters.
@@ -36,6 +39,8 @@ from hisrig.identification.frf import (
     fit_sine_dwell,
     resolution_check,
 )
+from hisrig.identification.lpm import estimate_frf_lpm
+from hisrig.identification.periodic import NonExcitedLines, PeriodicFrf, detect_period, estimate_frf_periodic
 from hisrig.identification.valves import (
     DampingMatch,
     ParameterEstimate,
@@ -56,15 +61,20 @@ __all__ = [
     "FrfEstimate",
     "ModalCrlb",
     "ModeEstimate",
+    "NonExcitedLines",
     "ParameterEstimate",
+    "PeriodicFrf",
     "SineDwellLine",
     "StabilisationRow",
     "ValveFit",
     "ValveTest",
     "ValveValidation",
     "body_modal_signals",
+    "detect_period",
     "equivalent_strut_damping",
     "estimate_frf",
+    "estimate_frf_lpm",
+    "estimate_frf_periodic",
     "estimate_frf_stepped_sine",
     "estimate_rig_transmissibility",
     "fit_free_decay",

@@ -117,11 +117,11 @@ def _nonlinear(seed: int, m: int, law: str, p: int = 4, noise: float = 0.02):  #
         ys.append(np.tile(out, p + 1))
     x, y = np.concatenate(xs), np.concatenate(ys)
     y = y + noise * rng.normal(size=y.size)
-    return x, y, fs, n / fs, blocks, h[band]
+    return x, y, fs, n / fs, blocks
 
 
 def test_distortion_separated_from_noise_and_detected_at_odd_and_even_lines() -> None:
-    x, y, fs, per, blocks, h = _nonlinear(1, 8, "cubic")
+    x, y, fs, per, blocks = _nonlinear(1, 8, "cubic")
     res = estimate_frf_periodic(x, y, fs, per, realisations=blocks, transient=1)
     est = res.estimate
     assert res.n_realisations == 8 and res.transient_periods == (1,) * 8 and res.n_periods == (4,) * 8
@@ -131,11 +131,11 @@ def test_distortion_separated_from_noise_and_detected_at_odd_and_even_lines() ->
     assert res.nonexcited.ratio_to_noise("even")[0] < 2               # no even distortion
     # a cubic puts energy on the odd lines only; there are no odd detection lines here,
     # so check it against the quadratic: even lines light up, the excited lines carry no distortion
-    x, y, fs, per, blocks, h = _nonlinear(2, 8, "quadratic")
+    x, y, fs, per, blocks = _nonlinear(2, 8, "quadratic")
     res = estimate_frf_periodic(x, y, fs, per, realisations=blocks, transient=1)
     assert res.nonexcited.ratio_to_noise("even")[0] > 100
     assert np.median(res.estimate.distortion_std / res.estimate.noise_std) < 1.5
-    x, y, fs, per, blocks, h = _nonlinear(3, 8, "linear")
+    x, y, fs, per, blocks = _nonlinear(3, 8, "linear")
     res = estimate_frf_periodic(x, y, fs, per, realisations=blocks, transient=1)
     assert np.median(res.estimate.distortion_std / res.estimate.noise_std) < 1.5
     assert res.nonexcited.ratio_to_noise("even")[0] < 2
