@@ -459,7 +459,7 @@ def estimate_frf_periodic(
     for i, (_s, k) in enumerate(blocks):
         if transient == "auto":
             d = transient_periods(ys[i][:, :, exc])
-            if k >= 3 and d == k - 3:
+            if d > 0 and d == k - 3:
                 emit(warn, caveats.ShortRecordWarning,
                      f"realisation {i}: {d} of {k} periods are still transient; the steady state may "
                      "not be reached (longer settling or more periods)")
