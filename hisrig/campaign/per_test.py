@@ -266,20 +266,18 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
     sine or when the re-run failed).
     """
     from hisrig.identification import body_modal_signals, estimate_frf, estimate_frf_stepped_sine
+    from hisrig.identification.frf import sine_dwell_windows
 
     x_all = rec.signals["road_left"]
     bounce, roll = body_modal_signals(rec.signals[BODY[0]], rec.signals[BODY[1]], rig.vehicle.half_track)
     y_all = np.vstack([bounce, roll])
     if rec.kind == "stepped-sine":
-        dwells = [e for e in rec.events if e["name"] == "dwell"]
+        dwells = [(e["t"], float(e["data"]["frequency_hz"])) for e in rec.events if e["name"] == "dwell"]
         t_end = rec.event("excitation_end") or float(rec.t[-1])
-        steps = []
-        for i, e in enumerate(dwells):
-            t1 = dwells[i + 1]["t"] if i + 1 < len(dwells) else t_end
-            steps.append((e["t"], t1, float(e["data"]["frequency_hz"])))
-        dwell = float(rec.parameters.get("dwell_s", 2.0))
+        # the truth (hisrig.sim.truth.program_windows) takes the same windows of the program
+        steps = sine_dwell_windows(dwells, t_end, ramp_s=float(rec.parameters.get("ramp_s", 0.0) or 0.0))
         frf, warns = collect_warnings(lambda: estimate_frf_stepped_sine(
-            rec.t, x_all, y_all, steps, settle_s=min(1.0, dwell / 3), output_names=list(FORCED_OUTPUTS)))
+            rec.t, x_all, y_all, steps, settle_s=0.0, output_names=list(FORCED_OUTPUTS)))
         ta, tb = steps[0][0], steps[-1][1]
     else:
         ta, tb = _steady_window(rec)

@@ -317,29 +317,27 @@ def source_rig(src: Source, base: RigParams, overrides: Sequence[str]) -> RigPar
     return rig
 
 
-def dwell_steps(events: Sequence[dict[str, Any]], settle_s: float) -> list[tuple[float, float, float]]:
+def dwell_steps(events: Sequence[dict[str, Any]], settle_s: float, t_last: float) -> list[tuple[float, float, float]]:
     """Stepped-sine dwells from ``dwell``/``steady`` events: (t_start, t_end, f_hz) per dwell.
 
-    The window of dwell i runs from its ``steady`` event (ramp-in complete) to the start of the
-    next dwell (or ``excitation_end``) minus the ramp duration; ``settle_s`` more is skipped later.
+    The analysed window of each dwell (:func:`hisrig.identification.frf.sine_dwell_windows`, the
+    rule of the campaign and of the simulator's truth): whole periods from ``settle_s`` after its
+    ``steady`` event (ramp in complete) to the start of the next dwell (or ``excitation_end``,
+    else ``t_last`` [s], the record's end) less the ramp.
     """
-    dwells = [e for e in events if e.get("name") == "dwell"]
+    from hisrig.identification.frf import sine_dwell_windows
+
+    dwells = [e for e in events if e.get("name") == "dwell" and e.get("data", {}).get("frequency_hz") is not None]
+    if not dwells:
+        return []
     steady = {int(e.get("data", {}).get("index", -1)): float(e["timestamp_s"])
               for e in events if e.get("name") == "steady"}
     ends = [float(e["timestamp_s"]) for e in events if e.get("name") == "excitation_end"]
-    out = []
-    for i, e in enumerate(dwells):
-        data = e.get("data", {})
-        f = data.get("frequency_hz")
-        if f is None:
-            continue
-        t0 = float(e["timestamp_s"])
-        t_next = float(dwells[i + 1]["timestamp_s"]) if i + 1 < len(dwells) else (ends[0] if ends else math.inf)
-        t_st = steady.get(int(data.get("index", i)), t0)
-        ramp = max(0.0, t_st - t0)
-        out.append((t_st, t_next - ramp, float(f)))
-    _ = settle_s
-    return out
+    first = dwells[0]
+    t0 = float(first["timestamp_s"])
+    ramp = max(0.0, steady.get(int(first.get("data", {}).get("index", 0)), t0) - t0)
+    return sine_dwell_windows([(float(e["timestamp_s"]), float(e["data"]["frequency_hz"])) for e in dwells],
+                              ends[0] if ends else t_last, ramp_s=ramp, settle_s=settle_s)
 
 
 def excitation_kind(src: Source) -> str | None:
@@ -505,7 +503,7 @@ def transmissibility_checked(
     from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine, resolution_check
 
     kind = excitation_kind(src)
-    steps = dwell_steps(src.events, settle_s)
+    steps = dwell_steps(src.events, settle_s, float(src.t[-1]) if src.t.size else 0.0)
     x = src.get(input_name, half_track)
     if method == "auto":
         method = "stepped-sine" if steps else (
@@ -520,7 +518,7 @@ def transmissibility_checked(
     if method == "stepped-sine":
         if not steps:
             raise HisrigError(f"{src.path}: no 'dwell' events with frequency_hz for a stepped-sine analysis")
-        return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=settle_s,
+        return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=0.0,
                                          coherence_threshold=coherence_min, input_name=input_name,
                                          output_names=list(outputs)), None
     t0, t1 = excitation_window(src)

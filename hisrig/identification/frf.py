@@ -5,7 +5,8 @@
 * :func:`estimate_frf_stepped_sine` / :func:`fit_sine_dwell`: least-squares sine fits of each dwell
   of a stepped-sine test, over an integer number of periods after the settle time (fundamental
   and harmonics), giving T per line, the harmonic distortion per line and an error from the
-  residual.
+  residual; :func:`sine_dwell_windows` is the one rule for where each dwell is analysed (the
+  simulator's truth of a stepped sine uses the same windows).
 * :func:`body_modal_signals`: bounce and roll from the left/right body signals.
 
 Error model (docs/identification.md §3.2, Bendat & Piersol 2010 ch. 9), with n_d = n_eff averages:
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import ArrayLike
 from scipy import signal, stats
 
@@ -44,7 +46,10 @@ __all__ = [
     "estimate_rig_transmissibility",
     "fit_sine_dwell",
     "resolution_check",
+    "sine_dwell_windows",
     "stack_estimates",
+    "whole_periods",
+    "window_samples",
 ]
 
 Estimator = Literal["H1", "H2", "Hv"]
@@ -621,6 +626,83 @@ def _sine_ls(t: FloatArray, v: FloatArray, f: float, n_harm: int) -> tuple[Compl
     return ph, sd, (min(1.0, fund / var_v) if var_v > 0 else 0.0)
 
 
+def whole_periods(t_a: float, t_b: float, f_hz: float) -> tuple[float, float, int]:
+    """The last whole number of periods of ``f_hz`` in ``[t_a, t_b]``.
+
+    Parameters
+    ----------
+    t_a, t_b : float
+        Available span [s].
+    f_hz : float
+        Frequency [Hz].
+
+    Returns
+    -------
+    t0, t_b : float
+        The window [s]: ``t0 = t_b - n / f_hz``.
+    n : int
+        Whole periods in it (0 when the span is shorter than one period).
+    """
+    n = max(0, math.floor((t_b - t_a) * f_hz + 1e-9))
+    return t_b - n / f_hz, t_b, n
+
+
+def window_samples(t: FloatArray, t_a: float, t_b: float) -> npt.NDArray[np.bool_]:
+    """The samples of a uniform time base ``t`` [s] that cover the window ``[t_a, t_b)`` [s].
+
+    Sample i covers ``[t_i, t_i + dt)``; a sample is in when its start is within half a sample
+    of the window (so a window given in continuous time gets ``round((t_b - t_a) / dt)`` samples,
+    whatever the rounding of the times).
+    """
+    half = 0.5 * float(t[1] - t[0]) if t.size > 1 else 0.0
+    return (t >= t_a - half) & (t < t_b - half)
+
+
+def sine_dwell_windows(
+    dwells: Sequence[tuple[float, float]],
+    t_end_s: float,
+    *,
+    ramp_s: float,
+    settle_s: float | None = None,
+) -> list[tuple[float, float, float]]:
+    """Analysed window of each dwell of a stepped sine: whole periods of its steady part.
+
+    The one rule for the estimate (:func:`estimate_frf_stepped_sine`) and for the simulator's
+    truth of a stepped-sine test: dwell i (started at ``t_i``, ramped in and out over ``ramp_s``)
+    is analysed over the last whole number of periods (:func:`whole_periods`) in
+    ``[t_i + ramp_s + settle_s, t_{i+1} - ramp_s]``, ``t_{n}`` = ``t_end_s``.
+
+    Parameters
+    ----------
+    dwells : sequence of (t_start, f_hz)
+        Start [s] and frequency [Hz] of each dwell, in time order.
+    t_end_s : float
+        End of the last dwell (the excitation's end) [s].
+    ramp_s : float
+        Ramp in and out of each dwell [s].
+    settle_s : float, optional
+        Time skipped after the ramp in for the transient [s]; by default a third of the dwell
+        from its start, at most 1 s (ramp included), shortened to leave one period where the
+        steady part holds one.
+
+    Returns
+    -------
+    list of (t_a, t_b, f_hz)
+        One window per dwell [s, s, Hz]; ``t_a = t_b`` when not one period remains.
+    """
+    out: list[tuple[float, float, float]] = []
+    for i, (t0, f) in enumerate(dwells):
+        t_next = dwells[i + 1][0] if i + 1 < len(dwells) else t_end_s
+        t_b = float(t_next) - ramp_s
+        if settle_s is None:      # never so long that a steady dwell of a whole period loses it
+            settle = max(0.0, min(min(1.0, (t_next - t0) / 3) - ramp_s, t_b - t0 - ramp_s - 1.0 / f))
+        else:
+            settle = settle_s
+        t_a, t_b, _ = whole_periods(min(float(t0) + ramp_s + settle, t_b), t_b, float(f))
+        out.append((t_a, t_b, float(f)))
+    return out
+
+
 def fit_sine_dwell(
     t: ArrayLike,
     x: ArrayLike,
@@ -671,13 +753,15 @@ def fit_sine_dwell(
         raise ValueError(f"{f_hz=} must be > 0")
     if n_harmonics < 1:
         raise ValueError(f"{n_harmonics=} must be >= 1")
-    t_end = float(tt[-1]) + (float(tt[1] - tt[0]) if tt.size > 1 else 0.0)
+    dt = float(tt[1] - tt[0]) if tt.size > 1 else 0.0
+    t_end = float(tt[-1]) + dt
     avail = t_end - (float(tt[0]) + settle_s)
-    n_per = math.floor(avail * f_hz + 1e-9)
+    # a window of whole periods given in continuous time (sine_dwell_windows) holds one sample
+    # less or more than n / f_hz once sampled: up to one sample short still counts n periods
+    t0, _, n_per = whole_periods(t_end - avail - 0.999 * dt, t_end, f_hz)
     if n_per < 1:
         raise InsufficientDataError(
             f"dwell at {f_hz:g} Hz: {avail:.3g} s after settling is less than one period")
-    t0 = t_end - n_per / f_hz
     sel = tt >= t0 - 1e-12
     if sel.sum() < 2 * n_harmonics + 4:
         raise InsufficientDataError(f"dwell at {f_hz:g} Hz has too few samples after settling")
@@ -757,7 +841,7 @@ def estimate_frf_stepped_sine(
     names = tuple(output_names) if output_names is not None else tuple(f"y{i}" for i in range(yy.shape[0]))
     lines: list[SineDwellLine] = []
     for t0, t1, fq in steps:
-        sel = (tt >= t0) & (tt < t1)
+        sel = window_samples(tt, t0, t1)
         lines.append(fit_sine_dwell(tt[sel], xx[sel], yy[:, sel], fq, settle_s=settle_s,
                                     n_harmonics=n_harmonics))
     order = np.argsort([ln.f_hz for ln in lines])

@@ -144,10 +144,12 @@ def test_source_helpers(tmp_path: Path) -> None:
     assert np.all(np.isfinite(src.get("bounce")))
     events = [{"name": "dwell", "timestamp_s": 0.0, "data": {"index": 0, "frequency_hz": 1.0}},
               {"name": "steady", "timestamp_s": 0.5, "data": {"index": 0}},
-              {"name": "dwell", "timestamp_s": 4.0, "data": {"index": 1, "frequency_hz": 2.0}},
+              {"name": "dwell", "timestamp_s": 4.0, "data": {"index": 1, "frequency_hz": 1.3}},
               {"name": "steady", "timestamp_s": 4.5, "data": {"index": 1}},
               {"name": "excitation_end", "timestamp_s": 8.0, "data": {}}]
-    assert dwell_steps(events, 1.0) == [(0.5, 3.5, 1.0), (4.5, 7.5, 2.0)]
+    # settle after the ramp in, up to the next dwell less the ramp, whole periods ending there
+    np.testing.assert_allclose(dwell_steps(events, 1.0, 8.0), [(1.5, 3.5, 1.0), (7.5 - 2 / 1.3, 7.5, 1.3)])
+    assert dwell_steps(events[:4], 1.0, 7.0)[1] == pytest.approx((6.5 - 1 / 1.3, 6.5, 1.3))  # no end event
 
 
 def test_free_decay_from_a_simulated_mcap_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -36,21 +36,17 @@ def program_windows(program: ProgramLike) -> list[tuple[float, float, float | No
     """Steady windows ``(t_a, t_b, f_hz or None)`` of a program, in program time [s].
 
     The whole excitation after its ramp in (up to the ramp out), or each dwell of a stepped sine
-    after it settled; ``f_hz`` is the sine's or the dwell's frequency, None for broadband.
+    where its estimate analyses it (:func:`hisrig.identification.frf.sine_dwell_windows`, the
+    same rule); ``f_hz`` is the sine's or the dwell's frequency, None for broadband.
     """
     kind = program.kind
     steps = {s.name: s.t_s for s in program.steps}
     ramp = float(program.parameters.get("ramp_s", 0.0) or 0.0)
     if kind == "stepped-sine":
-        dwells = [s for s in program.steps if s.name == "dwell"]
-        end = steps.get("excitation_end", program.duration_s)
-        dwell = float(program.parameters.get("dwell_s", 2.0))
-        settle = max(min(1.0, dwell / 3), ramp)
-        out: list[tuple[float, float, float | None]] = []
-        for i, d in enumerate(dwells):
-            t1 = dwells[i + 1].t_s if i + 1 < len(dwells) else end
-            out.append((d.t_s + settle, t1 - ramp, float(d.data["frequency_hz"])))
-        return out
+        from hisrig.identification.frf import sine_dwell_windows
+
+        dwells = [(s.t_s, float(s.data["frequency_hz"])) for s in program.steps if s.name == "dwell"]
+        return list(sine_dwell_windows(dwells, steps.get("excitation_end", program.duration_s), ramp_s=ramp))
     t_a = steps["excitation_start"] + ramp
     t_b = steps.get("ramp_out", steps.get("excitation_end", program.duration_s))
     return [(t_a, t_b, float(program.parameters["frequency_hz"]) if kind == "sine" else None)]
