@@ -282,6 +282,31 @@ def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
 # ----------------------------------------------------------------------------- HTML
 
 
+def _held_out_section(entries: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Held-out validation: forced tests predicted by fits that did not see them."""
+    if not entries:
+        return []
+    rows = []
+    for v in entries:
+        head = [html.escape(v["test"]), html.escape(v["held_out"].replace("_", " ")),
+                html.escape(", ".join(v["fitted_on"]))]
+        if "error" in v:
+            rows.append([*head, html.escape(v["error"]), "", "", "", ""])
+            continue
+        fp = " / ".join(f"{html.escape(k)} {_f(x, '.1f')}" for k, x in v["fit_percent"].items())
+        rows.append([*head, fp, _f(100 * v["error_rel"], ".2g"), _f(100 * v["band_rel"], ".2g"),
+                     _f(100 * v["band_coverage"], ".0f"), _f(v["band_reduced_chi2"], ".3g")])
+    return ["<h3>Held-out validation</h3><p>Each forced test predicted by a joint valve fit that did not see it "
+            "(its pressure left out of its group's fit, or a fit of the other line diameter), with the impedance "
+            "model at the test's own conditions. The prediction's band is the fit's parameter covariance carried "
+            "to T; the coverage is the share of lines whose measurement lies within the 95 % circle of that band "
+            "combined with the measurement's error (95 % when the model and both errors are right), χ² per "
+            "line likewise (1 when right). An effective coefficient is a linearisation at the amplitude of the "
+            "tests it was fitted on: a held-out test at other conditions may miss by more than its band.</p>",
+            _table(["test", "held out", "fitted on", "fit %", "median |ΔT|/|T| [%]", "band σ/|T| [%]",
+                    "in 95 % band [%]", "χ²/line"], rows, left=3)]
+
+
 def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) -> str:
     c = doc["campaign"]
     parts = [(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>hisrig campaign {html.escape(c['plan'])}</title>"
@@ -421,6 +446,7 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
                              "truth R_c / R_a (energy-weighted)"], sens_rows, left=2))
     if fig_names.get("valves"):
         parts.append(figs.img(fig_names["valves"], "valve coefficients"))
+    parts += _held_out_section(doc["valve_fit"].get("held_out", []))
     parts.append("<h2>Measured against fitted model responses (Figs 7.15-7.20)</h2>")
     for name in fig_names["overlays"]:
         parts.append(figs.img(name, name))

@@ -3,7 +3,8 @@
 Groups are the tests of one arrangement, line diameter and mass configuration; each group is
 fitted jointly over its mean pressures and per test (per pressure, thesis Table 7.7)
 (:func:`~hisrig.identification.valves.fit_valve_coefficients`), with the band sensitivity as a
-diagnostic.  For a simulated campaign the truth (:func:`hisrig.sim.truth.project_truth`) and the
+diagnostic.  :func:`held_out_validation` predicts forced tests that a fit did not see (a left-out
+pressure, the other line diameter) and compares each prediction with its band.  For a simulated campaign the truth (:func:`hisrig.sim.truth.project_truth`) and the
 pseudo-truth (the same fit on noise-free re-runs) are attached to every parameter.
 """
 
@@ -21,7 +22,8 @@ from hisrig.campaign.per_test import collect_warnings, model_modes
 from hisrig.model.params import RigParams
 from hisrig.sim.truth import project_truth, truth_model_response
 
-__all__ = ["FIT_BAND_HZ", "SENSITIVITY_BANDS_HZ", "TRUTH_KIND_VALVES", "fit_valve_groups", "fitted_modes"]
+__all__ = ["FIT_BAND_HZ", "SENSITIVITY_BANDS_HZ", "TRUTH_KIND_VALVES", "fit_valve_groups", "fitted_modes",
+           "held_out_validation"]
 
 FIT_BAND_HZ = (0.5, 8.0)
 """Band of the valve fit [Hz]: the body modes and wheel hop, where the coherence is high."""
@@ -184,7 +186,86 @@ def fit_valve_groups(forced: Sequence[Mapping[str, Any]], rigs: Mapping[str, Rig
         gdoc["band_sensitivity"] = _band_sensitivity(tests, members)
         docs[g] = gdoc
         fits[g] = gfit
-    return {"groups": docs}, fits
+    return {"groups": docs, "held_out": held_out_validation(groups, rigs, frfs, fits)}, fits
+
+
+def _validation_doc(v: Any, fitted_on: Sequence[str], what: str) -> dict[str, Any]:
+    return {"test": v.test, "fitted_on": list(fitted_on), "held_out": what,
+            "fit_percent": dict(v.fit_percent), "reduced_chi2": v.reduced_chi2, "lines": v.lines,
+            "band_coverage": v.band_coverage, "band_reduced_chi2": v.band_reduced_chi2,
+            "band_rel": v.band_rel, "error_rel": v.error_rel}
+
+
+def held_out_validation(groups: Mapping[str, Sequence[Mapping[str, Any]]], rigs: Mapping[str, RigParams],
+                        frfs: Mapping[str, Any], fits: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Forced tests predicted by valve fits that did not see them, against the prediction's band.
+
+    Two hold-outs per arrangement (and mass configuration): every test of a group of three or more
+    pressures, predicted by the joint fit of the group's other tests (``held_out = "pressure"``);
+    and every test of another line diameter, predicted by each group's joint fit
+    (``"line_diameter"``).  A prediction is the impedance model with the fitted coefficients at
+    the held-out test's conditions (:func:`~hisrig.identification.valves.validate_valve_fit`):
+    fit % per output, and the share of lines whose measurement lies within the 95 % circle of
+    the prediction's band (parameter covariance) combined with the measurement's error.
+
+    Parameters
+    ----------
+    groups : Mapping
+        Group name -> the forced-test documents of the group, by mean pressure.
+    rigs, frfs : Mapping
+        Per test: its rig and its FrfEstimate.
+    fits : Mapping
+        Group name -> ``{"joint": ValveFit, ...}`` (:func:`fit_valve_groups`).
+
+    Returns
+    -------
+    list of dict
+        One entry per prediction (``test``, ``fitted_on``, ``held_out``, ``fit_percent``,
+        ``band_coverage``, ``band_reduced_chi2``, ``band_rel``, ``error_rel``, ``reduced_chi2``,
+        ``lines``), or ``error``.
+    """
+    from hisrig.identification.valves import ValveTest, validate_valve_fit
+
+    def vt(d: Mapping[str, Any]) -> Any:
+        return ValveTest(rigs[d["test"]], frfs[d["test"]], d["test"])
+
+    def family(d: Mapping[str, Any]) -> tuple[str, Any]:
+        return d["config"]["arrangement"], d.get("conditions", {}).get("mass")
+
+    def attempt(fitted_on: Sequence[str], what: str, test: str, run: Any) -> dict[str, Any]:
+        try:
+            v, warns = collect_warnings(run)
+            return {**_validation_doc(v, fitted_on, what), "warnings": sorted(set(warns))}
+        except Exception as err:  # noqa: BLE001 - reported in the document, the others go on
+            return {"test": test, "fitted_on": list(fitted_on), "held_out": what,
+                    "error": f"{type(err).__name__}: {err}"}
+
+    out: list[dict[str, Any]] = []
+    for members in groups.values():
+        members = sorted(members, key=lambda d: d["config"]["mean_pressure_pa"])
+        if len(members) < 3:
+            continue
+        for d in members:
+            rest = [m for m in members if m is not d]
+            names = [m["test"] for m in rest]
+
+            def loo(rest: Sequence[Mapping[str, Any]] = rest, d: Mapping[str, Any] = d) -> Any:
+                fit, _ = _fit_group(rigs[rest[0]["test"]], [vt(m) for m in rest], False)
+                return validate_valve_fit(fit, vt(d), band_hz=FIT_BAND_HZ)
+
+            out.append(attempt(names, "pressure", d["test"], loo))
+    for g, members in groups.items():
+        joint = fits.get(g, {}).get("joint")
+        if joint is None:
+            continue
+        names = [d["test"] for d in members]
+        others = [d for h, ms in groups.items() if h != g for d in ms if family(d) == family(members[0])]
+        for d in sorted(others, key=lambda d: (d["config"]["line_diameter_m"], d["config"]["mean_pressure_pa"])):
+            if d["config"]["line_diameter_m"] == members[0]["config"]["line_diameter_m"]:
+                continue
+            out.append(attempt(names, "line_diameter", d["test"],
+                               lambda d=d, joint=joint: validate_valve_fit(joint, vt(d), band_hz=FIT_BAND_HZ)))
+    return out
 
 def fitted_modes(fits: Mapping[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}

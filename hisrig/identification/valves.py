@@ -924,6 +924,18 @@ class ValveValidation:
         MATLAB-style fit per signal [%].
     sse : float
         Unweighted sum |T_model - T_meas|^2.
+    band_coverage : float
+        Share of the lines whose measured T lies within the 95 % circle of the prediction's
+        band combined with the measurement's error (0.95 when both are right).
+    band_reduced_chi2 : float
+        Mean |T_model - T_meas|^2 / (2 (sigma_meas^2 + sigma_pred^2)) per line (1 when right).
+    band_rel : float
+        Median relative standard deviation of the prediction from the fit's parameter
+        covariance, sigma_pred / |T_model| (per real/imaginary part).
+    error_rel : float
+        Median |T_model - T_meas| / |T_meas| over the lines.
+    lines : int
+        Lines used (all outputs).
     """
 
     test: str
@@ -932,6 +944,11 @@ class ValveValidation:
     dof: int
     fit_percent: Mapping[str, float]
     sse: float
+    band_coverage: float = math.nan
+    band_reduced_chi2: float = math.nan
+    band_rel: float = math.nan
+    error_rel: float = math.nan
+    lines: int = 0
 
 
 def validate_valve_fit(
@@ -980,8 +997,30 @@ def validate_valve_fit(
         if m.any():
             fp[o] = _fit_percent(prep.h[j, m], hm[j, m])
             sse += float(np.sum(np.abs(hm[j, m] - prep.h[j, m]) ** 2))
+    # the prediction's band: the fit's covariance of log parameters through dT/dlog(theta)
+    values = np.exp(x)
+    cov_log = np.asarray(fit.covariance, dtype=float) / np.outer(values, values)
+
+    def stacked(xx: FloatArray) -> FloatArray:
+        h = prob.model(xx, 0)[prep.mask]
+        return np.concatenate([h.real, h.imag])
+
+    jac = _central_jacobian(stacked, x)
+    var_parts = np.einsum("ij,jk,ik->i", jac, cov_log, jac)
+    n_l = int(prep.mask.sum())
+    var_pred = 0.5 * (var_parts[:n_l] + var_parts[n_l:])      # per real/imaginary part
+    d2 = np.abs((hm - prep.h)[prep.mask]) ** 2
+    s2 = prep.sigma[prep.mask] ** 2 + var_pred
+    q95 = -2.0 * math.log(0.05)                                # |z|^2 of a circular Gaussian's 95 % circle
+    h_pred = np.abs(hm[prep.mask])
+    h_meas = np.abs(prep.h[prep.mask])
     return ValveValidation(test=label, chi2=chi2, reduced_chi2=chi2 / max(dof, 1), dof=dof,
-                           fit_percent=fp, sse=sse)
+                           fit_percent=fp, sse=sse,
+                           band_coverage=float(np.mean(d2 / s2 <= q95)),
+                           band_reduced_chi2=float(np.mean(d2 / (2 * s2))),
+                           band_rel=float(np.median(np.sqrt(var_pred) / np.where(h_pred > 0, h_pred, np.inf))),
+                           error_rel=float(np.median(np.sqrt(d2) / np.where(h_meas > 0, h_meas, np.inf))),
+                           lines=n_l)
 
 
 # ============================================================================ damping inverse problem

@@ -75,7 +75,7 @@ def test_reduced_demo_agrees_with_the_truth(tmp_path: Path, capsys: pytest.Captu
 def test_full_demo_agrees_with_the_truth(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     doc = _run_demo(tmp_path, "default", capsys, jobs="2")
     _assert_agrees(doc)
-    assert len(doc["recorded"]) == 9
+    assert len(doc["recorded"]) == 11
 
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "recordings" / "examples"

@@ -133,7 +133,9 @@ def test_cli_show_and_errors(tiny_campaign: Path, capsys: pytest.CaptureFixture[
 
     assert main(["campaign", "show", "default", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert len(doc["tests"]) == 9
+    assert len(doc["tests"]) == 11
+    d165 = [t for t in doc["tests"] if t["conditions"].get("line_diameter") == 0.0165]
+    assert [t["name"] for t in d165] == ["ao-20bar-d16.5", "as-20bar-d16.5"]     # the thesis' alternative line
     # (the analyse command itself runs end to end in tests/campaign/test_demo.py through ``hisrig demo``)
     assert main(["campaign", "analyse", str(tiny_campaign / "nothing")]) == 1
     assert "no campaign index" in capsys.readouterr().err

@@ -200,9 +200,14 @@ def test_validation_on_held_out_test() -> None:
     assert held.test == "25bar"
     assert 0.8 < held.reduced_chi2 < 1.3
     assert set(held.fit_percent) == set(OUTS)
+    # the prediction's band (parameter covariance) widens the measurement's: coverage near 95 %
+    assert held.lines > 20 and 0.85 < held.band_coverage <= 1.0
+    assert held.band_reduced_chi2 < held.reduced_chi2 and 0.0 < held.band_rel < 0.05
+    assert 0.0 < held.error_rel < 0.2
     # a held-out test at other conditions than its rig claims is rejected by the check
     wrong = ValveTest(RIG.with_values({"hydraulics.mean_pressure": 10e5}), tests[2].frf, "mislabelled")
-    assert validate_valve_fit(fit, wrong).reduced_chi2 > 5
+    bad = validate_valve_fit(fit, wrong)
+    assert bad.reduced_chi2 > 5 and bad.band_coverage < 0.5 and bad.band_reduced_chi2 > 5
     per = fit_valve_coefficients(RIG, tests[:1], per_test=True)
     with pytest.raises(ValueError, match="joint fit"):
         validate_valve_fit(per, tests[2])
