@@ -296,13 +296,13 @@ def _held_out_section(entries: Sequence[Mapping[str, Any]]) -> list[str]:
         fp = " / ".join(f"{html.escape(k)} {_f(x, '.1f')}" for k, x in v["fit_percent"].items())
         rows.append([*head, fp, _f(100 * v["error_rel"], ".2g"), _f(100 * v["band_rel"], ".2g"),
                      _f(100 * v["band_coverage"], ".0f"), _f(v["band_reduced_chi2"], ".3g")])
-    return ["<h3>Held-out validation</h3><p>Each forced test predicted by a joint valve fit that did not see it "
+    return [("<h3>Held-out validation</h3><p>Each forced test predicted by a joint valve fit that did not see it "
             "(its pressure left out of its group's fit, or a fit of the other line diameter), with the impedance "
             "model at the test's own conditions. The prediction's band is the fit's parameter covariance carried "
             "to T; the coverage is the share of lines whose measurement lies within the 95 % circle of that band "
             "combined with the measurement's error (95 % when the model and both errors are right), χ² per "
             "line likewise (1 when right). An effective coefficient is a linearisation at the amplitude of the "
-            "tests it was fitted on: a held-out test at other conditions may miss by more than its band.</p>",
+            "tests it was fitted on: a held-out test at other conditions may miss by more than its band.</p>"),
             _table(["test", "held out", "fitted on", "fit %", "median |ΔT|/|T| [%]", "band σ/|T| [%]",
                     "in 95 % band [%]", "χ²/line"], rows, left=3)]
 
