@@ -132,6 +132,14 @@ def plot_transmissibility(est: FrfEstimate, path: PathLike, *, title: str | None
 
 def plot_bla_distortion(res: PeriodicFrf, path: PathLike, *, title: str | None = None,
                         others: Sequence[tuple[str, PeriodicFrf]] = ()) -> None:
+    """:func:`bla_distortion_figure` saved as a PNG at ``path``."""
+    fig = bla_distortion_figure(res, title=title, others=others)
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+
+
+def bla_distortion_figure(res: PeriodicFrf, *, title: str | None = None,
+                          others: Sequence[tuple[str, PeriodicFrf]] = ()) -> Any:
     """Best linear approximation with its noise and nonlinear-distortion levels, per output.
 
     Top row: |G_BLA| with its noise and distortion standard deviations (same units).  Bottom
@@ -142,12 +150,14 @@ def plot_bla_distortion(res: PeriodicFrf, path: PathLike, *, title: str | None =
     ----------
     res : PeriodicFrf
         The estimate.
-    path : path
-        Output PNG.
     title : str, optional
         Label of ``res``'s columns.
     others : sequence of (label, PeriodicFrf)
         More estimates drawn as further columns of the same outputs (e.g. another valve law).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     plt = _pyplot()
     items = [(title or "", res), *others]
@@ -180,8 +190,7 @@ def plot_bla_distortion(res: PeriodicFrf, path: PathLike, *, title: str | None =
                 a0.legend(fontsize=7)
                 a1.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def plot_valve_fit(fit: ValveFit, path: PathLike, *, signals: Sequence[str] | None = None) -> None:

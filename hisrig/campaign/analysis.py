@@ -60,7 +60,8 @@ class CampaignAnalysis:
         ``modes``, ``checks``, ``warnings``, ``timing``).
     plots : Mapping[str, Any]
         Arrays for the figures: ``free_decay`` per test, ``frf`` per test (FrfEstimate),
-        ``valve_fits`` (ValveFit per group), ``rigs`` (per test).
+        ``bla`` per multisine test (PeriodicFrf), ``valve_fits`` (ValveFit per group), ``rigs``
+        (per test).
     """
 
     doc: dict[str, Any]
@@ -128,7 +129,7 @@ def analyse_campaign(
                 progress("identify", i + 1, len(jobs_list))
     t_ident = time.perf_counter() - t_start
     free_decay, forced, errors = [], [], []
-    plots: dict[str, Any] = {"free_decay": {}, "frf": {}, "rigs": {}, "valve_fits": {}}
+    plots: dict[str, Any] = {"free_decay": {}, "frf": {}, "bla": {}, "rigs": {}, "valve_fits": {}}
     reruns: dict[str, Any] = {}
     for r in results:
         if r.error is not None or r.doc is None:
@@ -141,6 +142,8 @@ def analyse_campaign(
         elif r.frf is not None:
             forced.append(d)
             plots["frf"][d["test"]] = r.frf
+            if r.plot is not None:                       # a multisine's best linear approximation
+                plots["bla"][d["test"]] = r.plot
             if r.frf_rerun is not None:
                 reruns[d["test"]] = r.frf_rerun
     overrides = {e["name"]: e["spec"]["overrides"] for e in entries}

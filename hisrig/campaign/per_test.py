@@ -42,7 +42,8 @@ from hisrig.sim.truth import (
     rerun_transmissibility,
 )
 
-__all__ = ["NPERSEG", "TestAnalysis", "analyse_forced", "analyse_free_decay", "analyse_test", "rig_of"]
+__all__ = ["BLA_MODE_BAND_HZ", "NPERSEG", "TestAnalysis", "analyse_forced", "analyse_free_decay", "analyse_test",
+           "bla_summary", "rig_of"]
 
 log = logging.getLogger(__name__)
 
@@ -263,11 +264,14 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
     """Transmissibility estimate of one forced test: ``{"doc": JSON part, "frf": FrfEstimate}``.
 
     A simulated test adds ``frf_rerun``, the estimate on its noise-free re-run (None for a stepped
-    sine or when the re-run failed).
+    sine, a multisine or when the re-run failed); a multisine adds ``plot``, its
+    :class:`~hisrig.identification.periodic.PeriodicFrf` (the best linear approximation with its
+    noise and nonlinear-distortion levels).
     """
     from hisrig.identification import body_modal_signals, estimate_frf, estimate_frf_stepped_sine
     from hisrig.identification.frf import sine_dwell_windows
 
+    bla = None              # a multisine's PeriodicFrf (noise, distortion, non-excited lines)
     x_all = rec.signals["road_left"]
     bounce, roll = body_modal_signals(rec.signals[BODY[0]], rec.signals[BODY[1]], rig.vehicle.half_track)
     y_all = np.vstack([bounce, roll])
@@ -279,6 +283,16 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
         frf, warns = collect_warnings(lambda: estimate_frf_stepped_sine(
             rec.t, x_all, y_all, steps, settle_s=0.0, output_names=list(FORCED_OUTPUTS)))
         ta, tb = steps[0][0], steps[-1][1]
+    elif rec.kind == "multisine":
+        from hisrig.identification.periodic import estimate_frf_periodic, period_layout
+
+        period = float(rec.parameters["period_s"])
+        n, blocks, lines = period_layout(rec.t, rec.fs_hz, rec.events, period, time_key="t")
+        bla, warns = collect_warnings(lambda: estimate_frf_periodic(
+            x_all, y_all, n / period, period, realisations=blocks, excited=lines, f_max_hz=25.0,
+            output_names=list(FORCED_OUTPUTS)))
+        frf = bla.estimate
+        ta, tb = float(rec.t[blocks[0][0]]), float(rec.t[min(rec.t.size - 1, blocks[-1][0] + blocks[-1][1] * n)])
     else:
         ta, tb = _steady_window(rec)
         sel = (rec.t >= ta) & (rec.t < tb)
@@ -319,6 +333,8 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
             "mean_coherence_0.5_8hz": float(np.mean(frf.coherence[i][(frf.f_hz >= 0.5) & (frf.f_hz <= 8.0)]))
             if np.any((frf.f_hz >= 0.5) & (frf.f_hz <= 8.0)) else math.nan,
         }
+    if bla is not None:
+        doc["bla"] = bla_summary(bla)
     if rec.simulated:
         try:
             doc["truth"] = forced_truth(rig, rebuild_program(rec.kind, rec.parameters), pad_rms_m=pad_rms,
@@ -330,8 +346,42 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
         except Exception as err:  # noqa: BLE001 - reported as failed checks
             doc["pseudo_truth_error"] = f"{type(err).__name__}: {err}"
             rerun = None
-        return {"doc": doc, "frf": frf, "frf_rerun": rerun}
-    return {"doc": doc, "frf": frf}
+        return {"doc": doc, "frf": frf, "frf_rerun": rerun, "plot": bla}
+    return {"doc": doc, "frf": frf, "plot": bla}
+
+BLA_MODE_BAND_HZ = (0.7, 2.5)
+"""Band of the body modes (bounce ~1 Hz, roll ~1.6 Hz) where the valves' flows are largest [Hz]."""
+
+
+def bla_summary(res: Any) -> dict[str, Any]:
+    """The JSON part of a multisine's best linear approximation: noise against distortion per line.
+
+    Per output: ``noise_std`` and ``distortion_std`` per excited line (standard deviations of H,
+    its unit; distortion null with one realisation), the median distortion/noise ratio over the
+    body modes (:data:`BLA_MODE_BAND_HZ`) and over all lines, and the mean power of the odd and
+    even non-excited lines relative to the noise (about 1: no distortion there).
+    """
+    est, ne = res.estimate, res.nonexcited
+    f = est.f_hz
+    modes = (f >= BLA_MODE_BAND_HZ[0]) & (f <= BLA_MODE_BAND_HZ[1])
+    odd, even = ne.ratio_to_noise("odd"), ne.ratio_to_noise("even")
+    out: dict[str, Any] = {"f_hz": f.tolist(), "period_s": res.period_s, "realisations": res.n_realisations,
+                           "periods": list(res.n_periods), "transient_periods": list(res.transient_periods),
+                           "mode_band_hz": list(BLA_MODE_BAND_HZ), "outputs": {}}
+    for i, name in enumerate(est.outputs):
+        noise = est.noise_std[i]
+        dist = est.distortion_std[i] if est.distortion_std is not None else np.full(f.size, np.nan)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = dist / noise
+        fin = np.isfinite(ratio)
+        out["outputs"][name] = {
+            "noise_std": noise.tolist(), "distortion_std": dist.tolist(),
+            "distortion_to_noise_modes": float(np.median(ratio[modes & fin])) if np.any(modes & fin) else None,
+            "distortion_to_noise_all": float(np.median(ratio[fin])) if np.any(fin) else None,
+            "odd_nonexcited_to_noise": float(odd[i]), "even_nonexcited_to_noise": float(even[i]),
+        }
+    return out
+
 
 def rig_of(plan_rig: str, overrides: Mapping[str, Any]) -> RigParams:
     """The plan's rig with one test's overrides."""
@@ -357,7 +407,7 @@ def analyse_test(job: Mapping[str, Any]) -> TestAnalysis:
         rig = rig_of(job["rig"], rec.rig_overrides)
         if rec.kind == "free-decay":
             out = analyse_free_decay(rec, rig)
-        elif rec.kind in ("random", "sweep", "sine", "stepped-sine"):
+        elif rec.kind in ("random", "sweep", "sine", "stepped-sine", "multisine"):
             out = analyse_forced(rec, rig)
         else:
             out = {"doc": {"test": rec.name, "kind": rec.kind, "file": rec.file, "warnings": [],

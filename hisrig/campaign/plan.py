@@ -20,7 +20,7 @@ A plan is a TOML document (see ``default_plan.toml`` for a complete example)::
 
     [[tests]]
     name = "fd-valves"            # unique; [A-Za-z0-9_.-]+
-    kind = "free-decay"           # free-decay | sine | stepped-sine | sweep | random | idle
+    kind = "free-decay"           # free-decay | sine | stepped-sine | sweep | random | multisine | idle
     duration = 6.0
     [tests.conditions]
     mean_pressure = 10.0e5        # [Pa] gauge -> hydraulics.mean_pressure
@@ -30,7 +30,10 @@ Test options mirror ``hisrig record --test``: ``amplitude`` [m], ``frequency`` [
 ``f_start`` / ``f_end`` [Hz] (sweep, stepped-sine, random), ``duration`` [s] (the excitation or
 the decay record), ``settle`` [s], ``ramp`` [s], ``steps`` (stepped-sine), ``sweep``
 (``log``/``linear``), ``decay`` (``pulse``/``release``/``step``), ``force`` [N], ``pulse`` [s],
-``roll_arm`` [m] (free-decay pulse), ``tail`` [s] and ``seed`` (random programs).
+``roll_arm`` [m] (free-decay pulse), ``tail`` [s] and ``seed`` (random programs and multisines).
+A ``multisine`` takes ``amplitude`` as its RMS [m], ``f_start`` / ``f_end``, ``period`` [s],
+``periods`` (steady periods per realisation), ``realisations`` and ``transient_periods``; its
+``duration`` follows from them.
 
 Conditions become rig overrides (dotted keys of the rig file):
 
@@ -86,20 +89,22 @@ __all__ = [
     "rig_config_label",
 ]
 
-TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "idle")
+TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "multisine", "idle")
 """Test kinds (as ``hisrig record --test``)."""
 
-FORCED_KINDS = ("sine", "stepped-sine", "sweep", "random")
+FORCED_KINDS = ("sine", "stepped-sine", "sweep", "random", "multisine")
 """Kinds that drive the pad and give transmissibilities."""
 
-EMBEDDED_PLANS = ("default", "examples")
-"""Plans shipped in ``hisrig/campaign`` (``<name>_plan.toml``): the thesis campaign of ``hisrig demo``
-and the example recordings of ``recordings/examples``."""
+EMBEDDED_PLANS = ("default", "examples", "bla")
+"""Plans shipped in ``hisrig/campaign`` (``<name>_plan.toml``): the thesis campaign of ``hisrig demo``,
+the example recordings of ``recordings/examples``, and the multisine check of the best linear
+approximation (quadratic against linear valves on the simulated rig)."""
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 # option -> (type, check); numbers are SI
-_FLOAT_POSITIVE = ("amplitude", "frequency", "f_start", "f_end", "duration", "pulse")
+_FLOAT_POSITIVE = ("amplitude", "frequency", "f_start", "f_end", "duration", "pulse", "period")
+_MULTISINE_INTS = {"periods": 1, "realisations": 1, "transient_periods": 0}
 _FLOAT_NON_NEGATIVE = ("settle", "ramp", "tail")
 _OPTION_KEYS = (
     "amplitude",
@@ -117,6 +122,10 @@ _OPTION_KEYS = (
     "roll_arm",
     "tail",
     "seed",
+    "period",
+    "periods",
+    "realisations",
+    "transient_periods",
 )
 _CONDITION_KEYS = ("mean_pressure", "arrangement", "hydraulics", "valves", "line_diameter", "mass", "set")
 _TEST_KEYS = ("name", "kind", "description", "conditions", *_OPTION_KEYS)
@@ -312,6 +321,10 @@ def _options(where: str, kind: str, raw: Mapping[str, Any]) -> dict[str, Any]:
             opts[key] = _number(where, key, value, non_negative=True)
         elif key in ("force", "roll_arm"):
             opts[key] = _number(where, key, value)
+        elif key in _MULTISINE_INTS:
+            if isinstance(value, bool) or not isinstance(value, int) or value < _MULTISINE_INTS[key]:
+                raise PlanError(f"{where}: {key}: expected an integer >= {_MULTISINE_INTS[key]}, got {value!r}")
+            opts[key] = int(value)
         elif key in ("steps", "seed"):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise PlanError(f"{where}: {key}: expected an integer, got {value!r}")
@@ -331,12 +344,12 @@ def _options(where: str, kind: str, raw: Mapping[str, Any]) -> dict[str, Any]:
         if "f_start" in raw or "f_end" in raw:
             raise PlanError(f"{where}: f_start/f_end are for sweep, stepped-sine and random; sine takes frequency")
         opts.setdefault("frequency", 2.0)
-    elif kind in ("sweep", "stepped-sine", "random"):
+    elif kind in ("sweep", "stepped-sine", "random", "multisine"):
         if "frequency" in raw:
             raise PlanError(f"{where}: frequency: kind {kind!r} takes f_start/f_end, not frequency")
         opts.setdefault("f_start", 0.5)
         opts.setdefault("f_end", 20.0)
-        if not opts["f_start"] < opts["f_end"] and kind == "random":
+        if not opts["f_start"] < opts["f_end"] and kind in ("random", "multisine"):
             raise PlanError(f"{where}: f_start: must be below f_end ({opts['f_end']!r}), got {opts['f_start']!r}")
         if max(opts["f_start"], opts["f_end"]) > _F_MAX_HZ:
             raise PlanError(f"{where}: f_end: {max(opts['f_start'], opts['f_end'])!r} Hz: at most {_F_MAX_HZ:g} Hz "
@@ -352,6 +365,22 @@ def _options(where: str, kind: str, raw: Mapping[str, Any]) -> dict[str, Any]:
         for key in ("decay", "pulse", "roll_arm"):
             if key in raw:
                 raise PlanError(f"{where}: {key}: only for kind 'free-decay'")
+    if kind != "multisine":
+        for key in ("period", *_MULTISINE_INTS):
+            if key in raw:
+                raise PlanError(f"{where}: {key}: only for kind 'multisine'")
+    else:
+        if "duration" in raw:
+            raise PlanError(f"{where}: duration: a multisine's follows from period, periods, realisations "
+                            "and transient_periods")
+        opts.setdefault("period", 20.0)
+        opts.setdefault("periods", 5)
+        opts.setdefault("realisations", 1)
+        opts.setdefault("transient_periods", 1)
+        if opts["periods"] < 2 and opts["realisations"] < 2:
+            raise PlanError(f"{where}: periods: need two periods or two realisations for a variance")
+        opts["duration"] = opts["realisations"] * (
+            (opts["transient_periods"] + opts["periods"]) * opts["period"] + 2 * opts["ramp"])
     if kind != "stepped-sine" and "steps" in raw:
         raise PlanError(f"{where}: steps: only for kind 'stepped-sine'")
     if kind == "stepped-sine" and opts["duration"] / opts["steps"] < 1.0:
@@ -604,7 +633,11 @@ def _applies(key: str, kind: str) -> bool:
     if key in ("frequency",):
         return kind == "sine"
     if key in ("f_start", "f_end"):
-        return kind in ("sweep", "stepped-sine", "random")
+        return kind in ("sweep", "stepped-sine", "random", "multisine")
+    if key in ("period", *_MULTISINE_INTS):
+        return kind == "multisine"
+    if key == "duration":
+        return kind != "multisine"
     if key in ("decay", "pulse", "roll_arm"):
         return kind == "free-decay"
     if key == "steps":

@@ -190,6 +190,45 @@ def _fig_transmissibility(figs: _Figures, doc: Mapping[str, Any], plots: Mapping
     return names
 
 
+def _fig_bla(figs: _Figures, plots: Mapping[str, Any]) -> str | None:
+    """The multisine tests' best linear approximations side by side: noise against distortion."""
+    from hisrig.plotting import bla_distortion_figure
+
+    items = list(plots.get("bla", {}).items())
+    if not items:
+        return None
+    (name0, first), *rest = items
+    return figs.save(bla_distortion_figure(first, title=name0, others=rest), "bla_distortion")
+
+
+def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> list[str]:
+    rows = []
+    for d in doc["transmissibility"]:
+        b = d.get("bla")
+        if not b:
+            continue
+        law = next((x.split("=", 1)[1] for x in d.get("conditions", {}).get("set", [])
+                    if x.startswith("simulator.valve_law=")), "")
+        for out, o in b["outputs"].items():
+            rows.append([html.escape(d["test"]), html.escape(law or "–"), html.escape(out),
+                         f"{b['realisations']} x {'/'.join(str(p) for p in b['periods'])}",
+                         _f(o["distortion_to_noise_modes"], ".3g"), _f(o["distortion_to_noise_all"], ".3g"),
+                         _f(o["odd_nonexcited_to_noise"], ".3g"), _f(o["even_nonexcited_to_noise"], ".3g")])
+    if not rows:
+        return []
+    parts = [("<h2>Best linear approximation (multisine tests)</h2><p>Period-synchronous estimate over the "
+             "steady periods of each realisation: the noise from the period-to-period variation, the nonlinear "
+             "distortion from the variation between realisations (robust method). A ratio of distortion to noise "
+             "std near 1 or below: the test is linear within its noise; well above 1: the valves' nonlinearity "
+             "shows, and the fitted coefficients are the best linear approximation at this amplitude. "
+             "Non-excited lines: mean power over the noise's (1: nothing there).</p>"),
+             _table(["test", "valve law", "output", "realisations x periods", "distortion/noise std (modes)",
+                     "(all lines)", "odd non-excited / noise", "even non-excited / noise"], rows, left=3)]
+    if name:
+        parts.append(figs.img(name, "best linear approximation: noise and distortion"))
+    return parts
+
+
 def _slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-." else "_" for c in s)
 
@@ -393,6 +432,7 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
     for name in fig_names["transmissibility"]:
         parts.append(figs.img(name, name))
     # valve fit
+    parts += _bla_section(doc, figs, fig_names.get("bla"))
     parts.append("<h2>Fitted valve loss coefficients (Table 7.7)</h2>")
     parts.append("<p>Complex transmissibilities of bounce and roll, weighted by their Bendat &amp; Piersol errors, "
                  "fitted with the impedance model in log parameters; per arrangement jointly over the pressures, "
@@ -495,6 +535,7 @@ def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, A
         "transmissibility": _fig_transmissibility(figs, doc, plots),
         "overlays": _fig_fit_overlays(figs, doc, plots),
         "valves": _fig_valves(figs, doc),
+        "bla": _fig_bla(figs, plots),
     }
     from hisrig.atomic import atomic_output
 

@@ -132,6 +132,7 @@ def build_program(spec: Mapping[str, Any], *, simulated: bool, limits: Any = Non
     from hisrig.drivers.programs import (
         free_decay_program,
         idle_program,
+        multisine_program,
         random_program,
         sine_program,
         stepped_sine_program,
@@ -159,6 +160,11 @@ def build_program(spec: Mapping[str, Any], *, simulated: bool, limits: Any = Non
         return random_program(
             o["amplitude"], o["f_start"], o["f_end"], o["duration"], seed=seed, ramp_s=o["ramp"], settle_s=settle
         )
+    if kind == "multisine":
+        return multisine_program(
+            o["amplitude"], o["f_start"], o["f_end"], period_s=o["period"], periods=o["periods"],
+            realisations=o["realisations"], transient_periods=o["transient_periods"],
+            seed=int(o.get("seed", spec.get("seed", 0))), ramp_s=o["ramp"], settle_s=settle)
     if kind == "idle":
         return idle_program(o["duration"])
     method = cast(Literal["pulse", "release", "step"], o.get("decay") or ("pulse" if simulated else "step"))

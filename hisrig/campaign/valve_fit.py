@@ -1,6 +1,7 @@
 """The valve fit across the forced tests of a campaign, per group and per test, with its truth.
 
-Groups are the tests of one arrangement, line diameter and mass configuration; each group is
+Groups are the tests of one arrangement, line diameter, mass configuration and further rig
+overrides (``set``); each group is
 fitted jointly over its mean pressures and per test (per pressure, thesis Table 7.7)
 (:func:`~hisrig.identification.valves.fit_valve_coefficients`), with the band sensitivity as a
 diagnostic.  :func:`held_out_validation` predicts forced tests that a fit did not see (a left-out
@@ -60,7 +61,9 @@ def _group_key(doc: Mapping[str, Any]) -> str:
     c = doc["config"]
     key = f"{c['arrangement']} d{c['line_diameter_m'] * 1e3:g}mm"
     mass = doc.get("conditions", {}).get("mass")
-    return f"{key} {mass}" if mass else key
+    key = f"{key} {mass}" if mass else key
+    extra = doc.get("conditions", {}).get("set") or []     # other rig overrides: another configuration
+    return f"{key} [{', '.join(extra)}]" if extra else key
 
 def _fit_group(ref: RigParams, tests: Sequence[Any], per_test: bool) -> tuple[Any, list[str]]:
     from hisrig.identification.valves import fit_valve_coefficients

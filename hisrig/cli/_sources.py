@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from hisrig._typing import FloatArray
-from hisrig.errors import HisrigError, HisrigWarning, RecordingFormatError
+from hisrig.errors import HisrigError, HisrigWarning, InsufficientDataError, RecordingFormatError
 from hisrig.identification.resample import uniform_signals
 from hisrig.model.params import RigParams
 
@@ -386,34 +386,13 @@ def periodic_period(src: Source, x: FloatArray | None = None) -> float | None:
 
 
 def periodic_layout(src: Source, period_s: float) -> tuple[int, list[tuple[int, int]], list[int] | None]:
-    """Samples per period, (start sample, periods) per realisation, and lines from the events.
+    """:func:`hisrig.identification.periodic.period_layout` of a source (its events, its times)."""
+    from hisrig.identification.periodic import period_layout
 
-    A recording of a ``multisine`` program marks each period (``period`` events with
-    ``realisation`` and ``transient``); the realisations start at their first steady period.
-    Without events the whole source is one realisation from its first sample.
-    """
-    n = round(period_s * src.fs)
-    per = [e for e in src.events if e.get("name") == "period"]
-    lines = None
-    for e in src.events:
-        if e.get("name") == "excitation_start" and e.get("data", {}).get("excited_lines"):
-            lines = [int(k) for k in e["data"]["excited_lines"]]
-    if not per:
-        return n, [(0, src.t.size // n)], lines
-    blocks: dict[int, list[float]] = {}
-    for e in per:
-        data = e.get("data", {})
-        if not data.get("transient", False):
-            blocks.setdefault(int(data.get("realisation", 0)), []).append(float(e["timestamp_s"]))
-    out = []
-    for m in sorted(blocks):
-        start = int(np.searchsorted(src.t, min(blocks[m]) - 0.25 / src.fs))
-        k = min(len(blocks[m]), (src.t.size - start) // n)
-        if k >= 1:
-            out.append((start, k))
-    if not out:
-        raise HisrigError(f"{src.path}: the period events leave no whole steady period in the recording")
-    return n, out, lines
+    try:
+        return period_layout(src.t, src.fs, src.events, period_s)
+    except InsufficientDataError as err:
+        raise HisrigError(f"{src.path}: {err}") from None
 
 
 def periodic_transmissibility(

@@ -31,9 +31,9 @@ with, so variances are averaged over ``2 smooth_lines + 1`` neighbouring excited
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -51,6 +51,7 @@ __all__ = [
     "bla_from_spectra",
     "detect_period",
     "estimate_frf_periodic",
+    "period_layout",
     "transient_periods",
 ]
 
@@ -535,3 +536,70 @@ def _nonexcited(ys: Sequence[ComplexArray], p_use: int, exc: np.ndarray, f_all: 
         odd_multisine=odd_ms, f_excited_hz=f_all[exc], f_odd_hz=f_all[odd_k], f_even_hz=f_all[even_k],
         excited=take(level, exc), odd=take(level, odd_k), even=take(level, even_k),
         noise_excited=take(noise, exc), noise_odd=take(noise, odd_k), noise_even=take(noise, even_k))
+
+
+def period_layout(
+    t: FloatArray,
+    fs_hz: float,
+    events: Sequence[Mapping[str, Any]],
+    period_s: float,
+    *,
+    time_key: str = "timestamp_s",
+) -> tuple[int, list[tuple[int, int]], list[int] | None]:
+    """Samples per period, (start sample, periods) per realisation, and the excited lines, from
+    the events of a recorded multisine.
+
+    A ``multisine`` program marks each period (``period`` events with ``realisation`` and
+    ``transient``) and its excited lines (``excitation_start``); each realisation starts at its
+    first steady period.  Without period events the whole record is one realisation from its first
+    sample.
+
+    Parameters
+    ----------
+    t : FloatArray
+        Uniform sample times [s].
+    fs_hz : float
+        Sampling rate [Hz].
+    events : sequence of Mapping
+        The recording's events (``name``, ``data`` and the time under ``time_key`` [s]).
+    period_s : float
+        Period [s].
+    time_key : str
+        The events' time field.
+
+    Returns
+    -------
+    n : int
+        Samples per period.
+    blocks : list of (int, int)
+        Start sample and whole steady periods in the record, per realisation.
+    lines : list of int or None
+        The recorded excited DFT lines, None when not recorded.
+
+    Raises
+    ------
+    InsufficientDataError
+        The period events leave no whole steady period in the record.
+    """
+    n = round(period_s * fs_hz)
+    per = [e for e in events if e.get("name") == "period"]
+    lines = None
+    for e in events:
+        if e.get("name") == "excitation_start" and e.get("data", {}).get("excited_lines"):
+            lines = [int(k) for k in e["data"]["excited_lines"]]
+    if not per:
+        return n, [(0, t.size // n)], lines
+    starts: dict[int, list[float]] = {}
+    for e in per:
+        data = e.get("data", {})
+        if not data.get("transient", False):
+            starts.setdefault(int(data.get("realisation", 0)), []).append(float(e[time_key]))
+    out = []
+    for m in sorted(starts):
+        start = int(np.searchsorted(t, min(starts[m]) - 0.25 / fs_hz))
+        k = min(len(starts[m]), (t.size - start) // n)
+        if k >= 1:
+            out.append((start, k))
+    if not out:
+        raise InsufficientDataError("the period events leave no whole steady period in the record")
+    return n, out, lines
