@@ -89,6 +89,11 @@ def _plan(test_body: str, conditions: str = "") -> str:
         ('kind = "random"', 'set = ["hydraulics.valves.nope=1"]', r"test 't1'.*hydraulics.valves.nope: no such key"),
         ('kind = "free-decay"\nsteps = 3', "", r"test 't1'.*steps: only for kind 'stepped-sine'"),
         ('kind = "stepped-sine"\nsteps = 20\nduration = 5.0', "", r"test 't1'.*leaves dwells under 1 s"),
+        ('kind = "random"\nperiods = 3', "", r"test 't1'.*periods: only for kind 'multisine'"),
+        ('kind = "multisine"\nduration = 30.0', "", r"test 't1'.*duration: a multisine's follows from period"),
+        ('kind = "multisine"\nrealisations = 0', "", r"test 't1'.*realisations: expected an integer >= 1"),
+        ('kind = "multisine"\nperiods = 1', "", r"test 't1'.*need two periods or two realisations"),
+        ('kind = "multisine"\nfrequency = 2.0', "", r"test 't1'.*frequency: kind 'multisine' takes f_start/f_end"),
     ],
 )
 def test_bad_plans_name_the_test_and_the_key(body: str, conditions: str, match: str) -> None:
@@ -136,20 +141,43 @@ def test_default_plan_has_the_thesis_test_matrix() -> None:
     assert all(t.rig.hydraulics.mean_pressure == 10e5 for t in decays)
     novalves = next(t for t in decays if t.rig.hydraulics.valves.cylinder == 0)
     assert novalves.rig.hydraulics.valves.accumulator == 0
-    # forced: both arrangements at 15, 20, 25 bar, 13.3 mm lines, left pad (Figs 7.12-7.14, Table 7.7)
-    matrix = {(t.rig.hydraulics.arrangement, t.rig.hydraulics.mean_pressure) for t in forced}
-    assert matrix == {(a, p) for a in ("anti-oppositional", "anti-synchronous") for p in (15e5, 20e5, 25e5)}
-    assert len(forced) == 6
-    assert all(t.rig.hydraulics.line.diameter == 0.0133 for t in forced)
+    # forced: both arrangements at 15, 20, 25 bar, 13.3 mm lines, left pad (Figs 7.12-7.14, Table 7.7),
+    # and at 20 bar with the alternative 16.5 mm lines
+    matrix = {(t.rig.hydraulics.arrangement, t.rig.hydraulics.mean_pressure, t.rig.hydraulics.line.diameter)
+              for t in forced}
+    assert matrix == {(a, p, 0.0133) for a in ("anti-oppositional", "anti-synchronous") for p in (15e5, 20e5, 25e5)} | {
+        (a, 20e5, 0.0165) for a in ("anti-oppositional", "anti-synchronous")}
+    assert len(forced) == 8
     assert all(t.rig.hydraulics.valves.cylinder > 0 for t in forced)
     assert all(0.5 <= t.options["f_start"] and t.options["f_end"] <= 20.0 for t in forced)
     assert all(0.002 <= t.options["amplitude"] <= 0.005 for t in forced)
-    # the rig time budget that keeps the demo under 3 minutes on 2 cores (~0.45 CPU-s per rig-s)
-    assert plan.planned_duration_s < 240
+    # the rig time budget that keeps the demo under 4 minutes on 2 cores (~0.45 CPU-s per rig-s)
+    assert plan.planned_duration_s < 300
 
 
 def test_config_label() -> None:
     plan = load_plan("default")
     labels = [rig_config_label(t.rig, t.conditions) for t in plan.tests]
     assert labels[:3] == ["nohis", "ao-10bar-d13.3-novalves", "ao-10bar-d13.3"]
-    assert labels[3] == "ao-15bar-d13.3" and labels[-1] == "as-25bar-d13.3"
+    assert labels[3] == "ao-15bar-d13.3" and labels[-3] == "as-25bar-d13.3"
+    assert labels[-2:] == ["ao-20bar-d16.5", "as-20bar-d16.5"]
+
+
+def test_multisine_tests_and_the_bla_plan() -> None:
+    plan = parse_plan(_plan('kind = "multisine"\namplitude = 0.001\nf_start = 0.3\nf_end = 5.0\nperiod = 5.0\n'
+                            'periods = 2\nrealisations = 3\nseed = 4'))
+    (t,) = plan.tests
+    assert t.forced and t.kind == "multisine"
+    o = t.options
+    assert (o["period"], o["periods"], o["realisations"], o["transient_periods"]) == (5.0, 2, 3, 1)
+    # the duration follows from the periods: 3 x ((1 + 2) x 5 s + 2 ramps)
+    assert o["duration"] == pytest.approx(3 * (3 * 5.0 + 2 * o["ramp"]))
+    from hisrig.campaign.runner import build_program
+
+    prog = build_program(t.to_dict(), simulated=True)
+    assert prog.kind == "multisine" and prog.parameters["realisations"] == 3 and prog.parameters["seed"] == 4
+    assert prog.duration_s == pytest.approx(o["duration"] + 2 * o["settle"])
+    bla = load_plan("bla")
+    laws = [t.rig.simulator.get("valve_law", "quadratic") for t in bla.tests]
+    assert [t.kind for t in bla.tests] == ["multisine", "multisine"] and laws == ["quadratic", "linear"]
+    assert all(t.options["realisations"] >= 2 for t in bla.tests)     # distortion separated from noise
