@@ -357,9 +357,10 @@ def bla_summary(res: Any) -> dict[str, Any]:
     """The JSON part of a multisine's best linear approximation: noise against distortion per line.
 
     Per output: ``noise_std`` and ``distortion_std`` per excited line (standard deviations of H,
-    its unit; distortion null with one realisation), the median distortion/noise ratio over the
-    body modes (:data:`BLA_MODE_BAND_HZ`) and over all lines, and the mean power of the odd and
-    even non-excited lines relative to the noise (about 1: no distortion there).
+    its unit; distortion null with one realisation), their medians relative to |H| over the body
+    modes (:data:`BLA_MODE_BAND_HZ`), the median distortion/noise ratio over the modes and over
+    all lines, and the mean power of the odd and even non-excited lines relative to the noise
+    (about 1: no distortion there).
     """
     est, ne = res.estimate, res.nonexcited
     f = est.f_hz
@@ -374,8 +375,13 @@ def bla_summary(res: Any) -> dict[str, Any]:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = dist / noise
         fin = np.isfinite(ratio)
+        mag = np.abs(est.h[i])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel_n, rel_d = noise / mag, dist / mag
         out["outputs"][name] = {
             "noise_std": noise.tolist(), "distortion_std": dist.tolist(),
+            "noise_rel_modes": float(np.median(rel_n[modes])) if np.any(modes) else None,
+            "distortion_rel_modes": float(np.nanmedian(rel_d[modes])) if np.any(modes & fin) else None,
             "distortion_to_noise_modes": float(np.median(ratio[modes & fin])) if np.any(modes & fin) else None,
             "distortion_to_noise_all": float(np.median(ratio[fin])) if np.any(fin) else None,
             "odd_nonexcited_to_noise": float(odd[i]), "even_nonexcited_to_noise": float(even[i]),

@@ -212,6 +212,9 @@ def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> li
         for out, o in b["outputs"].items():
             rows.append([html.escape(d["test"]), html.escape(law or "–"), html.escape(out),
                          f"{b['realisations']} x {'/'.join(str(p) for p in b['periods'])}",
+                         _f(100 * o["noise_rel_modes"] if o.get("noise_rel_modes") is not None else None, ".2g"),
+                         _f(100 * o["distortion_rel_modes"] if o.get("distortion_rel_modes") is not None else None,
+                            ".2g"),
                          _f(o["distortion_to_noise_modes"], ".3g"), _f(o["distortion_to_noise_all"], ".3g"),
                          _f(o["odd_nonexcited_to_noise"], ".3g"), _f(o["even_nonexcited_to_noise"], ".3g")])
     if not rows:
@@ -222,7 +225,8 @@ def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> li
              "std near 1 or below: the test is linear within its noise; well above 1: the valves' nonlinearity "
              "shows, and the fitted coefficients are the best linear approximation at this amplitude. "
              "Non-excited lines: mean power over the noise's (1: nothing there).</p>"),
-             _table(["test", "valve law", "output", "realisations x periods", "distortion/noise std (modes)",
+             _table(["test", "valve law", "output", "realisations x periods", "noise σ/|G| [%] (modes)",
+                     "distortion σ/|G| [%] (modes)", "distortion/noise std (modes)",
                      "(all lines)", "odd non-excited / noise", "even non-excited / noise"], rows, left=3)]
     if name:
         parts.append(figs.img(name, "best linear approximation: noise and distortion"))

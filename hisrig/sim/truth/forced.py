@@ -92,12 +92,16 @@ def rerun_transmissibility(rig: RigParams, program: ProgramLike, *, nperseg: int
     The test's program is run through the simulator at 1 kHz without bus or sensor noise; over
     its steady window the same H1 estimate as for the recording
     (:func:`hisrig.campaign.per_test.analyse_forced`) is formed.  The valve fit of these estimates gives the pseudo-true
-    coefficients that the fit of the recording should cover.  None for stepped sines.
+    coefficients that the fit of the recording should cover.  A multisine's re-run gets the
+    same best linear approximation as its recording (its periods and realisations from the
+    program's steps); None for stepped sines.
     """
     from hisrig.identification import body_modal_signals, estimate_frf
     from hisrig.sim.experiments import simulate_setpoints
 
     kind = program.kind
+    if kind == "multisine":
+        return _rerun_bla(rig, program)
     if kind not in ("random", "sweep", "sine"):
         return None
     ((t_a, t_b, _f),) = program_windows(program)
@@ -110,6 +114,26 @@ def rerun_transmissibility(rig: RigParams, program: ProgramLike, *, nperseg: int
         warnings.simplefilter("ignore")
         return estimate_frf(rec["road_left"], np.vstack([bounce, roll]), sub / program.dt, nperseg=nperseg,
                             excitation=excitation, f_max_hz=25.0, output_names=list(FORCED_OUTPUTS))  # type: ignore[arg-type]
+
+def _rerun_bla(rig: RigParams, program: ProgramLike) -> Any:
+    """The periodic BLA of a noise-free re-run of a multisine program at 1 kHz (its FrfEstimate)."""
+    from hisrig.identification import body_modal_signals
+    from hisrig.identification.periodic import estimate_frf_periodic, period_layout
+    from hisrig.sim.experiments import simulate_setpoints
+
+    sub = max(1, round(program.dt / 1e-3))
+    fs = sub / program.dt
+    period = float(program.parameters["period_s"])
+    rec = simulate_setpoints(rig, program.setpoints, program.dt, signals=["road_left", *BODY], substeps=sub)
+    events = [{"name": st.name, "t": st.t_s, "data": st.data} for st in program.steps]
+    n, blocks, lines = period_layout(rec["t"], fs, events, period, time_key="t")
+    bounce, roll = body_modal_signals(rec[BODY[0]], rec[BODY[1]], rig.vehicle.half_track)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return estimate_frf_periodic(rec["road_left"], np.vstack([bounce, roll]), n / period, period,
+                                     realisations=blocks, excited=lines, f_max_hz=25.0,
+                                     output_names=list(FORCED_OUTPUTS)).estimate
+
 
 def truth_model(rig: RigParams, window: Mapping[str, Any]) -> Any:
     """The per-valve impedance model of one truth window (seal damping added to the struts)."""
