@@ -126,21 +126,22 @@ def test_bla_plan_distortion_quadratic_against_linear_valves(tmp_path: Path, cap
     doc = json.loads(capsys.readouterr().out)
     analysis = json.loads(Path(doc["report"]["json"]).read_text())
     bla = {d["test"]: d["bla"] for d in analysis["transmissibility"]}
-    assert set(bla) == {"ms-quadratic", "ms-linear"}
+    assert set(bla) == {"ms-quadratic", "ms-linear", "ms-linear-noseals"}
     for b in bla.values():
         assert b["realisations"] == 4 and b["periods"] == [2, 2, 2, 2]
         for o in b["outputs"].values():
             assert len(o["noise_std"]) == len(o["distortion_std"]) == len(b["f_hz"])
     quad = [o["distortion_rel_modes"] for o in bla["ms-quadratic"]["outputs"].values()]
     lin = [o["distortion_rel_modes"] for o in bla["ms-linear"]["outputs"].values()]
-    ratio = [o["distortion_to_noise_modes"] for o in bla["ms-quadratic"]["outputs"].values()]
-    print(f"\ndistortion std / |G| around the modes: quadratic {quad}, linear {lin}; quadratic / noise {ratio}")
-    # quadratic valves: distortion of several % of |G|, far above the noise; linear valves: an order of
-    # magnitude less (what remains on the bus path is below 1 % of |G|; without the bus, within the
-    # noise: tests/sim/test_bla_physics.py)
-    assert min(quad) > 0.03 and min(ratio) > 3
+    ratio = {k: [o["distortion_to_noise_modes"] for o in b["outputs"].values()] for k, b in bla.items()}
+    print(f"\ndistortion std / |G| around the modes: quadratic {quad}, linear {lin}; distortion / noise {ratio}")
+    # quadratic valves: distortion of several % of |G|, far above the noise; linear valves with the Coulomb
+    # seals: an order of magnitude less; a linear rig (no seal friction): within the noise
+    assert min(quad) > 0.03 and min(ratio["ms-quadratic"]) > 3
     assert max(lin) < 0.01 and all(q > 5 * x for q, x in zip(quad, lin, strict=True))
+    assert max(ratio["ms-linear-noseals"]) < 1.5
     html = Path(doc["report"]["html"]).read_text()
     assert "Best linear approximation (multisine tests)" in html and (out / "report" / "bla_distortion.png").exists()
-    # the two valve laws are separate valve-fit groups
-    assert len(analysis["valve_fit"]["groups"]) == 2
+    # the three rig variants are separate valve-fit groups, each checked against its truth
+    assert len(analysis["valve_fit"]["groups"]) == 3
+    assert all(c["pass"] for c in analysis["checks"]), [c for c in analysis["checks"] if not c["pass"]]

@@ -178,6 +178,8 @@ def test_multisine_tests_and_the_bla_plan() -> None:
     assert prog.kind == "multisine" and prog.parameters["realisations"] == 3 and prog.parameters["seed"] == 4
     assert prog.duration_s == pytest.approx(o["duration"] + 2 * o["settle"])
     bla = load_plan("bla")
-    laws = [t.rig.simulator.get("valve_law", "quadratic") for t in bla.tests]
-    assert [t.kind for t in bla.tests] == ["multisine", "multisine"] and laws == ["quadratic", "linear"]
+    laws = [(t.rig.simulator.get("valve_law", "quadratic"), t.rig.simulator.get("seal_friction", 2.0))
+            for t in bla.tests]
+    assert {t.kind for t in bla.tests} == {"multisine"}
+    assert laws == [("quadratic", 2.0), ("linear", 2.0), ("linear", 0.0)]
     assert all(t.options["realisations"] >= 2 for t in bla.tests)     # distortion separated from noise

@@ -1,4 +1,6 @@
-"""Physics check of the BLA on the simulated rig: quadratic valves distort, linear valves do not."""
+"""Physics check of the BLA on the simulated rig: quadratic valves distort; linear valves without the
+Coulomb seal friction do not (the seals' 2 N friction alone distorts an order of magnitude less than
+quadratic valves, but well above the noise)."""
 
 from __future__ import annotations
 
@@ -15,8 +17,11 @@ SIG = ["road_left", "body_disp_left", "body_disp_right"]
 NOISE_M = 2e-6          # displacement sensor noise of the simulated rig [m RMS]
 
 
-def bla_on_sim(law: str) -> PeriodicFrf:
-    rig = load_rig("uts-half-car").with_values({"simulator.valve_law": law})
+def bla_on_sim(law: str, seal_friction: float | None = None) -> PeriodicFrf:
+    values: dict[str, object] = {"simulator.valve_law": law}
+    if seal_friction is not None:
+        values["simulator.seal_friction"] = seal_friction
+    rig = load_rig("uts-half-car").with_values(values)
     prog = multisine_program(0.0013, 0.3, 5.0, period_s=5.0, periods=2, realisations=4, transient_periods=1,
                              seed=1, ramp_s=0.5)
     rec = simulate_setpoints(rig, prog.setpoints, DT, signals=SIG)
@@ -34,14 +39,20 @@ def bla_on_sim(law: str) -> PeriodicFrf:
 
 @pytest.mark.slow
 def test_quadratic_valves_distort_around_bounce_and_roll_linear_valves_do_not() -> None:
-    quad, lin = bla_on_sim("quadratic"), bla_on_sim("linear")
-    for res in (quad, lin):
+    quad, lin, lin_free = bla_on_sim("quadratic"), bla_on_sim("linear"), bla_on_sim("linear", seal_friction=0.0)
+    for res in (quad, lin, lin_free):
         assert res.transient_periods == (1,) * 4 and res.n_periods == (2,) * 4
     f = quad.estimate.f_hz
     modes = (f >= 0.7) & (f <= 2.5)                     # bounce ~1 Hz, roll ~1.6 Hz
-    q = quad.estimate.distortion_std / quad.estimate.noise_std
-    lr = lin.estimate.distortion_std / lin.estimate.noise_std
-    print(f"\nmedian distortion/noise std around the modes: quadratic {np.median(q[:, modes], axis=1)}, "
-          f"linear {np.median(lr[:, modes], axis=1)}")
-    assert np.all(np.median(q[:, modes], axis=1) > 3)
-    assert np.all(np.median(lr[:, modes], axis=1) < 1.5)
+
+    def ratio(r: PeriodicFrf) -> np.ndarray:
+        return np.median((r.estimate.distortion_std / r.estimate.noise_std)[:, modes], axis=1)
+
+    def rel(r: PeriodicFrf) -> np.ndarray:
+        return np.median((r.estimate.distortion_std / np.abs(r.estimate.h))[:, modes], axis=1)
+
+    print(f"\nmedian distortion/noise std around the modes: quadratic {ratio(quad)}, linear {ratio(lin)}, "
+          f"linear without seal friction {ratio(lin_free)}; distortion/|G|: {rel(quad)}, {rel(lin)}, {rel(lin_free)}")
+    assert np.all(ratio(quad) > 3)
+    assert np.all(ratio(lin_free) < 1.5)                # a linear rig: distortion within the noise
+    assert np.all(rel(lin) < rel(quad) / 5)             # Coulomb seals alone: far below quadratic valves
