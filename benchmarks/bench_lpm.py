@@ -12,6 +12,9 @@ carries white noise (SNR 20 dB).  For each estimator, over N draws of the same r
 * std: empirical std of H (per part) over draws / the estimator's reported std (1 = calibrated);
 * coverage of the 95 % confidence circle;
 * time per estimate, as a ratio to the Welch anchor measured in the same run.
+
+Target: the LPM's bias near the mode below Welch's at either segment length, its 95 % coverage
+near the mode within 93-97 %.
 """
 
 from __future__ import annotations
