@@ -204,7 +204,8 @@ def held_out_validation(groups: Mapping[str, Sequence[Mapping[str, Any]]], rigs:
     """Forced tests predicted by valve fits that did not see them, against the prediction's band.
 
     Two hold-outs per arrangement (and mass configuration): every test of a group of three or more
-    pressures, predicted by the joint fit of the group's other tests (``held_out = "pressure"``);
+    tests, predicted by the joint fit of the group's other tests (``held_out = "pressure"``, or
+    ``"test"`` when another test at its pressure was fitted);
     and every test of another line diameter, predicted by each group's joint fit
     (``"line_diameter"``).  A prediction is the impedance model with the fitted coefficients at
     the held-out test's conditions (:func:`~hisrig.identification.valves.validate_valve_fit`):
@@ -256,7 +257,9 @@ def held_out_validation(groups: Mapping[str, Sequence[Mapping[str, Any]]], rigs:
                 fit, _ = _fit_group(rigs[rest[0]["test"]], [vt(m) for m in rest], False)
                 return validate_valve_fit(fit, vt(d), band_hz=FIT_BAND_HZ)
 
-            out.append(attempt(names, "pressure", d["test"], loo))
+            seen = {m["config"]["mean_pressure_pa"] for m in rest}
+            what = "test" if d["config"]["mean_pressure_pa"] in seen else "pressure"
+            out.append(attempt(names, what, d["test"], loo))
     for g, members in groups.items():
         joint = fits.get(g, {}).get("joint")
         if joint is None:
