@@ -119,6 +119,7 @@ def test_examples_regenerate(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)      # three simulated multisines of 65 s: a hang guard on a loaded machine
 def test_bla_plan_distortion_quadratic_against_linear_valves(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The embedded bla plan: quadratic valves distort above the noise around the modes, linear ones do not."""
     out = tmp_path / "bla"

@@ -38,6 +38,7 @@ def bla_on_sim(law: str, seal_friction: float | None = None) -> PeriodicFrf:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)      # three simulated multisines of 65 s: a hang guard on a loaded machine
 def test_quadratic_valves_distort_around_bounce_and_roll_linear_valves_do_not() -> None:
     quad, lin, lin_free = bla_on_sim("quadratic"), bla_on_sim("linear"), bla_on_sim("linear", seal_friction=0.0)
     for res in (quad, lin, lin_free):
