@@ -55,6 +55,11 @@ __all__ = [
     "transient_periods",
 ]
 
+NONLINEAR_LEVEL = 10.0
+"""Mean power of the non-excited lines over the noise's above which one realisation draws a warning
+(its error bars hold the noise only, not the nonlinear distortion that these lines reveal), when
+that power is also above -60 dB of the excited lines'."""
+
 EXCITED_THRESHOLD = 0.1
 """Automatic excited-line detection: lines whose mean input amplitude is at least this fraction of
 the largest one (-20 dB)."""
@@ -501,13 +506,22 @@ def estimate_frf_periodic(
         emit(warn, caveats.LowCoherenceWarning,
              f"{100 * float(np.mean(~valid)):.0f} % of the excited lines are below coherence "
              f"{coherence_threshold:g} or have no error estimate: more excitation or more periods")
+    nonexc = _nonexcited(ys, p_use, exc, f_all)
+    if m == 1:
+        worst = np.nanmax(np.concatenate([nonexc.ratio_to_noise("odd"), nonexc.ratio_to_noise("even"), [0.0]]))
+        level = max([float(np.mean(v**2)) for v in (nonexc.odd, nonexc.even) if v.size] or [0.0])
+        signal = float(np.mean(nonexc.excited**2)) if nonexc.excited.size else 0.0
+        # distortion that matters: above the noise and above -60 dB of the excited output power
+        if worst > NONLINEAR_LEVEL and level > 1e-6 * signal:
+            emit(warn, caveats.ErrorModelWarning,
+                 f"one realisation, and the non-excited lines carry {worst:.3g} x the noise power: the system "
+                 "distorts, but its distortion is not in the error bars (noise only); record realisations >= 2")
     est = FrfEstimate(
         f_hz=f, h=g, coherence=bla.coherence, mag_err=mag, rel_err=rel, circle_radius95=rad, valid=valid,
         outputs=names, input=input_name, estimator="BLA", excitation="periodic", window="boxcar",
         nperseg=int(big_n), overlap=0.0, n_seg=int(m * p_use), n_eff=float(dof / 2.0), fs_hz=float(fs),
         coherence_threshold=float(coherence_threshold), input_psd=psd, noise_std=noise_std,
         distortion_std=dist_std, warnings=tuple(warn))
-    nonexc = _nonexcited(ys, p_use, exc, f_all)
     return PeriodicFrf(estimate=est, nonexcited=nonexc, period_s=float(period_s), n_realisations=m,
                        n_periods=tuple(steady), transient_periods=tuple(drops), excited_lines=exc,
                        warnings=tuple(warn))

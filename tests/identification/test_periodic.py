@@ -152,7 +152,8 @@ def test_odd_detection_lines_show_odd_distortion() -> None:
     u = np.fft.irfft(u_f, n)
     u /= u.std()
     y = np.tile(u + 0.2 * u**3, p) + 0.01 * rng.normal(size=n * p)
-    res = estimate_frf_periodic(np.tile(u, p), y, fs, n / fs)
+    with pytest.warns(caveats.ErrorModelWarning, match="not in the error bars"):     # one realisation
+        res = estimate_frf_periodic(np.tile(u, p), y, fs, n / fs)
     ne = res.nonexcited
     assert ne.f_odd_hz.size > 5 and ne.f_even_hz.size > 5
     assert ne.ratio_to_noise("odd")[0] > 100 and ne.ratio_to_noise("even")[0] < 2
@@ -216,3 +217,15 @@ def test_valve_fit_on_the_bla_coverage_over_50_draws() -> None:
     for j in (0, 3):
         assert abs(a[:, j].mean()) < 0.01
         assert 0.90 <= a[:, j + 2].mean() <= 0.98
+
+
+def test_one_realisation_of_a_distorting_system_warns_that_its_error_bars_hold_noise_only() -> None:
+    x, y, fs, per, blocks = _nonlinear(5, 1, "quadratic")
+    with pytest.warns(caveats.ErrorModelWarning, match="not in the error bars"):
+        res = estimate_frf_periodic(x, y, fs, per, realisations=blocks, transient=1)
+    assert any("not in the error bars" in w for w in res.estimate.warnings)
+    x, y, fs, per, blocks = _nonlinear(5, 1, "linear")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", caveats.ErrorModelWarning)
+        res = estimate_frf_periodic(x, y, fs, per, realisations=blocks, transient=1)
+    assert not any("error bars" in w for w in res.estimate.warnings)
