@@ -190,6 +190,49 @@ def _fig_transmissibility(figs: _Figures, doc: Mapping[str, Any], plots: Mapping
     return names
 
 
+def _fig_bla(figs: _Figures, plots: Mapping[str, Any]) -> str | None:
+    """The multisine tests' best linear approximations side by side: noise against distortion."""
+    from hisrig.plotting import bla_distortion_figure
+
+    items = list(plots.get("bla", {}).items())
+    if not items:
+        return None
+    (name0, first), *rest = items
+    return figs.save(bla_distortion_figure(first, title=name0, others=rest), "bla_distortion")
+
+
+def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> list[str]:
+    rows = []
+    for d in doc["transmissibility"]:
+        b = d.get("bla")
+        if not b:
+            continue
+        law = next((x.split("=", 1)[1] for x in d.get("conditions", {}).get("set", [])
+                    if x.startswith("simulator.valve_law=")), "")
+        for out, o in b["outputs"].items():
+            rows.append([html.escape(d["test"]), html.escape(law or "–"), html.escape(out),
+                         f"{b['realisations']} x {'/'.join(str(p) for p in b['periods'])}",
+                         _f(100 * o["noise_rel_modes"] if o.get("noise_rel_modes") is not None else None, ".2g"),
+                         _f(100 * o["distortion_rel_modes"] if o.get("distortion_rel_modes") is not None else None,
+                            ".2g"),
+                         _f(o["distortion_to_noise_modes"], ".3g"), _f(o["distortion_to_noise_all"], ".3g"),
+                         _f(o["odd_nonexcited_to_noise"], ".3g"), _f(o["even_nonexcited_to_noise"], ".3g")])
+    if not rows:
+        return []
+    parts = [("<h2>Best linear approximation (multisine tests)</h2><p>Period-synchronous estimate over the "
+             "steady periods of each realisation: the noise from the period-to-period variation, the nonlinear "
+             "distortion from the variation between realisations (robust method). A ratio of distortion to noise "
+             "std near 1 or below: the test is linear within its noise; well above 1: the valves' nonlinearity "
+             "shows, and the fitted coefficients are the best linear approximation at this amplitude. "
+             "Non-excited lines: mean power over the noise's (1: nothing there).</p>"),
+             _table(["test", "valve law", "output", "realisations x periods", "noise σ/|G| [%] (modes)",
+                     "distortion σ/|G| [%] (modes)", "distortion/noise std (modes)",
+                     "(all lines)", "odd non-excited / noise", "even non-excited / noise"], rows, left=3)]
+    if name:
+        parts.append(figs.img(name, "best linear approximation: noise and distortion"))
+    return parts
+
+
 def _slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-." else "_" for c in s)
 
@@ -282,6 +325,31 @@ def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
 # ----------------------------------------------------------------------------- HTML
 
 
+def _held_out_section(entries: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Held-out validation: forced tests predicted by fits that did not see them."""
+    if not entries:
+        return []
+    rows = []
+    for v in entries:
+        head = [html.escape(v["test"]), html.escape(v["held_out"].replace("_", " ")),
+                html.escape(", ".join(v["fitted_on"]))]
+        if "error" in v:
+            rows.append([*head, html.escape(v["error"]), "", "", "", ""])
+            continue
+        fp = " / ".join(f"{html.escape(k)} {_f(x, '.1f')}" for k, x in v["fit_percent"].items())
+        rows.append([*head, fp, _f(100 * v["error_rel"], ".2g"), _f(100 * v["band_rel"], ".2g"),
+                     _f(100 * v["band_coverage"], ".0f"), _f(v["band_reduced_chi2"], ".3g")])
+    return [("<h3>Held-out validation</h3><p>Each forced test predicted by a joint valve fit that did not see it "
+            "(its pressure left out of its group's fit, or a fit of the other line diameter), with the impedance "
+            "model at the test's own conditions. The prediction's band is the fit's parameter covariance carried "
+            "to T; the coverage is the share of lines whose measurement lies within the 95 % circle of that band "
+            "combined with the measurement's error (95 % when the model and both errors are right), χ² per "
+            "line likewise (1 when right). An effective coefficient is a linearisation at the amplitude of the "
+            "tests it was fitted on: a held-out test at other conditions may miss by more than its band.</p>"),
+            _table(["test", "held out", "fitted on", "fit %", "median |ΔT|/|T| [%]", "band σ/|T| [%]",
+                    "in 95 % band [%]", "χ²/line"], rows, left=3)]
+
+
 def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) -> str:
     c = doc["campaign"]
     parts = [(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>hisrig campaign {html.escape(c['plan'])}</title>"
@@ -368,6 +436,7 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
     for name in fig_names["transmissibility"]:
         parts.append(figs.img(name, name))
     # valve fit
+    parts += _bla_section(doc, figs, fig_names.get("bla"))
     parts.append("<h2>Fitted valve loss coefficients (Table 7.7)</h2>")
     parts.append("<p>Complex transmissibilities of bounce and roll, weighted by their Bendat &amp; Piersol errors, "
                  "fitted with the impedance model in log parameters; per arrangement jointly over the pressures, "
@@ -421,6 +490,7 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
                              "truth R_c / R_a (energy-weighted)"], sens_rows, left=2))
     if fig_names.get("valves"):
         parts.append(figs.img(fig_names["valves"], "valve coefficients"))
+    parts += _held_out_section(doc["valve_fit"].get("held_out", []))
     parts.append("<h2>Measured against fitted model responses (Figs 7.15-7.20)</h2>")
     for name in fig_names["overlays"]:
         parts.append(figs.img(name, name))
@@ -469,6 +539,7 @@ def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, A
         "transmissibility": _fig_transmissibility(figs, doc, plots),
         "overlays": _fig_fit_overlays(figs, doc, plots),
         "valves": _fig_valves(figs, doc),
+        "bla": _fig_bla(figs, plots),
     }
     from hisrig.atomic import atomic_output
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from hisrig._typing import FloatArray
-from hisrig.errors import HisrigError, HisrigWarning, RecordingFormatError
+from hisrig.errors import HisrigError, HisrigWarning, InsufficientDataError, RecordingFormatError
 from hisrig.identification.resample import uniform_signals
 from hisrig.model.params import RigParams
 
@@ -317,29 +317,27 @@ def source_rig(src: Source, base: RigParams, overrides: Sequence[str]) -> RigPar
     return rig
 
 
-def dwell_steps(events: Sequence[dict[str, Any]], settle_s: float) -> list[tuple[float, float, float]]:
+def dwell_steps(events: Sequence[dict[str, Any]], settle_s: float, t_last: float) -> list[tuple[float, float, float]]:
     """Stepped-sine dwells from ``dwell``/``steady`` events: (t_start, t_end, f_hz) per dwell.
 
-    The window of dwell i runs from its ``steady`` event (ramp-in complete) to the start of the
-    next dwell (or ``excitation_end``) minus the ramp duration; ``settle_s`` more is skipped later.
+    The analysed window of each dwell (:func:`hisrig.identification.frf.sine_dwell_windows`, the
+    rule of the campaign and of the simulator's truth): whole periods from ``settle_s`` after its
+    ``steady`` event (ramp in complete) to the start of the next dwell (or ``excitation_end``,
+    else ``t_last`` [s], the record's end) less the ramp.
     """
-    dwells = [e for e in events if e.get("name") == "dwell"]
+    from hisrig.identification.frf import sine_dwell_windows
+
+    dwells = [e for e in events if e.get("name") == "dwell" and e.get("data", {}).get("frequency_hz") is not None]
+    if not dwells:
+        return []
     steady = {int(e.get("data", {}).get("index", -1)): float(e["timestamp_s"])
               for e in events if e.get("name") == "steady"}
     ends = [float(e["timestamp_s"]) for e in events if e.get("name") == "excitation_end"]
-    out = []
-    for i, e in enumerate(dwells):
-        data = e.get("data", {})
-        f = data.get("frequency_hz")
-        if f is None:
-            continue
-        t0 = float(e["timestamp_s"])
-        t_next = float(dwells[i + 1]["timestamp_s"]) if i + 1 < len(dwells) else (ends[0] if ends else math.inf)
-        t_st = steady.get(int(data.get("index", i)), t0)
-        ramp = max(0.0, t_st - t0)
-        out.append((t_st, t_next - ramp, float(f)))
-    _ = settle_s
-    return out
+    first = dwells[0]
+    t0 = float(first["timestamp_s"])
+    ramp = max(0.0, steady.get(int(first.get("data", {}).get("index", 0)), t0) - t0)
+    return sine_dwell_windows([(float(e["timestamp_s"]), float(e["data"]["frequency_hz"])) for e in dwells],
+                              ends[0] if ends else t_last, ramp_s=ramp, settle_s=settle_s)
 
 
 def excitation_kind(src: Source) -> str | None:
@@ -366,6 +364,73 @@ def excitation_window(src: Source) -> tuple[float | None, float | None]:
     return t0, t1
 
 
+METHODS = ("auto", "welch", "stepped-sine", "periodic")
+"""Transmissibility methods of ``identify transmissibility`` and ``fit valves`` (``--method``)."""
+
+
+def periodic_period(src: Source, x: FloatArray | None = None) -> float | None:
+    """Period [s] of a periodic test: from its ``period`` events, else detected in a CSV's input.
+
+    Detection (:func:`hisrig.identification.periodic.detect_period`) runs only when the source
+    names no test program (a CSV); it needs two or more whole periods.
+    """
+    for e in src.events:
+        if e.get("name") == "period" and e.get("data", {}).get("period_s"):
+            return float(e["data"]["period_s"])
+    if x is None or excitation_kind(src) is not None:
+        return None
+    from hisrig.identification.periodic import detect_period
+
+    n = detect_period(x, src.fs)
+    return None if n is None else n / src.fs
+
+
+def periodic_layout(src: Source, period_s: float) -> tuple[int, list[tuple[int, int]], list[int] | None]:
+    """:func:`hisrig.identification.periodic.period_layout` of a source (its events, its times)."""
+    from hisrig.identification.periodic import period_layout
+
+    try:
+        return period_layout(src.t, src.fs, src.events, period_s)
+    except InsufficientDataError as err:
+        raise HisrigError(f"{src.path}: {err}") from None
+
+
+def periodic_transmissibility(
+    src: Source,
+    input_name: str,
+    outputs: Sequence[str],
+    *,
+    period_s: float | None = None,
+    coherence_min: float = 0.5,
+    f_max_hz: float | None = None,
+    half_track: tuple[float, float] | None = None,
+) -> Any:
+    """The periodic BLA of a source (:func:`hisrig.identification.periodic.estimate_frf_periodic`).
+
+    Returns
+    -------
+    hisrig.identification.periodic.PeriodicFrf
+
+    Raises
+    ------
+    HisrigError
+        No period (no ``period`` events and none detected) or too few periods.
+    """
+    from hisrig.identification.periodic import estimate_frf_periodic
+
+    x = src.get(input_name, half_track)
+    if period_s is None:
+        period_s = periodic_period(src, x)
+    if period_s is None:
+        raise HisrigError(f"{src.path}: no period events and no periodic input found; give --period")
+    n, blocks, lines = periodic_layout(src, period_s)
+    y = np.vstack([src.get(o, half_track) for o in outputs])
+    # n samples per period: the sampling rate that makes the nominal period exact
+    return estimate_frf_periodic(x, y, n / period_s, period_s, realisations=blocks, excited=lines,
+                                 coherence_threshold=coherence_min, f_max_hz=f_max_hz,
+                                 input_name=input_name, output_names=list(outputs))
+
+
 def transmissibility(
     src: Source,
     input_name: str,
@@ -380,8 +445,11 @@ def transmissibility(
     f_max_hz: float | None = None,
     settle_s: float = 1.0,
     half_track: tuple[float, float] | None = None,
+    period_s: float | None = None,
 ) -> Any:
-    """Transmissibility estimate from a source: stepped sine when dwell events exist, else Welch.
+    """Transmissibility estimate from a source: stepped sine when dwell events exist, the
+    periodic BLA for a periodic test (``period`` events, or a CSV whose input repeats), else Welch
+    (``estimator="LPM"``: the local polynomial method).
 
     Returns
     -------
@@ -390,7 +458,7 @@ def transmissibility(
     return transmissibility_checked(
         src, input_name, outputs, method=method, estimator=estimator, nperseg=nperseg,
         overlap=overlap, window=window, coherence_min=coherence_min, f_max_hz=f_max_hz,
-        settle_s=settle_s, half_track=half_track, check=False)[0]
+        settle_s=settle_s, half_track=half_track, period_s=period_s, check=False)[0]
 
 
 def transmissibility_checked(
@@ -407,23 +475,29 @@ def transmissibility_checked(
     f_max_hz: float | None = None,
     settle_s: float = 1.0,
     half_track: tuple[float, float] | None = None,
+    period_s: float | None = None,
     check: bool = True,
 ) -> tuple[Any, dict[str, Any] | None]:
     """As :func:`transmissibility`, plus the nperseg / 2 nperseg resolution check (Welch only)."""
     from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine, resolution_check
 
     kind = excitation_kind(src)
-    steps = dwell_steps(src.events, settle_s)
-    if method == "auto":
-        method = "stepped-sine" if steps else "welch"
-    if method not in ("welch", "stepped-sine"):
-        raise ValueError(f"{method=} must be one of ['auto', 'welch', 'stepped-sine']")
+    steps = dwell_steps(src.events, settle_s, float(src.t[-1]) if src.t.size else 0.0)
     x = src.get(input_name, half_track)
+    if method == "auto":
+        method = "stepped-sine" if steps else (
+            "periodic" if estimator.upper() != "LPM" and (period_s or periodic_period(src, x)) else "welch")
+    if method not in METHODS[1:]:
+        raise ValueError(f"{method=} must be one of {list(METHODS)}")
+    if method == "periodic":
+        return periodic_transmissibility(src, input_name, outputs, period_s=period_s,
+                                         coherence_min=coherence_min, f_max_hz=f_max_hz,
+                                         half_track=half_track).estimate, None
     y = np.vstack([src.get(o, half_track) for o in outputs])
     if method == "stepped-sine":
         if not steps:
             raise HisrigError(f"{src.path}: no 'dwell' events with frequency_hz for a stepped-sine analysis")
-        return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=settle_s,
+        return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=0.0,
                                          coherence_threshold=coherence_min, input_name=input_name,
                                          output_names=list(outputs)), None
     t0, t1 = excitation_window(src)
@@ -438,6 +512,12 @@ def transmissibility_checked(
     if nperseg is None:
         nperseg = int(min(8192, 2 ** max(5, math.floor(math.log2(max(n // 8, 32))))))
     excitation = "sweep" if kind == "sweep" else "random"
+    if estimator.upper() == "LPM":
+        from hisrig.identification.lpm import estimate_frf_lpm
+
+        return estimate_frf_lpm(x[sel], y[:, sel], src.fs, coherence_threshold=coherence_min,
+                                f_max_hz=f_max_hz, input_name=input_name,
+                                output_names=list(outputs)), None
     opts: dict[str, Any] = {"estimator": estimator, "window": window, "overlap": overlap,
                             "coherence_threshold": coherence_min, "f_max_hz": f_max_hz}
     est = estimate_frf(x[sel], y[:, sel], src.fs, nperseg=nperseg, excitation=excitation,  # type: ignore[arg-type]

@@ -75,7 +75,7 @@ def test_reduced_demo_agrees_with_the_truth(tmp_path: Path, capsys: pytest.Captu
 def test_full_demo_agrees_with_the_truth(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     doc = _run_demo(tmp_path, "default", capsys, jobs="2")
     _assert_agrees(doc)
-    assert len(doc["recorded"]) == 9
+    assert len(doc["recorded"]) == 11
 
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "recordings" / "examples"
@@ -116,3 +116,33 @@ def test_examples_regenerate(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         a = np.sort(open_recording(f).frames, order=order)
         b = np.sort(open_recording(tmp_path / f.name).frames, order=order)
         assert all(np.array_equal(a[n], b[n]) for n in a.dtype.names)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)      # three simulated multisines of 65 s: a hang guard on a loaded machine
+def test_bla_plan_distortion_quadratic_against_linear_valves(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The embedded bla plan: quadratic valves distort above the noise around the modes, linear ones do not."""
+    out = tmp_path / "bla"
+    assert main(["demo", "--plan", "bla", "--out", str(out), "--json", "--no-progress", "--jobs", "2"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    analysis = json.loads(Path(doc["report"]["json"]).read_text())
+    bla = {d["test"]: d["bla"] for d in analysis["transmissibility"]}
+    assert set(bla) == {"ms-quadratic", "ms-linear", "ms-linear-noseals"}
+    for b in bla.values():
+        assert b["realisations"] == 4 and b["periods"] == [2, 2, 2, 2]
+        for o in b["outputs"].values():
+            assert len(o["noise_std"]) == len(o["distortion_std"]) == len(b["f_hz"])
+    quad = [o["distortion_rel_modes"] for o in bla["ms-quadratic"]["outputs"].values()]
+    lin = [o["distortion_rel_modes"] for o in bla["ms-linear"]["outputs"].values()]
+    ratio = {k: [o["distortion_to_noise_modes"] for o in b["outputs"].values()] for k, b in bla.items()}
+    print(f"\ndistortion std / |G| around the modes: quadratic {quad}, linear {lin}; distortion / noise {ratio}")
+    # quadratic valves: distortion of several % of |G|, far above the noise; linear valves with the Coulomb
+    # seals: an order of magnitude less; a linear rig (no seal friction): within the noise
+    assert min(quad) > 0.03 and min(ratio["ms-quadratic"]) > 3
+    assert max(lin) < 0.01 and all(q > 5 * x for q, x in zip(quad, lin, strict=True))
+    assert max(ratio["ms-linear-noseals"]) < 1.5
+    html = Path(doc["report"]["html"]).read_text()
+    assert "Best linear approximation (multisine tests)" in html and (out / "report" / "bla_distortion.png").exists()
+    # the three rig variants are separate valve-fit groups, each checked against its truth
+    assert len(analysis["valve_fit"]["groups"]) == 3
+    assert all(c["pass"] for c in analysis["checks"]), [c for c in analysis["checks"] if not c["pass"]]
