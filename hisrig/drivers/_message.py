@@ -1,9 +1,10 @@
-"""python-can messages built without ``Message.__init__`` (the simulated bus's and the codec's hot paths).
+"""The python-can messages the simulated bus and the codec build: data, remote and error frames.
 
-``can.Message.__init__`` checks and converts every field; for a message whose fields are already
-of the right types this module sets the slots directly, which skips that work.  It applies only when
+``can.Message.__init__`` checks and converts every field; for a data frame whose fields are already
+of the right types :func:`message` sets the slots directly, which skips that work.  It applies only when
 ``can.Message`` has exactly the slots known here (:data:`FAST_MESSAGE`); otherwise the constructor is
-used.  ``tests/drivers/test_simbus_lane.py`` checks that the results equal constructor-built ones.
+used.  ``tests/drivers/test_simbus.py`` checks that the results equal constructor-built ones.
+Remote and error frames (rare) come from the constructor.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 import can
 
-__all__ = ["FAST_MESSAGE", "message"]
+__all__ = ["FAST_MESSAGE", "error_message", "message", "remote_message"]
 
 _MESSAGE_SLOTS = frozenset(
     ("arbitration_id", "bitrate_switch", "channel", "data", "dlc", "error_state_indicator",
@@ -22,25 +23,20 @@ FAST_MESSAGE = _MESSAGE_SLOTS == set(can.Message.__slots__) - {"__weakref__"}
 """Whether ``can.Message``'s slots are the known ones (python-can 4.x)."""
 
 
-def message(
-    ts: float, fid: int, ext: bool, data: bytes, channel: Any, is_rx: bool,
-    fd: bool, brs: bool, remote: bool,
-) -> can.Message:  # fmt: skip
-    """A :class:`can.Message` (``dlc = len(data)``, no error flags), equal to the constructor's.
-
-    Built without ``Message.__init__`` when the message's slots are the known ones.
-    """
+def message(ts: float, fid: int, ext: bool, data: bytes, channel: Any, is_rx: bool, fd: bool, brs: bool) -> can.Message:
+    """A data frame: timestamp ``ts`` [s], identifier ``fid`` (extended when ``ext``), payload
+    ``data`` (``dlc = len(data)``), CAN FD and bit-rate switch flags; built without
+    ``Message.__init__`` when its slots are the known ones, equal to the constructor's."""
     if not FAST_MESSAGE:  # pragma: no cover - another python-can layout
         return can.Message(
-            timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_remote_frame=remote,
-            is_fd=fd, bitrate_switch=brs, dlc=len(data), data=data, channel=channel,
-            is_rx=is_rx, check=False,
+            timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_fd=fd, bitrate_switch=brs,
+            dlc=len(data), data=data, channel=channel, is_rx=is_rx, check=False,
         )  # fmt: skip
     m = object.__new__(can.Message)
     m.timestamp = ts
     m.arbitration_id = fid
     m.is_extended_id = ext
-    m.is_remote_frame = remote
+    m.is_remote_frame = False
     m.is_error_frame = False
     m.channel = channel
     m.is_fd = fd
@@ -50,3 +46,17 @@ def message(
     m.data = bytearray(data)
     m.dlc = len(data)
     return m
+
+
+def remote_message(ts: float, fid: int, ext: bool, dlc: int, channel: Any, is_rx: bool) -> can.Message:
+    """A remote frame: timestamp ``ts`` [s], identifier ``fid`` (extended when ``ext``), the
+    requested length ``dlc`` [bytes] and no data."""
+    return can.Message(
+        timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_remote_frame=True, dlc=dlc,
+        channel=channel, is_rx=is_rx,
+    )  # fmt: skip
+
+
+def error_message(ts: float, channel: Any) -> can.Message:
+    """An error frame as python-can reports one: timestamp ``ts`` [s], identifier 0, no data."""
+    return can.Message(timestamp=ts, is_error_frame=True, arbitration_id=0, dlc=0, channel=channel, check=False)

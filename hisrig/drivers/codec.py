@@ -301,7 +301,7 @@ class FrameCodec:
             data = m.encode(dict(signals), scaling=True, padding=False, strict=True)
         except (cantools.database.EncodeError, KeyError, ValueError) as err:
             raise ValueError(f"cannot encode {m.name} (0x{arb_id:03X}) from {dict(signals)}: {err}") from err
-        return message(timestamp, arb_id, bool(m.is_extended_frame), bytes(data), None, True, False, False, False)
+        return message(timestamp, arb_id, bool(m.is_extended_frame), bytes(data), None, True, False, False)
 
     def next_alive(self, key: int | str) -> int:
         """Next transmit alive counter of message ``key`` (0, 1, ..., 255, 0, ...); thread-safe."""
@@ -341,7 +341,7 @@ class FrameCodec:
                 c = (counters.get(cid, -1) + 1) % _ALIVE_MODULO
                 counters[cid] = c
             data = encode(setpoint, 1 if enable else 0, c)
-            return message(timestamp, cid, ext, data, None, True, False, False, False)  # Message(...), faster
+            return message(timestamp, cid, ext, data, None, True, False, False)  # Message(...), faster
         codec = self._codecs[self.command_id]
         sig = codec.layout.signal("actuator_setpoint")
         if not (sig.minimum <= setpoint <= sig.maximum):  # type: ignore[operator]

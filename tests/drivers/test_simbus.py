@@ -388,7 +388,7 @@ def test_real_simulator_same_seed_bit_identical() -> None:
 def test_fast_message_equals_constructor() -> None:
     from hisrig.drivers._message import message as _message
 
-    fast = _message(1.25, 0x101, False, b"\x01\x02", "rig0", True, False, False, False)
+    fast = _message(1.25, 0x101, False, b"\x01\x02", "rig0", True, False, False)
     ref = can.Message(
         timestamp=1.25, arbitration_id=0x101, is_extended_id=False, data=b"\x01\x02", channel="rig0", is_rx=True
     )

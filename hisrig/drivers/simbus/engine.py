@@ -29,7 +29,9 @@ import can
 import numpy as np
 
 from hisrig.drivers._message import FAST_MESSAGE as _FAST_MESSAGE
+from hisrig.drivers._message import error_message as _error_message
 from hisrig.drivers._message import message as _message
+from hisrig.drivers._message import remote_message as _remote_message
 from hisrig.drivers.bus_timing import (
     _CRC15_TABLE,
     _STUFF_TABLES,
@@ -571,17 +573,16 @@ class EventEngine:
         self._c_rx += 1
         if frame.remote:
             rx.append(
-                can.Message(
-                    timestamp=self._start_time + _seconds(t), arbitration_id=fid, is_extended_id=frame.ext,
-                    is_remote_frame=True, dlc=len(frame.data), channel=self._channel,
-                    is_rx=node is not self._host,
+                _remote_message(
+                    self._start_time + _seconds(t), fid, frame.ext, len(frame.data), self._channel,
+                    node is not self._host,
                 )
             )  # fmt: skip
             return
         rx.append(
             _message(
                 self._start_time + _seconds(t), fid, frame.ext, frame.data, self._channel,
-                node is not self._host, frame.fd, frame.brs, False,
+                node is not self._host, frame.fd, frame.brs,
             )
         )  # fmt: skip
 
@@ -589,16 +590,7 @@ class EventEngine:
         if len(self._rx) >= self._rx_capacity:
             self._c_overflow += 1
             return
-        self._rx.append(
-            can.Message(
-                timestamp=self._start_time + _seconds(t),
-                is_error_frame=True,
-                arbitration_id=0,
-                dlc=0,
-                channel=self._channel,
-                check=False,
-            )
-        )
+        self._rx.append(_error_message(self._start_time + _seconds(t), self._channel))
 
     def _recv_virtual(self, timeout: float | None, limit: int | None = None) -> can.Message | None:
         rx = self._rx

@@ -220,7 +220,7 @@ class LaneEngine(EventEngine):
             m = frame.msg
             if m is None:
                 m = frame.msg = _message(
-                    t0 + end * 1e-9, frame.frame_id, frame.ext, frame.data, channel, True, frame.fd, frame.brs, False
+                    t0 + end * 1e-9, frame.frame_id, frame.ext, frame.data, channel, True, frame.fd, frame.brs
                 )
             else:
                 m.timestamp = t0 + end * 1e-9  # _seconds(end), inlined
@@ -347,7 +347,7 @@ class LaneEngine(EventEngine):
                         per_id[fid] = per_id.get(fid, 0) + 1
                         return _message(
                             self._start_time + _seconds(end), fid, frame.ext, frame.data, self._channel,
-                            True, frame.fd, frame.brs, False,
+                            True, frame.fd, frame.brs,
                         )  # fmt: skip
                 if self._deliver_planned(limit):
                     if rx:
@@ -598,7 +598,7 @@ class LaneEngine(EventEngine):
                             if end < t_event:
                                 m = frame.msg = _message(
                                     t0 + end * 1e-9, frame.frame_id, frame.ext, frame.data, channel, True,
-                                    False, False, False,
+                                    False, False,
                                 )  # fmt: skip
                                 ends.append(end)
                                 ids.append(frame.frame_id)
@@ -619,7 +619,7 @@ class LaneEngine(EventEngine):
                                 end = start + dur - ifs
                                 if end < t_event:
                                     m = frame.msg = _message(
-                                        t0 + end * 1e-9, fid, ext, data, channel, True, False, False, False
+                                        t0 + end * 1e-9, fid, ext, data, channel, True, False, False
                                     )
                                     ends.append(end)
                                     ids.append(fid)
