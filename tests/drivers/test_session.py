@@ -270,7 +270,8 @@ def test_wall_clock_session_on_paced_sim_stamps_tx_in_bus_time(
 ) -> None:
     """Regression: the first commands were stamped with time.time() before a frame arrived."""
     bus = make_toy_bus(realtime=True, servo={"watchdog_s": 0.5})
-    limits = ActuatorLimits(status_timeout_s=0.5)
+    # wall-clock timeouts as hang guards only: a starved host may start the paced bus late
+    limits = ActuatorLimits(status_timeout_s=5.0, startup_timeout_s=30.0)
     with _session(bus, tmp_path, clock="wall", limits=limits) as session:
         session.run_program(sine_program(0.001, 2.0, 0.4, ramp_s=0.1, settle_s=0.1))
         t_end = bus.sim_time  # the paced bus's own time when the session ends [s]
