@@ -30,7 +30,6 @@ import numpy as np
 
 from hisrig._typing import FloatArray
 from hisrig.errors import HisrigError, HisrigWarning, InsufficientDataError, RecordingFormatError
-from hisrig.identification.resample import uniform_signals
 from hisrig.model.params import RigParams
 
 DERIVED = {
@@ -289,6 +288,8 @@ def load_source(spec: str, needed: Sequence[str] | None = None) -> Source:
         raise HisrigError(f"{path}: {n_rep} of {t.size} samples repeat an earlier time stamp "
                           f"({t.size - n_rep} distinct times): the time column is too coarse (too few "
                           "digits written?) to identify from")
+    from hisrig.identification.resample import uniform_signals  # scipy: only when a file is read
+
     try:
         u = uniform_signals(t, cols)
     except ValueError as err:
