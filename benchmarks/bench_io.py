@@ -98,8 +98,9 @@ import numpy as np
 import pandas as pd
 
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter, set_realtime_priority
 from hisrig.io.mcap_process import McapProcessWriter
+from hisrig.io.mcap_writer import McapCanWriter
+from hisrig.io.rt_tuning import set_realtime_priority
 from hisrig.model.params import load_rig, resolve_dbc_path
 
 NAMES = ("RIG_ROAD", "RIG_BODY_DISP", "RIG_BODY_ACC", "RIG_PRESS_LEFT", "RIG_PRESS_RIGHT")

@@ -24,11 +24,7 @@ LAYERS = ("core", "model", "identification", "sim", "io", "drivers", "plotting",
 ``core`` is the package's top-level modules (errors, units, frames, jsondoc, ...); ``cli`` also
 holds the package facade (``hisrig/__init__.py``, which re-exports, and ``__main__``)."""
 
-ALLOWED_CYCLES: frozenset[frozenset[str]] = frozenset({
-    # the recording reader reads python-can logs through mcap_can's helpers, and mcap_can's
-    # reader builds on recording: known, to be removed by the split of io/mcap_can.py
-    frozenset({"hisrig.io.mcap_can", "hisrig.io.recording"}),
-})
+ALLOWED_CYCLES: frozenset[frozenset[str]] = frozenset()
 
 CAN_FREE_ANALYSIS = ("hisrig.campaign.analysis",)
 """Offline analysis: nothing it imports outside :mod:`hisrig.io` (the recording reader) may need

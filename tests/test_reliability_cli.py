@@ -63,7 +63,7 @@ def _frames(n: int = 50, t0: float = 1767225600.0) -> list[can.Message]:
 
 
 def _mcap(path: Path, msgs: list[can.Message]) -> Path:
-    from hisrig.io.mcap_can import McapCanWriter
+    from hisrig.io.mcap_writer import McapCanWriter
 
     with McapCanWriter(path) as w:
         for m in msgs:

@@ -33,7 +33,7 @@ from hisrig.frames import Frame, SensorFrame
 from hisrig.io.dbc import dbc_layout
 from hisrig.io.frames import DIRECTION_TX, ChannelTable
 from hisrig.io.losses import LossAccount, id_label
-from hisrig.io.mcap_can import convert_messages
+from hisrig.io.messages import convert_messages
 
 __all__ = ["BusClock", "IdStats", "SensorStream", "StreamStats"]
 

@@ -54,6 +54,7 @@ from hisrig.drivers.sensors import SensorStream
 from hisrig.drivers.trigger import TriggerConfig, TriggeredRecorder
 from hisrig.errors import DriverError, DriverTimeoutError, RecordingError
 from hisrig.io.losses import LossAccount
+from hisrig.io.rt_tuning import set_realtime_priority
 from hisrig.model.params import RigParams, resolve_dbc_path
 
 __all__ = ["RecordingSession", "SessionSummary", "terminate_on_sigterm"]
@@ -221,13 +222,6 @@ class _RealtimeOnce(can.Listener):
             set_realtime_priority(self.priority, "Notifier receive thread")
 
 
-def set_realtime_priority(priority: int | None, what: str = "this thread") -> bool:
-    """:func:`hisrig.io.mcap_can.set_realtime_priority` (imported when needed)."""
-    from hisrig.io.mcap_can import set_realtime_priority as _set
-
-    return _set(priority, what)
-
-
 class _BusStateWatch:
     """Polls ``bus.state``; a change goes into the recording as a ``bus_state`` event.
 
@@ -266,9 +260,9 @@ def _default_writer(path: Path, *, kind: WriterKind = "process", **kwargs: Any) 
 
     :class:`~hisrig.io.mcap_process.McapProcessWriter` (a child process writes; the receive
     thread never waits for a writer thread's GIL) when it can start, else (or with
-    ``kind="thread"``) :class:`~hisrig.io.mcap_can.McapCanWriter`.
+    ``kind="thread"``) :class:`~hisrig.io.mcap_writer.McapCanWriter`.
     """
-    from hisrig.io.mcap_can import McapCanWriter
+    from hisrig.io.mcap_writer import McapCanWriter
 
     if kind == "process":
         from hisrig.errors import RecordingError
@@ -317,7 +311,7 @@ class RecordingSession:
         Without ``writer_factory``: ``"process"`` (default) records with
         :class:`~hisrig.io.mcap_process.McapProcessWriter`, whose encoding, compression and I/O
         run in a child process (falling back, with a logged warning, to the thread writer when
-        the child cannot start); ``"thread"`` with :class:`~hisrig.io.mcap_can.McapCanWriter`
+        the child cannot start); ``"thread"`` with :class:`~hisrig.io.mcap_writer.McapCanWriter`
         (a writer thread in this process).
     handle_sigterm : bool
         Install :func:`terminate_on_sigterm` while the session runs (main thread only).

@@ -4,7 +4,7 @@ Windows of a recording as CANalyzer logging blocks, Kvaser Memorator or rosbag2 
 make them.
 
 :class:`TriggeredRecorder` sits between the receive path and the recording writer (a
-:class:`~hisrig.io.mcap_can.McapCanWriter`): every frame, received or sent, passes through it,
+:class:`~hisrig.io.mcap_writer.McapCanWriter`): every frame, received or sent, passes through it,
 and only the frames of a *window* reach the writer:
 
 * while **armed**, frames go into a ring buffer that keeps the last ``pre_s`` seconds (frame

@@ -22,7 +22,7 @@ def _suffix(path: Path) -> str:
 
 def iter_messages(path: str | os.PathLike[str]) -> Iterator[Any]:
     """python-can messages of any recording in file order (MCAP read damage-tolerantly)."""
-    from hisrig.io.mcap_can import iter_log_messages
+    from hisrig.io.canlog import iter_log_messages
 
     p = Path(path)
     suffix = _suffix(p)
@@ -56,7 +56,7 @@ def convert(
     unless ``force``, and a failed conversion leaves it as it was.
     """
     from hisrig.atomic import atomic_output
-    from hisrig.io.mcap_can import McapCanWriter
+    from hisrig.io.mcap_writer import McapCanWriter
 
     s, d = Path(src), Path(dst)
     if not s.exists():
@@ -120,8 +120,8 @@ def _write_can_log(src: Path, tmp: Path, fmt: str) -> int:
     and warn (with counts) for every frame or field the format did not keep; returns the count written."""
     from itertools import zip_longest
 
+    from hisrig.io.canlog import iter_log_messages, open_log_writer
     from hisrig.io.log_fidelity import FidelityCheck, adapt_for_writer
-    from hisrig.io.mcap_can import iter_log_messages, open_log_writer
 
     skipped: dict[str, int] = {}
     n = 0

@@ -1,6 +1,6 @@
 """Record CAN frames to MCAP from a separate process: :class:`McapProcessWriter`.
 
-A drop-in for :class:`~hisrig.io.mcap_can.McapCanWriter` (same keyword arguments for a file
+A drop-in for :class:`~hisrig.io.mcap_writer.McapCanWriter` (same keyword arguments for a file
 path, same listener and user API) whose encoding, loss accounting, compression and disk I/O run
 in a child process, so that the receive thread never waits for a writer thread's GIL.
 
@@ -50,7 +50,6 @@ so it runs no user code and an unguarded script is not re-run.
 from __future__ import annotations
 
 import atexit
-import collections
 import dataclasses
 import itertools
 import logging
@@ -65,19 +64,20 @@ import threading
 import time
 import types
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from multiprocessing import reduction
 from pathlib import Path
 from typing import Any, Final
 
 import can
 import numpy as np
-from can.io.generic import MessageWriter
 
 from hisrig.errors import RecordingError
 from hisrig.io.frames import DIRECTION_TX, FRAME_DTYPE, ChannelTable, timestamps_to_ns
 from hisrig.io.losses import LossAccount
-from hisrig.io.mcap_can import McapCanWriter, convert_messages, failure_message, jsonable
+from hisrig.io.mcap_writer import McapCanWriter, failure_message
+from hisrig.io.messages import convert_messages
+from hisrig.io.writer_front import QueueingWriter
 from hisrig.model.params import RigParams
 
 __all__ = ["McapProcessWriter", "start_method"]
@@ -199,18 +199,18 @@ def _stop_live_writers() -> None:  # pragma: no cover - interpreter exit
             log.exception("McapProcessWriter: stop() at exit failed")
 
 
-class McapProcessWriter(MessageWriter):
+class McapProcessWriter(QueueingWriter):
     """Record CAN frames into an MCAP file written by a child process.
 
     Parameters
     ----------
     file : path
         Output ``.mcap`` (with rotation ``<stem>_000.mcap``, ...).  A path only: the child
-        opens it (use :class:`~hisrig.io.mcap_can.McapCanWriter` for a file object).
+        opens it (use :class:`~hisrig.io.mcap_writer.McapCanWriter` for a file object).
     rig, dbc, metadata, flush_period_s, decode_signals, append, batch_frames, batch_period_s,
     compression, compression_level, fsync, max_bytes, max_duration_s, signals_rate_hz,
     bitrate, chunk_size, thread_priority
-        As :class:`~hisrig.io.mcap_can.McapCanWriter` (applied by the child's writer;
+        As :class:`~hisrig.io.mcap_writer.McapCanWriter` (applied by the child's writer;
         ``thread_priority`` is its writer thread's).  Invalid values raise the same errors, from
         the constructor.
     queue_size : int
@@ -285,8 +285,7 @@ class McapProcessWriter(MessageWriter):
         if capacity < 1:
             raise ValueError(f"{ring_frames=}: must be >= 1")
         self._base = Path(file)
-        self._qmax = int(queue_size)
-        self._room = self._qmax  # 0 once stopping: the receive path compares with it
+        self._init_queues(queue_size)  # _room: 0 once stopping: the receive path compares with it
         self._push_at = int(push_frames)
         self._push_age = float(push_age_s)
         self._cap = capacity
@@ -303,8 +302,6 @@ class McapProcessWriter(MessageWriter):
 
             rig_doc = (rig_to_toml(rig), rig.source)
 
-        self._q: collections.deque[can.Message] = collections.deque()
-        self._qtx: collections.deque[can.Message] = collections.deque()
         self._t_due = _INF  # when the oldest pending frame must be pushed (monotonic [s])
         self._push_lock = threading.Lock()  # the receive path only ever tries it
         self._send_lock = threading.Lock()  # one pipe writer at a time
@@ -313,10 +310,7 @@ class McapProcessWriter(MessageWriter):
         self._channels = ChannelTable()
         self._channels_sent = 0
         self._head = 0
-        self._dropped = 0  # refused by the ring / after the child died
-        self._after_stop = 0
         self._invalid = 0
-        self._stopping = False
         self._ticks = 0
         self._child_gone = False  # no more frames are published (child died or failed)
         self._pipe_broken = False
@@ -415,33 +409,10 @@ class McapProcessWriter(MessageWriter):
         elif n == 0 and self._t_due == _INF:
             self._t_due = time.monotonic() + self._push_age
 
-    def extend_received(self, msgs: Sequence[can.Message]) -> None:
-        """Queue many received frames at once (a trigger's pre-trigger buffer); never blocks.
-
-        As many as fit are queued, in order; the rest are counted in ``dropped_queue``.
-        """
-        self._extend(self._q, msgs)
-
-    def extend_sent(self, msgs: Sequence[can.Message]) -> None:
-        """Queue many sent frames (direction tx) at once; never blocks (overflow counted)."""
-        self._extend(self._qtx, msgs)
-
-    def _extend(self, q: collections.deque[can.Message], msgs: Sequence[can.Message]) -> None:
-        room = max(0, self._room - len(q))
-        if len(msgs) <= room:
-            q.extend(msgs)
-        else:
-            q.extend(msgs[:room])
-            self._refuse(len(msgs) - room)
+    def _queued_many(self) -> None:
         if self._t_due == _INF:
             self._t_due = time.monotonic()  # pushed (in slices) by the next calls or the flusher
         self._push_now()
-
-    def _refuse(self, n: int = 1) -> None:
-        if self._stopping:
-            self._after_stop += n
-        else:
-            self._dropped += n
 
     def _push_now(self) -> None:
         """Push one slice if nobody else is pushing (never waits for the lock)."""
@@ -495,14 +466,14 @@ class McapProcessWriter(MessageWriter):
         frames = frames.view(_RAW)
         while i < k:
             if self._child_gone:
-                self._dropped += k - i
+                self._dropped_queue += k - i
                 break
             head = self._head
             m = min(k - i, cap - (head - int(hdr[_TAIL])))
             if m <= 0:
                 if wait and self._wait_for_room():
                     continue
-                self._dropped += k - i
+                self._dropped_queue += k - i
                 break
             s = head % cap
             first = min(m, cap - s)
@@ -512,8 +483,8 @@ class McapProcessWriter(MessageWriter):
             self._head = head + m
             hdr[_HEAD] = self._head  # publish after the records are in place
             i += m
-        if self._dropped:
-            hdr[_DROPPED] = self._dropped
+        if self._dropped_queue:
+            hdr[_DROPPED] = self._dropped_queue
 
     def _wait_for_room(self) -> bool:
         """Sleep a little while the child is alive; False once it is gone."""
@@ -548,37 +519,9 @@ class McapProcessWriter(MessageWriter):
         timestamps_to_ns([timestamp_s])  # the same ValueError as McapCanWriter for a bad time
         self._send(("segment", float(timestamp_s)))
 
-    def on_error(self, exc: Exception) -> None:
-        """A Notifier error: recorded as an event (the recording continues)."""
-        if self._stopping:
-            log.error("McapProcessWriter: bus error after stop(): %s", exc)
-            return
-        self.add_event("notifier_error", time.time(), error=f"{type(exc).__name__}: {exc}")
-
     # ---------------------------------------------------------------- user API
-    def add_event(self, name: str, timestamp_s: float, **data: Any) -> None:
-        """A test step or marker on ``/events`` at ``timestamp_s`` [s] (frame clock)."""
-        self._command_after_stop_check()
-        self._send(("event", (str(name), float(timestamp_s), jsonable(data))))
-
-    def add_bus_state(self, state: Any, timestamp_s: float) -> None:
-        """A bus-state change (e.g. ``can.BusState.ERROR``): an event, counted in the losses."""
-        self._command_after_stop_check()
-        self._send(("bus_state", (str(getattr(state, "name", state)), float(timestamp_s))))
-
-    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
-        """A metadata record (written soon; repeated in rotated files)."""
-        self._command_after_stop_check()
-        self._send(("metadata", (str(name), {str(k): str(v) for k, v in data.items()})))
-
-    def add_attachment(self, name: str, data: bytes, media_type: str) -> None:
-        """An attachment (written soon; repeated in rotated files)."""
-        self._command_after_stop_check()
-        self._send(("attachment", (str(name), bytes(data), str(media_type))))
-
-    def _command_after_stop_check(self) -> None:
-        if self._stopping:
-            raise RecordingError("the recording is stopped: events, metadata and attachments cannot be added")
+    def _post(self, kind: str, args: tuple[Any, ...]) -> None:
+        self._send((kind, args))  # applied by the child, in order
 
     @property
     def paths(self) -> list[Path]:
@@ -656,7 +599,7 @@ class McapProcessWriter(MessageWriter):
         self._stopped = True
         tail = int(self._hdr[_TAIL])
         if self._head > tail:  # published, never taken by the child
-            self._dropped += self._head - tail
+            self._dropped_queue += self._head - tail
             self._head = tail
         error: BaseException | None = None
         if reply is not None and reply[0] in ("stopped", "error"):
@@ -734,7 +677,7 @@ class McapProcessWriter(MessageWriter):
         s.pop("file_size", None)
         cpu = s.pop("process_cpu_s", None)
         s.setdefault("frames", 0)
-        s["dropped_queue"] = int(s.get("dropped_queue", 0)) - applied + self._dropped
+        s["dropped_queue"] = int(s.get("dropped_queue", 0)) - applied + self._dropped_queue
         s["dropped"] = LossAccount.dropped_of(s)
         s["dropped_after_stop"] = int(s.get("dropped_after_stop", 0)) + self._after_stop
         s["invalid_frames"] = int(s.get("invalid_frames", 0)) - applied_invalid + self._invalid
@@ -747,7 +690,7 @@ class McapProcessWriter(MessageWriter):
         taken = self._head if self._stopped else int(self._hdr[_TAIL])  # stop() sets head to the tail
         s["frames_received"] = (
             max(int(s.get("frames_received", 0)) - applied, taken)
-            + self._dropped
+            + self._dropped_queue
             + self._invalid
             + len(self._q)
             + len(self._qtx)

@@ -892,7 +892,7 @@ class LogRecording(Recording):
 
     def __init__(self, path: str | os.PathLike[str], *, dbc: str | os.PathLike[str] | None = None) -> None:
         super().__init__(Path(path), dbc)
-        from hisrig.io.mcap_can import read_can_log
+        from hisrig.io.canlog import read_can_log
 
         self._all, self._table = read_can_log(self.path)
 

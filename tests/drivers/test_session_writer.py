@@ -16,8 +16,8 @@ from hisrig.cli import main
 from hisrig.drivers.session import RecordingSession
 from hisrig.errors import RecordingError
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
 from hisrig.io.mcap_process import McapProcessWriter
+from hisrig.io.mcap_writer import McapCanWriter
 from hisrig.model.params import load_rig
 
 pytestmark = pytest.mark.timeout(180)

@@ -16,7 +16,7 @@ from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.session import RecordingSession
 from hisrig.drivers.trigger import SignalCondition, TriggerConfig, TriggeredRecorder, parse_condition
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 from hisrig.model.params import load_rig
 
 pytestmark = pytest.mark.timeout(120)

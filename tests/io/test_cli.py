@@ -12,7 +12,7 @@ import pytest
 
 from hisrig.cli import main
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 
 
 @pytest.fixture(scope="module")

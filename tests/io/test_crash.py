@@ -19,7 +19,7 @@ from hisrig.io import open_recording
 CHILD = textwrap.dedent(
     """
     import sys, time, can
-    from hisrig.io.mcap_can import McapCanWriter
+    from hisrig.io.mcap_writer import McapCanWriter
     w = McapCanWriter(sys.argv[1], flush_period_s=float(sys.argv[2]))
     print("ready", flush=True)
     rate = 2000.0

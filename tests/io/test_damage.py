@@ -16,7 +16,7 @@ from hisrig.cli import main
 from hisrig.errors import HisrigWarning, RecordingFormatError
 from hisrig.io import open_recording, recover_mcap
 from hisrig.io.frames import FRAME_DTYPE, FRAMES_TOPIC
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 from hisrig.io.mcapfile import ChunkInfo, McapScan
 
 

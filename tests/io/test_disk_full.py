@@ -19,7 +19,7 @@ import pytest
 
 from hisrig.errors import RecordingError
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 from hisrig.io.mcapfile import McapScan, recover_mcap
 
 COUNTS = re.compile(r"(\d+) frames written .*, (\d+) frames lost")

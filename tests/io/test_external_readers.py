@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 
 NODE_DIR = Path(__file__).parent / "node"
 

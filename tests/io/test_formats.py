@@ -11,7 +11,7 @@ import pytest
 
 from hisrig.io import open_recording
 from hisrig.io.convert import convert, iter_messages
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 
 FORMATS = [".mcap", ".blf", ".asc", ".trc", ".csv", ".log"]
 

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from hisrig.io.frames import (
     FRAME_DTYPE,
     RECORD_SIZE,
+    ChannelTable,
     decode_batch,
     dtype_from_schema,
     encode_batch,
@@ -20,7 +21,8 @@ from hisrig.io.frames import (
     schema_json,
     timestamps_to_ns,
 )
-from hisrig.io.mcap_can import ChannelTable, McapCanWriter, frames_to_messages, messages_to_frames
+from hisrig.io.mcap_writer import McapCanWriter
+from hisrig.io.messages import frames_to_messages, messages_to_frames
 
 
 @st.composite

@@ -9,7 +9,7 @@ import sys
 def test_reading_an_mcap_recording_needs_no_python_can(tmp_path, make_messages):
     """Frames, metadata and events need only numpy + mcap (DBC decoding needs cantools, which
     itself imports python-can)."""
-    from hisrig.io.mcap_can import McapCanWriter
+    from hisrig.io.mcap_writer import McapCanWriter
 
     path = tmp_path / "r.mcap"
     with McapCanWriter(path) as w:

@@ -17,7 +17,7 @@ import pytest
 
 from hisrig.errors import HisrigWarning
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter
+from hisrig.io.mcap_writer import McapCanWriter
 from hisrig.io.mcapfile import ChunkInfo, McapScan, recover_mcap
 
 # the recorder, with the simulated bus reporting the bus time of what it delivered: the test

@@ -11,8 +11,9 @@ from hisrig.io import open_recording
 from hisrig.io.dbc import dbc_layout
 from hisrig.io.frames import ChannelTable
 from hisrig.io.losses import LossAccount
-from hisrig.io.mcap_can import McapCanWriter, convert_messages
 from hisrig.io.mcap_process import McapProcessWriter
+from hisrig.io.mcap_writer import McapCanWriter
+from hisrig.io.messages import convert_messages
 
 LOSS_KEYS = (
     "dropped",

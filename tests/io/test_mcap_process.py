@@ -23,8 +23,8 @@ import pytest
 from hisrig.errors import HisrigWarning, RecordingError
 from hisrig.io import open_recording
 from hisrig.io.frames import DIRECTION_TX
-from hisrig.io.mcap_can import McapCanWriter
 from hisrig.io.mcap_process import McapProcessWriter
+from hisrig.io.mcap_writer import McapCanWriter
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -13,8 +13,10 @@ from hypothesis import strategies as st
 from hisrig.errors import FrameDecodeError
 from hisrig.io import open_recording
 from hisrig.io.dbc import DbcLayout, decode_message
-from hisrig.io.mcap_can import ChannelTable, McapCanWriter, messages_to_frames
+from hisrig.io.frames import ChannelTable
+from hisrig.io.mcap_writer import McapCanWriter
 from hisrig.io.mcapfile import McapScan
+from hisrig.io.messages import messages_to_frames
 
 SYNTHETIC_DBC = """VERSION ""
 NS_ :

@@ -11,7 +11,7 @@ import pytest
 
 from hisrig.errors import RecordingError
 from hisrig.io import open_recording
-from hisrig.io.mcap_can import McapCanWriter, RotatingMcapWriter
+from hisrig.io.mcap_writer import McapCanWriter, RotatingMcapWriter
 
 
 def test_append_true_is_refused(tmp_path):
@@ -251,7 +251,8 @@ def test_switch_interval_is_lowered_while_writers_run_and_restored(tmp_path):
 
 
 def test_batches_mixing_flags_directions_and_channels_keep_every_field(tmp_path):
-    from hisrig.io.mcap_can import ChannelTable, messages_to_frames
+    from hisrig.io.frames import ChannelTable
+    from hisrig.io.messages import messages_to_frames
 
     msgs = [
         can.Message(timestamp=1.0, arbitration_id=0x10, is_extended_id=False, data=b"\x01\x02", channel="can0"),
