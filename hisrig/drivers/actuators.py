@@ -1180,7 +1180,7 @@ class ActuatorCommander(can.Listener):
     def _heartbeat(self) -> None:
         period = self.cycle_s
         if self._realtime_priority is not None:
-            from hisrig.io.mcap_can import set_realtime_priority
+            from hisrig.io.rt_tuning import set_realtime_priority
 
             set_realtime_priority(self._realtime_priority, "actuator heartbeat thread")
         next_t = time.perf_counter()

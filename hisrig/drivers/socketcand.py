@@ -318,7 +318,7 @@ class SocketcandServer:
     # -- the event loop -------------------------------------------------------------------
     def _serve(self) -> None:
         if self._realtime_priority is not None:
-            from hisrig.io.mcap_can import set_realtime_priority
+            from hisrig.io.rt_tuning import set_realtime_priority
 
             set_realtime_priority(self._realtime_priority, "socketcand server thread")
         try:
