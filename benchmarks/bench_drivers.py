@@ -28,8 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "drivers"))
 
-from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+from hisrig.drivers.actuators import ActuatorCommander
 from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits
 from hisrig.frames import ActuatorState, ActuatorStatus
 
 CODEC = FrameCodec()

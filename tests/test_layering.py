@@ -26,16 +26,9 @@ holds the package facade (``hisrig/__init__.py``, which re-exports, and ``__main
 
 ALLOWED_CYCLES: frozenset[frozenset[str]] = frozenset()
 
-CAN_FREE_ANALYSIS = ("hisrig.campaign.analysis",)
-"""Offline analysis: nothing it imports outside :mod:`hisrig.io` (the recording reader) may need
-python-can."""
-
-NOT_OFFLINE = frozenset({
-    # a free decay by a pad step (real hardware only) shapes the step with the actuator's rate
-    # limits; the analysis rebuilds only simulated programs (pulse, release).  Goes when the
-    # actuator's pure limits have a module of their own.
-    ("hisrig.drivers.trajectories", "hisrig.drivers.actuators"),
-})
+CAN_FREE = ("hisrig.campaign.analysis", "hisrig.drivers.limits", "hisrig.drivers.trajectories")
+"""Offline analysis, the actuator's limits and setpoint shaping, and the test programs: nothing
+they import outside :mod:`hisrig.io` (the recording reader) may need python-can."""
 
 
 def module_name(path: Path) -> str:
@@ -177,18 +170,34 @@ def test_pure_layers_import_only_numpy_and_scipy(layer: str) -> None:
     assert not {m: v for m, v in bad.items() if v}
 
 
-def test_offline_analysis_needs_no_python_can() -> None:
-    """What the campaign analysis imports (all imports, lazy ones too) never needs python-can."""
+def closure(root: str) -> set[str]:
+    """The hisrig modules ``root`` imports, directly or not (all imports, lazy ones too), short of
+    :mod:`hisrig.io`."""
     seen: set[str] = set()
-    todo = list(CAN_FREE_ANALYSIS)
+    todo = [root]
     while todo:
         m = todo.pop()
         if m in seen or m == "hisrig.io" or m.startswith("hisrig.io."):
             continue
         seen.add(m)
-        todo += [t for t in EDGES[m] if (m, t) not in NOT_OFFLINE]
-    assert "hisrig.drivers.trajectories" in seen and "hisrig.sim.truth.decay" in seen
-    needs_can = sorted(m for m in seen if EXTERNAL[m] & {"can", "cantools"})
+        todo += list(EDGES[m])
+    return seen
+
+
+def test_the_closure_follows_every_edge() -> None:
+    # the analysis rebuilds programs, whose pad step is shaped by the actuator's rate limiter
+    seen = closure("hisrig.campaign.analysis")
+    assert {"hisrig.drivers.trajectories", "hisrig.drivers.limits", "hisrig.sim.truth.decay"} <= seen
+    # ActuatorLimits.from_rig reads the stroke of the servo's config (a lazy import)
+    assert {"hisrig.drivers.servo", "hisrig.model.params"} <= closure("hisrig.drivers.limits")
+    # the commander is on the python-can side
+    assert EXTERNAL["hisrig.drivers.actuators"] & {"can"}
+
+
+@pytest.mark.parametrize("root", CAN_FREE)
+def test_offline_modules_need_no_python_can(root: str) -> None:
+    """What ``root`` imports (all imports, lazy ones too) never needs python-can."""
+    needs_can = sorted(m for m in closure(root) if EXTERNAL[m] & {"can", "cantools"})
     assert not needs_can
 
 
@@ -199,9 +208,13 @@ def test_pure_layers_do_not_import_io_libraries() -> None:
         "    sys.modules[name] = None\n"
         "import hisrig, hisrig.model, hisrig.model.modes, hisrig.model.ride, hisrig.model.lumped\n"
         "import importlib, importlib.util\n"
-        "for mod in ('hisrig.identification', 'hisrig.sim', 'hisrig.sim.truth', 'hisrig.drivers.trajectories'):\n"
+        "for mod in ('hisrig.identification', 'hisrig.sim', 'hisrig.sim.truth', 'hisrig.drivers.trajectories',\n"
+        "            'hisrig.drivers.limits'):\n"
         "    if importlib.util.find_spec(mod) is not None:\n"
         "        importlib.import_module(mod)\n"
+        "from hisrig.drivers.limits import ActuatorLimits\n"
+        "from hisrig.model import load_rig\n"
+        "ActuatorLimits.from_rig(load_rig())\n"
         "print('ok')\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)

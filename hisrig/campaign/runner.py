@@ -176,7 +176,7 @@ def build_program(spec: Mapping[str, Any], *, simulated: bool, limits: Any = Non
 
 def default_limits(rig: Any) -> Any:
     """Actuator limits of ``hisrig record`` (stroke from the servo config)."""
-    from hisrig.drivers.actuators import ActuatorLimits
+    from hisrig.drivers.limits import ActuatorLimits
     from hisrig.drivers.servo import ServoConfig
 
     return ActuatorLimits(

@@ -358,7 +358,7 @@ class _Progress:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from hisrig.drivers.actuators import ActuatorLimits
+    from hisrig.drivers.limits import ActuatorLimits
     from hisrig.drivers.programs import check_program
     from hisrig.drivers.session import RecordingSession
 

@@ -25,8 +25,9 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+    from hisrig.drivers.actuators import ActuatorCommander
     from hisrig.drivers.codec import FrameCodec
+    from hisrig.drivers.limits import ActuatorLimits
     from hisrig.drivers.programs import (
         Program,
         free_decay_program,
@@ -46,7 +47,7 @@ if TYPE_CHECKING:
 
 _LAZY = {
     "ActuatorCommander": "hisrig.drivers.actuators",
-    "ActuatorLimits": "hisrig.drivers.actuators",
+    "ActuatorLimits": "hisrig.drivers.limits",
     "FrameCodec": "hisrig.drivers.codec",
     "Program": "hisrig.drivers.programs",
     "free_decay_program": "hisrig.drivers.programs",

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+from hisrig.drivers.actuators import ActuatorCommander
+from hisrig.drivers.limits import ActuatorLimits
 from hisrig.drivers.trajectories import (
     DEFAULT_DT,
     PROGRAM_KINDS,

@@ -47,8 +47,9 @@ from typing import Any, Literal, Self
 
 import can
 
-from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+from hisrig.drivers.actuators import ActuatorCommander
 from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits
 from hisrig.drivers.programs import Program, ProgramStep, run_program
 from hisrig.drivers.sensors import SensorStream
 from hisrig.drivers.trigger import TriggerConfig, TriggeredRecorder

@@ -32,14 +32,12 @@ import inspect
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from hisrig._typing import FloatArray
-
-if TYPE_CHECKING:
-    from hisrig.drivers.actuators import ActuatorLimits
+from hisrig.drivers.limits import ActuatorLimits, limit_trajectory
 
 __all__ = [
     "DEFAULT_DT",
@@ -767,9 +765,6 @@ def free_decay_program(
         return _frame("free-decay", params, np.zeros(n_decay), dt, settle_s, offset_m, steps)
     # step: rise gently during the settle time, then step back as fast as allowed
     amplitude_m = _positive("amplitude_m", amplitude_m)
-    # the actuator's limits are imported here only: the other methods need no driver module
-    from hisrig.drivers.actuators import ActuatorLimits, limit_trajectory
-
     lim = limits or ActuatorLimits()
     params.update(amplitude_m=amplitude_m)
     n_settle = _n_samples(settle_s, dt)

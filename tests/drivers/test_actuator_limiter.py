@@ -19,7 +19,7 @@ import pytest
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
-from hisrig.drivers.actuators import (
+from hisrig.drivers.limits import (
     RateLimiter,
     limit_trajectory,
     max_stoppable_velocity,

@@ -30,8 +30,9 @@ import can
 import numpy as np
 import pytest
 
-from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+from hisrig.drivers.actuators import ActuatorCommander
 from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits
 from hisrig.drivers.session import terminate_on_sigterm
 from hisrig.errors import ActuatorFault
 from hisrig.frames import ActuatorCommand

@@ -27,13 +27,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hisrig.drivers.actuators import (
-    ActuatorCommander,
-    ActuatorLimits,
-    RateLimiter,
-    limit_trajectory,
-)
+from hisrig.drivers.actuators import ActuatorCommander
 from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits, RateLimiter, limit_trajectory
 from hisrig.errors import ActuatorFault, DriverError, DriverTimeoutError, SetpointError
 from hisrig.frames import ActuatorCommand, ActuatorState, ActuatorStatus
 

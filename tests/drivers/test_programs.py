@@ -10,8 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+from hisrig.drivers.actuators import ActuatorCommander
 from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits
 from hisrig.drivers.programs import (
     PROGRAM_KINDS,
     Program,

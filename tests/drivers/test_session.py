@@ -15,8 +15,8 @@ import can
 import numpy as np
 import pytest
 
-from hisrig.drivers.actuators import ActuatorLimits
 from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits
 from hisrig.drivers.programs import free_decay_program, sine_program
 from hisrig.drivers.session import RecordingSession, terminate_on_sigterm
 from hisrig.errors import DriverError
