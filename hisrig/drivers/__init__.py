@@ -15,7 +15,9 @@ The objects a script uses (listed in ``__all__``, imported on first use so that
 * :class:`TriggerConfig` -- triggered recording (pre/post-trigger windows) for a session;
 * :class:`SocketcandServer` -- the simulated rig as a socketcand server on loopback.
 
-Further modules: :mod:`hisrig.drivers.servo` (the simulated servo controller node) and
+Further modules: :mod:`hisrig.drivers.limits` (the actuator's limits and rate limiter, no
+python-can), :mod:`hisrig.drivers.trajectories` (the test programs as setpoints, no python-can),
+:mod:`hisrig.drivers.servo` (the simulated servo controller node) and
 :mod:`hisrig.drivers.bus_timing` (ISO 11898 frame bit lengths and wire times).
 """
 
