@@ -215,6 +215,8 @@ def test_pure_layers_do_not_import_io_libraries() -> None:
         "from hisrig.drivers.limits import ActuatorLimits\n"
         "from hisrig.model import load_rig\n"
         "ActuatorLimits.from_rig(load_rig())\n"
+        "from hisrig.drivers.trajectories import free_decay_program\n"
+        "free_decay_program(1.0, method='step', amplitude_m=0.01)  # shaped by the rate limiter\n"
         "print('ok')\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
