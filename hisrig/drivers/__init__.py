@@ -15,7 +15,9 @@ The objects a script uses (listed in ``__all__``, imported on first use so that
 * :class:`TriggerConfig` -- triggered recording (pre/post-trigger windows) for a session;
 * :class:`SocketcandServer` -- the simulated rig as a socketcand server on loopback.
 
-Further modules: :mod:`hisrig.drivers.servo` (the simulated servo controller node) and
+Further modules: :mod:`hisrig.drivers.limits` (the actuator's limits and rate limiter, no
+python-can), :mod:`hisrig.drivers.trajectories` (the test programs as setpoints, no python-can),
+:mod:`hisrig.drivers.servo` (the simulated servo controller node) and
 :mod:`hisrig.drivers.bus_timing` (ISO 11898 frame bit lengths and wire times).
 """
 
@@ -25,8 +27,9 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from hisrig.drivers.actuators import ActuatorCommander, ActuatorLimits
+    from hisrig.drivers.actuators import ActuatorCommander
     from hisrig.drivers.codec import FrameCodec
+    from hisrig.drivers.limits import ActuatorLimits
     from hisrig.drivers.programs import (
         Program,
         free_decay_program,
@@ -46,7 +49,7 @@ if TYPE_CHECKING:
 
 _LAZY = {
     "ActuatorCommander": "hisrig.drivers.actuators",
-    "ActuatorLimits": "hisrig.drivers.actuators",
+    "ActuatorLimits": "hisrig.drivers.limits",
     "FrameCodec": "hisrig.drivers.codec",
     "Program": "hisrig.drivers.programs",
     "free_decay_program": "hisrig.drivers.programs",
