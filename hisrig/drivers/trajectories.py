@@ -225,6 +225,36 @@ def _ramp_samples(ramp_s: float, dt: float, n: int) -> int:
     return min(_n_samples(ramp_s, dt), n // 2)
 
 
+def _ramped_samples(duration_s: float, ramp_s: float, dt: float) -> tuple[int, int]:
+    """Samples of an excitation of ``duration_s`` [s] (ramps included) and of each of its ramps."""
+    n = _n_samples(duration_s, dt) + 1
+    return n, _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
+
+
+def _ramp_out_steps(n: int, nr: int, dt: float) -> list[ProgramStep]:
+    """The ``ramp_out`` and ``excitation_end`` steps of one ramped excitation of ``n`` samples."""
+    return [
+        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
+        ProgramStep((n - 1) * dt, "excitation_end", {}),
+    ]
+
+
+def _ramped_frame(
+    kind: str,
+    params: Mapping[str, Any],
+    excitation: FloatArray,
+    nr: int,
+    dt: float,
+    settle_s: float,
+    offset_m: float,
+    steps: list[ProgramStep],
+) -> Program:
+    """:func:`_frame` for a ramped excitation: records ``ramp_s``, ``settle_s``, ``offset_m`` last."""
+    settle_s = _non_negative("settle_s", settle_s)
+    params = {**params, "ramp_s": nr * dt, "settle_s": settle_s, "offset_m": offset_m}
+    return _frame(kind, params, excitation, dt, settle_s, offset_m, steps)
+
+
 # ----------------------------------------------------------------------------- programs
 
 
@@ -284,25 +314,16 @@ def sine_program(
     ramp_s = _non_negative("ramp_s", ramp_s)
     settle_s = _non_negative("settle_s", settle_s)
     _check_band("frequency_hz", frequency_hz, dt)
-    n = _n_samples(duration_s, dt) + 1
-    nr = _ramp_samples(ramp_s, dt, n)
+    n, nr = _ramped_samples(duration_s, ramp_s, dt)
     t = np.arange(n) * dt
     x = amplitude_m * np.sin(2 * np.pi * frequency_hz * t) * cosine_envelope(n, nr)
-    params = {
-        "amplitude_m": amplitude_m,
-        "frequency_hz": frequency_hz,
-        "duration_s": duration_s,
-        "ramp_s": nr * dt,
-        "settle_s": settle_s,
-        "offset_m": offset_m,
-    }
+    params = {"amplitude_m": amplitude_m, "frequency_hz": frequency_hz, "duration_s": duration_s}
     steps = [
         ProgramStep(0.0, "excitation_start", {"frequency_hz": frequency_hz, "amplitude_m": amplitude_m}),
         ProgramStep(nr * dt, "steady", {"frequency_hz": frequency_hz}),
-        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
-        ProgramStep((n - 1) * dt, "excitation_end", {}),
+        *_ramp_out_steps(n, nr, dt),
     ]
-    return _frame("sine", params, x, dt, settle_s, offset_m, steps)
+    return _ramped_frame("sine", params, x, nr, dt, settle_s, offset_m, steps)
 
 
 def stepped_sine_program(
@@ -349,8 +370,7 @@ def stepped_sine_program(
         raise ValueError(f"{n_steps=} must be >= 1")
     _check_band("f_start_hz/f_end_hz", max(f_start_hz, f_end_hz), dt)
     freqs = np.geomspace(f_start_hz, f_end_hz, n_steps) if n_steps > 1 else np.array([f_start_hz])
-    n = _n_samples(dwell_s, dt) + 1
-    nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
+    n, nr = _ramped_samples(dwell_s, ramp_s, dt)
     t = np.arange(n) * dt
     env = cosine_envelope(n, nr)
     parts, steps = [], []
@@ -368,11 +388,8 @@ def stepped_sine_program(
         "f_end_hz": f_end_hz,
         "n_steps": int(n_steps),
         "dwell_s": dwell_s,
-        "ramp_s": nr * dt,
-        "settle_s": settle_s,
-        "offset_m": offset_m,
     }
-    return _frame("stepped-sine", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
+    return _ramped_frame("stepped-sine", params, x, nr, dt, settle_s, offset_m, steps)
 
 
 def sweep_program(
@@ -417,8 +434,7 @@ def sweep_program(
     f1 = _positive("f_end_hz", f_end_hz)
     duration_s = _positive("duration_s", duration_s)
     _check_band("f_start_hz/f_end_hz", max(f0, f1), dt)
-    n = _n_samples(duration_s, dt) + 1
-    nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
+    n, nr = _ramped_samples(duration_s, ramp_s, dt)
     t = np.arange(n) * dt
     big_t = (n - 1) * dt
     if method == "linear" or math.isclose(f0, f1):
@@ -433,16 +449,12 @@ def sweep_program(
         "f_end_hz": f1,
         "duration_s": duration_s,
         "method": method,
-        "ramp_s": nr * dt,
-        "settle_s": settle_s,
-        "offset_m": offset_m,
     }
     steps = [
         ProgramStep(0.0, "excitation_start", {"f_start_hz": f0, "f_end_hz": f1, "method": method}),
-        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
-        ProgramStep((n - 1) * dt, "excitation_end", {}),
+        *_ramp_out_steps(n, nr, dt),
     ]
-    return _frame("sweep", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
+    return _ramped_frame("sweep", params, x, nr, dt, settle_s, offset_m, steps)
 
 
 def random_program(
@@ -489,7 +501,7 @@ def random_program(
     if not f_lo < f_hi:
         raise ValueError(f"{f_start_hz=} must be below {f_end_hz=}")
     _check_band("f_end_hz", f_hi, dt)
-    n = _n_samples(duration_s, dt) + 1
+    n, nr = _ramped_samples(duration_s, ramp_s, dt)
     f = np.fft.rfftfreq(n, dt)
     band = (f >= f_lo) & (f <= f_hi)
     if not np.any(band):
@@ -498,7 +510,6 @@ def random_program(
     spec = np.zeros(f.size, dtype=np.complex128)
     spec[band] = np.exp(2j * np.pi * rng.random(int(band.sum())))
     x = np.fft.irfft(spec, n)
-    nr = _ramp_samples(_non_negative("ramp_s", ramp_s), dt, n)
     x = x * cosine_envelope(n, nr)
     x *= amplitude_m / np.max(np.abs(x))
     params = {
@@ -507,16 +518,12 @@ def random_program(
         "f_end_hz": f_hi,
         "duration_s": duration_s,
         "seed": int(seed),
-        "ramp_s": nr * dt,
-        "settle_s": settle_s,
-        "offset_m": offset_m,
     }
     steps = [
         ProgramStep(0.0, "excitation_start", {"f_start_hz": f_lo, "f_end_hz": f_hi, "seed": int(seed)}),
-        ProgramStep((n - 1 - nr) * dt, "ramp_out", {}),
-        ProgramStep((n - 1) * dt, "excitation_end", {}),
+        *_ramp_out_steps(n, nr, dt),
     ]
-    return _frame("random", params, x, dt, _non_negative("settle_s", settle_s), offset_m, steps)
+    return _ramped_frame("random", params, x, nr, dt, settle_s, offset_m, steps)
 
 
 def multisine_lines(
@@ -673,10 +680,9 @@ def multisine_program(
         "rms_m": rms_m, "f_start_hz": f_lo, "f_end_hz": f_hi, "period_s": period_s,
         "periods": int(periods), "realisations": int(realisations),
         "transient_periods": int(transient_periods), "odd": bool(odd),
-        "detection_group": int(detection_group), "seed": int(seed), "ramp_s": nr * dt,
-        "settle_s": settle_s, "offset_m": offset_m,
+        "detection_group": int(detection_group), "seed": int(seed),
     }
-    return _frame("multisine", params, x, dt, settle_s, offset_m, steps)
+    return _ramped_frame("multisine", params, x, nr, dt, settle_s, offset_m, steps)
 
 
 FreeDecayMethod = Literal["pulse", "release", "step"]
