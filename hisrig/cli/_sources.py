@@ -432,36 +432,6 @@ def periodic_transmissibility(
                                  input_name=input_name, output_names=list(outputs))
 
 
-def transmissibility(
-    src: Source,
-    input_name: str,
-    outputs: Sequence[str],
-    *,
-    method: str = "auto",
-    estimator: str = "H1",
-    nperseg: int | None = None,
-    overlap: float = 0.5,
-    window: str = "hann",
-    coherence_min: float = 0.5,
-    f_max_hz: float | None = None,
-    settle_s: float = 1.0,
-    half_track: tuple[float, float] | None = None,
-    period_s: float | None = None,
-) -> Any:
-    """Transmissibility estimate from a source: stepped sine when dwell events exist, the
-    periodic BLA for a periodic test (``period`` events, or a CSV whose input repeats), else Welch
-    (``estimator="LPM"``: the local polynomial method).
-
-    Returns
-    -------
-    hisrig.identification.frf.FrfEstimate
-    """
-    return transmissibility_checked(
-        src, input_name, outputs, method=method, estimator=estimator, nperseg=nperseg,
-        overlap=overlap, window=window, coherence_min=coherence_min, f_max_hz=f_max_hz,
-        settle_s=settle_s, half_track=half_track, period_s=period_s, check=False)[0]
-
-
 def transmissibility_checked(
     src: Source,
     input_name: str,
@@ -479,7 +449,19 @@ def transmissibility_checked(
     period_s: float | None = None,
     check: bool = True,
 ) -> tuple[Any, dict[str, Any] | None]:
-    """As :func:`transmissibility`, plus the nperseg / 2 nperseg resolution check (Welch only)."""
+    """Transmissibility estimate from a source, and its resolution check.
+
+    Stepped sine when dwell events exist, the periodic BLA for a periodic test (``period``
+    events, or a CSV whose input repeats), else Welch (``estimator="LPM"``: the local polynomial
+    method).
+
+    Returns
+    -------
+    estimate : hisrig.identification.frf.FrfEstimate
+    check : dict or None
+        With ``check``, the nperseg / 2 nperseg resolution check of a Welch estimate of random
+        excitation long enough for it; else None.
+    """
     from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine, resolution_check
 
     kind = excitation_kind(src)

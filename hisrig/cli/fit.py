@@ -69,7 +69,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _valves(args: argparse.Namespace) -> int:
-    from hisrig.cli._sources import load_source, source_rig, split_source_spec, transmissibility
+    from hisrig.cli._sources import load_source, source_rig, split_source_spec, transmissibility_checked
     from hisrig.errors import HisrigError
     from hisrig.identification.valves import ValveTest, fit_valve_coefficients
 
@@ -102,10 +102,10 @@ def _valves(args: argparse.Namespace) -> int:
             src = probe.require([args.input, *outputs])
             rig = source_rig(src, base, [*args.overrides, *overrides]) if src.rig is not None else (
                 base.with_values(dict(_parse(o) for o in overrides)) if overrides else base)
-            est = transmissibility(src, args.input, outputs, method=args.method,
-                                   estimator=args.estimator, nperseg=args.nperseg,
-                                   coherence_min=args.coherence_min, settle_s=args.settle,
-                                   half_track=rig.vehicle.half_track, period_s=args.period)
+            est, _ = transmissibility_checked(
+                src, args.input, outputs, method=args.method, estimator=args.estimator,
+                nperseg=args.nperseg, coherence_min=args.coherence_min, settle_s=args.settle,
+                half_track=rig.vehicle.half_track, period_s=args.period, check=False)
             label = f"test{i + 1}"
             tests.append(ValveTest(rig, est, label))
             info.append({"label": label, "source": path, "overrides": overrides,
