@@ -258,6 +258,42 @@ def _as_outputs(y: ArrayLike, n: int) -> FloatArray:
     return yy
 
 
+def _output_names(output_names: Sequence[str] | None, n_out: int) -> tuple[str, ...]:
+    """The names of ``n_out`` outputs: ``output_names`` (one per output) or ``y0, y1, ...``."""
+    names = tuple(output_names) if output_names is not None else tuple(f"y{i}" for i in range(n_out))
+    if len(names) != n_out:
+        raise ValueError(f"{len(names)=} output names for {n_out} outputs")
+    return names
+
+
+def _input_output(
+    x: ArrayLike, y: ArrayLike, fs: float, output_names: Sequence[str] | None
+) -> tuple[FloatArray, FloatArray, tuple[str, ...]]:
+    """The records of a one-input estimator, checked.
+
+    Returns
+    -------
+    x : FloatArray, shape (n_t,)
+        Input, 1-D and finite.
+    y : FloatArray, shape (n_out, n_t)
+        Outputs, finite.
+    names : tuple of str
+        One per output (:func:`_output_names`).
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, non-finite values, ``fs`` [Hz] not > 0, or a wrong number of names.
+    """
+    xx = np.asarray(x, dtype=float)
+    if xx.ndim != 1 or not np.all(np.isfinite(xx)):
+        raise ValueError(f"x must be 1-D and finite, got shape {xx.shape}")
+    yy = _as_outputs(y, xx.size)
+    if not fs > 0:
+        raise ValueError(f"{fs=} must be > 0")
+    return xx, yy, _output_names(output_names, yy.shape[0])
+
+
 def body_modal_signals(
     left: ArrayLike, right: ArrayLike, half_track: tuple[float, float]
 ) -> tuple[FloatArray, FloatArray]:
@@ -432,9 +468,7 @@ def estimate_frf(
         raise ValueError(f"{overlap=} must lie in [0, 1)")
     if not 0 <= coherence_threshold <= 1:
         raise ValueError(f"{coherence_threshold=} must lie in [0, 1]")
-    names = tuple(output_names) if output_names is not None else tuple(f"y{i}" for i in range(yy.shape[0]))
-    if len(names) != yy.shape[0]:
-        raise ValueError(f"{len(names)=} output names for {yy.shape[0]} outputs")
+    names = _output_names(output_names, yy.shape[0])
     warn: list[str] = []
     if excitation == "periodic":
         if period_s is None or period_s <= 0:
@@ -838,7 +872,7 @@ def estimate_frf_stepped_sine(
         raise ValueError(f"x must have the shape of t {tt.shape}, got {xx.shape}")
     if len(steps) == 0:
         raise ValueError("steps is empty: give (t_start, t_end, f_hz) for each dwell")
-    names = tuple(output_names) if output_names is not None else tuple(f"y{i}" for i in range(yy.shape[0]))
+    names = _output_names(output_names, yy.shape[0])
     lines: list[SineDwellLine] = []
     for t0, t1, fq in steps:
         sel = window_samples(tt, t0, t1)

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 
 from hisrig.identification import caveats
 from hisrig.identification.caveats import emit
-from hisrig.identification.frf import FrfEstimate, _as_outputs, circle_radius95
+from hisrig.identification.frf import FrfEstimate, _input_output, circle_radius95
 
 __all__ = ["estimate_frf_lpm"]
 
@@ -80,12 +80,7 @@ def estimate_frf_lpm(
     independent.  The offsets are scaled by 1/n for conditioning; windows at the ends of the
     band are shifted inwards (same width).
     """
-    xx = np.asarray(x, dtype=float)
-    if xx.ndim != 1 or not np.all(np.isfinite(xx)):
-        raise ValueError(f"x must be 1-D and finite, got shape {xx.shape}")
-    yy = _as_outputs(y, xx.size)
-    if not fs > 0:
-        raise ValueError(f"{fs=} must be > 0")
+    xx, yy, names = _input_output(x, y, fs, output_names)
     if degree < 0:
         raise ValueError(f"{degree=} must be >= 0")
     p = 2 * (degree + 1)
@@ -94,9 +89,6 @@ def estimate_frf_lpm(
     q = width - p
     if q < 1:
         raise ValueError(f"{half_width=} leaves no degrees of freedom: 2n + 1 must exceed 2(R + 1) = {p}")
-    names = tuple(output_names) if output_names is not None else tuple(f"y{i}" for i in range(yy.shape[0]))
-    if len(names) != yy.shape[0]:
-        raise ValueError(f"{len(names)=} output names for {yy.shape[0]} outputs")
     n_t = xx.size
     u_f = np.fft.rfft(xx - xx.mean())
     y_f = np.fft.rfft(yy - yy.mean(axis=1, keepdims=True), axis=1)

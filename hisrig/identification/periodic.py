@@ -42,7 +42,7 @@ from hisrig._typing import ComplexArray, FloatArray
 from hisrig.errors import InsufficientDataError
 from hisrig.identification import caveats
 from hisrig.identification.caveats import emit
-from hisrig.identification.frf import FrfEstimate, _as_outputs, circle_radius95
+from hisrig.identification.frf import FrfEstimate, _input_output, circle_radius95
 
 __all__ = [
     "BlaSpectra",
@@ -414,12 +414,7 @@ def estimate_frf_periodic(
     LowCoherenceWarning
         More than half of the excited lines below the coherence threshold.
     """
-    xx = np.asarray(x, dtype=float)
-    if xx.ndim != 1 or not np.all(np.isfinite(xx)):
-        raise ValueError(f"x must be 1-D and finite, got shape {xx.shape}")
-    yy = _as_outputs(y, xx.size)
-    if not fs > 0:
-        raise ValueError(f"{fs=} must be > 0")
+    xx, yy, names = _input_output(x, y, fs, output_names)
     if not period_s > 0:
         raise ValueError(f"{period_s=} must be > 0 [s]")
     nper = period_s * fs
@@ -428,9 +423,6 @@ def estimate_frf_periodic(
     big_n = round(nper)
     if big_n < 8:
         raise ValueError(f"{period_s=} is fewer than 8 samples")
-    names = tuple(output_names) if output_names is not None else tuple(f"y{i}" for i in range(yy.shape[0]))
-    if len(names) != yy.shape[0]:
-        raise ValueError(f"{len(names)=} output names for {yy.shape[0]} outputs")
     if realisations is None:
         realisations = [(0, xx.size // big_n)]
     blocks = [(int(s), int(k)) for s, k in realisations]
