@@ -178,16 +178,24 @@ def _fig_transmissibility(figs: _Figures, doc: Mapping[str, Any], plots: Mapping
                 axes[1, j].semilogx(f[keep], frf.coherence[i][keep], lw=1, color=line.get_color())
                 unit = "[m/m]" if out == "bounce" else "[rad/m]"
                 axes[0, j].set_title(f"{out} / road_left {unit}", fontsize=9)
-        for ax in axes.flat:
-            ax.grid(alpha=0.3, which="both")
-        axes[1, 0].set_ylabel("coherence γ²")
-        axes[0, 0].set_ylabel("|T| (band: ±2ε)")
-        axes[1, 0].set_xlabel("f [Hz]")
-        axes[1, 1].set_xlabel("f [Hz]")
-        axes[0, 0].legend(fontsize=8)
+        _label_frequency_axes(axes, "|T| (band: ±2ε)", "coherence γ²", legend_fontsize=8)
         fig.suptitle(f"Transmissibilities, {g}, left pad input (Figs 7.12-7.14)", fontsize=10)
         names.append(figs.save(fig, f"transmissibility_{_slug(g)}"))
     return names
+
+
+def _label_frequency_axes(axes: Any, upper: str, lower: str, *, legend_fontsize: int) -> None:
+    """Grid and label a 2 x 2 grid of panels over frequency [Hz]: ``upper`` row, ``lower`` row.
+
+    The legend goes in the upper left panel.
+    """
+    for ax in axes.flat:
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel(upper)
+    axes[1, 0].set_ylabel(lower)
+    axes[1, 0].set_xlabel("f [Hz]")
+    axes[1, 1].set_xlabel("f [Hz]")
+    axes[0, 0].legend(fontsize=legend_fontsize)
 
 
 def _fig_bla(figs: _Figures, plots: Mapping[str, Any]) -> str | None:
@@ -272,13 +280,7 @@ def _fig_fit_overlays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str
                     axes[1, j].semilogx(f_model, np.degrees(np.angle(hm)), style, lw=1.3)
                 axes[0, j].axvspan(float(f_fit.min()), float(f_fit.max()), color="y", alpha=0.08)
                 axes[0, j].set_title(f"{out} / road_left", fontsize=9)
-            for ax in axes.flat:
-                ax.grid(alpha=0.3, which="both")
-            axes[0, 0].set_ylabel("|T|")
-            axes[1, 0].set_ylabel("phase [deg]")
-            axes[1, 0].set_xlabel("f [Hz]")
-            axes[1, 1].set_xlabel("f [Hz]")
-            axes[0, 0].legend(fontsize=7)
+            _label_frequency_axes(axes, "|T|", "phase [deg]", legend_fontsize=7)
             fig.suptitle(f"{label} ({g}): measured against fitted model (Figs 7.15-7.20); shaded: fit band", fontsize=10)
             names.append(figs.save(fig, f"fit_{_slug(label)}"))
     return names
