@@ -1,12 +1,18 @@
 """Plots of identification results (needs the ``[plot]`` extra: matplotlib, imported lazily, Agg).
 
-Each function consumes result objects of :mod:`hisrig.identification` and writes one PNG.
+Each function consumes result objects of :mod:`hisrig.identification` and writes one PNG;
+:class:`ReportFigures` saves the figures of an HTML report (campaign, optimisation) and embeds
+them.
 """
 
 from __future__ import annotations
 
+import base64
+import html
+import io
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -242,3 +248,43 @@ def plot_valve_fit(fit: ValveFit, path: PathLike, *, signals: Sequence[str] | No
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+class ReportFigures:
+    """Saves the figures of an HTML report as PNG files in ``out_dir`` and keeps them for embedding.
+
+    Parameters
+    ----------
+    out_dir : Path
+        Folder of the PNG files (``NAME.png``), each written atomically and replaced whole.
+
+    Attributes
+    ----------
+    plt : module
+        ``matplotlib.pyplot`` with the Agg backend.
+    files : dict of str to str
+        Base64 of every saved PNG, by name, in the order saved.
+    """
+
+    def __init__(self, out_dir: Path) -> None:
+        self.plt = _pyplot()
+        self.out_dir = out_dir
+        self.files: dict[str, str] = {}
+
+    def save(self, fig: Any, name: str, *, tight: bool = True) -> str:
+        """Write ``fig`` as ``NAME.png`` (90 dpi, tight bounding box unless ``tight=False``), close
+        it and return ``name``."""
+        from hisrig.atomic import atomic_output
+
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight" if tight else None)
+        self.plt.close(fig)
+        png = buf.getvalue()
+        with atomic_output(self.out_dir / f"{name}.png", force=True) as tmp:  # the report's own file
+            tmp.write_bytes(png)
+        self.files[name] = base64.b64encode(png).decode("ascii")
+        return name
+
+    def img(self, name: str, alt: str) -> str:
+        """The ``<img>`` element of a saved figure, the PNG embedded as base64."""
+        return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{self.files[name]}'>"

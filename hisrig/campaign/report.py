@@ -6,7 +6,7 @@
     out_dir/analysis.json    the analysis document (:attr:`CampaignAnalysis.doc`)
     out_dir/*.png            every figure
 
-Figures (thesis numbering): free-decay traces with their fits (Fig. 7.11), zeta(A) backbones
+ReportFigures (thesis numbering): free-decay traces with their fits (Fig. 7.11), zeta(A) backbones
 against the truth, transmissibilities per arrangement and pressure (Figs 7.12-7.14), measured
 against fitted model responses (Figs 7.15-7.20) and the fitted valve coefficients against
 pressure (Table 7.7).  matplotlib is imported lazily with the Agg backend.
@@ -14,10 +14,8 @@ pressure (Table 7.7).  matplotlib is imported lazily with the Agg backend.
 
 from __future__ import annotations
 
-import base64
 import html
 import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,79 +23,27 @@ from typing import Any
 import numpy as np
 
 from hisrig.campaign.analysis import CampaignAnalysis
+from hisrig.htmlpage import PAGE_CSS, cell, page_head, table
 from hisrig.jsondoc import dumps
+from hisrig.plotting import ReportFigures
 
 __all__ = ["write_report"]
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1200px;color:#222}
-h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
-th{background:#f3f3f3}td.l,th.l{text-align:left}.pass{color:#070}.fail{color:#b00;font-weight:bold}
-img{max-width:100%;border:1px solid #eee;margin:.4em 0}.warn{color:#8a5a00}code{background:#f6f6f6;padding:0 .2em}
-.small{font-size:.85em;color:#555}
+_CSS = PAGE_CSS + """.pass{color:#070}.fail{color:#b00;font-weight:bold}.warn{color:#8a5a00}
+code{background:#f6f6f6;padding:0 .2em}
 """
-
-
-def _f(v: Any, fmt: str = ".4g") -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, int | float):
-        if not math.isfinite(float(v)):
-            return "–"
-        return format(float(v), fmt)
-    return html.escape(str(v))
 
 
 def _ci(ci: Sequence[float] | None, fmt: str = ".4g") -> str:
     if not ci:
         return "–"
-    return f"[{_f(ci[0], fmt)}, {_f(ci[1], fmt)}]"
-
-
-def _table(headers: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> str:
-    out = ["<table><tr>"]
-    out += [f"<th class='{'l' if i < left else ''}'>{html.escape(h)}</th>" for i, h in enumerate(headers)]
-    out.append("</tr>")
-    for r in rows:
-        out.append("<tr>" + "".join(f"<td class='{'l' if i < left else ''}'>{c}</td>" for i, c in enumerate(r)) + "</tr>")
-    out.append("</table>")
-    return "".join(out)
-
-
-class _Figures:
-    """Saves figures as PNG and keeps their base64 for the HTML."""
-
-    def __init__(self, out_dir: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        self.plt = plt
-        self.out_dir = out_dir
-        self.files: dict[str, str] = {}
-
-    def save(self, fig: Any, name: str) -> str:
-        from hisrig.atomic import atomic_output
-
-        path = self.out_dir / f"{name}.png"
-        with atomic_output(path, force=True) as tmp:  # the report folder's own files: replaced whole
-            fig.savefig(tmp, dpi=90, bbox_inches="tight", format="png")
-        self.plt.close(fig)
-        self.files[name] = base64.b64encode(path.read_bytes()).decode("ascii")
-        return name
-
-    def img(self, name: str, alt: str) -> str:
-        return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{self.files[name]}'>"
+    return f"[{cell(ci[0], fmt)}, {cell(ci[1], fmt)}]"
 
 
 # ----------------------------------------------------------------------------- figures
 
 
-def _fig_decays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
+def _fig_decays(figs: ReportFigures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
     names = []
     for fd in doc["free_decay"]:
         p = plots["free_decay"].get(fd["test"])
@@ -118,7 +64,7 @@ def _fig_decays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]
     return names
 
 
-def _fig_backbones(figs: _Figures, doc: Mapping[str, Any]) -> list[str]:
+def _fig_backbones(figs: ReportFigures, doc: Mapping[str, Any]) -> list[str]:
     names = []
     for fd in doc["free_decay"]:
         bbs = fd.get("zeta_vs_amplitude", {})
@@ -159,7 +105,7 @@ def _by_group(doc: Mapping[str, Any]) -> dict[str, list[Mapping[str, Any]]]:
     return groups
 
 
-def _fig_transmissibility(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
+def _fig_transmissibility(figs: ReportFigures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
     names = []
     for g, members in _by_group(doc).items():
         fig, axes = figs.plt.subplots(2, 2, figsize=(11, 6), sharex=True)
@@ -198,7 +144,7 @@ def _label_frequency_axes(axes: Any, upper: str, lower: str, *, legend_fontsize:
     axes[0, 0].legend(fontsize=legend_fontsize)
 
 
-def _fig_bla(figs: _Figures, plots: Mapping[str, Any]) -> str | None:
+def _fig_bla(figs: ReportFigures, plots: Mapping[str, Any]) -> str | None:
     """The multisine tests' best linear approximations side by side: noise against distortion."""
     from hisrig.plotting import bla_distortion_figure
 
@@ -209,7 +155,7 @@ def _fig_bla(figs: _Figures, plots: Mapping[str, Any]) -> str | None:
     return figs.save(bla_distortion_figure(first, title=name0, others=rest), "bla_distortion")
 
 
-def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> list[str]:
+def _bla_section(doc: Mapping[str, Any], figs: ReportFigures, name: str | None) -> list[str]:
     rows = []
     for d in doc["transmissibility"]:
         b = d.get("bla")
@@ -220,11 +166,11 @@ def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> li
         for out, o in b["outputs"].items():
             rows.append([html.escape(d["test"]), html.escape(law or "–"), html.escape(out),
                          f"{b['realisations']} x {'/'.join(str(p) for p in b['periods'])}",
-                         _f(100 * o["noise_rel_modes"] if o.get("noise_rel_modes") is not None else None, ".2g"),
-                         _f(100 * o["distortion_rel_modes"] if o.get("distortion_rel_modes") is not None else None,
+                         cell(100 * o["noise_rel_modes"] if o.get("noise_rel_modes") is not None else None, ".2g"),
+                         cell(100 * o["distortion_rel_modes"] if o.get("distortion_rel_modes") is not None else None,
                             ".2g"),
-                         _f(o["distortion_to_noise_modes"], ".3g"), _f(o["distortion_to_noise_all"], ".3g"),
-                         _f(o["odd_nonexcited_to_noise"], ".3g"), _f(o["even_nonexcited_to_noise"], ".3g")])
+                         cell(o["distortion_to_noise_modes"], ".3g"), cell(o["distortion_to_noise_all"], ".3g"),
+                         cell(o["odd_nonexcited_to_noise"], ".3g"), cell(o["even_nonexcited_to_noise"], ".3g")])
     if not rows:
         return []
     parts = [("<h2>Best linear approximation (multisine tests)</h2><p>Period-synchronous estimate over the "
@@ -233,7 +179,7 @@ def _bla_section(doc: Mapping[str, Any], figs: _Figures, name: str | None) -> li
              "std near 1 or below: the test is linear within its noise; well above 1: the valves' nonlinearity "
              "shows, and the fitted coefficients are the best linear approximation at this amplitude. "
              "Non-excited lines: mean power over the noise's (1: nothing there).</p>"),
-             _table(["test", "valve law", "output", "realisations x periods", "noise σ/|G| [%] (modes)",
+             table(["test", "valve law", "output", "realisations x periods", "noise σ/|G| [%] (modes)",
                      "distortion σ/|G| [%] (modes)", "distortion/noise std (modes)",
                      "(all lines)", "odd non-excited / noise", "even non-excited / noise"], rows, left=3)]
     if name:
@@ -245,7 +191,7 @@ def _slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-." else "_" for c in s)
 
 
-def _fig_fit_overlays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
+def _fig_fit_overlays(figs: ReportFigures, doc: Mapping[str, Any], plots: Mapping[str, Any]) -> list[str]:
     from hisrig.model import frequency_response
 
     names = []
@@ -286,7 +232,7 @@ def _fig_fit_overlays(figs: _Figures, doc: Mapping[str, Any], plots: Mapping[str
     return names
 
 
-def _fig_valves(figs: _Figures, doc: Mapping[str, Any]) -> str | None:
+def _fig_valves(figs: ReportFigures, doc: Mapping[str, Any]) -> str | None:
     groups = doc["valve_fit"]["groups"]
     if not groups:
         return None
@@ -338,9 +284,9 @@ def _held_out_section(entries: Sequence[Mapping[str, Any]]) -> list[str]:
         if "error" in v:
             rows.append([*head, html.escape(v["error"]), "", "", "", ""])
             continue
-        fp = " / ".join(f"{html.escape(k)} {_f(x, '.1f')}" for k, x in v["fit_percent"].items())
-        rows.append([*head, fp, _f(100 * v["error_rel"], ".2g"), _f(100 * v["band_rel"], ".2g"),
-                     _f(100 * v["band_coverage"], ".0f"), _f(v["band_reduced_chi2"], ".3g")])
+        fp = " / ".join(f"{html.escape(k)} {cell(x, '.1f')}" for k, x in v["fit_percent"].items())
+        rows.append([*head, fp, cell(100 * v["error_rel"], ".2g"), cell(100 * v["band_rel"], ".2g"),
+                     cell(100 * v["band_coverage"], ".0f"), cell(v["band_reduced_chi2"], ".3g")])
     return [("<h3>Held-out validation</h3><p>Each forced test predicted by a joint valve fit that did not see it "
             "(its pressure left out of its group's fit, or a fit of the other line diameter), with the impedance "
             "model at the test's own conditions. The prediction's band is the fit's parameter covariance carried "
@@ -348,21 +294,20 @@ def _held_out_section(entries: Sequence[Mapping[str, Any]]) -> list[str]:
             "combined with the measurement's error (95 % when the model and both errors are right), χ² per "
             "line likewise (1 when right). An effective coefficient is a linearisation at the amplitude of the "
             "tests it was fitted on: a held-out test at other conditions may miss by more than its band.</p>"),
-            _table(["test", "held out", "fitted on", "fit %", "median |ΔT|/|T| [%]", "band σ/|T| [%]",
+            table(["test", "held out", "fitted on", "fit %", "median |ΔT|/|T| [%]", "band σ/|T| [%]",
                     "in 95 % band [%]", "χ²/line"], rows, left=3)]
 
 
-def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) -> str:
+def _html(doc: Mapping[str, Any], figs: ReportFigures, fig_names: Mapping[str, Any]) -> str:
     c = doc["campaign"]
-    parts = [(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>hisrig campaign {html.escape(c['plan'])}</title>"
-             f"<style>{_CSS}</style></head><body>")]
+    parts = [page_head(f"hisrig campaign {c['plan']}", _CSS)]
     parts.append(f"<h1>hisrig campaign report: {html.escape(c['plan'])}</h1>")
     parts.append(f"<p>{html.escape(c.get('description', ''))}</p>")
     parts.append(f"<p class='small'>folder <code>{html.escape(c['dir'])}</code>, plan {html.escape(c['plan_source'])}, "
                  f"rig {html.escape(c['rig'])}, {'simulated rig' if c['simulated'] else 'real rig'}, seed {c['seed']}</p>")
     rows = [[html.escape(t["name"]), t["kind"], html.escape(json.dumps(t["conditions"])), html.escape(str(t["file"])),
              t["status"]] for t in c["tests"]]
-    parts.append("<h2>Tests</h2>" + _table(["test", "kind", "conditions", "file", "status"], rows, left=5))
+    parts.append("<h2>Tests</h2>" + table(["test", "kind", "conditions", "file", "status"], rows, left=5))
     # checks
     if doc.get("checks"):
         phys = [x for x in doc["checks"] if x.get("check", "linearisation") == "linearisation"]
@@ -373,11 +318,11 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
         rows = []
         for x in doc["checks"]:
             tr = x["truth"]
-            trs = _ci(tr) if isinstance(tr, list) else _f(tr)
+            trs = _ci(tr) if isinstance(tr, list) else cell(tr)
             cls = "pass" if x["pass"] else "fail"
-            rows.append([html.escape(x["what"]), _f(x["identified"]), _ci(x["ci95"]), trs,
+            rows.append([html.escape(x["what"]), cell(x["identified"]), _ci(x["ci95"]), trs,
                          f"<span class='{cls}'>{'pass' if x['pass'] else 'FAIL'}</span>", html.escape(x["truth_kind"])])
-        parts.append(_table(["quantity", "identified", "95 % CI", "truth", "", "truth definition"], rows))
+        parts.append(table(["quantity", "identified", "95 % CI", "truth", "", "truth definition"], rows))
         parts.append(
             "<p class='small'>Valve coefficients: the simulator's own equivalent linearisation at the test "
             "amplitude. The test's program is re-run through the simulator without noise; over the steady window "
@@ -397,28 +342,28 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
     rows = []
     for fd in doc["free_decay"]:
         cfg = fd["config"]
-        cond = f"{cfg['arrangement']}, {cfg['mean_pressure_pa'] / 1e5:g} bar, R_c={_f(cfg['valves_cylinder'], '.3g')}"
+        cond = f"{cfg['arrangement']}, {cfg['mean_pressure_pa'] / 1e5:g} bar, R_c={cell(cfg['valves_cylinder'], '.3g')}"
         for m in fd["modes"]:
             tr = (fd.get("truth") or {}).get(m["name"], {})
             nominal = next((x for x in fd.get("model_nominal", []) if x["name"] == m["name"]), None)
-            rows.append([html.escape(fd["test"]), html.escape(cond), m["name"], _f(m["f_n_hz"], ".5g"),
+            rows.append([html.escape(fd["test"]), html.escape(cond), m["name"], cell(m["f_n_hz"], ".5g"),
                          _ci(m["f_n_ci95"], ".5g"),
-                         _f(m["zeta"]), _ci(m["zeta_ci95"]),
+                         cell(m["zeta"]), _ci(m["zeta_ci95"]),
                          _ci([1e3 * m["amplitude_range_m"][0], 1e3 * m["amplitude_range_m"][1]], ".3g"),
                          _ci(tr.get("f_n_range_hz"), ".5g"), _ci(tr.get("zeta_range")),
-                         _f(nominal["f_n_hz"]) if nominal else "–", _f(nominal["zeta"]) if nominal else "–"])
-    parts.append(_table(["test", "condition", "mode", "f_n [Hz]", "95 % CI", "ζ", "95 % CI", "amplitude [mm]",
+                         cell(nominal["f_n_hz"]) if nominal else "–", cell(nominal["zeta"]) if nominal else "–"])
+    parts.append(table(["test", "condition", "mode", "f_n [Hz]", "95 % CI", "ζ", "95 % CI", "amplitude [mm]",
                          "true f_n range", "true ζ range", "nominal model f_n", "nominal model ζ"], rows, left=3))
     vm = [(fd["test"], fd["valve_match"]) for fd in doc["free_decay"] if fd.get("valve_match") and "values" in fd["valve_match"]]
     if vm:
         rows = []
         for test, m in vm:
             for k, v in m["values"].items():
-                rows.append([html.escape(test), k, _f(v), _ci((m.get("ci95") or {}).get(k)),
-                             _f((m.get("equivalent_damping") or {}).get(k))])
+                rows.append([html.escape(test), k, cell(v), _ci((m.get("ci95") or {}).get(k)),
+                             cell((m.get("equivalent_damping") or {}).get(k))])
         parts.append("<p>Approximate valve loss coefficients from the free decay with valves (matching the model's "
                      "bounce and roll damping to the identified ζ, Table 7.6):</p>")
-        parts.append(_table(["test", "key", "R [Pa s/m³]", "95 % CI", "c = A²R [N s/m]"], rows, left=2))
+        parts.append(table(["test", "key", "R [Pa s/m³]", "95 % CI", "c = A²R [N s/m]"], rows, left=2))
     for name in fig_names["decays"]:
         parts.append(figs.img(name, name))
     for name in fig_names["backbones"]:
@@ -429,11 +374,11 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
     for d in doc["transmissibility"]:
         e = d["estimator"]
         for out, o in d["outputs"].items():
-            rows.append([html.escape(d["test"]), d["config"]["arrangement"], _f(d["config"]["mean_pressure_pa"] / 1e5),
-                         out, _f(o["peak_f_hz"]), _f(o["peak_mag"]), _f(o["mean_coherence_0.5_8hz"], ".3f"),
-                         f"{e['estimator']}, {e['window']}, nperseg {e['nperseg']}, n_eff {_f(e['n_eff'], '.3g')}",
-                         _f(1e3 * d["excitation"]["pad_rms_m"], ".3g")])
-    parts.append(_table(["test", "arrangement", "bar", "output", "peak f [Hz]", "peak |T|", "mean γ² 0.5-8 Hz",
+            rows.append([html.escape(d["test"]), d["config"]["arrangement"], cell(d["config"]["mean_pressure_pa"] / 1e5),
+                         out, cell(o["peak_f_hz"]), cell(o["peak_mag"]), cell(o["mean_coherence_0.5_8hz"], ".3f"),
+                         f"{e['estimator']}, {e['window']}, nperseg {e['nperseg']}, n_eff {cell(e['n_eff'], '.3g')}",
+                         cell(1e3 * d["excitation"]["pad_rms_m"], ".3g")])
+    parts.append(table(["test", "arrangement", "bar", "output", "peak f [Hz]", "peak |T|", "mean γ² 0.5-8 Hz",
                          "estimator", "pad RMS [mm]"], rows, left=2))
     for name in fig_names["transmissibility"]:
         parts.append(figs.img(name, name))
@@ -452,20 +397,20 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
             rows = []
             for name, p in fd_.get("parameters", {}).items():
                 p_truth = p.get("truth")
-                trs = _f(p_truth) if p_truth is not None else (_ci(p.get("truth_range")) if p.get("truth_range") else "–")
+                trs = cell(p_truth) if p_truth is not None else (_ci(p.get("truth_range")) if p.get("truth_range") else "–")
                 inside = p.get("truth_in_ci95", p.get("truth_range_overlaps_ci95"))
-                rows.append([html.escape(name), _f(p["value"]), _f(p["std"]), _ci(p["ci95"]), _f(p["at_bound"]),
-                             _f(p["equivalent_damping"]), trs,
-                             "–" if inside is None else f"<span class='{'pass' if inside else 'fail'}'>{_f(inside)}</span>"])
+                rows.append([html.escape(name), cell(p["value"]), cell(p["std"]), _ci(p["ci95"]), cell(p["at_bound"]),
+                             cell(p["equivalent_damping"]), trs,
+                             "–" if inside is None else f"<span class='{'pass' if inside else 'fail'}'>{cell(inside)}</span>"])
             parts.append(f"<h3>{html.escape(g)}: {'per pressure' if mode == 'per_test' else 'joint over pressures'}</h3>")
-            parts.append(_table(["parameter", "value [Pa s/m³]", "std", "95 % CI", "at bound", "c = A²R [N s/m]",
+            parts.append(table(["parameter", "value [Pa s/m³]", "std", "95 % CI", "at bound", "c = A²R [N s/m]",
                                  "truth", "truth in CI"], rows))
-            parts.append(f"<p class='small'>SSE {_f(fd_.get('sse'))}, reduced χ² {_f(fd_.get('reduced_chi2'))} "
+            parts.append(f"<p class='small'>SSE {cell(fd_.get('sse'))}, reduced χ² {cell(fd_.get('reduced_chi2'))} "
                          f"(expected {_ci(fd_.get('reduced_chi2_range'), '.3g')}), fit % "
                          f"{html.escape(json.dumps({k: round(v, 1) for k, v in fd_.get('fit_percent', {}).items()}))}, "
-                         f"condition number {_f(fd_.get('condition_number'), '.3g')}, covariance "
+                         f"condition number {cell(fd_.get('condition_number'), '.3g')}, covariance "
                          f"{html.escape(str(fd_.get('covariance_basis')))}, runs z "
-                         f"{_f((fd_.get('runs_total') or {}).get('z'), '.3g')}</p>")
+                         f"{cell((fd_.get('runs_total') or {}).get('z'), '.3g')}</p>")
     sens_rows = []
     for g, gd in doc["valve_fit"]["groups"].items():
         for test, rows in gd.get("band_sensitivity", {}).items():
@@ -479,16 +424,16 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
                 pa = r["parameters"].get("hydraulics.valves.accumulator", {})
                 sens_rows.append([
                     html.escape(f"{test} ({g})"), _ci(r["band_hz"], ".3g"),
-                    f"{_f(pc.get('value'))} {_ci(pc.get('ci95'))}", f"{_f(pa.get('value'))} {_ci(pa.get('ci95'))}",
-                    _f(r["reduced_chi2"], ".3g"),
-                    f"{_f(truth.get('hydraulics.valves.cylinder'))} / {_f(truth.get('hydraulics.valves.accumulator'))}"
+                    f"{cell(pc.get('value'))} {_ci(pc.get('ci95'))}", f"{cell(pa.get('value'))} {_ci(pa.get('ci95'))}",
+                    cell(r["reduced_chi2"], ".3g"),
+                    f"{cell(truth.get('hydraulics.valves.cylinder'))} / {cell(truth.get('hydraulics.valves.accumulator'))}"
                     if truth else "–"])
     if sens_rows:
         parts.append("<h3>Band sensitivity of the effective coefficients</h3><p>Each forced test fitted alone over "
                      "three bands. With nonlinear valves the effective coefficients depend on which part of the "
                      "spectrum the fit sees (body modes against wheel hop): a spread beyond the intervals is a "
                      "model-structure (linearisation) effect, not noise.</p>")
-        parts.append(_table(["test", "band [Hz]", "R_cylinder (95 % CI)", "R_accumulator (95 % CI)", "reduced χ²",
+        parts.append(table(["test", "band [Hz]", "R_cylinder (95 % CI)", "R_accumulator (95 % CI)", "reduced χ²",
                              "truth R_c / R_a (energy-weighted)"], sens_rows, left=2))
     if fig_names.get("valves"):
         parts.append(figs.img(fig_names["valves"], "valve coefficients"))
@@ -500,11 +445,11 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
     parts.append("<h2>Model modes for the identified parameters</h2>")
     rows = []
     for m in doc["modes"]["nominal"]:
-        rows.append(["nominal rig", m["name"], _f(m["f_n_hz"]), _f(m["zeta"])])
+        rows.append(["nominal rig", m["name"], cell(m["f_n_hz"]), cell(m["zeta"])])
     for label, md in doc["modes"]["fitted"].items():
         for m in md["modes"]:
-            rows.append([html.escape(f"{label} (fitted R)"), m["name"], _f(m["f_n_hz"]), _f(m["zeta"])])
-    parts.append(_table(["rig", "mode", "f_n [Hz]", "ζ"], rows, left=2))
+            rows.append([html.escape(f"{label} (fitted R)"), m["name"], cell(m["f_n_hz"]), cell(m["zeta"])])
+    parts.append(table(["rig", "mode", "f_n [Hz]", "ζ"], rows, left=2))
     # warnings
     parts.append(f"<h2>Warnings ({len(doc['warnings'])})</h2>")
     if doc["warnings"]:
@@ -516,8 +461,8 @@ def _html(doc: Mapping[str, Any], figs: _Figures, fig_names: Mapping[str, Any]) 
         parts.append("<h2>Errors</h2><ul>" + "".join(
             f"<li class='fail'>{html.escape(e['test'])}: {html.escape(e['error'])}</li>" for e in doc["errors"]) + "</ul>")
     t = doc.get("timing", {})
-    parts.append(f"<p class='small'>analysis {_f(t.get('total_s'), '.3g')} s (identification "
-                 f"{_f(t.get('identify_s'), '.3g')} s, valve fit {_f(t.get('valve_fit_s'), '.3g')} s)</p>")
+    parts.append(f"<p class='small'>analysis {cell(t.get('total_s'), '.3g')} s (identification "
+                 f"{cell(t.get('identify_s'), '.3g')} s, valve fit {cell(t.get('valve_fit_s'), '.3g')} s)</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
@@ -534,7 +479,7 @@ def write_report(analysis: CampaignAnalysis, out_dir: str | Path) -> dict[str, A
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     doc, plots = analysis.doc, analysis.plots
-    figs = _Figures(out)
+    figs = ReportFigures(out)
     names: dict[str, Any] = {
         "decays": _fig_decays(figs, doc, plots),
         "backbones": _fig_backbones(figs, doc),

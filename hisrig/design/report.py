@@ -14,7 +14,6 @@ Every file is written atomically.  matplotlib is imported lazily with the Agg ba
 
 from __future__ import annotations
 
-import base64
 import csv
 import html
 import io
@@ -26,37 +25,16 @@ import numpy as np
 
 from hisrig.design._atomic import write_atomic
 from hisrig.design.objectives import OBJECTIVE_UNITS
+from hisrig.htmlpage import PAGE_CSS, cell, page_head, table
 from hisrig.jsondoc import dumps
+from hisrig.plotting import ReportFigures
 
 __all__ = ["write_report"]
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1200px;color:#222}
-h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
-th{background:#f3f3f3}td.l,th.l{text-align:left}img{max-width:100%;border:1px solid #eee;margin:.4em 0}
-.verdict{font-size:1.1em;background:#f4f8f4;border-left:4px solid #4a4;padding:.6em 1em}.small{font-size:.85em;color:#555}
+_CSS = PAGE_CSS + """.verdict{font-size:1.1em;background:#f4f8f4;border-left:4px solid #4a4;padding:.6em 1em}
 """
 _MARKERS = {"his-15bar": "o", "his-20bar": "+", "his-25bar": "^", "conventional": "*"}
 _BASE_MARKERS = {"J1_min": "o", "J2_min": "s", "J3_min": "D", "N_min": "^"}
-
-
-def _f(v: Any, fmt: str = ".4g") -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, int | float):
-        return format(float(v), fmt) if math.isfinite(float(v)) else "–"
-    return html.escape(str(v))
-
-
-def _table(headers: list[str], rows: list[list[str]], left: int = 1) -> str:
-    out = ["<table><tr>"] + [f"<th class='{'l' if i < left else ''}'>{html.escape(h)}</th>" for i, h in enumerate(headers)]
-    out.append("</tr>")
-    for r in rows:
-        out.append("<tr>" + "".join(f"<td class='{'l' if i < left else ''}'>{c}</td>" for i, c in enumerate(r)) + "</tr>")
-    return "".join(out) + "</table>"
 
 
 def _csv_bytes(header: list[str], rows: list[list[Any]]) -> bytes:
@@ -67,34 +45,11 @@ def _csv_bytes(header: list[str], rows: list[list[Any]]) -> bytes:
     return buf.getvalue().encode("utf-8")
 
 
-class _Figures:
-    def __init__(self, out_dir: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        self.plt = plt
-        self.out_dir = out_dir
-        self.b64: dict[str, str] = {}
-
-    def save(self, fig: Any, name: str, tight: bool = True) -> str:
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight" if tight else None)
-        self.plt.close(fig)
-        write_atomic(self.out_dir / f"{name}.png", buf.getvalue())
-        self.b64[name] = base64.b64encode(buf.getvalue()).decode("ascii")
-        return name
-
-    def img(self, name: str, alt: str) -> str:
-        return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{self.b64[name]}'>"
-
-
 def _label(name: str) -> str:
     return f"{name} [{OBJECTIVE_UNITS.get(name, '')}]"
 
 
-def _fig_objectives(figs: _Figures, doc: dict[str, Any]) -> str:
+def _fig_objectives(figs: ReportFigures, doc: dict[str, Any]) -> str:
     names = doc["objectives"]
     pairs = [(i, j) for i in range(len(names)) for j in range(i + 1, len(names))]
     fig, axes = figs.plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4.2))
@@ -117,7 +72,7 @@ def _fig_objectives(figs: _Figures, doc: dict[str, Any]) -> str:
     return figs.save(fig, "fig_objective_space")
 
 
-def _fig_designs(figs: _Figures, doc: dict[str, Any], conventional: bool) -> str | None:
+def _fig_designs(figs: ReportFigures, doc: dict[str, Any], conventional: bool) -> str | None:
     sets = [s for s in doc["sets"] if (s["fixed"].get("hydraulics.arrangement") == "none") == conventional and s["pareto"]]
     if not sets:
         return None
@@ -145,7 +100,7 @@ def _fig_designs(figs: _Figures, doc: dict[str, Any], conventional: bool) -> str
     return figs.save(fig, "fig_design_space_" + ("conventional" if conventional else "his"))
 
 
-def _fig_sensitivity(figs: _Figures, doc: dict[str, Any], objective: str) -> str | None:
+def _fig_sensitivity(figs: ReportFigures, doc: dict[str, Any], objective: str) -> str | None:
     pts = doc["sensitivity"]
     if not pts:
         return None
@@ -183,7 +138,7 @@ def _verdict(doc: dict[str, Any]) -> str:
     yes = c["his_improves"]
     return (
         f"<p class='verdict'><b>Does HIS improve the compromise at equal roll stiffness? {'Yes' if yes else 'No'}.</b> "
-        f"Every set is held to the same static roll stiffness (at least {_f(doc['roll_stiffness_min'])} N m/rad, the "
+        f"Every set is held to the same static roll stiffness (at least {cell(doc['roll_stiffness_min'])} N m/rad, the "
         f"conventional reference vehicle's). On the common scale the best compromise of {html.escape(str(best))} lies "
         f"{d_best:.3f} from the utopia point against {d_conv:.3f} for the conventional suspension "
         f"({'closer' if yes else 'not closer'}); distances: {html.escape(ranking)}. "
@@ -199,10 +154,9 @@ def _changes(a: dict[str, float], b: dict[str, float]) -> str:
     return ", ".join(f"{html.escape(k)} {100 * (a[k] / b[k] - 1):+.1f} %" for k in a if b.get(k))
 
 
-def _html(doc: dict[str, Any], figs: _Figures, names: dict[str, str | None]) -> str:
+def _html(doc: dict[str, Any], figs: ReportFigures, names: dict[str, str | None]) -> str:
     objs = doc["objectives"]
-    parts = [(f"<!doctype html><html><head><meta charset='utf-8'><title>hisrig optimise: {html.escape(doc['plan'])}</title>"
-             f"<style>{_CSS}</style></head><body>")]
+    parts = [page_head(f"hisrig optimise: {doc['plan']}", _CSS)]
     parts.append(f"<h1>Design optimisation and sensitivity: {html.escape(doc['plan'])} on {html.escape(doc['rig'])}</h1>")
     ride = doc["ride"]
     parts.append(
@@ -216,12 +170,12 @@ def _html(doc: dict[str, Any], figs: _Figures, names: dict[str, str | None]) -> 
     for s in doc["sets"]:
         c = doc["comparison"]["sets"].get(s["name"])
         if not c:
-            rows.append([html.escape(s["name"]), _f(s["evaluations"]), "0"] + ["–"] * (2 * len(objs) + 3))
+            rows.append([html.escape(s["name"]), cell(s["evaluations"]), "0"] + ["–"] * (2 * len(objs) + 3))
             continue
-        rows.append([html.escape(s["name"]), _f(s["evaluations"]), _f(len(s["pareto"]))]
-                    + [_f(s["utopia"][o]) for o in objs] + [_f(c["point"]["objectives"][o]) for o in objs]
-                    + [_f(c["point"]["roll_stiffness"]), _f(c["distance"], ".3f"), _f(s["hypervolume"], ".4f")])
-    parts.append(_table(["set", "evaluations", "Pareto designs", *[f"utopia {o}" for o in objs],
+        rows.append([html.escape(s["name"]), cell(s["evaluations"]), cell(len(s["pareto"]))]
+                    + [cell(s["utopia"][o]) for o in objs] + [cell(c["point"]["objectives"][o]) for o in objs]
+                    + [cell(c["point"]["roll_stiffness"]), cell(c["distance"], ".3f"), cell(s["hypervolume"], ".4f")])
+    parts.append(table(["set", "evaluations", "Pareto designs", *[f"utopia {o}" for o in objs],
                          *[f"compromise {o}" for o in objs], "compromise roll stiffness [N m/rad]",
                          "distance to utopia (common scale)", "hypervolume"], rows))
     parts.append(f"<p class='small'>{html.escape(doc['hypervolume_note'])}.</p>")
@@ -234,22 +188,22 @@ def _html(doc: dict[str, Any], figs: _Figures, names: dict[str, str | None]) -> 
         if not s["base_points"]:
             continue
         keys = [v["key"] for v in s["variables"]]
-        rows = [[k, *[_f(p["design"][v]) for v in keys], *[_f(p["objectives"][o]) for o in objs]]
+        rows = [[k, *[cell(p["design"][v]) for v in keys], *[cell(p["objectives"][o]) for o in objs]]
                 for k, p in s["base_points"].items()]
-        parts.append(f"<h3>{html.escape(s['name'])}</h3>" + _table(["point", *keys, *objs], rows))
+        parts.append(f"<h3>{html.escape(s['name'])}</h3>" + table(["point", *keys, *objs], rows))
     if doc["sensitivity"]:
         parts.append(f"<h2>Sensitivity from the base points of {html.escape(doc['sensitivity'][0]['set'])}</h2>")
         summ = doc["sensitivity_summary"]
         sobjs = [o for o in objs if o != "J4_roll_compliance"]
         parts.append("<p>Effect on each objective of increasing each parameter (Table 8.6 analogue): + increases, "
                      "− decreases, 0 no effect (|d ln J/d ln p| ≤ 0.02), +/− depends on the base point.</p>")
-        parts.append(_table(["parameter", *sobjs], [[k, *[html.escape(v[o]) for o in sobjs]] for k, v in summ.items()]))
+        parts.append(table(["parameter", *sobjs], [[k, *[html.escape(v[o]) for o in sobjs]] for k, v in summ.items()]))
         parts.append("<p>Local normalised sensitivities d ln J / d ln p (exact forward derivatives):</p>")
         rows = []
         for p in doc["sensitivity"]:
             for k, v in p["local"].items():
-                rows.append([p["base_point"], k, *[_f(v[o], "+.3f") for o in sobjs]])
-        parts.append(_table(["base point", "parameter", *sobjs], rows, left=2))
+                rows.append([p["base_point"], k, *[cell(v[o], "+.3f") for o in sobjs]])
+        parts.append(table(["base point", "parameter", *sobjs], rows, left=2))
         for o in sobjs:
             if names.get(f"sens_{o}"):
                 parts.append(figs.img(names[f"sens_{o}"] or "", f"sensitivity {o}"))
@@ -274,7 +228,7 @@ def write_report(doc: dict[str, Any], out_dir: str | Path) -> dict[str, str]:
         rows = [[p["set"], p["base_point"], k, *[v[o] for o in sobjs]] for p in doc["sensitivity"] for k, v in p["local"].items()]
         write_atomic(out / "sensitivity.csv", _csv_bytes(["set", "base_point", "parameter", *[f"dlnJ_dlnp_{o}" for o in sobjs]], rows))
         files["sensitivity"] = "sensitivity.csv"
-    figs = _Figures(out)
+    figs = ReportFigures(out)
     names: dict[str, str | None] = {
         "objectives": _fig_objectives(figs, doc),
         "design_his": _fig_designs(figs, doc, conventional=False),
