@@ -13,6 +13,7 @@ from hisrig.jsondoc import dumps, to_jsonable
 from hisrig.model.params import RigParams, load_rig
 
 __all__ = [
+    "add_command_group",
     "add_json_argument",
     "add_rig_arguments",
     "format_table",
@@ -23,6 +24,20 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+
+
+def add_command_group(
+    subparsers: argparse._SubParsersAction, name: str, *, metavar: str = "SUBCOMMAND", **kwargs: Any
+) -> argparse._SubParsersAction:
+    """Register the command ``name`` whose subcommand is required; returns its subparsers.
+
+    The chosen subcommand is ``args.NAME_command`` (``-`` in ``name`` as ``_``); ``kwargs`` go to
+    ``add_parser`` (``help``, ``description``).
+    """
+    p = subparsers.add_parser(name, **kwargs)
+    sub = p.add_subparsers(dest=f"{name.replace('-', '_')}_command", metavar=metavar)
+    sub.required = True
+    return sub
 
 
 def add_rig_arguments(parser: argparse.ArgumentParser) -> None:

@@ -21,15 +21,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hisrig.cli._common import add_json_argument, format_table, print_json
+from hisrig.cli._common import add_command_group, add_json_argument, format_table, print_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``campaign run|analyse|show``."""
-    p = subparsers.add_parser("campaign", help="run and analyse test campaigns",
-                              description="Run a test campaign from a plan (TOML), and analyse it into a report.")
-    sub = p.add_subparsers(dest="campaign_command", metavar="ACTION")
-    sub.required = True
+    sub = add_command_group(subparsers, "campaign", metavar="ACTION", help="run and analyse test campaigns",
+                            description="Run a test campaign from a plan (TOML), and analyse it into a report.")
 
     r = sub.add_parser("run", help="run (or resume) a campaign", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -21,6 +21,7 @@ import warnings
 from typing import Any
 
 from hisrig.cli._common import (
+    add_command_group,
     add_force_argument,
     add_json_argument,
     add_rig_arguments,
@@ -35,9 +36,7 @@ from hisrig.cli._sources import METHODS
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``fit``."""
-    p = subparsers.add_parser("fit", help="fit effective valve loss coefficients against the impedance model")
-    sub = p.add_subparsers(dest="fit_command", metavar="SUBCOMMAND")
-    sub.required = True
+    sub = add_command_group(subparsers, "fit", help="fit effective valve loss coefficients against the impedance model")
     v = sub.add_parser("valves", help="valve loss coefficients from forced-test transmissibilities",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     v.add_argument("sources", nargs="+", metavar="SOURCE",

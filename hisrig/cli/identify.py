@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from hisrig.cli._common import (
+    add_command_group,
     add_force_argument,
     add_json_argument,
     check_outputs,
@@ -26,9 +27,7 @@ from hisrig.errors import HisrigError
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``identify``."""
-    p = subparsers.add_parser("identify", help="free-decay modal fit, transmissibility estimation")
-    sub = p.add_subparsers(dest="identify_command", metavar="SUBCOMMAND")
-    sub.required = True
+    sub = add_command_group(subparsers, "identify", help="free-decay modal fit, transmissibility estimation")
 
     fd = sub.add_parser("free-decay", help="natural frequencies and damping ratios from a free decay")
     fd.add_argument("source", metavar="SOURCE", help="recording (.mcap) or CSV with a time column")

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hisrig.cli._common import (
+    add_command_group,
     add_force_argument,
     add_json_argument,
     add_rig_arguments,
@@ -39,9 +40,7 @@ RIDE_MAX_SPEED_M_S = 150.0
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``model``."""
-    p = subparsers.add_parser("model", help="impedance model: modes, FRFs, ride indices")
-    sub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
-    sub.required = True
+    sub = add_command_group(subparsers, "model", help="impedance model: modes, FRFs, ride indices")
 
     modes = sub.add_parser("modes", help="natural modes (roots of the characteristic equation)")
     add_rig_arguments(modes)

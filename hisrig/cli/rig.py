@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
+from hisrig.cli._common import add_command_group, add_json_argument, add_rig_arguments, print_json, rig_from_args
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``rig``."""
-    p = subparsers.add_parser("rig", help="rig descriptions")
-    sub = p.add_subparsers(dest="rig_command", metavar="SUBCOMMAND")
-    sub.required = True
+    sub = add_command_group(subparsers, "rig", help="rig descriptions")
     show = sub.add_parser("show", help="the resolved rig description (after --set overrides)")
     add_rig_arguments(show)
     add_json_argument(show)

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from hisrig.cli._common import (
+    add_command_group,
     add_force_argument,
     add_json_argument,
     add_rig_arguments,
@@ -21,9 +22,7 @@ from hisrig.cli._common import (
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``sim``."""
-    p = subparsers.add_parser("sim", help="simulated rig: compare its modes with the impedance model")
-    sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
-    sub.required = True
+    sub = add_command_group(subparsers, "sim", help="simulated rig: compare its modes with the impedance model")
     cmp_ = sub.add_parser(
         "compare",
         help="modal parameters: impedance model vs simulated 2 mm / 20 mm pad steps (thesis ch. 6)",
