@@ -19,6 +19,7 @@ roll = (L - R)/(b1 + b2) with the rig's half-track).
 
 from __future__ import annotations
 
+import argparse
 import math
 import warnings
 from collections.abc import Sequence
@@ -367,6 +368,28 @@ def excitation_window(src: Source) -> tuple[float | None, float | None]:
 
 METHODS = ("auto", "welch", "stepped-sine", "periodic")
 """Transmissibility methods of ``identify transmissibility`` and ``fit valves`` (``--method``)."""
+
+
+def add_transmissibility_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of a transmissibility estimate (``identify transmissibility``, ``fit valves``).
+
+    ``--input``, ``--estimator``, ``--method``, ``--period``, ``--nperseg``, ``--coherence-min``
+    and ``--settle``: the keywords of :func:`transmissibility_checked`.
+    """
+    parser.add_argument("--input", default="road_left", metavar="SIG", help="input signal (road_left)")
+    parser.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv", "lpm"],
+                        help="estimator of random tests (H1; lpm: local polynomial method, no leakage)")
+    parser.add_argument("--method", default="auto", choices=list(METHODS),
+                        help="auto: stepped sine when the recording has dwell events, the periodic BLA "
+                             "with period events or a repeating input, else Welch")
+    parser.add_argument("--period", type=float, default=None, metavar="S",
+                        help="period of a periodic (multisine) test [s] (default: from the events or detected)")
+    parser.add_argument("--nperseg", type=int, default=None,
+                        help="Welch segment length [samples] (default: about 8 segments, at most 8192)")
+    parser.add_argument("--coherence-min", type=float, default=0.5,
+                        help="lines below this coherence are marked invalid (0.5)")
+    parser.add_argument("--settle", type=float, default=1.0, metavar="S",
+                        help="stepped sine: settle time after each dwell's ramp-in [s] (1.0)")
 
 
 def periodic_period(src: Source, x: FloatArray | None = None) -> float | None:

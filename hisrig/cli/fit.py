@@ -31,7 +31,7 @@ from hisrig.cli._common import (
     print_json,
     rig_from_args,
 )
-from hisrig.cli._sources import METHODS
+from hisrig.cli._sources import add_transmissibility_arguments
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -44,21 +44,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_rig_arguments(v)
     v.add_argument("--free", default="hydraulics.valves.cylinder,hydraulics.valves.accumulator",
                    metavar="KEY[,KEY]", help="rig keys to fit (default both valve coefficients)")
-    v.add_argument("--input", default="road_left", metavar="SIG", help="input signal (road_left)")
     v.add_argument("--output", action="append", default=None, metavar="SIG",
                    help="output signal(s) (default body_disp_left/right, else body_acc_left/right)")
-    v.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv", "lpm"],
-                   help="estimator of random tests (H1; lpm: local polynomial method)")
-    v.add_argument("--method", default="auto", choices=list(METHODS),
-                   help="transmissibility method (auto: stepped sine with dwell events, periodic BLA "
-                        "with period events or a repeating input, else Welch)")
-    v.add_argument("--period", type=float, default=None, metavar="S",
-                   help="period of a periodic (multisine) test [s] (default: from the events or detected)")
-    v.add_argument("--nperseg", type=int, default=None, help="Welch segment length [samples]")
-    v.add_argument("--coherence-min", type=float, default=0.5, help="coherence threshold (0.5)")
+    add_transmissibility_arguments(v)
     v.add_argument("--band", default="0.3,8", metavar="F1,F2", help="fitted band [Hz] (0.3,8)")
-    v.add_argument("--settle", type=float, default=1.0, metavar="S",
-                   help="stepped sine: settle time after each ramp-in [s] (1.0)")
     v.add_argument("--per-test", action="store_true",
                    help="fit each source separately (effective coefficients depend on amplitude)")
     v.add_argument("--plot", metavar="FILE.png", help="draw measured vs fitted |T| and phase")

@@ -21,7 +21,7 @@ from hisrig.cli._common import (
     output_file,
     print_json,
 )
-from hisrig.cli._sources import METHODS
+from hisrig.cli._sources import add_transmissibility_arguments
 from hisrig.errors import HisrigError
 
 
@@ -49,26 +49,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     tr = sub.add_parser("transmissibility",
                         help="transmissibility estimate with coherence and error bounds")
     tr.add_argument("source", metavar="SOURCE", help="recording (.mcap) or CSV with a time column")
-    tr.add_argument("--input", default="road_left", metavar="SIG", help="input signal (road_left)")
     tr.add_argument("--output", action="append", required=True, metavar="SIG",
                     help="output signal (repeatable or comma-separated; also bounce, roll, "
                          "bounce_acc, roll_acc)")
-    tr.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv", "lpm"],
-                    help="estimator of random tests (H1; lpm: local polynomial method, no leakage)")
-    tr.add_argument("--method", default="auto", choices=list(METHODS),
-                    help="auto: stepped sine when the recording has dwell events, the periodic BLA "
-                         "with period events or a repeating input, else Welch")
-    tr.add_argument("--period", type=float, default=None, metavar="S",
-                    help="period of a periodic (multisine) test [s] (default: from the events or detected)")
-    tr.add_argument("--nperseg", type=int, default=None,
-                    help="Welch segment length [samples] (default: about 8 segments, at most 8192)")
+    add_transmissibility_arguments(tr)
     tr.add_argument("--overlap", type=float, default=0.5, help="Welch overlap fraction (0.5)")
     tr.add_argument("--window", default="hann", help="Welch window (hann)")
-    tr.add_argument("--coherence-min", type=float, default=0.5,
-                    help="lines below this coherence are marked invalid (0.5)")
     tr.add_argument("--f-max", type=float, default=None, metavar="HZ", help="highest line [Hz]")
-    tr.add_argument("--settle", type=float, default=1.0, metavar="S",
-                    help="stepped sine: settle time after each dwell's ramp-in [s] (1.0)")
     tr.add_argument("--plot", metavar="FILE.png", help="draw |T|, phase and coherence")
     add_force_argument(tr)
     add_json_argument(tr)
