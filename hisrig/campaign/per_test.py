@@ -135,11 +135,7 @@ def analyse_free_decay(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
             "zeta_ci95": np.asarray(bb.zeta_ci95, dtype=float).tolist(),
         }
     doc: dict[str, Any] = {
-        "test": rec.name,
-        "kind": rec.kind,
-        "file": rec.file,
-        "conditions": dict(rec.spec.get("conditions", {})),
-        "config": _config(rig),
+        **_test_header(rec, rig),
         "excitation": {"method": rec.parameters.get("method"), "force_n": rec.parameters.get("force_n"),
                        "pulse_s": rec.parameters.get("pulse_s"), "roll_arm_m": rec.parameters.get("roll_arm_m")},
         "fit_window_s": [float(fit.t_start - rec.t[0]), float(fit.t_end - rec.t[0])],
@@ -252,6 +248,17 @@ def _config(rig: RigParams) -> dict[str, Any]:
         "roll_inertia": rig.vehicle.roll_inertia,
     }
 
+
+def _test_header(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
+    """The first keys of a test's analysis document: the test, its kind, file, conditions, rig."""
+    return {
+        "test": rec.name,
+        "kind": rec.kind,
+        "file": rec.file,
+        "conditions": dict(rec.spec.get("conditions", {})),
+        "config": _config(rig),
+    }
+
 def _steady_window(rec: TestRecord) -> tuple[float, float]:
     t_a = rec.event("excitation_start")
     t_b = rec.event("ramp_out") or rec.event("excitation_end")
@@ -307,11 +314,7 @@ def analyse_forced(rec: TestRecord, rig: RigParams) -> dict[str, Any]:
     pad_rms = float(np.sqrt(np.mean(pad**2)))
     pad_amp = float(np.max(np.abs(pad)))
     doc: dict[str, Any] = {
-        "test": rec.name,
-        "kind": rec.kind,
-        "file": rec.file,
-        "conditions": dict(rec.spec.get("conditions", {})),
-        "config": _config(rig),
+        **_test_header(rec, rig),
         "excitation": {"kind": rec.kind, "pad_rms_m": pad_rms, "pad_peak_m": pad_amp,
                        "parameters": dict(rec.parameters), "window_s": [ta, tb]},
         "estimator": {"estimator": frf.estimator, "window": frf.window, "nperseg": frf.nperseg,
