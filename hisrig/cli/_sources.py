@@ -145,13 +145,18 @@ class Source:
         return Source(self.path, self.t[first:last], self.fs, {k: v[first:last] for k, v in use.items()},
                       self.rig, self.metadata, self.events, notes, {k: self.filled.get(k, 0) for k in use})
 
-    def window(self, t_start: float | None, t_end: float | None) -> Source:
-        """A copy restricted to t_start <= t <= t_end [s]."""
+    def between(self, t_start: float | None, t_end: float | None) -> np.ndarray:
+        """The samples with t_start <= t <= t_end [s] (None: no bound), as a boolean mask."""
         keep = np.ones(self.t.size, dtype=bool)
         if t_start is not None:
             keep &= self.t >= t_start
         if t_end is not None:
             keep &= self.t <= t_end
+        return keep
+
+    def window(self, t_start: float | None, t_end: float | None) -> Source:
+        """A copy restricted to t_start <= t <= t_end [s]."""
+        keep = self.between(t_start, t_end)
         if keep.sum() < 8:
             raise ValueError(f"{self.path}: the window [{t_start}, {t_end}] s holds fewer than 8 samples")
         return Source(self.path, self.t[keep], self.fs, {k: v[keep] for k, v in self.signals.items()},
@@ -506,12 +511,7 @@ def transmissibility_checked(
         return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=0.0,
                                          coherence_threshold=coherence_min, input_name=input_name,
                                          output_names=list(outputs)), None
-    t0, t1 = excitation_window(src)
-    sel = np.ones(src.t.size, dtype=bool)
-    if t0 is not None:
-        sel &= src.t >= t0
-    if t1 is not None:
-        sel &= src.t <= t1
+    sel = src.between(*excitation_window(src))
     if sel.sum() < 64:
         sel[:] = True
     n = int(sel.sum())
