@@ -570,14 +570,7 @@ def _search(
     stacklevel: int,
 ) -> ModeSearch:
     model = rig if isinstance(rig, HalfCarModel) else HalfCarModel(rig)
-    hyd = model.rig.hydraulics
-    if hyd.arrangement != "none" and not hyd.accumulator_active:
-        warnings.warn(
-            "mean_pressure <= accumulator precharge: the accumulator is bottomed out and adds no "
-            "gas compliance",
-            HisrigWarning,
-            stacklevel=stacklevel,
-        )
+    model.rig.hydraulics.warn_bottomed_accumulator(stacklevel=stacklevel)
     seeds = _lumped_seeds(model.rig, f_max_hz * 1.25, f_min_hz)
     roots, fake = _refine(model, seeds, progress)
     checks: list[RegionCheck] = []

@@ -22,13 +22,14 @@ import dataclasses
 import math
 import tomllib
 import types
+import warnings
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal, cast, get_args, get_type_hints
 
-from hisrig.errors import RigFileError
+from hisrig.errors import HisrigWarning, RigFileError
 
 Arrangement = Literal["anti-oppositional", "anti-synchronous", "none"]
 LineModel = Literal["dissipative", "linear-friction", "lossless"]
@@ -201,6 +202,18 @@ class HydraulicsParams:
     def accumulator_active(self) -> bool:
         """False when the mean pressure is at or below the pre-charge (accumulator bottomed out)."""
         return self.mean_pressure > self.accumulator.precharge
+
+    def warn_bottomed_accumulator(self, stacklevel: int = 2) -> None:
+        """Warn (:class:`~hisrig.errors.HisrigWarning`) when the accumulators of a hydraulic
+        arrangement are bottomed out (:attr:`accumulator_active` false): they add no gas
+        compliance to the model."""
+        if self.arrangement != "none" and not self.accumulator_active:
+            warnings.warn(
+                "mean_pressure <= accumulator precharge: the accumulator is bottomed out and adds no "
+                "gas compliance",
+                HisrigWarning,
+                stacklevel=stacklevel + 1,
+            )
 
 
 @dataclass(frozen=True, slots=True)

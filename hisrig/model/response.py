@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -12,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from hisrig._typing import ComplexArray, FloatArray
-from hisrig.errors import HisrigWarning, ModelError
+from hisrig.errors import ModelError
 from hisrig.model.params import RigParams
 from hisrig.model.system import PORT_NAMES, HalfCarModel
 
@@ -153,14 +152,7 @@ def frequency_response(
     unknown = [n for n in names if n not in OUTPUT_UNITS]
     if unknown:
         raise ValueError(f"unknown outputs {unknown}; valid: {', '.join(OUTPUT_UNITS)}")
-    hyd = model.rig.hydraulics
-    if hyd.arrangement != "none" and not hyd.accumulator_active:
-        warnings.warn(
-            "mean_pressure <= accumulator precharge: the accumulator is bottomed out and adds no "
-            "gas compliance",
-            HisrigWarning,
-            stacklevel=2,
-        )
+    model.rig.hydraulics.warn_bottomed_accumulator(stacklevel=2)
     s = 2j * np.pi * f
     cms = model.circuit_models(s) if model.circuits else []
     m = model.mech
