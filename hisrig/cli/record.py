@@ -23,7 +23,7 @@ import signal
 import sys
 import threading
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, cast
 
 from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
@@ -257,22 +257,32 @@ def _open_bus(args: argparse.Namespace, rig: Any) -> Any:
 
 
 @contextlib.contextmanager
-def _markers_on_sigusr1(session: Any) -> Iterator[None]:
-    """``kill -USR1 PID`` writes a ``marker`` event (numbered) while recording."""
-    if not hasattr(signal, "SIGUSR1") or threading.current_thread() is not threading.main_thread():
+def _on_signal(name: str, handler: Callable[[int, Any], None]) -> Iterator[None]:
+    """``handler`` on the signal ``name`` (e.g. ``"SIGUSR1"``) while the block runs, then the
+    previous handler again; nothing where the platform has no such signal or off the main thread
+    (where Python cannot install handlers)."""
+    if not hasattr(signal, name) or threading.current_thread() is not threading.main_thread():
         yield
         return
+    signum = getattr(signal, name)
+    previous = signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signum, previous)
+
+
+@contextlib.contextmanager
+def _markers_on_sigusr1(session: Any) -> Iterator[None]:
+    """``kill -USR1 PID`` writes a ``marker`` event (numbered) while recording."""
     count = [0]
 
     def _mark(_signum: int, _frame: Any) -> None:
         count[0] += 1
         session.add_event("marker", index=count[0], source="SIGUSR1")
 
-    previous = signal.signal(signal.SIGUSR1, _mark)
-    try:
+    with _on_signal("SIGUSR1", _mark):
         yield
-    finally:
-        signal.signal(signal.SIGUSR1, previous)
 
 
 def _trigger_config(args: argparse.Namespace) -> Any:
@@ -307,18 +317,15 @@ def _trigger_config(args: argparse.Namespace) -> Any:
 @contextlib.contextmanager
 def _trigger_on_sigusr2(session: Any, enabled: bool) -> Iterator[None]:
     """``kill -USR2 PID`` fires a manual trigger while recording (triggered recordings)."""
-    if not enabled or not hasattr(signal, "SIGUSR2") or threading.current_thread() is not threading.main_thread():
+    if not enabled:
         yield
         return
 
     def _fire(_signum: int, _frame: Any) -> None:
         session.trigger(reason="manual", source="SIGUSR2")
 
-    previous = signal.signal(signal.SIGUSR2, _fire)
-    try:
+    with _on_signal("SIGUSR2", _fire):
         yield
-    finally:
-        signal.signal(signal.SIGUSR2, previous)
 
 
 def _virtual_time(args: argparse.Namespace) -> bool:
