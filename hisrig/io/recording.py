@@ -437,6 +437,19 @@ class Recording:
         }
 
 
+def _frames_in(frames: FrameArray, start_ns: int | None, end_ns: int | None) -> FrameArray:
+    """The frames with ``start_ns <= timestamp_ns < end_ns`` [ns] (None: no bound; both None: ``frames``)."""
+    if start_ns is None and end_ns is None:
+        return frames
+    t = frames["timestamp_ns"]
+    sel = np.ones(len(frames), dtype=bool)
+    if start_ns is not None:
+        sel &= t >= start_ns
+    if end_ns is not None:
+        sel &= t < end_ns
+    return frames[sel]
+
+
 def _to_ns(t_s: float | None) -> int | None:
     if t_s is None:
         return None
@@ -690,16 +703,7 @@ class McapRecording(Recording):
                 if raw:  # the caller filters by time
                     yield m.data, table
                     continue
-                fr = np.frombuffer(bytes(m.data), dtype=FRAME_DTYPE)
-                if start_ns is not None or end_ns is not None:
-                    t = fr["timestamp_ns"]
-                    sel = np.ones(len(fr), dtype=bool)
-                    if start_ns is not None:
-                        sel &= t >= start_ns
-                    if end_ns is not None:
-                        sel &= t < end_ns
-                    fr = fr[sel]
-                yield fr, table
+                yield _frames_in(np.frombuffer(bytes(m.data), dtype=FRAME_DTYPE), start_ns, end_ns), table
                 continue
             ch = scan.channels.get(m.channel_id)
             if ch is None:
@@ -733,16 +737,7 @@ class McapRecording(Recording):
     def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
         """Frames in ``[start_ns, end_ns)``; chunks outside the window are not decompressed."""
         blobs = [bytes(b) for b, _ in self.iter_frame_batches(start_ns, end_ns, raw=True)]
-        out = _join_frames(blobs)
-        if start_ns is None and end_ns is None:
-            return out
-        t = out["timestamp_ns"]
-        sel = np.ones(len(out), dtype=bool)
-        if start_ns is not None:
-            sel &= t >= start_ns
-        if end_ns is not None:
-            sel &= t < end_ns
-        return out[sel]
+        return _frames_in(_join_frames(blobs), start_ns, end_ns)
 
     def _ensure_full(self) -> None:
         if not self._full_pass:
@@ -898,16 +893,7 @@ class LogRecording(Recording):
 
     def frames_between(self, start_ns: int | None = None, end_ns: int | None = None) -> FrameArray:
         """Frames with ``start_ns <= timestamp_ns < end_ns`` (all when None)."""
-        fr = self._all
-        if start_ns is None and end_ns is None:
-            return fr
-        t = fr["timestamp_ns"]
-        sel = np.ones(len(fr), dtype=bool)
-        if start_ns is not None:
-            sel &= t >= start_ns
-        if end_ns is not None:
-            sel &= t < end_ns
-        return fr[sel]
+        return _frames_in(self._all, start_ns, end_ns)
 
     @property
     def channel_names(self) -> list[Any]:
