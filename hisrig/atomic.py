@@ -141,3 +141,13 @@ def atomic_output(
         if not in_place:
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
+
+
+def replace_file(path: PathLike, data: bytes) -> None:
+    """Replace ``path`` whole by ``data`` (bytes), atomically (:func:`atomic_output` with ``force``).
+
+    For a program's own files (a report folder's pages and figures, a checkpoint), which it
+    replaces whenever it writes them.
+    """
+    with atomic_output(path, force=True) as tmp:
+        tmp.write_bytes(data)

@@ -274,14 +274,13 @@ class ReportFigures:
     def save(self, fig: Any, name: str, *, tight: bool = True) -> str:
         """Write ``fig`` as ``NAME.png`` (90 dpi, tight bounding box unless ``tight=False``), close
         it and return ``name``."""
-        from hisrig.atomic import atomic_output
+        from hisrig.atomic import replace_file
 
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=90, bbox_inches="tight" if tight else None)
         self.plt.close(fig)
         png = buf.getvalue()
-        with atomic_output(self.out_dir / f"{name}.png", force=True) as tmp:  # the report's own file
-            tmp.write_bytes(png)
+        replace_file(self.out_dir / f"{name}.png", png)
         self.files[name] = base64.b64encode(png).decode("ascii")
         return name
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from hisrig.design._atomic import write_atomic
+from hisrig.atomic import replace_file
 from hisrig.design.executor import Executor, InlineExecutor
 from hisrig.design.pareto import base_points, nondominated, spread_indices, utopia
 from hisrig.design.problem import SetProblem, evaluate_chunk, split_rows
@@ -163,7 +163,7 @@ def run_key(problem: SetProblem, method: str, budget: int, population: int, seed
 
 def _save(path: Path | None, state: dict[str, Any]) -> None:
     if path is not None:
-        write_atomic(path, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
+        replace_file(path, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def _load(path: Path, key: str) -> dict[str, Any]:

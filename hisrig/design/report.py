@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from hisrig.design._atomic import write_atomic
+from hisrig.atomic import replace_file
 from hisrig.design.objectives import OBJECTIVE_UNITS
 from hisrig.htmlpage import PAGE_CSS, cell, page_head, table
 from hisrig.jsondoc import dumps
@@ -221,12 +221,12 @@ def write_report(doc: dict[str, Any], out_dir: str | Path) -> dict[str, str]:
         objs = doc["objectives"]
         rows = [[*[p["design"][k] for k in keys], *[p["objectives"][o] for o in objs]] for p in s["pareto"]]
         name = f"pareto_{s['name']}.csv"
-        write_atomic(out / name, _csv_bytes([*keys, *objs], rows))
+        replace_file(out / name, _csv_bytes([*keys, *objs], rows))
         files[f"pareto_{s['name']}"] = name
     if doc["sensitivity"]:
         sobjs = list(next(iter(doc["sensitivity"][0]["local"].values())))
         rows = [[p["set"], p["base_point"], k, *[v[o] for o in sobjs]] for p in doc["sensitivity"] for k, v in p["local"].items()]
-        write_atomic(out / "sensitivity.csv", _csv_bytes(["set", "base_point", "parameter", *[f"dlnJ_dlnp_{o}" for o in sobjs]], rows))
+        replace_file(out / "sensitivity.csv", _csv_bytes(["set", "base_point", "parameter", *[f"dlnJ_dlnp_{o}" for o in sobjs]], rows))
         files["sensitivity"] = "sensitivity.csv"
     figs = ReportFigures(out)
     names: dict[str, str | None] = {
@@ -240,6 +240,6 @@ def write_report(doc: dict[str, Any], out_dir: str | Path) -> dict[str, str]:
     files.update({k: f"{v}.png" for k, v in names.items() if v})
     files["report"] = "report.html"
     files["json"] = "optimise.json"
-    write_atomic(out / "report.html", _html(doc, figs, names).encode("utf-8"))
-    write_atomic(out / "optimise.json", (dumps({**doc, "files": files}, indent=1) + "\n").encode())
+    replace_file(out / "report.html", _html(doc, figs, names).encode("utf-8"))
+    replace_file(out / "optimise.json", (dumps({**doc, "files": files}, indent=1) + "\n").encode())
     return files
