@@ -19,6 +19,7 @@ roll = (L - R)/(b1 + b2) with the rig's half-track).
 
 from __future__ import annotations
 
+import argparse
 import math
 import warnings
 from collections.abc import Sequence
@@ -144,13 +145,18 @@ class Source:
         return Source(self.path, self.t[first:last], self.fs, {k: v[first:last] for k, v in use.items()},
                       self.rig, self.metadata, self.events, notes, {k: self.filled.get(k, 0) for k in use})
 
-    def window(self, t_start: float | None, t_end: float | None) -> Source:
-        """A copy restricted to t_start <= t <= t_end [s]."""
+    def between(self, t_start: float | None, t_end: float | None) -> np.ndarray:
+        """The samples with t_start <= t <= t_end [s] (None: no bound), as a boolean mask."""
         keep = np.ones(self.t.size, dtype=bool)
         if t_start is not None:
             keep &= self.t >= t_start
         if t_end is not None:
             keep &= self.t <= t_end
+        return keep
+
+    def window(self, t_start: float | None, t_end: float | None) -> Source:
+        """A copy restricted to t_start <= t <= t_end [s]."""
+        keep = self.between(t_start, t_end)
         if keep.sum() < 8:
             raise ValueError(f"{self.path}: the window [{t_start}, {t_end}] s holds fewer than 8 samples")
         return Source(self.path, self.t[keep], self.fs, {k: v[keep] for k, v in self.signals.items()},
@@ -369,6 +375,28 @@ METHODS = ("auto", "welch", "stepped-sine", "periodic")
 """Transmissibility methods of ``identify transmissibility`` and ``fit valves`` (``--method``)."""
 
 
+def add_transmissibility_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of a transmissibility estimate (``identify transmissibility``, ``fit valves``).
+
+    ``--input``, ``--estimator``, ``--method``, ``--period``, ``--nperseg``, ``--coherence-min``
+    and ``--settle``: the keywords of :func:`transmissibility_checked`.
+    """
+    parser.add_argument("--input", default="road_left", metavar="SIG", help="input signal (road_left)")
+    parser.add_argument("--estimator", default="H1", choices=["H1", "H2", "Hv", "lpm"],
+                        help="estimator of random tests (H1; lpm: local polynomial method, no leakage)")
+    parser.add_argument("--method", default="auto", choices=list(METHODS),
+                        help="auto: stepped sine when the recording has dwell events, the periodic BLA "
+                             "with period events or a repeating input, else Welch")
+    parser.add_argument("--period", type=float, default=None, metavar="S",
+                        help="period of a periodic (multisine) test [s] (default: from the events or detected)")
+    parser.add_argument("--nperseg", type=int, default=None,
+                        help="Welch segment length [samples] (default: about 8 segments, at most 8192)")
+    parser.add_argument("--coherence-min", type=float, default=0.5,
+                        help="lines below this coherence are marked invalid (0.5)")
+    parser.add_argument("--settle", type=float, default=1.0, metavar="S",
+                        help="stepped sine: settle time after each dwell's ramp-in [s] (1.0)")
+
+
 def periodic_period(src: Source, x: FloatArray | None = None) -> float | None:
     """Period [s] of a periodic test: from its ``period`` events, else detected in a CSV's input.
 
@@ -432,36 +460,6 @@ def periodic_transmissibility(
                                  input_name=input_name, output_names=list(outputs))
 
 
-def transmissibility(
-    src: Source,
-    input_name: str,
-    outputs: Sequence[str],
-    *,
-    method: str = "auto",
-    estimator: str = "H1",
-    nperseg: int | None = None,
-    overlap: float = 0.5,
-    window: str = "hann",
-    coherence_min: float = 0.5,
-    f_max_hz: float | None = None,
-    settle_s: float = 1.0,
-    half_track: tuple[float, float] | None = None,
-    period_s: float | None = None,
-) -> Any:
-    """Transmissibility estimate from a source: stepped sine when dwell events exist, the
-    periodic BLA for a periodic test (``period`` events, or a CSV whose input repeats), else Welch
-    (``estimator="LPM"``: the local polynomial method).
-
-    Returns
-    -------
-    hisrig.identification.frf.FrfEstimate
-    """
-    return transmissibility_checked(
-        src, input_name, outputs, method=method, estimator=estimator, nperseg=nperseg,
-        overlap=overlap, window=window, coherence_min=coherence_min, f_max_hz=f_max_hz,
-        settle_s=settle_s, half_track=half_track, period_s=period_s, check=False)[0]
-
-
 def transmissibility_checked(
     src: Source,
     input_name: str,
@@ -479,7 +477,19 @@ def transmissibility_checked(
     period_s: float | None = None,
     check: bool = True,
 ) -> tuple[Any, dict[str, Any] | None]:
-    """As :func:`transmissibility`, plus the nperseg / 2 nperseg resolution check (Welch only)."""
+    """Transmissibility estimate from a source, and its resolution check.
+
+    Stepped sine when dwell events exist, the periodic BLA for a periodic test (``period``
+    events, or a CSV whose input repeats), else Welch (``estimator="LPM"``: the local polynomial
+    method).
+
+    Returns
+    -------
+    estimate : hisrig.identification.frf.FrfEstimate
+    check : dict or None
+        With ``check``, the nperseg / 2 nperseg resolution check of a Welch estimate of random
+        excitation long enough for it; else None.
+    """
     from hisrig.identification.frf import estimate_frf, estimate_frf_stepped_sine, resolution_check
 
     kind = excitation_kind(src)
@@ -501,12 +511,7 @@ def transmissibility_checked(
         return estimate_frf_stepped_sine(src.t, x, y, steps, settle_s=0.0,
                                          coherence_threshold=coherence_min, input_name=input_name,
                                          output_names=list(outputs)), None
-    t0, t1 = excitation_window(src)
-    sel = np.ones(src.t.size, dtype=bool)
-    if t0 is not None:
-        sel &= src.t >= t0
-    if t1 is not None:
-        sel &= src.t <= t1
+    sel = src.between(*excitation_window(src))
     if sel.sum() < 64:
         sel[:] = True
     n = int(sel.sum())
