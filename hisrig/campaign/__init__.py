@@ -5,7 +5,7 @@
   a resumable campaign index;
 * :mod:`~hisrig.campaign.analysis`: the analysis of a campaign folder, in steps of one module
   each: :mod:`~hisrig.campaign.records` (a recording on a uniform time base),
-  :mod:`~hisrig.campaign.per_test` (the identification of one test),
+  :mod:`~hisrig.campaign.identify` (the identification of one test),
   :mod:`~hisrig.campaign.valve_fit` (the valve fit across tests) and
   :mod:`~hisrig.campaign.checks` (identified against the simulator's truth, :mod:`hisrig.sim.truth`);
 * :mod:`~hisrig.campaign.report`: the HTML/JSON/PNG report.

@@ -3,7 +3,7 @@
 The steps live in one module each:
 
 * :mod:`~hisrig.campaign.records`: a recording on a uniform time base (:class:`TestRecord`);
-* :mod:`~hisrig.campaign.per_test`: the identification of one test (free decay or forced), in
+* :mod:`~hisrig.campaign.identify`: the identification of one test (free decay or forced), in
   parallel worker processes (:func:`analyse_test`, :class:`TestAnalysis`);
 * :mod:`~hisrig.campaign.valve_fit`: the valve fit of the forced tests per arrangement (and line
   diameter / mass configuration) jointly over the mean pressures, and per test (per pressure,
@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from hisrig.campaign.checks import campaign_checks
-from hisrig.campaign.per_test import TestAnalysis, analyse_test, model_modes, rig_of
+from hisrig.campaign.identify import TestAnalysis, analyse_test, model_modes, rig_of
 from hisrig.campaign.records import TestRecord, load_test_record, uniform_time
 from hisrig.campaign.valve_fit import fit_valve_groups, fitted_modes
 from hisrig.model.params import load_rig

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from hisrig.campaign.per_test import collect_warnings, model_modes
+from hisrig.campaign.identify import collect_warnings, model_modes
 from hisrig.model.params import RigParams
 from hisrig.sim.truth import project_truth, truth_model_response
 

@@ -181,7 +181,7 @@ def test_identify_and_campaign_analyse_give_the_same_numbers_on_one_file(
     import json
 
     pytest.importorskip("mcap")
-    from hisrig.campaign.per_test import analyse_free_decay
+    from hisrig.campaign.identify import analyse_free_decay
     from hisrig.campaign.records import load_test_record
     from hisrig.cli import main
     from hisrig.cli._sources import load_source

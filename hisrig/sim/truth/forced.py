@@ -91,7 +91,7 @@ def rerun_transmissibility(rig: RigParams, program: ProgramLike, *, nperseg: int
 
     The test's program is run through the simulator at 1 kHz without bus or sensor noise; over
     its steady window the same H1 estimate as for the recording
-    (:func:`hisrig.campaign.per_test.analyse_forced`) is formed.  The valve fit of these estimates gives the pseudo-true
+    (:func:`hisrig.campaign.identify.analyse_forced`) is formed.  The valve fit of these estimates gives the pseudo-true
     coefficients that the fit of the recording should cover.  A multisine's re-run gets the
     same best linear approximation as its recording (its periods and realisations from the
     program's steps); None for stepped sines.
@@ -199,7 +199,7 @@ def forced_truth(rig: RigParams, program: ProgramLike, *, pad_rms_m: float,
     (:func:`~hisrig.sim.valves.equivalent_linear_rig`): Gaussian statistical linearisation with the
     measured pad RMS (random, sweep) or the describing function at the measured amplitude (sine,
     stepped sine at the mid-band frequency).  The projection onto the fitted parameters is added by
-    :func:`hisrig.campaign.per_test.analyse_forced` (``projected``).
+    :func:`hisrig.campaign.identify.analyse_forced` (``projected``).
     """
     from hisrig.sim.valves import RandomExcitation, SineExcitation, equivalent_linear_rig
 
