@@ -174,6 +174,8 @@ class _Gate(can.Listener):
         self.writer = writer
         self.live = live
         self.open = True
+        self._early: list[can.Message] | None = None  # see hold / attach
+        self._early_lock = threading.Lock()
         self.rx = 0
         self.tx = 0
         self.first: float | None = None
@@ -186,7 +188,26 @@ class _Gate(can.Listener):
         if self.last is None or t > self.last:
             self.last = t
 
+    def hold(self) -> None:
+        """Keep the frames received from now on (the writer is not there yet) until :meth:`attach`."""
+        self._early = []
+
+    def attach(self, writer: Any, live: Any) -> None:
+        """The writer is ready: hand it the frames held since :meth:`hold`, in order, then pass
+        frames through (the reading thread may be delivering one meanwhile: it waits)."""
+        with self._early_lock:
+            early, self._early = self._early, None
+            self.writer, self.live = writer, live
+            for msg in early or ():
+                self.on_message_received(msg)
+
     def on_message_received(self, msg: can.Message) -> None:
+        if self._early is not None:
+            with self._early_lock:
+                early = self._early
+                if early is not None:
+                    early.append(msg)
+                    return
         if self.channel is None:
             self.channel = msg.channel
         if self.open:
@@ -467,6 +488,31 @@ class RecordingSession:
         if self.user_metadata:
             metadata["user"] = self.user_metadata
         options = dict(self.writer_options)
+        # wall clock: the bus is read from here on and its frames are held until the writer is
+        # ready.  Starting the writer (a process spawned on a loaded host) can take seconds; a
+        # bus left unread meanwhile queues its frames (a socketcand server's per-client backlog,
+        # the kernel's socket buffers, python-can's virtual queue), and the commander started
+        # afterwards would read statuses seconds old: it saw "no ACT_CMD received yet" while
+        # the servo had its commands.
+        self._gate = _Gate(None, None)
+        if self.clock == "wall":
+            self._gate.hold()
+            self._listeners = [self._gate]
+            if self.realtime_priority is not None:  # the Notifier's thread raises itself on its first frame
+                self._listeners.insert(0, _RealtimeOnce(self.realtime_priority))
+            self._notifier = can.Notifier(self.bus, list(self._listeners))
+        try:
+            self._start_writer(metadata, options)
+        except BaseException:
+            if self._notifier is not None:
+                self._notifier.stop()
+                self._notifier = None
+            raise
+
+    def _start_writer(self, metadata: dict[str, Mapping[str, str]], options: dict[str, Any]) -> None:
+        """The rest of :meth:`start`: the writer, the trigger, the gate's sink, and the bus-state watch."""
+        gate = self._gate
+        assert gate is not None
         if self._default_factory and self.clock == "bus":
             # virtual time has no receive deadline: the writer child competes for the CPU as an
             # equal (at its default nice 19 a loaded machine starves it and the pump waits)
@@ -494,12 +540,10 @@ class RecordingSession:
                 self._restore_signals()
                 raise
             sink = self._trigger
-        self._gate = _Gate(sink, self.stream)
-        self._listeners = [self._gate]
-        if self.realtime_priority is not None:
-            if self.clock == "wall":  # the Notifier's thread raises itself on its first frame
-                self._listeners.insert(0, _RealtimeOnce(self.realtime_priority))
-            else:
+        gate.attach(sink, self.stream)
+        if self.clock != "wall":
+            self._listeners = [gate]
+            if self.realtime_priority is not None:
                 self._rt_main = set_realtime_priority(self.realtime_priority, "receive (calling) thread")
         if self.freeze_gc:  # O(1); no gc.collect() first: frames queue in the bus meanwhile
             gc.freeze()
@@ -510,7 +554,6 @@ class RecordingSession:
         if initial is not None and initial != can.BusState.ACTIVE:  # e.g. error-passive already
             self._bus_state_changed(initial, self.now())
         if self.clock == "wall":
-            self._notifier = can.Notifier(self.bus, list(self._listeners))
             self._watch_stop.clear()
             self._watch_thread = threading.Thread(target=self._watch_bus_state, name="bus-state", daemon=True)
             self._watch_thread.start()

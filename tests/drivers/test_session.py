@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping
@@ -454,3 +455,43 @@ def test_bus_state_watch_in_wall_clock_mode(tmp_path: Path, monkeypatch: pytest.
                 time.sleep(0.02)
     ev = [e for e in open_recording(out).events if e["name"] == "bus_state"]
     assert [e["data"]["state"] for e in ev] == ["ERROR"]
+
+
+class _QueuedBus(can.BusABC):
+    """Hands out the frames queued in it, then sets ``drained`` (a bus whose frames wait, e.g. in
+    a socketcand server's per-client backlog, until somebody reads)."""
+
+    def __init__(self, frames: list[can.Message]) -> None:
+        super().__init__(channel="queued")
+        self.queue = list(frames)
+        self.drained = threading.Event()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.queue:
+            return self.queue.pop(0), False
+        self.drained.set()
+        time.sleep(min(timeout or 0.0, 0.001))
+        return None, False
+
+
+def test_a_wall_clock_session_reads_the_bus_while_its_writer_starts(tmp_path: Path) -> None:
+    """The bus is read from the start: a writer that takes long to start (a process spawned on a
+    loaded host) must not leave the frames to queue in the bus, or the commander started
+    afterwards reads a backlog of stale statuses.  The writer gets every frame, in order."""
+    frames = [can.Message(arbitration_id=0x100 + k % 5, data=bytes(8), timestamp=1e-3 * k) for k in range(500)]
+    bus = _QueuedBus(frames)
+    read_while_starting: list[bool] = []
+
+    class SlowStartWriter(WriterDouble):
+        def __init__(self, path: Path, **kwargs: Any) -> None:
+            read_while_starting.append(bus.drained.wait(timeout=10.0))  # hang guard only
+            super().__init__(path, **kwargs)
+
+    with RecordingSession(bus, tmp_path / "slow.mcap", rig=RIG, clock="wall", writer_factory=SlowStartWriter):
+        pass
+    assert read_while_starting == [True]
+    w = WriterDouble.instances[-1]
+    assert [(m.arbitration_id, m.timestamp) for m in w.rx] == [(m.arbitration_id, m.timestamp) for m in frames]
