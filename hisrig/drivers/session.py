@@ -196,10 +196,10 @@ class _Gate(can.Listener):
         """The writer is ready: hand it the frames held since :meth:`hold`, in order, then pass
         frames through (the reading thread may be delivering one meanwhile: it waits)."""
         with self._early_lock:
-            early, self._early = self._early, None
             self.writer, self.live = writer, live
-            for msg in early or ():
-                self.on_message_received(msg)
+            for msg in self._early or ():
+                self._deliver(msg)
+            self._early = None  # last: a frame arriving meanwhile waits for the lock, then follows
 
     def on_message_received(self, msg: can.Message) -> None:
         if self._early is not None:
@@ -208,6 +208,9 @@ class _Gate(can.Listener):
                 if early is not None:
                     early.append(msg)
                     return
+        self._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
         if self.channel is None:
             self.channel = msg.channel
         if self.open:

@@ -458,21 +458,26 @@ def test_bus_state_watch_in_wall_clock_mode(tmp_path: Path, monkeypatch: pytest.
 
 
 class _QueuedBus(can.BusABC):
-    """Hands out the frames queued in it, then sets ``drained`` (a bus whose frames wait, e.g. in
-    a socketcand server's per-client backlog, until somebody reads)."""
+    """Hands out ``frames`` one per read and sets ``backlog_read`` once the first ``backlog`` of
+    them are read (frames that waited, e.g. in a socketcand server's per-client backlog, until
+    somebody reads); the rest keep coming while the session starts."""
 
-    def __init__(self, frames: list[can.Message]) -> None:
+    def __init__(self, frames: list[can.Message], backlog: int) -> None:
         super().__init__(channel="queued")
-        self.queue = list(frames)
-        self.drained = threading.Event()
+        self.frames = frames
+        self.backlog = backlog
+        self.read = 0
+        self.backlog_read = threading.Event()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         pass
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self.queue:
-            return self.queue.pop(0), False
-        self.drained.set()
+        if self.read >= self.backlog:
+            self.backlog_read.set()
+        if self.read < len(self.frames):
+            self.read += 1
+            return self.frames[self.read - 1], False
         time.sleep(min(timeout or 0.0, 0.001))
         return None, False
 
@@ -480,18 +485,20 @@ class _QueuedBus(can.BusABC):
 def test_a_wall_clock_session_reads_the_bus_while_its_writer_starts(tmp_path: Path) -> None:
     """The bus is read from the start: a writer that takes long to start (a process spawned on a
     loaded host) must not leave the frames to queue in the bus, or the commander started
-    afterwards reads a backlog of stale statuses.  The writer gets every frame, in order."""
-    frames = [can.Message(arbitration_id=0x100 + k % 5, data=bytes(8), timestamp=1e-3 * k) for k in range(500)]
-    bus = _QueuedBus(frames)
+    afterwards reads a backlog of stale statuses.  The writer gets the frames in order, the
+    ones read while it started first, none lost or repeated at the hand-over."""
+    frames = [can.Message(arbitration_id=0x100 + k % 5, data=bytes(8), timestamp=1e-3 * k) for k in range(20_000)]
+    bus = _QueuedBus(frames, backlog=500)
     read_while_starting: list[bool] = []
 
     class SlowStartWriter(WriterDouble):
         def __init__(self, path: Path, **kwargs: Any) -> None:
-            read_while_starting.append(bus.drained.wait(timeout=10.0))  # hang guard only
+            read_while_starting.append(bus.backlog_read.wait(timeout=10.0))  # hang guard only
             super().__init__(path, **kwargs)
 
     with RecordingSession(bus, tmp_path / "slow.mcap", rig=RIG, clock="wall", writer_factory=SlowStartWriter):
         pass
     assert read_while_starting == [True]
-    w = WriterDouble.instances[-1]
-    assert [(m.arbitration_id, m.timestamp) for m in w.rx] == [(m.arbitration_id, m.timestamp) for m in frames]
+    got = [m.timestamp for m in WriterDouble.instances[-1].rx]
+    assert len(got) >= 500
+    assert got == [m.timestamp for m in frames[: len(got)]]
