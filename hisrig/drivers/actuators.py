@@ -331,6 +331,7 @@ class ActuatorCommander(can.Listener):
         self._catch_up = int(catch_up_cycles)
         self._channel_given = channel is not None
         self._last_tx_t = -math.inf
+        self._first_tx: tuple[float, float] | None = None  # the first ACT_CMD sent: (bus time, perf_counter) [s]
         self._recent_sends: collections.deque[float] = collections.deque(maxlen=4096)  # perf_counter [s], ~8 s
         if switch_interval_s is not None and not switch_interval_s > 0:
             raise ValueError(f"{switch_interval_s=} must be > 0 or None")
@@ -748,12 +749,34 @@ class ActuatorCommander(can.Listener):
         if st is None:
             return ""
         age = float(st.command_age)
-        seen = (
-            f"its last ACT_CMD {age * 1e3:.1f} ms before"
-            if age < _NO_COMMAND_AGE_S
-            else "no ACT_CMD received yet: the commands do not reach it"
-        )
+        if age < _NO_COMMAND_AGE_S:
+            seen = f"its last ACT_CMD {age * 1e3:.1f} ms before"
+        else:
+            seen = "no ACT_CMD received yet" + self._no_command_cause(float(st.timestamp))
         return f"; it reports state={st.state.name.lower()} at t={st.timestamp:.6f} s, {seen}"
+
+    def _no_command_cause(self, stamped: float) -> str:
+        """Why a status stamped at bus time ``stamped`` [s] saw no ACT_CMD (caller holds the lock).
+
+        A status stamped before the first ``ACT_CMD`` went out (on the bus clock of this process)
+        says nothing about the commands: the statuses read here are late, by at least the wall
+        time since that send plus how much earlier it was stamped (a backlog of received frames:
+        a bus left unread, or read slower than it sends).  Otherwise the commands sent since
+        did not reach the servo.
+        """
+        first = self._first_tx
+        if first is None or self.clock_mode != "wall":
+            return ": the commands do not reach it"
+        sent_t, sent_perf = first
+        since = float(stamped) - sent_t
+        if since <= 0:
+            late = time.perf_counter() - sent_perf - since
+            return (
+                f", but it was stamped {-since:.3f} s before hisrig's first ACT_CMD went out: the statuses "
+                f"received are late by at least {late:.3f} s (frames queued unread: this process reads the "
+                "bus slower than it sends, or it was not read for a while)"
+            )
+        return f" {since:.3f} s after hisrig's first ACT_CMD went out: the commands do not reach it"
 
     def _receive_lag_note(self) -> str:
         """``"; the frames received lag ..."`` when this process reads the bus late (caller holds
@@ -971,6 +994,8 @@ class ActuatorCommander(can.Listener):
         self._consecutive_send_errors = 0
         self._last_tx_t = t
         now = time.perf_counter()
+        if self._first_tx is None:
+            self._first_tx = (t, now)
         if self._last_send_perf is not None:
             iv = now - self._last_send_perf
             self._intervals.append(iv)

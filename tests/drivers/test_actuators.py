@@ -855,5 +855,19 @@ def test_a_startup_timeout_names_a_receive_lag(monkeypatch: pytest.MonkeyPatch) 
             assert cmd._status_note().endswith("state=disabled at t=11.000000 s, no ACT_CMD received yet: the commands do not reach it")
             cmd._status = _status(11.0, 0.0123, ActuatorState.DISABLED)
             assert cmd._status_note().endswith("its last ACT_CMD 12.3 ms before")
+        assert cmd._send(0.0, False, 0.0)  # the first ACT_CMD: bus time 11.0 at perf 1001
+        perf[0] = 1003.0
+        with cmd._lock:
+            # a status stamped before it says nothing about the commands: the statuses are late
+            cmd._status = _status(10.5, 6.5535, ActuatorState.DISABLED)
+            assert cmd._status_note().endswith(
+                "no ACT_CMD received yet, but it was stamped 0.500 s before hisrig's first ACT_CMD went out: "
+                "the statuses received are late by at least 2.500 s (frames queued unread: this process "
+                "reads the bus slower than it sends, or it was not read for a while)"
+            )
+            cmd._status = _status(11.3, 6.5535, ActuatorState.DISABLED)
+            assert cmd._status_note().endswith(
+                "no ACT_CMD received yet 0.300 s after hisrig's first ACT_CMD went out: the commands do not reach it"
+            )
     finally:
         bus.shutdown()

@@ -265,7 +265,7 @@ def test_start_is_idempotent_so_one_pump_keeps_the_frame_order() -> None:
         bus.shutdown()
 
 
-_CAUSES = ("heartbeat was late", "late by about", "the frames received lag the bus by")
+_CAUSES = ("heartbeat was late", "late by about", "the frames received lag the bus by", "statuses received are late")
 
 
 @pytest.mark.timeout(600)  # three interpreters start and read a simulator's JIT cache: slow on a loaded host
