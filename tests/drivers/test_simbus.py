@@ -237,17 +237,25 @@ def test_virtual_recv_timeout_is_simulated_time(make_toy_bus: Any) -> None:
 
 
 def test_realtime_pacing_follows_the_clock(make_toy_bus: Any) -> None:
+    """The paced bus never runs ahead of the wall clock; it may lag behind it (a starved host),
+    and then every second it lags is counted as clock slip: simulated time plus slip is the
+    wall time since the bus started, from either side."""
+    before = time.perf_counter()
     bus = make_toy_bus(realtime=True)
-    t0 = time.perf_counter()
+    created = time.perf_counter()
     msgs = []
-    while time.perf_counter() - t0 < 0.3:
+    while time.perf_counter() - created < 0.3:
         msg = bus.recv(timeout=0.1)
         if msg is not None:
             msgs.append(msg)
-    wall = time.perf_counter() - t0
+    asked = time.perf_counter()
+    sim = bus.sim_time  # runs the simulation up to the clock
+    answered = time.perf_counter()
+    slip = bus.stats["clock_slip_s"]
     assert msgs
-    assert msgs[-1].timestamp <= wall + 0.01  # never ahead of the clock
-    assert bus.sim_time == pytest.approx(wall, abs=0.1)
+    assert msgs[-1].timestamp <= answered - before  # never ahead of the clock
+    assert sim <= answered - before + 1e-6
+    assert sim + slip >= asked - created - 1e-6  # behind only by what was counted
 
 
 def test_start_time_offsets_timestamps(make_toy_bus: Any) -> None:
