@@ -175,9 +175,9 @@ class ServoController:
                 return
             if alive != (prev + 1) & 0xFF:
                 self.alive_gaps += 1
-        self.last_command_ns = t_ns
         state = self.state
         if not enable:
+            self.last_command_ns = t_ns
             self.commands_accepted += 1
             if state is ServoState.ENABLED:
                 self._sim.set_actuator_enabled(False)
@@ -195,6 +195,7 @@ class ServoController:
             self._fault(t_ns, ServoFault.SETPOINT_OUT_OF_RANGE, was_enabled=state is ServoState.ENABLED)
             return
         self.commands_accepted += 1
+        self.last_command_ns = t_ns  # a rejected command is no command: the age (and the watchdog) ignore it
         self.setpoint = setpoint
         if state is not ServoState.ENABLED:
             self._sim.set_actuator_enabled(True)

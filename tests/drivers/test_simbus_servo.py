@@ -163,6 +163,9 @@ def test_bus_servo_follows_then_watchdog_then_recovers(make_toy_bus: Any) -> Non
     # enable=1 alone does not recover; a disable then an enable does
     alive, status = _drive(bus, 0.4, 0.002, True, alive)
     assert status[-1]["actuator_state"] == "fault"
+    # the rejected commands are no commands: the age still counts from the last valid one, so
+    # a commander reads how long the silence that tripped the watchdog lasted
+    assert status[-1]["actuator_command_age"] == pytest.approx(status[-1]["t"] - 0.2, abs=0.005)
     alive, status = _drive(bus, 0.45, 0.0, False, alive)
     assert status[-1]["actuator_state"] == "disabled" and status[-1]["actuator_fault"] == "none"
     alive, status = _drive(bus, 0.6, 0.002, True, alive)
