@@ -339,8 +339,25 @@ class SocketcandServer:
                     self.on_error(err)
                 self._stop.set()
         finally:
+            if self.error is None:
+                self._drain_clients()
             for c in list(self._clients.values()):
                 c.close()
+
+    def _drain_clients(self) -> None:
+        """On stop: the commands the clients sent before it (still in the sockets' buffers) go to
+        the bus, as far as it takes them now; a client that closed first lost none of its frames."""
+        for c in list(self._clients.values()):
+            try:
+                while not c.closed and self._read_client(c):
+                    pass
+            except OSError:
+                self._drop(c)
+        if self._pending:
+            try:
+                self._send_pending()
+            except can.CanError as err:  # the bus went away meanwhile
+                log.warning("socketcand: %d frames not sent at stop: %s", len(self._pending), err)
 
     def _poll_sockets(self, wait: float) -> None:
         """Wait up to ``wait`` [s] for a connection, a command or a writable backlog; serve them."""
@@ -379,16 +396,17 @@ class SocketcandServer:
         self.stats["clients"] += 1
         client.write(b"< hi >")
 
-    def _read_client(self, client: _Client) -> None:
+    def _read_client(self, client: _Client) -> bool:
+        """Serve the commands of one read from ``client``; False when nothing was there (or it closed)."""
         try:
             chunk = client.sock.recv(65536)
         except (BlockingIOError, InterruptedError):
-            return
+            return False
         except OSError:
             chunk = b""
         if not chunk:
             self._drop(client)
-            return
+            return False
         buffer = client.inbuf + chunk.decode("ascii", errors="replace")
         while True:
             start = buffer.find("<")
@@ -405,6 +423,7 @@ class SocketcandServer:
             buffer = buffer[end + 1 :]
             self._command(client, body)
         client.inbuf = buffer
+        return True
 
     def _drop(self, client: _Client) -> None:
         if not client.closed:
