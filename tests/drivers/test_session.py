@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping
@@ -454,3 +455,50 @@ def test_bus_state_watch_in_wall_clock_mode(tmp_path: Path, monkeypatch: pytest.
                 time.sleep(0.02)
     ev = [e for e in open_recording(out).events if e["name"] == "bus_state"]
     assert [e["data"]["state"] for e in ev] == ["ERROR"]
+
+
+class _QueuedBus(can.BusABC):
+    """Hands out ``frames`` one per read and sets ``backlog_read`` once the first ``backlog`` of
+    them are read (frames that waited, e.g. in a socketcand server's per-client backlog, until
+    somebody reads); the rest keep coming while the session starts."""
+
+    def __init__(self, frames: list[can.Message], backlog: int) -> None:
+        super().__init__(channel="queued")
+        self.frames = frames
+        self.backlog = backlog
+        self.read = 0
+        self.backlog_read = threading.Event()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.read >= self.backlog:
+            self.backlog_read.set()
+        if self.read < len(self.frames):
+            self.read += 1
+            return self.frames[self.read - 1], False
+        time.sleep(min(timeout or 0.0, 0.001))
+        return None, False
+
+
+def test_a_wall_clock_session_reads_the_bus_while_its_writer_starts(tmp_path: Path) -> None:
+    """The bus is read from the start: a writer that takes long to start (a process spawned on a
+    loaded host) must not leave the frames to queue in the bus, or the commander started
+    afterwards reads a backlog of stale statuses.  The writer gets the frames in order, the
+    ones read while it started first, none lost or repeated at the hand-over."""
+    frames = [can.Message(arbitration_id=0x100 + k % 5, data=bytes(8), timestamp=1e-3 * k) for k in range(20_000)]
+    bus = _QueuedBus(frames, backlog=500)
+    read_while_starting: list[bool] = []
+
+    class SlowStartWriter(WriterDouble):
+        def __init__(self, path: Path, **kwargs: Any) -> None:
+            read_while_starting.append(bus.backlog_read.wait(timeout=10.0))  # hang guard only
+            super().__init__(path, **kwargs)
+
+    with RecordingSession(bus, tmp_path / "slow.mcap", rig=RIG, clock="wall", writer_factory=SlowStartWriter):
+        pass
+    assert read_while_starting == [True]
+    got = [m.timestamp for m in WriterDouble.instances[-1].rx]
+    assert len(got) >= 500
+    assert got == [m.timestamp for m in frames[: len(got)]]
