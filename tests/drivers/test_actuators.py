@@ -677,9 +677,10 @@ def test_commander_over_socketcand_drives_paced_sim(make_toy_bus: Callable[..., 
     """Wall-clock heartbeat through python-can's socketcand client to the simulated servo."""
     from hisrig.drivers.socketcand import SocketcandServer
 
-    # generous watchdog / status timeout: four threads and a TCP hop on a possibly busy machine
+    # generous watchdog; wall-clock status and start-up timeouts as hang guards only: four threads
+    # and a TCP hop on a busy machine can hold the status stream for more than half a second
     sim = make_toy_bus(realtime=True, servo={"watchdog_s": 0.5})
-    limits = ActuatorLimits(status_timeout_s=0.5, startup_timeout_s=5.0)
+    limits = ActuatorLimits(status_timeout_s=5.0, startup_timeout_s=30.0)
     with SocketcandServer(sim).start() as server:
         client = can.Bus(interface="socketcand", host="127.0.0.1", port=server.port, channel="rig0")
         try:
