@@ -805,17 +805,25 @@ class ActuatorCommander(can.Listener):
         ``clock.now() - status.timestamp`` after it was stamped): when this process sent no
         ``ACT_CMD`` for most of it, its heartbeat was late (not scheduled: a starved host);
         otherwise the commands were delayed on the way (the bus, the adapter, the bus server).
+        Where neither can be decided (no usable command age, or sends older than those kept),
+        the note says so: a watchdog fault never ends without a word on its cause.
         """
         age = float(status.command_age)
+        late = self._receive_lag_note()
         if not (math.isfinite(age) and age > 0):
-            return ""
+            return (
+                f": the servo's status reports a command age of {age!r} s, so which side was late "
+                f"cannot be told from it{late}"
+            )
         now = time.perf_counter()
         delay = max(0.0, self.clock.now() - float(status.timestamp)) if self.clock_mode == "wall" else 0.0
         lo, hi = now - delay - age, now - delay  # the servo's silence, on this process's clock
-        late = self._receive_lag_note()
         recent = self._recent_sends
         if len(recent) == recent.maxlen and recent[0] > lo:  # the sends then are forgotten
-            return late
+            return (
+                f": the servo saw no ACT_CMD for {age * 1e3:.1f} ms, longer than the {len(recent)} sends "
+                f"this process keeps cover, so which side was late cannot be told{late}"
+            )
         sends = [p for p in recent if lo <= p <= hi]
         own = float(np.diff(np.asarray([lo, *sends, hi])).max())
         if own >= 0.8 * age:

@@ -829,6 +829,14 @@ def test_a_watchdog_fault_names_the_late_side(monkeypatch: pytest.MonkeyPatch) -
         with cmd._lock:
             delayed = cmd._watchdog_cause(_status(10.17, 0.06))
         assert "on the way" in delayed and "the frames received lag the bus by 0.300 s" in delayed
+        # no usable command age, or a silence longer than the sends kept: said, not left blank
+        with cmd._lock:
+            unknown = cmd._watchdog_cause(_status(10.17, 0.0))
+        assert "command age of 0.0 s" in unknown and "cannot be told" in unknown
+        cmd._recent_sends.extend(1000.2 + k * DT for k in range(cmd._recent_sends.maxlen))
+        with cmd._lock:
+            forgotten = cmd._watchdog_cause(_status(10.17, 20.0))
+        assert "20000.0 ms" in forgotten and "cannot be told" in forgotten
     finally:
         bus.shutdown()
 
