@@ -169,7 +169,12 @@ def test_metadata_attachments_events_segments_losses_as_the_thread_writer(tmp_pa
             np.testing.assert_array_equal(x, y)
     st = proc.stats
     assert st["invalid_frames"] == 1 and st["dropped_queue"] == 0 and st["frames"] == len(msgs) - 250
-    assert {k: v for k, v in st.items() if k != "writer_process"} == thread.stats
+    # how many batches the frames were cut into follows the writers' timing, not the data
+    timing = {"writer_process", "batches"}
+    assert {k: v for k, v in st.items() if k not in timing} == {
+        k: v for k, v in thread.stats.items() if k not in timing
+    }
+    assert st["batches"] >= 1 and thread.stats["batches"] >= 1
 
 
 @pytest.mark.parametrize("rotation", [{"max_duration_s": 1.0}, {"max_bytes": 64 * 1024, "chunk_size": 8192}])
