@@ -45,6 +45,7 @@ from hisrig.errors import DriverTimeoutError
 
 __all__ = ["LaneEngine"]
 
+_ZEROS = itertools.repeat(0.0)  # the default of every missing reading (map's third argument)
 _UNCHECKED = object()  # LaneEngine._lane_timeout of a lane no recv timeout was checked against
 
 
@@ -551,7 +552,7 @@ class LaneEngine(EventEngine):
                     n = kernel(self._values, tick, *tables)
             else:
                 get = self._readings_at(t).get
-                n = kernel(np.array([get(k, 0.0) for k in names], dtype=np.float64), tick, *tables)
+                n = kernel(np.array(list(map(get, names, _ZEROS)), dtype=np.float64), tick, *tables)
             if n >= 0:
                 rows = tables[-1][:n].tolist()
                 npb = self._ns_per_bit
