@@ -6,9 +6,10 @@ Another process then opens it with python-can::
 
 The simulation is paced to the wall clock (a socketcand client cannot drive virtual time), times
 ``--speed``; when this process is not scheduled for longer than ``--max-lag`` the simulated rig
-waits for it (logged; ``stalls`` and ``slip_us`` in the statistics).  With ``--port 0`` a free port is picked; the first line on stdout is
-``listening on HOST:PORT channel CHANNEL`` (or, with ``--json``, one JSON document with ``host``,
-``port``, ``channel``).  SIGINT/SIGTERM stop the server cleanly; the bus statistics go to stderr.
+waits for it (logged; ``stalls`` and ``slip_us`` in the statistics).  With ``--port 0`` a free
+port is picked; the first line on stdout is ``listening on HOST:PORT channel CHANNEL`` (or, with
+``--json``, one JSON document with ``host``, ``port``, ``channel``), printed once the simulated rig
+runs (its compiled code loaded), so frames flow from the moment a client connects.  SIGINT/SIGTERM stop the server cleanly; the bus statistics go to stderr.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from typing import Any
 
 from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
 from hisrig.errors import HisrigError
+
+_WARM_UP_S = 0.02  # simulated seconds run before serving (one status period)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -107,6 +110,10 @@ def _run(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        # The first ticks compile the simulated rig (numba: seconds from its cache, a minute or
+        # more on a cold cache under load).  They run before "listening", so a client that
+        # connects on that line gets frames at once and its start-up timeouts measure the hop.
+        bus.recv(timeout=_WARM_UP_S)
         with server:
             info = {"host": server.host, "port": server.port, "channel": args.channel}
             if args.json:

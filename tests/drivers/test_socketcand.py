@@ -381,3 +381,21 @@ def test_a_frame_the_bus_keeps_refusing_is_counted_as_refused() -> None:
         assert bus.taken == [] and server.stats["frames_in"] == 0 and server.stats["bad_commands"] == 0
     finally:
         bus.shutdown()
+
+
+def test_sim_server_runs_the_rig_before_it_listens(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """"listening" comes after the simulated rig's first ticks (its compiled code loaded)."""
+    from hisrig.cli import main as cli_main
+    from hisrig.drivers.socketcand import SocketcandServer
+
+    seen: list[float] = []
+    start = SocketcandServer.start
+
+    def start_after_warm_up(self: SocketcandServer) -> SocketcandServer:
+        seen.append(self._bus.sim_time)  # type: ignore[attr-defined]
+        return start(self)
+
+    monkeypatch.setattr(SocketcandServer, "start", start_after_warm_up)
+    assert cli_main(["sim-server", "--host", "127.0.0.1", "--port", "0", "--duration", "0"]) == 0
+    assert capsys.readouterr().out.startswith("listening on 127.0.0.1:")
+    assert len(seen) == 1 and seen[0] > 0.0, seen
