@@ -46,6 +46,8 @@ __all__ = [
 ]
 
 _ACTUATOR_MESSAGES = ("ACT_CMD", "ACT_STATUS")
+_SAFE_STATES = ("holding", "disabled")
+"""Servo states that acknowledge ``enable=0`` (the pad held hydraulically, then disabled)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,7 +268,8 @@ class ActuatorAnswer:
     fault : str or None
         A start-up failure or fault of the commander.
     final_state : str or None
-        The state the servo reported after the safe sequence (``disabled`` expected).
+        The first state other than ``enabled`` the servo reported after the safe sequence
+        (``holding`` or ``disabled`` expected).
     """
 
     status_frames: int
@@ -288,9 +291,9 @@ class ActuatorAnswer:
         if math.isfinite(self.max_command_age_s) and self.max_command_age_s > th.max_command_age_s:
             out.append(f"command age up to {self.max_command_age_s * 1e3:.3g} ms "
                        f"(> {th.max_command_age_s * 1e3:.3g} ms): the servo misses hisrig's ACT_CMD frames")
-        if self.status_frames and self.final_state not in ("disabled",):
+        if self.status_frames and self.final_state not in _SAFE_STATES:
             out.append(f"after the safe sequence the servo reports {self.final_state or 'nothing'}, "
-                       "expected disabled")
+                       "expected holding or disabled (enable=0 acknowledged)")
         return out
 
     def to_dict(self, thresholds: CheckThresholds | None = None) -> dict[str, Any]:

@@ -23,7 +23,7 @@ from hisrig.drivers.simbus.engine import _NS, _seconds
 from hisrig.drivers.simbus.faults import FaultSpec, parse_faults
 from hisrig.drivers.simbus.lanes import LaneEngine
 from hisrig.drivers.simbus.pacing import Pacer, speed_factor
-from hisrig.drivers.simbus.rig import SignalSource
+from hisrig.drivers.simbus.rig import SignalSource, StuckSensors
 from hisrig.errors import DriverInitializationError
 from hisrig.io.dbc import DbcLayout, dbc_layout
 from hisrig.model.params import RigParams, load_rig, parse_override, resolve_dbc_path
@@ -156,6 +156,12 @@ class SimulatedRigBus(LaneEngine, can.BusABC):
             except ImportError as err:
                 raise DriverInitializationError(f"the rig simulator is unavailable: {err}") from err
             simulator = RigSimulator(rig_params, seed=seed)
+        if fault_spec.stuck:
+            known = [n for m in dbc.messages.values() for n in m.value_names]
+            unknown = sorted({name for name, _, _ in fault_spec.stuck} - set(known))
+            if unknown:
+                raise ValueError(f"faults stuck: {', '.join(unknown)}: not a signal of the rig's DBC")
+            simulator = StuckSensors(simulator, fault_spec.stuck)
         LaneEngine.__init__(
             self,
             rig_params,

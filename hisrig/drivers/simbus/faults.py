@@ -4,7 +4,8 @@
 forms.  The timed faults (``silent`` and ``bus_off`` windows) form a script of numbered
 switches: :meth:`FaultSpec.script` lists them in simulated time, :meth:`FaultSpec.switch` says
 what one of them turns on or off.  The random faults (``drop``, ``error``) are drawn by the
-engine per frame.
+engine per frame.  A ``stuck`` sensor is held in the readings the DAQ node samples
+(:class:`~hisrig.drivers.simbus.rig.StuckSensors`).
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ class FaultSpec:
     bus_off : tuple of (start_s, end_s or None)
         hisrig's controller is bus-off: it receives nothing and ``send`` raises
         :class:`can.CanOperationError`; the state is ``can.BusState.ERROR``.
+    stuck : tuple of (signal, start_s, end_s or None)
+        The sensor of the canonical signal ``signal`` flat-lines: from ``start_s`` until
+        ``end_s`` (None: for good) the DAQ sends the value it read at ``start_s``
+        (:class:`~hisrig.drivers.simbus.rig.StuckSensors`).
 
     String form (comma separated items)::
 
@@ -50,6 +55,8 @@ class FaultSpec:
                              (also written silent:0x102@2.0- )
         silent=daq@1.0       the whole DAQ node silent from 1.0 s (also: servo@...)
         busoff=3.0           hisrig's controller bus-off from 3.0 s;  busoff=3.0-3.5 for a window
+        stuck=body_disp_left@0.5
+                             that sensor flat-lined from 0.5 s;  stuck=body_disp_left@0.5-1.5
 
     The mapping form has the attribute names as keys, e.g.
     ``{"drop": 0.01, "drop_ids": {0x101: 0.5}, "silent": [(0x102, 2.0, None)]}``.
@@ -60,6 +67,7 @@ class FaultSpec:
     error: float = 0.0
     silent: tuple[tuple[int | str, float, float | None], ...] = ()
     bus_off: tuple[tuple[float, float | None], ...] = ()
+    stuck: tuple[tuple[str, float, float | None], ...] = ()
 
     def __post_init__(self) -> None:
         for name, p in [
@@ -75,11 +83,15 @@ class FaultSpec:
             _check_window("silent", start, end)
         for start, end in self.bus_off:
             _check_window("busoff", start, end)
+        for name, start, end in self.stuck:
+            if not (isinstance(name, str) and name.isidentifier()):
+                raise ValueError(f"faults stuck={name!r}: expected a signal name, e.g. body_disp_left")
+            _check_window("stuck", start, end)
 
     @property
     def any(self) -> bool:
         """True when any fault is configured."""
-        return bool(self.drop or self.drop_ids or self.error or self.silent or self.bus_off)
+        return bool(self.drop or self.drop_ids or self.error or self.silent or self.bus_off or self.stuck)
 
     def script(self) -> list[tuple[int, int]]:
         """The timed switches as ``(time [ns], index)``: silent windows first, then bus-off
@@ -133,7 +145,7 @@ def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
     if isinstance(spec, FaultSpec):
         return spec
     if isinstance(spec, Mapping):
-        known = {"drop", "drop_ids", "error", "silent", "bus_off"}
+        known = {"drop", "drop_ids", "error", "silent", "bus_off", "stuck"}
         unknown = set(spec) - known
         if unknown:
             raise ValueError(f"faults: unknown key(s) {sorted(unknown)} (known: {sorted(known)})")
@@ -143,6 +155,7 @@ def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
             error=float(spec.get("error", 0.0)),
             silent=tuple((w, float(s), None if e is None else float(e)) for w, s, e in spec.get("silent", ())),
             bus_off=tuple((float(s), None if e is None else float(e)) for s, e in spec.get("bus_off", ())),
+            stuck=tuple((str(n), float(s), None if e is None else float(e)) for n, s, e in spec.get("stuck", ())),
         )
     if not isinstance(spec, str):
         raise TypeError(f"faults={spec!r}: expected a string, a mapping or a FaultSpec")
@@ -150,6 +163,7 @@ def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
     drop_ids: dict[int, float] = {}
     silent: list[tuple[int | str, float, float | None]] = []
     bus_off: list[tuple[float, float | None]] = []
+    stuck: list[tuple[str, float, float | None]] = []
     for raw in spec.split(","):
         item = raw.strip()
         if not item:
@@ -177,10 +191,17 @@ def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
                 silent.append((who, *_parse_window(when, item)))
             elif key in ("busoff", "bus_off"):
                 bus_off.append(_parse_window(value, item))
+            elif key == "stuck":
+                name, at, when = value.partition("@")
+                if not at:
+                    raise ValueError(f"faults {item!r}: expected stuck=SIGNAL@START[-END]")
+                stuck.append((name.strip(), *_parse_window(when, item)))
             else:
-                raise ValueError(f"faults {item!r}: unknown fault {key!r} (drop, drop:ID, error, silent, busoff)")
+                raise ValueError(
+                    f"faults {item!r}: unknown fault {key!r} (drop, drop:ID, error, silent, busoff, stuck)")
         except ValueError as err:
             if str(err).startswith("faults"):
                 raise
             raise ValueError(f"faults {item!r}: {err}") from None
-    return FaultSpec(drop=drop, drop_ids=drop_ids, error=error, silent=tuple(silent), bus_off=tuple(bus_off))
+    return FaultSpec(drop=drop, drop_ids=drop_ids, error=error, silent=tuple(silent), bus_off=tuple(bus_off),
+                     stuck=tuple(stuck))

@@ -4,17 +4,18 @@
 has it; tests give toy sources).  With a genuine ``RigSimulator`` the bus samples it as a vector
 (:func:`_sample_vector_api`), advances and samples it in one compiled call
 (:func:`_advance_read_api`); the engine's servo node advances it only when a command changes it
-(:class:`hisrig.drivers.simbus.engine._SimAtBusTime`).
+(:class:`hisrig.drivers.simbus.engine._SimAtBusTime`).  :class:`StuckSensors` flat-lines
+readings of a source (the ``stuck`` faults of :class:`~hisrig.drivers.simbus.faults.FaultSpec`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol, cast
 
 import numpy as np
 
-__all__ = ["SignalSource"]
+__all__ = ["SignalSource", "StuckSensors"]
 
 
 class SignalSource(Protocol):
@@ -34,6 +35,54 @@ class SignalSource(Protocol):
     def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None: ...
 
     def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None: ...
+
+
+class StuckSensors:
+    """A :class:`SignalSource` whose named readings flat-line during their windows.
+
+    Parameters
+    ----------
+    source : SignalSource
+        The simulated rig.
+    stuck : sequence of (signal, start_s, end_s or None)
+        From the first reading at or after ``start_s`` [s simulated] until ``end_s`` (None: for
+        good), ``signal`` reads the value it had at that first reading (a signal the source
+        does not read is left out).
+    """
+
+    def __init__(self, source: SignalSource, stuck: Sequence[tuple[str, float, float | None]]) -> None:
+        self.source = source
+        self.stuck = tuple(stuck)
+        self._held: dict[int, float] = {}
+
+    @property
+    def t(self) -> float:
+        return self.source.t
+
+    def advance(self, t_end: float) -> None:
+        self.source.advance(t_end)
+
+    def set_pad_target(self, left: float | None = None, right: float | None = None) -> None:
+        self.source.set_pad_target(left=left, right=right)
+
+    def set_actuator_enabled(self, enabled: bool) -> None:
+        self.source.set_actuator_enabled(enabled)
+
+    def read_sensors(self) -> dict[str, float]:
+        out = self.source.read_sensors()
+        t = self.source.t
+        for i, (name, start, end) in enumerate(self.stuck):
+            if name in out and t >= start and (end is None or t < end):
+                out[name] = self._held.setdefault(i, out[name])
+            else:
+                self._held.pop(i, None)
+        return out
+
+    def apply_body_force(self, force_n: float, duration_s: float, *, roll_arm_m: float = 0.0) -> None:
+        self.source.apply_body_force(force_n, duration_s, roll_arm_m=roll_arm_m)
+
+    def release_from(self, offset_bounce_m: float = 0.0, offset_roll_rad: float = 0.0) -> None:
+        self.source.release_from(offset_bounce_m, offset_roll_rad)
 
 
 def _sample_vector_api(sim: Any) -> tuple[Callable[[np.ndarray], None] | None, tuple[str, ...]]:

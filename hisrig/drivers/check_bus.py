@@ -1,0 +1,248 @@
+"""The pre-test check on a bus: listen, ask the actuator for its heartbeat answer, judge.
+
+:func:`run_check` listens to the rig's bus for ``duration_s`` of bus time while an
+:class:`~hisrig.drivers.actuators.ActuatorCommander` runs its start-up as before a test (heartbeat
+with ``enable=0``, the first ``ACT_STATUS``, then enabled holding the position the servo reports:
+the actuator does not move), then closes it (the safe state: ``enable=0``) and waits for the
+servo to report ``disabled``.  The frames received and sent are converted as the recorder
+converts them (:func:`hisrig.io.messages.convert_messages`), counted with the recording's rules
+(:class:`hisrig.io.recording.FrameStats`: bus bits and the :class:`~hisrig.io.losses.LossAccount`)
+and decoded with the DBC (:func:`hisrig.io.dbc.decode_message`); the verdicts are those of
+:mod:`hisrig.drivers.check`.
+
+``clock="bus"`` (a virtual-time simulated rig): the check reads the bus in the caller's thread and
+the heartbeat follows the frame timestamps, so the run is deterministic and never waits on the
+wall clock; ``clock="wall"`` (real adapters): a :class:`can.Notifier` reads the bus.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any, Literal
+
+import can
+import numpy as np
+
+from hisrig.drivers.actuators import ActuatorCommander
+from hisrig.drivers.check import ActuatorAnswer, CheckReport, CheckThresholds, evaluate_check, signal_specs
+from hisrig.drivers.codec import FrameCodec
+from hisrig.drivers.limits import ActuatorLimits
+from hisrig.errors import DriverError
+from hisrig.frames import ActuatorState
+from hisrig.io.dbc import decode_message
+from hisrig.io.frames import DIRECTION_TX, ChannelTable
+from hisrig.io.messages import convert_messages
+from hisrig.io.recording import FrameStats
+
+__all__ = ["run_check"]
+
+_SAFE_WAIT_S = 0.2
+"""Bus time [s] to wait after the safe sequence for a status that reports it."""
+
+
+class _Collector(can.Listener):
+    """Keeps every frame received and sent, in arrival order (with the check's own lock)."""
+
+    def __init__(self) -> None:
+        self.rx: list[can.Message] = []
+        self.tx: list[can.Message] = []
+        self.last_t: float | None = None
+        self.first_t: float | None = None
+        self._lock = threading.Lock()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self.rx.append(msg)
+            if self.first_t is None:
+                self.first_t = float(msg.timestamp)
+            self.last_t = float(msg.timestamp)
+
+    def on_sent(self, msg: can.Message) -> None:
+        with self._lock:
+            self.tx.append(msg)
+
+    def snapshot(self) -> tuple[list[can.Message], list[can.Message]]:
+        with self._lock:
+            return list(self.rx), list(self.tx)
+
+
+def run_check(
+    bus: can.BusABC,
+    codec: FrameCodec,
+    *,
+    duration_s: float = 2.0,
+    limits: ActuatorLimits,
+    bitrate: float,
+    clock: Literal["wall", "bus"] = "wall",
+    thresholds: CheckThresholds | None = None,
+    actuator: bool = True,
+) -> CheckReport:
+    """Listen to ``bus`` for ``duration_s`` [s] of bus time and judge it (module docstring).
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The rig's bus (not shut down here).
+    codec : FrameCodec
+        The rig's codec (its DBC names the signals judged).
+    duration_s : float
+        Listened bus time [s].
+    limits : ActuatorLimits
+        The actuator's limits (start-up timeout, safe ramp).
+    bitrate : float
+        Nominal bit rate of the bus [bit/s] (for the bus load).
+    clock : {"wall", "bus"}
+        ``"bus"`` for a virtual-time simulated rig, else ``"wall"``.
+    thresholds : CheckThresholds, optional
+    actuator : bool
+        Ask the actuator for its heartbeat answer (False: listen only).
+
+    Returns
+    -------
+    CheckReport
+    """
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"--duration {duration_s}: must be a finite number of seconds > 0")
+    col = _Collector()
+    notifier: can.Notifier | None = None
+    cmd: ActuatorCommander | None = None
+    listeners: list[Any] = [col]
+
+    def pump() -> None:
+        for _ in range(64):
+            msg = bus.recv(timeout=0.05)
+            if msg is None:
+                return
+            for listener in listeners:
+                listener.on_message_received(msg)
+
+    if clock == "wall":
+        notifier = can.Notifier(bus, [col])
+    fault: str | None = None
+    final: str | None = None
+    try:
+        if actuator:
+            cmd = ActuatorCommander(
+                bus, codec, limits=limits, clock=clock, on_tx=col.on_sent,
+                pump=pump if clock == "bus" else None, notifier=notifier,
+            )
+            listeners.append(cmd)
+            try:
+                cmd.start()
+            except (DriverError, can.CanError) as err:
+                fault = str(err)
+        t_end = _listen(col, pump if clock == "bus" else None, duration_s)
+        rx, tx = col.snapshot()
+        if cmd is not None:
+            cmd.close()
+            if fault is None and cmd.fault is not None:
+                fault = str(cmd.fault)
+            final = _final_state(col, codec, pump if clock == "bus" else None, t_end)
+    finally:
+        if cmd is not None:
+            cmd.close()  # idempotent: the safe state also on an exception
+        if notifier is not None:
+            notifier.stop()
+    answer = None if not actuator else _answer(rx, codec, fault, final)
+    return _judge(rx, tx, codec, t_end, duration_s, bitrate, answer, thresholds)
+
+
+def _listen(col: _Collector, pump: Any, duration_s: float) -> float:
+    """Read until ``duration_s`` of bus time has passed since the first frame; the end [s]."""
+    if pump is not None:
+        while col.first_t is None or (col.last_t or 0.0) < col.first_t + duration_s:
+            n = len(col.rx)
+            pump()
+            if len(col.rx) == n:
+                break  # the bus went silent: judge what came
+    else:
+        wall_end = time.perf_counter() + duration_s
+        while time.perf_counter() < wall_end:
+            time.sleep(min(0.05, max(0.0, wall_end - time.perf_counter())))
+    if col.first_t is None:
+        return 0.0
+    return min(col.last_t or col.first_t, col.first_t + duration_s)
+
+
+def _final_state(col: _Collector, codec: FrameCodec, pump: Any, t_end: float) -> str | None:
+    """The state of the first ``ACT_STATUS`` after the safe sequence (None: none came)."""
+    start = len(col.rx)
+    deadline = time.perf_counter() + 10 * _SAFE_WAIT_S
+    while True:
+        rx, _ = col.snapshot()
+        for msg in rx[start:]:
+            if msg.arbitration_id == codec.status_id and not msg.is_error_frame:
+                status = codec.decode(msg)
+                state = getattr(status, "state", None)
+                if state is not None and state != ActuatorState.ENABLED:
+                    return str(state.name.lower())
+        if pump is not None:
+            n = len(col.rx)
+            pump()
+            if len(col.rx) == n or (col.last_t or 0.0) > t_end + _SAFE_WAIT_S + 1.0:
+                return _last_state(col, codec, start)
+        elif time.perf_counter() > deadline:
+            return _last_state(col, codec, start)
+        else:
+            time.sleep(0.01)
+
+
+def _last_state(col: _Collector, codec: FrameCodec, start: int) -> str | None:
+    rx, _ = col.snapshot()
+    for msg in reversed(rx[start:]):
+        if msg.arbitration_id == codec.status_id and not msg.is_error_frame:
+            return str(codec.decode(msg).state.name.lower())  # type: ignore[union-attr]
+    return None
+
+
+def _answer(rx: list[can.Message], codec: FrameCodec, fault: str | None, final: str | None) -> ActuatorAnswer:
+    n = 0
+    enabled = False
+    ages: list[float] = []
+    for msg in rx:
+        if msg.arbitration_id != codec.status_id or msg.is_error_frame:
+            continue
+        status = codec.decode(msg)
+        n += 1
+        if getattr(status, "state", None) == ActuatorState.ENABLED:
+            enabled = True
+            ages.append(float(status.command_age))  # type: ignore[union-attr]
+    return ActuatorAnswer(n, enabled, max(ages) if ages else math.nan, fault, final)
+
+
+def _judge(
+    rx: list[can.Message], tx: list[can.Message], codec: FrameCodec, t_end: float, duration_s: float,
+    bitrate: float, answer: ActuatorAnswer | None, thresholds: CheckThresholds | None,
+) -> CheckReport:
+    channels = ChannelTable()
+    frames, bad_rx = convert_messages(rx, channels)
+    sent, bad_tx = convert_messages(tx, channels, DIRECTION_TX)
+    if len(frames):
+        t0 = int(frames["timestamp_ns"][0])
+        keep = frames["timestamp_ns"] <= t0 + round(duration_s * 1e9)
+        frames = frames[keep]
+        sent = sent[sent["timestamp_ns"] <= t0 + round(duration_s * 1e9)] if len(sent) else sent
+        window = max((int(frames["timestamp_ns"][-1]) - t0) / 1e9, min(duration_s, t_end))
+    else:
+        window = duration_s
+    stats = FrameStats(codec.dbc)
+    stats.update(frames)
+    stats.loss.add(invalid_frames=bad_rx + bad_tx)
+    load_stats = FrameStats(None)
+    load_stats.update(frames)
+    if len(sent):
+        load_stats.update(sent)
+    window = max(window, 1e-9)
+    values: dict[str, Any] = {}
+    counts: dict[str, int] = {}
+    specs = signal_specs(codec.dbc)
+    for msg in codec.dbc.messages.values():
+        dec = decode_message(frames, msg)
+        counts[msg.name] = int(dec.timestamp_ns.size)
+        for name, v in dec.values.items():
+            values[name] = np.asarray(v)
+    return evaluate_check(specs, values, counts, window, losses=stats.loss.to_dict(),
+                          bus_load=load_stats.bits() / (bitrate * window), bitrate=bitrate,
+                          actuator=answer, thresholds=thresholds)
