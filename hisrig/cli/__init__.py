@@ -21,6 +21,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("demo", "demo", "run the whole simulated test campaign of the default rig, with a report"),
     ("rig", "rig", "show the resolved rig description"),
     ("model", "model", "impedance model: modes, FRFs, ride indices, sensitivity sweeps"),
+    ("check", "check", "pre-test check: go/no-go per signal, losses, bus load, the actuator's answer"),
     ("record", "record", "acquire (and drive the actuator) to an MCAP log"),
     ("info", "info", "what a recording holds"),
     ("replay", "replay", "play a recording onto a bus"),

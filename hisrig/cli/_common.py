@@ -1,4 +1,4 @@
-"""Helpers shared by the command modules: rig arguments, JSON output, progress bars."""
+"""Helpers shared by the command modules: rig arguments, the bus, JSON output, progress bars."""
 
 from __future__ import annotations
 
@@ -17,10 +17,12 @@ __all__ = [
     "add_json_argument",
     "add_rig_arguments",
     "format_table",
+    "open_bus",
     "print_json",
     "progress",
     "rig_from_args",
     "to_jsonable",
+    "virtual_time",
 ]
 
 T = TypeVar("T")
@@ -58,6 +60,56 @@ def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
 def rig_from_args(args: argparse.Namespace) -> RigParams:
     """Load the rig named by ``--rig`` with the ``--set`` overrides."""
     return load_rig(args.rig, args.overrides)
+
+
+def open_bus(args: argparse.Namespace, rig: RigParams) -> Any:
+    """The bus of python-can's bus flags (``-i IFACE -c CHANNEL -b BITRATE``, ``--bus-kwargs``)
+    or of ``--simulated`` (the simulated rig of ``rig``, ``hisrig_sim``: ``args.seed``,
+    ``args.realtime``, ``args.start_time`` where the command has them; ``--bus-kwargs`` such as
+    ``faults=...`` go to it too).
+
+    Raises
+    ------
+    ValueError
+        No bus, both kinds, or a bus python-can cannot open.
+    """
+    import can
+    import can.cli
+
+    realtime = bool(getattr(args, "realtime", False))
+    if args.simulated:
+        if "interface" in args or "channel" in args:
+            raise ValueError("--simulated and -i/-c are exclusive: give one bus")
+        kwargs: dict[str, Any] = {
+            "rig": rig,
+            "seed": getattr(args, "seed", 0),
+            "realtime": realtime,
+            "start_time": getattr(args, "start_time", 0.0),
+        }
+        if "bitrate" in args:
+            kwargs["bitrate"] = args.bitrate
+        kwargs.update(getattr(args, "bus_kwargs", {}) or {})
+        return can.Bus(interface="hisrig_sim", channel=getattr(args, "channel", "rig0"), **kwargs)
+    if realtime:
+        raise ValueError("--realtime is for --simulated")
+    if "interface" not in args or "channel" not in args:
+        raise ValueError("give a bus: --simulated, or -i IFACE -c CHANNEL [-b BITRATE]")
+    try:
+        return can.cli.create_bus_from_namespace(args)
+    except argparse.ArgumentError as err:
+        cause = err.__cause__
+        raise ValueError(f"cannot open the bus: {cause or err}") from err
+
+
+def virtual_time(args: argparse.Namespace) -> bool:
+    """True when the bus of :func:`open_bus` is the simulated rig on virtual time (heartbeat on
+    the bus clock)."""
+    if args.simulated:
+        return not getattr(args, "realtime", False)
+    if getattr(args, "interface", None) == "hisrig_sim":
+        realtime = (getattr(args, "bus_kwargs", None) or {}).get("realtime", False)
+        return realtime in (False, 0, "0", "false", "False", None)
+    return False
 
 
 def add_force_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

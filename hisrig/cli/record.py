@@ -26,7 +26,14 @@ import warnings
 from collections.abc import Callable, Iterator
 from typing import Any, cast
 
-from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
+from hisrig.cli._common import (
+    add_json_argument,
+    add_rig_arguments,
+    open_bus,
+    print_json,
+    rig_from_args,
+    virtual_time,
+)
 
 TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "multisine", "idle")
 
@@ -228,34 +235,6 @@ def _program(args: argparse.Namespace, limits: Any, *, simulated: bool) -> Any:
     )
 
 
-def _open_bus(args: argparse.Namespace, rig: Any) -> Any:
-    import can
-    import can.cli
-
-    if args.simulated:
-        if "interface" in args or "channel" in args:
-            raise ValueError("--simulated and -i/-c are exclusive: give one bus")
-        kwargs: dict[str, Any] = {
-            "rig": rig,
-            "seed": args.seed,
-            "realtime": args.realtime,
-            "start_time": args.start_time,
-        }
-        if "bitrate" in args:
-            kwargs["bitrate"] = args.bitrate
-        kwargs.update(getattr(args, "bus_kwargs", {}) or {})
-        return can.Bus(interface="hisrig_sim", channel=getattr(args, "channel", "rig0"), **kwargs)
-    if args.realtime:
-        raise ValueError("--realtime is for --simulated")
-    if "interface" not in args or "channel" not in args:
-        raise ValueError("give a bus: --simulated, or -i IFACE -c CHANNEL [-b BITRATE]")
-    try:
-        return can.cli.create_bus_from_namespace(args)
-    except argparse.ArgumentError as err:
-        cause = err.__cause__
-        raise ValueError(f"cannot open the bus: {cause or err}") from err
-
-
 @contextlib.contextmanager
 def _on_signal(name: str, handler: Callable[[int, Any], None]) -> Iterator[None]:
     """``handler`` on the signal ``name`` (e.g. ``"SIGUSR1"``) while the block runs, then the
@@ -328,16 +307,6 @@ def _trigger_on_sigusr2(session: Any, enabled: bool) -> Iterator[None]:
         yield
 
 
-def _virtual_time(args: argparse.Namespace) -> bool:
-    """True when the bus is the simulated rig on virtual time (heartbeat on the bus clock)."""
-    if args.simulated:
-        return not args.realtime
-    if getattr(args, "interface", None) == "hisrig_sim":
-        realtime = (getattr(args, "bus_kwargs", None) or {}).get("realtime", False)
-        return realtime in (False, 0, "0", "false", "False", None)
-    return False
-
-
 class _Progress:
     """A tqdm bar on stderr driven by (elapsed, total) in seconds."""
 
@@ -399,13 +368,13 @@ def _record(args: argparse.Namespace) -> int:
         writer_options["max_duration_s"] = args.max_file_duration
     if args.fsync:
         writer_options["fsync"] = True
-    virtual = _virtual_time(args)
+    virtual = virtual_time(args)
     total = program.duration_s if program is not None else args.duration
     bar = _Progress(
         enabled=not args.no_progress and sys.stderr.isatty() and total >= 2.0,
         desc=f"record {args.test or 'passive'}",
     )
-    bus = _open_bus(args, rig)
+    bus = open_bus(args, rig)
     try:
         with (
             RecordingSession(

@@ -8,9 +8,10 @@ Per canonical signal of the rig's DBC (:class:`SignalSpec`, from :func:`signal_s
 * **rate**: frames per second against the DBC cycle time: the count in a window of ``T`` s of a
   message with period ``P`` is ``T / P`` within one frame, so the check allows
   ``max(1, rate_tolerance * T / P)`` frames either way;
-* **flat line**: every sample the same value (peak to peak below half an LSB of the DBC
-  signal) over at least ``flat_min_samples`` samples (a slow signal with fewer samples is not
-  judged: a temperature may hold its value for seconds);
+* **flat line**: a run of consecutive samples that do not change (by half an LSB of the DBC
+  signal) covers ``flat_share`` of the window and at least ``flat_min_samples`` samples (a
+  sensor that sticks part-way through; a slow signal with fewer samples is not judged: a
+  temperature may hold its value for seconds);
 * **at a range limit**: the fraction of samples within half an LSB of the DBC signal's minimum
   or maximum (the values a saturating encoder clamps to) reaches ``limit_fraction``;
 * **noise**: ``std(diff(x)) / sqrt(2)`` in the signal's unit (the standard deviation of white
@@ -108,6 +109,8 @@ class CheckThresholds:
         Allowed relative deviation of a message's frame count from window / cycle time.
     flat_min_samples : int
         A flat line is judged only over at least this many samples.
+    flat_share : float
+        Fraction of the window's samples an unchanging run must cover to be a flat line.
     limit_fraction : float
         No-go when this fraction of a signal's samples sits at a DBC range limit.
     noise_max_fraction : float
@@ -125,6 +128,7 @@ class CheckThresholds:
 
     rate_tolerance: float = 0.1
     flat_min_samples: int = 50
+    flat_share: float = 0.25
     limit_fraction: float = 0.01
     noise_max_fraction: float = 0.01
     max_missed: int = 0
@@ -133,7 +137,7 @@ class CheckThresholds:
     max_command_age_s: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("rate_tolerance", "limit_fraction", "noise_max_fraction", "max_bus_load", "max_command_age_s"):
+        for name in ("rate_tolerance", "flat_share", "limit_fraction", "noise_max_fraction", "max_bus_load", "max_command_age_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"check threshold {name}={v!r}: must be a finite number > 0")
@@ -161,7 +165,9 @@ class SignalVerdict:
     noise : float
         ``std(diff(x)) / sqrt(2)`` [unit] (NaN with fewer than 3 samples).
     flat : bool or None
-        Every sample the same value (None: too few samples to judge).
+        A flat line (None: too few samples to judge).
+    flat_run : int
+        The longest run of samples that do not change.
     at_limit : str or None
         ``"minimum"`` or ``"maximum"`` when the signal sits at that DBC limit.
     limit_share : float
@@ -177,6 +183,7 @@ class SignalVerdict:
     mean: float
     noise: float
     flat: bool | None
+    flat_run: int
     at_limit: str | None
     limit_share: float
     problems: tuple[str, ...]
@@ -191,7 +198,7 @@ class SignalVerdict:
         s = self.spec
         return {"name": s.name, "message": s.message, "unit": s.unit, "go": self.go, "samples": self.samples,
                 "rate_hz": self.rate_hz, "expected_hz": self.expected_hz, "mean": self.mean,
-                "noise": self.noise, "flat": self.flat, "at_limit": self.at_limit,
+                "noise": self.noise, "flat": self.flat, "flat_run": self.flat_run, "at_limit": self.at_limit,
                 "limit_share": self.limit_share, "range": [s.minimum, s.maximum],
                 "resolution": s.resolution, "problems": list(self.problems)}
 
@@ -225,16 +232,17 @@ def evaluate_signal(
     if n == 0:
         why = (f"absent: no frame of {spec.message} (0x{spec.frame_id:03X}) in {window_s:.3g} s"
                if count == 0 else f"absent: {count} frames of {spec.message} but no valid value")
-        return SignalVerdict(spec, 0, 0.0, expected, math.nan, math.nan, None, None, 0.0, (why,))
+        return SignalVerdict(spec, 0, 0.0, expected, math.nan, math.nan, None, 0, None, 0.0, (why,))
     rate = count / window_s
     if expected is not None:
         want = window_s * expected
         if abs(count - want) > max(1.0, th.rate_tolerance * want):
             problems.append(f"rate {rate:.4g} Hz, expected {expected:.4g} Hz (DBC cycle {spec.cycle_s * 1e3:.4g} ms)")
     half = 0.5 * spec.resolution
+    run, run_at = _longest_run(a, half)
     flat: bool | None = None
     if n >= max(2, th.flat_min_samples):
-        flat = bool(np.ptp(a) < half)
+        flat = run >= max(th.flat_min_samples, th.flat_share * n)
     at_lo = np.count_nonzero(a <= spec.minimum + half)
     at_hi = np.count_nonzero(a >= spec.maximum - half)
     share = float(max(at_lo, at_hi)) / n
@@ -244,13 +252,29 @@ def evaluate_signal(
         lim = spec.minimum if at_limit == "minimum" else spec.maximum
         problems.append(f"at its DBC {at_limit} {_fmt(lim, spec.unit)} in {100 * share:.3g} % of the samples")
     if flat and at_limit is None:
-        problems.append(f"flat line at {_fmt(float(a[0]), spec.unit)} over {n} samples")
+        problems.append(f"flat line at {_fmt(float(a[run_at]), spec.unit)} for {run} of {n} samples "
+                        f"({run / count * window_s if count else 0.0:.3g} s)")
     noise = float(np.std(np.diff(a)) / math.sqrt(2.0)) if n >= 3 else math.nan
     noise_max = th.noise_max_fraction * (spec.maximum - spec.minimum)
     if math.isfinite(noise) and noise > noise_max:
         problems.append(f"noise {_fmt(noise, spec.unit)} above {_fmt(noise_max, spec.unit)} "
                         f"({100 * th.noise_max_fraction:.3g} % of the DBC range)")
-    return SignalVerdict(spec, n, rate, expected, float(np.mean(a)), noise, flat, at_limit, share, tuple(problems))
+    return SignalVerdict(spec, n, rate, expected, float(np.mean(a)), noise, flat, run, at_limit, share,
+                         tuple(problems))
+
+
+def _longest_run(a: npt.NDArray[np.float64], tol: float) -> tuple[int, int]:
+    """(length, start) of the longest run of consecutive samples changing by less than ``tol``."""
+    if a.size < 2:
+        return int(a.size), 0
+    same = np.abs(np.diff(a)) < tol
+    # run boundaries of the True stretches of ``same``
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], same.view(np.int8), [0]))))
+    if edges.size == 0:
+        return 1, 0
+    starts, ends = edges[::2], edges[1::2]
+    k = int(np.argmax(ends - starts))
+    return int(ends[k] - starts[k]) + 1, int(starts[k])
 
 
 @dataclass(frozen=True, slots=True)
