@@ -4,7 +4,10 @@
     Runs the plan's tests in order (one MCAP each plus ``DIR/campaign.json``); resumes an
     interrupted campaign in the same folder.  On the real rig the operator is asked to set each
     test's conditions and confirm (``--yes`` skips the question); on the simulated rig the
-    conditions are applied to the simulator as rig overrides.
+    conditions are applied to the simulator as rig overrides.  Before the first test the
+    pre-test check of ``hisrig check`` runs on the rig of the plan's first test (on the
+    simulated rig: a simulated bus of that rig); a no-go stops the campaign with an error
+    naming every problem, before anything is recorded.
 ``hisrig campaign analyse DIR [--jobs N | --scheduler ADDR] [--json]``
     Identification of every test, the valve fit and the report (``DIR/report/``).
 ``hisrig campaign show PLAN [--json]``
@@ -187,6 +190,7 @@ def _run(args: argparse.Namespace) -> int:
         except argparse.ArgumentError as err:
             raise ValueError(f"cannot open the bus: {err.__cause__ or err}") from err
     try:
+        _pre_test_check(plan, bus, seed=args.seed)
         result = run_plan(args, plan, out, simulated=args.simulated, bus=bus)
     finally:
         if bus is not None:
@@ -199,6 +203,34 @@ def _run(args: argparse.Namespace) -> int:
         print(f"campaign {plan.name}: {len(result.recorded)} recorded, {len(result.skipped)} kept, "
               f"{result.wall_s:.1f} s; index {result.index}")
     return 0
+
+
+def _pre_test_check(plan: Any, bus: Any, *, seed: int) -> None:
+    """``hisrig check`` before the first test, on ``bus`` or (None) on a simulated bus of the rig
+    of the plan's first test.
+
+    Raises
+    ------
+    HisrigError
+        A no-go: every problem named.
+    """
+    import can
+
+    from hisrig.cli.check import DEFAULT_DURATION_S, check_rig
+    from hisrig.errors import HisrigError
+    from hisrig.model.params import load_rig
+
+    rig = load_rig(plan.rig_name, dict(plan.tests[0].overrides)) if plan.tests else load_rig(plan.rig_name)
+    own = bus is None
+    check_bus = can.Bus(interface="hisrig_sim", channel="rig0", rig=rig, seed=seed) if own else bus
+    try:
+        report = check_rig(check_bus, rig, duration_s=DEFAULT_DURATION_S, virtual=own)
+    finally:
+        if own:
+            check_bus.shutdown()
+    if not report.go:
+        raise HisrigError(f"pre-test check: NO-GO, no test was run ({len(report.problems)} problem(s)): "
+                          f"{'; '.join(report.problems)} (hisrig check shows the details)")
 
 
 class _AnalyseProgress:

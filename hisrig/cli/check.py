@@ -44,8 +44,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument("--seed", type=int, default=0, help="simulator seed [0]")
     can.cli.add_bus_arguments(p)
     add_rig_arguments(p)
-    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
-                   help=f"bus time to listen [s] ({DEFAULT_DURATION_S:g})")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=DEFAULT_DURATION_S,
+        metavar="S",
+        help=f"bus time to listen [s] ({DEFAULT_DURATION_S:g})",
+    )
     add_json_argument(p)
     p.set_defaults(func=_check)
 
@@ -59,8 +64,14 @@ def check_rig(bus: Any, rig: Any, *, duration_s: float, virtual: bool, bitrate: 
 
     if bitrate is None:
         bitrate = float(getattr(bus, "bitrate", None) or rig.can.bitrate)
-    return run_check(bus, FrameCodec.from_rig(rig), duration_s=duration_s, limits=ActuatorLimits.from_rig(rig),
-                     bitrate=bitrate, clock="bus" if virtual else "wall")
+    return run_check(
+        bus,
+        FrameCodec.from_rig(rig),
+        duration_s=duration_s,
+        limits=ActuatorLimits.from_rig(rig),
+        bitrate=bitrate,
+        clock="bus" if virtual else "wall",
+    )
 
 
 def _num(v: float, unit: str = "") -> str:
@@ -74,25 +85,41 @@ def report_text(report: Any, rig_name: str) -> str:
     rows = []
     for v in report.signals:
         s = v.spec
-        rows.append([s.name, "go" if v.go else "NO-GO", v.samples, _num(v.rate_hz),
-                     "-" if v.expected_hz is None else _num(v.expected_hz), _num(v.noise, s.unit),
-                     "-" if v.flat is None else ("yes" if v.flat else "no"), v.at_limit or "no",
-                     "; ".join(v.problems)])
-    lines = [f"check of {rig_name}: {report.window_s:.3f} s of bus time",
-             format_table(["signal", "verdict", "samples", "rate [Hz]", "DBC [Hz]", "noise", "flat",
-                           "at limit", "why"], rows)]
+        rows.append(
+            [
+                s.name,
+                "go" if v.go else "NO-GO",
+                v.samples,
+                _num(v.rate_hz),
+                "-" if v.expected_hz is None else _num(v.expected_hz),
+                _num(v.noise, s.unit),
+                "-" if v.flat is None else ("yes" if v.flat else "no"),
+                v.at_limit or "no",
+                "; ".join(v.problems),
+            ]
+        )
+    lines = [
+        f"check of {rig_name}: {report.window_s:.3f} s of bus time",
+        format_table(
+            ["signal", "verdict", "samples", "rate [Hz]", "DBC [Hz]", "noise", "flat", "at limit", "why"], rows
+        ),
+    ]
     missed = report.losses.get("alive_counter_missed") or {}
-    lines.append(f"alive counters: {report.missed} frames missed"
-                 + (f" ({', '.join(f'{k} {n}' for k, n in sorted(missed.items()))})" if missed else ""))
+    lines.append(
+        f"alive counters: {report.missed} frames missed"
+        + (f" ({', '.join(f'{k} {n}' for k, n in sorted(missed.items()))})" if missed else "")
+    )
     lines.append(f"error frames: {report.error_frames}")
     lines.append(f"bus load: {100 * report.bus_load:.1f} % of {report.bitrate / 1e3:g} kbit/s")
     a = report.actuator
     if a is not None:
         probs = a.problems(report.thresholds)
         age = "-" if not math.isfinite(a.max_command_age_s) else f"{a.max_command_age_s * 1e3:.3g} ms"
-        lines.append(f"actuator: {'go' if not probs else 'NO-GO'}: {a.status_frames} ACT_STATUS, "
-                     f"{'enabled' if a.enabled else 'not enabled'} on the heartbeat, command age up to {age}, "
-                     f"after the safe sequence {a.final_state or 'no status'}")
+        lines.append(
+            f"actuator: {'go' if not probs else 'NO-GO'}: {a.status_frames} ACT_STATUS, "
+            f"{'enabled' if a.enabled else 'not enabled'} on the heartbeat, command age up to {age}, "
+            f"after the safe sequence {a.final_state or 'no status'}"
+        )
     if report.go:
         lines.append("GO")
     else:
@@ -107,8 +134,9 @@ def _check(args: argparse.Namespace) -> int:
     rig = rig_from_args(args)
     bus = open_bus(args, rig)
     try:
-        report = check_rig(bus, rig, duration_s=args.duration, virtual=virtual_time(args),
-                           bitrate=getattr(args, "bitrate", None))
+        report = check_rig(
+            bus, rig, duration_s=args.duration, virtual=virtual_time(args), bitrate=getattr(args, "bitrate", None)
+        )
     finally:
         bus.shutdown()  # after the commander: its safe state went out first
     if args.json:

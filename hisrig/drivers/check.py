@@ -94,8 +94,9 @@ def signal_specs(dbc: DbcLayout) -> list[SignalSpec]:
             if s.name not in msg.value_names or s.is_multiplexer:
                 continue
             ends = [r * s.scale + s.offset for r in s.raw_bounds]
-            out.append(SignalSpec(s.name, msg.name, msg.frame_id, s.unit, msg.cycle_time_s, abs(s.scale),
-                                  min(ends), max(ends)))
+            out.append(
+                SignalSpec(s.name, msg.name, msg.frame_id, s.unit, msg.cycle_time_s, abs(s.scale), min(ends), max(ends))
+            )
     return out
 
 
@@ -137,7 +138,14 @@ class CheckThresholds:
     max_command_age_s: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("rate_tolerance", "flat_share", "limit_fraction", "noise_max_fraction", "max_bus_load", "max_command_age_s"):
+        for name in (
+            "rate_tolerance",
+            "flat_share",
+            "limit_fraction",
+            "noise_max_fraction",
+            "max_bus_load",
+            "max_command_age_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"check threshold {name}={v!r}: must be a finite number > 0")
@@ -196,11 +204,24 @@ class SignalVerdict:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-friendly mapping."""
         s = self.spec
-        return {"name": s.name, "message": s.message, "unit": s.unit, "go": self.go, "samples": self.samples,
-                "rate_hz": self.rate_hz, "expected_hz": self.expected_hz, "mean": self.mean,
-                "noise": self.noise, "flat": self.flat, "flat_run": self.flat_run, "at_limit": self.at_limit,
-                "limit_share": self.limit_share, "range": [s.minimum, s.maximum],
-                "resolution": s.resolution, "problems": list(self.problems)}
+        return {
+            "name": s.name,
+            "message": s.message,
+            "unit": s.unit,
+            "go": self.go,
+            "samples": self.samples,
+            "rate_hz": self.rate_hz,
+            "expected_hz": self.expected_hz,
+            "mean": self.mean,
+            "noise": self.noise,
+            "flat": self.flat,
+            "flat_run": self.flat_run,
+            "at_limit": self.at_limit,
+            "limit_share": self.limit_share,
+            "range": [s.minimum, s.maximum],
+            "resolution": s.resolution,
+            "problems": list(self.problems),
+        }
 
 
 def _fmt(v: float, unit: str) -> str:
@@ -230,14 +251,17 @@ def evaluate_signal(
     expected = 1.0 / spec.cycle_s if spec.cycle_s else None
     problems: list[str] = []
     if n == 0:
-        why = (f"absent: no frame of {spec.message} (0x{spec.frame_id:03X}) in {window_s:.3g} s"
-               if count == 0 else f"absent: {count} frames of {spec.message} but no valid value")
+        why = (
+            f"absent: no frame of {spec.message} (0x{spec.frame_id:03X}) in {window_s:.3g} s"
+            if count == 0
+            else f"absent: {count} frames of {spec.message} but no valid value"
+        )
         return SignalVerdict(spec, 0, 0.0, expected, math.nan, math.nan, None, 0, None, 0.0, (why,))
     rate = count / window_s
     if expected is not None:
         want = window_s * expected
         if abs(count - want) > max(1.0, th.rate_tolerance * want):
-            problems.append(f"rate {rate:.4g} Hz, expected {expected:.4g} Hz (DBC cycle {spec.cycle_s * 1e3:.4g} ms)")
+            problems.append(f"rate {rate:.4g} Hz, expected {expected:.4g} Hz (DBC cycle {1e3 / expected:.4g} ms)")
     half = 0.5 * spec.resolution
     run, run_at = _longest_run(a, half)
     flat: bool | None = None
@@ -252,15 +276,18 @@ def evaluate_signal(
         lim = spec.minimum if at_limit == "minimum" else spec.maximum
         problems.append(f"at its DBC {at_limit} {_fmt(lim, spec.unit)} in {100 * share:.3g} % of the samples")
     if flat and at_limit is None:
-        problems.append(f"flat line at {_fmt(float(a[run_at]), spec.unit)} for {run} of {n} samples "
-                        f"({run / count * window_s if count else 0.0:.3g} s)")
+        problems.append(
+            f"flat line at {_fmt(float(a[run_at]), spec.unit)} for {run} of {n} samples "
+            f"({run / count * window_s if count else 0.0:.3g} s)"
+        )
     noise = float(np.std(np.diff(a)) / math.sqrt(2.0)) if n >= 3 else math.nan
     noise_max = th.noise_max_fraction * (spec.maximum - spec.minimum)
     if math.isfinite(noise) and noise > noise_max:
-        problems.append(f"noise {_fmt(noise, spec.unit)} above {_fmt(noise_max, spec.unit)} "
-                        f"({100 * th.noise_max_fraction:.3g} % of the DBC range)")
-    return SignalVerdict(spec, n, rate, expected, float(np.mean(a)), noise, flat, run, at_limit, share,
-                         tuple(problems))
+        problems.append(
+            f"noise {_fmt(noise, spec.unit)} above {_fmt(noise_max, spec.unit)} "
+            f"({100 * th.noise_max_fraction:.3g} % of the DBC range)"
+        )
+    return SignalVerdict(spec, n, rate, expected, float(np.mean(a)), noise, flat, run, at_limit, share, tuple(problems))
 
 
 def _longest_run(a: npt.NDArray[np.float64], tol: float) -> tuple[int, int]:
@@ -313,19 +340,29 @@ class ActuatorAnswer:
         elif self.status_frames and not self.enabled:
             out.append("the servo did not report the enabled state on hisrig's heartbeat")
         if math.isfinite(self.max_command_age_s) and self.max_command_age_s > th.max_command_age_s:
-            out.append(f"command age up to {self.max_command_age_s * 1e3:.3g} ms "
-                       f"(> {th.max_command_age_s * 1e3:.3g} ms): the servo misses hisrig's ACT_CMD frames")
+            out.append(
+                f"command age up to {self.max_command_age_s * 1e3:.3g} ms "
+                f"(> {th.max_command_age_s * 1e3:.3g} ms): the servo misses hisrig's ACT_CMD frames"
+            )
         if self.status_frames and self.final_state not in _SAFE_STATES:
-            out.append(f"after the safe sequence the servo reports {self.final_state or 'nothing'}, "
-                       "expected holding or disabled (enable=0 acknowledged)")
+            out.append(
+                f"after the safe sequence the servo reports {self.final_state or 'nothing'}, "
+                "expected holding or disabled (enable=0 acknowledged)"
+            )
         return out
 
     def to_dict(self, thresholds: CheckThresholds | None = None) -> dict[str, Any]:
         """A JSON-friendly mapping."""
         problems = self.problems(thresholds)
-        return {"go": not problems, "status_frames": self.status_frames, "enabled": self.enabled,
-                "max_command_age_s": self.max_command_age_s, "fault": self.fault,
-                "final_state": self.final_state, "problems": problems}
+        return {
+            "go": not problems,
+            "status_frames": self.status_frames,
+            "enabled": self.enabled,
+            "max_command_age_s": self.max_command_age_s,
+            "fault": self.fault,
+            "final_state": self.final_state,
+            "problems": problems,
+        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -380,8 +417,11 @@ class CheckReport:
             "go": self.go,
             "window_s": self.window_s,
             "signals": [v.to_dict() for v in self.signals],
-            "alive_counters": {"missed": self.missed, "per_id": dict(self.losses.get("alive_counter_missed") or {}),
-                               "repeats": dict(self.losses.get("alive_counter_repeats") or {})},
+            "alive_counters": {
+                "missed": self.missed,
+                "per_id": dict(self.losses.get("alive_counter_missed") or {}),
+                "repeats": dict(self.losses.get("alive_counter_repeats") or {}),
+            },
             "error_frames": self.error_frames,
             "bus_load": self.bus_load,
             "bitrate": self.bitrate,
@@ -425,8 +465,9 @@ def evaluate_check(
     thresholds : CheckThresholds, optional
     """
     th = thresholds or CheckThresholds()
-    verdicts = tuple(evaluate_signal(s, values.get(s.name, ()), window_s, th, frames=frames.get(s.message, 0))
-                     for s in specs)
+    verdicts = tuple(
+        evaluate_signal(s, values.get(s.name, ()), window_s, th, frames=frames.get(s.message, 0)) for s in specs
+    )
     problems = [f"{v.spec.name}: {p}" for v in verdicts for p in v.problems]
     missed = losses.get("alive_counter_missed") or {}
     total = sum(int(v) for v in missed.values())
@@ -440,5 +481,4 @@ def evaluate_check(
         problems.append(f"bus: load {100 * bus_load:.3g} % above {100 * th.max_bus_load:.3g} %")
     if actuator is not None:
         problems += [f"actuator: {p}" for p in actuator.problems(th)]
-    return CheckReport(window_s, verdicts, dict(losses), float(bus_load), float(bitrate), actuator, th,
-                       tuple(problems))
+    return CheckReport(window_s, verdicts, dict(losses), float(bus_load), float(bitrate), actuator, th, tuple(problems))

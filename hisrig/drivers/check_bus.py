@@ -125,8 +125,13 @@ def run_check(
     try:
         if actuator:
             cmd = ActuatorCommander(
-                bus, codec, limits=limits, clock=clock, on_tx=col.on_sent,
-                pump=pump if clock == "bus" else None, notifier=notifier,
+                bus,
+                codec,
+                limits=limits,
+                clock=clock,
+                on_tx=col.on_sent,
+                pump=pump if clock == "bus" else None,
+                notifier=notifier,
             )
             listeners.append(cmd)
             try:
@@ -213,8 +218,14 @@ def _answer(rx: list[can.Message], codec: FrameCodec, fault: str | None, final: 
 
 
 def _judge(
-    rx: list[can.Message], tx: list[can.Message], codec: FrameCodec, t_end: float, duration_s: float,
-    bitrate: float, answer: ActuatorAnswer | None, thresholds: CheckThresholds | None,
+    rx: list[can.Message],
+    tx: list[can.Message],
+    codec: FrameCodec,
+    t_end: float,
+    duration_s: float,
+    bitrate: float,
+    answer: ActuatorAnswer | None,
+    thresholds: CheckThresholds | None,
 ) -> CheckReport:
     channels = ChannelTable()
     frames, bad_rx = convert_messages(rx, channels)
@@ -243,6 +254,14 @@ def _judge(
         counts[msg.name] = int(dec.timestamp_ns.size)
         for name, v in dec.values.items():
             values[name] = np.asarray(v)
-    return evaluate_check(specs, values, counts, window, losses=stats.loss.to_dict(),
-                          bus_load=load_stats.bits() / (bitrate * window), bitrate=bitrate,
-                          actuator=answer, thresholds=thresholds)
+    return evaluate_check(
+        specs,
+        values,
+        counts,
+        window,
+        losses=stats.loss.to_dict(),
+        bus_load=load_stats.bits() / (bitrate * window),
+        bitrate=bitrate,
+        actuator=answer,
+        thresholds=thresholds,
+    )

@@ -127,25 +127,34 @@ def test_report_names_losses_errors_load_and_the_actuator() -> None:
     ok = ActuatorAnswer(200, True, 0.0017, None, "holding")
     good = {"body_disp_left": noise(2000, 5 * LSB)}
     clean = {"alive_counter_missed": {}, "error_frames": 0}
-    r = evaluate_check([SPEC], good, {"RIG_BODY_DISP": 2000}, 2.0, losses=clean, bus_load=0.5,
-                       bitrate=1e6, actuator=ok)
+    r = evaluate_check([SPEC], good, {"RIG_BODY_DISP": 2000}, 2.0, losses=clean, bus_load=0.5, bitrate=1e6, actuator=ok)
     assert r.go and r.to_dict()["go"] is True and r.to_dict()["actuator"]["go"] is True
-    bad = evaluate_check([SPEC], good, {"RIG_BODY_DISP": 2000}, 2.0,
-                         losses={"alive_counter_missed": {"0x101": 3, "0x102": 1}, "error_frames": 2},
-                         bus_load=0.95, bitrate=1e6,
-                         actuator=ActuatorAnswer(200, True, 0.06, None, "enabled"))
+    bad = evaluate_check(
+        [SPEC],
+        good,
+        {"RIG_BODY_DISP": 2000},
+        2.0,
+        losses={"alive_counter_missed": {"0x101": 3, "0x102": 1}, "error_frames": 2},
+        bus_load=0.95,
+        bitrate=1e6,
+        actuator=ActuatorAnswer(200, True, 0.06, None, "enabled"),
+    )
     assert bad.missed == 4 and bad.error_frames == 2
     assert bad.problems == (
         "alive counters: 4 frames missed (0x101 3, 0x102 1)",
         "bus: 2 error frames",
         "bus: load 95 % above 80 %",
         "actuator: command age up to 60 ms (> 20 ms): the servo misses hisrig's ACT_CMD frames",
-        "actuator: after the safe sequence the servo reports enabled, expected holding or disabled "
-        "(enable=0 acknowledged)",
+        (
+            "actuator: after the safe sequence the servo reports enabled, expected holding or disabled "
+            "(enable=0 acknowledged)"
+        ),
     )
     silent = ActuatorAnswer(0, False, math.nan, "no ACT_STATUS (0x060) within startup_timeout_s=2.0 s", None)
-    assert silent.problems() == ["no ACT_STATUS received: the servo does not answer",
-                                 "no ACT_STATUS (0x060) within startup_timeout_s=2.0 s"]
+    assert silent.problems() == [
+        "no ACT_STATUS received: the servo does not answer",
+        "no ACT_STATUS (0x060) within startup_timeout_s=2.0 s",
+    ]
 
 
 def test_thresholds_are_checked() -> None:
@@ -177,8 +186,14 @@ def test_stuck_fault_parses_and_names_unknown_signals() -> None:
 def _sim_check(faults: str | None = None, duration_s: float = 1.0) -> tuple[CheckReport, dict[str, Any]]:
     bus = can.Bus(interface="hisrig_sim", channel="rig0", faults=faults, seed=3)
     try:
-        report = run_check(bus, FrameCodec.from_rig(bus.rig), duration_s=duration_s,
-                           limits=ActuatorLimits.from_rig(bus.rig), bitrate=bus.bitrate, clock="bus")
+        report = run_check(
+            bus,
+            FrameCodec.from_rig(bus.rig),
+            duration_s=duration_s,
+            limits=ActuatorLimits.from_rig(bus.rig),
+            bitrate=bus.bitrate,
+            clock="bus",
+        )
         stats = bus.stats
     finally:
         bus.shutdown()

@@ -198,10 +198,12 @@ def parse_faults(spec: str | Mapping[str, Any] | FaultSpec | None) -> FaultSpec:
                 stuck.append((name.strip(), *_parse_window(when, item)))
             else:
                 raise ValueError(
-                    f"faults {item!r}: unknown fault {key!r} (drop, drop:ID, error, silent, busoff, stuck)")
+                    f"faults {item!r}: unknown fault {key!r} (drop, drop:ID, error, silent, busoff, stuck)"
+                )
         except ValueError as err:
             if str(err).startswith("faults"):
                 raise
             raise ValueError(f"faults {item!r}: {err}") from None
-    return FaultSpec(drop=drop, drop_ids=drop_ids, error=error, silent=tuple(silent), bus_off=tuple(bus_off),
-                     stuck=tuple(stuck))
+    return FaultSpec(
+        drop=drop, drop_ids=drop_ids, error=error, silent=tuple(silent), bus_off=tuple(bus_off), stuck=tuple(stuck)
+    )
