@@ -129,8 +129,12 @@ def report_text(report: Any, rig_name: str) -> str:
 
 
 def _check(args: argparse.Namespace) -> int:
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        raise ValueError(f"--duration {args.duration}: must be a finite number of seconds > 0")
+    from hisrig.drivers.check_bus import MAX_DURATION_S
+
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION_S):
+        raise ValueError(
+            f"--duration {args.duration}: must be a finite number of seconds > 0 and at most {MAX_DURATION_S:g} s"
+        )
     rig = rig_from_args(args)
     bus = open_bus(args, rig)
     try:

@@ -36,7 +36,10 @@ from hisrig.io.frames import DIRECTION_TX, ChannelTable
 from hisrig.io.messages import convert_messages
 from hisrig.io.recording import FrameStats
 
-__all__ = ["run_check"]
+__all__ = ["MAX_DURATION_S", "run_check"]
+
+MAX_DURATION_S = 60.0
+"""Longest check [s of bus time]: the check keeps every frame it listens to in memory."""
 
 _SAFE_WAIT_S = 0.2
 """Bus time [s] to wait after the safe sequence for a status that reports it."""
@@ -88,7 +91,7 @@ def run_check(
     codec : FrameCodec
         The rig's codec (its DBC names the signals judged).
     duration_s : float
-        Listened bus time [s].
+        Listened bus time [s], at most :data:`MAX_DURATION_S`.
     limits : ActuatorLimits
         The actuator's limits (start-up timeout, safe ramp).
     bitrate : float
@@ -103,8 +106,11 @@ def run_check(
     -------
     CheckReport
     """
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ValueError(f"--duration {duration_s}: must be a finite number of seconds > 0")
+    if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_DURATION_S):
+        raise ValueError(
+            f"--duration {duration_s}: must be a finite number of seconds > 0 and at most {MAX_DURATION_S:g} s "
+            "(the check keeps every frame; hisrig record listens longer)"
+        )
     col = _Collector()
     notifier: can.Notifier | None = None
     cmd: ActuatorCommander | None = None

@@ -185,16 +185,19 @@ def test_stuck_fault_parses_and_names_unknown_signals() -> None:
 
 def _sim_check(faults: str | None = None, duration_s: float = 1.0) -> tuple[CheckReport, dict[str, Any]]:
     bus = can.Bus(interface="hisrig_sim", channel="rig0", faults=faults, seed=3)
+    codec = FrameCodec.from_rig(bus.rig)
     try:
         report = run_check(
             bus,
-            FrameCodec.from_rig(bus.rig),
+            codec,
             duration_s=duration_s,
             limits=ActuatorLimits.from_rig(bus.rig),
             bitrate=bus.bitrate,
             clock="bus",
         )
         stats = bus.stats
+        cmd = codec.message_codec("ACT_CMD")
+        stats["commands"] = [cmd.decode(d) for fid, d in bus.host_frames_on_wire if fid == codec.command_id]
     finally:
         bus.shutdown()
     return report, stats
@@ -206,6 +209,11 @@ def test_run_check_on_the_simulated_rig_leaves_the_actuator_safe() -> None:
     a = report.actuator
     assert a.enabled and a.status_frames >= 90 and a.final_state == "holding"
     assert stats["servo_state"] in ("holding", "disabled")  # the servo took enable=0
+    # the actuator never moved: every command holds one position; the last ones disable it
+    commands = stats["commands"]
+    assert 500 <= len(commands) < 1024
+    assert len({c["actuator_setpoint"] for c in commands}) == 1
+    assert commands[-1]["enable"] == 0 and any(c["enable"] == 1 for c in commands)
     assert report.window_s == pytest.approx(1.0, abs=2e-3)
     # the frames' bus bits against the wire's own busy time (which runs a little past the window)
     assert report.bus_load == pytest.approx(stats["bus_load"], rel=0.15)
@@ -220,6 +228,21 @@ def test_run_check_names_a_sensor_stuck_part_way() -> None:
     assert bad == ["wheel_disp_right"]
 
 
+def test_run_check_counts_error_frames() -> None:
+    report, stats = _sim_check("error=0.002")
+    assert 0 < report.error_frames <= stats["error_frames"]
+    assert f"bus: {report.error_frames} error frames" in report.problems
+
+
+def test_run_check_refuses_a_long_listen() -> None:
+    bus = can.Bus(interface="hisrig_sim", channel="rig0")
+    try:
+        with pytest.raises(ValueError, match="at most 60 s"):
+            run_check(bus, FrameCodec.from_rig(bus.rig), duration_s=61.0, limits=ActuatorLimits(), bitrate=1e6)
+    finally:
+        bus.shutdown()
+
+
 def test_run_check_counts_missed_frames_by_the_alive_counter() -> None:
     report, _ = _sim_check("drop:0x103=0.05")
     missed = report.losses["alive_counter_missed"]
@@ -227,3 +250,15 @@ def test_run_check_counts_missed_frames_by_the_alive_counter() -> None:
     received = next(v.samples for v in report.signals if v.spec.name == "pressure_left_top")
     assert abs(received + missed["0x103"] - 1000) <= 2  # every frame of the window: received or missed
     assert report.problems == (f"alive counters: {missed['0x103']} frames missed (0x103 {missed['0x103']})",)
+
+
+def test_a_silent_servo_is_an_actuator_no_go() -> None:
+    # the commander's start-up waits startup_timeout_s of wall time for a status (its hang guard);
+    # the verdict does not depend on how much bus time passes meanwhile
+    report, _ = _sim_check("silent=servo@0")
+    assert report.actuator is not None and report.actuator.status_frames == 0
+    assert report.problems == (
+        "actuator: no ACT_STATUS received: the servo does not answer",
+        "actuator: no ACT_STATUS (0x060) within startup_timeout_s=2.0 s",
+    )
+    assert all(v.go for v in report.signals)

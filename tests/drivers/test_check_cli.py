@@ -99,6 +99,7 @@ def test_json_document(capsys: pytest.CaptureFixture[str]) -> None:
         (["check"], "give a bus: --simulated, or -i IFACE -c CHANNEL"),
         (["check", "--simulated", "--duration", "0"], "--duration 0.0: must be a finite number of seconds > 0"),
         (["check", "--simulated", "--duration", "nan"], "--duration nan: must be a finite number of seconds > 0"),
+        (["check", "--simulated", "--duration", "100"], "and at most 60 s"),
         (["check", "--simulated", "-i", "virtual", "-c", "x"], "--simulated and -i/-c are exclusive"),
         (["check", "--simulated", "--bus-kwargs", "faults=stuck=nosuch@0"], "nosuch: not a signal of the rig's DBC"),
         (["check", "--simulated", "--rig", "no-such-rig"], "no-such-rig"),
