@@ -18,7 +18,8 @@ Per canonical signal of the rig's DBC (:class:`SignalSpec`, from :func:`signal_s
   noise, insensitive to a slow drift); no-go above ``noise_max_fraction`` of the DBC range.
 
 Bus-wide: alive-counter frames missed (the rule of :class:`hisrig.io.losses.LossAccount`; the
-caller passes its counts), error frames, the bus load (bits on the wire over bit rate times
+caller passes its counts), error frames, frames whose length is not the DBC's (identifiers the
+DBC does not know are only reported: other nodes may share the bus), the bus load (bits on the wire over bit rate times
 window, :class:`hisrig.io.recording.FrameStats`) and the actuator's heartbeat answer
 (:class:`ActuatorAnswer`).
 """
@@ -477,6 +478,10 @@ def evaluate_check(
     n_err = int(losses.get("error_frames", 0) or 0)
     if n_err > th.max_error_frames:
         problems.append(f"bus: {n_err} error frames")
+    wrong = losses.get("wrong_dlc") or {}
+    if wrong:
+        where = ", ".join(f"{k} {v}" for k, v in sorted(wrong.items()))
+        problems.append(f"bus: frames whose length is not the DBC's ({where}): is this the rig's DBC?")
     if not bus_load <= th.max_bus_load:
         problems.append(f"bus: load {100 * bus_load:.3g} % above {100 * th.max_bus_load:.3g} %")
     if actuator is not None:

@@ -23,14 +23,13 @@ import time
 from typing import Any, Literal
 
 import can
-import numpy as np
 
 from hisrig.drivers.actuators import ActuatorCommander
 from hisrig.drivers.check import ActuatorAnswer, CheckReport, CheckThresholds, evaluate_check, signal_specs
 from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.limits import ActuatorLimits
-from hisrig.errors import DriverError
-from hisrig.frames import ActuatorState
+from hisrig.errors import DriverError, FrameDecodeError
+from hisrig.frames import ActuatorState, ActuatorStatus
 from hisrig.io.dbc import decode_message
 from hisrig.io.frames import DIRECTION_TX, ChannelTable
 from hisrig.io.messages import convert_messages
@@ -41,8 +40,9 @@ __all__ = ["MAX_DURATION_S", "run_check"]
 MAX_DURATION_S = 60.0
 """Longest check [s of bus time]: the check keeps every frame it listens to in memory."""
 
-_SAFE_WAIT_S = 0.2
-"""Bus time [s] to wait after the safe sequence for a status that reports it."""
+_SAFE_WAIT_S = 1.0
+"""How long [s: bus time on a virtual-time bus, else wall time] to wait after the safe sequence
+for a status that reports it."""
 
 
 class _Collector(can.Listener):
@@ -53,6 +53,7 @@ class _Collector(can.Listener):
         self.tx: list[can.Message] = []
         self.last_t: float | None = None
         self.first_t: float | None = None
+        self.first_wall: float | None = None  # perf_counter [s] when the first frame arrived
         self._lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -60,6 +61,7 @@ class _Collector(can.Listener):
             self.rx.append(msg)
             if self.first_t is None:
                 self.first_t = float(msg.timestamp)
+                self.first_wall = time.perf_counter()
             self.last_t = float(msg.timestamp)
 
     def on_sent(self, msg: can.Message) -> None:
@@ -144,68 +146,74 @@ def run_check(
                 cmd.start()
             except (DriverError, can.CanError) as err:
                 fault = str(err)
-        t_end = _listen(col, pump if clock == "bus" else None, duration_s)
+        _listen(col, pump if clock == "bus" else None, duration_s)
         rx, tx = col.snapshot()
         if cmd is not None:
             cmd.close()
             if fault is None and cmd.fault is not None:
                 fault = str(cmd.fault)
-            final = _final_state(col, codec, pump if clock == "bus" else None, t_end)
+            final = _final_state(col, codec, pump if clock == "bus" else None)
     finally:
         if cmd is not None:
             cmd.close()  # idempotent: the safe state also on an exception
         if notifier is not None:
             notifier.stop()
     answer = None if not actuator else _answer(rx, codec, fault, final)
-    return _judge(rx, tx, codec, t_end, duration_s, bitrate, answer, thresholds)
+    return _judge(rx, tx, codec, duration_s, bitrate, answer, thresholds)
 
 
-def _listen(col: _Collector, pump: Any, duration_s: float) -> float:
-    """Read until ``duration_s`` of bus time has passed since the first frame; the end [s]."""
+def _listen(col: _Collector, pump: Any, duration_s: float) -> None:
+    """Read until ``duration_s`` of bus time has passed since the first frame (wall mode: of wall
+    time since the first frame arrived, or since the start when none comes)."""
     if pump is not None:
         while col.first_t is None or (col.last_t or 0.0) < col.first_t + duration_s:
             n = len(col.rx)
             pump()
             if len(col.rx) == n:
-                break  # the bus went silent: judge what came
-    else:
-        wall_end = time.perf_counter() + duration_s
-        while time.perf_counter() < wall_end:
-            time.sleep(min(0.05, max(0.0, wall_end - time.perf_counter())))
-    if col.first_t is None:
-        return 0.0
-    return min(col.last_t or col.first_t, col.first_t + duration_s)
+                return  # the bus went silent: judge what came
+        return
+    start = time.perf_counter()
+    while True:
+        first = col.first_wall
+        end = (start if first is None else first) + duration_s
+        now = time.perf_counter()
+        if now >= end:
+            return
+        time.sleep(min(0.05, end - now))
 
 
-def _final_state(col: _Collector, codec: FrameCodec, pump: Any, t_end: float) -> str | None:
-    """The state of the first ``ACT_STATUS`` after the safe sequence (None: none came)."""
+def _final_state(col: _Collector, codec: FrameCodec, pump: Any) -> str | None:
+    """The first state other than enabled that ``ACT_STATUS`` reports after the safe sequence,
+    else the last one reported (None: no status came)."""
     start = len(col.rx)
-    deadline = time.perf_counter() + 10 * _SAFE_WAIT_S
+    bus_deadline = (col.last_t or 0.0) + _SAFE_WAIT_S
+    wall_deadline = time.perf_counter() + _SAFE_WAIT_S
     while True:
         rx, _ = col.snapshot()
-        for msg in rx[start:]:
-            if msg.arbitration_id == codec.status_id and not msg.is_error_frame:
-                status = codec.decode(msg)
-                state = getattr(status, "state", None)
-                if state is not None and state != ActuatorState.ENABLED:
-                    return str(state.name.lower())
+        states = [st.state for st in (_status(codec, m) for m in rx[start:]) if st is not None]
+        if any(s != ActuatorState.ENABLED for s in states):
+            return str(next(s for s in states if s != ActuatorState.ENABLED).name.lower())
         if pump is not None:
             n = len(col.rx)
             pump()
-            if len(col.rx) == n or (col.last_t or 0.0) > t_end + _SAFE_WAIT_S + 1.0:
-                return _last_state(col, codec, start)
-        elif time.perf_counter() > deadline:
-            return _last_state(col, codec, start)
+            done = len(col.rx) == n or (col.last_t or 0.0) > bus_deadline
         else:
+            done = time.perf_counter() > wall_deadline
             time.sleep(0.01)
+        if done:
+            return str(states[-1].name.lower()) if states else None
 
 
-def _last_state(col: _Collector, codec: FrameCodec, start: int) -> str | None:
-    rx, _ = col.snapshot()
-    for msg in reversed(rx[start:]):
-        if msg.arbitration_id == codec.status_id and not msg.is_error_frame:
-            return str(codec.decode(msg).state.name.lower())  # type: ignore[union-attr]
-    return None
+def _status(codec: FrameCodec, msg: can.Message) -> ActuatorStatus | None:
+    """The decoded ``ACT_STATUS`` of ``msg`` (None: another frame, or one that does not decode:
+    the loss account counts it)."""
+    if msg.arbitration_id != codec.status_id or msg.is_error_frame or msg.is_remote_frame:
+        return None
+    try:
+        status = codec.decode(msg)
+    except FrameDecodeError:
+        return None
+    return status if isinstance(status, ActuatorStatus) else None
 
 
 def _answer(rx: list[can.Message], codec: FrameCodec, fault: str | None, final: str | None) -> ActuatorAnswer:
@@ -213,13 +221,13 @@ def _answer(rx: list[can.Message], codec: FrameCodec, fault: str | None, final: 
     enabled = False
     ages: list[float] = []
     for msg in rx:
-        if msg.arbitration_id != codec.status_id or msg.is_error_frame:
+        status = _status(codec, msg)
+        if status is None:
             continue
-        status = codec.decode(msg)
         n += 1
-        if getattr(status, "state", None) == ActuatorState.ENABLED:
+        if status.state == ActuatorState.ENABLED:
             enabled = True
-            ages.append(float(status.command_age))  # type: ignore[union-attr]
+            ages.append(float(status.command_age))
     return ActuatorAnswer(n, enabled, max(ages) if ages else math.nan, fault, final)
 
 
@@ -227,46 +235,39 @@ def _judge(
     rx: list[can.Message],
     tx: list[can.Message],
     codec: FrameCodec,
-    t_end: float,
     duration_s: float,
     bitrate: float,
     answer: ActuatorAnswer | None,
     thresholds: CheckThresholds | None,
 ) -> CheckReport:
+    """The verdicts of the frames in the window ``[first frame, first frame + duration_s)``."""
     channels = ChannelTable()
     frames, bad_rx = convert_messages(rx, channels)
     sent, bad_tx = convert_messages(tx, channels, DIRECTION_TX)
     if len(frames):
         t0 = int(frames["timestamp_ns"][0])
-        keep = frames["timestamp_ns"] <= t0 + round(duration_s * 1e9)
-        frames = frames[keep]
-        sent = sent[sent["timestamp_ns"] <= t0 + round(duration_s * 1e9)] if len(sent) else sent
-        window = max((int(frames["timestamp_ns"][-1]) - t0) / 1e9, min(duration_s, t_end))
-    else:
-        window = duration_s
-    stats = FrameStats(codec.dbc)
+        t1 = t0 + round(duration_s * 1e9)
+        frames = frames[frames["timestamp_ns"] < t1]
+        sent = sent[(sent["timestamp_ns"] >= t0) & (sent["timestamp_ns"] < t1)]
+    stats = FrameStats(codec.dbc)  # the recorder's loss rule, over the received frames
     stats.update(frames)
     stats.loss.add(invalid_frames=bad_rx + bad_tx)
-    load_stats = FrameStats(None)
-    load_stats.update(frames)
-    if len(sent):
-        load_stats.update(sent)
-    window = max(window, 1e-9)
+    wire = FrameStats(None)  # bus bits: what was received and what hisrig sent
+    wire.update(frames)
+    wire.update(sent)
     values: dict[str, Any] = {}
     counts: dict[str, int] = {}
-    specs = signal_specs(codec.dbc)
     for msg in codec.dbc.messages.values():
         dec = decode_message(frames, msg)
         counts[msg.name] = int(dec.timestamp_ns.size)
-        for name, v in dec.values.items():
-            values[name] = np.asarray(v)
+        values.update(dec.values)
     return evaluate_check(
-        specs,
+        signal_specs(codec.dbc),
         values,
         counts,
-        window,
+        duration_s,
         losses=stats.loss.to_dict(),
-        bus_load=load_stats.bits() / (bitrate * window),
+        bus_load=wire.bits() / (bitrate * duration_s),
         bitrate=bitrate,
         actuator=answer,
         thresholds=thresholds,

@@ -157,6 +157,16 @@ def test_report_names_losses_errors_load_and_the_actuator() -> None:
     ]
 
 
+def test_wrong_lengths_are_a_no_go_unknown_ids_only_reported() -> None:
+    good = {"body_disp_left": noise(2000, 5 * LSB)}
+    losses = {"wrong_dlc": {"0x101": 7}, "unknown_ids": {"0x7FF": 100}}
+    r = evaluate_check(
+        [SPEC], good, {"RIG_BODY_DISP": 2000}, 2.0, losses=losses, bus_load=0.5, bitrate=1e6, actuator=None
+    )
+    assert r.problems == ("bus: frames whose length is not the DBC's (0x101 7): is this the rig's DBC?",)
+    assert r.to_dict()["losses"]["unknown_ids"] == {"0x7FF": 100} and r.to_dict()["actuator"] is None
+
+
 def test_thresholds_are_checked() -> None:
     with pytest.raises(ValueError, match="flat_share"):
         CheckThresholds(flat_share=0.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import uuid
 
 import pytest
 
@@ -111,3 +112,20 @@ def test_bad_input_is_one_error_line(argv: list[str], match: str, capsys: pytest
     assert cap.out == ""
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], cap.err
+
+
+def test_a_silent_real_bus_names_every_signal_absent(capsys: pytest.CaptureFixture[str]) -> None:
+    # python-can's virtual bus with nobody else on it: the wall-clock path, nothing to race
+    channel = f"hisrig-check-{uuid.uuid4().hex}"
+    assert main(["check", "-i", "virtual", "-c", channel, "--duration", "0.2", "--json"]) == 1
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["simulated"] is False and doc["go"] is False
+    assert [s["problems"] for s in doc["signals"]] == [
+        [f"absent: no frame of {s['message']} (0x{FrameCodec().layout(s['message']).frame_id:03X}) in 0.2 s"]
+        for s in doc["signals"]
+    ]
+    assert doc["actuator"]["status_frames"] == 0 and doc["actuator"]["final_state"] is None
+    assert doc["problems"][-2:] == [
+        "actuator: no ACT_STATUS received: the servo does not answer",
+        "actuator: no ACT_STATUS (0x060) within startup_timeout_s=2.0 s",
+    ]
