@@ -190,7 +190,7 @@ def _run(args: argparse.Namespace) -> int:
         except argparse.ArgumentError as err:
             raise ValueError(f"cannot open the bus: {err.__cause__ or err}") from err
     try:
-        _pre_test_check(plan, bus, seed=args.seed)
+        _pre_test_check(plan, bus, seed=args.seed, bitrate=getattr(args, "bitrate", None))
         result = run_plan(args, plan, out, simulated=args.simulated, bus=bus)
     finally:
         if bus is not None:
@@ -205,9 +205,9 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pre_test_check(plan: Any, bus: Any, *, seed: int) -> None:
-    """``hisrig check`` before the first test, on ``bus`` or (None) on a simulated bus of the rig
-    of the plan's first test.
+def _pre_test_check(plan: Any, bus: Any, *, seed: int, bitrate: float | None = None) -> None:
+    """``hisrig check`` before the first test, on ``bus`` (at ``bitrate`` [bit/s], default the
+    rig's) or (None) on a simulated bus of the rig of the plan's first test.
 
     Raises
     ------
@@ -224,7 +224,7 @@ def _pre_test_check(plan: Any, bus: Any, *, seed: int) -> None:
     own = bus is None
     check_bus = can.Bus(interface="hisrig_sim", channel="rig0", rig=rig, seed=seed) if own else bus
     try:
-        report = check_rig(check_bus, rig, duration_s=DEFAULT_DURATION_S, virtual=own)
+        report = check_rig(check_bus, rig, duration_s=DEFAULT_DURATION_S, virtual=own, bitrate=bitrate)
     finally:
         if own:
             check_bus.shutdown()
