@@ -98,12 +98,10 @@ def report_text(report: Any, rig_name: str) -> str:
                 "; ".join(v.problems),
             ]
         )
-    lines = [
-        f"check of {rig_name}: {report.window_s:.3f} s of bus time",
-        format_table(
-            ["signal", "verdict", "samples", "rate [Hz]", "DBC [Hz]", "noise", "flat", "at limit", "why"], rows
-        ),
-    ]
+    table = format_table(
+        ["signal", "verdict", "samples", "rate [Hz]", "DBC [Hz]", "noise", "flat", "at limit", "why"], rows
+    )
+    lines = [f"check of {rig_name}: {report.window_s:.3f} s of bus time", *(ln.rstrip() for ln in table.splitlines())]
     missed = report.losses.get("alive_counter_missed") or {}
     lines.append(
         f"alive counters: {report.missed} frames missed"
