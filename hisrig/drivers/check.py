@@ -26,6 +26,7 @@ window, :class:`hisrig.io.recording.FrameStats`) and the actuator's heartbeat an
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -428,6 +429,7 @@ class CheckReport:
             "bitrate": self.bitrate,
             "losses": dict(self.losses),
             "actuator": None if self.actuator is None else self.actuator.to_dict(self.thresholds),
+            "thresholds": dataclasses.asdict(self.thresholds),
             "problems": list(self.problems),
         }
 

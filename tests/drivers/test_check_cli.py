@@ -59,6 +59,7 @@ def test_json_document(capsys: pytest.CaptureFixture[str]) -> None:
         "bitrate",
         "losses",
         "actuator",
+        "thresholds",
         "problems",
         "rig",
         "simulated",
@@ -92,6 +93,7 @@ def test_json_document(capsys: pytest.CaptureFixture[str]) -> None:
     assert doc["actuator"]["go"] is True and doc["actuator"]["final_state"] == "holding"
     assert doc["problems"] == [p for s in doc["signals"] for p in (f"{s['name']}: {q}" for q in s["problems"])]
     assert 0.3 < doc["bus_load"] < 0.8 and doc["bitrate"] == 1_000_000
+    assert doc["thresholds"]["flat_share"] == 0.25 and doc["thresholds"]["max_bus_load"] == 0.8
 
 
 @pytest.mark.parametrize(
