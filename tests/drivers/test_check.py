@@ -272,3 +272,21 @@ def test_a_silent_servo_is_an_actuator_no_go() -> None:
         "actuator: no ACT_STATUS (0x060) within startup_timeout_s=2.0 s",
     )
     assert all(v.go for v in report.signals)
+
+
+def test_listen_only_sends_nothing() -> None:
+    bus = can.Bus(interface="hisrig_sim", channel="rig0", seed=3)
+    try:
+        report = run_check(
+            bus,
+            FrameCodec.from_rig(bus.rig),
+            duration_s=0.5,
+            limits=ActuatorLimits(),
+            bitrate=bus.bitrate,
+            clock="bus",
+            actuator=False,
+        )
+        assert bus.host_frames_on_wire == () and bus.stats["servo_state"] == "disabled"
+    finally:
+        bus.shutdown()
+    assert report.go and report.actuator is None and report.to_dict()["actuator"] is None
