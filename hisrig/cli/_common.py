@@ -104,12 +104,16 @@ def open_bus(args: argparse.Namespace, rig: RigParams) -> Any:
 def virtual_time(args: argparse.Namespace) -> bool:
     """True when the bus of :func:`open_bus` is the simulated rig on virtual time (heartbeat on
     the bus clock)."""
+    paced_by_kwargs = (getattr(args, "bus_kwargs", None) or {}).get("realtime", False) not in _NOT_PACED
     if args.simulated:
-        return not getattr(args, "realtime", False)
+        return not getattr(args, "realtime", False) and not paced_by_kwargs
     if getattr(args, "interface", None) == "hisrig_sim":
-        realtime = (getattr(args, "bus_kwargs", None) or {}).get("realtime", False)
-        return realtime in (False, 0, "0", "false", "False", None)
+        return not paced_by_kwargs
     return False
+
+
+_NOT_PACED = (False, 0, "0", "false", "False", None)
+"""``realtime=`` values (``--bus-kwargs``) of a simulated bus on virtual time."""
 
 
 def add_force_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

@@ -131,3 +131,16 @@ def test_a_silent_real_bus_names_every_signal_absent(capsys: pytest.CaptureFixtu
         "actuator: no ACT_STATUS received: the servo does not answer",
         "actuator: no ACT_STATUS (0x060) within startup_timeout_s=2.0 s",
     ]
+
+
+def test_virtual_time_follows_every_way_of_pacing_the_simulated_bus() -> None:
+    from argparse import Namespace
+
+    from hisrig.cli._common import virtual_time
+
+    assert virtual_time(Namespace(simulated=True, realtime=False))
+    assert not virtual_time(Namespace(simulated=True, realtime=True))
+    assert not virtual_time(Namespace(simulated=True, bus_kwargs={"realtime": 10}))
+    assert virtual_time(Namespace(simulated=False, interface="hisrig_sim", bus_kwargs={"realtime": "false"}))
+    assert not virtual_time(Namespace(simulated=False, interface="hisrig_sim", bus_kwargs={"realtime": True}))
+    assert not virtual_time(Namespace(simulated=False, interface="pcan"))
