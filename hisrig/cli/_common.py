@@ -1,13 +1,13 @@
-"""Helpers shared by the command modules: rig arguments, the bus, JSON output, progress bars."""
+"""Helpers shared by the command modules: rig arguments, the bus, JSON output (progress: :mod:`hisrig.cli._progress`)."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from hisrig.jsondoc import dumps, to_jsonable
 from hisrig.model.params import RigParams, load_rig
@@ -16,16 +16,14 @@ __all__ = [
     "add_command_group",
     "add_json_argument",
     "add_rig_arguments",
+    "bus_bitrate",
     "format_table",
     "open_bus",
     "print_json",
-    "progress",
     "rig_from_args",
     "to_jsonable",
     "virtual_time",
 ]
-
-T = TypeVar("T")
 
 
 def add_command_group(
@@ -167,17 +165,10 @@ def print_json(obj: Any) -> None:
     sys.stdout.write("\n")
 
 
-def progress(iterable: Iterable[T], *, total: int | None = None, desc: str = "", enabled: bool = True) -> Iterator[T]:
-    """A tqdm progress bar on stderr when available (and stderr is a terminal or forced)."""
-    if not enabled:
-        yield from iterable
-        return
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        yield from iterable
-        return
-    yield from tqdm(iterable, total=total, desc=desc, file=sys.stderr, leave=False, dynamic_ncols=True)
+def bus_bitrate(bus: Any, rig: RigParams) -> float:
+    """Nominal bit rate of ``bus`` [bit/s]: the bus's own (the simulated bus's), else the rig's
+    ``can.bitrate``."""
+    return float(getattr(bus, "bitrate", None) or rig.can.bitrate)
 
 
 def format_table(headers: list[str], rows: list[list[Any]]) -> str:

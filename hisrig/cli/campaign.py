@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hisrig.cli._common import add_command_group, add_json_argument, format_table, print_json
+from hisrig.cli._progress import Progress
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -78,58 +79,41 @@ def default_jobs() -> int:
 
 
 class CampaignProgress:
-    """One tqdm bar on stderr over the planned seconds of the tests being recorded."""
+    """One bar on stderr over the planned seconds of the tests being recorded
+    (:class:`~hisrig.cli._progress.Progress`; not on a terminal, a plain line every 10 s)."""
 
     def __init__(self, total_s: float, *, enabled: bool, desc: str = "campaign") -> None:
         self._done: dict[str, float] = {}
         self._lock = threading.Lock()
-        self._bar: Any = None
         self._last = 0.0
-        self._interval = 0.25 if sys.stderr.isatty() else 10.0
         self._totals: dict[str, float] = {}
-        if enabled and total_s > 0:
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                return
-            self._bar = tqdm(total=round(total_s, 1), desc=desc, unit="s", file=sys.stderr, leave=True,
-                             mininterval=0.5 if sys.stderr.isatty() else 5.0, dynamic_ncols=True,
-                             bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} rig-s [{elapsed}<{remaining}]{postfix}")
+        self._progress = Progress(round(total_s, 1), desc=desc, unit="rig-s", enabled=enabled, long_enough=total_s > 0,
+                                  plain_every_s=10.0, leave=True, mininterval=0.5,
+                                  bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} rig-s [{elapsed}<{remaining}]{postfix}")
 
     def __call__(self, name: str, elapsed: float, total: float) -> None:
         """Progress of test ``name``: ``elapsed`` of ``total`` seconds of rig time."""
-        if self._bar is None:
-            return
         with self._lock:
-            if self._bar is None:
-                return
             self._done[name] = min(elapsed, total)
             self._totals[name] = total
             now = time.monotonic()
-            if now - self._last < self._interval:
+            if now - self._last < 0.25:
                 return
             self._last = now
-            self._bar.n = min(round(sum(self._done.values()), 1), self._bar.total)
-            self._bar.set_postfix_str(", ".join(k for k, v in self._done.items() if v < self._totals.get(k, 1e99))
-                                      or name, refresh=False)
-            self._bar.refresh()
+            running = ", ".join(k for k, v in self._done.items() if v < self._totals.get(k, 1e99)) or name
+            self._progress.set(round(sum(self._done.values()), 1), postfix=running)
 
     def note(self, name: str, status: str) -> None:
         """Mark test ``name`` done and print its ``status`` line above the bar."""
         with self._lock:
             if name in self._totals:
                 self._done[name] = self._totals[name]
-        if self._bar is not None:
-            self._bar.write(f"  {name}: {status}", file=sys.stderr)
-        else:
-            print(f"  {name}: {status}", file=sys.stderr)
+            self._progress.write(f"  {name}: {status}")
 
     def close(self) -> None:
         """Close the bar."""
         with self._lock:
-            if self._bar is not None:
-                self._bar.close()
-                self._bar = None
+            self._progress.close()
 
 
 def _confirm_factory(yes: bool, simulated: bool) -> Any:

@@ -18,6 +18,7 @@ from typing import Any
 from hisrig.cli._common import (
     add_json_argument,
     add_rig_arguments,
+    bus_bitrate,
     format_table,
     open_bus,
     print_json,
@@ -63,7 +64,7 @@ def check_rig(bus: Any, rig: Any, *, duration_s: float, virtual: bool, bitrate: 
     from hisrig.drivers.limits import ActuatorLimits
 
     if bitrate is None:
-        bitrate = float(getattr(bus, "bitrate", None) or rig.can.bitrate)
+        bitrate = bus_bitrate(bus, rig)
     return run_check(
         bus,
         FrameCodec.from_rig(rig),

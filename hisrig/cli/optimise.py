@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
 from hisrig.cli._common import add_json_argument, add_rig_arguments, format_table, print_json
+from hisrig.cli._progress import Progress
 from hisrig.errors import HisrigError
 
 _OUTPUTS = ("optimise.json", "report.html")
@@ -87,29 +87,21 @@ def _run(args: argparse.Namespace) -> int:
 
 
 class _Bar:
-    """One tqdm bar over all sets (evaluations), on stderr."""
+    """One bar over all sets (evaluations), on stderr (:class:`~hisrig.cli._progress.Progress`)."""
 
     def __init__(self, total: int, enabled: bool) -> None:
-        self._bar: Any = None
         self._done: dict[str, int] = {}
-        if enabled:
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                return
-            self._bar = tqdm(total=total, desc="optimise", unit="eval", file=sys.stderr, leave=False, dynamic_ncols=True)
+        self._progress = Progress(total, desc="optimise", unit="eval", enabled=enabled)
 
     def update(self, name: str, evaluations: int, budget: int) -> None:
-        if self._bar is None:
-            return
+        """``evaluations`` of set ``name`` are done (``budget`` its share)."""
         prev = self._done.get(name, 0)
         self._done[name] = evaluations
-        self._bar.set_postfix_str(name)
-        self._bar.update(evaluations - prev)
+        self._progress.advance(evaluations - prev, postfix=name)
 
     def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
+        """Close the bar."""
+        self._progress.close()
 
 
 def _print_summary(doc: dict[str, Any], out: Path | None) -> None:

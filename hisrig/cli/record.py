@@ -6,6 +6,10 @@ default (as fast as the recording loop reads, deterministic per ``--seed``), ``-
 pace it to the wall clock.  ``kill -USR1 PID`` adds a ``marker`` event; SIGTERM and Ctrl-C stop
 the run with the actuator in its safe state and the file finished.
 
+Progress on a terminal (:mod:`hisrig.cli._progress`): a bar over the seconds recorded in virtual
+time; on the wall clock (a real adapter, a paced simulated rig) the one-line live summary of
+:mod:`hisrig.cli.record_summary` (frames/s, bus load, losses, actuator state) in its place.
+
 Triggered recording (:mod:`hisrig.drivers.trigger`): ``--trigger-start "body_disp_left > 5 mm"``
 and/or ``--trigger-stop COND`` keep only the windows around the conditions, with
 ``--pre-trigger S`` of history before a start and ``--post-trigger S`` after a stop;
@@ -20,7 +24,6 @@ import contextlib
 import glob
 import math
 import signal
-import sys
 import threading
 import warnings
 from collections.abc import Callable, Iterator
@@ -29,11 +32,14 @@ from typing import Any, cast
 from hisrig.cli._common import (
     add_json_argument,
     add_rig_arguments,
+    bus_bitrate,
     open_bus,
     print_json,
     rig_from_args,
     virtual_time,
 )
+from hisrig.cli._progress import Progress
+from hisrig.cli.record_summary import LiveSummary
 
 TEST_KINDS = ("free-decay", "sine", "stepped-sine", "sweep", "random", "multisine", "idle")
 
@@ -307,30 +313,13 @@ def _trigger_on_sigusr2(session: Any, enabled: bool) -> Iterator[None]:
         yield
 
 
-class _Progress:
-    """A tqdm bar on stderr driven by (elapsed, total) in seconds."""
+def _bar_progress(bar: Progress) -> Callable[[float, float], None]:
+    """The session's progress callback ``(elapsed_s, total_s)`` that moves ``bar``."""
 
-    def __init__(self, enabled: bool, desc: str) -> None:
-        self._bar: Any = None
-        self._enabled = enabled
-        self._desc = desc
+    def report(elapsed: float, total: float) -> None:
+        bar.set(round(min(elapsed, total), 1))
 
-    def __call__(self, elapsed: float, total: float) -> None:
-        if not self._enabled:
-            return
-        if self._bar is None:
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                self._enabled = False
-                return
-            self._bar = tqdm(total=round(total, 1), desc=self._desc, unit="s", file=sys.stderr, leave=False)
-        self._bar.n = round(min(elapsed, total), 1)
-        self._bar.refresh()
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
+    return report
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -370,10 +359,10 @@ def _record(args: argparse.Namespace) -> int:
         writer_options["fsync"] = True
     virtual = virtual_time(args)
     total = program.duration_s if program is not None else args.duration
-    bar = _Progress(
-        enabled=not args.no_progress and sys.stderr.isatty() and total >= 2.0,
-        desc=f"record {args.test or 'passive'}",
-    )
+    desc = f"record {args.test or 'passive'}"
+    # virtual time: a bar over the seconds recorded; on the wall clock (a real adapter) the live summary
+    bar = Progress(round(total, 1), desc=desc, unit="s", enabled=not args.no_progress, long_enough=total >= 2.0,
+                   bar_format=None if virtual else "{desc}")
     bus = open_bus(args, rig)
     try:
         with (
@@ -396,11 +385,16 @@ def _record(args: argparse.Namespace) -> int:
             _markers_on_sigusr1(session),
             _trigger_on_sigusr2(session, trigger is not None),
         ):
+            report = (
+                _bar_progress(bar)
+                if virtual
+                else LiveSummary(session.live_counts, bar, desc=desc, bitrate=bus_bitrate(bus, rig))
+            )
             if program is not None:
-                session.run_program(program, progress=bar, tail_s=args.tail)
+                session.run_program(program, progress=report, tail_s=args.tail)
             else:
                 session.add_event("record_start")
-                session.record_for(args.duration, progress=bar)
+                session.record_for(args.duration, progress=report)
                 session.add_event("record_end")
     finally:
         bar.close()

@@ -31,7 +31,7 @@ from hisrig.drivers.codec import FrameCodec
 from hisrig.errors import FrameDecodeError
 from hisrig.frames import Frame, SensorFrame
 from hisrig.io.dbc import dbc_layout
-from hisrig.io.frames import DIRECTION_TX, ChannelTable
+from hisrig.io.frames import DIRECTION_TX, ChannelTable, frame_bits
 from hisrig.io.losses import LossAccount, id_label
 from hisrig.io.messages import convert_messages
 
@@ -310,6 +310,7 @@ class SensorStream(can.Listener):
         self._decode_errors = 0
         self._unknown = 0
         self._error_frames = 0
+        self._bus_bits = 0.0
         self._unknown_seen: set[int] = set()
         self._lock = threading.Lock()
 
@@ -395,6 +396,7 @@ class SensorStream(can.Listener):
                 pending.clear()
                 self._loss.add(invalid_frames=bad)
                 self._loss.update(frames)
+                self._bus_bits += float(frame_bits(frames).sum())
 
     @property
     def losses(self) -> dict[str, Any]:
@@ -402,6 +404,14 @@ class SensorStream(can.Listener):
         with self._lock:
             self._run_account()
             return self._loss.to_dict()
+
+    @property
+    def bus_bits(self) -> float:
+        """Bus time of every frame seen, sent ones included, in nominal bit times
+        (:func:`hisrig.io.frames.frame_bits`, the recording's rule)."""
+        with self._lock:
+            self._run_account()
+            return self._bus_bits
 
     # -- reading -----------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> Frame | None:

@@ -58,7 +58,7 @@ from hisrig.io.losses import LossAccount
 from hisrig.io.rt_tuning import set_realtime_priority
 from hisrig.model.params import RigParams, resolve_dbc_path
 
-__all__ = ["RecordingSession", "SessionSummary", "terminate_on_sigterm"]
+__all__ = ["LiveCounts", "RecordingSession", "SessionSummary", "terminate_on_sigterm"]
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +93,41 @@ def terminate_on_sigterm() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@dataclass(frozen=True, slots=True)
+class LiveCounts:
+    """What a running session has counted so far (:meth:`RecordingSession.live_counts`).
+
+    Attributes
+    ----------
+    frames_rx : int
+        Frames received and recorded.
+    frames_tx : int
+        Frames hisrig sent and recorded (the actuator heartbeat).
+    bus_bits : float
+        Bus time of those frames in nominal bit times (:func:`hisrig.io.frames.frame_bits`).
+    dropped : int
+        Frames known to be missing by the loss rule (:meth:`hisrig.io.losses.LossAccount.dropped_of`:
+        alive-counter gaps of the frames seen; the writer's queue overflows come with the summary).
+    error_frames : int
+        CAN error frames.
+    actuator : str or None
+        The commander's state (idle, starting, running, ...); None without a commander.
+    servo : str or None
+        The state the servo last reported (``ACT_STATUS``: disabled, enabled, holding, fault).
+    fault : str or None
+        Why the commander went safe on its own, if it did.
+    """
+
+    frames_rx: int
+    frames_tx: int
+    bus_bits: float
+    dropped: int
+    error_frames: int
+    actuator: str | None = None
+    servo: str | None = None
+    fault: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -645,6 +680,25 @@ class RecordingSession:
     def summary(self) -> SessionSummary | None:
         """The summary, once stopped."""
         return self._summary
+
+    def live_counts(self) -> LiveCounts:
+        """The counters kept so far (for a live display: reads them, adds no work to the
+        receive path beyond the stream's batched loss accounting it does anyway)."""
+        gate = self._gate
+        losses = self.stream.losses
+        cmd = self._commander
+        status = None if cmd is None else cmd.status
+        fault = None if cmd is None else cmd.fault
+        return LiveCounts(
+            frames_rx=gate.rx if gate else 0,
+            frames_tx=gate.tx if gate else 0,
+            bus_bits=self.stream.bus_bits,
+            dropped=LossAccount.dropped_of(losses),
+            error_frames=int(losses.get("error_frames", 0)),
+            actuator=None if cmd is None else cmd.state,
+            servo=None if status is None else status.state.name.lower(),
+            fault=None if fault is None else str(fault),
+        )
 
     # -- reading -----------------------------------------------------------------------------
     def pump(self, max_frames: int = 64) -> int:
