@@ -502,3 +502,30 @@ def test_a_wall_clock_session_reads_the_bus_while_its_writer_starts(tmp_path: Pa
     got = [m.timestamp for m in WriterDouble.instances[-1].rx]
     assert len(got) >= 500
     assert got == [m.timestamp for m in frames[: len(got)]]
+
+
+def test_live_counts_are_the_session_counters(make_toy_bus: Callable[..., Any], tmp_path: Path) -> None:
+    """What the live summary reads: the gate's frame counts, the bus bits of every frame seen
+    (checked against frame_bits of the frames the writer got) and the commander's state."""
+    from hisrig.io.frames import ChannelTable, frame_bits
+    from hisrig.io.messages import convert_messages
+
+    bus = make_toy_bus()
+    during: list[Any] = []
+    with _session(bus, tmp_path) as session:
+        before = session.live_counts()
+        session.run_program(sine_program(0.001, 2.0, 0.3, ramp_s=0.1, settle_s=0.05),
+                            progress=lambda e, t: during.append(session.live_counts()))
+        after = session.live_counts()
+    w = WriterDouble.instances[-1]
+    assert before.actuator is None and before.servo is None and before.fault is None
+    assert during and all(c.actuator == "running" for c in during)
+    assert {c.servo for c in during} <= {"enabled", "holding"} and during[-1].fault is None
+    assert after.actuator == "stopped" and after.dropped == 0 and after.error_frames == 0
+    assert (after.frames_rx, after.frames_tx) == (len(w.rx), len(w.tx))
+    channels = ChannelTable()
+    rx, _ = convert_messages(w.rx, channels)
+    tx, _ = convert_messages(w.tx, channels)
+    assert after.bus_bits == pytest.approx(float(frame_bits(rx).sum() + frame_bits(tx).sum()))
+    rx_counts = [c.frames_rx for c in during]
+    assert rx_counts == sorted(rx_counts)  # counters only grow
