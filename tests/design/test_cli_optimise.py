@@ -61,7 +61,7 @@ def test_resume_after_sigkill_gives_the_uninterrupted_result(capsys, tmp_path):
     out = tmp_path / "killed"
     argv = ["optimise", "--budget", "240", "--seed", "3", "--no-sensitivity", "--out", str(out)]
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
-    log = tmp_path / "stderr.txt"  # a file, not a pipe: nobody reads the bar while the run goes on
+    log = tmp_path / "stderr.txt"  # a file, as a CI log: not a terminal
     with log.open("wb") as err_file:
         proc = subprocess.Popen([sys.executable, "-m", "hisrig", *argv], stdout=subprocess.DEVNULL, stderr=err_file,
                                 env=env)
@@ -80,7 +80,7 @@ def test_resume_after_sigkill_gives_the_uninterrupted_result(capsys, tmp_path):
             proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
     err = log.read_text(encoding="utf-8")
-    assert "optimise:" in err and "eval" in err  # the progress bar ran on stderr
+    assert "\r" not in err and "eval" not in err  # progress is on, but no bar floods a log
     assert not (out / "optimise.json").exists()
     code, stdout, stderr = _run(capsys, *argv, "--resume", "--json", "--no-progress")
     assert code == 0, stderr
