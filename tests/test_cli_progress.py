@@ -6,21 +6,11 @@ import io
 import sys
 
 import pytest
+from _cli_doubles import FakeStream
 
 from hisrig.cli._progress import Progress, is_terminal, shows_bar
 
 pytest.importorskip("tqdm")
-
-
-class FakeStream(io.StringIO):
-    """A text stream that says whether it is a terminal."""
-
-    def __init__(self, tty: bool) -> None:
-        super().__init__()
-        self.tty = tty
-
-    def isatty(self) -> bool:
-        return self.tty
 
 
 class BrokenStream(io.StringIO):

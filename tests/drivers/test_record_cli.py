@@ -6,7 +6,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from pathlib import Path
@@ -14,6 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from _cli_doubles import oil_frames_on_virtual_bus
 
 from hisrig.cli import main
 from hisrig.drivers.codec import FrameCodec
@@ -82,24 +82,9 @@ def test_simulated_multisine_recording_marks_periods_and_gives_the_bla(
 
 def test_passive_recording_on_virtual_bus(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     channel = f"cli-{uuid.uuid4().hex}"
-    stop = threading.Event()
-
-    def feed() -> None:
-        with can.Bus(channel, interface="virtual") as far:
-            c = 0
-            while not stop.is_set():
-                far.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 30.0, "alive_counter": c % 256}))
-                c += 1
-                time.sleep(0.002)
-
-    th = threading.Thread(target=feed, daemon=True)
-    th.start()
-    try:
-        out = tmp_path / "passive.mcap"
+    out = tmp_path / "passive.mcap"
+    with oil_frames_on_virtual_bus(channel):
         rc = main(["record", "-i", "virtual", "-c", channel, "--duration", "0.5", "--out", str(out), "--json"])
-    finally:
-        stop.set()
-        th.join()
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["test"] is None and doc["frames_tx"] == 0 and doc["frames_rx"] > 50

@@ -6,36 +6,21 @@ from __future__ import annotations
 import io
 import re
 import sys
-import threading
-import time
 import uuid
 from pathlib import Path
 from typing import Any
 
-import can
 import pytest
+from _cli_doubles import FakeStream, oil_frames_on_virtual_bus
 
 from hisrig.cli import main
 from hisrig.cli._progress import Progress
 from hisrig.cli.record_summary import LiveSummary, summary_line
-from hisrig.drivers.codec import FrameCodec
 from hisrig.drivers.session import LiveCounts
 
 pytestmark = pytest.mark.timeout(120)
 pytest.importorskip("tqdm")
-CODEC = FrameCodec()
 LINE = re.compile(r"record passive  \d+\.\d/2\.0 s \| (\d+|-) frames/s \| load (\d+\.\d|-) % \| lost \d+")
-
-
-class FakeStream(io.StringIO):
-    """A text stream that says whether it is a terminal."""
-
-    def __init__(self, tty: bool) -> None:
-        super().__init__()
-        self.tty = tty
-
-    def isatty(self) -> bool:
-        return self.tty
 
 
 def _counts(rx: int, bits: float, **kw: Any) -> LiveCounts:
@@ -100,26 +85,13 @@ def test_about_twice_a_second_and_always_the_last_report() -> None:
 
 def _record_on_virtual_bus(tmp_path: Path, stderr: io.StringIO) -> tuple[int, str]:
     channel = f"summary-{uuid.uuid4().hex}"
-    stop = threading.Event()
-
-    def feed() -> None:
-        with can.Bus(channel, interface="virtual") as far:
-            c = 0
-            while not stop.is_set():
-                far.send(CODEC.encode_signals("RIG_OIL", {"oil_temperature": 30.0, "alive_counter": c % 256}))
-                c += 1
-                time.sleep(0.002)
-
-    th = threading.Thread(target=feed, daemon=True)
-    th.start()
     old = sys.stderr
     sys.stderr = stderr
     try:
-        rc = main(["record", "-i", "virtual", "-c", channel, "--duration", "2", "--out", str(tmp_path / "p.mcap")])
+        with oil_frames_on_virtual_bus(channel):
+            rc = main(["record", "-i", "virtual", "-c", channel, "--duration", "2", "--out", str(tmp_path / "p.mcap")])
     finally:
         sys.stderr = old
-        stop.set()
-        th.join()
     return rc, stderr.getvalue()
 
 
