@@ -108,8 +108,8 @@ class LiveCounts:
     bus_bits : float
         Bus time of those frames in nominal bit times (:func:`hisrig.io.frames.frame_bits`).
     dropped : int
-        Frames known to be missing by the loss rule (:meth:`hisrig.io.losses.LossAccount.dropped_of`:
-        alive-counter gaps of the frames seen; the writer's queue overflows come with the summary).
+        Frames known to be missing by the loss rule (:meth:`hisrig.io.losses.LossAccount.dropped_of`):
+        alive-counter gaps of the frames seen plus the frames the writer's queue refused.
     error_frames : int
         CAN error frames.
     actuator : str or None
@@ -693,7 +693,8 @@ class RecordingSession:
             frames_rx=gate.rx if gate else 0,
             frames_tx=gate.tx if gate else 0,
             bus_bits=self.stream.bus_bits,
-            dropped=LossAccount.dropped_of(losses),
+            # the loss rule over the stream's alive-counter gaps and the writer's queue refusals
+            dropped=LossAccount.dropped_of({**losses, "dropped_queue": int(getattr(self.writer, "refused", 0))}),
             error_frames=int(losses.get("error_frames", 0)),
             actuator=None if cmd is None else cmd.state,
             servo=None if status is None else status.state.name.lower(),

@@ -55,6 +55,12 @@ class QueueingWriter(MessageWriter):
         self._after_stop = 0  # offered after stop()
         self._stopping = False
 
+    @property
+    def refused(self) -> int:
+        """Frames refused so far for lack of room (``dropped_queue`` of this side; a plain read
+        of the counter, for a live display)."""
+        return self._dropped_queue
+
     # ---------------------------------------------------------------- receive path
     def _refuse(self, n: int = 1) -> None:
         """Count ``n`` frames that found no room (after :meth:`stop`: as after-stop frames)."""

@@ -529,3 +529,5 @@ def test_live_counts_are_the_session_counters(make_toy_bus: Callable[..., Any], 
     assert after.bus_bits == pytest.approx(float(frame_bits(rx).sum() + frame_bits(tx).sum()))
     rx_counts = [c.frames_rx for c in during]
     assert rx_counts == sorted(rx_counts)  # counters only grow
+    w.refused = 7  # type: ignore[attr-defined]  # frames the writer's full queue refused count as lost
+    assert session.live_counts().dropped == 7

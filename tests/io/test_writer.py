@@ -111,7 +111,7 @@ def test_queue_overflow_is_counted_and_written(tmp_path, make_messages, monkeypa
     w = McapCanWriter(path, queue_size=50)
     for m in msgs:
         w.on_message_received(m)
-    assert w.stats["dropped_queue"] == len(msgs) - 50
+    assert w.stats["dropped_queue"] == len(msgs) - 50 == w.refused  # the live summary's plain read
     gate.set()
     w.stop()
     with open_recording(path) as rec:
