@@ -15,9 +15,12 @@ from hisrig.model.params import RigParams, load_rig
 __all__ = [
     "add_command_group",
     "add_json_argument",
+    "add_live_arguments",
     "add_rig_arguments",
     "bus_bitrate",
     "format_table",
+    "live_summary",
+    "live_view",
     "open_bus",
     "print_json",
     "rig_from_args",
@@ -112,6 +115,76 @@ def virtual_time(args: argparse.Namespace) -> bool:
 
 _NOT_PACED = (False, 0, "0", "false", "False", None)
 """``realtime=`` values (``--bus-kwargs``) of a simulated bus on virtual time."""
+
+
+def add_live_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--live [HOST:]PORT`` and its options: serve the decoded frames and events to Foxglove
+    (:class:`hisrig.drivers.live_view.LiveView`, the ``[live]`` extra)."""
+    g = parser.add_argument_group(
+        "live view (Foxglove: Open connection -> Foxglove WebSocket -> ws://127.0.0.1:PORT)"
+    )
+    g.add_argument(
+        "--live", metavar="[HOST:]PORT",
+        help="serve /signals/<MESSAGE> (every frame), /actuator/status and /events over the Foxglove "
+        "WebSocket protocol on HOST (127.0.0.1) and PORT (0: a free one); a slow viewer loses live "
+        "messages (counted), never recorded frames",
+    )  # fmt: skip
+    g.add_argument("--live-allow-remote", action="store_true",
+                   help="permit a non-loopback --live HOST (anyone who reaches it sees the rig)")
+    g.add_argument("--live-queue", type=int, default=65536, metavar="N",
+                   help="frames queued for the live view before they are dropped (counted) [65536]")
+    g.add_argument("--live-wait", type=float, default=None, metavar="S",
+                   help="before starting, wait up to S s until a viewer subscribes to every live topic")
+    g.add_argument("--live-linger", type=float, default=0.0, metavar="S",
+                   help="at the end, keep serving up to S s until no viewer is subscribed [0]")
+
+
+@contextlib.contextmanager
+def live_view(args: argparse.Namespace, codec: Any) -> Iterator[Any]:
+    """The :class:`~hisrig.drivers.live_view.LiveView` of ``--live`` (None without it), started
+    (its address on stderr, ``--live-wait`` waited for) and closed after the block
+    (``--live-linger``); ``args.live_stats`` holds its counters afterwards.
+
+    Raises
+    ------
+    ValueError
+        A bad ``--live`` address or option, a non-loopback host without
+        ``--live-allow-remote``, a port it cannot listen on, or foxglove-sdk not installed.
+    """
+    args.live_stats = None
+    if getattr(args, "live", None) is None:
+        yield None
+        return
+    from hisrig.drivers.live_view import LiveView, parse_address
+    from hisrig.errors import DriverInitializationError
+
+    for opt, v, lo in (("--live-wait", args.live_wait, 0.0), ("--live-linger", args.live_linger, 0.0)):
+        if v is not None and not v >= lo:
+            raise ValueError(f"{opt} {v}: must be >= {lo} s")
+    if args.live_queue < 1:
+        raise ValueError(f"--live-queue {args.live_queue}: must be >= 1 frame")
+    try:
+        host, port = parse_address(args.live)
+        view = LiveView(codec, host=host, port=port, allow_remote=args.live_allow_remote, queue_size=args.live_queue)
+    except (ValueError, DriverInitializationError) as err:
+        raise ValueError(f"--live {args.live}: {err}") from err
+    try:
+        print(f"live view on {view.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
+        if args.live_wait is not None and not view.wait_for_subscribers(timeout=args.live_wait):
+            print(f"warning: --live-wait {args.live_wait}: not every live topic has a viewer; starting anyway",
+                  file=sys.stderr)
+        yield view
+    finally:
+        args.live_stats = view.close(linger_s=args.live_linger)
+
+
+def live_summary(stats: dict[str, Any] | None) -> str | None:
+    """The one-line text summary of a live view's counters (None without a live view)."""
+    if not stats:
+        return None
+    published = sum(stats["published"].values())
+    return (f"live view {stats['url']}: {published} messages published, {stats['dropped_queue']} frames dropped "
+            f"(queue full), {stats['unsubscribed']} not subscribed")
 
 
 def add_force_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

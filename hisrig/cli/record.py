@@ -31,8 +31,11 @@ from typing import Any, cast
 
 from hisrig.cli._common import (
     add_json_argument,
+    add_live_arguments,
     add_rig_arguments,
     bus_bitrate,
+    live_summary,
+    live_view,
     open_bus,
     print_json,
     rig_from_args,
@@ -139,6 +142,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     trg.add_argument("--pre-trigger", type=float, metavar="S", help="history kept before a start [s] (1)")
     trg.add_argument("--post-trigger", type=float, metavar="S", help="kept after a stop / start [s] (1)")
     trg.add_argument("--trigger-count", type=int, metavar="N", help="stop triggering after N windows")
+    add_live_arguments(p)
     add_json_argument(p)
     p.set_defaults(func=_record)
 
@@ -363,42 +367,50 @@ def _record(args: argparse.Namespace) -> int:
     # virtual time: a bar over the seconds recorded; on the wall clock (a real adapter) the live summary
     bar = Progress(round(total, 1), desc=desc, unit="s", enabled=not args.no_progress, long_enough=total >= 2.0,
                    bar_format=None if virtual else "{desc}")
-    bus = open_bus(args, rig)
-    try:
-        with (
-            RecordingSession(
-                bus,
-                args.out,
-                rig=rig,
-                clock="bus" if virtual else "wall",
-                test=args.test,
-                parameters=dict(program.parameters) if program is not None else {"duration_s": total},
-                operator=args.operator,
-                metadata=meta,
-                limits=limits,
-                flush_period_s=args.flush_period,
-                writer_options=writer_options,
-                trigger=trigger,
-                realtime_priority=args.rt_priority,
-                writer=args.writer,
-            ) as session,
-            _markers_on_sigusr1(session),
-            _trigger_on_sigusr2(session, trigger is not None),
-        ):
-            report = (
-                _bar_progress(bar)
-                if virtual
-                else LiveSummary(session.live_counts, bar, desc=desc, bitrate=bus_bitrate(bus, rig))
-            )
-            if program is not None:
-                session.run_program(program, progress=report, tail_s=args.tail)
-            else:
-                session.add_event("record_start")
-                session.record_for(args.duration, progress=report)
-                session.add_event("record_end")
-    finally:
-        bar.close()
-        bus.shutdown()  # after the session: the actuator's safe state went out first
+    codec = None
+    if args.live is not None:
+        from hisrig.drivers.codec import FrameCodec
+
+        codec = FrameCodec.from_rig(rig)
+    with live_view(args, codec) as live:
+        bus = open_bus(args, rig)
+        try:
+            with (
+                RecordingSession(
+                    bus,
+                    args.out,
+                    rig=rig,
+                    clock="bus" if virtual else "wall",
+                    test=args.test,
+                    parameters=dict(program.parameters) if program is not None else {"duration_s": total},
+                    operator=args.operator,
+                    metadata=meta,
+                    limits=limits,
+                    flush_period_s=args.flush_period,
+                    writer_options=writer_options,
+                    trigger=trigger,
+                    realtime_priority=args.rt_priority,
+                    writer=args.writer,
+                    codec=codec,
+                    taps=() if live is None else (live,),
+                ) as session,
+                _markers_on_sigusr1(session),
+                _trigger_on_sigusr2(session, trigger is not None),
+            ):
+                report = (
+                    _bar_progress(bar)
+                    if virtual
+                    else LiveSummary(session.live_counts, bar, desc=desc, bitrate=bus_bitrate(bus, rig))
+                )
+                if program is not None:
+                    session.run_program(program, progress=report, tail_s=args.tail)
+                else:
+                    session.add_event("record_start")
+                    session.record_for(args.duration, progress=report)
+                    session.add_event("record_end")
+        finally:
+            bar.close()
+            bus.shutdown()  # after the session: the actuator's safe state went out first
     summary = session.summary
     assert summary is not None
     doc = summary.to_dict()
@@ -409,6 +421,8 @@ def _record(args: argparse.Namespace) -> int:
         parameters=dict(program.parameters) if program is not None else {"duration_s": total},
         metadata=meta,
     )
+    if args.live_stats is not None:
+        doc["live"] = args.live_stats
     if args.json:
         print_json(doc)
         return 0
@@ -428,4 +442,7 @@ def _record(args: argparse.Namespace) -> int:
             f"actuator: {act['frames_sent']} commands, velocity-limited {act['velocity_limited']}, "
             f"acceleration-limited {act['acceleration_limited']}, fault: {act['fault'] or 'none'}"
         )
+    line = live_summary(args.live_stats)
+    if line:
+        print(line)
     return 0

@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from hisrig.cli._common import add_json_argument, print_json
+from hisrig.cli._common import add_json_argument, add_live_arguments, live_summary, live_view, print_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,6 +38,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", type=int, default=1, help="play the recording this many times")
     p.add_argument("--start", type=float, default=0.0, metavar="S", help="seek: from S after the first frame [s]")
     p.add_argument("--end", type=float, default=None, metavar="S", help="until S after the first frame [s]")
+    add_live_arguments(p)
     add_json_argument(p)
     p.set_defaults(func=_run)
 
@@ -66,26 +67,47 @@ def _run(args: argparse.Namespace) -> int:
             ns.bus_kwargs = dict(json.loads(args.bus_kwargs))
         except (ValueError, TypeError) as err:
             raise ValueError(f"--bus-kwargs {args.bus_kwargs!r}: not a JSON object: {err}") from err
-    try:
-        bus = create_bus_from_namespace(ns)
-    except argparse.ArgumentError as err:
-        raise ValueError(f"cannot open -i {args.interface} -c {args.channel}: {err.__cause__}") from err
-    try:
-        rep = replay_to_bus(
-            args.file,
-            bus,
-            speed=args.speed,
-            rx_only=args.rx_only,
-            loops=args.loop,
-            start_s=args.start,
-            end_s=args.end,
-        )
-    except can.CanError as err:
-        raise ValueError(f"sending to -i {args.interface} -c {args.channel} failed: {err}") from err
-    finally:
-        bus.shutdown()
+    codec, events = None, []
+    if args.live is not None:  # the recording's own DBC decodes it, its events go along
+        from hisrig.drivers.codec import FrameCodec
+        from hisrig.io import open_recording
+
+        recording = open_recording(args.file)
+        dbc = recording.dbc
+        codec = FrameCodec(dbc.database) if dbc is not None else FrameCodec()
+        events = recording.events
+    with live_view(args, codec) as live:
+        try:
+            bus = create_bus_from_namespace(ns)
+        except argparse.ArgumentError as err:
+            raise ValueError(f"cannot open -i {args.interface} -c {args.channel}: {err.__cause__}") from err
+        listener = None
+        if live is not None:
+            from hisrig.drivers.live_view import WithEvents
+
+            listener = WithEvents(live, events)
+        try:
+            rep = replay_to_bus(
+                args.file,
+                bus,
+                speed=args.speed,
+                rx_only=args.rx_only,
+                loops=args.loop,
+                start_s=args.start,
+                end_s=args.end,
+                listener=listener,
+            )
+        except can.CanError as err:
+            raise ValueError(f"sending to -i {args.interface} -c {args.channel} failed: {err}") from err
+        finally:
+            bus.shutdown()
+    if args.live_stats is not None:
+        rep["live"] = args.live_stats
     if args.json:
         print_json(rep)
         return 0
     print(f"sent {rep['sent']} frames in {rep['wall_s']:.3f} s (skipped {rep['skipped']}, failed {rep['failed']})")
+    line = live_summary(args.live_stats)
+    if line:
+        print(line)
     return 0

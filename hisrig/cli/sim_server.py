@@ -22,7 +22,15 @@ import sys
 import threading
 from typing import Any
 
-from hisrig.cli._common import add_json_argument, add_rig_arguments, print_json, rig_from_args
+from hisrig.cli._common import (
+    add_json_argument,
+    add_live_arguments,
+    add_rig_arguments,
+    live_summary,
+    live_view,
+    print_json,
+    rig_from_args,
+)
 from hisrig.errors import HisrigError
 
 _WARM_UP_S = 0.02  # simulated seconds run before serving (one status period)
@@ -63,11 +71,26 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--allow-remote", action="store_true",
         help="permit a non-loopback --host (the rig simulator is meant for loopback tests)",
     )  # fmt: skip
+    add_live_arguments(p)
     add_json_argument(p)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    codec = None
+    if args.live is not None:
+        from hisrig.drivers.codec import FrameCodec
+
+        codec = FrameCodec.from_rig(rig_from_args(args))
+    with live_view(args, codec) as live:
+        status = _serve(args, live)
+    line = live_summary(args.live_stats)
+    if line:
+        print(line, file=sys.stderr)
+    return status
+
+
+def _serve(args: argparse.Namespace, live: Any) -> int:
     from hisrig.drivers.simbus import SimulatedRigBus
     from hisrig.drivers.socketcand import SocketcandServer
 
@@ -100,6 +123,7 @@ def _run(args: argparse.Namespace) -> int:
             pace=args.speed,
             max_lag_s=args.max_lag if args.max_lag > 0 else math.inf,
             realtime_priority=args.rt_priority,
+            tap=live,
         )
     except BaseException:
         bus.shutdown()

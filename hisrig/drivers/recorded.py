@@ -177,6 +177,7 @@ def replay_to_bus(
     loops: int = 1,
     start_s: float = 0.0,
     end_s: float | None = None,
+    listener: can.Listener | None = None,
 ) -> dict[str, Any]:
     """Send the frames of a recording onto ``bus`` with their original timing / ``speed``.
 
@@ -196,6 +197,9 @@ def replay_to_bus(
         anchor (no drift across loops).
     start_s, end_s : float
         Window to play [s after the first frame]; ``end_s=None`` plays to the end.
+    listener : can.Listener, optional
+        Given every frame the bus accepted (``on_message_received``), right after its send; it
+        must not wait (a :class:`~hisrig.drivers.live_view.LiveView` queues or drops).
 
     Returns
     -------
@@ -242,6 +246,8 @@ def replay_to_bus(
             try:
                 bus.send(m)
                 sent += 1
+                if listener is not None:
+                    listener.on_message_received(m)
             except can.CanOperationError:
                 failed += 1
         if n_loop == 0 or loop_first is None or loop_last is None:

@@ -38,7 +38,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -201,13 +201,14 @@ def _plain(v: Any) -> bool:
 
 
 class _Gate(can.Listener):
-    """Passes frames to the writer and to ``live`` (the session's stream) while the session
-    records; counts them.  The stream sees exactly the frames the writer sees, so its loss
-    account counts what the file holds."""
+    """Passes frames to the writer, to ``live`` (the session's stream) and to the ``taps`` while
+    the session records; counts them.  The stream sees exactly the frames the writer sees, so
+    its loss account counts what the file holds; taps (a live view) see them after the writer."""
 
-    def __init__(self, writer: Any, live: Any = None) -> None:
+    def __init__(self, writer: Any, live: Any = None, taps: tuple[Any, ...] = ()) -> None:
         self.writer = writer
         self.live = live
+        self.taps = taps
         self.open = True
         self._early: list[can.Message] | None = None  # see hold / attach
         self._early_lock = threading.Lock()
@@ -254,6 +255,8 @@ class _Gate(can.Listener):
             self.writer.on_message_received(msg)
             if self.live is not None:
                 self.live.on_message_received(msg)
+            for tap in self.taps:
+                tap.on_message_received(msg)
 
     def on_message_sent(self, msg: can.Message) -> None:
         if self.open:
@@ -262,6 +265,8 @@ class _Gate(can.Listener):
             self.writer.on_message_sent(msg)
             if self.live is not None:
                 self.live.on_message_sent(msg)
+            for tap in self.taps:
+                tap.on_message_sent(msg)
 
     def on_error(self, exc: Exception) -> None:
         on_error = getattr(self.writer, "on_error", None)
@@ -395,6 +400,11 @@ class RecordingSession:
     trigger : TriggerConfig, optional
         Triggered recording (:mod:`hisrig.drivers.trigger`): only the windows around start
         and stop conditions, with pre/post-trigger buffers, go into the file.
+    taps : sequence of can.Listener
+        Listeners fed every recorded frame after the writer (received and sent), on the
+        receive path: they must never wait (a :class:`~hisrig.drivers.live_view.LiveView`
+        queues or drops).  A tap with ``add_event(name, timestamp_s, **data)`` also gets the
+        session's events (test steps, markers, bus-state changes).
     """
 
     def __init__(
@@ -419,6 +429,7 @@ class RecordingSession:
         freeze_gc: bool = True,
         realtime_priority: int | None = None,
         trigger: TriggerConfig | None = None,
+        taps: Sequence[Any] = (),
     ) -> None:
         if clock not in _CLOCKS:
             raise ValueError(f"{clock=} must be one of {_CLOCKS}")
@@ -451,6 +462,8 @@ class RecordingSession:
         self.freeze_gc = bool(freeze_gc)
         self._gc_frozen = False
         self.trigger_config = trigger
+        self.taps = tuple(taps)
+        self._event_taps = tuple(t for t in self.taps if callable(getattr(t, "add_event", None)))
         self._trigger: TriggeredRecorder | None = None
         self.writer: Any = None
         self.stream = SensorStream(None, self.codec, errors="count")
@@ -532,7 +545,7 @@ class RecordingSession:
         # the kernel's socket buffers, python-can's virtual queue), and the commander started
         # afterwards would read statuses seconds old: it saw "no ACT_CMD received yet" while
         # the servo had its commands.
-        self._gate = _Gate(None, None)
+        self._gate = _Gate(None, None, self.taps)
         if self.clock == "wall":
             self._gate.hold()
             self._listeners = [self._gate]
@@ -777,6 +790,7 @@ class RecordingSession:
         add = getattr(self.writer, "add_bus_state", None)
         if callable(add) and self._running and self._gate is not None and self._gate.open:
             add(state, t)
+            self._tap_event("bus_state", t, {"state": name})
 
     def _check_writer(self) -> None:
         """End the recording when the writer failed (a full disk): raised where a program or a
@@ -851,7 +865,12 @@ class RecordingSession:
         t = self.now() if timestamp_s is None else float(timestamp_s)
         self.writer.add_event(name, t, **data)
         self._events += 1
+        self._tap_event(name, t, data)
         return t
+
+    def _tap_event(self, name: str, t: float, data: Mapping[str, Any]) -> None:
+        for tap in self._event_taps:
+            tap.add_event(name, t, **data)
 
     def trigger(self, *, timestamp_s: float | None = None, reason: str = "manual", **data: Any) -> bool:
         """A manual trigger (start of a window) at ``timestamp_s`` [s] (default: now, bus clock).
@@ -948,6 +967,7 @@ class RecordingSession:
                 data["action"] = step.action
             self.writer.add_event(step.name, t_bus, test=program.kind, t_program_s=step.t_s, **data)
             self._events += 1
+            self._tap_event(step.name, t_bus, {"test": program.kind, "t_program_s": step.t_s, **data})
 
         def report(elapsed: float, total: float) -> None:
             self._check_writer()

@@ -45,7 +45,7 @@ from typing import Any, Self
 
 import can
 
-__all__ = ["SocketcandServer", "format_frame", "parse_send"]
+__all__ = ["SocketcandServer", "check_loopback", "format_frame", "parse_send"]
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +112,20 @@ def _safe(text: str) -> str:
     return text.replace("<", "(").replace(">", ")")
 
 
-def _check_loopback(host: str) -> None:
+def check_loopback(
+    host: str,
+    *,
+    serves: str = "the simulated rig serves",
+    override: str = "allow_remote=True / --allow-remote",
+) -> None:
+    """Refuse a bind address ``host`` that is not a loopback address.
+
+    Raises
+    ------
+    ValueError
+        ``host`` does not resolve, or resolves to a non-loopback address (the message says that
+        ``serves`` 127.0.0.1 only and names the ``override``).
+    """
     try:
         infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)
     except socket.gaierror as err:
@@ -120,8 +133,8 @@ def _check_loopback(host: str) -> None:
     for info in infos:
         if not ipaddress.ip_address(info[4][0]).is_loopback:
             raise ValueError(
-                f"{host=} is not a loopback address: the simulated rig serves 127.0.0.1 only "
-                "(pass allow_remote=True / --allow-remote to override deliberately)"
+                f"{host=} is not a loopback address: {serves} 127.0.0.1 only "
+                f"(pass {override} to override deliberately)"
             )
 
 
@@ -210,6 +223,10 @@ class SocketcandServer:
         A client's frame that the bus refuses with :class:`can.CanOperationError` (its transmit
         queue is full) is offered again, in order, for up to this long [s]; then it is refused
         (``stats["send_refused"]``).
+    tap : can.Listener, optional
+        Given every frame read from the bus (``on_message_received``) and every client frame the
+        bus accepted (``on_message_sent``), on the server thread: it must not wait (a
+        :class:`~hisrig.drivers.live_view.LiveView` queues or drops).
     """
 
     def __init__(
@@ -226,9 +243,10 @@ class SocketcandServer:
         max_lag_s: float = 0.02,
         realtime_priority: int | None = None,
         send_retry_s: float = 0.05,
+        tap: Any = None,
     ) -> None:
         if not allow_remote:
-            _check_loopback(host)
+            check_loopback(host)
         if not 0 <= port <= 65535:
             raise ValueError(f"{port=}: must lie in 0..65535")
         if pace is not None and not (math.isfinite(pace) and pace > 0):
@@ -246,6 +264,7 @@ class SocketcandServer:
         self._realtime_priority = realtime_priority
         self._batch = 4096  # frames per write at most
         self._send_retry_s = float(send_retry_s)
+        self._tap = tap
         self._pending: collections.deque[tuple[can.Message, _Client, float]] = collections.deque()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -441,14 +460,19 @@ class SocketcandServer:
         msg = bus.recv(timeout=0.001 if self._clients else 0.02)
         if msg is None:
             return [], 0.0
+        tap = self._tap
         # every frame the bus has ready goes out in one batch (the rig's DAQ sends its sensor
         # frames back to back)
         lines = [format_frame(msg)]
+        if tap is not None:
+            tap.on_message_received(msg)
         while len(lines) < self._batch:
             msg = bus.recv(timeout=0.0)
             if msg is None:
                 break
             lines.append(format_frame(msg))
+            if tap is not None:
+                tap.on_message_received(msg)
         return lines, 0.0
 
     def _read_paced_bus(self) -> tuple[list[str], float]:
@@ -483,6 +507,8 @@ class SocketcandServer:
             self._held = None
             if msg is not None:
                 lines.append(format_frame(msg))
+                if self._tap is not None:
+                    self._tap.on_message_received(msg)
         return lines, 0.0
 
     def _slip(self, lag: float) -> None:
@@ -550,6 +576,8 @@ class SocketcandServer:
                 continue
             pending.popleft()
             self.stats["frames_in"] += 1
+            if self._tap is not None:
+                self._tap.on_message_sent(msg)
 
     def _refuse(self, client: _Client, err: Exception, counter: str = "send_refused") -> None:
         """A ``send`` not done: counted under ``counter``, and told to the client (logged in raw mode)."""
