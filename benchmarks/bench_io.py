@@ -16,7 +16,13 @@ synthetic rig frames (the DBC's sensor messages, encoded with cantools):
    the thread writer and BLFWriter (target < 1 ms), p50/p99/p99.9/p99.99/max, without added
    load ("as is": whatever else runs on the machine, see the load average printed), under a
    defined CPU load (``--load-procs`` busy competing processes, default 1 on this 2-core
-   machine), and under that load with real-time priority ("loaded+RT").
+   machine), and under that load with real-time priority ("loaded+RT");
+5. the live view (``record --live``, needs foxglove-sdk and websockets; ``--live-only`` runs
+   only this): the process writer alone (the anchor, same run) vs the writer plus a
+   :class:`~hisrig.drivers.live_view.LiveView` fed by the same calls, without a viewer and with a
+   WebSocket viewer subscribed to every topic (reading in a thread of this process, as a local
+   Foxglove would compete for the CPU): write frames/s, receive-path stall per call, and how
+   long the publisher takes to send every frame (its messages/s vs the 1 Mbit/s bus limit).
 
 What the stall benchmark measures: the caller (standing in for the Notifier's receive thread)
 calls ``on_message_received`` for every frame back to back, as fast as it can, while the writer
@@ -88,6 +94,7 @@ import multiprocessing.process
 import os
 import statistics
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -252,6 +259,8 @@ def main() -> None:
     ap.add_argument("--load-procs", type=int, default=1, help="busy competing processes for the loaded stall run")
     ap.add_argument("--no-gc-freeze", action="store_true", help="leave the prebuilt frames to the gc")
     ap.add_argument("--no-rt", action="store_true", help="skip the loaded run at SCHED_FIFO priority")
+    ap.add_argument("--live-only", action="store_true", help="only the live-view section")
+    ap.add_argument("--no-live", action="store_true", help="skip the live-view section")
     args = ap.parse_args()
     la0 = os.getloadavg()
     rig = load_rig()
@@ -262,6 +271,10 @@ def main() -> None:
     if not args.no_gc_freeze:
         gc.freeze()  # as a RecordingSession does after set-up; the prebuilt frames are not garbage
     n = len(msgs)
+    if args.live_only:
+        with tempfile.TemporaryDirectory() as d:
+            live_section(args, rig, msgs, Path(d))
+        return
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         blf, mc = tmp / "x.blf", tmp / "x.mcap"
@@ -445,6 +458,122 @@ def main() -> None:
     print(
         f"\nMCAP write throughput / 1 Mbit/s worst-case bus limit ({bus_limit:.0f} frames/s): {fps_mc / bus_limit:.0f}x"
     )
+    if not args.no_live:
+        with tempfile.TemporaryDirectory() as d:
+            live_section(args, rig, msgs, Path(d))
+
+
+class _Tee:
+    """The writer, then the live view, on each call (as a session's gate does)."""
+
+    def __init__(self, writer: McapProcessWriter, live: object) -> None:
+        self.writer, self.live = writer, live
+        w, v = writer.on_message_received, live.on_message_received  # type: ignore[attr-defined]
+
+        def both(m: can.Message) -> None:
+            w(m)
+            v(m)
+
+        self.on_message_received = both
+        self.stats = writer.stats
+        self.pid = writer.pid
+
+    def stop(self) -> None:
+        self.writer.stop()
+        self.stats = self.writer.stats
+
+
+def _viewer(url: str, n_topics: int, ready: threading.Event, counts: list[int]) -> None:
+    """A Foxglove WebSocket viewer: subscribe to every channel, read until the end event."""
+    import json
+    import struct
+
+    from websockets.sync.client import connect
+
+    from hisrig.drivers.live_view import END_EVENT
+
+    with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+        chans: dict[int, str] = {}
+        while len(chans) < n_topics:
+            doc = json.loads(ws.recv())
+            if doc["op"] == "advertise":
+                chans.update({c["id"]: c["topic"] for c in doc["channels"]})
+        subs = [{"id": i, "channelId": c} for i, c in enumerate(sorted(chans))]
+        events = next(s["id"] for s in subs if chans[s["channelId"]] == "/events")
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        ready.set()
+        while True:
+            data = ws.recv()
+            if isinstance(data, bytes) and data[0] == 1:
+                counts[0] += 1
+                if struct.unpack_from("<I", data, 1)[0] == events and END_EVENT.encode() in data:
+                    return
+
+
+def live_section(args: argparse.Namespace, rig: object, msgs: list[can.Message], tmp: Path) -> None:
+    """Write throughput and receive stall with a live view off, on without a viewer, on with one."""
+    try:
+        import foxglove  # noqa: F401
+        import websockets  # noqa: F401
+    except ImportError as err:
+        print(f"\nlive view: skipped ({err}; pip install 'hisrig[live]' websockets)")
+        return
+    from hisrig.drivers.codec import FrameCodec
+    from hisrig.drivers.live_view import LiveView
+
+    n = len(msgs)
+    codec = FrameCodec()
+    out = tmp / "live.mcap"
+    results: dict[str, list[tuple[float, np.ndarray, float, float, dict]]] = {}
+    for cond in ("writer only", "+ live, no viewer", "+ live, viewer"):
+        results[cond] = []
+        for _ in range(args.stall_repeat):
+            view: LiveView | None = None
+            client: threading.Thread | None = None
+            counts = [0]
+            if cond != "writer only":
+                view = LiveView(codec, port=0, queue_size=n + 1)
+                if cond.endswith("viewer") and not cond.endswith("no viewer"):
+                    ready = threading.Event()
+                    client = threading.Thread(target=_viewer, args=(view.url, len(view.topics.schemas), ready, counts))
+                    client.start()
+                    ready.wait(60)
+                    assert view.wait_for_subscribers(timeout=60)
+
+            def make(v: LiveView | None = view) -> object:
+                w = McapProcessWriter(out, rig=rig, queue_size=n + 1)
+                return w if v is None else _Tee(w, v)
+
+            t0 = time.perf_counter()
+            wall, lat, cpu, _ = time_writer(make, msgs, latencies=True)
+            stats: dict = {}
+            if view is not None:
+                stats = view.close(linger_s=60)
+                stats["publish_s"] = time.perf_counter() - t0
+            if client is not None:
+                client.join(120)
+                stats["received"] = counts[0]
+            results[cond].append((wall, lat, cpu, 0.0, stats))
+
+    def q(lat: np.ndarray, p: float) -> float:
+        return float(np.percentile(lat, p)) / 1e6
+
+    print(f"\nlive view: {n} frames back to back into McapProcessWriter (anchor: the writer alone, same run); "
+          f"median run of {args.stall_repeat} by stall max")
+    print(f"{'':22s} {'frames/s':>10s} {'ratio':>6s} {'p99':>8s} {'p99.9':>8s} {'p99.99':>8s} {'max':>7s} "
+          f"{'> 1 ms':>6s} {'dropped':>7s} {'published/s':>11s} {'received':>9s}")
+    base = None
+    for cond, runs in results.items():
+        wall, lat, _, _, st = sorted(runs, key=lambda r: int(r[1].max()))[len(runs) // 2]
+        fps = n / wall
+        base = fps if base is None else base
+        pub = sum(st.get("published", {}).values())
+        pub_rate = f"{pub / st['publish_s']:,.0f}" if st and pub > 1 else "-"
+        print(f"{cond:22s} {fps:10,.0f} {fps / base:5.2f}x {q(lat, 99):8.4f} {q(lat, 99.9):8.4f} {q(lat, 99.99):8.4f} "
+              f"{lat.max() / 1e6:7.3f} {int(np.sum(lat > 1e6)):6d} {st.get('dropped_queue', '-')!s:>7s} "
+              f"{pub_rate:>11s} {st.get('received', '-')!s:>9s}")
+    print("(stalls in ms per on_message_received; published/s: the publisher's rate over the whole run, "
+          "first frame to its last message; the 1 Mbit/s bus carries at most 7407 frames/s)")
 
 
 if __name__ == "__main__":
