@@ -97,6 +97,8 @@ def _run(args: argparse.Namespace) -> int:
                 end_s=args.end,
                 listener=listener,
             )
+            if listener is not None:
+                listener.flush()
         except can.CanError as err:
             raise ValueError(f"sending to -i {args.interface} -c {args.channel} failed: {err}") from err
         finally:

@@ -22,6 +22,7 @@ serving up to ``linger_s`` until no viewer is subscribed.
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import threading
 import time
@@ -35,6 +36,7 @@ from hisrig.drivers.live_topics import LiveTopics
 from hisrig.drivers.socketcand import check_loopback
 from hisrig.errors import DriverInitializationError, FrameDecodeError
 from hisrig.io.losses import LossAccount
+from hisrig.jsondoc import to_jsonable
 
 __all__ = ["DEFAULT_PORT", "END_EVENT", "INSTALL_HINT", "LiveView", "WithEvents", "parse_address"]
 
@@ -68,6 +70,14 @@ def parse_address(text: str, *, default_host: str = "127.0.0.1") -> tuple[str, i
     if not 0 <= port <= 65535:
         raise ValueError(f"{text!r}: the port must lie in 0..65535 (0: a free one)")
     return host, port
+
+
+def _json(message: dict[str, Any]) -> str:
+    """``message`` as JSON text; non-finite numbers as ``null`` (:func:`hisrig.jsondoc.to_jsonable`)."""
+    try:
+        return json.dumps(message, allow_nan=False, separators=(",", ":"))
+    except ValueError:
+        return json.dumps(to_jsonable(message), separators=(",", ":"))
 
 
 def _foxglove() -> Any:
@@ -314,13 +324,13 @@ class LiveView(can.Listener):
             self._undecodable += 1
             return
         _, t_ns, message = out
-        ch.log(message, log_time=t_ns)
+        ch.log(_json(message), log_time=t_ns)
         self._published[topic] += 1
 
     def _publish_event(self, name: str, t_s: float, data: dict[str, Any]) -> None:
         self._events += 1
         topic, t_ns, message = self.topics.event(name, t_s, data)
-        self._channels[topic].log(message, log_time=t_ns)
+        self._channels[topic].log(_json(message), log_time=t_ns)
         self._published[topic] += 1
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -339,12 +349,14 @@ class LiveView(can.Listener):
         t = timestamp_s if timestamp_s is not None else self._last_t
         self._publish_event(END_EVENT, t, stats)
         stats = self.stats
-        if linger_s > 0:
-            with self._subs.cond:
-                self._subs.cond.wait_for(lambda: not self._subs.by_client, linger_s)
-        self._server.stop()
-        self._closed = True
-        self._final = stats
+        try:
+            if linger_s > 0:
+                with self._subs.cond:
+                    self._subs.cond.wait_for(lambda: not self._subs.by_client, linger_s)
+        finally:
+            self._server.stop()
+            self._closed = True
+            self._final = stats
         return stats
 
     _final: dict[str, Any]
@@ -379,3 +391,9 @@ class WithEvents(can.Listener):
             i += 1
         self._next = i
         self.view.on_message_received(msg)
+
+    def flush(self) -> None:
+        """Queue the events after the last frame (at the end of the replay)."""
+        for e in self._events[self._next :]:
+            self.view.add_event(str(e.get("name", "")), float(e.get("timestamp_s", 0.0)), **dict(e.get("data") or {}))
+        self._next = len(self._events)

@@ -127,7 +127,7 @@ def check_loopback(
         ``serves`` 127.0.0.1 only and names the ``override``).
     """
     try:
-        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)
+        infos = socket.getaddrinfo(host, None, 0, socket.SOCK_STREAM)
     except socket.gaierror as err:
         raise ValueError(f"{host=}: cannot resolve: {err}") from err
     for info in infos:
