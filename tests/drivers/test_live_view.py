@@ -196,7 +196,7 @@ def test_sim_server_serves_what_it_reads(tmp_path: Path) -> None:
 
 @pytest.fixture
 def view() -> Iterator[LiveView]:
-    v = LiveView(CODEC, port=0, queue_size=64)
+    v = LiveView(CODEC, port=0, queue_size=64, backlog=100_000)  # the viewer reads after the run
     yield v
     v.close()
 
@@ -237,29 +237,32 @@ def test_a_full_queue_drops_live_frames_only(view: LiveView, tmp_path: Path) -> 
 
 
 def test_frames_nobody_subscribes_to_are_not_decoded(view: LiveView) -> None:
-    msg = CODEC.encode_signals("RIG_OIL", {"oil_temperature": 40.0, "alive_counter": 0}, timestamp=1.0)
-    bad = can.Message(arbitration_id=msg.arbitration_id, data=b"\x00", is_extended_id=False, timestamp=1.0)
+    oil = CODEC.encode_signals("RIG_OIL", {"oil_temperature": 40.0, "alive_counter": 0}, timestamp=1.0)
+    road = CODEC.encode_signals("RIG_ROAD", dict.fromkeys(CODEC.layout("RIG_ROAD").signal_names, 0), timestamp=1.0)
+    bad = can.Message(arbitration_id=oil.arbitration_id, data=b"\x00", is_extended_id=False, timestamp=1.0)
     unknown = can.Message(arbitration_id=0x7FF, data=b"\x00" * 8, is_extended_id=False, timestamp=1.0)
     client = FoxgloveClient(view.url)
     client.read_advertised(len(view.topics.schemas))
-    view.on_message_received(msg)  # before any subscription: not decoded, not sent
-    subs = [{"id": 0, "channelId": next(c for c, ch in client.channels.items() if ch["topic"] == "/signals/RIG_OIL")},
-            {"id": 1, "channelId": next(c for c, ch in client.channels.items() if ch["topic"] == EVENTS_TOPIC)}]
+    by_topic = {ch["topic"]: c for c, ch in client.channels.items()}
     client.subscriptions = {0: "/signals/RIG_OIL", 1: EVENTS_TOPIC}
+    subs = [{"id": i, "channelId": by_topic[t]} for i, t in client.subscriptions.items()]
     client.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
     assert view.wait_for_subscribers(["/signals/RIG_OIL", EVENTS_TOPIC], timeout=60)
     assert view.subscribed_topics() == {"/signals/RIG_OIL", EVENTS_TOPIC}
-    for m in (msg, bad, unknown):
+    for m in (oil, road, bad, unknown):
         view.on_message_received(m)
-    view.add_event("marker", 1.5, index=1)
+    view.add_event("marker", 1.5, index=1, level=float("nan"))
     stats = view.close()
     got = client.read_until_end()
     client.close()
     assert stats["frames"] == 4 and stats["unsubscribed"] == 1 and stats["undecodable"] == 1
     assert stats["unknown_ids"] == 1 and stats["published"]["/signals/RIG_OIL"] == 1
+    assert stats["published"]["/signals/RIG_ROAD"] == 0
     assert got["/signals/RIG_OIL"] == [(10**9, {"timestamp": {"sec": 1, "nsec": 0}, "oil_temperature": 40.0})]
     marker = got[EVENTS_TOPIC][0]
-    assert marker[0] == 1_500_000_000 and marker[1]["name"] == "marker" and marker[1]["data"] == {"index": 1}
+    assert marker[0] == 1_500_000_000 and marker[1]["name"] == "marker"
+    assert marker[1]["data"] == {"index": 1, "level": None}  # strict JSON: NaN as null
+    assert set(got) == {"/signals/RIG_OIL", EVENTS_TOPIC}
 
 
 @pytest.mark.parametrize(
