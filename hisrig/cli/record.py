@@ -15,6 +15,10 @@ and/or ``--trigger-stop COND`` keep only the windows around the conditions, with
 ``--pre-trigger S`` of history before a start and ``--post-trigger S`` after a stop;
 ``--trigger-manual`` arms manual triggers only (``kill -USR2 PID``; USR2 also triggers when a
 condition is set).  The run itself lasts ``--duration`` (or the test program).
+
+``--live [HOST:]PORT`` serves the recorded frames, decoded, the actuator state and the events to
+Foxglove while recording (:mod:`hisrig.drivers.live_view`, ``--live-*`` options in
+:func:`hisrig.cli._common.add_live_arguments`).
 """
 
 from __future__ import annotations

@@ -94,12 +94,10 @@ class _Subscriptions:
     def __init__(self) -> None:
         self.cond = threading.Condition()
         self.by_client: dict[int, set[int]] = {}
-        self.total = 0  # subscriptions made so far
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         with self.cond:
             self.by_client.setdefault(int(client.id), set()).add(int(channel.id))
-            self.total += 1
             self.cond.notify_all()
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
