@@ -11,6 +11,8 @@ count depends on the speed of the machine.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
+import contextlib
 import json
 import os
 import struct
@@ -44,7 +46,10 @@ class FoxgloveClient:
     """A minimal Foxglove WebSocket client: advertise, subscribe, message data (opcode 1)."""
 
     def __init__(self, url: str) -> None:
-        self.ws = websockets_sync.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=60)
+        self._stack = contextlib.ExitStack()
+        self.ws = self._stack.enter_context(
+            websockets_sync.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=60)
+        )
         assert self.ws.subprotocol == "foxglove.sdk.v1"
         self.server_info: dict[str, Any] | None = None
         self.channels: dict[int, dict[str, Any]] = {}
@@ -82,7 +87,21 @@ class FoxgloveClient:
                 return got
 
     def close(self) -> None:
-        self.ws.close()
+        self._stack.close()
+
+    def read_in_thread(self) -> concurrent.futures.Future[dict[str, list[tuple[int, dict[str, Any]]]]]:
+        """:meth:`read_until_end` in a thread, then leave (what a lingering server waits for)."""
+
+        def run() -> dict[str, list[tuple[int, dict[str, Any]]]]:
+            try:
+                return self.read_until_end()
+            finally:
+                self.close()
+
+        pool = concurrent.futures.ThreadPoolExecutor(1)
+        future = pool.submit(run)
+        pool.shutdown(wait=False)
+        return future
 
 
 def _env() -> dict[str, str]:
@@ -159,9 +178,13 @@ def test_record_simulated_serves_every_frame_of_every_message(tmp_path: Path) ->
         assert {s: msgs[k][1][s] for s in frame.signals} == dict(frame.signals)  # type: ignore[union-attr]
     assert msgs[0][1]["timestamp"] == {"sec": int(body[0]["timestamp_ns"]) // 10**9,
                                        "nsec": int(body[0]["timestamp_ns"]) % 10**9}  # fmt: skip
-    # the actuator's state as the servo reported it: enabled during the program, disabled after
+    # the actuator's state as the servo reported it, frame by frame: enabled during the program
+    status = rec.frames[rec.frames["arbitration_id"] == CODEC.status_id]
+    file_states = [CODEC.decode(can.Message(arbitration_id=CODEC.status_id, is_extended_id=False,
+                                            data=bytes(f["data"][: f["length"]]))).state.name  # type: ignore[union-attr]
+                   for f in status]  # fmt: skip
     states = [m["state"] for _, m in got[ACTUATOR_TOPIC]]
-    assert "ENABLED" in states and states[-1] == "DISABLED"
+    assert states == file_states and "ENABLED" in states and states[-1] != "ENABLED"
     # the test's events, in the recording's order, then the live view's end event
     names = [m["name"] for _, m in got[EVENTS_TOPIC]]
     assert names[:-1] == [e["name"] for e in rec.events] and names[-1] == END_EVENT
@@ -191,7 +214,7 @@ def test_sim_server_serves_what_it_reads(tmp_path: Path) -> None:
     for topic in LiveTopics(CODEC).schemas:
         if topic.startswith("/signals/RIG_"):
             assert len(got[topic]) == end["published"][topic] > 0, topic
-    assert f"{sum(end['published'].values())} messages published" in summary
+    assert f"{sum(end['published'].values()) + 1} messages published" in summary  # + the end event
 
 
 @pytest.fixture
@@ -224,13 +247,13 @@ def test_a_full_queue_drops_live_frames_only(view: LiveView, tmp_path: Path) -> 
     assert summary is not None
     frames = summary.frames_rx + summary.frames_tx
     assert frames > 1000
-    stats = view.close()
+    reading = client.read_in_thread()
+    stats = view.close(linger_s=120)
+    got = reading.result(timeout=120)
     assert stats["frames"] == frames
     assert stats["dropped_queue"] == stats["dropped"] == frames - 64
     published_frames = sum(n for t, n in stats["published"].items() if t != EVENTS_TOPIC)
     assert published_frames + stats["undecodable"] + stats["unknown_ids"] == 64
-    got = client.read_until_end()
-    client.close()
     assert sum(len(v) for t, v in got.items() if t != EVENTS_TOPIC) == published_frames
     rec = open_recording(out)
     assert len(rec.frames) == frames and rec.losses["dropped"] == 0
@@ -252,9 +275,9 @@ def test_frames_nobody_subscribes_to_are_not_decoded(view: LiveView) -> None:
     for m in (oil, road, bad, unknown):
         view.on_message_received(m)
     view.add_event("marker", 1.5, index=1, level=float("nan"))
-    stats = view.close()
-    got = client.read_until_end()
-    client.close()
+    reading = client.read_in_thread()
+    stats = view.close(linger_s=120)
+    got = reading.result(timeout=120)
     assert stats["frames"] == 4 and stats["unsubscribed"] == 1 and stats["undecodable"] == 1
     assert stats["unknown_ids"] == 1 and stats["published"]["/signals/RIG_OIL"] == 1
     assert stats["published"]["/signals/RIG_ROAD"] == 0
