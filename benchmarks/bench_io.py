@@ -20,9 +20,10 @@ synthetic rig frames (the DBC's sensor messages, encoded with cantools):
 5. the live view (``record --live``, needs foxglove-sdk and websockets; ``--live-only`` runs
    only this): the process writer alone (the anchor, same run) vs the writer plus a
    :class:`~hisrig.drivers.live_view.LiveView` fed by the same calls, without a viewer and with a
-   WebSocket viewer subscribed to every topic (reading in a thread of this process, as a local
-   Foxglove would compete for the CPU): write frames/s, receive-path stall per call, and how
-   long the publisher takes to send every frame (its messages/s vs the 1 Mbit/s bus limit).
+   WebSocket viewer subscribed to every topic (in another process, as Foxglove is): write
+   frames/s, receive-path stall per call and the publisher's messages/s (vs the 1 Mbit/s bus
+   limit), with the frames back to back (the worst case for the GIL) and paced at a rig's rate
+   (``--live-rate``, the receive thread sleeping in between as it waits in ``recv``).
 
 What the stall benchmark measures: the caller (standing in for the Notifier's receive thread)
 calls ``on_message_received`` for every frame back to back, as fast as it can, while the writer
@@ -94,10 +95,10 @@ import multiprocessing.process
 import os
 import statistics
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -146,10 +147,14 @@ def make_frames(db: cantools.database.Database, n: int) -> list[can.Message]:
     return msgs
 
 
-def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple[float, np.ndarray, float, float]:
+def time_writer(
+    make, msgs: list[can.Message], latencies: bool = False, rate: float | None = None
+) -> tuple[float, np.ndarray, float, float]:
     """Wall time from the first ``on_message_received`` to the end of ``stop()``, per-call
     latencies [ns] (if asked), CPU time (this process's threads plus, for the process writer,
-    its child's) and the construction time [s] (not in the wall time)."""
+    its child's) and the construction time [s] (not in the wall time).  With ``rate``
+    [frames/s] the calls are paced (frame ``i`` at ``i / rate`` s; sleeping in between, as a
+    receive thread waits in ``recv``) instead of back to back."""
     gc.collect()
     lat = np.empty(len(msgs), dtype=np.int64) if latencies else np.empty(0, dtype=np.int64)
     pc = time.perf_counter_ns
@@ -160,7 +165,15 @@ def time_writer(make, msgs: list[can.Message], latencies: bool = False) -> tuple
     c0 = time.process_time() + _child_cpu(pid)
     t0 = time.perf_counter()
     cb = w.on_message_received
-    if latencies:
+    if rate is not None:
+        for i, m in enumerate(msgs):
+            wait = t0 + i / rate - time.perf_counter()
+            if wait > 2e-4:
+                time.sleep(wait)
+            a = pc()
+            cb(m)
+            lat[i] = pc() - a
+    elif latencies:
         for i, m in enumerate(msgs):
             a = pc()
             cb(m)
@@ -261,6 +274,8 @@ def main() -> None:
     ap.add_argument("--no-rt", action="store_true", help="skip the loaded run at SCHED_FIFO priority")
     ap.add_argument("--live-only", action="store_true", help="only the live-view section")
     ap.add_argument("--no-live", action="store_true", help="skip the live-view section")
+    ap.add_argument("--live-rate", type=float, default=7000.0, help="paced live-view run: frames/s [7000]")
+    ap.add_argument("--live-paced-s", type=float, default=4.0, help="paced live-view run: length [s] [4]")
     args = ap.parse_args()
     la0 = os.getloadavg()
     rig = load_rig()
@@ -483,8 +498,9 @@ class _Tee:
         self.stats = self.writer.stats
 
 
-def _viewer(url: str, n_topics: int, ready: threading.Event, counts: list[int]) -> None:
-    """A Foxglove WebSocket viewer: subscribe to every channel, read until the end event."""
+def _viewer(url: str, n_topics: int, ready: Any, counts: Any) -> None:  # pragma: no cover - a child process
+    """A Foxglove WebSocket viewer (another process, as Foxglove is): subscribe to every channel,
+    read until the end event."""
     import json
     import struct
 
@@ -505,13 +521,19 @@ def _viewer(url: str, n_topics: int, ready: threading.Event, counts: list[int]) 
         while True:
             data = ws.recv()
             if isinstance(data, bytes) and data[0] == 1:
-                counts[0] += 1
+                counts.value += 1
                 if struct.unpack_from("<I", data, 1)[0] == events and END_EVENT.encode() in data:
                     return
 
 
+def _q(lat: np.ndarray, p: float) -> float:
+    return float(np.percentile(lat, p)) / 1e6
+
+
 def live_section(args: argparse.Namespace, rig: object, msgs: list[can.Message], tmp: Path) -> None:
-    """Write throughput and receive stall with a live view off, on without a viewer, on with one."""
+    """Write throughput and receive stall with a live view off, on without a viewer, on with one:
+    frames back to back, then paced at ``--live-rate``."""
+    q = _q
     try:
         import foxglove  # noqa: F401
         import websockets  # noqa: F401
@@ -521,57 +543,57 @@ def live_section(args: argparse.Namespace, rig: object, msgs: list[can.Message],
     from hisrig.drivers.codec import FrameCodec
     from hisrig.drivers.live_view import LiveView
 
-    n = len(msgs)
     codec = FrameCodec()
+    ctx = multiprocessing.get_context("spawn")
     out = tmp / "live.mcap"
-    results: dict[str, list[tuple[float, np.ndarray, float, float, dict]]] = {}
-    for cond in ("writer only", "+ live, no viewer", "+ live, viewer"):
-        results[cond] = []
-        for _ in range(args.stall_repeat):
-            view: LiveView | None = None
-            client: threading.Thread | None = None
-            counts = [0]
-            if cond != "writer only":
-                view = LiveView(codec, port=0, queue_size=n + 1)
-                if cond.endswith("viewer") and not cond.endswith("no viewer"):
-                    ready = threading.Event()
-                    client = threading.Thread(target=_viewer, args=(view.url, len(view.topics.schemas), ready, counts))
-                    client.start()
-                    ready.wait(60)
-                    assert view.wait_for_subscribers(timeout=60)
+    n_paced = min(len(msgs), round(args.live_rate * args.live_paced_s))
+    for rate, frames in ((None, msgs), (args.live_rate, msgs[:n_paced])):
+        n = len(frames)
+        results: dict[str, list[tuple[float, np.ndarray, dict]]] = {}
+        for cond in ("writer only", "+ live, no viewer", "+ live, viewer"):
+            results[cond] = []
+            for _ in range(args.stall_repeat):
+                view: LiveView | None = None
+                client: multiprocessing.process.BaseProcess | None = None
+                counts = ctx.Value("q", 0)
+                if cond != "writer only":
+                    view = LiveView(codec, port=0, queue_size=n + 1)
+                    if cond == "+ live, viewer":
+                        ready = ctx.Event()
+                        client = ctx.Process(target=_viewer, args=(view.url, len(view.topics.schemas), ready, counts))
+                        client.start()
+                        ready.wait(60)
+                        assert view.wait_for_subscribers(timeout=60)
 
-            def make(v: LiveView | None = view) -> object:
-                w = McapProcessWriter(out, rig=rig, queue_size=n + 1)
-                return w if v is None else _Tee(w, v)
+                def make(v: LiveView | None = view, size: int = n + 1) -> object:
+                    w = McapProcessWriter(out, rig=rig, queue_size=size)
+                    return w if v is None else _Tee(w, v)
 
-            t0 = time.perf_counter()
-            wall, lat, cpu, _ = time_writer(make, msgs, latencies=True)
-            stats: dict = {}
-            if view is not None:
-                stats = view.close(linger_s=60)
-                stats["publish_s"] = time.perf_counter() - t0
-            if client is not None:
-                client.join(120)
-                stats["received"] = counts[0]
-            results[cond].append((wall, lat, cpu, 0.0, stats))
-
-    def q(lat: np.ndarray, p: float) -> float:
-        return float(np.percentile(lat, p)) / 1e6
-
-    print(f"\nlive view: {n} frames back to back into McapProcessWriter (anchor: the writer alone, same run); "
-          f"median run of {args.stall_repeat} by stall max")
-    print(f"{'':22s} {'frames/s':>10s} {'ratio':>6s} {'p99':>8s} {'p99.9':>8s} {'p99.99':>8s} {'max':>7s} "
-          f"{'> 1 ms':>6s} {'dropped':>7s} {'published/s':>11s} {'received':>9s}")
-    base = None
-    for cond, runs in results.items():
-        wall, lat, _, _, st = sorted(runs, key=lambda r: int(r[1].max()))[len(runs) // 2]
-        fps = n / wall
-        base = fps if base is None else base
-        pub = sum(st.get("published", {}).values())
-        pub_rate = f"{pub / st['publish_s']:,.0f}" if st and pub > 1 else "-"
-        print(f"{cond:22s} {fps:10,.0f} {fps / base:5.2f}x {q(lat, 99):8.4f} {q(lat, 99.9):8.4f} {q(lat, 99.99):8.4f} "
-              f"{lat.max() / 1e6:7.3f} {int(np.sum(lat > 1e6)):6d} {st.get('dropped_queue', '-')!s:>7s} "
-              f"{pub_rate:>11s} {st.get('received', '-')!s:>9s}")
+                t0 = time.perf_counter()
+                wall, lat, _, _ = time_writer(make, frames, latencies=True, rate=rate)
+                stats: dict = {}
+                if view is not None:
+                    stats = view.close(linger_s=60)
+                    stats["publish_s"] = time.perf_counter() - t0
+                if client is not None:
+                    client.join(120)
+                    stats["received"] = counts.value
+                results[cond].append((wall, lat, stats))
+        how = "back to back" if rate is None else f"paced at {rate:,.0f} frames/s"
+        print(f"\nlive view: {n} frames {how} into McapProcessWriter (anchor: the writer alone, same run); "
+              f"median run of {args.stall_repeat} by stall max")
+        print(f"{'':22s} {'frames/s':>10s} {'ratio':>6s} {'p99':>8s} {'p99.9':>8s} {'p99.99':>8s} {'max':>7s} "
+              f"{'> 1 ms':>6s} {'dropped':>7s} {'published/s':>11s} {'received':>9s}")
+        base = None
+        for cond, runs in results.items():
+            wall, lat, st = sorted(runs, key=lambda r: int(r[1].max()))[len(runs) // 2]
+            fps = n / wall
+            base = fps if base is None else base
+            pub = sum(st.get("published", {}).values())
+            pub_rate = f"{pub / st['publish_s']:,.0f}" if st and pub > 1 else "-"
+            print(f"{cond:22s} {fps:10,.0f} {fps / base:5.2f}x {q(lat, 99):8.4f} {q(lat, 99.9):8.4f} "
+                  f"{q(lat, 99.99):8.4f} {lat.max() / 1e6:7.3f} {int(np.sum(lat > 1e6)):6d} "
+                  f"{st.get('dropped_queue', '-')!s:>7s} {pub_rate:>11s} {st.get('received', '-')!s:>9s}")
     print("(stalls in ms per on_message_received; published/s: the publisher's rate over the whole run, "
           "first frame to its last message; the 1 Mbit/s bus carries at most 7407 frames/s)")
 

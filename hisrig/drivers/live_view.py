@@ -49,6 +49,7 @@ END_EVENT = "live_view_end"
 INSTALL_HINT = "the live view needs foxglove-sdk: pip install 'hisrig[live]' (or pip install foxglove-sdk)"
 
 _POLL_S = 0.002  # how long the publisher waits for an empty queue to fill [s] (latency, not correctness)
+_BATCH = 16  # items the publisher handles between two releases of the GIL
 
 
 def parse_address(text: str, *, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -283,6 +284,7 @@ class LiveView(can.Listener):
     # -- the publisher -------------------------------------------------------------------------
     def _run(self) -> None:
         q = self._q
+        n = 0
         while True:
             if self._pause.is_set():
                 self._parked.set()
@@ -301,6 +303,11 @@ class LiveView(can.Listener):
                     self._publish_frame(item)
             except Exception:  # a viewer problem must never end the publisher
                 log.exception("live view: publishing failed")
+            n += 1
+            if n % _BATCH == 0:
+                # hand the GIL over: a receive thread waiting for it gets it after tens of
+                # microseconds of this work, not after the interpreter's switch interval
+                time.sleep(0)
 
     def _publish_frame(self, msg: can.Message) -> None:
         self._taken += 1
