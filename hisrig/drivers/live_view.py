@@ -36,6 +36,7 @@ from hisrig.drivers.live_topics import LiveTopics
 from hisrig.drivers.socketcand import check_loopback
 from hisrig.errors import DriverInitializationError, FrameDecodeError
 from hisrig.io.losses import LossAccount
+from hisrig.io.rt_tuning import SwitchInterval
 from hisrig.jsondoc import to_jsonable
 
 __all__ = ["DEFAULT_PORT", "END_EVENT", "INSTALL_HINT", "LiveView", "WithEvents", "parse_address"]
@@ -49,7 +50,6 @@ END_EVENT = "live_view_end"
 INSTALL_HINT = "the live view needs foxglove-sdk: pip install 'hisrig[live]' (or pip install foxglove-sdk)"
 
 _POLL_S = 0.002  # how long the publisher waits for an empty queue to fill [s] (latency, not correctness)
-_BATCH = 16  # items the publisher handles between two releases of the GIL
 
 
 def parse_address(text: str, *, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -135,6 +135,11 @@ class LiveView(can.Listener):
         ``queue_size``).
     name : str
         Server name shown by Foxglove.
+    gil_switch_interval_s : float or None
+        While the live view runs, :func:`sys.setswitchinterval` at most this [s]
+        (:class:`~hisrig.io.rt_tuning.SwitchInterval`, as the thread writer does): a receive
+        thread that wakes while the publisher holds the GIL gets it after this long, not after
+        the interpreter's 5 ms.  None leaves the interval alone.
 
     Raises
     ------
@@ -155,6 +160,7 @@ class LiveView(can.Listener):
         queue_size: int = 65536,
         backlog: int | None = None,
         name: str = "hisrig",
+        gil_switch_interval_s: float | None = 2e-4,
     ) -> None:
         foxglove = _foxglove()
         if not allow_remote:
@@ -199,6 +205,7 @@ class LiveView(can.Listener):
         self._pause = threading.Event()
         self._parked = threading.Event()
         self._resume = threading.Event()
+        self._switch = SwitchInterval(gil_switch_interval_s) if gil_switch_interval_s is not None else None
         self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
         self._thread.start()
 
@@ -284,7 +291,6 @@ class LiveView(can.Listener):
     # -- the publisher -------------------------------------------------------------------------
     def _run(self) -> None:
         q = self._q
-        n = 0
         while True:
             if self._pause.is_set():
                 self._parked.set()
@@ -303,11 +309,6 @@ class LiveView(can.Listener):
                     self._publish_frame(item)
             except Exception:  # a viewer problem must never end the publisher
                 log.exception("live view: publishing failed")
-            n += 1
-            if n % _BATCH == 0:
-                # hand the GIL over: a receive thread waiting for it gets it after tens of
-                # microseconds of this work, not after the interpreter's switch interval
-                time.sleep(0)
 
     def _publish_frame(self, msg: can.Message) -> None:
         self._taken += 1
@@ -360,6 +361,8 @@ class LiveView(can.Listener):
                     self._subs.cond.wait_for(lambda: not self._subs.by_client, linger_s)
         finally:
             self._server.stop()
+            if self._switch is not None:
+                self._switch.release()
             self._closed = True
             self._final = stats
         return stats
