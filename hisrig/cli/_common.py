@@ -126,8 +126,8 @@ def add_live_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--live", metavar="[HOST:]PORT",
         help="serve /signals/<MESSAGE> (every frame), /actuator/status and /events over the Foxglove "
-        "WebSocket protocol on HOST (127.0.0.1) and PORT (0: a free one); a slow viewer loses live "
-        "messages (counted), never recorded frames",
+        "WebSocket protocol on HOST (127.0.0.1) and PORT (0: a free one); when the live view falls "
+        "behind it drops live frames (counted), never recorded ones",
     )  # fmt: skip
     g.add_argument("--live-allow-remote", action="store_true",
                    help="permit a non-loopback --live HOST (anyone who reaches it sees the rig)")
