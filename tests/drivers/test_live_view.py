@@ -18,6 +18,7 @@ import os
 import struct
 import subprocess
 import sys
+import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -108,35 +109,52 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
-def _live_url(proc: subprocess.Popen[str]) -> str:
-    assert proc.stderr is not None
-    seen = []
-    for line in proc.stderr:
-        seen.append(line)
-        if line.startswith("live view on "):
-            return line.split()[3]
-    raise AssertionError(f"no live view address on stderr: {''.join(seen)}")
+class _Stderr:
+    """Reads a process's stderr in a thread (a full pipe would stall it); says the live view's
+    address once printed."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.lines: list[str] = []
+        self.url: concurrent.futures.Future[str] = concurrent.futures.Future()
+        self._thread = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self._thread.start()
+
+    def _read(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            self.lines.append(line)
+            if line.startswith("live view on ") and not self.url.done():
+                self.url.set_result(line.split()[3])
+        if not self.url.done():
+            self.url.set_exception(AssertionError(f"no live view address on stderr: {''.join(self.lines)}"))
+
+    def text(self) -> str:
+        self._thread.join(60)
+        return "".join(self.lines)
 
 
 def _serve_and_read(argv: list[str]) -> tuple[dict[str, Any], dict[str, list[tuple[int, dict[str, Any]]]], str]:
     """Run ``hisrig ARGV --live 127.0.0.1:0 --live-wait --live-linger``; subscribe to everything
     before the first frame, read until the end event, leave.  Returns (stdout JSON, messages, stderr)."""
     live = ["--live", "127.0.0.1:0", "--live-wait", "120", "--live-linger", "120", "--live-queue", "1000000"]
-    proc = subprocess.Popen(
+    with subprocess.Popen(
         [sys.executable, "-m", "hisrig", *argv, *live],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
-    )  # fmt: skip
-    try:
-        client = FoxgloveClient(_live_url(proc))
-        client.read_advertised(len(LiveTopics(CODEC).schemas))
-        client.subscribe_all()
-        got = client.read_until_end()
-        client.close()  # the server lingers until its last viewer has left
-        out, err = proc.communicate(timeout=180)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    ) as proc:  # fmt: skip
+        try:
+            stderr = _Stderr(proc)
+            client = FoxgloveClient(stderr.url.result(timeout=120))
+            client.read_advertised(len(LiveTopics(CODEC).schemas))
+            client.subscribe_all()
+            got = client.read_until_end()
+            client.close()  # the server lingers until its last viewer has left
+            assert proc.stdout is not None
+            out = proc.stdout.read()
+            proc.wait(timeout=180)
+            err = stderr.text()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     assert proc.returncode == 0, err
     return json.loads(out), got, err
 
