@@ -401,8 +401,8 @@ class RecordingSession:
         Triggered recording (:mod:`hisrig.drivers.trigger`): only the windows around start
         and stop conditions, with pre/post-trigger buffers, go into the file.
     taps : sequence of can.Listener
-        Listeners fed every recorded frame after the writer (received and sent), on the
-        receive path: they must never wait (a :class:`~hisrig.drivers.live_view.LiveView`
+        Listeners fed every recorded frame after the writer (received and sent; with a
+        ``trigger``, every frame, inside the windows or not), on the receive path: they must never wait (a :class:`~hisrig.drivers.live_view.LiveView`
         queues or drops).  A tap with ``add_event(name, timestamp_s, **data)`` also gets the
         session's events (test steps, markers, bus-state changes).
     """
