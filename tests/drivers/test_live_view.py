@@ -209,6 +209,21 @@ def test_record_simulated_serves_every_frame_of_every_message(tmp_path: Path) ->
     assert got[EVENTS_TOPIC][-1][1]["data"]["dropped_queue"] == 0
 
 
+def test_record_on_the_wall_clock_serves_every_frame(tmp_path: Path) -> None:
+    """The Notifier thread's path (a simulated rig paced to the wall clock, passive: no heartbeat
+    to keep on time on a loaded machine)."""
+    from hisrig.io import open_recording
+
+    out = tmp_path / "wall.mcap"
+    doc, got, _ = _serve_and_read(["record", "--simulated", "--realtime", "--duration", "0.5", "--out", str(out),
+                                   "--json", "--no-progress"])  # fmt: skip
+    rec = open_recording(out)
+    want = _frames_per_topic(rec.frames)
+    assert doc["live"]["dropped_queue"] == 0 and doc["live"]["frames"] == len(rec.frames) == doc["frames"]
+    assert {t: len(got.get(t, [])) for t in want} == want
+    assert [m["name"] for _, m in got[EVENTS_TOPIC]] == ["record_start", "record_end", END_EVENT]
+
+
 def test_replay_serves_the_recording_and_its_events(tmp_path: Path) -> None:
     from hisrig.io import open_recording
 
