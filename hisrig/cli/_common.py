@@ -19,8 +19,8 @@ __all__ = [
     "add_rig_arguments",
     "bus_bitrate",
     "format_table",
-    "live_summary",
     "live_view",
+    "live_view_summary",
     "open_bus",
     "print_json",
     "rig_from_args",
@@ -178,7 +178,7 @@ def live_view(args: argparse.Namespace, codec: Any) -> Iterator[Any]:
         args.live_stats = view.close(linger_s=args.live_linger)
 
 
-def live_summary(stats: dict[str, Any] | None) -> str | None:
+def live_view_summary(stats: dict[str, Any] | None) -> str | None:
     """The one-line text summary of a live view's counters (None without a live view)."""
     if not stats:
         return None

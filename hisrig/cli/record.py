@@ -38,8 +38,8 @@ from hisrig.cli._common import (
     add_live_arguments,
     add_rig_arguments,
     bus_bitrate,
-    live_summary,
     live_view,
+    live_view_summary,
     open_bus,
     print_json,
     rig_from_args,
@@ -446,7 +446,7 @@ def _record(args: argparse.Namespace) -> int:
             f"actuator: {act['frames_sent']} commands, velocity-limited {act['velocity_limited']}, "
             f"acceleration-limited {act['acceleration_limited']}, fault: {act['fault'] or 'none'}"
         )
-    line = live_summary(args.live_stats)
+    line = live_view_summary(args.live_stats)
     if line:
         print(line)
     return 0

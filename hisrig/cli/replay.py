@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from hisrig.cli._common import add_json_argument, add_live_arguments, live_summary, live_view, print_json
+from hisrig.cli._common import add_json_argument, add_live_arguments, live_view, live_view_summary, print_json
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -109,7 +109,7 @@ def _run(args: argparse.Namespace) -> int:
         print_json(rep)
         return 0
     print(f"sent {rep['sent']} frames in {rep['wall_s']:.3f} s (skipped {rep['skipped']}, failed {rep['failed']})")
-    line = live_summary(args.live_stats)
+    line = live_view_summary(args.live_stats)
     if line:
         print(line)
     return 0

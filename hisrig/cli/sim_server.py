@@ -26,8 +26,8 @@ from hisrig.cli._common import (
     add_json_argument,
     add_live_arguments,
     add_rig_arguments,
-    live_summary,
     live_view,
+    live_view_summary,
     print_json,
     rig_from_args,
 )
@@ -84,7 +84,7 @@ def _run(args: argparse.Namespace) -> int:
         codec = FrameCodec.from_rig(rig_from_args(args))
     with live_view(args, codec) as live:
         status = _serve(args, live)
-    line = live_summary(args.live_stats)
+    line = live_view_summary(args.live_stats)
     if line:
         print(line, file=sys.stderr)
     return status
